@@ -1,0 +1,33 @@
+//! Subcommands. Each file holds one subcommand's arguments and its `run`.
+
+use clap::{Parser, Subcommand};
+use std::process::ExitCode;
+
+/// depthprior: classical RGB-D object detection with depth priors.
+#[derive(Parser, Debug)]
+#[command(name = "depthprior", version, about)]
+pub struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Subcommand, Debug)]
+enum Command {
+    /// Detect objects in one image (+ depth) and print JSON.
+    Detect,
+}
+
+/// Parse arguments and run the subcommand.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    let r: Result<(), String> = match cli.command {
+        Command::Detect => Err("not yet".into()),
+    };
+    match r {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e}");
+            ExitCode::from(2)
+        }
+    }
+}

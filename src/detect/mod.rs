@@ -1,0 +1,268 @@
+//! The detector facade: one entry point, [`detect`], that the server, `detect`, `eval` and
+//! `bench` all call. It computes the frame's features once, runs every selected model's
+//! window search (depth-guided scales, prior first, classifier second), then per-class NMS.
+
+pub mod features;
+pub mod nms;
+pub mod search;
+
+use std::time::Instant;
+
+use crate::geometry::{BBox, Plane};
+use crate::model::{ModelBody, Registry};
+use crate::prior::PriorForm;
+use crate::raster::Frame;
+
+pub use features::FrameFeatures;
+
+/// Search and output settings for one detection call.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DetectParams {
+    /// Drop detections whose final score is below this, in `[0, 1]`.
+    pub min_score: f32,
+    /// Keep at most this many detections (after NMS), highest score first.
+    pub max_detections: usize,
+    /// Greedy NMS overlap, IoU in `[0, 1]`; a box overlapping a better one of the same class
+    /// by more than this is dropped.
+    pub nms_iou: f32,
+    /// Multiply by the depth priors and prune windows by them. Off = appearance only.
+    pub use_prior: bool,
+    /// Density (paper) or peak-normalised Gaussian for the scale prior.
+    pub prior_form: PriorForm,
+    /// Windows whose depth puts them beyond this many σ of the scale prior are not scored.
+    pub prune_sigma: f32,
+    /// Support plane for the height prior, camera coordinates; estimated from depth if `None`.
+    pub floor_plane: Option<Plane>,
+    /// Give up (with [`DetectError::DeadlineExceeded`]) once this instant has passed.
+    pub deadline: Option<Instant>,
+}
+
+impl Default for DetectParams {
+    fn default() -> Self {
+        DetectParams {
+            min_score: 0.05,
+            max_detections: 100,
+            nms_iou: 0.5,
+            use_prior: true,
+            prior_form: PriorForm::PeakNormalized,
+            prune_sigma: 3.0,
+            floor_plane: None,
+            deadline: None,
+        }
+    }
+}
+
+/// Why a detection call failed. Bad *input* is refused before this point (decode, frame
+/// assembly); these are run-time outcomes.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum DetectError {
+    /// The deadline passed before the search finished.
+    #[error("deadline exceeded after {elapsed_ms} ms")]
+    DeadlineExceeded {
+        /// Time spent before giving up.
+        elapsed_ms: u64,
+    },
+    /// A model index out of the registry's range (programmer error at the caller).
+    #[error("no model at index {0}")]
+    NoSuchModel(usize),
+}
+
+/// One detected object.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Detection {
+    /// Class name.
+    pub class: String,
+    /// Name of the model that produced it.
+    pub model: String,
+    /// Template id (chamfer) or `cascade` (boosted).
+    pub template: String,
+    /// Box in pixels, xyxy.
+    pub bbox: BBox,
+    /// Final score = appearance × prior (peak-normalised form: in `[0, 1]`).
+    pub score: f32,
+    /// The classifier's probability p(o | I).
+    pub appearance: f32,
+    /// The product of the depth priors used (1 when priors are off).
+    pub prior: f32,
+    /// Mean valid depth of the inner box, metres (`f_θ`), if any.
+    pub depth_m: Option<f32>,
+    /// Implied real size of the measured dimension, metres, if depth is known.
+    pub size_m: Option<f32>,
+    /// Fraction of the inner box with valid depth.
+    pub depth_valid_fraction: f32,
+}
+
+/// Wall-clock time per stage, milliseconds.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct StageTiming {
+    /// Edges, distance transform, integral images, channels.
+    pub features_ms: f64,
+    /// Window search and scoring.
+    pub search_ms: f64,
+    /// Non-maximum suppression.
+    pub nms_ms: f64,
+}
+
+/// Counters of the window search.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct SearchStats {
+    /// (window, template) pairs enumerated.
+    pub windows: u64,
+    /// Pairs dropped by the depth prior before scoring.
+    pub pruned_by_prior: u64,
+    /// Pairs whose classifier was evaluated (chamfer sums started / cascades entered).
+    pub evaluated: u64,
+    /// Chamfer sums stopped early by the bound.
+    pub early_exits: u64,
+    /// Candidates above `min_score` before NMS.
+    pub candidates: u64,
+}
+
+impl SearchStats {
+    /// Add another search's counters.
+    pub fn add(&mut self, o: &SearchStats) {
+        self.windows += o.windows;
+        self.pruned_by_prior += o.pruned_by_prior;
+        self.evaluated += o.evaluated;
+        self.early_exits += o.early_exits;
+        self.candidates += o.candidates;
+    }
+}
+
+/// The result of one call.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DetectOutput {
+    /// Detections, score descending, at most `max_detections`.
+    pub detections: Vec<Detection>,
+    /// Time per stage.
+    pub timing: StageTiming,
+    /// Search counters.
+    pub stats: SearchStats,
+    /// The support plane used by the height prior, when one was estimated from depth.
+    pub estimated_floor: Option<Plane>,
+}
+
+fn ms_since(t: Instant) -> f64 {
+    t.elapsed().as_secs_f64() * 1e3
+}
+
+/// Run the selected models (indices into `registry.models`; all if empty) on one frame.
+pub fn detect(
+    registry: &Registry,
+    models: &[usize],
+    frame: &Frame,
+    params: &DetectParams,
+) -> Result<DetectOutput, DetectError> {
+    let start = Instant::now();
+    let selected: Vec<usize> = if models.is_empty() {
+        (0..registry.models.len()).collect()
+    } else {
+        models.to_vec()
+    };
+    for &i in &selected {
+        if i >= registry.models.len() {
+            return Err(DetectError::NoSuchModel(i));
+        }
+    }
+    let t0 = Instant::now();
+    let edge_params = selected
+        .iter()
+        .find_map(|&i| match &registry.models[i].body {
+            ModelBody::Chamfer(m) => Some(m.params.edges),
+            _ => None,
+        })
+        .unwrap_or_default();
+    let feats = FrameFeatures::new(frame, edge_params);
+    if selected
+        .iter()
+        .any(|&i| matches!(registry.models[i].body, ModelBody::Chamfer(_)))
+    {
+        feats.chamfer();
+    }
+    let features_ms = ms_since(t0);
+    check_deadline(params, start)?;
+
+    let t1 = Instant::now();
+    let mut all = Vec::new();
+    let mut stats = SearchStats::default();
+    for &i in &selected {
+        let m = &registry.models[i];
+        let (cands, s) = match &m.body {
+            ModelBody::Chamfer(cm) => search::chamfer_search(cm, &feats, params)?,
+            ModelBody::Boost(bm) => crate::boost::search(bm, &feats, params)?,
+        };
+        stats.add(&s);
+        all.extend(cands.into_iter().map(|c| (i, c)));
+        check_deadline(params, start)?;
+    }
+    let search_ms = ms_since(t1);
+
+    let t2 = Instant::now();
+    let kept = nms::per_class_nms(
+        all,
+        |(i, _)| registry.models[*i].class.as_str(),
+        |(_, c)| (c.bbox, c.score),
+        params.nms_iou,
+        params.max_detections,
+    );
+    let detections = kept
+        .into_iter()
+        .map(|(i, c)| {
+            let m = &registry.models[i];
+            Detection {
+                class: m.class.clone(),
+                model: m.name.clone(),
+                template: c.template,
+                bbox: c.bbox,
+                score: c.score,
+                appearance: c.appearance,
+                prior: c.prior,
+                depth_m: c.depth_m,
+                size_m: c.size_m,
+                depth_valid_fraction: c.depth_valid_fraction,
+            }
+        })
+        .collect();
+    let nms_ms = ms_since(t2);
+    Ok(DetectOutput {
+        detections,
+        timing: StageTiming {
+            features_ms,
+            search_ms,
+            nms_ms,
+        },
+        stats,
+        estimated_floor: None,
+    })
+}
+
+/// Fail with [`DetectError::DeadlineExceeded`] if the call's deadline has passed.
+pub fn check_deadline(params: &DetectParams, start: Instant) -> Result<(), DetectError> {
+    match params.deadline {
+        Some(d) if Instant::now() >= d => Err(DetectError::DeadlineExceeded {
+            elapsed_ms: start.elapsed().as_millis() as u64,
+        }),
+        _ => Ok(()),
+    }
+}
+
+/// A scored window before NMS, produced by a model family's search.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Candidate {
+    /// Template id or `cascade`.
+    pub template: String,
+    /// Box in pixels.
+    pub bbox: BBox,
+    /// appearance × prior.
+    pub score: f32,
+    /// p(o | I).
+    pub appearance: f32,
+    /// Prior product.
+    pub prior: f32,
+    /// f_θ, metres.
+    pub depth_m: Option<f32>,
+    /// Implied real size, metres.
+    pub size_m: Option<f32>,
+    /// Valid fraction of the inner box.
+    pub depth_valid_fraction: f32,
+}

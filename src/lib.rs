@@ -1,0 +1,32 @@
+//! # depthprior
+//!
+//! Classical RGB-D object detection: silhouettes scored by an oriented chamfer distance and
+//! weighted by a depth-derived scale prior (Helmer & Lowe), and boosted cascades over a
+//! 4116-feature pool weighted by size / height / spread priors (paper 001).
+//!
+//! ```text
+//! upload (image, depth, camera) ─► Frame ─► FrameFeatures (edges, distance transform,
+//!                                           depth integrals, channel integrals)
+//!   models/ ─► Registry ─► detect() ─► windows (scales chosen by depth) ─► prior first
+//!                                   ─► classifier ─► score = p(o | I) × prior ─► NMS
+//! ```
+//!
+//! # Layout
+//! - Pure computation, no I/O, no HTTP: [`geometry`], [`raster`], [`prior`], [`chamfer`],
+//!   [`boost`], [`detect`], [`eval`], [`synth`].
+//! - Formats and files: [`model`] (versioned model files, [`model::Registry`]),
+//!   [`dataset`] (COCO with depth).
+//! - The two doors to the outside: [`server`] (HTTP) and `cli` (in the binary).
+#![deny(missing_docs)]
+
+pub mod boost;
+pub mod chamfer;
+pub mod dataset;
+pub mod detect;
+pub mod eval;
+pub mod geometry;
+pub mod model;
+pub mod prior;
+pub mod raster;
+pub mod server;
+pub mod synth;

@@ -1,0 +1,252 @@
+//! Versioned on-disk model formats and the [`Registry`] of loaded models.
+//!
+//! A model file is JSON with a `format_version` and a `kind` (`chamfer` or `boost`). The
+//! registry is loaded once (start-up or reload), validated whole, and never mutated: a reload
+//! builds a new one and swaps it in.
+
+pub mod chamfer_file;
+
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+use sha2::{Digest, Sha256};
+
+use crate::boost::BoostModel;
+use crate::chamfer::ChamferModel;
+use crate::prior::SizePrior;
+
+/// The only `format_version` this build reads and writes.
+pub const FORMAT_VERSION: u32 = 1;
+/// Largest model file accepted, bytes.
+pub const MAX_MODEL_BYTES: u64 = 64 * 1024 * 1024;
+
+/// Why a model could not be loaded. Messages name the file and, where possible, the field.
+#[derive(Debug, thiserror::Error)]
+pub enum ModelError {
+    /// The file could not be read.
+    #[error("{file}: cannot read: {source}")]
+    Io {
+        /// Path.
+        file: String,
+        /// OS error.
+        source: std::io::Error,
+    },
+    /// Not JSON, truncated, or the wrong shape.
+    #[error("{file}: invalid model JSON: {message}")]
+    Parse {
+        /// Path.
+        file: String,
+        /// serde's message (line and column).
+        message: String,
+    },
+    /// A field that parsed but is out of range.
+    #[error("{file}: field `{field}`: {message}")]
+    Invalid {
+        /// Path.
+        file: String,
+        /// Dotted field path.
+        field: String,
+        /// What is wrong, with the limit.
+        message: String,
+    },
+    /// Two files define the same model name.
+    #[error("{file}: model name `{name}` is already defined by {other}")]
+    Duplicate {
+        /// Path.
+        file: String,
+        /// The name.
+        name: String,
+        /// The earlier file.
+        other: String,
+    },
+    /// The directory holds no model.
+    #[error("{dir}: no model files (*.chamfer.json, *.boost.json)")]
+    Empty {
+        /// Directory.
+        dir: String,
+    },
+}
+
+/// The detector part of a model.
+#[derive(Clone, Debug, PartialEq)]
+pub enum ModelBody {
+    /// Silhouette templates with a scale prior (paper 000).
+    Chamfer(ChamferModel),
+    /// Boosted cascade with geometric priors (paper 001).
+    Boost(BoostModel),
+}
+
+impl ModelBody {
+    /// `chamfer` or `boost`.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            ModelBody::Chamfer(_) => "chamfer",
+            ModelBody::Boost(_) => "boost",
+        }
+    }
+}
+
+/// One validated model and its provenance.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LoadedModel {
+    /// Unique name (from the file's `name`).
+    pub name: String,
+    /// Class it detects.
+    pub class: String,
+    /// Free-form version string from the file.
+    pub version: String,
+    /// SHA-256 of the file bytes, hex.
+    pub sha256: String,
+    /// Where it came from (informational; never re-read by a request).
+    pub source: String,
+    /// The size prior, if the model has one.
+    pub size_prior: Option<SizePrior>,
+    /// The detector.
+    pub body: ModelBody,
+}
+
+/// All loaded models, immutable once built.
+#[derive(Clone, Debug, Default)]
+pub struct Registry {
+    /// Models, sorted by name.
+    pub models: Vec<LoadedModel>,
+    /// Unix time of loading, milliseconds.
+    pub loaded_at_unix_ms: u64,
+}
+
+/// Hex SHA-256 of `bytes`.
+pub fn sha256_hex(bytes: &[u8]) -> String {
+    let d = Sha256::digest(bytes);
+    d.iter().map(|b| format!("{b:02x}")).collect()
+}
+
+/// Parse one model file's bytes; `file` names it in errors.
+pub fn parse_model(file: &str, bytes: &[u8]) -> Result<LoadedModel, ModelError> {
+    let v: serde_json::Value = serde_json::from_slice(bytes).map_err(|e| ModelError::Parse {
+        file: file.to_string(),
+        message: e.to_string(),
+    })?;
+    let version = v.get("format_version").and_then(|x| x.as_u64());
+    if version != Some(FORMAT_VERSION as u64) {
+        return Err(ModelError::Invalid {
+            file: file.to_string(),
+            field: "format_version".into(),
+            message: format!(
+                "must be {FORMAT_VERSION} (got {})",
+                v.get("format_version")
+                    .map(|x| x.to_string())
+                    .unwrap_or_else(|| "nothing".into())
+            ),
+        });
+    }
+    let kind = v.get("kind").and_then(|x| x.as_str()).unwrap_or("");
+    let sha = sha256_hex(bytes);
+    match kind {
+        "chamfer" => chamfer_file::from_json(file, v, sha),
+        "boost" => crate::boost::model_file::from_json(file, v, sha),
+        other => Err(ModelError::Invalid {
+            file: file.to_string(),
+            field: "kind".into(),
+            message: format!("must be \"chamfer\" or \"boost\" (got {other:?})"),
+        }),
+    }
+}
+
+/// Whether a path looks like a model file.
+pub fn is_model_file(p: &Path) -> bool {
+    let n = p.file_name().and_then(|s| s.to_str()).unwrap_or("");
+    n.ends_with(".chamfer.json") || n.ends_with(".boost.json")
+}
+
+impl Registry {
+    /// Build from already-parsed models; fails on duplicate names.
+    pub fn from_models(mut models: Vec<LoadedModel>) -> Result<Registry, ModelError> {
+        models.sort_by(|a, b| a.name.cmp(&b.name));
+        for w in models.windows(2) {
+            if w[0].name == w[1].name {
+                return Err(ModelError::Duplicate {
+                    file: w[1].source.clone(),
+                    name: w[1].name.clone(),
+                    other: w[0].source.clone(),
+                });
+            }
+        }
+        let loaded_at_unix_ms = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map(|d| d.as_millis() as u64)
+            .unwrap_or(0);
+        Ok(Registry {
+            models,
+            loaded_at_unix_ms,
+        })
+    }
+
+    /// Load model files and directories (every `*.chamfer.json` / `*.boost.json` directly in a
+    /// directory). Any bad file fails the whole load.
+    pub fn load_paths(paths: &[PathBuf]) -> Result<Registry, ModelError> {
+        let mut files = Vec::new();
+        for p in paths {
+            if p.is_dir() {
+                let rd = std::fs::read_dir(p).map_err(|e| ModelError::Io {
+                    file: p.display().to_string(),
+                    source: e,
+                })?;
+                let mut found: Vec<PathBuf> = rd
+                    .filter_map(|e| e.ok().map(|e| e.path()))
+                    .filter(|p| p.is_file() && is_model_file(p))
+                    .collect();
+                found.sort();
+                if found.is_empty() {
+                    return Err(ModelError::Empty {
+                        dir: p.display().to_string(),
+                    });
+                }
+                files.extend(found);
+            } else {
+                files.push(p.clone());
+            }
+        }
+        let mut models = Vec::with_capacity(files.len());
+        for f in files {
+            models.push(load_file(&f)?);
+        }
+        Registry::from_models(models)
+    }
+
+    /// Index of the model called `name`.
+    pub fn index_of(&self, name: &str) -> Option<usize> {
+        self.models.iter().position(|m| m.name == name)
+    }
+
+    /// The model called `name`.
+    pub fn get(&self, name: &str) -> Option<&LoadedModel> {
+        self.models.iter().find(|m| m.name == name)
+    }
+}
+
+/// Read and parse one model file, refusing files over [`MAX_MODEL_BYTES`].
+pub fn load_file(path: &Path) -> Result<LoadedModel, ModelError> {
+    let file = path.display().to_string();
+    let meta = std::fs::metadata(path).map_err(|e| ModelError::Io {
+        file: file.clone(),
+        source: e,
+    })?;
+    if meta.len() > MAX_MODEL_BYTES {
+        return Err(ModelError::Invalid {
+            file,
+            field: "(file size)".into(),
+            message: format!(
+                "{} bytes exceeds the limit of {MAX_MODEL_BYTES}",
+                meta.len()
+            ),
+        });
+    }
+    let bytes = std::fs::read(path).map_err(|e| ModelError::Io {
+        file: file.clone(),
+        source: e,
+    })?;
+    parse_model(&file, &bytes)
+}
+
+/// Shared handle to a registry, for the server's atomic swap.
+pub type SharedRegistry = Arc<Registry>;
