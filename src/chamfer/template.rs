@@ -51,3 +51,308 @@ impl Template {
         }
     }
 }
+
+/// Why a template could not be extracted.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum TemplateError {
+    /// The mask buffer does not match the stated size.
+    #[error("mask has {got} pixels, expected {width}x{height}")]
+    MaskSize {
+        /// Columns.
+        width: usize,
+        /// Rows.
+        height: usize,
+        /// Buffer length.
+        got: usize,
+    },
+    /// Too few object pixels to form a contour.
+    #[error("mask has {pixels} object pixels; at least {min} are needed")]
+    TooSmall {
+        /// Object pixels found.
+        pixels: usize,
+        /// The minimum.
+        min: usize,
+    },
+}
+
+/// Smallest object (pixels) a template is extracted from.
+pub const MIN_MASK_PIXELS: usize = 64;
+
+/// Extract the exterior silhouette of the object marked by `mask != 0` (`width × height`,
+/// row-major) as a template: holes are filled first (only the exterior contour is kept, as
+/// paper 000 does), boundary pixels become edgels, orientations come from the gradient of the
+/// smoothed mask (the same "gradient direction modulo π" convention as image edges), and the
+/// edgels are thinned to at most `max_edgels`, spread evenly.
+pub fn extract_template(
+    id: &str,
+    width: usize,
+    height: usize,
+    mask: &[u8],
+    max_edgels: usize,
+) -> Result<Template, TemplateError> {
+    if mask.len() != width * height {
+        return Err(TemplateError::MaskSize {
+            width,
+            height,
+            got: mask.len(),
+        });
+    }
+    let pixels = mask.iter().filter(|&&m| m != 0).count();
+    if pixels < MIN_MASK_PIXELS {
+        return Err(TemplateError::TooSmall {
+            pixels,
+            min: MIN_MASK_PIXELS,
+        });
+    }
+    let filled = fill_holes(width, height, mask);
+    // Tight box of the filled mask.
+    let (mut bx0, mut by0, mut bx1, mut by1) = (usize::MAX, usize::MAX, 0, 0);
+    for y in 0..height {
+        for x in 0..width {
+            if filled[y * width + x] {
+                bx0 = bx0.min(x);
+                by0 = by0.min(y);
+                bx1 = bx1.max(x + 1);
+                by1 = by1.max(y + 1);
+            }
+        }
+    }
+    let bh = (by1 - by0) as f32;
+    let bw = (bx1 - bx0) as f32;
+    let smooth = box_blur(width, height, &filled, 2);
+    let at = |x: usize, y: usize| smooth[y * width + x];
+    let inside = |x: isize, y: isize| {
+        x >= 0
+            && y >= 0
+            && (x as usize) < width
+            && (y as usize) < height
+            && filled[y as usize * width + x as usize]
+    };
+    let mut boundary = Vec::new();
+    for y in by0..by1 {
+        for x in bx0..bx1 {
+            if !filled[y * width + x] {
+                continue;
+            }
+            let (xi, yi) = (x as isize, y as isize);
+            if inside(xi - 1, yi) && inside(xi + 1, yi) && inside(xi, yi - 1) && inside(xi, yi + 1)
+            {
+                continue;
+            }
+            let gx = at((x + 1).min(width - 1), y) - at(x.saturating_sub(1), y);
+            let gy = at(x, (y + 1).min(height - 1)) - at(x, y.saturating_sub(1));
+            let mut th = gy.atan2(gx);
+            if th < 0.0 {
+                th += std::f32::consts::PI;
+            }
+            if th >= std::f32::consts::PI {
+                th -= std::f32::consts::PI;
+            }
+            boundary.push((x, y, th));
+        }
+    }
+    let kept = thin(&boundary, max_edgels);
+    let edgels = kept
+        .iter()
+        .map(|&(x, y, th)| Edgel {
+            u: (x - bx0) as f32 / bh,
+            v: (y - by0) as f32 / bh,
+            theta: th,
+        })
+        .collect();
+    Ok(Template {
+        id: id.to_string(),
+        aspect: bw / bh,
+        model_height_px: bh,
+        edgels,
+        mirrored: false,
+    })
+}
+
+/// Mask with holes filled: every non-object pixel not 4-connected to the image border becomes
+/// object.
+fn fill_holes(width: usize, height: usize, mask: &[u8]) -> Vec<bool> {
+    let mut outside = vec![false; width * height];
+    let mut stack = Vec::new();
+    for x in 0..width {
+        stack.push((x, 0));
+        stack.push((x, height - 1));
+    }
+    for y in 0..height {
+        stack.push((0, y));
+        stack.push((width - 1, y));
+    }
+    while let Some((x, y)) = stack.pop() {
+        let i = y * width + x;
+        if outside[i] || mask[i] != 0 {
+            continue;
+        }
+        outside[i] = true;
+        if x > 0 {
+            stack.push((x - 1, y));
+        }
+        if x + 1 < width {
+            stack.push((x + 1, y));
+        }
+        if y > 0 {
+            stack.push((x, y - 1));
+        }
+        if y + 1 < height {
+            stack.push((x, y + 1));
+        }
+    }
+    outside.iter().map(|o| !o).collect()
+}
+
+/// Mean over a `(2r+1)²` square, clamped at the borders.
+fn box_blur(width: usize, height: usize, m: &[bool], r: usize) -> Vec<f32> {
+    let mut tmp = vec![0f32; width * height];
+    for y in 0..height {
+        for x in 0..width {
+            let (a, b) = (x.saturating_sub(r), (x + r).min(width - 1));
+            let s: usize = (a..=b).filter(|&k| m[y * width + k]).count();
+            tmp[y * width + x] = s as f32 / (b - a + 1) as f32;
+        }
+    }
+    let mut out = vec![0f32; width * height];
+    for y in 0..height {
+        let (a, b) = (y.saturating_sub(r), (y + r).min(height - 1));
+        for x in 0..width {
+            let s: f32 = (a..=b).map(|k| tmp[k * width + x]).sum();
+            out[y * width + x] = s / (b - a + 1) as f32;
+        }
+    }
+    out
+}
+
+/// Greedy spatial thinning: grow a minimum spacing until at most `max` points remain.
+fn thin(points: &[(usize, usize, f32)], max: usize) -> Vec<(usize, usize, f32)> {
+    if points.len() <= max {
+        return points.to_vec();
+    }
+    let mut r = 1.0f32;
+    loop {
+        let mut kept: Vec<(usize, usize, f32)> = Vec::new();
+        let cell = r.max(1.0);
+        let mut grid: std::collections::HashMap<(i64, i64), Vec<usize>> =
+            std::collections::HashMap::new();
+        for &p in points {
+            let (cx, cy) = ((p.0 as f32 / cell) as i64, (p.1 as f32 / cell) as i64);
+            let mut ok = true;
+            'g: for gy in cy - 1..=cy + 1 {
+                for gx in cx - 1..=cx + 1 {
+                    if let Some(v) = grid.get(&(gx, gy)) {
+                        for &k in v {
+                            let q: (usize, usize, f32) = kept[k];
+                            let d2 = (q.0 as f32 - p.0 as f32).powi(2)
+                                + (q.1 as f32 - p.1 as f32).powi(2);
+                            if d2 < r * r {
+                                ok = false;
+                                break 'g;
+                            }
+                        }
+                    }
+                }
+            }
+            if ok {
+                grid.entry((cx, cy)).or_default().push(kept.len());
+                kept.push(p);
+            }
+        }
+        if kept.len() <= max {
+            return kept;
+        }
+        r *= 1.25;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn rect_mask(w: usize, h: usize, x0: usize, y0: usize, x1: usize, y1: usize) -> Vec<u8> {
+        let mut m = vec![0u8; w * h];
+        for y in y0..y1 {
+            for x in x0..x1 {
+                m[y * w + x] = 1;
+            }
+        }
+        m
+    }
+
+    #[test]
+    fn rectangle_gives_its_outline_with_orientations() {
+        let m = rect_mask(80, 80, 10, 20, 50, 60);
+        let t = extract_template("r", 80, 80, &m, 10_000).unwrap();
+        assert_eq!(t.model_height_px, 40.0);
+        assert!((t.aspect - 1.0).abs() < 1e-6);
+        // 4 sides of 40 px, corners shared: 156 boundary pixels.
+        assert_eq!(t.edgels.len(), 156);
+        let pi = std::f32::consts::PI;
+        for e in &t.edgels {
+            let on_left = e.u == 0.0 && e.v > 0.1 && e.v < 0.9;
+            let on_top = e.v == 0.0 && e.u > 0.1 && e.u < 0.9;
+            if on_left {
+                assert!(
+                    e.theta.min(pi - e.theta) < 0.05,
+                    "vertical side: gradient along x, θ≈0, got {}",
+                    e.theta
+                );
+            }
+            if on_top {
+                assert!(
+                    (e.theta - pi / 2.0).abs() < 0.05,
+                    "horizontal side: θ≈π/2, got {}",
+                    e.theta
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn holes_are_ignored_exterior_only() {
+        let mut m = rect_mask(80, 80, 10, 10, 70, 70);
+        for y in 30..50 {
+            for x in 30..50 {
+                m[y * 80 + x] = 0;
+            }
+        }
+        let t = extract_template("r", 80, 80, &m, 10_000).unwrap();
+        assert!(t
+            .edgels
+            .iter()
+            .all(|e| e.u < 0.05 || e.u > 0.95 || e.v < 0.05 || e.v > 0.95));
+    }
+
+    #[test]
+    fn thinning_respects_the_cap_and_mirror_is_an_involution() {
+        let m = rect_mask(200, 200, 10, 10, 190, 150);
+        let t = extract_template("r", 200, 200, &m, 100).unwrap();
+        assert!(
+            t.edgels.len() <= 100 && t.edgels.len() > 50,
+            "{}",
+            t.edgels.len()
+        );
+        let mm = t.mirror().mirror();
+        for (a, b) in t.edgels.iter().zip(&mm.edgels) {
+            assert!(
+                (a.u - b.u).abs() < 1e-5
+                    && (a.v - b.v).abs() < 1e-6
+                    && (a.theta - b.theta).abs() < 1e-5
+            );
+        }
+    }
+
+    #[test]
+    fn rejects_tiny_and_mis_sized_masks() {
+        assert!(matches!(
+            extract_template("x", 10, 10, &[0u8; 5], 10),
+            Err(TemplateError::MaskSize { .. })
+        ));
+        let m = rect_mask(20, 20, 0, 0, 3, 3);
+        assert!(matches!(
+            extract_template("x", 20, 20, &m, 10),
+            Err(TemplateError::TooSmall { .. })
+        ));
+    }
+}

@@ -14,8 +14,9 @@ pub struct ChamferFeatures {
     pub edges: EdgeMap,
     /// Distance transform with nearest-edgel labels.
     pub dt: DistanceMap,
-    /// Per pixel: (distance in px, orientation of the nearest edgel), packed for locality.
-    pub packed: Vec<[f32; 2]>,
+    /// Per pixel: distance in px to the nearest edgel, that edgel's orientation, and the depth
+    /// at that edgel (0 = missing), packed for locality on the hot path.
+    pub packed: Vec<[f32; 3]>,
 }
 
 /// Everything a frame's windows are scored from. Expensive parts are computed on first use.
@@ -52,12 +53,12 @@ impl<'a> FrameFeatures<'a> {
                 .iter()
                 .zip(&dt.nearest)
                 .map(|(&d, &n)| {
-                    let o = if n == u32::MAX {
-                        0.0
+                    if n == u32::MAX {
+                        [f32::INFINITY, 0.0, 0.0]
                     } else {
-                        edges.orientation[n as usize]
-                    };
-                    [d, o]
+                        let z = f.depth.as_ref().map_or(0.0, |dm| dm.data[n as usize]);
+                        [d, edges.orientation[n as usize], z]
+                    }
                 })
                 .collect();
             ChamferFeatures { edges, dt, packed }
