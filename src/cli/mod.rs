@@ -1,5 +1,10 @@
 //! Subcommands. Each file holds one subcommand's arguments and its `run`.
 
+mod annotate;
+mod common;
+mod detect;
+mod template;
+
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
@@ -14,14 +19,17 @@ pub struct Cli {
 #[derive(Subcommand, Debug)]
 enum Command {
     /// Detect objects in one image (+ depth) and print JSON.
-    Detect,
+    Detect(detect::DetectArgs),
+    /// Extract a silhouette template into a chamfer model file.
+    Template(template::TemplateArgs),
 }
 
 /// Parse arguments and run the subcommand.
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let r: Result<(), String> = match cli.command {
-        Command::Detect => Err("not yet".into()),
+        Command::Detect(a) => detect::run(a),
+        Command::Template(a) => template::run(a),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,

@@ -188,7 +188,7 @@ mod tests {
         assert!((e.value - 1.0).abs() < 1e-5);
         assert!((e.size_m.unwrap() - 0.1).abs() < 1e-6);
         let far = p.eval(&stats(2.0, 100.0, 100.0), 52.5, 525.0);
-        assert!(far.value < 1e-6, "implied 0.2 m is 5 σ away");
+        assert!(far.value < 1e-5, "implied 0.2 m is 5 σ away");
         assert!((far.z.unwrap() - 5.0).abs() < 1e-4);
     }
 

@@ -1,0 +1,142 @@
+//! Helpers shared by subcommands: reading frames from files, JSON of detections.
+
+use std::path::{Path, PathBuf};
+
+use depthprior::detect::{DetectOutput, Detection};
+use depthprior::geometry::Camera;
+use depthprior::raster::decode::{decode_depth, decode_image, DepthSpec, Limits};
+use depthprior::raster::{Depth, Frame, Gray};
+use serde_json::{json, Value};
+
+/// Read a file, naming it in the error.
+pub fn read(path: &Path) -> Result<Vec<u8>, String> {
+    std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))
+}
+
+/// Camera flags shared by `detect` and `bench`.
+#[derive(clap::Args, Debug, Clone)]
+pub struct CameraArgs {
+    /// Focal length x, pixels (default: 525 scaled to the image width, the Kinect / OpenNI value).
+    #[arg(long)]
+    pub fx: Option<f32>,
+    /// Focal length y, pixels.
+    #[arg(long)]
+    pub fy: Option<f32>,
+    /// Principal point x, pixels (default: image centre).
+    #[arg(long)]
+    pub cx: Option<f32>,
+    /// Principal point y, pixels.
+    #[arg(long)]
+    pub cy: Option<f32>,
+}
+
+impl CameraArgs {
+    /// The camera for an image of this size; missing values fall back to the Kinect defaults.
+    pub fn camera(&self, width: usize, height: usize) -> Result<Camera, String> {
+        let d = Camera::kinect_default(width, height);
+        if self.fx.is_none() || self.fy.is_none() {
+            eprintln!(
+                "note: --fx/--fy not given; using the Kinect default {:.1} px",
+                d.fx
+            );
+        }
+        Camera::new(
+            self.fx.unwrap_or(d.fx),
+            self.fy.unwrap_or(d.fy),
+            self.cx.unwrap_or(d.cx),
+            self.cy.unwrap_or(d.cy),
+        )
+        .map_err(|e| e.to_string())
+    }
+}
+
+/// Load an image (+ optional depth or disparity) into a frame.
+pub fn load_frame(
+    image: &Path,
+    depth: Option<&PathBuf>,
+    depth_scale: Option<f32>,
+    disparity: Option<&PathBuf>,
+    baseline_m: Option<f32>,
+    cam: &CameraArgs,
+) -> Result<(Frame, image::RgbImage), String> {
+    let limits = Limits::default();
+    let rgb =
+        decode_image(&read(image)?, &limits).map_err(|e| format!("{}: {e}", image.display()))?;
+    let gray = Gray::from_rgb(&rgb);
+    let camera = cam.camera(gray.width, gray.height)?;
+    let depth: Option<Depth> = match (depth, disparity) {
+        (Some(_), Some(_)) => return Err("give --depth or --disparity, not both".into()),
+        (Some(p), None) => {
+            let spec = DepthSpec {
+                depth_scale,
+                baseline_m: None,
+                fx: Some(camera.fx),
+            };
+            Some(
+                decode_depth(&read(p)?, &spec, &limits)
+                    .map_err(|e| format!("{}: {e}", p.display()))?,
+            )
+        }
+        (None, Some(p)) => {
+            let Some(b) = baseline_m else {
+                return Err("--disparity needs --baseline-m (metres)".into());
+            };
+            let spec = DepthSpec {
+                depth_scale: None,
+                baseline_m: Some(b),
+                fx: Some(camera.fx),
+            };
+            Some(
+                decode_depth(&read(p)?, &spec, &limits)
+                    .map_err(|e| format!("{}: {e}", p.display()))?,
+            )
+        }
+        (None, None) => None,
+    };
+    let frame = Frame::new(gray, depth, camera).map_err(|e| e.to_string())?;
+    Ok((frame, rgb))
+}
+
+fn r3(x: f32) -> f64 {
+    ((x as f64) * 1e3).round() / 1e3
+}
+
+fn r6(x: f32) -> f64 {
+    ((x as f64) * 1e6).round() / 1e6
+}
+
+/// The JSON record of one detection (same fields as the server's).
+pub fn detection_json(d: &Detection) -> Value {
+    json!({
+        "class": d.class,
+        "model": d.model,
+        "template": d.template,
+        "box": [r3(d.bbox.x0), r3(d.bbox.y0), r3(d.bbox.x1), r3(d.bbox.y1)],
+        "score": r6(d.score),
+        "appearance": r6(d.appearance),
+        "prior": r6(d.prior),
+        "depth_m": d.depth_m.map(r6),
+        "size_m": d.size_m.map(r6),
+        "depth_valid_fraction": r3(d.depth_valid_fraction),
+    })
+}
+
+/// The `detect` command's output document.
+pub fn output_json(frame: &Frame, out: &DetectOutput, decode_ms: f64) -> Value {
+    json!({
+        "image": {"width": frame.gray.width, "height": frame.gray.height},
+        "detections": out.detections.iter().map(detection_json).collect::<Vec<_>>(),
+        "timing_ms": {
+            "decode": decode_ms,
+            "features": out.timing.features_ms,
+            "search": out.timing.search_ms,
+            "nms": out.timing.nms_ms,
+        },
+        "windows": {
+            "enumerated": out.stats.windows,
+            "pruned_by_prior": out.stats.pruned_by_prior,
+            "evaluated": out.stats.evaluated,
+            "early_exits": out.stats.early_exits,
+        },
+    })
+}
