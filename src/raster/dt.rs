@@ -206,9 +206,9 @@ mod tests {
         let dm = distance_transform(width, height, mask);
         let want = brute(width, height, mask);
         prop_assert_eq!(dm.dist.len(), width * height);
-        for i in 0..width * height {
+        for (i, &exp) in want.iter().enumerate() {
             let (x, y) = (i % width, i / width);
-            let (got, exp) = (dm.dist[i], want[i]);
+            let got = dm.dist[i];
             if exp.is_infinite() {
                 prop_assert!(got.is_infinite(), "pixel {i}: {got} vs inf");
                 prop_assert_eq!(dm.nearest[i], u32::MAX);
