@@ -1,6 +1,7 @@
 //! Silhouette templates, the oriented chamfer score (paper 000, eqs. 8–10) and its logistic
 //! calibration (eq. 11).
 
+pub mod build;
 pub mod calibrate;
 pub mod score;
 pub mod template;

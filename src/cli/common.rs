@@ -140,3 +140,47 @@ pub fn output_json(frame: &Frame, out: &DetectOutput, decode_ms: f64) -> Value {
         },
     })
 }
+
+/// Decode every frame of a dataset, with its objects and their masks, into memory.
+pub fn training_set(
+    ds: &depthprior::dataset::Dataset,
+) -> Result<depthprior::chamfer::build::TrainingSet, String> {
+    use depthprior::chamfer::build::{TrainFrame, TrainObject, TrainingSet};
+    let mut frames = Vec::new();
+    for rec in &ds.images {
+        let frame = ds.load_frame(rec).map_err(|e| e.to_string())?;
+        let mask = ds.load_mask(rec).map_err(|e| e.to_string())?;
+        let objects = ds
+            .annotations_of(rec.id)
+            .into_iter()
+            .filter_map(|a| {
+                let class = ds.class_name(a.category_id)?.to_string();
+                let m = match (&mask, a.mask_value) {
+                    (Some(m), Some(v)) => {
+                        Some(m.pixels().map(|p| u8::from(p[0] as u32 == v)).collect())
+                    }
+                    _ => None,
+                };
+                Some(TrainObject {
+                    class,
+                    bbox: a.bbox(),
+                    suspect: a.suspect,
+                    n_parts: a.n_parts.unwrap_or(1),
+                    mask: m,
+                })
+            })
+            .collect();
+        let name = std::path::Path::new(&rec.file_name)
+            .file_stem()
+            .and_then(|s| s.to_str())
+            .unwrap_or("frame")
+            .to_string();
+        frames.push(TrainFrame {
+            id: rec.id,
+            name,
+            frame,
+            objects,
+        });
+    }
+    Ok(TrainingSet { frames })
+}

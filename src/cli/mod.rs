@@ -1,6 +1,8 @@
 //! Subcommands. Each file holds one subcommand's arguments and its `run`.
 
 mod annotate;
+mod bench;
+mod build_models;
 mod common;
 mod detect;
 mod template;
@@ -22,6 +24,10 @@ enum Command {
     Detect(detect::DetectArgs),
     /// Extract a silhouette template into a chamfer model file.
     Template(template::TemplateArgs),
+    /// Rebuild calibrated chamfer models for every class of a dataset.
+    BuildModels(build_models::BuildModelsArgs),
+    /// Time the detector on dataset frames, with and without the prior, beside a naive search.
+    Bench(bench::BenchArgs),
 }
 
 /// Parse arguments and run the subcommand.
@@ -30,6 +36,8 @@ pub fn main() -> ExitCode {
     let r: Result<(), String> = match cli.command {
         Command::Detect(a) => detect::run(a),
         Command::Template(a) => template::run(a),
+        Command::BuildModels(a) => build_models::run(a),
+        Command::Bench(a) => bench::run(a),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,

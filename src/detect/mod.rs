@@ -257,6 +257,9 @@ pub struct Candidate {
     pub score: f32,
     /// p(o | I).
     pub appearance: f32,
+    /// The classifier's raw distance before calibration (chamfer: eq. 10's `d`, lower is
+    /// better; boosted: `1 − H2`). Used to fit the calibration.
+    pub distance: f32,
     /// Prior product.
     pub prior: f32,
     /// f_θ, metres.

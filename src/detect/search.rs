@@ -220,7 +220,7 @@ fn scan_scale(
     let nx = (width - st.w) / step + 1;
     let ny = (height - st.h) / step + 1;
     let mut grid: Vec<f32> = vec![-1.0; nx * ny];
-    let mut info: Vec<Option<(f32, WindowPrior)>> = Vec::new();
+    let mut info: Vec<Option<(f32, f32, WindowPrior)>> = Vec::new();
     info.resize_with(nx * ny, || None);
     let (s_theta, focal) =
         prior.scale_and_focal(st.w as f32, st.h as f32, frame.camera.fx, frame.camera.fy);
@@ -297,7 +297,7 @@ fn scan_scale(
                     let score = app * wp.value;
                     if score >= params.min_score {
                         grid[gy * nx + gx] = score;
-                        info[gy * nx + gx] = Some((app, wp));
+                        info[gy * nx + gx] = Some((app, d, wp));
                     }
                 }
                 None => stats.early_exits += 1,
@@ -326,13 +326,14 @@ fn scan_scale(
             if !is_max {
                 continue;
             }
-            let (app, wp) = info[gy * nx + gx].take().expect("scored window has info");
+            let (app, distance, wp) = info[gy * nx + gx].take().expect("scored window has info");
             let (x0, y0) = (gx * step, gy * step);
             out.push(Candidate {
                 template: t.id.clone(),
                 bbox: BBox::new(x0 as f32, y0 as f32, (x0 + st.w) as f32, (y0 + st.h) as f32),
                 score: s,
                 appearance: app,
+                distance,
                 prior: wp.value,
                 depth_m: wp.depth_m,
                 size_m: wp.size_m,

@@ -1,0 +1,147 @@
+//! `depthprior bench`: time the whole detector on real frames, with and without the prior,
+//! beside a naive full evaluation (no prior, no early exit) measured in the same run.
+
+use std::path::PathBuf;
+use std::time::Instant;
+
+use depthprior::dataset::Dataset;
+use depthprior::detect::{detect, DetectParams, SearchStats};
+use depthprior::model::Registry;
+use serde_json::json;
+
+/// Median milliseconds per frame and windows evaluated, per configuration.
+#[derive(clap::Args, Debug)]
+pub struct BenchArgs {
+    /// Model files or directories.
+    #[arg(long, num_args = 1.., default_value = "models")]
+    pub models: Vec<PathBuf>,
+    /// Dataset directory (COCO with depth).
+    #[arg(long)]
+    pub dataset: PathBuf,
+    /// Use at most this many frames.
+    #[arg(long, default_value_t = 20)]
+    pub frames: usize,
+    /// Score threshold of the pruned configurations.
+    #[arg(long, default_value_t = 0.3)]
+    pub min_score: f32,
+    /// Write the figures as JSON here.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+}
+
+struct Config {
+    name: &'static str,
+    threads: usize,
+    params: DetectParams,
+}
+
+/// Run the subcommand.
+pub fn run(a: BenchArgs) -> Result<(), String> {
+    let reg = Registry::load_paths(&a.models).map_err(|e| e.to_string())?;
+    let ds = Dataset::load(&a.dataset).map_err(|e| e.to_string())?;
+    let mut frames = Vec::new();
+    for rec in ds.images.iter().take(a.frames) {
+        frames.push(ds.load_frame(rec).map_err(|e| e.to_string())?);
+    }
+    if frames.is_empty() {
+        return Err("the dataset has no frames".into());
+    }
+    let cores = std::thread::available_parallelism()
+        .map(|n| n.get())
+        .unwrap_or(1);
+    let base = DetectParams {
+        min_score: a.min_score,
+        ..DetectParams::default()
+    };
+    let configs = [
+        Config {
+            name: "naive: full search, no prior, no early exit",
+            threads: 1,
+            params: DetectParams {
+                min_score: 0.0,
+                use_prior: false,
+                ..base.clone()
+            },
+        },
+        Config {
+            name: "no prior, early exit",
+            threads: 1,
+            params: DetectParams {
+                use_prior: false,
+                ..base.clone()
+            },
+        },
+        Config {
+            name: "prior (depth-guided scales), early exit",
+            threads: 1,
+            params: base.clone(),
+        },
+        Config {
+            name: "prior, early exit, all cores",
+            threads: cores,
+            params: base.clone(),
+        },
+    ];
+    let templates: usize = reg
+        .models
+        .iter()
+        .map(|m| match &m.body {
+            depthprior::model::ModelBody::Chamfer(c) => c.templates.len(),
+            _ => 0,
+        })
+        .sum();
+    println!(
+        "{} frames of {}x{}, {} models, {} chamfer templates (mirrors included)",
+        frames.len(),
+        frames[0].gray.width,
+        frames[0].gray.height,
+        reg.models.len(),
+        templates
+    );
+    let mut rows = Vec::new();
+    let mut naive_ms = None;
+    for c in &configs {
+        let pool = rayon::ThreadPoolBuilder::new()
+            .num_threads(c.threads)
+            .build()
+            .map_err(|e| e.to_string())?;
+        let mut ms = Vec::new();
+        let mut stats = SearchStats::default();
+        let mut dets = 0usize;
+        for f in &frames {
+            let t = Instant::now();
+            let out = pool
+                .install(|| detect(&reg, &[], f, &c.params))
+                .map_err(|e| e.to_string())?;
+            ms.push(t.elapsed().as_secs_f64() * 1e3);
+            stats.add(&out.stats);
+            dets += out.detections.len();
+        }
+        ms.sort_by(f64::total_cmp);
+        let med = ms[ms.len() / 2];
+        let naive = *naive_ms.get_or_insert(med);
+        let n = frames.len() as f64;
+        println!(
+            "{:<46} threads {:>2}  median {:>8.1} ms  ({:>5.1}x vs naive)  windows/frame {:>9.0}  chamfer evals/frame {:>9.0}  pruned {:>5.1}%  early exits {:>5.1}%",
+            c.name,
+            c.threads,
+            med,
+            naive / med,
+            stats.windows as f64 / n,
+            stats.evaluated as f64 / n,
+            100.0 * stats.pruned_by_prior as f64 / stats.windows.max(1) as f64,
+            100.0 * stats.early_exits as f64 / stats.evaluated.max(1) as f64,
+        );
+        rows.push(json!({
+            "config": c.name, "threads": c.threads, "median_ms": med, "speedup_vs_naive": naive / med,
+            "windows_per_frame": stats.windows as f64 / n, "evaluated_per_frame": stats.evaluated as f64 / n,
+            "pruned_by_prior": stats.pruned_by_prior, "early_exits": stats.early_exits, "detections": dets,
+        }));
+    }
+    if let Some(p) = &a.out {
+        let doc = json!({"frames": frames.len(), "templates": templates, "runs": rows});
+        std::fs::write(p, serde_json::to_string_pretty(&doc).expect("json"))
+            .map_err(|e| format!("{}: {e}", p.display()))?;
+    }
+    Ok(())
+}
