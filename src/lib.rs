@@ -23,6 +23,7 @@ pub mod boost;
 pub mod chamfer;
 pub mod dataset;
 pub mod detect;
+pub mod draw;
 pub mod eval;
 pub mod geometry;
 pub mod model;

@@ -1,0 +1,284 @@
+//! Pure drawing on `image::RgbImage`: hollow and filled rectangles, and text in a small
+//! hand-made 5×7 bitmap font with integer scaling. Used for `--annotate` overlays and plot
+//! labels.
+//!
+//! Written by hand because the project's plotters build has no font support (no font files may
+//! be vendored) and imageproc's text drawing needs one too. Everything clips to the image:
+//! drawing partly or wholly outside never panics.
+
+use image::{Rgb, RgbImage};
+
+use crate::geometry::BBox;
+
+/// Glyph width in font pixels.
+pub const GLYPH_W: u32 = 5;
+/// Glyph height in font pixels.
+pub const GLYPH_H: u32 = 7;
+/// Horizontal advance per character in font pixels (glyph + 1 column of spacing).
+pub const ADVANCE: u32 = GLYPH_W + 1;
+
+/// The font: each glyph is 7 rows of 5 bits, bit 4 = leftmost column. Designed for this
+/// project (uppercase, digits, `.:-_%/()=?,+` and space); lowercase folds to uppercase and
+/// any other character draws as `?`.
+#[rustfmt::skip]
+const FONT: &[(char, [u8; 7])] = &[
+    (' ', [0, 0, 0, 0, 0, 0, 0]),
+    ('A', [0b01110, 0b10001, 0b10001, 0b11111, 0b10001, 0b10001, 0b10001]),
+    ('B', [0b11110, 0b10001, 0b10001, 0b11110, 0b10001, 0b10001, 0b11110]),
+    ('C', [0b01110, 0b10001, 0b10000, 0b10000, 0b10000, 0b10001, 0b01110]),
+    ('D', [0b11100, 0b10010, 0b10001, 0b10001, 0b10001, 0b10010, 0b11100]),
+    ('E', [0b11111, 0b10000, 0b10000, 0b11110, 0b10000, 0b10000, 0b11111]),
+    ('F', [0b11111, 0b10000, 0b10000, 0b11110, 0b10000, 0b10000, 0b10000]),
+    ('G', [0b01110, 0b10001, 0b10000, 0b10111, 0b10001, 0b10001, 0b01111]),
+    ('H', [0b10001, 0b10001, 0b10001, 0b11111, 0b10001, 0b10001, 0b10001]),
+    ('I', [0b01110, 0b00100, 0b00100, 0b00100, 0b00100, 0b00100, 0b01110]),
+    ('J', [0b00111, 0b00010, 0b00010, 0b00010, 0b00010, 0b10010, 0b01100]),
+    ('K', [0b10001, 0b10010, 0b10100, 0b11000, 0b10100, 0b10010, 0b10001]),
+    ('L', [0b10000, 0b10000, 0b10000, 0b10000, 0b10000, 0b10000, 0b11111]),
+    ('M', [0b10001, 0b11011, 0b10101, 0b10101, 0b10001, 0b10001, 0b10001]),
+    ('N', [0b10001, 0b10001, 0b11001, 0b10101, 0b10011, 0b10001, 0b10001]),
+    ('O', [0b01110, 0b10001, 0b10001, 0b10001, 0b10001, 0b10001, 0b01110]),
+    ('P', [0b11110, 0b10001, 0b10001, 0b11110, 0b10000, 0b10000, 0b10000]),
+    ('Q', [0b01110, 0b10001, 0b10001, 0b10001, 0b10101, 0b10010, 0b01101]),
+    ('R', [0b11110, 0b10001, 0b10001, 0b11110, 0b10100, 0b10010, 0b10001]),
+    ('S', [0b01111, 0b10000, 0b10000, 0b01110, 0b00001, 0b00001, 0b11110]),
+    ('T', [0b11111, 0b00100, 0b00100, 0b00100, 0b00100, 0b00100, 0b00100]),
+    ('U', [0b10001, 0b10001, 0b10001, 0b10001, 0b10001, 0b10001, 0b01110]),
+    ('V', [0b10001, 0b10001, 0b10001, 0b10001, 0b10001, 0b01010, 0b00100]),
+    ('W', [0b10001, 0b10001, 0b10001, 0b10101, 0b10101, 0b10101, 0b01010]),
+    ('X', [0b10001, 0b10001, 0b01010, 0b00100, 0b01010, 0b10001, 0b10001]),
+    ('Y', [0b10001, 0b10001, 0b01010, 0b00100, 0b00100, 0b00100, 0b00100]),
+    ('Z', [0b11111, 0b00001, 0b00010, 0b00100, 0b01000, 0b10000, 0b11111]),
+    ('0', [0b01110, 0b10001, 0b10011, 0b10101, 0b11001, 0b10001, 0b01110]),
+    ('1', [0b00100, 0b01100, 0b00100, 0b00100, 0b00100, 0b00100, 0b01110]),
+    ('2', [0b01110, 0b10001, 0b00001, 0b00010, 0b00100, 0b01000, 0b11111]),
+    ('3', [0b11111, 0b00010, 0b00100, 0b00010, 0b00001, 0b10001, 0b01110]),
+    ('4', [0b00010, 0b00110, 0b01010, 0b10010, 0b11111, 0b00010, 0b00010]),
+    ('5', [0b11111, 0b10000, 0b11110, 0b00001, 0b00001, 0b10001, 0b01110]),
+    ('6', [0b00110, 0b01000, 0b10000, 0b11110, 0b10001, 0b10001, 0b01110]),
+    ('7', [0b11111, 0b00001, 0b00010, 0b00100, 0b01000, 0b01000, 0b01000]),
+    ('8', [0b01110, 0b10001, 0b10001, 0b01110, 0b10001, 0b10001, 0b01110]),
+    ('9', [0b01110, 0b10001, 0b10001, 0b01111, 0b00001, 0b00010, 0b01100]),
+    ('.', [0b00000, 0b00000, 0b00000, 0b00000, 0b00000, 0b01100, 0b01100]),
+    (':', [0b00000, 0b01100, 0b01100, 0b00000, 0b01100, 0b01100, 0b00000]),
+    ('-', [0b00000, 0b00000, 0b00000, 0b11111, 0b00000, 0b00000, 0b00000]),
+    ('_', [0b00000, 0b00000, 0b00000, 0b00000, 0b00000, 0b00000, 0b11111]),
+    ('%', [0b11000, 0b11001, 0b00010, 0b00100, 0b01000, 0b10011, 0b00011]),
+    ('/', [0b00000, 0b00001, 0b00010, 0b00100, 0b01000, 0b10000, 0b00000]),
+    ('(', [0b00010, 0b00100, 0b01000, 0b01000, 0b01000, 0b00100, 0b00010]),
+    (')', [0b01000, 0b00100, 0b00010, 0b00010, 0b00010, 0b00100, 0b01000]),
+    ('=', [0b00000, 0b00000, 0b11111, 0b00000, 0b11111, 0b00000, 0b00000]),
+    ('?', [0b01110, 0b10001, 0b00001, 0b00010, 0b00100, 0b00000, 0b00100]),
+    (',', [0b00000, 0b00000, 0b00000, 0b00000, 0b01100, 0b00100, 0b01000]),
+    ('+', [0b00000, 0b00100, 0b00100, 0b11111, 0b00100, 0b00100, 0b00000]),
+];
+
+/// The 7 bit-rows of a character's glyph (lowercase folded; unknown → `?`).
+pub fn glyph(c: char) -> [u8; 7] {
+    let c = c.to_ascii_uppercase();
+    FONT.iter()
+        .find(|(g, _)| *g == c)
+        .or_else(|| FONT.iter().find(|(g, _)| *g == '?'))
+        .map(|(_, rows)| *rows)
+        .expect("the font has '?'")
+}
+
+/// Fill the rectangle `[x, x + w) × [y, y + h)` (pixels; may lie partly or wholly outside).
+pub fn fill_rect(img: &mut RgbImage, x: i64, y: i64, w: u32, h: u32, color: Rgb<u8>) {
+    let (iw, ih) = (img.width() as i64, img.height() as i64);
+    let x0 = x.clamp(0, iw);
+    let y0 = y.clamp(0, ih);
+    let x1 = x.saturating_add(w as i64).clamp(0, iw);
+    let y1 = y.saturating_add(h as i64).clamp(0, ih);
+    for yy in y0..y1 {
+        for xx in x0..x1 {
+            img.put_pixel(xx as u32, yy as u32, color);
+        }
+    }
+}
+
+/// Outline the rectangle `[x, x + w) × [y, y + h)` with a border `thickness` pixels wide,
+/// drawn inside the rectangle (a thickness of at least half the side fills it).
+pub fn draw_rect(
+    img: &mut RgbImage,
+    x: i64,
+    y: i64,
+    w: u32,
+    h: u32,
+    thickness: u32,
+    color: Rgb<u8>,
+) {
+    if w == 0 || h == 0 || thickness == 0 {
+        return;
+    }
+    let tx = thickness.min(w);
+    let ty = thickness.min(h);
+    fill_rect(img, x, y, w, ty, color);
+    fill_rect(img, x, y.saturating_add((h - ty) as i64), w, ty, color);
+    fill_rect(img, x, y, tx, h, color);
+    fill_rect(img, x.saturating_add((w - tx) as i64), y, tx, h, color);
+}
+
+/// Outline a box (rounded to whole pixels, see [`BBox::clamp_to_pixels`] for the rounding).
+pub fn draw_bbox(img: &mut RgbImage, b: &BBox, thickness: u32, color: Rgb<u8>) {
+    if !(b.x0.is_finite() && b.y0.is_finite() && b.x1.is_finite() && b.y1.is_finite()) {
+        return;
+    }
+    let x0 = b.x0.round() as i64;
+    let y0 = b.y0.round() as i64;
+    let w = (b.x1.round() as i64 - x0).clamp(0, u32::MAX as i64) as u32;
+    let h = (b.y1.round() as i64 - y0).clamp(0, u32::MAX as i64) as u32;
+    draw_rect(img, x0, y0, w, h, thickness, color);
+}
+
+/// The `(width, height)` in pixels that [`draw_text`] covers for `text` at `scale`
+/// (one line; no trailing spacing column).
+pub fn text_size(text: &str, scale: u32) -> (u32, u32) {
+    let n = text.chars().count() as u32;
+    if n == 0 || scale == 0 {
+        return (0, 0);
+    }
+    (
+        (n.saturating_mul(ADVANCE) - 1).saturating_mul(scale),
+        GLYPH_H.saturating_mul(scale),
+    )
+}
+
+/// Draw one line of text with its top-left corner at `(x, y)`, each font pixel a
+/// `scale × scale` square. Returns the covered size, as [`text_size`].
+pub fn draw_text(
+    img: &mut RgbImage,
+    x: i64,
+    y: i64,
+    text: &str,
+    scale: u32,
+    color: Rgb<u8>,
+) -> (u32, u32) {
+    if scale == 0 {
+        return (0, 0);
+    }
+    for (i, c) in text.chars().enumerate() {
+        let gx = x.saturating_add((i as i64).saturating_mul(ADVANCE as i64 * scale as i64));
+        for (row, bits) in glyph(c).iter().enumerate() {
+            for col in 0..GLYPH_W {
+                if bits & (1 << (GLYPH_W - 1 - col)) != 0 {
+                    fill_rect(
+                        img,
+                        gx.saturating_add(col as i64 * scale as i64),
+                        y.saturating_add(row as i64 * scale as i64),
+                        scale,
+                        scale,
+                        color,
+                    );
+                }
+            }
+        }
+    }
+    text_size(text, scale)
+}
+
+/// Text on a filled background padded by `scale` pixels on every side (an overlay label).
+/// Returns the size of the background.
+#[allow(clippy::too_many_arguments)]
+pub fn draw_label(
+    img: &mut RgbImage,
+    x: i64,
+    y: i64,
+    text: &str,
+    scale: u32,
+    fg: Rgb<u8>,
+    bg: Rgb<u8>,
+) -> (u32, u32) {
+    let (w, h) = text_size(text, scale);
+    let pad = scale.saturating_mul(2);
+    let (bw, bh) = (w.saturating_add(pad), h.saturating_add(pad));
+    fill_rect(img, x, y, bw, bh, bg);
+    draw_text(
+        img,
+        x.saturating_add(scale as i64),
+        y.saturating_add(scale as i64),
+        text,
+        scale,
+        fg,
+    );
+    (bw, bh)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    const BLACK: Rgb<u8> = Rgb([0, 0, 0]);
+    const RED: Rgb<u8> = Rgb([255, 0, 0]);
+
+    fn changed(img: &RgbImage) -> Vec<(u32, u32)> {
+        img.enumerate_pixels()
+            .filter(|(_, _, p)| **p != BLACK)
+            .map(|(x, y, _)| (x, y))
+            .collect()
+    }
+
+    #[test]
+    fn glyphs_are_distinct_and_fit_five_columns() {
+        for (i, (a, ga)) in FONT.iter().enumerate() {
+            assert!(ga.iter().all(|r| *r < 32), "{a}");
+            for (b, gb) in &FONT[i + 1..] {
+                assert_ne!(ga, gb, "{a} and {b} look the same");
+            }
+        }
+        assert_eq!(glyph('a'), glyph('A'));
+        assert_eq!(glyph('~'), glyph('?'));
+    }
+
+    #[test]
+    fn text_stays_in_its_box() {
+        let mut img = RgbImage::new(200, 40);
+        let (w, h) = draw_text(&mut img, 7, 5, "AP=0.83 mug(4)", 2, RED);
+        assert_eq!((w, h), text_size("AP=0.83 mug(4)", 2));
+        let px = changed(&img);
+        assert!(px.len() > 100);
+        for (x, y) in px {
+            assert!(
+                (7..7 + w).contains(&x) && (5..5 + h).contains(&y),
+                "{x},{y}"
+            );
+        }
+    }
+
+    #[test]
+    fn rectangles_land_where_asked() {
+        let mut img = RgbImage::new(20, 20);
+        draw_rect(&mut img, 3, 4, 10, 8, 2, RED);
+        for (x, y, p) in img.enumerate_pixels() {
+            let inside = (3..13).contains(&x) && (4..12).contains(&y);
+            let interior = (5..11).contains(&x) && (6..10).contains(&y);
+            assert_eq!(*p == RED, inside && !interior, "{x},{y}");
+        }
+        let mut img = RgbImage::new(20, 20);
+        fill_rect(&mut img, 2, 3, 4, 5, RED);
+        assert_eq!(changed(&img).len(), 20);
+        let mut img = RgbImage::new(20, 20);
+        draw_bbox(&mut img, &BBox::new(1.0, 1.0, 5.0, 5.0), 1, RED);
+        assert_eq!(changed(&img).len(), 12);
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+        #[test]
+        fn out_of_bounds_clips(x in -60i64..60, y in -60i64..60, w in 0u32..80, h in 0u32..80,
+                               t in 0u32..5, s in 0u32..4) {
+            let mut img = RgbImage::new(30, 20);
+            fill_rect(&mut img, x, y, w, h, RED);
+            // Exactly the intersection with the image is filled.
+            let ix = (x.max(0)..(x + w as i64).min(30)).count();
+            let iy = (y.max(0)..(y + h as i64).min(20)).count();
+            prop_assert_eq!(changed(&img).len(), ix * iy);
+            draw_rect(&mut img, x, y, w, h, t, RED);
+            draw_text(&mut img, x, y, "Z9%", s, RED);
+            draw_label(&mut img, x, y, "x", s, RED, BLACK);
+            fill_rect(&mut img, i64::MAX - 3, i64::MIN, u32::MAX, u32::MAX, RED);
+            draw_text(&mut img, i64::MAX - 3, 0, "ABC", 3, RED);
+        }
+    }
+}
