@@ -96,7 +96,7 @@ pub fn run(a: DetectArgs) -> Result<(), String> {
     };
     let out = detect(&registry, &[], &frame, &params).map_err(|e| e.to_string())?;
     if let Some(path) = &a.annotate {
-        let img = super::annotate::overlay(&rgb, &out.detections);
+        let img = depthprior::draw::overlay_detections(&rgb, &out.detections);
         img.save(path)
             .map_err(|e| format!("{}: {e}", path.display()))?;
     }

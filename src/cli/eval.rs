@@ -112,7 +112,13 @@ fn registry_of(models: Vec<depthprior::chamfer::ChamferModel>) -> Result<Registr
 fn gt_of(ds: &Dataset, id: u64) -> Vec<GtBox> {
     ds.annotations_of(id)
         .into_iter()
-        .filter_map(|a| ds.class_name(a.category_id).map(|c| GtBox { class: c.to_string(), bbox: a.bbox(), suspect: a.suspect }))
+        .filter_map(|a| {
+            ds.class_name(a.category_id).map(|c| GtBox {
+                class: c.to_string(),
+                bbox: a.bbox(),
+                suspect: a.suspect,
+            })
+        })
         .collect()
 }
 
@@ -121,8 +127,19 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
     let ds = Dataset::load(&a.dataset).map_err(|e| e.to_string())?;
     let data = training_set(&ds)?;
     let ids: Vec<u64> = ds.images.iter().map(|r| r.id).collect();
-    let variants: Vec<bool> = if a.compare { vec![false, true] } else { vec![!a.no_prior] };
-    let mut runs: Vec<Run> = variants.iter().map(|&p| Run { prior: p, frames: Vec::new(), ms: Vec::new() }).collect();
+    let variants: Vec<bool> = if a.compare {
+        vec![false, true]
+    } else {
+        vec![!a.no_prior]
+    };
+    let mut runs: Vec<Run> = variants
+        .iter()
+        .map(|&p| Run {
+            prior: p,
+            frames: Vec::new(),
+            ms: Vec::new(),
+        })
+        .collect();
     let mut modelled: Vec<String> = Vec::new();
     let splits: Vec<(Vec<u64>, Registry)> = match a.folds {
         Some(k) => {
@@ -133,12 +150,21 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                 return Err(format!("--folds must be in [2, {}] (got {k})", ids.len()));
             }
             let folds = ds.folds(k, a.seed);
-            let opts = BuildOptions { views: a.views, sigma_floor_frac: a.sigma_floor, ..BuildOptions::default() };
+            let opts = BuildOptions {
+                views: a.views,
+                sigma_floor_frac: a.sigma_floor,
+                ..BuildOptions::default()
+            };
             let mut out = Vec::new();
             for (fi, test) in folds.iter().enumerate() {
                 let train: Vec<u64> = ids.iter().copied().filter(|i| !test.contains(i)).collect();
                 let classes = data.classes_in(&train);
-                eprintln!("fold {}/{k}: {} train frames, {} test frames", fi + 1, train.len(), test.len());
+                eprintln!(
+                    "fold {}/{k}: {} train frames, {} test frames",
+                    fi + 1,
+                    train.len(),
+                    test.len()
+                );
                 let models = build_models(&data, &train, &classes, &opts, false)?;
                 out.push((test.clone(), registry_of(models)?));
             }
@@ -148,7 +174,10 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
             if a.models.is_empty() {
                 return Err("give --models PATH... or --folds K".into());
             }
-            vec![(ids.clone(), Registry::load_paths(&a.models).map_err(|e| e.to_string())?)]
+            vec![(
+                ids.clone(),
+                Registry::load_paths(&a.models).map_err(|e| e.to_string())?,
+            )]
         }
     };
     for (test, mut reg) in splits {
@@ -163,7 +192,11 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                 min_score: 0.001,
                 max_detections: 100,
                 use_prior: run.prior,
-                prior_form: if a.density_prior { PriorForm::Density } else { PriorForm::PeakNormalized },
+                prior_form: if a.density_prior {
+                    PriorForm::Density
+                } else {
+                    PriorForm::PeakNormalized
+                },
                 prune_sigma: a.prune_sigma,
                 ..DetectParams::default()
             };
@@ -174,7 +207,15 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                 run.ms.push(t.elapsed().as_secs_f64() * 1e3);
                 run.frames.push(FrameEval {
                     gt: gt_of(&ds, tf.id),
-                    dets: out.detections.iter().map(|d| DetBox { class: d.class.clone(), bbox: d.bbox, score: d.score }).collect(),
+                    dets: out
+                        .detections
+                        .iter()
+                        .map(|d| DetBox {
+                            class: d.class.clone(),
+                            bbox: d.bbox,
+                            score: d.score,
+                        })
+                        .collect(),
                 });
             }
         }
@@ -189,13 +230,21 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
         let med = ms.get(ms.len() / 2).copied().unwrap_or(0.0);
         print_table(&rep, run.prior, med, run.frames.len());
         for c in &rep.evaluated {
-            curves.push((format!("{c} {}", if run.prior { "prior" } else { "no prior" }), rep.classes[c].curve.clone()));
+            curves.push((
+                format!("{c} {}", if run.prior { "prior" } else { "no prior" }),
+                rep.classes[c].curve.clone(),
+            ));
         }
         docs.push(report_json(&rep, &a, run.prior, run.frames.len(), med));
     }
     if let Some(p) = &a.out {
-        let doc = if docs.len() == 1 { docs.pop().expect("one") } else { json!({ "runs": docs }) };
-        std::fs::write(p, serde_json::to_string_pretty(&doc).expect("json")).map_err(|e| format!("{}: {e}", p.display()))?;
+        let doc = if docs.len() == 1 {
+            docs.pop().expect("one")
+        } else {
+            json!({ "runs": docs })
+        };
+        std::fs::write(p, serde_json::to_string_pretty(&doc).expect("json"))
+            .map_err(|e| format!("{}: {e}", p.display()))?;
     }
     if let Some(p) = &a.plot {
         let png = plot_pr(&curves, 900, 600);
@@ -205,22 +254,39 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
 }
 
 fn print_table(rep: &EvalReport, prior: bool, ms: f64, frames: usize) {
-    println!("prior: {}   frames: {frames}   median ms/frame: {ms:.1}", if prior { "on" } else { "off" });
+    println!(
+        "prior: {}   frames: {frames}   median ms/frame: {ms:.1}",
+        if prior { "on" } else { "off" }
+    );
     println!("{:<10} {:>6} {:>6} {:>8}", "class", "gt", "dets", "AP");
     for (name, c) in &rep.classes {
         if rep.evaluated.contains(name) {
             println!("{:<10} {:>6} {:>6} {:>8.3}", name, c.gt, c.detections, c.ap);
         }
     }
-    println!("{:<10} {:>6} {:>6} {:>8.3}   (mean over classes with a model and ≥ 1 non-suspect box)", "mean_ap", "", "", rep.mean_ap);
+    println!(
+        "{:<10} {:>6} {:>6} {:>8.3}   (mean over classes with a model and ≥ 1 non-suspect box)",
+        "mean_ap", "", "", rep.mean_ap
+    );
 }
 
-fn report_json(rep: &EvalReport, a: &EvalArgs, prior: bool, frames: usize, ms: f64) -> serde_json::Value {
+fn report_json(
+    rep: &EvalReport,
+    a: &EvalArgs,
+    prior: bool,
+    frames: usize,
+    ms: f64,
+) -> serde_json::Value {
     let classes: serde_json::Map<String, serde_json::Value> = rep
         .classes
         .iter()
         .filter(|(n, _)| rep.evaluated.contains(n))
-        .map(|(n, c)| (n.clone(), json!({"ap": c.ap, "gt": c.gt, "detections": c.detections})))
+        .map(|(n, c)| {
+            (
+                n.clone(),
+                json!({"ap": c.ap, "gt": c.gt, "detections": c.detections}),
+            )
+        })
         .collect();
     json!({
         "iou": a.iou,

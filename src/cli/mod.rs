@@ -1,10 +1,10 @@
 //! Subcommands. Each file holds one subcommand's arguments and its `run`.
 
-mod annotate;
 mod bench;
 mod build_models;
 mod common;
 mod detect;
+mod eval;
 mod template;
 
 use clap::{Parser, Subcommand};
@@ -26,6 +26,8 @@ enum Command {
     Template(template::TemplateArgs),
     /// Rebuild calibrated chamfer models for every class of a dataset.
     BuildModels(build_models::BuildModelsArgs),
+    /// Average precision per class on a dataset, optionally cross-validated.
+    Eval(eval::EvalArgs),
     /// Time the detector on dataset frames, with and without the prior, beside a naive search.
     Bench(bench::BenchArgs),
 }
@@ -38,6 +40,7 @@ pub fn main() -> ExitCode {
         Command::Template(a) => template::run(a),
         Command::BuildModels(a) => build_models::run(a),
         Command::Bench(a) => bench::run(a),
+        Command::Eval(a) => eval::run(a),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,
