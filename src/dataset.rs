@@ -812,6 +812,8 @@ pub struct NewAnnotation {
     /// Area in square pixels; `None` = mask pixel count if there is a mask and `mask_value`,
     /// else the box area.
     pub area: Option<f32>,
+    /// Extra fields for the annotation record.
+    pub extra: serde_json::Map<String, serde_json::Value>,
 }
 
 /// One frame to write.
@@ -1012,7 +1014,7 @@ impl DatasetWriter {
                 suspect: a.suspect,
                 mask_value: a.mask_value,
                 n_parts: a.n_parts,
-                extra: Default::default(),
+                extra: a.extra,
             });
         }
         self.images.push(ImageRecord {
@@ -1090,6 +1092,7 @@ mod tests {
                         mask_value: Some(2),
                         n_parts: Some(1),
                         area: None,
+                        extra: Default::default(),
                     },
                     NewAnnotation {
                         category_id: 1,
@@ -1098,6 +1101,7 @@ mod tests {
                         mask_value: None,
                         n_parts: None,
                         area: None,
+                        extra: Default::default(),
                     },
                 ],
                 extra: Default::default(),

@@ -3,6 +3,8 @@
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+pub mod synth;
+
 /// depthprior: classical RGB-D object detection with depth priors.
 #[derive(Parser, Debug)]
 #[command(name = "depthprior", version, about)]
@@ -15,6 +17,8 @@ pub struct Cli {
 enum Command {
     /// Detect objects in one image (+ depth) and print JSON.
     Detect,
+    /// Write a deterministic synthetic COCO-with-depth dataset.
+    Synth(synth::SynthArgs),
 }
 
 /// Parse arguments and run the subcommand.
@@ -22,6 +26,7 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let r: Result<(), String> = match cli.command {
         Command::Detect => Err("not yet".into()),
+        Command::Synth(a) => synth::run(a),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,
