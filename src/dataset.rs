@@ -1140,14 +1140,10 @@ mod tests {
     }
 
     #[test]
-    fn frames_load_when_decoder_is_ready() {
+    fn frames_load_through_the_decoders() {
         let tmp = tempfile::tempdir().unwrap();
         let ds = tiny(tmp.path());
-        let r = std::panic::catch_unwind(|| ds.load_frame(&ds.images[0]));
-        let Ok(fr) = r else {
-            println!("SKIP: raster::decode is not implemented on this branch yet");
-            return;
-        };
+        let fr = ds.load_frame(&ds.images[0]);
         let fr = fr.unwrap();
         assert_eq!((fr.gray.width, fr.gray.height), (8, 6));
         let d = fr.depth.unwrap();
@@ -1302,5 +1298,22 @@ mod tests {
         }
         let folds = ds.folds(5, 0);
         assert_eq!(folds.iter().map(|f| f.len()).sum::<usize>(), 45);
+        // Frames load through the decoders; objects sit 0.5-1.2 m away.
+        let fr = ds.load_frame(rec).unwrap();
+        assert_eq!((fr.gray.width, fr.gray.height), (640, 480));
+        assert_eq!(fr.camera.fx, 525.0);
+        let d = fr.depth.unwrap();
+        for a in ds.annotations_of(rec.id) {
+            let v = a.mask_value.unwrap() as u8;
+            let mut zs: Vec<f32> = mask
+                .enumerate_pixels()
+                .filter(|p| p.2[0] == v)
+                .map(|p| d.at(p.0 as usize, p.1 as usize))
+                .filter(|z| *z > 0.0)
+                .collect();
+            zs.sort_by(f32::total_cmp);
+            let med = zs[zs.len() / 2];
+            assert!((0.4..1.3).contains(&med), "median object depth {med}");
+        }
     }
 }

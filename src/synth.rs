@@ -1000,17 +1000,4 @@ mod tests {
             }
         }
     }
-
-    #[test]
-    #[ignore]
-    fn dump_frames_for_viewing() {
-        for f in generate(&cfg(0), 3) {
-            f.rgb.save(format!("/tmp/{}.png", f.name)).unwrap();
-            let d = image::GrayImage::from_fn(640, 480, |x, y| {
-                image::Luma([(f.depth.at(x as usize, y as usize) * 60.0).min(255.0) as u8])
-            });
-            d.save(format!("/tmp/{}_d.png", f.name)).unwrap();
-            println!("{:?} {:?}", f.objects, f.distractors);
-        }
-    }
 }

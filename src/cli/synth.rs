@@ -197,10 +197,28 @@ mod tests {
         assert_eq!(ds.info["seed"], 11);
         for rec in &ds.images {
             let m = ds.load_mask(rec).unwrap().unwrap();
+            let fr = ds.load_frame(rec).unwrap();
+            assert_eq!(fr.camera.fx, 525.0);
+            let d = fr.depth.unwrap();
             for an in ds.annotations_of(rec.id) {
                 let v = an.mask_value.unwrap() as u8;
                 let n = m.pixels().filter(|p| p[0] == v).count();
                 assert_eq!(n as f32, an.area);
+                // Median depth of the object's pixels, read back from the 16-bit PNG, is its
+                // declared depth (noise, mm rounding and cylinder curvature are small).
+                let mut zs: Vec<f32> = m
+                    .enumerate_pixels()
+                    .filter(|p| p.2[0] == v)
+                    .map(|p| d.at(p.0 as usize, p.1 as usize))
+                    .filter(|z| *z > 0.0)
+                    .collect();
+                if zs.len() < 10 {
+                    continue; // inside a depth hole
+                }
+                zs.sort_by(f32::total_cmp);
+                let want = an.extra["depth_m"].as_f64().unwrap() as f32;
+                let med = zs[zs.len() / 2];
+                assert!((med - want).abs() < 0.02, "{med} vs {want}");
             }
         }
     }
