@@ -10,6 +10,8 @@ mod template;
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+pub mod synth;
+
 /// depthprior: classical RGB-D object detection with depth priors.
 #[derive(Parser, Debug)]
 #[command(name = "depthprior", version, about)]
@@ -30,6 +32,8 @@ enum Command {
     Eval(eval::EvalArgs),
     /// Time the detector on dataset frames, with and without the prior, beside a naive search.
     Bench(bench::BenchArgs),
+    /// Write a deterministic synthetic COCO-with-depth dataset.
+    Synth(synth::SynthArgs),
 }
 
 /// Parse arguments and run the subcommand.
@@ -41,6 +45,7 @@ pub fn main() -> ExitCode {
         Command::BuildModels(a) => build_models::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Synth(a) => synth::run(a),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,
