@@ -202,18 +202,21 @@ fn gaussian_blur(w: usize, h: usize, src: &[f32], sigma: f32, tmp: &mut [f32], o
     }
 }
 
-/// Sobel / 8 on the interior; border pixels get zero gradient.
-fn sobel(w: usize, h: usize, p: &[f32], gx: &mut [f32], gy: &mut [f32], mag: &mut [f32]) {
-    gx.fill(0.0);
-    gy.fill(0.0);
-    mag.fill(0.0);
+/// Sobel / 8 on the interior, writing `gx`, `gy` and the *squared* magnitude (thresholds are
+/// squared instead of taking 307k square roots). Border pixels get zero gradient.
+fn sobel(w: usize, h: usize, p: &[f32], gx: &mut [f32], gy: &mut [f32], mag2: &mut [f32]) {
+    // gx, gy are freshly zeroed; mag2 is a reused buffer: clear its border only.
+    mag2[..w].fill(0.0);
+    mag2[(h - 1) * w..].fill(0.0);
     for y in 1..h - 1 {
+        mag2[y * w] = 0.0;
+        mag2[y * w + w - 1] = 0.0;
         let up = &p[(y - 1) * w..y * w];
         let mid = &p[y * w..(y + 1) * w];
         let dn = &p[(y + 1) * w..(y + 2) * w];
         let ox = &mut gx[y * w..(y + 1) * w];
         let oy = &mut gy[y * w..(y + 1) * w];
-        let om = &mut mag[y * w..(y + 1) * w];
+        let om = &mut mag2[y * w..(y + 1) * w];
         for x in 1..w - 1 {
             let dx =
                 (up[x + 1] - up[x - 1]) + 2.0 * (mid[x + 1] - mid[x - 1]) + (dn[x + 1] - dn[x - 1]);
@@ -221,7 +224,7 @@ fn sobel(w: usize, h: usize, p: &[f32], gx: &mut [f32], gy: &mut [f32], mag: &mu
             let (dx, dy) = (dx * 0.125, dy * 0.125);
             ox[x] = dx;
             oy[x] = dy;
-            om[x] = (dx * dx + dy * dy).sqrt();
+            om[x] = dx * dx + dy * dy;
         }
     }
 }
@@ -229,7 +232,8 @@ fn sobel(w: usize, h: usize, p: &[f32], gx: &mut [f32], gy: &mut [f32], mag: &mu
 /// tan(22.5°): the boundary between the axis-aligned and diagonal NMS bins.
 const TAN_22_5: f32 = 0.414_213_57;
 
-/// Non-maximum suppression and double threshold: writes 0 (none), 1 (weak), 2 (strong).
+/// Non-maximum suppression and double threshold on the squared magnitude `mag2` (thresholds in
+/// grey levels per pixel, squared here): writes 0 (none), 1 (weak), 2 (strong).
 #[allow(clippy::too_many_arguments)]
 fn nms_classify(
     w: usize,
@@ -241,6 +245,8 @@ fn nms_classify(
     high: f32,
     class: &mut [u8],
 ) {
+    let sq = |t: f32| if t > 0.0 { t * t } else { 0.0 };
+    let (low, high) = (sq(low), sq(high));
     class.fill(0);
     for y in 1..h - 1 {
         for x in 1..w - 1 {

@@ -95,21 +95,38 @@ pub struct DepthIntegrals {
 }
 
 impl DepthIntegrals {
-    /// Build the three tables (valid pixels are those with `z > 0`, see [`Depth`]).
+    /// Build the three tables in one pass (valid pixels are those with `z > 0`, see [`Depth`]).
     pub fn new(depth: &Depth) -> DepthIntegrals {
-        let (w, h, d) = (depth.width, depth.height, &depth.data);
-        let valid = |i: usize| d[i] > 0.0 && d[i].is_finite();
-        DepthIntegrals {
-            sum: Integral::from_fn(w, h, |i| if valid(i) { d[i] as f64 } else { 0.0 }),
-            sum_sq: Integral::from_fn(w, h, |i| {
-                if valid(i) {
-                    let z = d[i] as f64;
-                    z * z
-                } else {
-                    0.0
+        let (w, h) = (depth.width, depth.height);
+        assert_eq!(depth.data.len(), w * h, "depth buffer size");
+        let stride = w + 1;
+        let len = stride * (h + 1);
+        let (mut s1, mut s2, mut c) = (vec![0f64; len], vec![0f64; len], vec![0f64; len]);
+        for y in 0..h {
+            let src = &depth.data[y * w..(y + 1) * w];
+            let (a, b) = (y * stride, (y + 1) * stride);
+            let (mut r1, mut r2, mut rc) = (0f64, 0f64, 0f64);
+            for (x, &z) in src.iter().enumerate() {
+                if z > 0.0 && z.is_finite() {
+                    let z = z as f64;
+                    r1 += z;
+                    r2 += z * z;
+                    rc += 1.0;
                 }
-            }),
-            count: Integral::from_fn(w, h, |i| if valid(i) { 1.0 } else { 0.0 }),
+                s1[b + x + 1] = s1[a + x + 1] + r1;
+                s2[b + x + 1] = s2[a + x + 1] + r2;
+                c[b + x + 1] = c[a + x + 1] + rc;
+            }
+        }
+        let table = |data| Integral {
+            width: w,
+            height: h,
+            data,
+        };
+        DepthIntegrals {
+            sum: table(s1),
+            sum_sq: table(s2),
+            count: table(c),
         }
     }
 
