@@ -123,18 +123,16 @@ fn brute_dt(w: usize, h: usize, mask: &[u8]) -> Vec<f32> {
         .collect()
 }
 
-fn boxes(w: usize, h: usize, n: usize, size: usize) -> Vec<[usize; 4]> {
-    let mut s = 12345u64;
-    (0..n)
-        .map(|_| {
-            s = s
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
-            let x0 = (s >> 33) as usize % (w - size);
-            let y0 = (s >> 13) as usize % (h - size);
-            [x0, y0, x0 + size, y0 + size]
-        })
-        .collect()
+/// Sliding `size × size` windows with the given stride, in raster order (how the detector
+/// scans), so table look-ups have the locality they have in use.
+fn boxes(w: usize, h: usize, size: usize, stride: usize) -> Vec<[usize; 4]> {
+    let mut out = Vec::new();
+    for y0 in (0..=h - size).step_by(stride) {
+        for x0 in (0..=w - size).step_by(stride) {
+            out.push([x0, y0, x0 + size, y0 + size]);
+        }
+    }
+    out
 }
 
 fn naive_stats(d: &Depth, b: &[usize; 4]) -> (f64, f64, f64) {
@@ -202,9 +200,9 @@ fn benches(c: &mut Criterion, input: &Input) {
     });
     g.finish();
 
-    let bx = boxes(w, h, 2000, 48);
+    let bx = boxes(w, h, 48, 8);
     let mut g = c.benchmark_group("integral");
-    g.bench_function("ours_build_plus_2000_box_stats", |b| {
+    g.bench_function("ours_build_plus_stats_48px_windows_stride8", |b| {
         b.iter(|| {
             let di = DepthIntegrals::new(black_box(&input.depth));
             bx.iter()
@@ -212,7 +210,7 @@ fn benches(c: &mut Criterion, input: &Input) {
                 .sum::<f64>()
         })
     });
-    g.bench_function("naive_2000_box_sums_48x48", |b| {
+    g.bench_function("naive_stats_48px_windows_stride8", |b| {
         b.iter(|| {
             bx.iter()
                 .map(|q| naive_stats(black_box(&input.depth), q).1)
@@ -222,18 +220,60 @@ fn benches(c: &mut Criterion, input: &Input) {
     g.finish();
 }
 
-/// Median wall time of `runs` calls, in milliseconds.
-fn median_ms<T>(runs: usize, mut f: impl FnMut() -> T) -> f64 {
+/// CPU time consumed by this thread so far, in ns (`clock_gettime(CLOCK_THREAD_CPUTIME_ID)`).
+/// On a shared machine wall time includes waiting for a core; thread CPU time does not.
+#[cfg(all(target_os = "linux", target_pointer_width = "64"))]
+fn thread_cpu_ns() -> Option<u64> {
+    #[repr(C)]
+    struct Timespec {
+        tv_sec: i64,
+        tv_nsec: i64,
+    }
+    extern "C" {
+        fn clock_gettime(clock: i32, ts: *mut Timespec) -> i32;
+    }
+    const CLOCK_THREAD_CPUTIME_ID: i32 = 3;
+    let mut ts = Timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: glibc/musl `clock_gettime` with a valid clock id and a pointer to a properly laid
+    // out `struct timespec` (two 64-bit fields on 64-bit Linux) that lives for the call.
+    let rc = unsafe { clock_gettime(CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    (rc == 0).then(|| ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64)
+}
+
+#[cfg(not(all(target_os = "linux", target_pointer_width = "64")))]
+fn thread_cpu_ns() -> Option<u64> {
+    None
+}
+
+/// Median (wall ms, CPU ms) per call over `runs` batches; each batch repeats `f` enough times to
+/// last ≥ 2 ms, so the cost of reading the clocks is negligible.
+fn median_ms<T>(runs: usize, mut f: impl FnMut() -> T) -> (f64, Option<f64>) {
+    let s = Instant::now();
     black_box(f());
-    let mut t: Vec<f64> = (0..runs)
-        .map(|_| {
-            let s = Instant::now();
+    let once = s.elapsed().as_secs_f64();
+    let reps = ((2e-3 / once.max(1e-9)).ceil() as usize).clamp(1, 10_000);
+    let mut wall = Vec::with_capacity(runs);
+    let mut cpu = Vec::with_capacity(runs);
+    for _ in 0..runs {
+        let c0 = thread_cpu_ns();
+        let s = Instant::now();
+        for _ in 0..reps {
             black_box(f());
-            s.elapsed().as_secs_f64() * 1e3
-        })
-        .collect();
-    t.sort_by(f64::total_cmp);
-    t[runs / 2]
+        }
+        wall.push(s.elapsed().as_secs_f64() * 1e3 / reps as f64);
+        if let (Some(c0), Some(c1)) = (c0, thread_cpu_ns()) {
+            cpu.push((c1 - c0) as f64 * 1e-6 / reps as f64);
+        }
+    }
+    let med = |v: &mut Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let c = (cpu.len() == runs).then(|| med(&mut cpu));
+    (med(&mut wall), c)
 }
 
 fn ratio_summary(input: &Input) {
@@ -248,49 +288,64 @@ fn ratio_summary(input: &Input) {
         image::GrayImage::from_raw(w as u32, h as u32, mask.iter().map(|&m| m * 255).collect())
             .unwrap();
     let (sw, sh, small) = small_mask(input);
-    let bx = boxes(w, h, 2000, 48);
+    let bx = boxes(w, h, 48, 8);
 
-    println!("\n== ratio summary (median of 31 runs each, same process) ==");
+    println!(
+        "\n== ratio summary (median of 21 batches each, same process; wall and thread CPU) =="
+    );
     println!("frame: {} ({w}x{h})", input.source);
-    let row = |name: &str, ours: f64, base: f64| {
+    let row = |name: &str, ours: (f64, Option<f64>), base: (f64, Option<f64>)| {
         println!(
-            "{name:<44} ours {ours:8.3} ms   baseline {base:9.3} ms   baseline/ours = {:6.1}x",
-            base / ours
+            "{name:<38} wall: ours {:8.3} ms, baseline {:9.3} ms, baseline/ours {:5.1}x",
+            ours.0,
+            base.0,
+            base.0 / ours.0
         );
+        if let (Some(a), Some(b)) = (ours.1, base.1) {
+            println!(
+                "{:<38}  cpu: ours {a:8.3} ms, baseline {b:9.3} ms, baseline/ours {:5.1}x",
+                "",
+                b / a
+            );
+        }
     };
-    let a = median_ms(31, || detect_edges(&input.gray, None, &pi));
-    let b = median_ms(31, || imageproc_canny(&input.luma, &pi));
+    let a = median_ms(21, || detect_edges(&input.gray, None, &pi));
+    let b = median_ms(21, || imageproc_canny(&input.luma, &pi));
     row("edges vs imageproc::canny", a, b);
     println!(
         "    edgels: ours {} (sigma {}), imageproc {theirs_count} (sigma 1.4), same thresholds",
         ours_e.count(),
         pi.sigma
     );
-    let a = median_ms(31, || detect_edges(&input.gray, Some(&input.depth), &p));
+    let a = median_ms(21, || detect_edges(&input.gray, Some(&input.depth), &p));
     println!(
-        "{:<44} ours {a:8.3} ms",
-        "edges incl. depth discontinuities"
+        "{:<38} wall: ours {:8.3} ms, cpu {:.3?} ms",
+        "edges incl. depth discontinuities", a.0, a.1
     );
-    let a = median_ms(31, || distance_transform(w, h, &mask));
-    let b = median_ms(31, || {
+    let a = median_ms(21, || distance_transform(w, h, &mask));
+    let b = median_ms(21, || {
         imageproc::distance_transform::euclidean_squared_distance_transform(&mask_img)
     });
     row("DT 640x480 vs imageproc squared EDT", a, b);
-    let a = median_ms(31, || distance_transform(sw, sh, &small));
-    let b = median_ms(11, || brute_dt(sw, sh, &small));
+    let a = median_ms(21, || distance_transform(sw, sh, &small));
+    let b = median_ms(21, || brute_dt(sw, sh, &small));
     row("DT 80x60 vs brute force", a, b);
-    let a = median_ms(31, || {
+    let a = median_ms(21, || {
         let di = DepthIntegrals::new(&input.depth);
         bx.iter()
             .map(|q| di.stats(q[0], q[1], q[2], q[3]).mean)
             .sum::<f64>()
     });
-    let b = median_ms(31, || {
+    let b = median_ms(21, || {
         bx.iter()
             .map(|q| naive_stats(&input.depth, q).1)
             .sum::<f64>()
     });
-    row("integral build + 2000 boxes vs naive", a, b);
+    row(
+        &format!("integral build + {} windows vs naive", bx.len()),
+        a,
+        b,
+    );
 }
 
 fn main() {

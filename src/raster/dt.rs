@@ -134,9 +134,13 @@ pub fn distance_transform(width: usize, height: usize, mask: &[u8]) -> DistanceM
             }
             let p = env.v[k];
             let dx = x as i64 - p as i64;
-            out_d[x] = ((dx * dx + f[p]) as f64).sqrt() as f32;
+            // Squared distance for now (exact in f32 below 2^24); one vectorised sqrt pass below.
+            out_d[x] = (dx * dx + f[p]) as f32;
             out_n[x] = rows[p] * width as u32 + p as u32;
         }
+    }
+    for d in &mut dist {
+        *d = d.sqrt();
     }
     DistanceMap {
         width,

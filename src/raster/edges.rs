@@ -124,15 +124,16 @@ pub fn detect_edges(gray: &Gray, depth: Option<&Depth>, params: &EdgeParams) -> 
         } else {
             &gray.data
         };
-        // buf_a is free again after the blur; it holds the magnitude from here on.
-        let mut gx = vec![0f32; n];
-        let mut gy = vec![0f32; n];
-        sobel(w, h, blurred, &mut gx, &mut gy, &mut buf_a);
-        nms_classify(w, h, &gx, &gy, &buf_a, params.low, params.high, &mut edges);
+        // buf_a is free again after the blur; it holds the squared magnitude from here on.
+        // gx, gy are not stored: NMS and orientation recompute them at the (sparse) candidates,
+        // which saves two full-size buffers (and their page faults) per frame.
+        sobel_mag2(w, h, blurred, &mut buf_a);
+        nms_classify(w, h, blurred, &buf_a, params.low, params.high, &mut edges);
         hysteresis(w, h, &mut edges);
-        for i in 0..n {
+        for i in w..n - w {
             if edges[i] != 0 {
-                orientation[i] = orientation_mod_pi(gy[i], gx[i]);
+                let (gx, gy) = sobel_at(blurred, w, i);
+                orientation[i] = orientation_mod_pi(gy, gx);
             }
         }
     }
@@ -202,28 +203,33 @@ fn gaussian_blur(w: usize, h: usize, src: &[f32], sigma: f32, tmp: &mut [f32], o
     }
 }
 
-/// Sobel / 8 on the interior, writing `gx`, `gy` and the *squared* magnitude (thresholds are
-/// squared instead of taking 307k square roots). Border pixels get zero gradient.
-fn sobel(w: usize, h: usize, p: &[f32], gx: &mut [f32], gy: &mut [f32], mag2: &mut [f32]) {
-    // gx, gy are freshly zeroed; mag2 is a reused buffer: clear its border only.
+/// Sobel / 8 at interior pixel `i`: `(gx, gy)` in grey levels per pixel, y down.
+/// Same operations in the same order as [`sobel_mag2`], so the results agree bit for bit.
+#[inline]
+fn sobel_at(p: &[f32], w: usize, i: usize) -> (f32, f32) {
+    let (u, d) = (i - w, i + w);
+    let dx = (p[u + 1] - p[u - 1]) + 2.0 * (p[i + 1] - p[i - 1]) + (p[d + 1] - p[d - 1]);
+    let dy = (p[d - 1] - p[u - 1]) + 2.0 * (p[d] - p[u]) + (p[d + 1] - p[u + 1]);
+    (dx * 0.125, dy * 0.125)
+}
+
+/// Squared Sobel / 8 magnitude on the interior (thresholds are squared instead of taking a
+/// square root per pixel); border pixels get 0. Branch-free over row slices (auto-vectorised).
+fn sobel_mag2(w: usize, h: usize, p: &[f32], mag2: &mut [f32]) {
     mag2[..w].fill(0.0);
     mag2[(h - 1) * w..].fill(0.0);
     for y in 1..h - 1 {
-        mag2[y * w] = 0.0;
-        mag2[y * w + w - 1] = 0.0;
         let up = &p[(y - 1) * w..y * w];
         let mid = &p[y * w..(y + 1) * w];
         let dn = &p[(y + 1) * w..(y + 2) * w];
-        let ox = &mut gx[y * w..(y + 1) * w];
-        let oy = &mut gy[y * w..(y + 1) * w];
         let om = &mut mag2[y * w..(y + 1) * w];
+        om[0] = 0.0;
+        om[w - 1] = 0.0;
         for x in 1..w - 1 {
             let dx =
                 (up[x + 1] - up[x - 1]) + 2.0 * (mid[x + 1] - mid[x - 1]) + (dn[x + 1] - dn[x - 1]);
             let dy = (dn[x - 1] - up[x - 1]) + 2.0 * (dn[x] - up[x]) + (dn[x + 1] - up[x + 1]);
             let (dx, dy) = (dx * 0.125, dy * 0.125);
-            ox[x] = dx;
-            oy[x] = dy;
             om[x] = dx * dx + dy * dy;
         }
     }
@@ -234,12 +240,10 @@ const TAN_22_5: f32 = 0.414_213_57;
 
 /// Non-maximum suppression and double threshold on the squared magnitude `mag2` (thresholds in
 /// grey levels per pixel, squared here): writes 0 (none), 1 (weak), 2 (strong).
-#[allow(clippy::too_many_arguments)]
 fn nms_classify(
     w: usize,
     h: usize,
-    gx: &[f32],
-    gy: &[f32],
+    blurred: &[f32],
     mag: &[f32],
     low: f32,
     high: f32,
@@ -255,13 +259,14 @@ fn nms_classify(
             if m.is_nan() || m < low || m <= 0.0 {
                 continue;
             }
-            let (ax, ay) = (gx[i].abs(), gy[i].abs());
-            // Neighbour offsets along the gradient: `neg` is the lower-index side.
+            let (gx, gy) = sobel_at(blurred, w, i);
+            let (ax, ay) = (gx.abs(), gy.abs());
+            // Neighbour offset along the gradient; ties go to the lower-index side.
             let off = if ay <= TAN_22_5 * ax {
                 1
             } else if ax <= TAN_22_5 * ay {
                 w
-            } else if (gx[i] > 0.0) == (gy[i] > 0.0) {
+            } else if (gx > 0.0) == (gy > 0.0) {
                 w + 1
             } else {
                 w - 1
@@ -274,21 +279,25 @@ fn nms_classify(
 }
 
 /// Keep weak pixels 8-connected to a strong one; the result is 0/1. Explicit stack, no recursion.
+///
+/// Candidates (classes 1 and 2) only ever lie in the interior (NMS skips the 1-pixel border), so
+/// a candidate's 8 neighbours are always inside the image and are reached by fixed offsets.
 fn hysteresis(w: usize, h: usize, class: &mut [u8]) {
     const DONE: u8 = 3;
+    debug_assert!(w >= 3 && h >= 3);
+    let offsets = [w + 1, w, w - 1, 1];
     let mut stack: Vec<usize> = Vec::new();
-    for start in 0..w * h {
+    for start in w..w * (h - 1) {
         if class[start] != 2 {
             continue;
         }
         class[start] = DONE;
         stack.push(start);
         while let Some(i) = stack.pop() {
-            let (x, y) = (i % w, i / w);
-            for ny in y.saturating_sub(1)..=(y + 1).min(h - 1) {
-                for nx in x.saturating_sub(1)..=(x + 1).min(w - 1) {
-                    let j = ny * w + nx;
-                    if class[j] == 1 || class[j] == 2 {
+            for off in offsets {
+                for j in [i - off, i + off] {
+                    let c = class[j];
+                    if c == 1 || c == 2 {
                         class[j] = DONE;
                         stack.push(j);
                     }
