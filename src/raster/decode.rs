@@ -552,6 +552,7 @@ fn depth_tiff(bytes: &[u8], scale: f32, limits: &Limits) -> Result<Raw, DecodeEr
 fn depth_npy(bytes: &[u8], scale: f32, limits: &Limits) -> Result<Raw, DecodeError> {
     use npyz::{DType, TypeChar};
     const FIELD: &str = "depth";
+    npy_precheck(bytes)?;
     let npy = npyz::NpyFile::new(bytes).map_err(|e| {
         if e.kind() == std::io::ErrorKind::UnexpectedEof {
             DecodeError::Truncated {
@@ -630,6 +631,70 @@ fn depth_npy(bytes: &[u8], scale: f32, limits: &Limits) -> Result<Raw, DecodeErr
         values = (0..n).map(|i| src[(i % w) * h + i / w]).collect();
     }
     Ok((w, h, values))
+}
+
+/// Largest accepted `.npy` header (dict text); real headers are about 100 bytes.
+const NPY_MAX_HEADER: usize = 64 * 1024;
+/// Deepest accepted bracket nesting in a `.npy` header dict; a 2-D header needs 2.
+const NPY_MAX_NESTING: usize = 8;
+
+/// Checks npyz does not: it allocates the declared header length before reading it (a v2 header
+/// can claim 4 GiB), and parses the dict recursively (deep nesting could exhaust the stack).
+fn npy_precheck(bytes: &[u8]) -> Result<(), DecodeError> {
+    let trunc = |detail: String| DecodeError::Truncated {
+        field: "depth",
+        format: ".npy",
+        detail,
+    };
+    let corrupt = |detail: String| DecodeError::Corrupt {
+        field: "depth",
+        format: ".npy",
+        detail,
+    };
+    let major = *bytes.get(6).ok_or_else(|| trunc("no version".into()))?;
+    let (start, len) = match major {
+        1 => {
+            let b = bytes
+                .get(8..10)
+                .ok_or_else(|| trunc("no header length".into()))?;
+            (10, u16::from_le_bytes([b[0], b[1]]) as usize)
+        }
+        2 | 3 => {
+            let b = bytes
+                .get(8..12)
+                .ok_or_else(|| trunc("no header length".into()))?;
+            (12, u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize)
+        }
+        v => return Err(corrupt(format!("unsupported .npy version {v}"))),
+    };
+    if len > NPY_MAX_HEADER {
+        return Err(corrupt(format!(
+            "header of {len} bytes exceeds {NPY_MAX_HEADER}"
+        )));
+    }
+    let Some(header) = bytes.get(start..start + len) else {
+        return Err(trunc(format!(
+            "header declares {len} bytes, {} present",
+            bytes.len().saturating_sub(start)
+        )));
+    };
+    let (mut depth, mut max_depth) = (0usize, 0usize);
+    for &c in header {
+        match c {
+            b'(' | b'[' | b'{' => {
+                depth += 1;
+                max_depth = max_depth.max(depth);
+            }
+            b')' | b']' | b'}' => depth = depth.saturating_sub(1),
+            _ => {}
+        }
+    }
+    if max_depth > NPY_MAX_NESTING {
+        return Err(corrupt(format!(
+            "header nests {max_depth} levels deep (at most {NPY_MAX_NESTING})"
+        )));
+    }
+    Ok(())
 }
 
 /// PFM (portable float map), grey: "Pf", "W H", scale (negative = little endian), then rows of
@@ -1007,6 +1072,30 @@ mod tests {
         let big = npy("<f4", false, &[100_000, 100_000], &d);
         let e = decode_depth(&big, &DepthSpec::default(), &Limits::default()).unwrap_err();
         assert!(e.is_limit() && e.code() == "too_many_pixels", "{e}");
+    }
+
+    #[test]
+    fn npy_header_bombs_are_refused() {
+        // v2 header claiming 4 GiB of dict text.
+        let mut v2 = b"\x93NUMPY\x02\x00".to_vec();
+        v2.extend_from_slice(&0xFFFF_FFF0u32.to_le_bytes());
+        v2.extend_from_slice(b"{'descr': '<f4'");
+        let e = decode_depth(&v2, &DepthSpec::default(), &L).unwrap_err();
+        assert_eq!(e.code(), "corrupt", "{e}");
+        let mut v2 = b"\x93NUMPY\x02\x00".to_vec();
+        v2.extend_from_slice(&1000u32.to_le_bytes());
+        v2.extend_from_slice(b"{'descr': '<f4'");
+        let e = decode_depth(&v2, &DepthSpec::default(), &L).unwrap_err();
+        assert_eq!(e.code(), "truncated", "{e}");
+        // Deeply nested shape tuple: refused before the recursive parser sees it.
+        let deep = format!("{}{}", "(".repeat(20_000), ")".repeat(20_000));
+        let bytes = npy("<f4", false, &[1, 1], &[0; 4]);
+        let text = String::from_utf8_lossy(&bytes[10..]).replace("(1, 1)", &deep);
+        let mut b = b"\x93NUMPY\x01\x00".to_vec();
+        b.extend_from_slice(&(text.len() as u16).to_le_bytes());
+        b.extend_from_slice(text.as_bytes());
+        let e = decode_depth(&b, &DepthSpec::default(), &L).unwrap_err();
+        assert_eq!(e.code(), "corrupt", "{e}");
     }
 
     #[test]
