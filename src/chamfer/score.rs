@@ -63,7 +63,7 @@ impl Default for ChamferParams {
             edges: EdgeParams::default(),
             scales_per_octave: 8,
             scale_steps: 15,
-            stride_frac: 0.05,
+            stride_frac: 0.07,
             min_window_px: 24.0,
             max_edgels: 96,
         }

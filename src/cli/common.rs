@@ -135,6 +135,7 @@ pub fn output_json(frame: &Frame, out: &DetectOutput, decode_ms: f64) -> Value {
         "windows": {
             "enumerated": out.stats.windows,
             "pruned_by_prior": out.stats.pruned_by_prior,
+            "unreachable": out.stats.unreachable,
             "evaluated": out.stats.evaluated,
             "early_exits": out.stats.early_exits,
         },

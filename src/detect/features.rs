@@ -14,9 +14,14 @@ pub struct ChamferFeatures {
     pub edges: EdgeMap,
     /// Distance transform with nearest-edgel labels.
     pub dt: DistanceMap,
-    /// Per pixel: distance in px to the nearest edgel, that edgel's orientation, and the depth
-    /// at that edgel (0 = missing), packed for locality on the hot path.
-    pub packed: Vec<[f32; 3]>,
+    /// Per pixel, the hot-path lookup: `[distance to the nearest edgel in 1/4 px, clipped at
+    /// 255 = "far" (≥ 63.75 px), that edgel's orientation in units of π/256]`. Two bytes per
+    /// pixel keep a 640×480 table (600 KB) in L2: measured 3× faster than `[f32; 3]` per
+    /// window on this machine (`depthprior bench`), for a quantisation of ≤ 0.125 px and
+    /// 0.35°.
+    pub packed: Vec<[u8; 2]>,
+    /// Per pixel, the depth at the nearest edgel (0 = missing), for the depth-deviation term.
+    pub nearest_depth: Vec<f32>,
 }
 
 /// Everything a frame's windows are scored from. Expensive parts are computed on first use.
@@ -54,14 +59,48 @@ impl<'a> FrameFeatures<'a> {
                 .zip(&dt.nearest)
                 .map(|(&d, &n)| {
                     if n == u32::MAX {
-                        [f32::INFINITY, 0.0, 0.0]
+                        [DIST_FAR, 0]
                     } else {
-                        let z = f.depth.as_ref().map_or(0.0, |dm| dm.data[n as usize]);
-                        [d, edges.orientation[n as usize], z]
+                        [quantize_dist(d), quantize_theta(edges.orientation[n as usize])]
                     }
                 })
                 .collect();
-            ChamferFeatures { edges, dt, packed }
+            let nearest_depth = match &f.depth {
+                Some(dm) => dt.nearest.iter().map(|&n| if n == u32::MAX { 0.0 } else { dm.data[n as usize] }).collect(),
+                None => Vec::new(),
+            };
+            ChamferFeatures { edges, dt, packed, nearest_depth }
         })
     }
+}
+
+/// Distance quantisation step, pixels.
+pub const DIST_UNIT_PX: f32 = 0.25;
+/// The quantised distance meaning "no edgel within 63.75 px".
+pub const DIST_FAR: u8 = 255;
+
+/// A distance in pixels as a multiple of [`DIST_UNIT_PX`], rounded, clipped to [`DIST_FAR`].
+#[inline]
+pub fn quantize_dist(d: f32) -> u8 {
+    let q = (d / DIST_UNIT_PX).round();
+    if q >= DIST_FAR as f32 || q.is_nan() {
+        DIST_FAR
+    } else {
+        q as u8
+    }
+}
+
+/// An orientation in `[0, π)` in units of π/256 (wrapping, so π maps to 0).
+#[inline]
+pub fn quantize_theta(t: f32) -> u8 {
+    ((t / std::f32::consts::PI * 256.0).round() as i32).rem_euclid(256) as u8
+}
+
+/// The orientation term of one edgel, `2/π · Δφ`, from two quantised orientations: the
+/// circular distance in π/256 units over 128, in `[0, 1]`.
+#[inline]
+pub fn orient_cost_q(a: u8, b: u8) -> f32 {
+    let k = a.wrapping_sub(b);
+    let c = k.min(k.wrapping_neg());
+    c as f32 * (1.0 / 128.0)
 }

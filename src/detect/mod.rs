@@ -110,6 +110,9 @@ pub struct SearchStats {
     pub windows: u64,
     /// Pairs dropped by the depth prior before scoring.
     pub pruned_by_prior: u64,
+    /// Pairs skipped because even a perfect appearance could not reach `min_score` with
+    /// their prior.
+    pub unreachable: u64,
     /// Pairs whose classifier was evaluated (chamfer sums started / cascades entered).
     pub evaluated: u64,
     /// Chamfer sums stopped early by the bound.
@@ -123,6 +126,7 @@ impl SearchStats {
     pub fn add(&mut self, o: &SearchStats) {
         self.windows += o.windows;
         self.pruned_by_prior += o.pruned_by_prior;
+        self.unreachable += o.unreachable;
         self.evaluated += o.evaluated;
         self.early_exits += o.early_exits;
         self.candidates += o.candidates;

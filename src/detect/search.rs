@@ -14,13 +14,17 @@
 use rayon::prelude::*;
 
 use super::{Candidate, DetectError, DetectParams, FrameFeatures, SearchStats};
-use crate::chamfer::score::orientation_diff;
+use super::features::{orient_cost_q, quantize_theta, DIST_FAR, DIST_UNIT_PX};
 use crate::chamfer::{ChamferModel, Template};
 use crate::geometry::BBox;
 use crate::prior::ScalePrior;
 
 /// The γ of eq. 7: the depth mean is taken over the inner `γ`-scaled box.
 pub const INNER_GAMMA: f32 = 0.8;
+
+/// The smallest position stride, pixels: below it neighbouring windows of a small template
+/// differ by less than the quantised distance resolution matters.
+pub const MIN_STRIDE_PX: usize = 2;
 
 /// A template scaled to one window size, as pixel offsets.
 #[derive(Clone, Debug)]
@@ -33,6 +37,8 @@ pub struct ScaledTemplate {
     pub offsets: Vec<(u32, u32)>,
     /// Edgel orientations, parallel to `offsets`.
     pub thetas: Vec<f32>,
+    /// The same, quantised as in [`super::features::quantize_theta`].
+    pub thetas_q: Vec<u8>,
 }
 
 /// Scale `t` to a window of height `h` pixels, keeping at most `max_edgels` distinct pixels.
@@ -61,11 +67,13 @@ pub fn scale_template(t: &Template, h: f32, max_edgels: usize) -> ScaledTemplate
         }
         k += step;
     }
+    let thetas_q = thetas.iter().map(|&t| quantize_theta(t)).collect();
     ScaledTemplate {
         w: wp,
         h: hp,
         offsets,
         thetas,
+        thetas_q,
     }
 }
 
@@ -79,7 +87,8 @@ pub fn scale_template(t: &Template, h: f32, max_edgels: usize) -> ScaledTemplate
 #[inline]
 pub fn chamfer_at(
     st: &ScaledTemplate,
-    packed: &[[f32; 3]],
+    packed: &[[u8; 2]],
+    nearest_depth: &[f32],
     width: usize,
     x0: usize,
     y0: usize,
@@ -92,23 +101,25 @@ pub fn chamfer_at(
     if n == 0 {
         return Some(1.0);
     }
-    let inv_h_tau = 1.0 / (st.h as f32 * tau);
+    // Quantised distance → fraction of τ·h.
+    let k_dist = DIST_UNIT_PX / (st.h as f32 * tau);
     let miss = (1.0 - lambda) + lambda * std::f32::consts::FRAC_2_PI;
-    let k_or = lambda * std::f32::consts::FRAC_2_PI;
     let limit = bound * n as f32;
     let mut acc = 0.0f32;
     let mut dev_acc = 0.0f32;
     let mut matched = 0u32;
     let base = y0 * width + x0;
-    for (i, (&(dx, dy), &th)) in st.offsets.iter().zip(&st.thetas).enumerate() {
-        let p = packed[base + dy as usize * width + dx as usize];
-        let r = p[0] * inv_h_tau; // distance / (h·τ)
-        if r < 1.0 {
-            acc += (1.0 - lambda) * r + k_or * orientation_diff(th, p[1]);
-            if let Some((f_theta, size_px_m, _)) = dev {
+    for (i, (&(dx, dy), &th)) in st.offsets.iter().zip(&st.thetas_q).enumerate() {
+        let idx = base + dy as usize * width + dx as usize;
+        let p = packed[idx];
+        let r = p[0] as f32 * k_dist; // distance / (h·τ)
+        if p[0] != DIST_FAR && r < 1.0 {
+            acc += (1.0 - lambda) * r + lambda * orient_cost_q(th, p[1]);
+            if let Some((f_theta, size_m, _)) = dev {
                 matched += 1;
-                if p[2] > 0.0 {
-                    dev_acc += ((p[2] - f_theta).abs() / size_px_m).min(1.0);
+                let z = nearest_depth[idx];
+                if z > 0.0 {
+                    dev_acc += ((z - f_theta).abs() / size_m).min(1.0);
                 }
             }
         } else {
@@ -120,11 +131,7 @@ pub fn chamfer_at(
     }
     let mut d = acc / n as f32;
     if let Some((_, _, w)) = dev {
-        let dv = if matched > 0 {
-            dev_acc / matched as f32
-        } else {
-            0.0
-        };
+        let dv = if matched > 0 { dev_acc / matched as f32 } else { 0.0 };
         d = (1.0 - w) * d + w * dv;
     }
     if d > bound {
@@ -175,7 +182,7 @@ pub fn chamfer_search(
                 &model.templates[ti],
                 h,
                 feats,
-                &cf.packed,
+                cf,
                 &prior,
                 params,
             )
@@ -199,12 +206,57 @@ struct WindowPrior {
     valid_fraction: f32,
 }
 
+/// The distance bound of a window as a function of its prior value: exact for the density
+/// form, and for the peak-normalised form read from a table indexed by the prior rounded *up*
+/// to 1/256 (a larger prior allows a larger distance, so the table never drops a window that
+/// could reach `min_score`; it saves a logarithm per window).
+struct BoundTable {
+    table: Option<Vec<Option<f32>>>,
+}
+
+const BOUND_STEPS: usize = 256;
+
+impl BoundTable {
+    fn new(model: &ChamferModel, params: &DetectParams) -> BoundTable {
+        let table = (params.prior_form == crate::prior::PriorForm::PeakNormalized).then(|| {
+            (0..=BOUND_STEPS)
+                .map(|k| {
+                    let v = k as f32 / BOUND_STEPS as f32;
+                    if v <= 0.0 {
+                        None
+                    } else {
+                        model.logistic.max_distance_for(params.min_score / v)
+                    }
+                })
+                .collect()
+        });
+        BoundTable { table }
+    }
+
+    #[inline]
+    fn bound(&self, model: &ChamferModel, min_score: f32, v: f32) -> Option<f32> {
+        match &self.table {
+            Some(t) if (0.0..=1.0).contains(&v) => t[(v * BOUND_STEPS as f32).ceil() as usize],
+            _ if v > 0.0 => model.logistic.max_distance_for(min_score / v),
+            _ => None,
+        }
+    }
+}
+
+/// Everything the scan keeps of a window that scored above `min_score`.
+struct Hit {
+    cell: usize,
+    appearance: f32,
+    distance: f32,
+    prior: WindowPrior,
+}
+
 fn scan_scale(
     model: &ChamferModel,
     t: &Template,
     h: f32,
     feats: &FrameFeatures,
-    packed: &[[f32; 3]],
+    cf: &super::features::ChamferFeatures,
     prior: &ScalePrior,
     params: &DetectParams,
 ) -> (Vec<Candidate>, SearchStats) {
@@ -216,25 +268,35 @@ fn scan_scale(
     if st.w > width || st.h > height {
         return (Vec::new(), stats);
     }
-    let step = ((mp.stride_frac * h).round() as usize).max(1);
+    let bounds = BoundTable::new(model, params);
+    let step = ((mp.stride_frac * h).round() as usize).max(MIN_STRIDE_PX);
     let nx = (width - st.w) / step + 1;
     let ny = (height - st.h) / step + 1;
     let mut grid: Vec<f32> = vec![-1.0; nx * ny];
-    let mut info: Vec<Option<(f32, f32, WindowPrior)>> = Vec::new();
-    info.resize_with(nx * ny, || None);
+    let mut hits: Vec<Hit> = Vec::new();
     let (s_theta, focal) =
         prior.scale_and_focal(st.w as f32, st.h as f32, frame.camera.fx, frame.camera.fy);
+    // The inner γ box as offsets from the window's corner (the same rounding as
+    // `BBox::shrink(INNER_GAMMA).clamp_to_pixels`).
+    let inner = BBox::new(0.0, 0.0, st.w as f32, st.h as f32).shrink(INNER_GAMMA);
+    let (ix0, iy0, ix1, iy1) = inner.clamp_to_pixels(st.w, st.h);
+    let depth = feats.depth.as_ref();
+    // Without per-window depth the prior, and so the bound, is the same for every window.
+    let constant = match (depth, params.use_prior) {
+        (Some(_), true) => None,
+        (None, true) => Some(prior.neutral(s_theta, focal)),
+        (_, false) => Some(1.0),
+    };
+    let constant_bound = constant.map(|v| bounds.bound(model, params.min_score, v));
     for gy in 0..ny {
         for gx in 0..nx {
             let (x0, y0) = (gx * step, gy * step);
             stats.windows += 1;
-            let bbox = BBox::new(x0 as f32, y0 as f32, (x0 + st.w) as f32, (y0 + st.h) as f32);
             let mut dev = None;
-            let wp = match (&feats.depth, params.use_prior) {
+            let wp = match (depth, params.use_prior) {
                 (Some(di), true) => {
-                    let (ix0, iy0, ix1, iy1) =
-                        bbox.shrink(INNER_GAMMA).clamp_to_pixels(width, height);
-                    let ds = di.stats(ix0, iy0, ix1, iy1);
+                    let (wx0, wy0, wx1, wy1) = (x0 + ix0, y0 + iy0, x0 + ix1, y0 + iy1);
+                    let ds = di.count_mean(wx0, wy0, wx1, wy1);
                     let pe = prior.eval(&ds, s_theta, focal);
                     if let Some(z) = pe.z {
                         if z.abs() > params.prune_sigma {
@@ -242,7 +304,9 @@ fn scan_scale(
                             continue;
                         }
                         let size = pe.size_m.unwrap_or(prior.size.mu_m);
-                        if mp.spread_prior && ds.std as f32 > mp.spread_factor * size {
+                        if mp.spread_prior
+                            && di.stats(wx0, wy0, wx1, wy1).std as f32 > mp.spread_factor * size
+                        {
                             stats.pruned_by_prior += 1;
                             continue;
                         }
@@ -257,47 +321,45 @@ fn scan_scale(
                         valid_fraction: pe.valid_fraction,
                     }
                 }
-                (Some(di), false) => {
-                    // Priors off: still report the depth facts of the window.
-                    let (ix0, iy0, ix1, iy1) =
-                        bbox.shrink(INNER_GAMMA).clamp_to_pixels(width, height);
-                    let ds = di.stats(ix0, iy0, ix1, iy1);
-                    let pe = prior.eval(&ds, s_theta, focal);
-                    WindowPrior {
-                        value: 1.0,
-                        depth_m: pe.depth_m,
-                        size_m: pe.size_m,
-                        valid_fraction: pe.valid_fraction,
-                    }
-                }
-                (None, use_prior) => WindowPrior {
-                    value: if use_prior {
-                        prior.neutral(s_theta, focal)
-                    } else {
-                        1.0
-                    },
+                // Priors off, or no depth: the depth facts of the window (if any) are filled
+                // in below, for the few windows that score.
+                _ => WindowPrior {
+                    value: constant.unwrap_or(1.0),
                     depth_m: None,
                     size_m: None,
                     valid_fraction: 0.0,
                 },
             };
-            // The appearance this window needs to reach min_score, and the distance bound.
-            let need = if wp.value > 0.0 {
-                params.min_score / wp.value
-            } else {
-                f32::INFINITY
+            // The appearance this window needs to reach min_score, as a distance bound.
+            let bound = match constant_bound {
+                Some(b) => b,
+                None => bounds.bound(model, params.min_score, wp.value),
             };
-            let Some(bound) = model.logistic.max_distance_for(need) else {
+            let Some(bound) = bound else {
+                stats.unreachable += 1;
                 continue;
             };
             stats.evaluated += 1;
-            match chamfer_at(&st, packed, width, x0, y0, mp.lambda, mp.tau, bound, dev) {
+            let d = chamfer_at(
+                &st,
+                &cf.packed,
+                &cf.nearest_depth,
+                width,
+                x0,
+                y0,
+                mp.lambda,
+                mp.tau,
+                bound,
+                dev,
+            );
+            match d {
                 Some(d) => {
                     let app = model.logistic.prob(d);
                     let score = app * wp.value;
                     if score >= params.min_score {
-                        grid[gy * nx + gx] = score;
-                        info[gy * nx + gx] = Some((app, d, wp));
+                        let cell = gy * nx + gx;
+                        grid[cell] = score;
+                        hits.push(Hit { cell, appearance: app, distance: d, prior: wp });
                     }
                 }
                 None => stats.early_exits += 1,
@@ -306,40 +368,41 @@ fn scan_scale(
     }
     // Local maxima over the 3×3 grid neighbourhood (ties: the first in raster order wins).
     let mut out = Vec::new();
-    for gy in 0..ny {
-        for gx in 0..nx {
-            let s = grid[gy * nx + gx];
-            if s < 0.0 {
-                continue;
-            }
-            let mut is_max = true;
-            'n: for ny_ in gy.saturating_sub(1)..=(gy + 1).min(ny - 1) {
-                for nx_ in gx.saturating_sub(1)..=(gx + 1).min(nx - 1) {
-                    let o = grid[ny_ * nx + nx_];
-                    let earlier = (ny_, nx_) < (gy, gx);
-                    if o > s || (o == s && earlier) {
-                        is_max = false;
-                        break 'n;
-                    }
+    for hit in hits {
+        let (gx, gy) = (hit.cell % nx, hit.cell / nx);
+        let s = grid[hit.cell];
+        let mut is_max = true;
+        'n: for ny_ in gy.saturating_sub(1)..=(gy + 1).min(ny - 1) {
+            for nx_ in gx.saturating_sub(1)..=(gx + 1).min(nx - 1) {
+                let o = grid[ny_ * nx + nx_];
+                let earlier = (ny_, nx_) < (gy, gx);
+                if o > s || (o == s && earlier) {
+                    is_max = false;
+                    break 'n;
                 }
             }
-            if !is_max {
-                continue;
-            }
-            let (app, distance, wp) = info[gy * nx + gx].take().expect("scored window has info");
-            let (x0, y0) = (gx * step, gy * step);
-            out.push(Candidate {
-                template: t.id.clone(),
-                bbox: BBox::new(x0 as f32, y0 as f32, (x0 + st.w) as f32, (y0 + st.h) as f32),
-                score: s,
-                appearance: app,
-                distance,
-                prior: wp.value,
-                depth_m: wp.depth_m,
-                size_m: wp.size_m,
-                depth_valid_fraction: wp.valid_fraction,
-            });
         }
+        if !is_max {
+            continue;
+        }
+        let (x0, y0) = (gx * step, gy * step);
+        let mut wp = hit.prior;
+        if let (Some(di), false) = (depth, params.use_prior) {
+            // Priors off: still report the window's depth facts.
+            let pe = prior.eval(&di.stats(x0 + ix0, y0 + iy0, x0 + ix1, y0 + iy1), s_theta, focal);
+            wp = WindowPrior { value: 1.0, depth_m: pe.depth_m, size_m: pe.size_m, valid_fraction: pe.valid_fraction };
+        }
+        out.push(Candidate {
+            template: t.id.clone(),
+            bbox: BBox::new(x0 as f32, y0 as f32, (x0 + st.w) as f32, (y0 + st.h) as f32),
+            score: s,
+            appearance: hit.appearance,
+            distance: hit.distance,
+            prior: wp.value,
+            depth_m: wp.depth_m,
+            size_m: wp.size_m,
+            depth_valid_fraction: wp.valid_fraction,
+        });
     }
     stats.candidates += out.len() as u64;
     (out, stats)
@@ -352,21 +415,22 @@ mod tests {
     use crate::chamfer::Edgel;
     use proptest::prelude::*;
 
-    /// Brute-force nearest-edgel lookup table: the oracle for the packed DT table.
-    fn brute_packed(w: usize, h: usize, edgels: &[(usize, usize, f32)]) -> Vec<[f32; 3]> {
-        let mut out = vec![[f32::INFINITY, 0.0, 0.0]; w * h];
+    /// Brute-force nearest-edgel lookup table, quantised like the real one: the oracle for
+    /// the packed DT table.
+    fn brute_packed(w: usize, h: usize, edgels: &[(usize, usize, f32)]) -> (Vec<[u8; 2]>, Vec<f32>) {
+        let mut best = vec![(f32::INFINITY, 0.0f32); w * h];
         for y in 0..h {
             for x in 0..w {
                 for &(ex, ey, et) in edgels {
-                    let d = (((x as f32 - ex as f32).powi(2)) + ((y as f32 - ey as f32).powi(2)))
-                        .sqrt();
-                    if d < out[y * w + x][0] {
-                        out[y * w + x] = [d, et, 0.0];
+                    let d = (((x as f32 - ex as f32).powi(2)) + ((y as f32 - ey as f32).powi(2))).sqrt();
+                    if d < best[y * w + x].0 {
+                        best[y * w + x] = (d, et);
                     }
                 }
             }
         }
-        out
+        let q = best.iter().map(|&(d, t)| [crate::detect::features::quantize_dist(d), quantize_theta(t)]).collect();
+        (q, vec![0.0; w * h])
     }
 
     proptest! {
@@ -378,13 +442,13 @@ mod tests {
             x0 in 0usize..12, y0 in 0usize..12,
         ) {
             let (w, h) = (32usize, 32usize);
-            let mut st = ScaledTemplate { w: 20, h: 20, offsets: vec![], thetas: vec![] };
+            let mut st = ScaledTemplate { w: 20, h: 20, offsets: vec![], thetas: vec![], thetas_q: vec![] };
             let mut seen = std::collections::HashSet::new();
             for &(dx, dy, t) in &tpl {
-                if seen.insert((dx, dy)) { st.offsets.push((dx, dy)); st.thetas.push(t); }
+                if seen.insert((dx, dy)) { st.offsets.push((dx, dy)); st.thetas.push(t); st.thetas_q.push(quantize_theta(t)); }
             }
-            let packed = brute_packed(w, h, &edg);
-            let fast = chamfer_at(&st, &packed, w, x0, y0, 0.25, 0.15, f32::INFINITY, None).unwrap();
+            let (packed, nd) = brute_packed(w, h, &edg);
+            let fast = chamfer_at(&st, &packed, &nd, w, x0, y0, 0.25, 0.15, f32::INFINITY, None).unwrap();
             let pts: Vec<_> = st.offsets.iter().zip(&st.thetas)
                 .map(|(&(dx, dy), &t)| ((x0 + dx as usize) as f32, (y0 + dy as usize) as f32, t)).collect();
             let e: Vec<_> = edg.iter().map(|&(x, y, t)| (x as f32, y as f32, t)).collect();
@@ -397,13 +461,22 @@ mod tests {
                 ds.len() < 2 || ds[1] - ds[0] > 1e-4
             });
             if unique {
-                prop_assert!((fast - r.total).abs() < 1e-4, "{} vs {}", fast, r.total);
+                // Quantisation: ≤ 0.125 px of distance over τ·h = 3 px, and ≤ 0.35° of
+                // orientation, per edgel; edgels right at the τ boundary may flip side.
+                let tol = 0.75 * 0.125 / 3.0 + 0.25 * (1.0 / 256.0) + 1e-4;
+                let near_boundary = pts.iter().any(|&(px, py, _)| {
+                    let d = e.iter().map(|&(ex, ey, _)| ((px-ex).powi(2)+(py-ey).powi(2)).sqrt()).fold(f32::INFINITY, f32::min);
+                    (d - 3.0).abs() < 0.2
+                });
+                if !near_boundary {
+                    prop_assert!((fast - r.total).abs() < tol, "{} vs {}", fast, r.total);
+                }
             }
             // Early exit is exact: with bound = the true distance the window survives,
             // with a bound below it the window is dropped.
-            prop_assert!(chamfer_at(&st, &packed, w, x0, y0, 0.25, 0.15, fast + 1e-5, None).is_some());
+            prop_assert!(chamfer_at(&st, &packed, &nd, w, x0, y0, 0.25, 0.15, fast + 1e-5, None).is_some());
             if fast > 1e-3 {
-                prop_assert!(chamfer_at(&st, &packed, w, x0, y0, 0.25, 0.15, fast * 0.99 - 1e-4, None).is_none());
+                prop_assert!(chamfer_at(&st, &packed, &nd, w, x0, y0, 0.25, 0.15, fast * 0.99 - 1e-4, None).is_none());
             }
         }
     }

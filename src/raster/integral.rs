@@ -136,6 +136,20 @@ impl DepthIntegrals {
     /// # Panics
     /// If the box exceeds the map (see [`Integral::sum`]).
     pub fn stats(&self, x0: usize, y0: usize, x1: usize, y1: usize) -> DepthStats {
+        let mut st = self.count_mean(x0, y0, x1, y1);
+        if st.count >= 2.0 {
+            let var = self.sum_sq.sum(x0, y0, x1, y1) / st.count - st.mean * st.mean;
+            st.std = var.max(0.0).sqrt();
+        }
+        st
+    }
+
+    /// [`DepthIntegrals::stats`] without the spread (`std` is 0): two table reads instead of
+    /// three and no square root, for the per-window hot path.
+    ///
+    /// # Panics
+    /// If the box exceeds the map (see [`Integral::sum`]).
+    pub fn count_mean(&self, x0: usize, y0: usize, x1: usize, y1: usize) -> DepthStats {
         let area = (x1.saturating_sub(x0) * y1.saturating_sub(y0)) as f64;
         // Counts are integers summed exactly in f64; round away any representation noise.
         let count = self.count.sum(x0, y0, x1, y1).round();
@@ -148,18 +162,11 @@ impl DepthIntegrals {
             };
         }
         let s = self.sum.sum(x0, y0, x1, y1);
-        let mean = s / count;
-        let std = if count < 2.0 {
-            0.0
-        } else {
-            let var = self.sum_sq.sum(x0, y0, x1, y1) / count - mean * mean;
-            var.max(0.0).sqrt()
-        };
         DepthStats {
             count,
             area,
-            mean,
-            std,
+            mean: s / count,
+            std: 0.0,
         }
     }
 }
