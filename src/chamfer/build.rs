@@ -200,6 +200,10 @@ pub fn fit_size_prior(heights: &[f32], floor_frac: f32) -> Option<SizePrior> {
     })
 }
 
+/// Calibration windows are collected only up to this oriented chamfer distance (in `[0, 1]`;
+/// a window this far from every template is background whatever the calibration).
+pub const CALIBRATION_MAX_DISTANCE: f32 = 0.5;
+
 /// Calibration samples `(distance, is_object)` for one model on the frames `train`: the
 /// detector's own windows (appearance only), after NMS. Each ground-truth box contributes its
 /// best window with IoU ≥ 0.5; the `negatives_per_frame` best windows overlapping no box of
@@ -210,14 +214,15 @@ pub fn calibration_samples(
     model: &ChamferModel,
     negatives_per_frame: usize,
 ) -> Vec<(f32, bool)> {
+    let mut m = model.clone();
+    m.logistic = Logistic::default();
+    // Windows farther than this distance are never among a frame's best: skip them early.
     let params = DetectParams {
-        min_score: 0.0,
+        min_score: m.logistic.prob(CALIBRATION_MAX_DISTANCE),
         use_prior: false,
         max_detections: usize::MAX,
         ..DetectParams::default()
     };
-    let mut m = model.clone();
-    m.logistic = Logistic::default();
     let mut out = Vec::new();
     for tf in data.select(train) {
         let feats = FrameFeatures::new(&tf.frame, m.params.edges);
