@@ -44,7 +44,8 @@ pub struct ChamferParams {
     pub scales_per_octave: u32,
     /// See `scales_per_octave`.
     pub scale_steps: u32,
-    /// Position stride as a fraction of the window height (the stride grows with scale).
+    /// Coarse position stride as a fraction of the window height (the stride grows with
+    /// scale); local maxima are refined at half this stride.
     pub stride_frac: f32,
     /// Smallest window height searched, pixels.
     pub min_window_px: f32,
@@ -63,7 +64,7 @@ impl Default for ChamferParams {
             edges: EdgeParams::default(),
             scales_per_octave: 8,
             scale_steps: 15,
-            stride_frac: 0.07,
+            stride_frac: 0.1,
             min_window_px: 24.0,
             max_edgels: 96,
         }

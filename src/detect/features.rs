@@ -61,15 +61,33 @@ impl<'a> FrameFeatures<'a> {
                     if n == u32::MAX {
                         [DIST_FAR, 0]
                     } else {
-                        [quantize_dist(d), quantize_theta(edges.orientation[n as usize])]
+                        [
+                            quantize_dist(d),
+                            quantize_theta(edges.orientation[n as usize]),
+                        ]
                     }
                 })
                 .collect();
             let nearest_depth = match &f.depth {
-                Some(dm) => dt.nearest.iter().map(|&n| if n == u32::MAX { 0.0 } else { dm.data[n as usize] }).collect(),
+                Some(dm) => dt
+                    .nearest
+                    .iter()
+                    .map(|&n| {
+                        if n == u32::MAX {
+                            0.0
+                        } else {
+                            dm.data[n as usize]
+                        }
+                    })
+                    .collect(),
                 None => Vec::new(),
             };
-            ChamferFeatures { edges, dt, packed, nearest_depth }
+            ChamferFeatures {
+                edges,
+                dt,
+                packed,
+                nearest_depth,
+            }
         })
     }
 }

@@ -13,8 +13,8 @@
 
 use rayon::prelude::*;
 
-use super::{Candidate, DetectError, DetectParams, FrameFeatures, SearchStats};
 use super::features::{orient_cost_q, quantize_theta, DIST_FAR, DIST_UNIT_PX};
+use super::{Candidate, DetectError, DetectParams, FrameFeatures, SearchStats};
 use crate::chamfer::{ChamferModel, Template};
 use crate::geometry::BBox;
 use crate::prior::ScalePrior;
@@ -22,8 +22,7 @@ use crate::prior::ScalePrior;
 /// The γ of eq. 7: the depth mean is taken over the inner `γ`-scaled box.
 pub const INNER_GAMMA: f32 = 0.8;
 
-/// The smallest position stride, pixels: below it neighbouring windows of a small template
-/// differ by less than the quantised distance resolution matters.
+/// The smallest coarse position stride, pixels (the refinement then steps by half of it).
 pub const MIN_STRIDE_PX: usize = 2;
 
 /// A template scaled to one window size, as pixel offsets.
@@ -131,7 +130,11 @@ pub fn chamfer_at(
     }
     let mut d = acc / n as f32;
     if let Some((_, _, w)) = dev {
-        let dv = if matched > 0 { dev_acc / matched as f32 } else { 0.0 };
+        let dv = if matched > 0 {
+            dev_acc / matched as f32
+        } else {
+            0.0
+        };
         d = (1.0 - w) * d + w * dv;
     }
     if d > bound {
@@ -177,15 +180,7 @@ pub fn chamfer_search(
             if super::check_deadline(params, std::time::Instant::now()).is_err() {
                 return (Vec::new(), SearchStats::default());
             }
-            scan_scale(
-                model,
-                &model.templates[ti],
-                h,
-                feats,
-                cf,
-                &prior,
-                params,
-            )
+            scan_scale(model, &model.templates[ti], h, feats, cf, &prior, params)
         })
         .collect();
     super::check_deadline(params, std::time::Instant::now())?;
@@ -245,12 +240,125 @@ impl BoundTable {
 
 /// Everything the scan keeps of a window that scored above `min_score`.
 struct Hit {
-    cell: usize,
+    x0: usize,
+    y0: usize,
+    score: f32,
     appearance: f32,
     distance: f32,
     prior: WindowPrior,
 }
 
+/// The per-scale constants of the window evaluation.
+struct ScaleCtx<'a> {
+    model: &'a ChamferModel,
+    st: ScaledTemplate,
+    cf: &'a super::features::ChamferFeatures,
+    depth: Option<&'a crate::raster::integral::DepthIntegrals>,
+    prior: &'a ScalePrior,
+    params: &'a DetectParams,
+    bounds: BoundTable,
+    width: usize,
+    s_theta: f32,
+    focal: f32,
+    inner: (usize, usize, usize, usize),
+    constant: Option<f32>,
+    constant_bound: Option<Option<f32>>,
+}
+
+impl ScaleCtx<'_> {
+    /// Score the window with top-left `(x0, y0)`: prior first, then the chamfer sum (which
+    /// stops early once it cannot beat `floor`, the better of `min_score` and the caller's).
+    fn eval(&self, x0: usize, y0: usize, floor: f32, stats: &mut SearchStats) -> Option<Hit> {
+        let (mp, params, prior) = (&self.model.params, self.params, self.prior);
+        let (ix0, iy0, ix1, iy1) = self.inner;
+        let (wx0, wy0, wx1, wy1) = (x0 + ix0, y0 + iy0, x0 + ix1, y0 + iy1);
+        stats.windows += 1;
+        let mut dev = None;
+        let wp = match (self.depth, params.use_prior) {
+            (Some(di), true) => {
+                let ds = di.count_mean(wx0, wy0, wx1, wy1);
+                let pe = prior.eval(&ds, self.s_theta, self.focal);
+                if let Some(z) = pe.z {
+                    if z.abs() > params.prune_sigma {
+                        stats.pruned_by_prior += 1;
+                        return None;
+                    }
+                    let size = pe.size_m.unwrap_or(prior.size.mu_m);
+                    if mp.spread_prior
+                        && di.stats(wx0, wy0, wx1, wy1).std as f32 > mp.spread_factor * size
+                    {
+                        stats.pruned_by_prior += 1;
+                        return None;
+                    }
+                    if mp.depth_dev_weight > 0.0 {
+                        dev = Some((pe.depth_m.unwrap_or(0.0), size, mp.depth_dev_weight));
+                    }
+                }
+                WindowPrior {
+                    value: pe.value,
+                    depth_m: pe.depth_m,
+                    size_m: pe.size_m,
+                    valid_fraction: pe.valid_fraction,
+                }
+            }
+            // Priors off, or no depth: the depth facts (if any) are filled in for the few
+            // windows that become candidates.
+            _ => WindowPrior {
+                value: self.constant.unwrap_or(1.0),
+                depth_m: None,
+                size_m: None,
+                valid_fraction: 0.0,
+            },
+        };
+        // The appearance this window needs to beat the floor, as a distance bound.
+        let bound = if floor <= params.min_score {
+            match self.constant_bound {
+                Some(b) => b,
+                None => self.bounds.bound(self.model, params.min_score, wp.value),
+            }
+        } else if wp.value > 0.0 {
+            self.model.logistic.max_distance_for(floor / wp.value)
+        } else {
+            None
+        };
+        let Some(bound) = bound else {
+            stats.unreachable += 1;
+            return None;
+        };
+        stats.evaluated += 1;
+        let d = chamfer_at(
+            &self.st,
+            &self.cf.packed,
+            &self.cf.nearest_depth,
+            self.width,
+            x0,
+            y0,
+            mp.lambda,
+            mp.tau,
+            bound,
+            dev,
+        );
+        let Some(d) = d else {
+            stats.early_exits += 1;
+            return None;
+        };
+        let appearance = self.model.logistic.prob(d);
+        let score = appearance * wp.value;
+        (score >= params.min_score && score >= floor).then_some(Hit {
+            x0,
+            y0,
+            score,
+            appearance,
+            distance: d,
+            prior: wp,
+        })
+    }
+}
+
+/// Scan one (template, scale): a coarse grid at stride `stride_frac · h`, then each coarse
+/// local maximum is refined by hill-climbing on the half-stride grid around it, as paper 000
+/// suggests ("sampling at a greater frequency in regions where the chamfer distance is
+/// small"). This evaluates about a third of the windows of the fine grid.
 fn scan_scale(
     model: &ChamferModel,
     t: &Template,
@@ -268,18 +376,18 @@ fn scan_scale(
     if st.w > width || st.h > height {
         return (Vec::new(), stats);
     }
-    let bounds = BoundTable::new(model, params);
-    let step = ((mp.stride_frac * h).round() as usize).max(MIN_STRIDE_PX);
+    let fine = ((0.5 * mp.stride_frac * h).round() as usize)
+        .max(MIN_STRIDE_PX / 2)
+        .max(1);
+    let step = 2 * fine;
     let nx = (width - st.w) / step + 1;
     let ny = (height - st.h) / step + 1;
-    let mut grid: Vec<f32> = vec![-1.0; nx * ny];
-    let mut hits: Vec<Hit> = Vec::new();
     let (s_theta, focal) =
         prior.scale_and_focal(st.w as f32, st.h as f32, frame.camera.fx, frame.camera.fy);
     // The inner γ box as offsets from the window's corner (the same rounding as
     // `BBox::shrink(INNER_GAMMA).clamp_to_pixels`).
     let inner = BBox::new(0.0, 0.0, st.w as f32, st.h as f32).shrink(INNER_GAMMA);
-    let (ix0, iy0, ix1, iy1) = inner.clamp_to_pixels(st.w, st.h);
+    let inner = inner.clamp_to_pixels(st.w, st.h);
     let depth = feats.depth.as_ref();
     // Without per-window depth the prior, and so the bound, is the same for every window.
     let constant = match (depth, params.use_prior) {
@@ -287,90 +395,40 @@ fn scan_scale(
         (None, true) => Some(prior.neutral(s_theta, focal)),
         (_, false) => Some(1.0),
     };
+    let bounds = BoundTable::new(model, params);
     let constant_bound = constant.map(|v| bounds.bound(model, params.min_score, v));
+    let (sw, sh) = (st.w, st.h);
+    let ctx = ScaleCtx {
+        model,
+        st,
+        cf,
+        depth,
+        prior,
+        params,
+        bounds,
+        width,
+        s_theta,
+        focal,
+        inner,
+        constant,
+        constant_bound,
+    };
+    let mut grid: Vec<f32> = vec![-1.0; nx * ny];
+    let mut hits: Vec<(usize, Hit)> = Vec::new();
     for gy in 0..ny {
         for gx in 0..nx {
-            let (x0, y0) = (gx * step, gy * step);
-            stats.windows += 1;
-            let mut dev = None;
-            let wp = match (depth, params.use_prior) {
-                (Some(di), true) => {
-                    let (wx0, wy0, wx1, wy1) = (x0 + ix0, y0 + iy0, x0 + ix1, y0 + iy1);
-                    let ds = di.count_mean(wx0, wy0, wx1, wy1);
-                    let pe = prior.eval(&ds, s_theta, focal);
-                    if let Some(z) = pe.z {
-                        if z.abs() > params.prune_sigma {
-                            stats.pruned_by_prior += 1;
-                            continue;
-                        }
-                        let size = pe.size_m.unwrap_or(prior.size.mu_m);
-                        if mp.spread_prior
-                            && di.stats(wx0, wy0, wx1, wy1).std as f32 > mp.spread_factor * size
-                        {
-                            stats.pruned_by_prior += 1;
-                            continue;
-                        }
-                        if mp.depth_dev_weight > 0.0 {
-                            dev = Some((pe.depth_m.unwrap_or(0.0), size, mp.depth_dev_weight));
-                        }
-                    }
-                    WindowPrior {
-                        value: pe.value,
-                        depth_m: pe.depth_m,
-                        size_m: pe.size_m,
-                        valid_fraction: pe.valid_fraction,
-                    }
-                }
-                // Priors off, or no depth: the depth facts of the window (if any) are filled
-                // in below, for the few windows that score.
-                _ => WindowPrior {
-                    value: constant.unwrap_or(1.0),
-                    depth_m: None,
-                    size_m: None,
-                    valid_fraction: 0.0,
-                },
-            };
-            // The appearance this window needs to reach min_score, as a distance bound.
-            let bound = match constant_bound {
-                Some(b) => b,
-                None => bounds.bound(model, params.min_score, wp.value),
-            };
-            let Some(bound) = bound else {
-                stats.unreachable += 1;
-                continue;
-            };
-            stats.evaluated += 1;
-            let d = chamfer_at(
-                &st,
-                &cf.packed,
-                &cf.nearest_depth,
-                width,
-                x0,
-                y0,
-                mp.lambda,
-                mp.tau,
-                bound,
-                dev,
-            );
-            match d {
-                Some(d) => {
-                    let app = model.logistic.prob(d);
-                    let score = app * wp.value;
-                    if score >= params.min_score {
-                        let cell = gy * nx + gx;
-                        grid[cell] = score;
-                        hits.push(Hit { cell, appearance: app, distance: d, prior: wp });
-                    }
-                }
-                None => stats.early_exits += 1,
+            if let Some(hit) = ctx.eval(gx * step, gy * step, 0.0, &mut stats) {
+                grid[gy * nx + gx] = hit.score;
+                hits.push((gy * nx + gx, hit));
             }
         }
     }
-    // Local maxima over the 3×3 grid neighbourhood (ties: the first in raster order wins).
+    let (max_x, max_y) = (width - sw, height - sh);
     let mut out = Vec::new();
-    for hit in hits {
-        let (gx, gy) = (hit.cell % nx, hit.cell / nx);
-        let s = grid[hit.cell];
+    for (cell, hit) in hits {
+        // Coarse local maxima over the 3×3 neighbourhood (ties: the first in raster order).
+        let (gx, gy) = (cell % nx, cell / nx);
+        let s = grid[cell];
         let mut is_max = true;
         'n: for ny_ in gy.saturating_sub(1)..=(gy + 1).min(ny - 1) {
             for nx_ in gx.saturating_sub(1)..=(gx + 1).min(nx - 1) {
@@ -385,19 +443,62 @@ fn scan_scale(
         if !is_max {
             continue;
         }
-        let (x0, y0) = (gx * step, gy * step);
-        let mut wp = hit.prior;
+        // Hill-climb on the fine grid, at most two moves; neighbours are tried in a fixed
+        // order and must beat the current best strictly.
+        let mut best = hit;
+        for _ in 0..2 {
+            let (cx, cy) = (best.x0, best.y0);
+            let mut moved = None;
+            for (ddx, ddy) in [
+                (-1i64, -1i64),
+                (0, -1),
+                (1, -1),
+                (-1, 0),
+                (1, 0),
+                (-1, 1),
+                (0, 1),
+                (1, 1),
+            ] {
+                let x = cx as i64 + ddx * fine as i64;
+                let y = cy as i64 + ddy * fine as i64;
+                if x < 0 || y < 0 || x as usize > max_x || y as usize > max_y {
+                    continue;
+                }
+                let floor = moved.as_ref().map_or(best.score, |m: &Hit| m.score);
+                if let Some(c) = ctx.eval(x as usize, y as usize, floor, &mut stats) {
+                    if c.score > floor {
+                        moved = Some(c);
+                    }
+                }
+            }
+            match moved {
+                Some(m) => best = m,
+                None => break,
+            }
+        }
+        let (x0, y0) = (best.x0, best.y0);
+        let mut wp = best.prior;
         if let (Some(di), false) = (depth, params.use_prior) {
             // Priors off: still report the window's depth facts.
-            let pe = prior.eval(&di.stats(x0 + ix0, y0 + iy0, x0 + ix1, y0 + iy1), s_theta, focal);
-            wp = WindowPrior { value: 1.0, depth_m: pe.depth_m, size_m: pe.size_m, valid_fraction: pe.valid_fraction };
+            let (ix0, iy0, ix1, iy1) = ctx.inner;
+            let pe = prior.eval(
+                &di.stats(x0 + ix0, y0 + iy0, x0 + ix1, y0 + iy1),
+                s_theta,
+                focal,
+            );
+            wp = WindowPrior {
+                value: 1.0,
+                depth_m: pe.depth_m,
+                size_m: pe.size_m,
+                valid_fraction: pe.valid_fraction,
+            };
         }
         out.push(Candidate {
             template: t.id.clone(),
-            bbox: BBox::new(x0 as f32, y0 as f32, (x0 + st.w) as f32, (y0 + st.h) as f32),
-            score: s,
-            appearance: hit.appearance,
-            distance: hit.distance,
+            bbox: BBox::new(x0 as f32, y0 as f32, (x0 + sw) as f32, (y0 + sh) as f32),
+            score: best.score,
+            appearance: best.appearance,
+            distance: best.distance,
             prior: wp.value,
             depth_m: wp.depth_m,
             size_m: wp.size_m,
@@ -417,19 +518,27 @@ mod tests {
 
     /// Brute-force nearest-edgel lookup table, quantised like the real one: the oracle for
     /// the packed DT table.
-    fn brute_packed(w: usize, h: usize, edgels: &[(usize, usize, f32)]) -> (Vec<[u8; 2]>, Vec<f32>) {
+    fn brute_packed(
+        w: usize,
+        h: usize,
+        edgels: &[(usize, usize, f32)],
+    ) -> (Vec<[u8; 2]>, Vec<f32>) {
         let mut best = vec![(f32::INFINITY, 0.0f32); w * h];
         for y in 0..h {
             for x in 0..w {
                 for &(ex, ey, et) in edgels {
-                    let d = (((x as f32 - ex as f32).powi(2)) + ((y as f32 - ey as f32).powi(2))).sqrt();
+                    let d = (((x as f32 - ex as f32).powi(2)) + ((y as f32 - ey as f32).powi(2)))
+                        .sqrt();
                     if d < best[y * w + x].0 {
                         best[y * w + x] = (d, et);
                     }
                 }
             }
         }
-        let q = best.iter().map(|&(d, t)| [crate::detect::features::quantize_dist(d), quantize_theta(t)]).collect();
+        let q = best
+            .iter()
+            .map(|&(d, t)| [crate::detect::features::quantize_dist(d), quantize_theta(t)])
+            .collect();
         (q, vec![0.0; w * h])
     }
 

@@ -121,7 +121,11 @@ impl ScalePrior {
         let size = f * s_theta / focal;
         let z = (size - self.size.mu_m) / self.size.sigma_m;
         // Beyond 6 σ the prior is below 1.6e-8: skip the exponential (such windows are pruned).
-        let peak = if z.abs() > 6.0 { 0.0 } else { (-0.5 * z * z).exp() };
+        let peak = if z.abs() > 6.0 {
+            0.0
+        } else {
+            (-0.5 * z * z).exp()
+        };
         let value = match self.form {
             PriorForm::PeakNormalized => peak,
             PriorForm::Density => peak * self.peak_density(s_theta, focal),

@@ -1,0 +1,378 @@
+//! The chamfer detector end to end on scenes the project generates itself: models built from
+//! synthetic training frames, measured on other synthetic frames, and pinned by golden files.
+
+use std::path::PathBuf;
+use std::sync::OnceLock;
+
+use depthprior::chamfer::build::{
+    build_models, BuildOptions, TrainFrame, TrainObject, TrainingSet,
+};
+use depthprior::detect::{detect, DetectOutput, DetectParams};
+use depthprior::eval::{evaluate, DetBox, FrameEval, GtBox};
+use depthprior::model::chamfer_file::to_file;
+use depthprior::model::{parse_model, Registry};
+use depthprior::raster::{Depth, Frame, Gray};
+use depthprior::synth::{generate, SynthConfig, SynthFrame};
+
+fn frame_of(s: &SynthFrame, cfg: &SynthConfig) -> Frame {
+    Frame::new(Gray::from_rgb(&s.rgb), Some(s.depth.clone()), cfg.camera).expect("synthetic frame")
+}
+
+fn training_set(frames: &[SynthFrame], cfg: &SynthConfig) -> TrainingSet {
+    TrainingSet {
+        frames: frames
+            .iter()
+            .map(|s| TrainFrame {
+                id: s.index as u64,
+                name: s.name.clone(),
+                frame: frame_of(s, cfg),
+                objects: s
+                    .objects
+                    .iter()
+                    .map(|o| TrainObject {
+                        class: o.class.name().to_string(),
+                        bbox: o.bbox,
+                        suspect: false,
+                        n_parts: o.n_parts,
+                        mask: Some(
+                            s.mask
+                                .pixels()
+                                .map(|p| u8::from(p[0] == o.mask_value))
+                                .collect(),
+                        ),
+                    })
+                    .collect(),
+            })
+            .collect(),
+    }
+}
+
+fn train_cfg() -> SynthConfig {
+    SynthConfig {
+        seed: 101,
+        ..SynthConfig::default()
+    }
+}
+
+fn test_cfg() -> SynthConfig {
+    SynthConfig {
+        seed: 202,
+        distractor_rate: 0.8,
+        ..SynthConfig::default()
+    }
+}
+
+/// Models built once from 10 synthetic training frames, written to JSON and read back exactly
+/// as the server would load them.
+fn registry() -> &'static Registry {
+    static REG: OnceLock<Registry> = OnceLock::new();
+    REG.get_or_init(|| {
+        let cfg = train_cfg();
+        let frames = generate(&cfg, 10);
+        let ts = training_set(&frames, &cfg);
+        let ids: Vec<u64> = ts.frames.iter().map(|f| f.id).collect();
+        let classes = ts.classes_in(&ids);
+        let models =
+            build_models(&ts, &ids, &classes, &BuildOptions::default(), false).expect("build");
+        let loaded = models
+            .iter()
+            .map(|m| {
+                let f = to_file(&m.class, "test", m, serde_json::Value::Null);
+                let bytes = serde_json::to_vec(&f).expect("json");
+                parse_model(&format!("{}.chamfer.json", m.class), &bytes).expect("round trip")
+            })
+            .collect();
+        Registry::from_models(loaded).expect("registry")
+    })
+}
+
+fn test_frames() -> &'static Vec<SynthFrame> {
+    static F: OnceLock<Vec<SynthFrame>> = OnceLock::new();
+    F.get_or_init(|| generate(&test_cfg(), 8))
+}
+
+fn params(use_prior: bool) -> DetectParams {
+    DetectParams {
+        min_score: 0.001,
+        max_detections: 50,
+        use_prior,
+        ..DetectParams::default()
+    }
+}
+
+fn run(frame: &Frame, use_prior: bool) -> DetectOutput {
+    detect(registry(), &[], frame, &params(use_prior)).expect("detect")
+}
+
+fn mean_ap(use_prior: bool) -> (f32, Vec<DetectOutput>) {
+    let cfg = test_cfg();
+    let mut evals = Vec::new();
+    let mut outs = Vec::new();
+    for s in test_frames() {
+        let out = run(&frame_of(s, &cfg), use_prior);
+        evals.push(FrameEval {
+            gt: s
+                .objects
+                .iter()
+                .map(|o| GtBox {
+                    class: o.class.name().into(),
+                    bbox: o.bbox,
+                    suspect: false,
+                })
+                .collect(),
+            dets: out
+                .detections
+                .iter()
+                .map(|d| DetBox {
+                    class: d.class.clone(),
+                    bbox: d.bbox,
+                    score: d.score,
+                })
+                .collect(),
+        });
+        outs.push(out);
+    }
+    let modelled: Vec<String> = registry().models.iter().map(|m| m.class.clone()).collect();
+    (
+        evaluate(&evals, 0.5, &modelled).expect("eval").mean_ap,
+        outs,
+    )
+}
+
+#[test]
+fn prior_raises_average_precision_on_synthetic_scenes() {
+    let (with, _) = mean_ap(true);
+    let (without, _) = mean_ap(false);
+    eprintln!("synthetic mAP: with prior {with:.3}, without {without:.3}");
+    assert!(
+        with > without,
+        "the scale prior must help on scenes with wrong-scale distractors: {with} vs {without}"
+    );
+    assert!(
+        with >= 0.5,
+        "with the prior the detector finds most synthetic objects: mAP {with}"
+    );
+}
+
+#[test]
+fn distractors_at_the_wrong_scale_are_rejected_by_the_prior() {
+    let cfg = test_cfg();
+    let (mut hits_with, mut hits_without, mut posters) = (0, 0, 0);
+    for s in test_frames() {
+        if s.distractors.is_empty() {
+            continue;
+        }
+        let f = frame_of(s, &cfg);
+        for (use_prior, hits) in [(true, &mut hits_with), (false, &mut hits_without)] {
+            let out = run(&f, use_prior);
+            // The top 5 detections of the frame that land on a poster.
+            *hits += out
+                .detections
+                .iter()
+                .take(5)
+                .filter(|d| s.distractors.iter().any(|p| p.bbox.iou(&d.bbox) >= 0.5))
+                .count();
+        }
+        posters += s.distractors.len();
+    }
+    eprintln!("posters {posters}: in the top 5 with prior {hits_with}, without {hits_without}");
+    assert!(posters > 0, "the test scenes must contain posters");
+    assert!(
+        hits_with < hits_without || hits_without == 0,
+        "with {hits_with} without {hits_without}"
+    );
+    assert_eq!(
+        hits_with, 0,
+        "no poster may rank in the top 5 with the prior"
+    );
+}
+
+#[test]
+fn an_object_without_any_depth_is_still_found() {
+    let cfg = test_cfg();
+    let s = &test_frames()[0];
+    let target = &s.objects[0];
+    // Remove all depth: every window gets the neutral prior.
+    let f = Frame::new(
+        Gray::from_rgb(&s.rgb),
+        Some(Depth::missing(s.depth.width, s.depth.height)),
+        cfg.camera,
+    )
+    .unwrap();
+    let out = run(&f, true);
+    let found = out
+        .detections
+        .iter()
+        .any(|d| d.class == target.class.name() && d.bbox.iou(&target.bbox) >= 0.5);
+    assert!(
+        found,
+        "object {:?} at {:?} not found without depth",
+        target.class, target.bbox
+    );
+    assert!(out
+        .detections
+        .iter()
+        .all(|d| d.depth_m.is_none() && (d.prior - std::f32::consts::FRAC_1_SQRT_2).abs() < 1e-6));
+    // And with no depth map at all.
+    let f = Frame::new(Gray::from_rgb(&s.rgb), None, cfg.camera).unwrap();
+    let out = run(&f, true);
+    assert!(out
+        .detections
+        .iter()
+        .any(|d| d.class == target.class.name() && d.bbox.iou(&target.bbox) >= 0.5));
+}
+
+#[test]
+fn missing_depth_neither_helps_nor_hurts_a_true_object_on_average() {
+    // Average over the test objects: the prior of the best window on each object with its
+    // depth, against the neutral value given when its depth is removed.
+    let cfg = test_cfg();
+    let mut priors = Vec::new();
+    for s in test_frames() {
+        let out = run(&frame_of(s, &cfg), true);
+        for o in &s.objects {
+            if let Some(d) = out
+                .detections
+                .iter()
+                .find(|d| d.class == o.class.name() && d.bbox.iou(&o.bbox) >= 0.5)
+            {
+                priors.push(d.prior);
+            }
+        }
+    }
+    let mean = priors.iter().sum::<f32>() / priors.len().max(1) as f32;
+    eprintln!(
+        "{} objects found, mean prior {mean:.3} vs neutral {:.3}",
+        priors.len(),
+        std::f32::consts::FRAC_1_SQRT_2
+    );
+    assert!(priors.len() >= 5);
+    // The class's σ is floored at 25 % of μ, wider than the synthetic ±10 % spread, so true
+    // objects sit nearer the mode than N(0,1) would put them: their mean prior is at least the
+    // neutral value, and a depthless window never outranks an equally good window with depth.
+    assert!(
+        mean >= std::f32::consts::FRAC_1_SQRT_2 - 0.05,
+        "mean prior of true objects {mean}"
+    );
+}
+
+#[test]
+fn output_is_deterministic_across_thread_counts() {
+    let cfg = test_cfg();
+    let f = frame_of(&test_frames()[1], &cfg);
+    let one = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap()
+        .install(|| run(&f, true));
+    let two = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap()
+        .install(|| run(&f, true));
+    assert_eq!(one.detections, two.detections);
+    assert_eq!(one.stats, two.stats);
+}
+
+#[test]
+fn depth_pruning_skips_most_windows_and_keeps_recall() {
+    let cfg = test_cfg();
+    let (mut windows, mut pruned) = (0u64, 0u64);
+    let (mut found_with, mut found_without, mut total) = (0, 0, 0);
+    for s in test_frames() {
+        let f = frame_of(s, &cfg);
+        let w = run(&f, true);
+        let wo = run(&f, false);
+        windows += w.stats.windows;
+        pruned += w.stats.pruned_by_prior;
+        for o in &s.objects {
+            total += 1;
+            let hit = |out: &DetectOutput| {
+                out.detections
+                    .iter()
+                    .any(|d| d.class == o.class.name() && d.bbox.iou(&o.bbox) >= 0.5)
+            };
+            found_with += usize::from(hit(&w));
+            found_without += usize::from(hit(&wo));
+        }
+    }
+    let frac = pruned as f64 / windows as f64;
+    eprintln!("pruned {:.1} % of windows; recall@50 with prior {found_with}/{total}, without {found_without}/{total}", 100.0 * frac);
+    assert!(
+        frac >= 0.8,
+        "depth-guided scales must skip ≥ 80 % of chamfer evaluations (got {:.1} %)",
+        100.0 * frac
+    );
+    assert!(
+        found_with + total / 50 >= found_without,
+        "recall loss above 2 %: {found_with} vs {found_without} of {total}"
+    );
+}
+
+fn golden_path(name: &str) -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/golden")
+        .join(name)
+}
+
+fn detections_json(out: &DetectOutput) -> serde_json::Value {
+    serde_json::Value::Array(
+        out.detections
+            .iter()
+            .map(|d| {
+                serde_json::json!({
+                    "class": d.class, "template": d.template,
+                    "box": [d.bbox.x0, d.bbox.y0, d.bbox.x1, d.bbox.y1],
+                    "score": d.score, "appearance": d.appearance, "prior": d.prior,
+                    "depth_m": d.depth_m, "size_m": d.size_m,
+                })
+            })
+            .collect(),
+    )
+}
+
+fn close(a: &serde_json::Value, b: &serde_json::Value) -> bool {
+    use serde_json::Value::*;
+    match (a, b) {
+        (Number(x), Number(y)) => {
+            (x.as_f64().unwrap() - y.as_f64().unwrap()).abs()
+                <= 1e-4 * (1.0 + y.as_f64().unwrap().abs())
+        }
+        (Array(x), Array(y)) => x.len() == y.len() && x.iter().zip(y).all(|(p, q)| close(p, q)),
+        (Object(x), Object(y)) => {
+            x.len() == y.len() && x.iter().all(|(k, v)| y.get(k).is_some_and(|w| close(v, w)))
+        }
+        _ => a == b,
+    }
+}
+
+/// Golden files pin the detector's output on fixed scenes. Regenerate, after a deliberate
+/// change, with `UPDATE_GOLDEN=1 cargo test --test it golden`.
+#[test]
+fn golden_detections_on_fixed_scenes() {
+    let cfg = test_cfg();
+    for i in [2usize, 3] {
+        let s = &test_frames()[i];
+        let out = run(&frame_of(s, &cfg), true);
+        let mut got = detections_json(&out);
+        got.as_array_mut().unwrap().truncate(10);
+        let path = golden_path(&format!("synth_{i}.json"));
+        if std::env::var_os("UPDATE_GOLDEN").is_some() {
+            std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+            std::fs::write(&path, serde_json::to_string_pretty(&got).unwrap()).unwrap();
+            continue;
+        }
+        let want: serde_json::Value = serde_json::from_str(
+            &std::fs::read_to_string(&path)
+                .unwrap_or_else(|e| panic!("{}: {e}; run with UPDATE_GOLDEN=1", path.display())),
+        )
+        .unwrap();
+        assert!(
+            close(&got, &want),
+            "frame {i} differs from {}:\n got {}\nwant {}",
+            path.display(),
+            got,
+            want
+        );
+    }
+}
