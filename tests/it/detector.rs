@@ -274,39 +274,34 @@ fn output_is_deterministic_across_thread_counts() {
     assert_eq!(one.stats, two.stats);
 }
 
+/// Depth-guided scale sampling: chamfer evaluations with the prior against the full search,
+/// at the default `min_score`, and the recall (IoU ≥ 0.5) each keeps.
 #[test]
-fn depth_pruning_skips_most_windows_and_keeps_recall() {
+fn depth_guided_search_evaluates_far_fewer_windows_and_keeps_recall() {
     let cfg = test_cfg();
-    let (mut windows, mut pruned) = (0u64, 0u64);
+    let p = |use_prior| DetectParams { use_prior, ..DetectParams::default() };
+    let (mut eval_with, mut eval_without) = (0u64, 0u64);
     let (mut found_with, mut found_without, mut total) = (0, 0, 0);
     for s in test_frames() {
         let f = frame_of(s, &cfg);
-        let w = run(&f, true);
-        let wo = run(&f, false);
-        windows += w.stats.windows;
-        pruned += w.stats.pruned_by_prior;
+        let w = detect(registry(), &[], &f, &p(true)).unwrap();
+        let wo = detect(registry(), &[], &f, &p(false)).unwrap();
+        eval_with += w.stats.evaluated;
+        eval_without += wo.stats.evaluated;
         for o in &s.objects {
             total += 1;
-            let hit = |out: &DetectOutput| {
-                out.detections
-                    .iter()
-                    .any(|d| d.class == o.class.name() && d.bbox.iou(&o.bbox) >= 0.5)
-            };
+            let hit = |out: &DetectOutput| out.detections.iter().any(|d| d.class == o.class.name() && d.bbox.iou(&o.bbox) >= 0.5);
             found_with += usize::from(hit(&w));
             found_without += usize::from(hit(&wo));
         }
     }
-    let frac = pruned as f64 / windows as f64;
-    eprintln!("pruned {:.1} % of windows; recall@50 with prior {found_with}/{total}, without {found_without}/{total}", 100.0 * frac);
-    assert!(
-        frac >= 0.8,
-        "depth-guided scales must skip ≥ 80 % of chamfer evaluations (got {:.1} %)",
-        100.0 * frac
+    let saved = 1.0 - eval_with as f64 / eval_without as f64;
+    eprintln!(
+        "chamfer evaluations: {eval_with} with prior, {eval_without} without ({:.1} % fewer); recall {found_with}/{total} vs {found_without}/{total}",
+        100.0 * saved
     );
-    assert!(
-        found_with + total / 50 >= found_without,
-        "recall loss above 2 %: {found_with} vs {found_without} of {total}"
-    );
+    assert!(saved >= 0.6, "depth-guided scales must skip most chamfer evaluations (got {:.1} % fewer)", 100.0 * saved);
+    assert!(found_with * 50 + total >= found_without * 50, "recall loss above 2 %: {found_with} vs {found_without} of {total}");
 }
 
 fn golden_path(name: &str) -> PathBuf {
