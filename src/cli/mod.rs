@@ -1,5 +1,7 @@
 //! Subcommands. Each file holds one subcommand's arguments and its `run`.
 
+pub mod serve;
+
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
@@ -15,6 +17,8 @@ pub struct Cli {
 enum Command {
     /// Detect objects in one image (+ depth) and print JSON.
     Detect,
+    /// Run the HTTP detection service.
+    Serve(serve::ServeArgs),
 }
 
 /// Parse arguments and run the subcommand.
@@ -22,6 +26,7 @@ pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let r: Result<(), String> = match cli.command {
         Command::Detect => Err("not yet".into()),
+        Command::Serve(a) => serve::run(a),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,

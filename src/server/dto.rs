@@ -1,0 +1,373 @@
+//! Wire types: the only serde types of the server. Core types ([`crate::detect::Detection`],
+//! [`crate::geometry::BBox`]) are converted here and never serialised directly.
+
+use serde::{Deserialize, Serialize};
+use utoipa::ToSchema;
+
+use crate::detect::Detection;
+use crate::model::LoadedModel;
+use crate::prior::SizeDimension;
+
+/// Every error body.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct ErrorBody {
+    /// Always `false`.
+    pub success: bool,
+    /// Human message naming the field and the limit (fixed text for 5xx).
+    pub error: String,
+    /// Stable `snake_case` code from the error table.
+    pub code: String,
+    /// The request's id (also in the `x-request-id` header).
+    pub request_id: String,
+}
+
+/// Detection parameters: the `params` JSON part, the same keys as plain form fields, or the
+/// `params` object of a JSON body. Every key is optional.
+#[derive(Clone, Debug, Default, Serialize, Deserialize, ToSchema, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct ParamsDto {
+    /// Focal length x, pixels (> 0). Default: Kinect 525 scaled to the image width.
+    pub fx: Option<f64>,
+    /// Focal length y, pixels (> 0).
+    pub fy: Option<f64>,
+    /// Principal point x, pixels. Default: image centre.
+    pub cx: Option<f64>,
+    /// Principal point y, pixels.
+    pub cy: Option<f64>,
+    /// Metres per unit of integer depth (default 0.001: millimetres).
+    pub depth_scale: Option<f64>,
+    /// Stereo baseline, metres: the depth part then holds disparity in pixels.
+    pub baseline_m: Option<f64>,
+    /// Model names to run; empty, absent or `["all"]` = every model. As a form field: a
+    /// comma-separated list or `all`.
+    pub models: Option<Vec<String>>,
+    /// Minimum final score in `[0, 1]` (default 0.05).
+    pub min_score: Option<f64>,
+    /// At most this many detections, 1 ..= 1000 (default 100).
+    pub max_detections: Option<u64>,
+    /// NMS overlap in `[0, 1]` (default 0.5).
+    pub nms_iou: Option<f64>,
+    /// Use the depth priors (default true).
+    pub use_prior: Option<bool>,
+    /// Support plane `[a, b, c, d]`, camera coordinates, normal pointing up.
+    pub floor_plane: Option<Vec<f64>>,
+    /// Camera height above the floor, metres (with `camera_pitch_deg`, instead of `floor_plane`).
+    pub camera_height_m: Option<f64>,
+    /// Camera pitch down from horizontal, degrees.
+    pub camera_pitch_deg: Option<f64>,
+    /// Deadline for queue wait plus detection, milliseconds, 1 ..= 600000.
+    pub timeout_ms: Option<u64>,
+}
+
+/// Multipart body of `POST /v1/detect` (documentation of the parts).
+#[derive(Clone, Debug, ToSchema)]
+#[allow(dead_code)]
+pub struct DetectMultipart {
+    /// PNG, JPEG, PGM or TIFF.
+    #[schema(value_type = String, format = Binary)]
+    pub image: Vec<u8>,
+    /// Optional depth: 16-bit PNG, float TIFF, `.npy`, or PFM disparity.
+    #[schema(value_type = Option<String>, format = Binary)]
+    pub depth: Option<Vec<u8>>,
+    /// Optional JSON [`ParamsDto`]; its keys may also be sent as plain form fields.
+    #[schema(value_type = Option<String>)]
+    pub params: Option<String>,
+}
+
+/// JSON body of `POST /v1/detect`, for clients that cannot send multipart.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema)]
+#[serde(deny_unknown_fields)]
+pub struct DetectJsonRequest {
+    /// The image file, base64 (standard alphabet).
+    #[schema(content_encoding = "base64")]
+    pub image: String,
+    /// The depth file, base64.
+    #[schema(content_encoding = "base64")]
+    pub depth: Option<String>,
+    /// Parameters.
+    pub params: Option<ParamsDto>,
+}
+
+/// Multipart body of `POST /v1/vision/detection` (DeepStack).
+#[derive(Clone, Debug, ToSchema)]
+#[allow(dead_code)]
+pub struct DeepStackMultipart {
+    /// The image.
+    #[schema(value_type = String, format = Binary)]
+    pub image: Vec<u8>,
+    /// Minimum confidence in `[0, 1]`, default 0.45.
+    #[schema(value_type = Option<String>)]
+    pub min_confidence: Option<String>,
+    /// API key, when keys are configured (or send `Authorization: Bearer`).
+    #[schema(value_type = Option<String>)]
+    pub api_key: Option<String>,
+    /// Optional depth.
+    #[schema(value_type = Option<String>, format = Binary)]
+    pub depth: Option<Vec<u8>>,
+}
+
+/// A box in pixels, `xyxy`.
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct BBoxDto {
+    /// Left, pixels.
+    pub x0: f32,
+    /// Top, pixels.
+    pub y0: f32,
+    /// Right (exclusive), pixels.
+    pub x1: f32,
+    /// Bottom (exclusive), pixels.
+    pub y1: f32,
+}
+
+/// One detection (the same record the CLI prints).
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct DetectionDto {
+    /// Class name.
+    pub class: String,
+    /// Model that produced it.
+    pub model: String,
+    /// Template id or `cascade`.
+    pub template: String,
+    /// Box, pixels.
+    pub bbox: BBoxDto,
+    /// Final score = appearance × prior.
+    pub score: f32,
+    /// p(object | appearance).
+    pub appearance: f32,
+    /// Product of the depth priors.
+    pub prior: f32,
+    /// Mean depth of the inner box, metres.
+    pub depth_m: Option<f32>,
+    /// Implied real size, metres.
+    pub size_m: Option<f32>,
+    /// Fraction of the inner box with valid depth.
+    pub depth_valid_fraction: f32,
+}
+
+impl From<&Detection> for DetectionDto {
+    fn from(d: &Detection) -> Self {
+        DetectionDto {
+            class: d.class.clone(),
+            model: d.model.clone(),
+            template: d.template.clone(),
+            bbox: BBoxDto {
+                x0: d.bbox.x0,
+                y0: d.bbox.y0,
+                x1: d.bbox.x1,
+                y1: d.bbox.y1,
+            },
+            score: d.score,
+            appearance: d.appearance,
+            prior: d.prior,
+            depth_m: d.depth_m.filter(|v| v.is_finite()),
+            size_m: d.size_m.filter(|v| v.is_finite()),
+            depth_valid_fraction: d.depth_valid_fraction,
+        }
+    }
+}
+
+/// A model name and version.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct ModelRef {
+    /// Name.
+    pub name: String,
+    /// Version string.
+    pub version: String,
+}
+
+/// Image size, pixels.
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct ImageSize {
+    /// Columns.
+    pub width: u32,
+    /// Rows.
+    pub height: u32,
+}
+
+/// Time per stage, milliseconds.
+#[derive(Clone, Copy, Debug, Default, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct TimingMs {
+    /// Waiting for a compute slot and a pool thread.
+    pub queue: f64,
+    /// Decoding the image and depth.
+    pub decode: f64,
+    /// Edges, distance transform, integral images.
+    pub features: f64,
+    /// Window search.
+    pub search: f64,
+    /// Non-maximum suppression.
+    pub nms: f64,
+    /// From the request's arrival to the response.
+    pub total: f64,
+}
+
+/// Response of `POST /v1/detect`.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct DetectResponse {
+    /// Always `true`.
+    pub success: bool,
+    /// The request's id.
+    pub request_id: String,
+    /// Models that ran.
+    pub models: Vec<ModelRef>,
+    /// Image size.
+    pub image: ImageSize,
+    /// Detections, score descending.
+    pub detections: Vec<DetectionDto>,
+    /// Time per stage.
+    pub timing_ms: TimingMs,
+}
+
+/// One DeepStack prediction.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct DeepStackPrediction {
+    /// Class name.
+    pub label: String,
+    /// Score in `[0, 1]`.
+    pub confidence: f32,
+    /// Left, pixels.
+    pub x_min: i64,
+    /// Top, pixels.
+    pub y_min: i64,
+    /// Right, pixels.
+    pub x_max: i64,
+    /// Bottom, pixels.
+    pub y_max: i64,
+}
+
+/// Response of `POST /v1/vision/detection` (DeepStack shape).
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct DeepStackResponse {
+    /// Always `true`.
+    pub success: bool,
+    /// Predictions, confidence descending.
+    pub predictions: Vec<DeepStackPrediction>,
+    /// `predictions.len()`.
+    pub count: usize,
+    /// Time from arrival to response, milliseconds.
+    pub inference_ms: u64,
+    /// The request's id.
+    pub request_id: String,
+}
+
+/// A size prior on the wire.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct SizePriorDto {
+    /// `height` or `width`.
+    pub dimension: String,
+    /// Mean real size, metres.
+    pub mu_m: f32,
+    /// Standard deviation, metres.
+    pub sigma_m: f32,
+}
+
+/// A loaded model.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct ModelInfo {
+    /// Unique name.
+    pub name: String,
+    /// Class detected.
+    pub class: String,
+    /// `chamfer` or `boost`.
+    pub kind: String,
+    /// Version string from the file.
+    pub version: String,
+    /// SHA-256 of the file, hex.
+    pub sha256: String,
+    /// Load time, RFC 3339 UTC.
+    pub loaded_at: String,
+    /// The size prior, if any.
+    pub size_prior: Option<SizePriorDto>,
+}
+
+impl ModelInfo {
+    /// From a loaded model and the registry's load time.
+    pub fn from_model(m: &LoadedModel, loaded_at_unix_ms: u64) -> ModelInfo {
+        ModelInfo {
+            name: m.name.clone(),
+            class: m.class.clone(),
+            kind: m.body.kind().to_string(),
+            version: m.version.clone(),
+            sha256: m.sha256.clone(),
+            loaded_at: rfc3339_utc(loaded_at_unix_ms),
+            size_prior: m.size_prior.map(|p| SizePriorDto {
+                dimension: match p.dimension {
+                    SizeDimension::Height => "height".into(),
+                    SizeDimension::Width => "width".into(),
+                },
+                mu_m: p.mu_m,
+                sigma_m: p.sigma_m,
+            }),
+        }
+    }
+}
+
+/// `GET /v1/models`.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct ModelList {
+    /// Always `true`.
+    pub success: bool,
+    /// Models, by name.
+    pub models: Vec<ModelInfo>,
+}
+
+/// `POST /v1/models/reload` on success.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct ReloadResponse {
+    /// Always `true`.
+    pub success: bool,
+    /// The models now loaded.
+    pub models: Vec<ModelInfo>,
+    /// Whether the API key file was re-read.
+    pub api_keys_reloaded: bool,
+}
+
+/// Health answer.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct HealthResponse {
+    /// `live`, `ready` or `not_ready`.
+    pub status: String,
+    /// Whether models are loaded and warmed up (readiness) — always true for liveness.
+    pub ready: bool,
+    /// Number of loaded models.
+    pub models: usize,
+}
+
+/// Unix milliseconds to RFC 3339 UTC (`2024-01-02T03:04:05.678Z`). Hand-written because no
+/// date crate is a dependency; days-to-civil after H. Hinnant's `civil_from_days`.
+pub fn rfc3339_utc(unix_ms: u64) -> String {
+    let secs = unix_ms / 1000;
+    let ms = unix_ms % 1000;
+    let days = (secs / 86_400) as i64;
+    let sod = secs % 86_400;
+    let z = days + 719_468;
+    let era = z.div_euclid(146_097);
+    let doe = z.rem_euclid(146_097);
+    let yoe = (doe - doe / 1460 + doe / 36_524 - doe / 146_096) / 365;
+    let y = yoe + era * 400;
+    let doy = doe - (365 * yoe + yoe / 4 - yoe / 100);
+    let mp = (5 * doy + 2) / 153;
+    let d = doy - (153 * mp + 2) / 5 + 1;
+    let m = if mp < 10 { mp + 3 } else { mp - 9 };
+    let y = if m <= 2 { y + 1 } else { y };
+    format!(
+        "{y:04}-{m:02}-{d:02}T{:02}:{:02}:{:02}.{ms:03}Z",
+        sod / 3600,
+        (sod / 60) % 60,
+        sod % 60
+    )
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rfc3339_known_instants() {
+        assert_eq!(rfc3339_utc(0), "1970-01-01T00:00:00.000Z");
+        // 2000-02-29T12:34:56.789Z
+        assert_eq!(rfc3339_utc(951_827_696_789), "2000-02-29T12:34:56.789Z");
+        // 2024-12-31T23:59:59.000Z
+        assert_eq!(rfc3339_utc(1_735_689_599_000), "2024-12-31T23:59:59.000Z");
+    }
+}

@@ -1,0 +1,693 @@
+//! From an HTTP body to a validated [`Upload`] and [`Resolved`] parameters, and then (on the
+//! pool) to a [`Frame`]. Every problem becomes an [`ApiError`] naming the part or field.
+//!
+//! Part policy: `POST /v1/detect` rejects unknown parts (`unknown_part`) so typos are caught;
+//! the DeepStack route ignores them, as DeepStack clients send extra fields. A part sent twice
+//! is `duplicate_part` on both.
+
+use std::time::{Duration, Instant};
+
+use axum::body::Body;
+use base64::Engine;
+use bytes::{Bytes, BytesMut};
+use futures_util::StreamExt;
+
+use super::dto::{DetectJsonRequest, ParamsDto};
+use super::error::{ApiError, ErrorCode};
+use crate::detect::DetectParams;
+use crate::geometry::{Camera, Plane};
+use crate::model::Registry;
+use crate::raster::decode::{decode_depth, decode_image, DecodeError, DepthSpec, Limits};
+use crate::raster::{Depth, Frame, Gray};
+
+/// Which route the body came to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RouteKind {
+    /// `POST /v1/detect`.
+    Detect,
+    /// `POST /v1/vision/detection`.
+    DeepStack,
+}
+
+/// The parts of a detection request, still encoded.
+#[derive(Clone, Debug, Default)]
+pub struct Upload {
+    /// Encoded image.
+    pub image: Bytes,
+    /// Encoded depth.
+    pub depth: Option<Bytes>,
+    /// Parameters.
+    pub params: ParamsDto,
+    /// DeepStack `api_key` form field.
+    pub api_key: Option<String>,
+    /// DeepStack `min_confidence`.
+    pub min_confidence: Option<f64>,
+}
+
+/// A received body before parsing.
+#[derive(Debug)]
+pub enum RawBody {
+    /// A parsed multipart body.
+    Multipart(Box<Upload>),
+    /// An `application/json` body, parsed on the pool (it can be large: base64 images).
+    Json(Bytes),
+}
+
+/// Read a whole body, refusing more than `limit` bytes (413) and bodies that take longer
+/// than `timeout` to arrive (408: slow clients). A `Content-Length` over the limit is refused
+/// before reading.
+pub async fn read_body(
+    body: Body,
+    content_length: Option<u64>,
+    limit: usize,
+    timeout: Duration,
+) -> Result<Bytes, ApiError> {
+    let too_large = || {
+        ApiError::new(
+            ErrorCode::BodyTooLarge,
+            format!("request body exceeds --max-body-bytes = {limit} bytes"),
+        )
+    };
+    if content_length.is_some_and(|n| n > limit as u64) {
+        return Err(too_large());
+    }
+    let read = async {
+        let mut buf = BytesMut::new();
+        let mut stream = body.into_data_stream();
+        while let Some(chunk) = stream.next().await {
+            let data = chunk.map_err(|e| {
+                ApiError::new(
+                    ErrorCode::BadRequest,
+                    format!("error reading the body: {e}"),
+                )
+            })?;
+            if buf.len() + data.len() > limit {
+                return Err(too_large());
+            }
+            buf.extend_from_slice(&data);
+        }
+        Ok(buf.freeze())
+    };
+    match tokio::time::timeout(timeout, read).await {
+        Ok(r) => r,
+        Err(_) => Err(ApiError::new(
+            ErrorCode::BodyTimeout,
+            format!(
+                "request body not received within {} ms",
+                timeout.as_millis()
+            ),
+        )),
+    }
+}
+
+const NUMBER_KEYS: &[&str] = &[
+    "fx",
+    "fy",
+    "cx",
+    "cy",
+    "depth_scale",
+    "baseline_m",
+    "min_score",
+    "nms_iou",
+    "camera_height_m",
+    "camera_pitch_deg",
+];
+const INT_KEYS: &[&str] = &["max_detections", "timeout_ms"];
+
+fn bad_param(field: &str, msg: impl std::fmt::Display) -> ApiError {
+    ApiError::new(ErrorCode::InvalidParameter, format!("{field}: {msg}"))
+}
+
+/// Turn one plain form field into a JSON value of the [`ParamsDto`] key.
+fn form_value(key: &str, text: &str) -> Result<Option<serde_json::Value>, ApiError> {
+    use serde_json::Value;
+    let t = text.trim();
+    if NUMBER_KEYS.contains(&key) {
+        let v: f64 = t
+            .parse()
+            .map_err(|_| bad_param(key, format!("must be a number (got {t:?})")))?;
+        let n = serde_json::Number::from_f64(v)
+            .ok_or_else(|| bad_param(key, format!("must be a finite number (got {t:?})")))?;
+        return Ok(Some(Value::Number(n)));
+    }
+    if INT_KEYS.contains(&key) {
+        let v: u64 = t
+            .parse()
+            .map_err(|_| bad_param(key, format!("must be a non-negative integer (got {t:?})")))?;
+        return Ok(Some(Value::from(v)));
+    }
+    match key {
+        "use_prior" => match t.to_ascii_lowercase().as_str() {
+            "true" | "1" | "yes" | "on" => Ok(Some(Value::Bool(true))),
+            "false" | "0" | "no" | "off" => Ok(Some(Value::Bool(false))),
+            _ => Err(bad_param(key, format!("must be true or false (got {t:?})"))),
+        },
+        "models" => Ok(Some(Value::Array(
+            t.split(',')
+                .map(str::trim)
+                .filter(|s| !s.is_empty())
+                .map(|s| Value::String(s.to_string()))
+                .collect(),
+        ))),
+        "floor_plane" => {
+            let inner = t.trim_start_matches('[').trim_end_matches(']');
+            let mut vals = Vec::new();
+            for p in inner.split(',') {
+                let v: f64 = p.trim().parse().map_err(|_| {
+                    bad_param(key, format!("must be four numbers a,b,c,d (got {t:?})"))
+                })?;
+                vals.push(
+                    serde_json::Number::from_f64(v)
+                        .map(Value::Number)
+                        .ok_or_else(|| bad_param(key, "values must be finite"))?,
+                );
+            }
+            Ok(Some(Value::Array(vals)))
+        }
+        _ => Ok(None),
+    }
+}
+
+fn invalid_json(what: &str, e: impl std::fmt::Display) -> ApiError {
+    ApiError::new(ErrorCode::InvalidJson, format!("{what}: {e}"))
+}
+
+/// Parse a `multipart/form-data` body that has already been read whole.
+pub async fn parse_multipart(
+    content_type: &str,
+    body: Bytes,
+    kind: RouteKind,
+) -> Result<Upload, ApiError> {
+    let boundary = multer::parse_boundary(content_type).map_err(|e| {
+        ApiError::new(
+            ErrorCode::InvalidMultipart,
+            format!("content type {content_type:?}: {e}"),
+        )
+    })?;
+    let stream = futures_util::stream::once(async move { Ok::<Bytes, std::io::Error>(body) });
+    let mut mp = multer::Multipart::new(stream, boundary);
+    let mut up = Upload::default();
+    let mut image: Option<Bytes> = None;
+    let mut params_json: Option<serde_json::Map<String, serde_json::Value>> = None;
+    let mut fields = serde_json::Map::new();
+    let mut seen = std::collections::HashSet::new();
+    loop {
+        let field = match mp.next_field().await {
+            Ok(Some(f)) => f,
+            Ok(None) => break,
+            Err(e) => return Err(ApiError::new(ErrorCode::InvalidMultipart, e.to_string())),
+        };
+        let name = field.name().unwrap_or("").to_string();
+        let data = field.bytes().await.map_err(|e| {
+            ApiError::new(ErrorCode::InvalidMultipart, format!("part `{name}`: {e}"))
+        })?;
+        let known = matches!(name.as_str(), "image" | "depth" | "params")
+            || NUMBER_KEYS.contains(&name.as_str())
+            || INT_KEYS.contains(&name.as_str())
+            || matches!(name.as_str(), "use_prior" | "models" | "floor_plane")
+            || (kind == RouteKind::DeepStack
+                && matches!(name.as_str(), "min_confidence" | "api_key"));
+        if !known {
+            if kind == RouteKind::DeepStack {
+                continue;
+            }
+            return Err(ApiError::new(
+                ErrorCode::UnknownPart,
+                format!(
+                    "unknown part `{name}` (parts: image, depth, params, or a params key as a form field)"
+                ),
+            ));
+        }
+        if !seen.insert(name.clone()) {
+            return Err(ApiError::new(
+                ErrorCode::DuplicatePart,
+                format!("part `{name}` was sent more than once"),
+            ));
+        }
+        let text = || {
+            std::str::from_utf8(&data).map(str::to_string).map_err(|_| {
+                ApiError::new(
+                    ErrorCode::InvalidMultipart,
+                    format!("part `{name}` is not valid UTF-8 text"),
+                )
+            })
+        };
+        match name.as_str() {
+            "image" => image = Some(data.clone()),
+            "depth" => up.depth = Some(data.clone()),
+            "params" => {
+                let t = text()?;
+                let v: serde_json::Value =
+                    serde_json::from_str(&t).map_err(|e| invalid_json("part `params`", e))?;
+                match v {
+                    serde_json::Value::Object(m) => params_json = Some(m),
+                    _ => {
+                        return Err(invalid_json(
+                            "part `params`",
+                            "must be a JSON object of parameters",
+                        ))
+                    }
+                }
+            }
+            "api_key" => up.api_key = Some(text()?.trim().to_string()),
+            "min_confidence" => {
+                let t = text()?;
+                let v: f64 = t.trim().parse().map_err(|_| {
+                    bad_param("min_confidence", format!("must be a number (got {t:?})"))
+                })?;
+                if !(0.0..=1.0).contains(&v) {
+                    return Err(bad_param(
+                        "min_confidence",
+                        format!("must be in [0, 1] (got {v})"),
+                    ));
+                }
+                up.min_confidence = Some(v);
+            }
+            key => {
+                let t = text()?;
+                if let Some(v) = form_value(key, &t)? {
+                    fields.insert(key.to_string(), v);
+                }
+            }
+        }
+    }
+    let mut merged = params_json.unwrap_or_default();
+    for (k, v) in fields {
+        if merged.contains_key(&k) {
+            return Err(ApiError::new(
+                ErrorCode::DuplicatePart,
+                format!("`{k}` is both a form field and a key of the `params` part"),
+            ));
+        }
+        merged.insert(k, v);
+    }
+    up.params = serde_json::from_value(serde_json::Value::Object(merged))
+        .map_err(|e| invalid_json("params", e))?;
+    up.image = image.ok_or_else(|| {
+        ApiError::new(
+            ErrorCode::MissingImage,
+            "the multipart body has no `image` part",
+        )
+    })?;
+    Ok(up)
+}
+
+/// Parse an `application/json` detection body (on the pool).
+pub fn parse_json_body(body: &[u8]) -> Result<Upload, ApiError> {
+    let req: DetectJsonRequest =
+        serde_json::from_slice(body).map_err(|e| invalid_json("body", e))?;
+    let b64 = base64::engine::general_purpose::STANDARD;
+    let image = b64.decode(req.image.trim()).map_err(|e| {
+        ApiError::new(
+            ErrorCode::InvalidJson,
+            format!("image: not valid base64: {e}"),
+        )
+    })?;
+    let depth = match req.depth {
+        Some(d) => Some(Bytes::from(b64.decode(d.trim()).map_err(|e| {
+            ApiError::new(
+                ErrorCode::InvalidJson,
+                format!("depth: not valid base64: {e}"),
+            )
+        })?)),
+        None => None,
+    };
+    Ok(Upload {
+        image: Bytes::from(image),
+        depth,
+        params: req.params.unwrap_or_default(),
+        api_key: None,
+        min_confidence: None,
+    })
+}
+
+/// Parameters checked against their ranges and the registry.
+#[derive(Clone, Debug)]
+pub struct Resolved {
+    /// Detection settings (deadline set by the caller).
+    pub detect: DetectParams,
+    /// Model indices (empty = all).
+    pub models: Vec<usize>,
+    /// Intrinsics given by the request (defaults fill the rest once the size is known).
+    pub fx: Option<f32>,
+    /// See `fx`.
+    pub fy: Option<f32>,
+    /// See `fx`.
+    pub cx: Option<f32>,
+    /// See `fx`.
+    pub cy: Option<f32>,
+    /// Depth decoding.
+    pub depth_scale: Option<f32>,
+    /// Disparity baseline.
+    pub baseline_m: Option<f32>,
+    /// The request's deadline budget.
+    pub timeout: Option<Duration>,
+}
+
+fn finite_f32(field: &str, v: f64) -> Result<f32, ApiError> {
+    let f = v as f32;
+    if !f.is_finite() {
+        return Err(bad_param(
+            field,
+            format!("must be a finite number (got {v})"),
+        ));
+    }
+    Ok(f)
+}
+
+fn positive(field: &str, v: Option<f64>) -> Result<Option<f32>, ApiError> {
+    match v {
+        None => Ok(None),
+        Some(v) => {
+            let f = finite_f32(field, v)?;
+            if f <= 0.0 {
+                return Err(bad_param(field, format!("must be > 0 (got {v})")));
+            }
+            Ok(Some(f))
+        }
+    }
+}
+
+fn unit(field: &str, v: Option<f64>, default: f32) -> Result<f32, ApiError> {
+    match v {
+        None => Ok(default),
+        Some(v) if (0.0..=1.0).contains(&v) => Ok(v as f32),
+        Some(v) => Err(bad_param(field, format!("must be in [0, 1] (got {v})"))),
+    }
+}
+
+/// Largest `max_detections` a request may ask for.
+pub const MAX_DETECTIONS_LIMIT: u64 = 1000;
+
+impl Resolved {
+    /// Check every parameter; `max_timeout` caps `timeout_ms`.
+    pub fn new(
+        p: &ParamsDto,
+        registry: &Registry,
+        max_timeout: Duration,
+    ) -> Result<Resolved, ApiError> {
+        let defaults = DetectParams::default();
+        let fx = positive("fx", p.fx)?;
+        let fy = positive("fy", p.fy)?;
+        let cx = p.cx.map(|v| finite_f32("cx", v)).transpose()?;
+        let cy = p.cy.map(|v| finite_f32("cy", v)).transpose()?;
+        let depth_scale = positive("depth_scale", p.depth_scale)?;
+        let baseline_m = positive("baseline_m", p.baseline_m)?;
+        let min_score = unit("min_score", p.min_score, defaults.min_score)?;
+        let nms_iou = unit("nms_iou", p.nms_iou, defaults.nms_iou)?;
+        let max_detections = match p.max_detections {
+            None => defaults.max_detections,
+            Some(n) if (1..=MAX_DETECTIONS_LIMIT).contains(&n) => n as usize,
+            Some(n) => {
+                return Err(bad_param(
+                    "max_detections",
+                    format!("must be in 1 ..= {MAX_DETECTIONS_LIMIT} (got {n})"),
+                ))
+            }
+        };
+        let floor_plane = match (&p.floor_plane, p.camera_height_m, p.camera_pitch_deg) {
+            (Some(_), Some(_), _) | (Some(_), _, Some(_)) => {
+                return Err(bad_param(
+                    "floor_plane",
+                    "give floor_plane or camera_height_m + camera_pitch_deg, not both",
+                ))
+            }
+            (Some(c), None, None) => {
+                if c.len() != 4 {
+                    return Err(bad_param(
+                        "floor_plane",
+                        format!("must have 4 numbers [a, b, c, d] (got {})", c.len()),
+                    ));
+                }
+                let mut a = [0f32; 4];
+                for (i, v) in c.iter().enumerate() {
+                    a[i] = finite_f32("floor_plane", *v)?;
+                }
+                Some(Plane::new(a).ok_or_else(|| {
+                    bad_param("floor_plane", "the normal (a, b, c) must not be zero")
+                })?)
+            }
+            (None, Some(h), pitch) => {
+                let h = positive("camera_height_m", Some(h))?.unwrap_or(1.0);
+                let pitch = pitch.unwrap_or(0.0);
+                if !(-90.0..=90.0).contains(&pitch) {
+                    return Err(bad_param(
+                        "camera_pitch_deg",
+                        format!("must be in [-90, 90] (got {pitch})"),
+                    ));
+                }
+                Plane::from_camera_height(h, pitch as f32)
+            }
+            (None, None, Some(_)) => {
+                return Err(bad_param(
+                    "camera_pitch_deg",
+                    "needs camera_height_m as well",
+                ))
+            }
+            (None, None, None) => None,
+        };
+        let timeout = match p.timeout_ms {
+            None => None,
+            Some(t) if t >= 1 && u128::from(t) <= max_timeout.as_millis() => {
+                Some(Duration::from_millis(t))
+            }
+            Some(t) => {
+                return Err(bad_param(
+                    "timeout_ms",
+                    format!("must be in 1 ..= {} (got {t})", max_timeout.as_millis()),
+                ))
+            }
+        };
+        let mut models = Vec::new();
+        if let Some(names) = &p.models {
+            if !(names.is_empty() || (names.len() == 1 && names[0] == "all")) {
+                for n in names {
+                    let i = registry.index_of(n).ok_or_else(|| {
+                        let known: Vec<&str> =
+                            registry.models.iter().map(|m| m.name.as_str()).collect();
+                        ApiError::new(
+                            ErrorCode::UnknownModel,
+                            format!(
+                                "models: no loaded model is called {n:?} (loaded: {})",
+                                known.join(", ")
+                            ),
+                        )
+                    })?;
+                    if !models.contains(&i) {
+                        models.push(i);
+                    }
+                }
+            }
+        }
+        Ok(Resolved {
+            detect: DetectParams {
+                min_score,
+                max_detections,
+                nms_iou,
+                use_prior: p.use_prior.unwrap_or(defaults.use_prior),
+                floor_plane,
+                ..defaults
+            },
+            models,
+            fx,
+            fy,
+            cx,
+            cy,
+            depth_scale,
+            baseline_m,
+            timeout,
+        })
+    }
+
+    /// The deadline of a request that arrived at `received`.
+    pub fn deadline(&self, received: Instant, default: Duration) -> Instant {
+        received + self.timeout.unwrap_or(default)
+    }
+}
+
+fn decode_err(e: DecodeError, part: &str) -> ApiError {
+    let msg = e.to_string();
+    let code = if msg.contains("pixel") && (msg.contains("limit") || msg.contains("exceed")) {
+        ErrorCode::ImageTooLarge
+    } else if part == "depth" {
+        ErrorCode::InvalidDepth
+    } else {
+        ErrorCode::InvalidImage
+    };
+    ApiError::new(code, msg)
+}
+
+/// The decoded frame of a request, and its decode time.
+#[derive(Debug)]
+pub struct Decoded {
+    /// The frame.
+    pub frame: Frame,
+    /// The decoded RGB image (for overlays).
+    pub rgb: image::RgbImage,
+}
+
+/// Decode the image and depth and assemble the frame (CPU-heavy: call on the pool).
+pub fn decode_frame(up: &Upload, r: &Resolved, limits: &Limits) -> Result<Decoded, ApiError> {
+    if up.image.is_empty() {
+        return Err(ApiError::new(
+            ErrorCode::InvalidImage,
+            "image: the part is empty (0 bytes)",
+        ));
+    }
+    let rgb = decode_image(&up.image, limits).map_err(|e| decode_err(e, "image"))?;
+    let (w, h) = (rgb.width() as usize, rgb.height() as usize);
+    let px = (w as u64) * (h as u64);
+    if px > limits.max_pixels {
+        return Err(ApiError::new(
+            ErrorCode::ImageTooLarge,
+            format!(
+                "image: {w}x{h} = {px} pixels exceeds --max-pixels = {}",
+                limits.max_pixels
+            ),
+        ));
+    }
+    let def = Camera::kinect_default(w, h);
+    let camera = Camera::new(
+        r.fx.unwrap_or(def.fx),
+        r.fy.unwrap_or(def.fy),
+        r.cx.unwrap_or(def.cx),
+        r.cy.unwrap_or(def.cy),
+    )
+    .map_err(|e| ApiError::new(ErrorCode::InvalidParameter, e.to_string()))?;
+    let depth: Option<Depth> = match &up.depth {
+        None => None,
+        Some(b) if b.is_empty() => {
+            return Err(ApiError::new(
+                ErrorCode::InvalidDepth,
+                "depth: the part is empty (0 bytes)",
+            ))
+        }
+        Some(b) => {
+            let spec = DepthSpec {
+                depth_scale: r.depth_scale,
+                baseline_m: r.baseline_m,
+                fx: Some(camera.fx),
+            };
+            let d = decode_depth(b, &spec, limits).map_err(|e| decode_err(e, "depth"))?;
+            if d.valid_fraction() == 0.0 {
+                return Err(ApiError::new(
+                    ErrorCode::InvalidDepth,
+                    format!(
+                        "depth: no pixel has a valid depth in [{}, {}] m (all zero, NaN, negative or out of range)",
+                        crate::raster::MIN_DEPTH_M,
+                        crate::raster::MAX_DEPTH_M
+                    ),
+                ));
+            }
+            Some(d)
+        }
+    };
+    let gray = Gray::from_rgb(&rgb);
+    let frame = Frame::new(gray, depth, camera)
+        .map_err(|e| ApiError::new(ErrorCode::InvalidDepth, e.to_string()))?;
+    Ok(Decoded { frame, rgb })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn form_values_parse_and_fail_with_the_field() {
+        assert_eq!(
+            form_value("fx", " 525 ").unwrap(),
+            Some(serde_json::json!(525.0))
+        );
+        assert!(form_value("fx", "abc")
+            .unwrap_err()
+            .message
+            .starts_with("fx:"));
+        assert!(form_value("fx", "NaN").is_err());
+        assert_eq!(
+            form_value("models", "a, b").unwrap(),
+            Some(serde_json::json!(["a", "b"]))
+        );
+        assert_eq!(
+            form_value("floor_plane", "[0,-1,0,1.5]").unwrap(),
+            Some(serde_json::json!([0.0, -1.0, 0.0, 1.5]))
+        );
+        assert!(form_value("use_prior", "maybe").is_err());
+        assert_eq!(form_value("unknown", "x").unwrap(), None);
+    }
+
+    fn resolve(p: ParamsDto) -> Result<Resolved, ApiError> {
+        Resolved::new(&p, &Registry::default(), Duration::from_secs(60))
+    }
+
+    #[test]
+    fn ranges_are_checked() {
+        assert!(resolve(ParamsDto::default()).is_ok());
+        for p in [
+            ParamsDto {
+                fx: Some(0.0),
+                ..Default::default()
+            },
+            ParamsDto {
+                fy: Some(-1.0),
+                ..Default::default()
+            },
+            ParamsDto {
+                fx: Some(1e39),
+                ..Default::default()
+            },
+            ParamsDto {
+                min_score: Some(1.5),
+                ..Default::default()
+            },
+            ParamsDto {
+                nms_iou: Some(-0.1),
+                ..Default::default()
+            },
+            ParamsDto {
+                max_detections: Some(0),
+                ..Default::default()
+            },
+            ParamsDto {
+                max_detections: Some(1_000_000_000),
+                ..Default::default()
+            },
+            ParamsDto {
+                baseline_m: Some(0.0),
+                ..Default::default()
+            },
+            ParamsDto {
+                floor_plane: Some(vec![0.0, 0.0, 0.0, 1.0]),
+                ..Default::default()
+            },
+            ParamsDto {
+                floor_plane: Some(vec![0.0, 1.0]),
+                ..Default::default()
+            },
+            ParamsDto {
+                camera_pitch_deg: Some(10.0),
+                ..Default::default()
+            },
+            ParamsDto {
+                timeout_ms: Some(0),
+                ..Default::default()
+            },
+            ParamsDto {
+                timeout_ms: Some(61_000),
+                ..Default::default()
+            },
+            ParamsDto {
+                models: Some(vec!["nope".into()]),
+                ..Default::default()
+            },
+        ] {
+            assert!(resolve(p.clone()).is_err(), "{p:?} accepted");
+        }
+        let r = resolve(ParamsDto {
+            camera_height_m: Some(1.2),
+            camera_pitch_deg: Some(20.0),
+            ..Default::default()
+        })
+        .unwrap();
+        assert!(r.detect.floor_plane.is_some());
+    }
+}

@@ -1,0 +1,670 @@
+//! The handlers. Each is documented for OpenAPI with `#[utoipa::path]`.
+
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use axum::body::Body;
+use axum::extract::{Path, Request, State};
+use axum::http::{header, HeaderValue, StatusCode};
+use axum::response::{IntoResponse, Response};
+
+use super::context::{current_request_id, KeyPending};
+use super::dto::*;
+use super::error::{ApiError, ErrorCode};
+use super::extract::{
+    decode_frame, parse_json_body, parse_multipart, read_body, RawBody, Resolved, RouteKind, Upload,
+};
+use super::state::AppState;
+use super::worker::JobError;
+use crate::detect::{DetectError, Detection};
+use crate::model::Registry;
+use crate::raster::decode::Limits;
+
+fn json_response<T: serde::Serialize>(status: StatusCode, v: &T) -> Response {
+    // Serialised whole so the answer has a Content-Length and is never chunked.
+    match serde_json::to_vec(v) {
+        Ok(bytes) => {
+            let len = bytes.len();
+            let mut r = (status, bytes).into_response();
+            let h = r.headers_mut();
+            h.insert(
+                header::CONTENT_TYPE,
+                HeaderValue::from_static("application/json"),
+            );
+            h.insert(header::CONTENT_LENGTH, HeaderValue::from(len));
+            r
+        }
+        Err(e) => ApiError::internal(format!("serialising the response: {e}")).into_response(),
+    }
+}
+
+/// What a detection job hands back.
+struct JobOutput {
+    detections: Vec<Detection>,
+    models: Vec<ModelRef>,
+    image: ImageSize,
+    decode_ms: f64,
+    features_ms: f64,
+    search_ms: f64,
+    nms_ms: f64,
+    png: Option<Vec<u8>>,
+}
+
+fn ms(d: Duration) -> f64 {
+    d.as_secs_f64() * 1e3
+}
+
+/// Draw each detection's box (2 px, green) on the image and encode a PNG.
+fn overlay_png(rgb: &image::RgbImage, dets: &[Detection]) -> Result<Vec<u8>, String> {
+    let mut img = rgb.clone();
+    let (w, h) = (img.width() as i64, img.height() as i64);
+    for d in dets {
+        let (x0, y0, x1, y1) = d.bbox.clamp_to_pixels(w as usize, h as usize);
+        let (x0, y0, x1, y1) = (x0 as i64, y0 as i64, x1 as i64 - 1, y1 as i64 - 1);
+        if x1 < x0 || y1 < y0 {
+            continue;
+        }
+        let mut put = |x: i64, y: i64| {
+            if (0..w).contains(&x) && (0..h).contains(&y) {
+                img.put_pixel(x as u32, y as u32, image::Rgb([0, 255, 0]));
+            }
+        };
+        for t in 0..2 {
+            for x in x0..=x1 {
+                put(x, y0 + t);
+                put(x, y1 - t);
+            }
+            for y in y0..=y1 {
+                put(x0 + t, y);
+                put(x1 - t, y);
+            }
+        }
+    }
+    let mut out = Vec::new();
+    image::DynamicImage::ImageRgb8(img)
+        .write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)
+        .map_err(|e| e.to_string())?;
+    Ok(out)
+}
+
+/// Everything the pool job needs.
+struct JobInput {
+    body: RawBody,
+    kind: RouteKind,
+    annotate: bool,
+    registry: Arc<Registry>,
+    detector: super::state::DetectFn,
+    limits: Limits,
+    received: Instant,
+    default_timeout: Duration,
+    max_timeout: Duration,
+}
+
+/// Parse (JSON bodies), validate, decode and detect. Runs on the pool.
+fn run_job(input: JobInput) -> Result<JobOutput, ApiError> {
+    let up: Upload = match input.body {
+        RawBody::Multipart(u) => *u,
+        RawBody::Json(b) => parse_json_body(&b)?,
+    };
+    let mut r = Resolved::new(&up.params, &input.registry, input.max_timeout)?;
+    if input.kind == RouteKind::DeepStack {
+        r.detect.min_score = up.min_confidence.unwrap_or(0.45) as f32;
+    }
+    let deadline = r.deadline(input.received, input.default_timeout);
+    r.detect.deadline = Some(deadline);
+    let deadline_err = || {
+        ApiError::new(
+            ErrorCode::DeadlineExceeded,
+            format!(
+                "deadline of {} ms passed",
+                r.timeout.unwrap_or(input.default_timeout).as_millis()
+            ),
+        )
+    };
+    if Instant::now() >= deadline {
+        return Err(deadline_err());
+    }
+    let t = Instant::now();
+    let dec = decode_frame(&up, &r, &input.limits)?;
+    let decode_ms = ms(t.elapsed());
+    if Instant::now() >= deadline {
+        return Err(deadline_err());
+    }
+    let out =
+        (input.detector)(&input.registry, &r.models, &dec.frame, &r.detect).map_err(
+            |e| match e {
+                DetectError::DeadlineExceeded { .. } => deadline_err(),
+                other => ApiError::internal(other),
+            },
+        )?;
+    let mut detections = out.detections;
+    // The contract is score descending; enforce it here too (DeepStack clients rely on it).
+    detections.sort_by(|a, b| b.score.total_cmp(&a.score));
+    let idx: Vec<usize> = if r.models.is_empty() {
+        (0..input.registry.models.len()).collect()
+    } else {
+        r.models.clone()
+    };
+    let models = idx
+        .iter()
+        .map(|&i| {
+            let m = &input.registry.models[i];
+            ModelRef {
+                name: m.name.clone(),
+                version: m.version.clone(),
+            }
+        })
+        .collect();
+    let png = if input.annotate {
+        Some(overlay_png(&dec.rgb, &detections).map_err(ApiError::internal)?)
+    } else {
+        None
+    };
+    Ok(JobOutput {
+        image: ImageSize {
+            width: dec.frame.gray.width as u32,
+            height: dec.frame.gray.height as u32,
+        },
+        detections,
+        models,
+        decode_ms,
+        features_ms: out.timing.features_ms,
+        search_ms: out.timing.search_ms,
+        nms_ms: out.timing.nms_ms,
+        png,
+    })
+}
+
+fn wants_png(req: &Request) -> Result<bool, ApiError> {
+    let q: axum::extract::Query<AnnotateQuery> = axum::extract::Query::try_from_uri(req.uri())
+        .map_err(|e| ApiError::new(ErrorCode::BadRequest, e.body_text()))?;
+    if q.annotate == Some(true) {
+        return Ok(true);
+    }
+    let accept = req
+        .headers()
+        .get(header::ACCEPT)
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("");
+    Ok(accept.split(',').any(|a| a.trim().starts_with("image/png"))
+        && !accept.contains("application/json"))
+}
+
+/// Query of `POST /v1/detect`.
+#[derive(Debug, serde::Deserialize, utoipa::IntoParams)]
+#[into_params(parameter_in = Query)]
+pub struct AnnotateQuery {
+    /// Return the overlay PNG instead of JSON (also: `Accept: image/png`).
+    pub annotate: Option<bool>,
+}
+
+/// The shared pipeline of both detection routes.
+async fn detect_common(
+    state: AppState,
+    req: Request,
+    kind: RouteKind,
+) -> Result<(JobOutput, TimingMs, Instant), ApiError> {
+    let received = Instant::now();
+    let annotate = kind == RouteKind::Detect && wants_png(&req)?;
+    let cfg = state.config().clone();
+    let ct = req
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .and_then(|v| v.to_str().ok())
+        .unwrap_or("")
+        .to_string();
+    let essence = ct
+        .split(';')
+        .next()
+        .unwrap_or("")
+        .trim()
+        .to_ascii_lowercase();
+    let is_multipart = essence == "multipart/form-data";
+    let is_json = essence == "application/json" && kind == RouteKind::Detect;
+    if !is_multipart && !is_json {
+        return Err(ApiError::new(
+            ErrorCode::UnsupportedMediaType,
+            format!(
+                "content type {ct:?} is not accepted: send multipart/form-data{}",
+                if kind == RouteKind::Detect {
+                    " or application/json"
+                } else {
+                    ""
+                }
+            ),
+        ));
+    }
+    let key_pending = req.extensions().get::<KeyPending>().is_some();
+    let content_length = req
+        .headers()
+        .get(header::CONTENT_LENGTH)
+        .and_then(|v| v.to_str().ok())
+        .and_then(|v| v.parse::<u64>().ok());
+    let m = state.metrics();
+
+    // Admission 1: bounded concurrent uploads (the memory bound), held until the answer.
+    let _upload = tokio::time::timeout(
+        cfg.body_timeout,
+        state.inner.uploads.clone().acquire_owned(),
+    )
+    .await
+    .map_err(|_| {
+        ApiError::new(
+            ErrorCode::Overloaded,
+            format!("all {} upload slots busy", cfg.max_uploads),
+        )
+        .retry_after(cfg.retry_after_s)
+    })?
+    .map_err(ApiError::internal)?;
+    let body = {
+        let _g = m.uploads.track();
+        read_body(
+            req.into_body(),
+            content_length,
+            cfg.max_body_bytes,
+            cfg.body_timeout,
+        )
+        .await?
+    };
+    let raw = if is_multipart {
+        let up = parse_multipart(&ct, body, kind).await?;
+        if key_pending && !state.key_ok(up.api_key.as_deref()) {
+            return Err(ApiError::new(
+                ErrorCode::Unauthorized,
+                "a valid API key is required (api_key field or Authorization: Bearer <key>)",
+            ));
+        }
+        RawBody::Multipart(Box::new(up))
+    } else {
+        RawBody::Json(body)
+    };
+    let pre_deadline = match &raw {
+        RawBody::Multipart(up) => up
+            .params
+            .timeout_ms
+            .filter(|t| u128::from(*t) <= cfg.max_request_timeout.as_millis())
+            .map(Duration::from_millis)
+            .unwrap_or(cfg.request_timeout),
+        RawBody::Json(_) => cfg.request_timeout,
+    };
+    let pre_deadline = received + pre_deadline;
+
+    // Admission 2: a compute slot, taken after the body is read, with a short bounded wait.
+    let wait_start = Instant::now();
+    let permit = {
+        let _w = m.waiting.track();
+        match tokio::time::timeout(cfg.queue_wait, state.inner.compute.clone().acquire_owned())
+            .await
+        {
+            Ok(Ok(p)) => p,
+            Ok(Err(e)) => return Err(ApiError::internal(e)),
+            Err(_) => {
+                return Err(ApiError::new(
+                    ErrorCode::Overloaded,
+                    format!(
+                        "all {} compute slots busy for {} ms; retry after {} s",
+                        cfg.max_inflight,
+                        cfg.queue_wait.as_millis(),
+                        cfg.retry_after_s
+                    ),
+                )
+                .retry_after(cfg.retry_after_s))
+            }
+        }
+    };
+    let permit_wait = wait_start.elapsed();
+    let input = JobInput {
+        body: raw,
+        kind,
+        annotate,
+        registry: state.registry(),
+        detector: state.inner.detector.clone(),
+        limits: Limits {
+            max_pixels: cfg.max_pixels,
+            max_bytes: cfg.max_body_bytes,
+        },
+        received,
+        default_timeout: cfg.request_timeout,
+        max_timeout: cfg.max_request_timeout,
+    };
+    let st = state.clone();
+    let result = state
+        .pool()
+        .run(Some(pre_deadline), move |start| {
+            let _permit = permit;
+            let _c = st.metrics().compute.track();
+            let queue = start.started.duration_since(start.submitted);
+            (queue, run_job(input))
+        })
+        .await;
+    let (pool_queue, out) = match result {
+        Ok((q, r)) => (q, r),
+        Err(JobError::Panicked(msg)) => {
+            state
+                .metrics()
+                .panics
+                .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            return Err(ApiError::internal(format!("detection job panicked: {msg}")));
+        }
+        Err(JobError::DeadlineBeforeStart) => {
+            return Err(ApiError::new(
+                ErrorCode::DeadlineExceeded,
+                "deadline passed while waiting for a worker; the job was not started",
+            ))
+        }
+        Err(e) => return Err(ApiError::internal(e)),
+    };
+    let out = out?;
+    let queue = permit_wait + pool_queue;
+    m.queue_wait.observe(queue.as_secs_f64());
+    m.decode.observe(out.decode_ms / 1e3);
+    m.detect
+        .observe((out.features_ms + out.search_ms + out.nms_ms) / 1e3);
+    let timing = TimingMs {
+        queue: ms(queue),
+        decode: out.decode_ms,
+        features: out.features_ms,
+        search: out.search_ms,
+        nms: out.nms_ms,
+        total: 0.0,
+    };
+    Ok((out, timing, received))
+}
+
+/// Detect objects in one image (and optional depth).
+#[utoipa::path(
+    post,
+    path = "/v1/detect",
+    tag = "detect",
+    params(AnnotateQuery),
+    request_body(
+        description = "multipart/form-data with parts `image`, optional `depth`, optional `params` (JSON) or params as form fields; or a JSON body with base64 `image` / `depth`.",
+        content(
+            (DetectMultipart = "multipart/form-data"),
+            (DetectJsonRequest = "application/json"),
+        )
+    ),
+    responses(
+        (status = 200, description = "Detections, score descending (or the overlay PNG with `annotate=true` / `Accept: image/png`)",
+            content((DetectResponse = "application/json"), (Vec<u8> = "image/png"))),
+        (status = 400, description = "Bad parts or parameters", body = ErrorBody),
+        (status = 401, description = "API key missing or wrong", body = ErrorBody),
+        (status = 408, description = "Body not received in time", body = ErrorBody),
+        (status = 413, description = "Body or pixel limit exceeded", body = ErrorBody),
+        (status = 415, description = "Not multipart/form-data or application/json", body = ErrorBody),
+        (status = 422, description = "Depth unusable with this image", body = ErrorBody),
+        (status = 503, description = "Overloaded; see Retry-After", body = ErrorBody,
+            headers(("Retry-After" = u32, description = "Seconds to wait"))),
+        (status = 504, description = "Deadline exceeded", body = ErrorBody),
+        (status = 500, description = "Internal error", body = ErrorBody),
+    )
+)]
+pub async fn detect(State(state): State<AppState>, req: Request) -> Response {
+    match detect_common(state.clone(), req, RouteKind::Detect).await {
+        Ok((out, mut timing, received)) => {
+            if let Some(png) = out.png {
+                state
+                    .metrics()
+                    .total
+                    .observe(received.elapsed().as_secs_f64());
+                let mut r = (StatusCode::OK, png).into_response();
+                r.headers_mut()
+                    .insert(header::CONTENT_TYPE, HeaderValue::from_static("image/png"));
+                return r;
+            }
+            timing.total = ms(received.elapsed());
+            let resp = DetectResponse {
+                success: true,
+                request_id: current_request_id(),
+                models: out.models,
+                image: out.image,
+                detections: out.detections.iter().map(DetectionDto::from).collect(),
+                timing_ms: timing,
+            };
+            state
+                .metrics()
+                .total
+                .observe(received.elapsed().as_secs_f64());
+            json_response(StatusCode::OK, &resp)
+        }
+        Err(e) => e.into_response(),
+    }
+}
+
+/// DeepStack-compatible detection (Frigate, Blue Iris, Home Assistant, Node-RED).
+#[utoipa::path(
+    post,
+    path = "/v1/vision/detection",
+    tag = "detect",
+    request_body(content = DeepStackMultipart, content_type = "multipart/form-data",
+        description = "multipart/form-data: `image`, optional `min_confidence` (default 0.45), `api_key`, `depth`, and the params of /v1/detect as form fields. Unknown fields are ignored."),
+    responses(
+        (status = 200, description = "Predictions, confidence descending", body = DeepStackResponse),
+        (status = 400, description = "Bad parts or parameters", body = ErrorBody),
+        (status = 401, description = "API key missing or wrong", body = ErrorBody),
+        (status = 408, description = "Body not received in time", body = ErrorBody),
+        (status = 413, description = "Body or pixel limit exceeded", body = ErrorBody),
+        (status = 415, description = "Not multipart/form-data", body = ErrorBody),
+        (status = 422, description = "Depth unusable with this image", body = ErrorBody),
+        (status = 503, description = "Overloaded; see Retry-After", body = ErrorBody,
+            headers(("Retry-After" = u32, description = "Seconds to wait"))),
+        (status = 504, description = "Deadline exceeded", body = ErrorBody),
+        (status = 500, description = "Internal error", body = ErrorBody),
+    )
+)]
+pub async fn deepstack(State(state): State<AppState>, req: Request) -> Response {
+    match detect_common(state.clone(), req, RouteKind::DeepStack).await {
+        Ok((out, _timing, received)) => {
+            let predictions: Vec<DeepStackPrediction> = out
+                .detections
+                .iter()
+                .map(|d| DeepStackPrediction {
+                    label: d.class.clone(),
+                    confidence: d.score,
+                    x_min: d.bbox.x0.round() as i64,
+                    y_min: d.bbox.y0.round() as i64,
+                    x_max: d.bbox.x1.round() as i64,
+                    y_max: d.bbox.y1.round() as i64,
+                })
+                .collect();
+            let resp = DeepStackResponse {
+                success: true,
+                count: predictions.len(),
+                predictions,
+                inference_ms: received.elapsed().as_millis() as u64,
+                request_id: current_request_id(),
+            };
+            state
+                .metrics()
+                .total
+                .observe(received.elapsed().as_secs_f64());
+            json_response(StatusCode::OK, &resp)
+        }
+        Err(e) => e.into_response(),
+    }
+}
+
+fn model_infos(reg: &Registry) -> Vec<ModelInfo> {
+    reg.models
+        .iter()
+        .map(|m| ModelInfo::from_model(m, reg.loaded_at_unix_ms))
+        .collect()
+}
+
+/// List the loaded models.
+#[utoipa::path(get, path = "/v1/models", tag = "models",
+    responses(
+        (status = 200, description = "Loaded models", body = ModelList),
+        (status = 401, description = "API key missing or wrong", body = ErrorBody),
+    ))]
+pub async fn list_models(State(state): State<AppState>) -> Response {
+    let reg = state.registry();
+    json_response(
+        StatusCode::OK,
+        &ModelList {
+            success: true,
+            models: model_infos(&reg),
+        },
+    )
+}
+
+/// One loaded model.
+#[utoipa::path(get, path = "/v1/models/{name}", tag = "models",
+    params(("name" = String, Path, description = "Model name")),
+    responses(
+        (status = 200, description = "The model", body = ModelInfo),
+        (status = 401, description = "API key missing or wrong", body = ErrorBody),
+        (status = 404, description = "No such model", body = ErrorBody),
+    ))]
+pub async fn get_model(State(state): State<AppState>, Path(name): Path<String>) -> Response {
+    let reg = state.registry();
+    match reg.get(&name) {
+        Some(m) => json_response(
+            StatusCode::OK,
+            &ModelInfo::from_model(m, reg.loaded_at_unix_ms),
+        ),
+        None => ApiError::new(
+            ErrorCode::ModelNotFound,
+            format!("no loaded model is called {name:?}"),
+        )
+        .into_response(),
+    }
+}
+
+/// Reload every model (and the API key file); the old models stay on failure.
+#[utoipa::path(post, path = "/v1/models/reload", tag = "models",
+    responses(
+        (status = 200, description = "New models swapped in", body = ReloadResponse),
+        (status = 401, description = "API key missing or wrong", body = ErrorBody),
+        (status = 422, description = "Reload failed; previous models kept. The message names the file and field.", body = ErrorBody),
+        (status = 500, description = "Internal error", body = ErrorBody),
+    ))]
+pub async fn reload(State(state): State<AppState>) -> Response {
+    match state.reload().await {
+        Ok((reg, keys)) => json_response(
+            StatusCode::OK,
+            &ReloadResponse {
+                success: true,
+                models: model_infos(&reg),
+                api_keys_reloaded: keys,
+            },
+        ),
+        Err(why) => ApiError::new(
+            ErrorCode::ReloadFailed,
+            format!("reload failed, previous models kept: {why}"),
+        )
+        .into_response(),
+    }
+}
+
+fn health(state: &AppState, readiness: bool) -> Response {
+    let models = state.registry().models.len();
+    if !readiness {
+        return json_response(
+            StatusCode::OK,
+            &HealthResponse {
+                status: "live".into(),
+                ready: state.is_ready(),
+                models,
+            },
+        );
+    }
+    let ready = state.is_ready();
+    json_response(
+        if ready {
+            StatusCode::OK
+        } else {
+            StatusCode::SERVICE_UNAVAILABLE
+        },
+        &HealthResponse {
+            status: if ready { "ready" } else { "not_ready" }.into(),
+            ready,
+            models,
+        },
+    )
+}
+
+/// Liveness: 200 whenever the process serves HTTP (never depends on load).
+#[utoipa::path(get, path = "/health/live", tag = "health",
+    responses((status = 200, description = "Alive", body = HealthResponse)))]
+pub async fn live(State(state): State<AppState>) -> Response {
+    health(&state, false)
+}
+
+/// Readiness: 200 once models are loaded and warmed up, 503 before and while shutting down.
+#[utoipa::path(get, path = "/health/ready", tag = "health",
+    responses(
+        (status = 200, description = "Ready", body = HealthResponse),
+        (status = 503, description = "Not ready", body = HealthResponse),
+    ))]
+pub async fn ready(State(state): State<AppState>) -> Response {
+    health(&state, true)
+}
+
+/// KServe alias of `/health/live`.
+#[utoipa::path(get, path = "/v2/health/live", tag = "health",
+    responses((status = 200, description = "Alive", body = HealthResponse)))]
+pub async fn live_v2(State(state): State<AppState>) -> Response {
+    health(&state, false)
+}
+
+/// KServe alias of `/health/ready`.
+#[utoipa::path(get, path = "/v2/health/ready", tag = "health",
+    responses(
+        (status = 200, description = "Ready", body = HealthResponse),
+        (status = 503, description = "Not ready", body = HealthResponse),
+    ))]
+pub async fn ready_v2(State(state): State<AppState>) -> Response {
+    health(&state, true)
+}
+
+/// Prometheus metrics (text exposition format 0.0.4).
+#[utoipa::path(get, path = "/metrics", tag = "ops",
+    responses((status = 200, description = "Metrics", body = String, content_type = "text/plain")))]
+pub async fn metrics(State(state): State<AppState>) -> Response {
+    let reg = state.registry();
+    let models: Vec<[&str; 5]> = reg
+        .models
+        .iter()
+        .map(|m| {
+            [
+                m.name.as_str(),
+                m.class.as_str(),
+                m.body.kind(),
+                m.version.as_str(),
+                m.sha256.as_str(),
+            ]
+        })
+        .collect();
+    let text = state
+        .metrics()
+        .render(&models, state.is_ready(), state.pool().threads());
+    let mut r = (StatusCode::OK, Body::from(text)).into_response();
+    r.headers_mut().insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static("text/plain; version=0.0.4; charset=utf-8"),
+    );
+    r
+}
+
+/// This OpenAPI document.
+#[utoipa::path(get, path = "/openapi.json", tag = "ops",
+    responses((status = 200, description = "The OpenAPI 3.1 document", body = Object)))]
+pub async fn openapi_json() -> Response {
+    let doc = super::openapi_string();
+    let mut r = (StatusCode::OK, doc).into_response();
+    r.headers_mut().insert(
+        header::CONTENT_TYPE,
+        HeaderValue::from_static("application/json"),
+    );
+    r
+}
+
+/// 404 for every unknown path.
+pub async fn not_found(req: Request) -> Response {
+    ApiError::new(
+        ErrorCode::NotFound,
+        format!("no route for {} {}", req.method(), req.uri().path()),
+    )
+    .into_response()
+}
