@@ -1,6 +1,10 @@
 //! Subcommands. Each file holds one subcommand's arguments and its `run`.
 
+mod annotate;
+mod common;
+mod detect;
 pub mod serve;
+mod template;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -16,7 +20,9 @@ pub struct Cli {
 #[derive(Subcommand, Debug)]
 enum Command {
     /// Detect objects in one image (+ depth) and print JSON.
-    Detect,
+    Detect(detect::DetectArgs),
+    /// Extract a silhouette template into a chamfer model file.
+    Template(template::TemplateArgs),
     /// Run the HTTP detection service.
     Serve(serve::ServeArgs),
 }
@@ -25,7 +31,8 @@ enum Command {
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let r: Result<(), String> = match cli.command {
-        Command::Detect => Err("not yet".into()),
+        Command::Detect(a) => detect::run(a),
+        Command::Template(a) => template::run(a),
         Command::Serve(a) => serve::run(a),
     };
     match r {
