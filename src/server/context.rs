@@ -137,8 +137,13 @@ pub async fn context(State(state): State<AppState>, req: Request, next: Next) ->
 /// keeping its status, its headers (e.g. `Allow`) and, for 4xx, its text as the message.
 async fn normalize_error(resp: Response) -> Response {
     let status = resp.status();
+    let is_json = resp
+        .headers()
+        .get(header::CONTENT_TYPE)
+        .is_some_and(|v| v.as_bytes().starts_with(b"application/json"));
     if !(status.is_client_error() || status.is_server_error())
         || resp.extensions().get::<ErrorMarker>().is_some()
+        || is_json
     {
         return resp;
     }

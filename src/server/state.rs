@@ -261,6 +261,11 @@ impl AppState {
         self.inner.warmed.load(Ordering::Acquire) && !self.is_shutting_down()
     }
 
+    /// Compute slots free right now (`max_inflight` when idle).
+    pub fn compute_slots_free(&self) -> usize {
+        self.inner.compute.available_permits()
+    }
+
     /// Whether a shutdown has begun.
     pub fn is_shutting_down(&self) -> bool {
         self.inner.shutting_down.load(Ordering::Acquire)

@@ -1,0 +1,3 @@
+//! The one integration-test binary. Each module covers one door or subsystem.
+
+mod server;

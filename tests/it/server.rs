@@ -1,0 +1,1305 @@
+//! The HTTP server: every endpoint and error code through `router().oneshot(..)`, plus real
+//! sockets for overload, shutdown and a plain round trip.
+
+use std::collections::HashSet;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use axum::body::Body;
+use axum::http::{header, Request, StatusCode};
+use depthprior::chamfer::{ChamferModel, ChamferParams, Edgel, Logistic, Template};
+use depthprior::detect::{DetectError, DetectOutput, Detection};
+use depthprior::geometry::BBox;
+use depthprior::model::{LoadedModel, ModelBody, Registry};
+use depthprior::prior::{SizeDimension, SizePrior};
+use depthprior::server::state::{ApiKeys, DetectFn};
+use depthprior::server::{self, AppState, ErrorCode, ServerConfig, StateBuilder};
+use futures_util::StreamExt;
+use http_body_util::BodyExt;
+use serde_json::Value;
+use tower::ServiceExt;
+
+// ---------------------------------------------------------------- fixtures
+
+fn square_model() -> ChamferModel {
+    // The outline of a unit square, 8 edgels a side, with gradient orientations.
+    let mut edgels = Vec::new();
+    for i in 0..8 {
+        let t = i as f32 / 8.0;
+        edgels.push(Edgel {
+            u: t,
+            v: 0.0,
+            theta: std::f32::consts::FRAC_PI_2,
+        });
+        edgels.push(Edgel {
+            u: t,
+            v: 1.0,
+            theta: std::f32::consts::FRAC_PI_2,
+        });
+        edgels.push(Edgel {
+            u: 0.0,
+            v: t,
+            theta: 0.0,
+        });
+        edgels.push(Edgel {
+            u: 1.0,
+            v: t,
+            theta: 0.0,
+        });
+    }
+    ChamferModel {
+        class: "box".into(),
+        templates: vec![Template {
+            id: "view0".into(),
+            aspect: 1.0,
+            model_height_px: 24.0,
+            edgels,
+            mirrored: false,
+        }],
+        size_prior: SizePrior {
+            dimension: SizeDimension::Height,
+            mu_m: 0.2,
+            sigma_m: 0.05,
+        },
+        logistic: Logistic::default(),
+        params: ChamferParams::default(),
+    }
+}
+
+fn loaded(name: &str, version: &str) -> LoadedModel {
+    let m = square_model();
+    LoadedModel {
+        name: name.into(),
+        class: m.class.clone(),
+        version: version.into(),
+        sha256: "0".repeat(64),
+        source: format!("{name}.chamfer.json"),
+        size_prior: Some(m.size_prior),
+        body: ModelBody::Chamfer(m),
+    }
+}
+
+fn registry() -> Registry {
+    Registry::from_models(vec![loaded("box", "1"), loaded("box2", "7")]).unwrap()
+}
+
+fn model_file_bytes(name: &str, version: &str) -> Vec<u8> {
+    let f = depthprior::model::chamfer_file::to_file(name, version, &square_model(), Value::Null);
+    serde_json::to_vec_pretty(&f).unwrap()
+}
+
+fn test_config() -> ServerConfig {
+    ServerConfig {
+        workers: 2,
+        max_inflight: 4,
+        max_uploads: 8,
+        max_body_bytes: 1 << 20,
+        max_pixels: 200_000,
+        queue_wait: Duration::from_millis(50),
+        body_timeout: Duration::from_millis(2_000),
+        request_timeout: Duration::from_millis(5_000),
+        max_request_timeout: Duration::from_millis(60_000),
+        ..ServerConfig::default()
+    }
+}
+
+fn empty_output() -> DetectOutput {
+    DetectOutput {
+        detections: Vec::new(),
+        timing: Default::default(),
+        stats: Default::default(),
+        estimated_floor: None,
+    }
+}
+
+/// A detector returning fixed boxes in *ascending* score order (the server must sort them).
+fn fixed_detector() -> DetectFn {
+    Arc::new(|reg: &Registry, _: &[usize], frame, _| {
+        let w = frame.gray.width as f32;
+        let mk = |s: f32, x: f32| Detection {
+            class: reg.models[0].class.clone(),
+            model: reg.models[0].name.clone(),
+            template: "view0".into(),
+            bbox: BBox::new(x, 2.0, (x + 10.0).min(w), 12.0),
+            score: s,
+            appearance: s,
+            prior: 1.0,
+            depth_m: None,
+            size_m: None,
+            depth_valid_fraction: 0.0,
+        };
+        Ok(DetectOutput {
+            detections: vec![mk(0.3, 1.0), mk(0.9, 5.0), mk(0.6, 9.0)],
+            ..empty_output()
+        })
+    })
+}
+
+fn slow_detector(ms: u64, calls: Arc<AtomicUsize>) -> DetectFn {
+    Arc::new(move |_: &Registry, _: &[usize], _, params| {
+        calls.fetch_add(1, Ordering::SeqCst);
+        let end = Instant::now() + Duration::from_millis(ms);
+        while Instant::now() < end {
+            if params.deadline.is_some_and(|d| Instant::now() >= d) {
+                return Err(DetectError::DeadlineExceeded { elapsed_ms: 0 });
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+        Ok(empty_output())
+    })
+}
+
+async fn state_with(cfg: ServerConfig, det: Option<DetectFn>) -> AppState {
+    let mut b = StateBuilder::new(cfg).registry(registry());
+    if let Some(d) = det {
+        b = b.detector(d);
+    }
+    let s = b.build().unwrap();
+    s.warm_up().await.unwrap();
+    s
+}
+
+fn gray_png(w: u32, h: u32) -> Vec<u8> {
+    let img = image::GrayImage::from_fn(w, h, |x, y| {
+        image::Luma([if (8..24).contains(&x) && (8..24).contains(&y) {
+            220
+        } else {
+            30
+        }])
+    });
+    let mut out = Vec::new();
+    image::DynamicImage::ImageLuma8(img)
+        .write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)
+        .unwrap();
+    out
+}
+
+fn depth_png(w: u32, h: u32, mm: u16) -> Vec<u8> {
+    let img = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_pixel(w, h, image::Luma([mm]));
+    let mut out = Vec::new();
+    image::DynamicImage::ImageLuma16(img)
+        .write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)
+        .unwrap();
+    out
+}
+
+const BOUNDARY: &str = "XdepthpriorX";
+
+/// (name, filename, bytes)
+fn multipart(parts: &[(&str, Option<&str>, &[u8])]) -> Vec<u8> {
+    let mut b = Vec::new();
+    for (name, file, data) in parts {
+        b.extend_from_slice(format!("--{BOUNDARY}\r\n").as_bytes());
+        match file {
+            Some(f) => b.extend_from_slice(
+                format!("Content-Disposition: form-data; name=\"{name}\"; filename=\"{f}\"\r\nContent-Type: application/octet-stream\r\n\r\n").as_bytes(),
+            ),
+            None => b.extend_from_slice(
+                format!("Content-Disposition: form-data; name=\"{name}\"\r\n\r\n").as_bytes(),
+            ),
+        }
+        b.extend_from_slice(data);
+        b.extend_from_slice(b"\r\n");
+    }
+    b.extend_from_slice(format!("--{BOUNDARY}--\r\n").as_bytes());
+    b
+}
+
+fn mp_request(path: &str, body: Vec<u8>) -> Request<Body> {
+    Request::post(path)
+        .header(
+            header::CONTENT_TYPE,
+            format!("multipart/form-data; boundary={BOUNDARY}"),
+        )
+        .body(Body::from(body))
+        .unwrap()
+}
+
+struct Resp {
+    status: StatusCode,
+    headers: axum::http::HeaderMap,
+    body: Vec<u8>,
+}
+
+impl Resp {
+    fn json(&self) -> Value {
+        serde_json::from_slice(&self.body)
+            .unwrap_or_else(|e| panic!("not JSON ({e}): {}", String::from_utf8_lossy(&self.body)))
+    }
+}
+
+async fn call(state: &AppState, req: Request<Body>) -> Resp {
+    let resp = server::router(state.clone()).oneshot(req).await.unwrap();
+    let status = resp.status();
+    let headers = resp.headers().clone();
+    let body = resp
+        .into_body()
+        .collect()
+        .await
+        .unwrap()
+        .to_bytes()
+        .to_vec();
+    Resp {
+        status,
+        headers,
+        body,
+    }
+}
+
+fn get(path: &str) -> Request<Body> {
+    Request::get(path).body(Body::empty()).unwrap()
+}
+
+/// Check an error answer's shape and return its code.
+fn error_code(r: &Resp, status: StatusCode) -> String {
+    assert_eq!(
+        r.status,
+        status,
+        "body: {}",
+        String::from_utf8_lossy(&r.body)
+    );
+    assert_eq!(r.headers[header::CONTENT_TYPE], "application/json");
+    let v = r.json();
+    assert_eq!(v["success"], false);
+    assert!(v["error"].as_str().is_some_and(|s| !s.is_empty()));
+    let id = v["request_id"].as_str().unwrap();
+    assert!(!id.is_empty());
+    assert_eq!(r.headers["x-request-id"], id);
+    v["code"].as_str().unwrap().to_string()
+}
+
+/// Wait (at most 5 s) until a job holds a compute slot.
+async fn wait_busy(s: &AppState) {
+    let t = Instant::now();
+    while s.metrics().compute.get() == 0 {
+        assert!(t.elapsed() < Duration::from_secs(5), "no job became busy");
+        tokio::time::sleep(Duration::from_millis(2)).await;
+    }
+}
+
+// ---------------------------------------------------------------- endpoints
+
+#[tokio::test]
+async fn health_probes_and_aliases() {
+    let s = StateBuilder::new(test_config())
+        .registry(registry())
+        .build()
+        .unwrap();
+    for p in ["/health/ready", "/v2/health/ready"] {
+        let r = call(&s, get(p)).await;
+        assert_eq!(
+            r.status,
+            StatusCode::SERVICE_UNAVAILABLE,
+            "{p} before warm-up"
+        );
+        assert_eq!(r.json()["ready"], false);
+    }
+    s.warm_up().await.unwrap();
+    for p in [
+        "/health/live",
+        "/v2/health/live",
+        "/health/ready",
+        "/v2/health/ready",
+    ] {
+        let r = call(&s, get(p)).await;
+        assert_eq!(r.status, StatusCode::OK, "{p}");
+        assert_eq!(r.json()["ready"], true);
+        assert_eq!(r.json()["models"], 2);
+        assert_eq!(r.headers["x-content-type-options"], "nosniff");
+    }
+    s.begin_shutdown();
+    assert_eq!(
+        call(&s, get("/health/ready")).await.status,
+        StatusCode::SERVICE_UNAVAILABLE
+    );
+    assert_eq!(call(&s, get("/health/live")).await.status, StatusCode::OK);
+}
+
+#[tokio::test]
+async fn detect_multipart_json_and_png() {
+    let s = state_with(test_config(), Some(fixed_detector())).await;
+    let img = gray_png(40, 30);
+    let body = multipart(&[
+        ("image", Some("a.png"), &img),
+        ("depth", Some("d.png"), &depth_png(40, 30, 1500)),
+        ("params", None, br#"{"min_score": 0.1, "models": ["box"]}"#),
+        ("fx", None, b"500"),
+    ]);
+    let r = call(&s, mp_request("/v1/detect", body)).await;
+    assert_eq!(
+        r.status,
+        StatusCode::OK,
+        "{}",
+        String::from_utf8_lossy(&r.body)
+    );
+    let v = r.json();
+    assert_eq!(v["success"], true);
+    assert_eq!(v["request_id"], r.headers["x-request-id"].to_str().unwrap());
+    assert_eq!(v["image"], serde_json::json!({"width": 40, "height": 30}));
+    assert_eq!(
+        v["models"],
+        serde_json::json!([{"name": "box", "version": "1"}])
+    );
+    for k in ["queue", "decode", "features", "search", "nms", "total"] {
+        assert!(
+            v["timing_ms"][k].as_f64().is_some_and(|t| t >= 0.0),
+            "timing_ms.{k}"
+        );
+    }
+    let scores: Vec<f64> = v["detections"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| d["score"].as_f64().unwrap())
+        .collect();
+    assert_eq!(scores.len(), 3);
+    assert!(scores.windows(2).all(|w| w[0] >= w[1]), "{scores:?}");
+    let d0 = &v["detections"][0];
+    for k in [
+        "class",
+        "model",
+        "template",
+        "bbox",
+        "appearance",
+        "prior",
+        "depth_valid_fraction",
+    ] {
+        assert!(!d0[k].is_null(), "detection.{k}");
+    }
+
+    // JSON body with base64.
+    use base64::Engine;
+    let b64 = base64::engine::general_purpose::STANDARD.encode(&img);
+    let req = Request::post("/v1/detect")
+        .header(header::CONTENT_TYPE, "application/json")
+        .body(Body::from(
+            serde_json::json!({"image": b64, "params": {"max_detections": 2}}).to_string(),
+        ))
+        .unwrap();
+    let r = call(&s, req).await;
+    assert_eq!(
+        r.status,
+        StatusCode::OK,
+        "{}",
+        String::from_utf8_lossy(&r.body)
+    );
+    assert_eq!(r.json()["models"].as_array().unwrap().len(), 2);
+
+    // Overlay PNG, by query and by Accept.
+    for (path, accept) in [
+        ("/v1/detect?annotate=true", "*/*"),
+        ("/v1/detect", "image/png"),
+    ] {
+        let mut req = mp_request(path, multipart(&[("image", Some("a.png"), &img)]));
+        req.headers_mut()
+            .insert(header::ACCEPT, accept.parse().unwrap());
+        let r = call(&s, req).await;
+        assert_eq!(r.status, StatusCode::OK);
+        assert_eq!(r.headers[header::CONTENT_TYPE], "image/png");
+        let png = image::load_from_memory(&r.body).unwrap();
+        assert_eq!((png.width(), png.height()), (40, 30));
+    }
+}
+
+#[tokio::test]
+async fn deepstack_shape_sorted_with_content_length() {
+    let s = state_with(test_config(), Some(fixed_detector())).await;
+    let body = multipart(&[
+        ("image", Some("a.png"), &gray_png(40, 30)),
+        ("min_confidence", None, b"0.2"),
+        ("some_client_field", None, b"ignored"),
+    ]);
+    let r = call(&s, mp_request("/v1/vision/detection", body)).await;
+    assert_eq!(
+        r.status,
+        StatusCode::OK,
+        "{}",
+        String::from_utf8_lossy(&r.body)
+    );
+    assert!(r.headers.get(header::TRANSFER_ENCODING).is_none());
+    let len: usize = r.headers[header::CONTENT_LENGTH]
+        .to_str()
+        .unwrap()
+        .parse()
+        .unwrap();
+    assert_eq!(len, r.body.len());
+    let v = r.json();
+    let keys: HashSet<&str> = v.as_object().unwrap().keys().map(|k| k.as_str()).collect();
+    assert_eq!(
+        keys,
+        [
+            "success",
+            "predictions",
+            "count",
+            "inference_ms",
+            "request_id"
+        ]
+        .into_iter()
+        .collect()
+    );
+    let preds = v["predictions"].as_array().unwrap();
+    assert_eq!(v["count"], preds.len());
+    assert!(!preds.is_empty());
+    let conf: Vec<f64> = preds
+        .iter()
+        .map(|p| p["confidence"].as_f64().unwrap())
+        .collect();
+    assert!(conf.windows(2).all(|w| w[0] >= w[1]), "{conf:?}");
+    for p in preds {
+        let keys: HashSet<&str> = p.as_object().unwrap().keys().map(|k| k.as_str()).collect();
+        assert_eq!(
+            keys,
+            ["label", "confidence", "x_min", "y_min", "x_max", "y_max"]
+                .into_iter()
+                .collect()
+        );
+        assert!(p["x_min"].is_i64() && p["y_max"].is_i64());
+    }
+}
+
+#[tokio::test]
+async fn models_list_and_get() {
+    let s = state_with(test_config(), None).await;
+    let r = call(&s, get("/v1/models")).await;
+    assert_eq!(r.status, StatusCode::OK);
+    let v = r.json();
+    let ms = v["models"].as_array().unwrap();
+    assert_eq!(ms.len(), 2);
+    for k in [
+        "name",
+        "class",
+        "kind",
+        "version",
+        "sha256",
+        "loaded_at",
+        "size_prior",
+    ] {
+        assert!(!ms[0][k].is_null(), "models[0].{k}");
+    }
+    assert_eq!(ms[0]["kind"], "chamfer");
+    assert_eq!(ms[0]["size_prior"]["dimension"], "height");
+    let r = call(&s, get("/v1/models/box2")).await;
+    assert_eq!(r.status, StatusCode::OK);
+    assert_eq!(r.json()["version"], "7");
+    assert!(r.json()["loaded_at"].as_str().unwrap().ends_with('Z'));
+}
+
+#[tokio::test]
+async fn metrics_have_histograms_counters_and_model_info() {
+    let s = state_with(test_config(), Some(fixed_detector())).await;
+    let body = multipart(&[("image", Some("a.png"), &gray_png(40, 30))]);
+    assert_eq!(
+        call(&s, mp_request("/v1/detect", body)).await.status,
+        StatusCode::OK
+    );
+    assert_eq!(call(&s, get("/nope")).await.status, StatusCode::NOT_FOUND);
+    let r = call(&s, get("/metrics")).await;
+    assert_eq!(r.status, StatusCode::OK);
+    assert!(r.headers[header::CONTENT_TYPE]
+        .to_str()
+        .unwrap()
+        .starts_with("text/plain"));
+    let t = String::from_utf8(r.body).unwrap();
+    for needle in [
+        "# TYPE depthprior_queue_wait_seconds histogram",
+        "depthprior_decode_seconds_bucket{le=\"0.01\"}",
+        "depthprior_detect_seconds_count 1",
+        "depthprior_request_duration_seconds_bucket{le=\"+Inf\"} 1",
+        "depthprior_requests_total{route=\"/v1/detect\",method=\"POST\",status=\"200\"} 1",
+        "depthprior_rejections_total{reason=\"not_found\"} 1",
+        "depthprior_in_flight_requests 1",
+        "depthprior_model_info{name=\"box\",class=\"box\",kind=\"chamfer\",version=\"1\"",
+        "depthprior_ready 1",
+    ] {
+        assert!(t.contains(needle), "missing {needle:?} in\n{t}");
+    }
+}
+
+#[tokio::test]
+async fn openapi_matches_the_checked_in_file_and_docs_serve() {
+    let doc = server::openapi_string();
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("openapi/openapi.json");
+    if std::env::var_os("UPDATE_OPENAPI").is_some() {
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        std::fs::write(&path, &doc).unwrap();
+    }
+    let on_disk = std::fs::read_to_string(&path).unwrap_or_default();
+    assert!(
+        on_disk == doc,
+        "openapi/openapi.json is stale: regenerate with `UPDATE_OPENAPI=1 cargo test --test it openapi` \
+         or `cargo run -- serve --print-openapi > openapi/openapi.json`"
+    );
+    let v: Value = serde_json::from_str(&doc).unwrap();
+    assert!(v["openapi"].as_str().unwrap().starts_with("3.1"));
+    for p in [
+        "/v1/detect",
+        "/v1/vision/detection",
+        "/v1/models",
+        "/v1/models/{name}",
+        "/v1/models/reload",
+        "/health/live",
+        "/health/ready",
+        "/v2/health/live",
+        "/v2/health/ready",
+        "/metrics",
+        "/openapi.json",
+    ] {
+        assert!(v["paths"][p].is_object(), "{p} missing from the document");
+    }
+    assert!(doc.contains("\"format\": \"binary\""));
+    assert!(
+        v["paths"]["/v1/detect"]["post"]["requestBody"]["content"]["multipart/form-data"]
+            .is_object()
+    );
+
+    let s = state_with(test_config(), None).await;
+    let r = call(&s, get("/openapi.json")).await;
+    assert_eq!(r.status, StatusCode::OK);
+    assert_eq!(String::from_utf8(r.body).unwrap(), doc);
+    let r = call(&s, get("/docs/")).await;
+    assert_eq!(r.status, StatusCode::OK);
+    assert!(String::from_utf8_lossy(&r.body).contains("swagger"));
+}
+
+#[test]
+fn readme_error_table_is_current() {
+    let md =
+        std::fs::read_to_string(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("docs/server.md"))
+            .unwrap();
+    assert!(
+        md.contains(&depthprior::server::error::markdown_table()),
+        "docs/server.md error table differs from server::error::markdown_table()"
+    );
+}
+
+// ---------------------------------------------------------------- every error code
+
+#[tokio::test]
+async fn every_error_code_is_answered() {
+    let mut seen: HashSet<String> = HashSet::new();
+    let img = gray_png(40, 30);
+    let s = state_with(test_config(), Some(fixed_detector())).await;
+    let mut expect = |r: Resp, status: StatusCode, code: &str| {
+        let got = error_code(&r, status);
+        assert_eq!(got, code, "{}", String::from_utf8_lossy(&r.body));
+        seen.insert(got);
+    };
+    let mp = |parts: &[(&str, Option<&str>, &[u8])]| mp_request("/v1/detect", multipart(parts));
+    let with_img = |extra: &[(&str, Option<&str>, &[u8])]| {
+        let mut p: Vec<(&str, Option<&str>, &[u8])> = vec![("image", Some("a.png"), &img[..])];
+        p.extend_from_slice(extra);
+        mp_request("/v1/detect", multipart(&p))
+    };
+
+    expect(
+        call(&s, mp_request("/v1/detect?annotate=maybe", vec![])).await,
+        StatusCode::BAD_REQUEST,
+        "bad_request",
+    );
+    // Multipart without a boundary; and a truncated multipart body.
+    let req = Request::post("/v1/detect")
+        .header(header::CONTENT_TYPE, "multipart/form-data")
+        .body(Body::from("x"))
+        .unwrap();
+    expect(
+        call(&s, req).await,
+        StatusCode::BAD_REQUEST,
+        "invalid_multipart",
+    );
+    let mut trunc = multipart(&[("image", Some("a.png"), &img)]);
+    trunc.truncate(trunc.len() / 2);
+    expect(
+        call(&s, mp_request("/v1/detect", trunc)).await,
+        StatusCode::BAD_REQUEST,
+        "invalid_multipart",
+    );
+    expect(
+        call(&s, with_img(&[("params", None, b"\xff\xfe")])).await,
+        StatusCode::BAD_REQUEST,
+        "invalid_multipart",
+    );
+    // JSON problems: not JSON, enormous number, deep nesting, NaN, wrong shape.
+    expect(
+        call(&s, with_img(&[("params", None, b"{nope")])).await,
+        StatusCode::BAD_REQUEST,
+        "invalid_json",
+    );
+    expect(
+        call(&s, with_img(&[("params", None, br#"{"fx": 1e400}"#)])).await,
+        StatusCode::BAD_REQUEST,
+        "invalid_json",
+    );
+    expect(
+        call(&s, with_img(&[("params", None, br#"{"fx": NaN}"#)])).await,
+        StatusCode::BAD_REQUEST,
+        "invalid_json",
+    );
+    let deep = format!("{}{}", "[".repeat(10_000), "]".repeat(10_000));
+    expect(
+        call(&s, with_img(&[("params", None, deep.as_bytes())])).await,
+        StatusCode::BAD_REQUEST,
+        "invalid_json",
+    );
+    expect(
+        call(&s, with_img(&[("params", None, br#"{"typo": 1}"#)])).await,
+        StatusCode::BAD_REQUEST,
+        "invalid_json",
+    );
+    let req = Request::post("/v1/detect")
+        .header(header::CONTENT_TYPE, "application/json")
+        .body(Body::from(r#"{"image": "@@@not base64"}"#))
+        .unwrap();
+    expect(call(&s, req).await, StatusCode::BAD_REQUEST, "invalid_json");
+    expect(
+        call(&s, mp(&[("fx", None, b"500")])).await,
+        StatusCode::BAD_REQUEST,
+        "missing_image",
+    );
+    expect(
+        call(&s, with_img(&[("image", Some("b.png"), &img)])).await,
+        StatusCode::BAD_REQUEST,
+        "duplicate_part",
+    );
+    expect(
+        call(
+            &s,
+            with_img(&[("params", None, br#"{"fx": 500}"#), ("fx", None, b"500")]),
+        )
+        .await,
+        StatusCode::BAD_REQUEST,
+        "duplicate_part",
+    );
+    expect(
+        call(&s, with_img(&[("colour", None, b"red")])).await,
+        StatusCode::BAD_REQUEST,
+        "unknown_part",
+    );
+    for (k, v) in [
+        ("fx", &b"0"[..]),
+        ("fy", b"-3"),
+        ("cx", b"inf"),
+        ("min_score", b"1.5"),
+        ("max_detections", b"0"),
+        ("max_detections", b"1000000000"),
+        ("nms_iou", b"-1"),
+        ("baseline_m", b"0"),
+        ("timeout_ms", b"0"),
+        ("use_prior", b"perhaps"),
+        ("floor_plane", b"0,0,0,1"),
+        ("camera_pitch_deg", b"10"),
+    ] {
+        expect(
+            call(&s, with_img(&[(k, None, v)])).await,
+            StatusCode::BAD_REQUEST,
+            "invalid_parameter",
+        );
+    }
+    expect(
+        call(&s, with_img(&[("models", None, b"box,ghost")])).await,
+        StatusCode::BAD_REQUEST,
+        "unknown_model",
+    );
+    expect(
+        call(&s, mp(&[("image", Some("a.png"), b"")])).await,
+        StatusCode::BAD_REQUEST,
+        "invalid_image",
+    );
+    expect(
+        call(&s, mp(&[("image", Some("a.png"), &img[..img.len() / 2])])).await,
+        StatusCode::BAD_REQUEST,
+        "invalid_image",
+    );
+    expect(
+        call(&s, mp(&[("image", Some("a.txt"), b"hello, not an image")])).await,
+        StatusCode::BAD_REQUEST,
+        "invalid_image",
+    );
+    expect(
+        call(&s, get("/no/such/route")).await,
+        StatusCode::NOT_FOUND,
+        "not_found",
+    );
+    expect(
+        call(&s, get("/v1/models/ghost")).await,
+        StatusCode::NOT_FOUND,
+        "model_not_found",
+    );
+    expect(
+        call(&s, get("/v1/detect")).await,
+        StatusCode::METHOD_NOT_ALLOWED,
+        "method_not_allowed",
+    );
+    // Body limit: Content-Length over the limit, and a streamed body over it.
+    let big = vec![0u8; (1 << 20) + 1];
+    expect(
+        call(&s, mp_request("/v1/detect", big.clone())).await,
+        StatusCode::PAYLOAD_TOO_LARGE,
+        "body_too_large",
+    );
+    let stream = futures_util::stream::iter(
+        big.chunks(4096)
+            .map(|c| Ok::<_, std::io::Error>(bytes::Bytes::copy_from_slice(c)))
+            .collect::<Vec<_>>(),
+    );
+    let req = Request::post("/v1/detect")
+        .header(
+            header::CONTENT_TYPE,
+            format!("multipart/form-data; boundary={BOUNDARY}"),
+        )
+        .body(Body::from_stream(stream))
+        .unwrap();
+    expect(
+        call(&s, req).await,
+        StatusCode::PAYLOAD_TOO_LARGE,
+        "body_too_large",
+    );
+    // Pixel limit (200 000): 500 × 500.
+    expect(
+        call(&s, mp(&[("image", Some("big.png"), &gray_png(500, 500))])).await,
+        StatusCode::PAYLOAD_TOO_LARGE,
+        "image_too_large",
+    );
+    let req = Request::post("/v1/detect")
+        .header(header::CONTENT_TYPE, "text/plain")
+        .body(Body::from("hi"))
+        .unwrap();
+    expect(
+        call(&s, req).await,
+        StatusCode::UNSUPPORTED_MEDIA_TYPE,
+        "unsupported_media_type",
+    );
+    let req = Request::post("/v1/vision/detection")
+        .header(header::CONTENT_TYPE, "application/json")
+        .body(Body::from("{}"))
+        .unwrap();
+    expect(
+        call(&s, req).await,
+        StatusCode::UNSUPPORTED_MEDIA_TYPE,
+        "unsupported_media_type",
+    );
+    // Depth: size mismatch, 8-bit PNG as depth, all-invalid depth, empty depth.
+    expect(
+        call(
+            &s,
+            with_img(&[("depth", Some("d.png"), &depth_png(20, 30, 1000))]),
+        )
+        .await,
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "invalid_depth",
+    );
+    expect(
+        call(
+            &s,
+            with_img(&[("depth", Some("d.png"), &depth_png(40, 30, 0))]),
+        )
+        .await,
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "invalid_depth",
+    );
+    expect(
+        call(&s, with_img(&[("depth", Some("d.png"), b"")])).await,
+        StatusCode::UNPROCESSABLE_ENTITY,
+        "invalid_depth",
+    );
+    drop(s);
+
+    // Slow body: 408, holding no compute slot.
+    let cfg = ServerConfig {
+        body_timeout: Duration::from_millis(100),
+        ..test_config()
+    };
+    let s = state_with(cfg, Some(fixed_detector())).await;
+    let stream = futures_util::stream::once(async {
+        Ok::<_, std::io::Error>(bytes::Bytes::from_static(b"--X"))
+    })
+    .chain(futures_util::stream::pending::<
+        Result<bytes::Bytes, std::io::Error>,
+    >());
+    let req = Request::post("/v1/detect")
+        .header(
+            header::CONTENT_TYPE,
+            format!("multipart/form-data; boundary={BOUNDARY}"),
+        )
+        .body(Body::from_stream(stream))
+        .unwrap();
+    expect(
+        call(&s, req).await,
+        StatusCode::REQUEST_TIMEOUT,
+        "body_timeout",
+    );
+    assert_eq!(s.metrics().compute.get(), 0);
+
+    // Auth.
+    let s = StateBuilder::new(test_config())
+        .registry(registry())
+        .detector(fixed_detector())
+        .api_keys(ApiKeys::new(["s3cret"]))
+        .build()
+        .unwrap();
+    s.warm_up().await.unwrap();
+    expect(
+        call(&s, get("/v1/models")).await,
+        StatusCode::UNAUTHORIZED,
+        "unauthorized",
+    );
+    let req = Request::get("/v1/models")
+        .header(header::AUTHORIZATION, "Bearer wrong")
+        .body(Body::empty())
+        .unwrap();
+    expect(
+        call(&s, req).await,
+        StatusCode::UNAUTHORIZED,
+        "unauthorized",
+    );
+    let req = Request::get("/v1/models")
+        .header(header::AUTHORIZATION, "Bearer s3cret")
+        .body(Body::empty())
+        .unwrap();
+    assert_eq!(call(&s, req).await.status, StatusCode::OK);
+    assert_eq!(
+        call(&s, get("/v1/models?api_key=s3cret")).await.status,
+        StatusCode::OK
+    );
+    assert_eq!(
+        call(&s, get("/health/ready")).await.status,
+        StatusCode::OK,
+        "probes need no key"
+    );
+    let ds = |key: &[u8]| {
+        mp_request(
+            "/v1/vision/detection",
+            multipart(&[("image", Some("a.png"), &img), ("api_key", None, key)]),
+        )
+    };
+    expect(
+        call(&s, ds(b"nope")).await,
+        StatusCode::UNAUTHORIZED,
+        "unauthorized",
+    );
+    assert_eq!(call(&s, ds(b"s3cret")).await.status, StatusCode::OK);
+
+    // Reload failure keeps the old models.
+    let s = StateBuilder::new(test_config())
+        .registry(registry())
+        .loader(Arc::new(|| {
+            depthprior::model::parse_model(
+                "bad.chamfer.json",
+                b"{\"format_version\": 1, \"kind\": \"chamfer\"",
+            )
+            .map(|m| Registry::from_models(vec![m]).unwrap())
+        }))
+        .build()
+        .unwrap();
+    s.warm_up().await.unwrap();
+    let r = call(
+        &s,
+        Request::post("/v1/models/reload")
+            .body(Body::empty())
+            .unwrap(),
+    )
+    .await;
+    assert!(r.json()["error"]
+        .as_str()
+        .unwrap()
+        .contains("bad.chamfer.json"));
+    expect(r, StatusCode::UNPROCESSABLE_ENTITY, "reload_failed");
+    assert_eq!(s.registry().models.len(), 2);
+
+    // Overload: one compute slot held by a slow job.
+    let calls = Arc::new(AtomicUsize::new(0));
+    let cfg = ServerConfig {
+        max_inflight: 1,
+        workers: 1,
+        queue_wait: Duration::from_millis(20),
+        ..test_config()
+    };
+    let s = state_with(cfg, Some(slow_detector(400, calls.clone()))).await;
+    let s2 = s.clone();
+    let img2 = img.clone();
+    let slow = tokio::spawn(async move {
+        call(
+            &s2,
+            mp_request("/v1/detect", multipart(&[("image", Some("a.png"), &img2)])),
+        )
+        .await
+    });
+    wait_busy(&s).await;
+    let r = call(&s, with_img(&[])).await;
+    assert_eq!(r.headers[header::RETRY_AFTER], "1");
+    expect(r, StatusCode::SERVICE_UNAVAILABLE, "overloaded");
+    assert_eq!(slow.await.unwrap().status, StatusCode::OK);
+
+    // Deadline: a request asking for 50 ms on a 400 ms detection.
+    expect(
+        call(&s, with_img(&[("timeout_ms", None, b"50")])).await,
+        StatusCode::GATEWAY_TIMEOUT,
+        "deadline_exceeded",
+    );
+
+    // Panic: 500 with no internals, and the next request succeeds.
+    let panicky: DetectFn = Arc::new(|_: &Registry, _: &[usize], frame, _| {
+        if frame.gray.width == 41 {
+            panic!("secret internal detail");
+        }
+        Ok(empty_output())
+    });
+    let s = state_with(test_config(), Some(panicky)).await;
+    let r = call(&s, mp(&[("image", Some("a.png"), &gray_png(41, 30))])).await;
+    assert!(!String::from_utf8_lossy(&r.body).contains("secret"));
+    expect(r, StatusCode::INTERNAL_SERVER_ERROR, "internal");
+    assert_eq!(
+        call(&s, mp(&[("image", Some("a.png"), &img)])).await.status,
+        StatusCode::OK
+    );
+    assert_eq!(s.pool().escaped_panics(), 0);
+
+    let all: HashSet<String> = ErrorCode::ALL
+        .iter()
+        .map(|c| c.as_str().to_string())
+        .collect();
+    let missing: Vec<_> = all.difference(&seen).collect();
+    assert!(
+        missing.is_empty(),
+        "error codes never produced: {missing:?}"
+    );
+}
+
+// ---------------------------------------------------------------- reload from files
+
+#[tokio::test]
+async fn reload_good_then_corrupt_keeps_old_models() {
+    let dir = tempfile::tempdir().unwrap();
+    let f = dir.path().join("cube.chamfer.json");
+    std::fs::write(&f, model_file_bytes("cube", "1")).unwrap();
+    let cfg = ServerConfig {
+        models: vec![dir.path().to_path_buf()],
+        ..test_config()
+    };
+    let s = StateBuilder::new(cfg).build().unwrap();
+    s.warm_up().await.unwrap();
+    assert_eq!(s.registry().models[0].version, "1");
+
+    std::fs::write(&f, model_file_bytes("cube", "2")).unwrap();
+    std::fs::write(
+        dir.path().join("cube2.chamfer.json"),
+        model_file_bytes("cube2", "1"),
+    )
+    .unwrap();
+    let r = call(
+        &s,
+        Request::post("/v1/models/reload")
+            .body(Body::empty())
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(
+        r.status,
+        StatusCode::OK,
+        "{}",
+        String::from_utf8_lossy(&r.body)
+    );
+    assert_eq!(r.json()["models"].as_array().unwrap().len(), 2);
+    assert_eq!(
+        call(&s, get("/v1/models/cube")).await.json()["version"],
+        "2"
+    );
+
+    let good = s.registry();
+    let mut bytes = model_file_bytes("cube", "3");
+    bytes.truncate(bytes.len() / 2);
+    std::fs::write(&f, bytes).unwrap();
+    let r = call(
+        &s,
+        Request::post("/v1/models/reload")
+            .body(Body::empty())
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(
+        error_code(&r, StatusCode::UNPROCESSABLE_ENTITY),
+        "reload_failed"
+    );
+    assert!(r.json()["error"]
+        .as_str()
+        .unwrap()
+        .contains("cube.chamfer.json"));
+    assert!(Arc::ptr_eq(&good, &s.registry()), "old registry must stay");
+    assert_eq!(
+        call(&s, get("/v1/models/cube")).await.json()["version"],
+        "2"
+    );
+    assert!(call(&s, get("/metrics"))
+        .await
+        .body
+        .windows(38)
+        .any(|w| w == b"depthprior_reloads_total{result=\"ok\"}"));
+}
+
+#[test]
+fn startup_names_the_corrupt_file() {
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(
+        dir.path().join("bad.chamfer.json"),
+        b"{\"format_version\": 99}",
+    )
+    .unwrap();
+    let cfg = ServerConfig {
+        models: vec![dir.path().to_path_buf()],
+        ..test_config()
+    };
+    let e = StateBuilder::new(cfg)
+        .build()
+        .err()
+        .expect("must fail")
+        .to_string();
+    assert!(
+        e.contains("bad.chamfer.json") && e.contains("format_version"),
+        "{e}"
+    );
+}
+
+// ---------------------------------------------------------------- client gone
+
+#[tokio::test]
+async fn dropped_client_leaks_no_permit() {
+    let calls = Arc::new(AtomicUsize::new(0));
+    let cfg = ServerConfig {
+        max_inflight: 1,
+        workers: 1,
+        ..test_config()
+    };
+    let s = state_with(cfg, Some(slow_detector(200, calls.clone()))).await;
+    let img = gray_png(40, 30);
+    // Occupy the only worker, then submit a second job and drop it while it waits.
+    let s2 = s.clone();
+    let img2 = img.clone();
+    let first = tokio::spawn(async move {
+        call(
+            &s2,
+            mp_request("/v1/detect", multipart(&[("image", Some("a.png"), &img2)])),
+        )
+        .await
+    });
+    wait_busy(&s).await;
+    let dropped = tokio::time::timeout(
+        Duration::from_millis(30),
+        call(
+            &s,
+            mp_request("/v1/detect", multipart(&[("image", Some("a.png"), &img)])),
+        ),
+    )
+    .await;
+    assert!(dropped.is_err(), "should still be waiting");
+    assert_eq!(first.await.unwrap().status, StatusCode::OK);
+    let t = Instant::now();
+    while s.metrics().in_flight.get() != 0 || s.metrics().compute.get() != 0 {
+        assert!(
+            t.elapsed() < Duration::from_secs(5),
+            "gauges did not return to 0"
+        );
+        tokio::time::sleep(Duration::from_millis(10)).await;
+    }
+    assert_eq!(s.compute_slots_free(), 1);
+}
+
+// ---------------------------------------------------------------- real sockets
+
+/// A minimal HTTP/1.1 client over a raw socket (Connection: close). Any I/O error or a
+/// truncated response is a transport error.
+async fn http(
+    addr: std::net::SocketAddr,
+    method: &str,
+    path: &str,
+    ct: Option<&str>,
+    body: &[u8],
+) -> std::io::Result<(u16, String, Vec<u8>)> {
+    let mut head = format!(
+        "{method} {path} HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\nContent-Length: {}\r\n",
+        body.len()
+    );
+    if let Some(ct) = ct {
+        head.push_str(&format!("Content-Type: {ct}\r\n"));
+    }
+    head.push_str("\r\n");
+    let body = body.to_vec();
+    tokio::task::spawn_blocking(move || {
+        use std::io::{Read, Write};
+        let mut s = std::net::TcpStream::connect(addr)?;
+        s.set_read_timeout(Some(Duration::from_secs(20)))?;
+        s.write_all(head.as_bytes())?;
+        s.write_all(&body)?;
+        let mut buf = Vec::new();
+        s.read_to_end(&mut buf)?;
+        parse_response(&buf)
+    })
+    .await
+    .map_err(std::io::Error::other)?
+}
+
+fn parse_response(buf: &[u8]) -> std::io::Result<(u16, String, Vec<u8>)> {
+    let split = buf
+        .windows(4)
+        .position(|w| w == b"\r\n\r\n")
+        .ok_or_else(|| std::io::Error::other("no header end"))?;
+    let headers = String::from_utf8_lossy(&buf[..split]).to_string();
+    let status: u16 = headers
+        .split(' ')
+        .nth(1)
+        .and_then(|s| s.parse().ok())
+        .ok_or_else(|| std::io::Error::other("bad status line"))?;
+    let body = buf[split + 4..].to_vec();
+    if let Some(len) = headers.lines().find_map(|l| {
+        l.to_ascii_lowercase()
+            .strip_prefix("content-length: ")
+            .and_then(|v| v.trim().parse::<usize>().ok())
+    }) {
+        if len != body.len() {
+            return Err(std::io::Error::other(format!(
+                "truncated body: {} of {len}",
+                body.len()
+            )));
+        }
+    }
+    Ok((status, headers, body))
+}
+
+async fn spawn_server(
+    s: AppState,
+) -> (
+    std::net::SocketAddr,
+    tokio::sync::oneshot::Sender<()>,
+    tokio::task::JoinHandle<std::io::Result<()>>,
+) {
+    let listener = tokio::net::TcpListener::bind("127.0.0.1:0").await.unwrap();
+    let addr = listener.local_addr().unwrap();
+    let (tx, rx) = tokio::sync::oneshot::channel::<()>();
+    let h = tokio::spawn(server::run(listener, s, async move {
+        let _ = rx.await;
+    }));
+    (addr, tx, h)
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn real_socket_round_trip() {
+    let s = state_with(test_config(), Some(fixed_detector())).await;
+    let (addr, stop, h) = spawn_server(s).await;
+    let (st, _, body) = http(addr, "GET", "/health/ready", None, b"").await.unwrap();
+    assert_eq!(st, 200, "{}", String::from_utf8_lossy(&body));
+    let ct = format!("multipart/form-data; boundary={BOUNDARY}");
+    let (st, headers, body) = http(
+        addr,
+        "POST",
+        "/v1/vision/detection",
+        Some(&ct),
+        &multipart(&[("image", Some("a.png"), &gray_png(40, 30))]),
+    )
+    .await
+    .unwrap();
+    assert_eq!(st, 200, "{}", String::from_utf8_lossy(&body));
+    assert!(headers.to_ascii_lowercase().contains("content-length:"));
+    assert!(!headers.to_ascii_lowercase().contains("transfer-encoding"));
+    stop.send(()).unwrap();
+    tokio::time::timeout(Duration::from_secs(10), h)
+        .await
+        .unwrap()
+        .unwrap()
+        .unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn overload_sheds_with_503_and_no_transport_errors() {
+    let calls = Arc::new(AtomicUsize::new(0));
+    let cfg = ServerConfig {
+        workers: 1,
+        max_inflight: 1,
+        queue_wait: Duration::from_millis(20),
+        ..test_config()
+    };
+    let s = state_with(cfg, Some(slow_detector(150, calls.clone()))).await;
+    let (addr, stop, h) = spawn_server(s).await;
+    let ct = format!("multipart/form-data; boundary={BOUNDARY}");
+    let body = Arc::new(multipart(&[("image", Some("a.png"), &gray_png(40, 30))]));
+    let mut tasks = Vec::new();
+    for _ in 0..12 {
+        let (ct, body) = (ct.clone(), body.clone());
+        tasks.push(tokio::spawn(async move {
+            http(addr, "POST", "/v1/detect", Some(&ct), &body).await
+        }));
+    }
+    let (mut ok, mut shed, mut transport) = (0, 0, 0);
+    for t in tasks {
+        match tokio::time::timeout(Duration::from_secs(20), t)
+            .await
+            .unwrap()
+            .unwrap()
+        {
+            Ok((200, _, _)) => ok += 1,
+            Ok((503, headers, body)) => {
+                assert!(
+                    headers.to_ascii_lowercase().contains("retry-after: 1"),
+                    "{headers}"
+                );
+                assert_eq!(
+                    serde_json::from_slice::<Value>(&body).unwrap()["code"],
+                    "overloaded"
+                );
+                shed += 1
+            }
+            Ok((other, _, body)) => {
+                panic!("unexpected {other}: {}", String::from_utf8_lossy(&body))
+            }
+            Err(e) => {
+                eprintln!("transport error: {e}");
+                transport += 1
+            }
+        }
+    }
+    assert_eq!(transport, 0);
+    assert!(ok >= 1, "ok={ok} shed={shed}");
+    assert!(shed >= 1, "ok={ok} shed={shed}");
+    assert_eq!(
+        ok,
+        calls.load(Ordering::SeqCst) - 1,
+        "one detection per 200 (plus the warm-up)"
+    );
+    stop.send(()).unwrap();
+    tokio::time::timeout(Duration::from_secs(10), h)
+        .await
+        .unwrap()
+        .unwrap()
+        .unwrap();
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn shutdown_lets_the_in_flight_request_finish() {
+    let calls = Arc::new(AtomicUsize::new(0));
+    let cfg = ServerConfig {
+        drain_delay: Duration::from_millis(150),
+        ..test_config()
+    };
+    let s = state_with(cfg, Some(slow_detector(500, calls.clone()))).await;
+    let (addr, stop, h) = spawn_server(s.clone()).await;
+    let ct = format!("multipart/form-data; boundary={BOUNDARY}");
+    let body = multipart(&[("image", Some("a.png"), &gray_png(40, 30))]);
+    let inflight =
+        tokio::spawn(async move { http(addr, "POST", "/v1/detect", Some(&ct), &body).await });
+    wait_busy(&s).await;
+    stop.send(()).unwrap();
+    tokio::time::sleep(Duration::from_millis(50)).await;
+    // During the drain delay: not ready, but still accepting.
+    let (st, _, _) = http(addr, "GET", "/health/ready", None, b"").await.unwrap();
+    assert_eq!(st, 503);
+    let (st, _, body) = inflight.await.unwrap().unwrap();
+    assert_eq!(st, 200, "{}", String::from_utf8_lossy(&body));
+    tokio::time::timeout(Duration::from_secs(10), h)
+        .await
+        .unwrap()
+        .unwrap()
+        .unwrap();
+    assert!(
+        std::net::TcpStream::connect(addr).is_err(),
+        "listener must be closed"
+    );
+}
