@@ -1,8 +1,10 @@
 //! Subcommands. Each file holds one subcommand's arguments and its `run`.
 
-mod annotate;
+mod bench;
+mod build_models;
 mod common;
 mod detect;
+mod eval;
 pub mod serve;
 mod template;
 
@@ -23,6 +25,12 @@ enum Command {
     Detect(detect::DetectArgs),
     /// Extract a silhouette template into a chamfer model file.
     Template(template::TemplateArgs),
+    /// Rebuild calibrated chamfer models for every class of a dataset.
+    BuildModels(build_models::BuildModelsArgs),
+    /// Average precision per class on a dataset, optionally cross-validated.
+    Eval(eval::EvalArgs),
+    /// Time the detector on dataset frames, with and without the prior, beside a naive search.
+    Bench(bench::BenchArgs),
     /// Run the HTTP detection service.
     Serve(serve::ServeArgs),
 }
@@ -33,6 +41,9 @@ pub fn main() -> ExitCode {
     let r: Result<(), String> = match cli.command {
         Command::Detect(a) => detect::run(a),
         Command::Template(a) => template::run(a),
+        Command::BuildModels(a) => build_models::run(a),
+        Command::Bench(a) => bench::run(a),
+        Command::Eval(a) => eval::run(a),
         Command::Serve(a) => serve::run(a),
     };
     match r {
