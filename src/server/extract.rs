@@ -505,16 +505,15 @@ impl Resolved {
     }
 }
 
-fn decode_err(e: DecodeError, part: &str) -> ApiError {
-    let msg = e.to_string();
-    let code = if msg.contains("pixel") && (msg.contains("limit") || msg.contains("exceed")) {
-        ErrorCode::ImageTooLarge
-    } else if part == "depth" {
-        ErrorCode::InvalidDepth
-    } else {
-        ErrorCode::InvalidImage
+fn decode_err(e: DecodeError) -> ApiError {
+    let code = match &e {
+        DecodeError::BodyTooLarge { .. } => ErrorCode::BodyTooLarge,
+        _ if e.is_limit() => ErrorCode::ImageTooLarge,
+        DecodeError::BadParameter { .. } => ErrorCode::InvalidParameter,
+        _ if e.field() == "depth" => ErrorCode::InvalidDepth,
+        _ => ErrorCode::InvalidImage,
     };
-    ApiError::new(code, msg)
+    ApiError::new(code, e.to_string())
 }
 
 /// The decoded frame of a request, and its decode time.
@@ -534,7 +533,7 @@ pub fn decode_frame(up: &Upload, r: &Resolved, limits: &Limits) -> Result<Decode
             "image: the part is empty (0 bytes)",
         ));
     }
-    let rgb = decode_image(&up.image, limits).map_err(|e| decode_err(e, "image"))?;
+    let rgb = decode_image(&up.image, limits).map_err(decode_err)?;
     let (w, h) = (rgb.width() as usize, rgb.height() as usize);
     let px = (w as u64) * (h as u64);
     if px > limits.max_pixels {
@@ -568,7 +567,7 @@ pub fn decode_frame(up: &Upload, r: &Resolved, limits: &Limits) -> Result<Decode
                 baseline_m: r.baseline_m,
                 fx: Some(camera.fx),
             };
-            let d = decode_depth(b, &spec, limits).map_err(|e| decode_err(e, "depth"))?;
+            let d = decode_depth(b, &spec, limits).map_err(decode_err)?;
             if d.valid_fraction() == 0.0 {
                 return Err(ApiError::new(
                     ErrorCode::InvalidDepth,

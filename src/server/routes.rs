@@ -54,32 +54,9 @@ fn ms(d: Duration) -> f64 {
     d.as_secs_f64() * 1e3
 }
 
-/// Draw each detection's box (2 px, green) on the image and encode a PNG.
+/// The shared overlay (`crate::draw`, the same as `detect --annotate`), encoded as PNG.
 fn overlay_png(rgb: &image::RgbImage, dets: &[Detection]) -> Result<Vec<u8>, String> {
-    let mut img = rgb.clone();
-    let (w, h) = (img.width() as i64, img.height() as i64);
-    for d in dets {
-        let (x0, y0, x1, y1) = d.bbox.clamp_to_pixels(w as usize, h as usize);
-        let (x0, y0, x1, y1) = (x0 as i64, y0 as i64, x1 as i64 - 1, y1 as i64 - 1);
-        if x1 < x0 || y1 < y0 {
-            continue;
-        }
-        let mut put = |x: i64, y: i64| {
-            if (0..w).contains(&x) && (0..h).contains(&y) {
-                img.put_pixel(x as u32, y as u32, image::Rgb([0, 255, 0]));
-            }
-        };
-        for t in 0..2 {
-            for x in x0..=x1 {
-                put(x, y0 + t);
-                put(x, y1 - t);
-            }
-            for y in y0..=y1 {
-                put(x0 + t, y);
-                put(x1 - t, y);
-            }
-        }
-    }
+    let img = crate::draw::overlay_detections(rgb, dets);
     let mut out = Vec::new();
     image::DynamicImage::ImageRgb8(img)
         .write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)
@@ -282,7 +259,7 @@ async fn detect_common(
         RawBody::Multipart(up) => up
             .params
             .timeout_ms
-            .filter(|t| u128::from(*t) <= cfg.max_request_timeout.as_millis())
+            .filter(|t| *t >= 1 && u128::from(*t) <= cfg.max_request_timeout.as_millis())
             .map(Duration::from_millis)
             .unwrap_or(cfg.request_timeout),
         RawBody::Json(_) => cfg.request_timeout,

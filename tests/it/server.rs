@@ -1030,11 +1030,15 @@ async fn reload_good_then_corrupt_keeps_old_models() {
         call(&s, get("/v1/models/cube")).await.json()["version"],
         "2"
     );
-    assert!(call(&s, get("/metrics"))
-        .await
-        .body
-        .windows(38)
-        .any(|w| w == b"depthprior_reloads_total{result=\"ok\"}"));
+    let metrics = String::from_utf8(call(&s, get("/metrics")).await.body).unwrap();
+    assert!(
+        metrics.contains("depthprior_reloads_total{result=\"ok\"} 1"),
+        "{metrics}"
+    );
+    assert!(
+        metrics.contains("depthprior_reloads_total{result=\"failed\"} 1"),
+        "{metrics}"
+    );
 }
 
 #[test]
