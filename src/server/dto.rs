@@ -79,7 +79,7 @@ pub struct DetectMultipart {
 #[serde(deny_unknown_fields)]
 pub struct DetectJsonRequest {
     /// The image file, base64 (standard alphabet).
-    #[schema(content_encoding = "base64")]
+    #[schema(content_encoding = "base64", min_length = 1)]
     pub image: String,
     /// The depth file, base64.
     #[schema(content_encoding = "base64")]
@@ -96,7 +96,7 @@ pub struct DeepStackMultipart {
     #[schema(value_type = String, format = Binary)]
     pub image: Vec<u8>,
     /// Minimum confidence in `[0, 1]`, default 0.45.
-    #[schema(value_type = Option<String>)]
+    #[schema(value_type = f64, minimum = 0.0, maximum = 1.0, required = false)]
     pub min_confidence: Option<String>,
     /// API key, when keys are configured (or send `Authorization: Bearer`).
     #[schema(value_type = Option<String>)]

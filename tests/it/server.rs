@@ -1307,3 +1307,18 @@ async fn shutdown_lets_the_in_flight_request_finish() {
         "listener must be closed"
     );
 }
+
+/// `tests/data/models/` is the model directory `.ci/schemathesis.sh` serves when `models/`
+/// holds none. Regenerate with `UPDATE_FIXTURES=1 cargo test --test it fixture`.
+#[test]
+fn served_test_models_fixture_loads() {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/data/models");
+    let f = dir.join("square.chamfer.json");
+    if std::env::var_os("UPDATE_FIXTURES").is_some() {
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(&f, model_file_bytes("square", "test-1")).unwrap();
+    }
+    let reg = Registry::load_paths(&[dir]).unwrap();
+    assert_eq!(reg.models.len(), 1);
+    assert_eq!(reg.models[0].name, "square");
+}
