@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Contract test: schemathesis (PyPI, pinned) with all checks against a live `depthprior serve`
+# Contract test: schemathesis (PyPI, pinned) with all checks (enabled in .ci/schemathesis.toml;
+# `--checks all` on the command line would override its two documented per-route narrowings) against a live `depthprior serve`
 # on 127.0.0.1, reading the server's own /openapi.json. Bounded in time; stops the server by
 # PID and checks that it shut down cleanly (exit 0).
 #
@@ -62,7 +63,6 @@ done
 set +e
 timeout $((MAX_TIME + 120)) "$VENV/bin/schemathesis" --config-file .ci/schemathesis.toml \
     run "$BASE/openapi.json" \
-    --checks all \
     --max-examples "$MAX_EXAMPLES" \
     --max-time "$MAX_TIME" \
     --seed "$SEED" \

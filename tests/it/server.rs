@@ -1322,3 +1322,36 @@ fn served_test_models_fixture_loads() {
     assert_eq!(reg.models.len(), 1);
     assert_eq!(reg.models[0].name, "square");
 }
+
+#[tokio::test]
+async fn cors_only_when_configured() {
+    let preflight = || {
+        Request::options("/v1/models")
+            .header(header::ORIGIN, "http://robot.local")
+            .header(header::ACCESS_CONTROL_REQUEST_METHOD, "GET")
+            .body(Body::empty())
+            .unwrap()
+    };
+    let s = state_with(test_config(), None).await;
+    let r = call(&s, preflight()).await;
+    assert!(r.headers.get(header::ACCESS_CONTROL_ALLOW_ORIGIN).is_none());
+    let cfg = ServerConfig {
+        cors_origins: vec!["http://robot.local".into()],
+        ..test_config()
+    };
+    let s = state_with(cfg, None).await;
+    let r = call(&s, preflight()).await;
+    assert_eq!(
+        r.headers[header::ACCESS_CONTROL_ALLOW_ORIGIN],
+        "http://robot.local"
+    );
+    let r = call(
+        &s,
+        Request::get("/v1/models")
+            .header(header::ORIGIN, "http://evil.example")
+            .body(Body::empty())
+            .unwrap(),
+    )
+    .await;
+    assert!(r.headers.get(header::ACCESS_CONTROL_ALLOW_ORIGIN).is_none());
+}
