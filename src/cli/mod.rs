@@ -11,6 +11,8 @@ mod template;
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
+pub mod synth;
+
 /// depthprior: classical RGB-D object detection with depth priors.
 #[derive(Parser, Debug)]
 #[command(name = "depthprior", version, about)]
@@ -31,6 +33,8 @@ enum Command {
     Eval(eval::EvalArgs),
     /// Time the detector on dataset frames, with and without the prior, beside a naive search.
     Bench(bench::BenchArgs),
+    /// Write a deterministic synthetic COCO-with-depth dataset.
+    Synth(synth::SynthArgs),
     /// Run the HTTP detection service.
     Serve(serve::ServeArgs),
 }
@@ -44,6 +48,7 @@ pub fn main() -> ExitCode {
         Command::BuildModels(a) => build_models::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Synth(a) => synth::run(a),
         Command::Serve(a) => serve::run(a),
     };
     match r {
