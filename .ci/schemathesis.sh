@@ -8,9 +8,10 @@
 #   ST_MAX_EXAMPLES=200 .ci/schemathesis.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
+ROOT=$(pwd)
 
 ST_VERSION=4.32.5
-TARGET=${CARGO_TARGET_DIR:-target}
+TARGET=$(cd "${CARGO_TARGET_DIR:-target}" 2>/dev/null && pwd || { mkdir -p target && cd target && pwd; })
 VENV=${SCHEMATHESIS_VENV:-$TARGET/schemathesis-venv}
 MAX_EXAMPLES=${ST_MAX_EXAMPLES:-30}
 MAX_TIME=${ST_MAX_TIME:-90}
@@ -61,20 +62,20 @@ done
 [ "$ready" = 1 ] || { echo "schemathesis.sh: server not ready after 60 s"; cat "$LOG"; exit 1; }
 
 set +e
-timeout $((MAX_TIME + 120)) "$VENV/bin/schemathesis" --config-file .ci/schemathesis.toml \
+# Run from the target dir so schemathesis' cache (.schemathesis/) stays out of the repo.
+(cd "$TARGET" && timeout $((MAX_TIME + 120)) "$VENV/bin/schemathesis" --config-file "$ROOT/.ci/schemathesis.toml" \
     run "$BASE/openapi.json" \
     --max-examples "$MAX_EXAMPLES" \
     --max-time "$MAX_TIME" \
     --seed "$SEED" \
     --workers 2 \
     --request-timeout 10 \
-    --no-color
+    --no-color)
 rc=$?
-set -e
-
 kill -TERM "$PID"
 wait "$PID"
 src=$?
+set -e
 trap - EXIT
 if [ "$src" -ne 0 ]; then
     echo "schemathesis.sh: server exited $src after SIGTERM"; tail -n 50 "$LOG"; exit 1
