@@ -5,6 +5,7 @@ mod build_models;
 mod common;
 mod detect;
 mod eval;
+pub mod serve;
 mod template;
 
 use clap::{Parser, Subcommand};
@@ -34,6 +35,8 @@ enum Command {
     Bench(bench::BenchArgs),
     /// Write a deterministic synthetic COCO-with-depth dataset.
     Synth(synth::SynthArgs),
+    /// Run the HTTP detection service.
+    Serve(serve::ServeArgs),
 }
 
 /// Parse arguments and run the subcommand.
@@ -46,6 +49,7 @@ pub fn main() -> ExitCode {
         Command::Bench(a) => bench::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Synth(a) => synth::run(a),
+        Command::Serve(a) => serve::run(a),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,
