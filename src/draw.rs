@@ -204,6 +204,33 @@ pub fn draw_label(
     (bw, bh)
 }
 
+/// A copy of `rgb` with every detection's box and a `class score` label drawn on it: the
+/// overlay of `detect --annotate` and of the server's `?annotate=true`.
+pub fn overlay_detections(rgb: &RgbImage, dets: &[crate::detect::Detection]) -> RgbImage {
+    const PALETTE: [[u8; 3]; 6] = [
+        [0, 220, 0],
+        [255, 64, 64],
+        [64, 160, 255],
+        [255, 200, 0],
+        [255, 0, 255],
+        [0, 255, 255],
+    ];
+    let mut img = rgb.clone();
+    for d in dets {
+        let h = d
+            .class
+            .bytes()
+            .fold(0usize, |a, b| a.wrapping_mul(31).wrapping_add(b as usize));
+        let c = Rgb(PALETTE[h % PALETTE.len()]);
+        draw_bbox(&mut img, &d.bbox, 2, c);
+        let label = format!("{} {:.2}", d.class, d.score);
+        let (_, th) = text_size(&label, 2);
+        let y = (d.bbox.y0 as i64 - th as i64 - 4).max(0);
+        draw_label(&mut img, d.bbox.x0 as i64, y, &label, 2, Rgb([0, 0, 0]), c);
+    }
+    img
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -281,31 +308,4 @@ mod tests {
             draw_text(&mut img, i64::MAX - 3, 0, "ABC", 3, RED);
         }
     }
-}
-
-/// A copy of `rgb` with every detection's box and a `class score` label drawn on it: the
-/// overlay of `detect --annotate` and of the server's `?annotate=true`.
-pub fn overlay_detections(rgb: &RgbImage, dets: &[crate::detect::Detection]) -> RgbImage {
-    const PALETTE: [[u8; 3]; 6] = [
-        [0, 220, 0],
-        [255, 64, 64],
-        [64, 160, 255],
-        [255, 200, 0],
-        [255, 0, 255],
-        [0, 255, 255],
-    ];
-    let mut img = rgb.clone();
-    for d in dets {
-        let h = d
-            .class
-            .bytes()
-            .fold(0usize, |a, b| a.wrapping_mul(31).wrapping_add(b as usize));
-        let c = Rgb(PALETTE[h % PALETTE.len()]);
-        draw_bbox(&mut img, &d.bbox, 2, c);
-        let label = format!("{} {:.2}", d.class, d.score);
-        let (_, th) = text_size(&label, 2);
-        let y = (d.bbox.y0 as i64 - th as i64 - 4).max(0);
-        draw_label(&mut img, d.bbox.x0 as i64, y, &label, 2, Rgb([0, 0, 0]), c);
-    }
-    img
 }

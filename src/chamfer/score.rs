@@ -171,8 +171,8 @@ mod tests {
         #![proptest_config(ProptestConfig::with_cases(64))]
         #[test]
         fn averaged_edgel_costs_equal_eq_10(
-            pts in prop::collection::vec((0f32..40.0, 0f32..40.0, 0f32..3.14), 1..20),
-            edg in prop::collection::vec((0f32..40.0, 0f32..40.0, 0f32..3.14), 1..30),
+            pts in prop::collection::vec((0f32..40.0, 0f32..40.0, 0f32..std::f32::consts::PI), 1..20),
+            edg in prop::collection::vec((0f32..40.0, 0f32..40.0, 0f32..std::f32::consts::PI), 1..30),
             h in 10f32..60.0,
         ) {
             let r = score_reference(&pts, &edg, h, 0.25, 0.15);

@@ -266,6 +266,41 @@ fn thin(points: &[(usize, usize, f32)], max: usize) -> Vec<(usize, usize, f32)> 
     }
 }
 
+/// An object mask from a prototype photographed on a clean background: inside `bbox`
+/// (pixels, clamped), pixels whose intensity differs from the median of the box's border by
+/// more than `threshold` grey levels are object. Returns a full-image mask.
+pub fn mask_from_box(
+    gray: &crate::raster::Gray,
+    bbox: &crate::geometry::BBox,
+    threshold: f32,
+) -> Vec<u8> {
+    let (w, h) = (gray.width, gray.height);
+    let (x0, y0, x1, y1) = bbox.clamp_to_pixels(w, h);
+    let mut mask = vec![0u8; w * h];
+    if x1 <= x0 + 2 || y1 <= y0 + 2 {
+        return mask;
+    }
+    let mut border: Vec<f32> = Vec::new();
+    for x in x0..x1 {
+        border.push(gray.at(x, y0));
+        border.push(gray.at(x, y1 - 1));
+    }
+    for y in y0..y1 {
+        border.push(gray.at(x0, y));
+        border.push(gray.at(x1 - 1, y));
+    }
+    border.sort_by(f32::total_cmp);
+    let bg = border[border.len() / 2];
+    for y in y0 + 1..y1 - 1 {
+        for x in x0 + 1..x1 - 1 {
+            if (gray.at(x, y) - bg).abs() > threshold {
+                mask[y * w + x] = 1;
+            }
+        }
+    }
+    mask
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -355,39 +390,4 @@ mod tests {
             Err(TemplateError::TooSmall { .. })
         ));
     }
-}
-
-/// An object mask from a prototype photographed on a clean background: inside `bbox`
-/// (pixels, clamped), pixels whose intensity differs from the median of the box's border by
-/// more than `threshold` grey levels are object. Returns a full-image mask.
-pub fn mask_from_box(
-    gray: &crate::raster::Gray,
-    bbox: &crate::geometry::BBox,
-    threshold: f32,
-) -> Vec<u8> {
-    let (w, h) = (gray.width, gray.height);
-    let (x0, y0, x1, y1) = bbox.clamp_to_pixels(w, h);
-    let mut mask = vec![0u8; w * h];
-    if x1 <= x0 + 2 || y1 <= y0 + 2 {
-        return mask;
-    }
-    let mut border: Vec<f32> = Vec::new();
-    for x in x0..x1 {
-        border.push(gray.at(x, y0));
-        border.push(gray.at(x, y1 - 1));
-    }
-    for y in y0..y1 {
-        border.push(gray.at(x0, y));
-        border.push(gray.at(x1 - 1, y));
-    }
-    border.sort_by(f32::total_cmp);
-    let bg = border[border.len() / 2];
-    for y in y0 + 1..y1 - 1 {
-        for x in x0 + 1..x1 - 1 {
-            if (gray.at(x, y) - bg).abs() > threshold {
-                mask[y * w + x] = 1;
-            }
-        }
-    }
-    mask
 }

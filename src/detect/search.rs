@@ -546,8 +546,8 @@ mod tests {
         #![proptest_config(ProptestConfig::with_cases(48))]
         #[test]
         fn fast_chamfer_equals_reference(
-            tpl in prop::collection::vec((0u32..20, 0u32..20, 0f32..3.14), 1..40),
-            edg in prop::collection::vec((0usize..32, 0usize..32, 0f32..3.14), 1..40),
+            tpl in prop::collection::vec((0u32..20, 0u32..20, 0f32..std::f32::consts::PI), 1..40),
+            edg in prop::collection::vec((0usize..32, 0usize..32, 0f32..std::f32::consts::PI), 1..40),
             x0 in 0usize..12, y0 in 0usize..12,
         ) {
             let (w, h) = (32usize, 32usize);

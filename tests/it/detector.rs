@@ -279,7 +279,10 @@ fn output_is_deterministic_across_thread_counts() {
 #[test]
 fn depth_guided_search_evaluates_far_fewer_windows_and_keeps_recall() {
     let cfg = test_cfg();
-    let p = |use_prior| DetectParams { use_prior, ..DetectParams::default() };
+    let p = |use_prior| DetectParams {
+        use_prior,
+        ..DetectParams::default()
+    };
     let (mut eval_with, mut eval_without) = (0u64, 0u64);
     let (mut found_with, mut found_without, mut total) = (0, 0, 0);
     for s in test_frames() {
@@ -290,7 +293,11 @@ fn depth_guided_search_evaluates_far_fewer_windows_and_keeps_recall() {
         eval_without += wo.stats.evaluated;
         for o in &s.objects {
             total += 1;
-            let hit = |out: &DetectOutput| out.detections.iter().any(|d| d.class == o.class.name() && d.bbox.iou(&o.bbox) >= 0.5);
+            let hit = |out: &DetectOutput| {
+                out.detections
+                    .iter()
+                    .any(|d| d.class == o.class.name() && d.bbox.iou(&o.bbox) >= 0.5)
+            };
             found_with += usize::from(hit(&w));
             found_without += usize::from(hit(&wo));
         }
@@ -300,8 +307,15 @@ fn depth_guided_search_evaluates_far_fewer_windows_and_keeps_recall() {
         "chamfer evaluations: {eval_with} with prior, {eval_without} without ({:.1} % fewer); recall {found_with}/{total} vs {found_without}/{total}",
         100.0 * saved
     );
-    assert!(saved >= 0.6, "depth-guided scales must skip most chamfer evaluations (got {:.1} % fewer)", 100.0 * saved);
-    assert!(found_with * 50 + total >= found_without * 50, "recall loss above 2 %: {found_with} vs {found_without} of {total}");
+    assert!(
+        saved >= 0.6,
+        "depth-guided scales must skip most chamfer evaluations (got {:.1} % fewer)",
+        100.0 * saved
+    );
+    assert!(
+        found_with * 50 + total >= found_without * 50,
+        "recall loss above 2 %: {found_with} vs {found_without} of {total}"
+    );
 }
 
 fn golden_path(name: &str) -> PathBuf {
