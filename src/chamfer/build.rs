@@ -2,7 +2,7 @@
 //! masks, the class's size prior from the boxes' metric sizes, and the logistic calibration
 //! from the detector's own windows. Used by `build-models`, `calibrate` and `eval --folds`.
 
-use super::calibrate::fit_logistic;
+use super::calibrate::fit_logistic_balanced;
 use super::template::extract_template;
 use super::{ChamferModel, ChamferParams, Logistic, Template};
 use crate::detect::search::{chamfer_search, INNER_GAMMA};
@@ -303,8 +303,8 @@ pub fn build_models(
         models.push(m);
     }
     let pooled_samples: Vec<(f32, bool)> = samples.iter().flatten().copied().collect();
-    let pooled =
-        fit_logistic(&pooled_samples, Some((1.0, Logistic::default()))).unwrap_or_default();
+    let pooled = fit_logistic_balanced(&pooled_samples, Some((1.0, Logistic::default())))
+        .unwrap_or_default();
     if log {
         eprintln!(
             "pooled calibration: alpha0 {:.3} alpha1 {:.3}",
@@ -312,7 +312,7 @@ pub fn build_models(
         );
     }
     for (m, s) in models.iter_mut().zip(&samples) {
-        m.logistic = fit_logistic(s, Some((o.calib_penalty, pooled))).unwrap_or(pooled);
+        m.logistic = fit_logistic_balanced(s, Some((o.calib_penalty, pooled))).unwrap_or(pooled);
         if m.logistic.alpha1 >= 0.0 {
             // A slope with the wrong sign is never kept: fall back to the pooled fit.
             m.logistic = pooled;

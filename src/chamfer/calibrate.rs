@@ -36,6 +36,36 @@ pub fn fit_logistic(
     samples: &[(f32, bool)],
     penalty: Option<(f64, Logistic)>,
 ) -> Result<Logistic, CalibrateError> {
+    fit_weighted(samples, penalty, 1.0, 1.0)
+}
+
+/// [`fit_logistic`] with the classes weighted to equal total mass, so that the fitted
+/// probability is the one under equal class priors: `p = 0.5` where the two distance
+/// distributions cross. The number of negative windows collected per frame is an arbitrary
+/// choice; balancing removes its effect on α0 and gives every class the same convention, so
+/// that one score threshold means the same for every class.
+pub fn fit_logistic_balanced(
+    samples: &[(f32, bool)],
+    penalty: Option<(f64, Logistic)>,
+) -> Result<Logistic, CalibrateError> {
+    let n = samples.len() as f64;
+    let pos = samples.iter().filter(|s| s.1).count() as f64;
+    let neg = n - pos;
+    if pos == 0.0 || neg == 0.0 {
+        return Err(CalibrateError::OneClass {
+            positives: pos as usize,
+            negatives: neg as usize,
+        });
+    }
+    fit_weighted(samples, penalty, n / (2.0 * pos), n / (2.0 * neg))
+}
+
+fn fit_weighted(
+    samples: &[(f32, bool)],
+    penalty: Option<(f64, Logistic)>,
+    w_pos: f64,
+    w_neg: f64,
+) -> Result<Logistic, CalibrateError> {
     let positives = samples.iter().filter(|s| s.1).count();
     let negatives = samples.len() - positives;
     if positives == 0 || negatives == 0 {
@@ -62,10 +92,11 @@ pub fn fit_logistic(
         for &(d, y) in samples {
             let x = d as f64;
             let p = 1.0 / (1.0 + (-(b[0] + b[1] * x)).exp());
-            let r = p - if y { 1.0 } else { 0.0 };
+            let sw = if y { w_pos } else { w_neg };
+            let r = sw * (p - if y { 1.0 } else { 0.0 });
             g0 += r;
             g1 += r * x;
-            let w = (p * (1.0 - p)).max(1e-12);
+            let w = sw * (p * (1.0 - p)).max(1e-12);
             h00 += w;
             h01 += w * x;
             h11 += w * x * x;
@@ -168,6 +199,24 @@ mod tests {
         let s = overlapping_samples();
         let fit = fit_logistic(&s, None).unwrap();
         assert!(log_likelihood(&s, &fit) >= log_likelihood(&s, &Logistic::default()));
+    }
+
+    #[test]
+    fn balanced_fit_is_half_where_the_classes_cross() {
+        // Positives uniform over [0, 0.6], negatives over [0.4, 1.0], four times as many:
+        // mirror images about d = 0.5, so with equal class mass p(0.5) = 0.5 by symmetry.
+        let mut s = Vec::new();
+        for i in 0..50 {
+            s.push((0.6 * i as f32 / 49.0, true));
+        }
+        for i in 0..200 {
+            s.push((0.4 + 0.6 * i as f32 / 199.0, false));
+        }
+        let b = fit_logistic_balanced(&s, None).unwrap();
+        let u = fit_logistic(&s, None).unwrap();
+        assert!((b.prob(0.5) - 0.5).abs() < 0.02, "p(0.5) = {}", b.prob(0.5));
+        // Unweighted, the 4:1 base rate pulls the probability down.
+        assert!(u.prob(0.5) < 0.3, "unweighted p(0.5) = {}", u.prob(0.5));
     }
 
     #[test]
