@@ -1,6 +1,8 @@
 //! Priors from depth: the scale prior of paper 000 and the size / height / spread priors of
 //! paper 001. Pure arithmetic on statistics that `raster::integral` provides in O(1).
 
+pub mod geometric;
+pub mod plane;
 pub mod scale;
 
 pub use scale::{PriorForm, ScalePrior};
