@@ -1,5 +1,12 @@
 //! Subcommands. Each file holds one subcommand's arguments and its `run`.
 
+mod bench;
+mod build_models;
+mod common;
+mod detect;
+mod eval;
+mod template;
+
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
 
@@ -14,14 +21,26 @@ pub struct Cli {
 #[derive(Subcommand, Debug)]
 enum Command {
     /// Detect objects in one image (+ depth) and print JSON.
-    Detect,
+    Detect(detect::DetectArgs),
+    /// Extract a silhouette template into a chamfer model file.
+    Template(template::TemplateArgs),
+    /// Rebuild calibrated chamfer models for every class of a dataset.
+    BuildModels(build_models::BuildModelsArgs),
+    /// Average precision per class on a dataset, optionally cross-validated.
+    Eval(eval::EvalArgs),
+    /// Time the detector on dataset frames, with and without the prior, beside a naive search.
+    Bench(bench::BenchArgs),
 }
 
 /// Parse arguments and run the subcommand.
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
     let r: Result<(), String> = match cli.command {
-        Command::Detect => Err("not yet".into()),
+        Command::Detect(a) => detect::run(a),
+        Command::Template(a) => template::run(a),
+        Command::BuildModels(a) => build_models::run(a),
+        Command::Bench(a) => bench::run(a),
+        Command::Eval(a) => eval::run(a),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,
