@@ -244,6 +244,7 @@ fn eval_window(
         bbox: BBox::new(r.x0 as f32, r.y0 as f32, r.x1 as f32, r.y1 as f32),
         score,
         appearance: h2,
+        distance: 1.0 - h2,
         prior,
         depth_m: geo.depth_m,
         size_m: geo.height_m,
