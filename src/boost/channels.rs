@@ -245,6 +245,8 @@ pub struct ChannelSet {
     pub tables: Vec<ChannelTables>,
     /// Sizes of pyramid levels `0..`.
     pub level_sizes: Vec<(usize, usize)>,
+    /// Time spent building the summed-area tables, ms (part of the compute time).
+    pub integrals_ms: f64,
 }
 
 /// A float raster used internally (one pyramid level or one channel).
@@ -433,6 +435,7 @@ impl ChannelSet {
         let grads = needs_grad.then(|| gradients(gray));
         let (w, h) = (gray.width, gray.height);
         let mut tables = Vec::with_capacity(ids.len());
+        let mut integrals_ms = 0.0;
         for id in ids {
             let (cw, ch, vals): (usize, usize, Vec<f32>) = match id {
                 ChannelId::Grey => (w, h, gray.data.clone()),
@@ -474,10 +477,12 @@ impl ChannelSet {
                     (w, h, mag.clone())
                 }
             };
+            let ti = std::time::Instant::now();
             let sum = SumTable::new(cw, ch, &vals, false);
             let sq = id
                 .needs_squares()
                 .then(|| SumTable::new(cw, ch, &vals, true));
+            integrals_ms += ti.elapsed().as_secs_f64() * 1e3;
             tables.push(ChannelTables { id, sum, sq });
         }
         ChannelSet {
@@ -485,6 +490,7 @@ impl ChannelSet {
             height: h,
             tables,
             level_sizes,
+            integrals_ms,
         }
     }
 

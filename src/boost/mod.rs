@@ -143,7 +143,7 @@ pub struct BoostStats {
     pub candidates: u64,
     /// Channel images (FFT, gradients), ms.
     pub channels_ms: f64,
-    /// Summed-area tables, ms (included in `channels_ms` when not separable; see source).
+    /// Summed-area tables, ms (part of `channels_ms`).
     pub integrals_ms: f64,
     /// Plane estimation, ms.
     pub plane_ms: f64,
@@ -425,6 +425,7 @@ pub fn search_detailed(
         start,
     )?;
     stats.channels_ms = channels_ms;
+    stats.integrals_ms = set.integrals_ms;
     stats.plane_ms = plane_ms;
     stats.cascade_ms = t2.elapsed().as_secs_f64() * 1e3;
     stats.plane = plane;

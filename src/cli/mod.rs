@@ -6,6 +6,7 @@ mod common;
 mod detect;
 mod eval;
 mod template;
+mod train;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -30,6 +31,8 @@ enum Command {
     Eval(eval::EvalArgs),
     /// Time the detector on dataset frames, with and without the prior, beside a naive search.
     Bench(bench::BenchArgs),
+    /// Train a boosted cascade with geometric priors for one class of a dataset.
+    Train(train::TrainArgs),
 }
 
 /// Parse arguments and run the subcommand.
@@ -41,6 +44,7 @@ pub fn main() -> ExitCode {
         Command::BuildModels(a) => build_models::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Eval(a) => eval::run(a),
+        Command::Train(a) => train::run(a),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,
