@@ -76,7 +76,11 @@ fn synthetic_frame() -> Frame {
             for (bx, by, s) in [(100, 200, 80), (300, 150, 120), (480, 260, 90)] {
                 if x >= bx && x < bx + s && y >= by && y < by + s {
                     depth *= 0.85;
-                    v = if (x / 6 + y / 9) % 2 == 0 { 220.0 } else { 60.0 };
+                    v = if (x / 6 + y / 9) % 2 == 0 {
+                        220.0
+                    } else {
+                        60.0
+                    };
                 }
             }
             g[y * w + x] = v + (r.next() % 16) as f32;
@@ -102,7 +106,7 @@ fn synthetic_model() -> BoostModel {
         .map(|i| Stump {
             feature: feats[i % 40],
             threshold: 0.5 * r.unit(),
-            polarity: if r.next() % 2 == 0 { 1 } else { -1 },
+            polarity: if r.next().is_multiple_of(2) { 1 } else { -1 },
             alpha: 0.2 + r.unit(),
         })
         .collect();
@@ -199,8 +203,69 @@ fn report(model: &BoostModel, frame: &Frame) {
     }
 }
 
+/// CPU time consumed by this thread so far, in ns (`clock_gettime(CLOCK_THREAD_CPUTIME_ID)`),
+/// as in `benches/raster.rs`: on a shared machine wall time includes waiting for a core.
+#[cfg(all(target_os = "linux", target_pointer_width = "64"))]
+fn thread_cpu_ns() -> Option<u64> {
+    #[repr(C)]
+    struct Timespec {
+        tv_sec: i64,
+        tv_nsec: i64,
+    }
+    extern "C" {
+        fn clock_gettime(clock: i32, ts: *mut Timespec) -> i32;
+    }
+    const CLOCK_THREAD_CPUTIME_ID: i32 = 3;
+    let mut ts = Timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: libc `clock_gettime` with a valid clock id and a pointer to a properly laid out
+    // `struct timespec` (two 64-bit fields on 64-bit Linux) that lives for the call.
+    let rc = unsafe { clock_gettime(CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    (rc == 0).then(|| ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64)
+}
+
+#[cfg(not(all(target_os = "linux", target_pointer_width = "64")))]
+fn thread_cpu_ns() -> Option<u64> {
+    None
+}
+
+/// Median (wall ms, thread-CPU ms) of `runs` calls of `f` on a one-thread rayon pool (the
+/// closure and every parallel iterator inside it run on that one thread).
+fn single_thread_ms<T: Send>(runs: usize, f: impl Fn() -> T + Sync) -> (f64, Option<f64>) {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .expect("pool");
+    pool.install(|| {
+        black_box(f());
+        let (mut wall, mut cpu) = (Vec::new(), Vec::new());
+        for _ in 0..runs {
+            let c0 = thread_cpu_ns();
+            let t = std::time::Instant::now();
+            black_box(f());
+            wall.push(t.elapsed().as_secs_f64() * 1e3);
+            if let (Some(a), Some(b)) = (c0, thread_cpu_ns()) {
+                cpu.push((b - a) as f64 * 1e-6);
+            }
+        }
+        let med = |v: &mut Vec<f64>| {
+            v.sort_by(f64::total_cmp);
+            v[v.len() / 2]
+        };
+        let c = (cpu.len() == runs).then(|| med(&mut cpu));
+        (med(&mut wall), c)
+    })
+}
+
 fn benches(c: &mut Criterion) {
     let (m, ps, w) = stump_problem();
+    let (wall, cpu) = single_thread_ms(15, || best_stump(&m, &ps, &w, false));
+    println!(
+        "stump search 2000×4116, one thread: median wall {wall:.2} ms, thread CPU {:.2} ms",
+        cpu.unwrap_or(f64::NAN)
+    );
     c.bench_function("stump/2000x4116/serial", |b| {
         b.iter(|| black_box(best_stump(&m, &ps, &w, false)))
     });
@@ -220,6 +285,21 @@ fn benches(c: &mut Criterion) {
         model.distinct_features().len()
     );
     report(&model, &frame);
+    for use_prior in [true, false] {
+        let params = DetectParams {
+            use_prior,
+            ..Default::default()
+        };
+        let (wall, cpu) = single_thread_ms(9, || {
+            let feats = FrameFeatures::new(&frame, Default::default());
+            search_detailed(&model, &feats, &params).expect("no deadline")
+        });
+        println!(
+            "full frame, one thread, priors {}: median wall {wall:.1} ms, thread CPU {:.1} ms",
+            if use_prior { "on" } else { "off" },
+            cpu.unwrap_or(f64::NAN)
+        );
+    }
     let mut g = c.benchmark_group("frame");
     g.sample_size(10);
     for use_prior in [true, false] {

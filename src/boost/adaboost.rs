@@ -124,42 +124,62 @@ pub struct BestStump {
     pub error: f64,
 }
 
-/// Best split of feature `f`: (error, polarity, position j or usize::MAX for "all below").
+/// Features scanned together: independent running sums hide the latency of the add chain
+/// (one chain per feature is latency bound). Measured with `benches/boost.rs`, thread CPU per
+/// 2000 × 4116 search: one lane 23.3 ms, four 19.4 ms, eight 16.2 ms.
+const LANES: usize = 8;
+
+/// Minimum and maximum of the running signed-weight sum over valid split positions, for
+/// `LANES` features at once (`orders[k]` sorted entries of feature k).
 #[inline]
-fn scan_feature(order: &[u32], sw: &[f64], wpos: f64, wneg: f64) -> (f64, i8, usize) {
-    // Split "before everything" (c = 0): every sample is above the threshold.
-    let (mut best_err, mut best_pol, mut best_j) = if wneg <= wpos {
-        (wneg, 1i8, usize::MAX)
-    } else {
-        (wpos, -1i8, usize::MAX)
-    };
-    let mut c = 0.0f64;
-    let (mut cmin, mut jmin) = (f64::INFINITY, usize::MAX);
-    let (mut cmax, mut jmax) = (f64::NEG_INFINITY, usize::MAX);
-    for (j, &e) in order.iter().enumerate() {
-        c += sw[(e & !TIE) as usize];
-        if e & TIE == 0 {
-            if c < cmin {
-                cmin = c;
-                jmin = j;
-            }
-            if c > cmax {
-                cmax = c;
-                jmax = j;
-            }
+fn min_max_lanes(orders: [&[u32]; LANES], sw: &[f64]) -> [(f64, f64); LANES] {
+    let n = orders[0].len();
+    let mut c = [0.0f64; LANES];
+    let mut lo = [f64::INFINITY; LANES];
+    let mut hi = [f64::NEG_INFINITY; LANES];
+    #[allow(clippy::needless_range_loop)] // j walks LANES slices in lockstep
+    for j in 0..n {
+        for k in 0..LANES {
+            let e = orders[k][j];
+            c[k] += sw[(e & !TIE) as usize];
+            // Branch-free: a tied position keeps the previous extreme.
+            let valid = e & TIE == 0;
+            lo[k] = if valid && c[k] < lo[k] { c[k] } else { lo[k] };
+            hi[k] = if valid && c[k] > hi[k] { c[k] } else { hi[k] };
         }
     }
-    if jmin != usize::MAX && wneg + cmin < best_err {
-        best_err = wneg + cmin;
-        best_pol = 1;
-        best_j = jmin;
+    std::array::from_fn(|k| (lo[k], hi[k]))
+}
+
+/// Best (error, polarity) of a feature from its extremes; `None` position = "all above".
+#[inline]
+fn best_from_extremes(lo: f64, hi: f64, wpos: f64, wneg: f64) -> (f64, i8, bool) {
+    // Split "before everything" (c = 0): every sample is above the threshold.
+    let (mut e, mut p, mut split) = if wneg <= wpos {
+        (wneg, 1i8, false)
+    } else {
+        (wpos, -1i8, false)
+    };
+    if lo.is_finite() && wneg + lo < e {
+        (e, p, split) = (wneg + lo, 1, true);
     }
-    if jmax != usize::MAX && wpos - cmax < best_err {
-        best_err = wpos - cmax;
-        best_pol = -1;
-        best_j = jmax;
+    if hi.is_finite() && wpos - hi < e {
+        (e, p, split) = (wpos - hi, -1, true);
     }
-    (best_err, best_pol, best_j)
+    (e, p, split)
+}
+
+/// Position of the first valid split whose running sum equals `target` (recomputed in the
+/// same order, so equality is exact).
+fn position_of(order: &[u32], sw: &[f64], target: f64) -> usize {
+    let mut c = 0.0f64;
+    for (j, &e) in order.iter().enumerate() {
+        c += sw[(e & !TIE) as usize];
+        if e & TIE == 0 && c == target {
+            return j;
+        }
+    }
+    unreachable!("extreme was reached in the scan")
 }
 
 fn threshold_at(m: &SampleMatrix, ps: &Presorted, f: usize, j: usize) -> f32 {
@@ -185,8 +205,15 @@ fn threshold_at(m: &SampleMatrix, ps: &Presorted, f: usize, j: usize) -> f32 {
 
 /// The stump of least weighted error over all features. `weights` sum to 1. `parallel` splits
 /// features across rayon threads (the result is identical: ties go to the lowest feature).
+///
+/// # Panics
+/// If there are no samples or no features (the trainer always has both).
 pub fn best_stump(m: &SampleMatrix, ps: &Presorted, weights: &[f64], parallel: bool) -> BestStump {
     assert_eq!(weights.len(), m.n);
+    assert!(
+        m.n > 0 && m.n_features > 0,
+        "best_stump needs samples and features"
+    );
     let sw: Vec<f64> = weights
         .iter()
         .zip(&m.labels)
@@ -195,26 +222,46 @@ pub fn best_stump(m: &SampleMatrix, ps: &Presorted, weights: &[f64], parallel: b
     let wpos: f64 = sw.iter().filter(|v| **v > 0.0).sum();
     let wneg: f64 = -sw.iter().filter(|v| **v < 0.0).sum::<f64>();
     let n = ps.n;
-    let scan = |f: usize| {
-        let (e, p, j) = scan_feature(&ps.order[f * n..(f + 1) * n], &sw, wpos, wneg);
-        (e, f, p, j)
+    let nf = m.n_features;
+    let order = |f: usize| &ps.order[f * n..(f + 1) * n];
+    // Scan a block of LANES features (the tail block repeats its last feature).
+    let scan_block = |b: usize| -> [(f64, usize, i8, bool, f64, f64); LANES] {
+        let fs: [usize; LANES] = std::array::from_fn(|k| (b * LANES + k).min(nf - 1));
+        let ext = min_max_lanes(std::array::from_fn(|k| order(fs[k])), &sw);
+        std::array::from_fn(|k| {
+            let (lo, hi) = ext[k];
+            let (e, p, split) = best_from_extremes(lo, hi, wpos, wneg);
+            (e, fs[k], p, split, lo, hi)
+        })
     };
-    let pick = |a: (f64, usize, i8, usize), b: (f64, usize, i8, usize)| {
+    type Cand = (f64, usize, i8, bool, f64, f64);
+    let pick = |a: Cand, b: Cand| {
         if b.0 < a.0 || (b.0 == a.0 && b.1 < a.1) {
             b
         } else {
             a
         }
     };
-    let init = (f64::INFINITY, usize::MAX, 1i8, usize::MAX);
+    let init: Cand = (f64::INFINITY, usize::MAX, 1i8, false, 0.0, 0.0);
+    let blocks = nf.div_ceil(LANES);
     let best = if parallel {
-        (0..m.n_features)
+        (0..blocks)
             .into_par_iter()
-            .map(scan)
+            .map(|b| scan_block(b).into_iter().fold(init, pick))
             .reduce(|| init, pick)
     } else {
-        (0..m.n_features).map(scan).fold(init, pick)
+        (0..blocks)
+            .map(|b| scan_block(b).into_iter().fold(init, pick))
+            .fold(init, pick)
     };
+    let j = if !best.3 {
+        usize::MAX
+    } else if best.2 == 1 {
+        position_of(order(best.1), &sw, best.4)
+    } else {
+        position_of(order(best.1), &sw, best.5)
+    };
+    let best = (best.0, best.1, best.2, j);
     BestStump {
         feature: best.1,
         threshold: threshold_at(m, ps, best.1, best.3),

@@ -471,7 +471,8 @@ pub fn train(
         let active: Vec<usize> = (0..rows.len()).filter(|&i| alive[i]).collect();
         let a_pos = active.iter().filter(|&&i| labels[i]).count();
         let a_neg = active.len() - a_pos;
-        if a_neg == 0 || a_pos == 0 {
+        // Too few negatives left to learn from and none to mine: the cascade is done.
+        if a_pos == 0 || a_neg < (p.negatives / 100).clamp(1, 20) {
             break;
         }
         let act_rows: Vec<Vec<f32>> = active.iter().map(|&i| rows[i].clone()).collect();

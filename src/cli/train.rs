@@ -177,7 +177,10 @@ pub fn run(a: TrainArgs) -> Result<(), String> {
         bar: Mutex::new(None),
     };
     let (model, rep) = train(&images, &a.class, &p, &bars).map_err(|e| e.to_string())?;
-    let name = a.name.clone().unwrap_or_else(|| format!("{}-boost", a.class));
+    let name = a
+        .name
+        .clone()
+        .unwrap_or_else(|| format!("{}-boost", a.class));
     let training = json!({
         "dataset": a.dataset.display().to_string(),
         "frames": images.len(),
