@@ -7,6 +7,7 @@ mod detect;
 mod eval;
 pub mod serve;
 mod template;
+mod train;
 
 use clap::{Parser, Subcommand};
 use std::process::ExitCode;
@@ -37,6 +38,8 @@ enum Command {
     Synth(synth::SynthArgs),
     /// Run the HTTP detection service.
     Serve(serve::ServeArgs),
+    /// Train a boosted cascade with geometric priors for one class of a dataset.
+    Train(train::TrainArgs),
 }
 
 /// Parse arguments and run the subcommand.
@@ -50,6 +53,7 @@ pub fn main() -> ExitCode {
         Command::Eval(a) => eval::run(a),
         Command::Synth(a) => synth::run(a),
         Command::Serve(a) => serve::run(a),
+        Command::Train(a) => train::run(a),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,
