@@ -165,6 +165,7 @@ impl BoostStats {
             evaluated: self.reached.first().copied().unwrap_or(0),
             early_exits: self.rejected_stage.iter().sum(),
             candidates: self.candidates,
+            ..SearchStats::default()
         }
     }
 }
