@@ -188,9 +188,11 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
             }
         }
         for run in runs.iter_mut() {
+            // 100 detections per model and frame: a shared cap would let one class crowd
+            // out the others and cut their PR curves short.
             let params = DetectParams {
                 min_score: 0.001,
-                max_detections: 100,
+                max_detections: 100 * reg.models.len().max(1),
                 use_prior: run.prior,
                 prior_form: if a.density_prior {
                     PriorForm::Density
