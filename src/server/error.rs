@@ -172,7 +172,7 @@ impl IntoResponse for ApiError {
 #[derive(Clone, Copy, Debug)]
 pub struct ErrorMarker(pub ErrorCode);
 
-/// The error table as a Markdown table (for `docs/server.md`; a test keeps them in sync).
+/// The error table as a Markdown table (for `README.md`; a test keeps them in sync).
 pub fn markdown_table() -> String {
     let mut s = String::from("| status | code | meaning |\n|---|---|---|\n");
     for c in ErrorCode::ALL {
