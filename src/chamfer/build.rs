@@ -258,6 +258,24 @@ pub fn calibration_samples(
     out
 }
 
+/// Balanced logistic fits for several classes' samples: the pooled fit, and each class's fit
+/// pulled toward it with strength `penalty`. A class whose fit fails, or comes out with a
+/// slope of the wrong sign (probability rising with distance), gets the pooled fit.
+pub fn fit_calibrations(per_class: &[Vec<(f32, bool)>], penalty: f64) -> (Logistic, Vec<Logistic>) {
+    let all: Vec<(f32, bool)> = per_class.iter().flatten().copied().collect();
+    let pooled = fit_logistic_balanced(&all, Some((1.0, Logistic::default()))).unwrap_or_default();
+    let fits = per_class
+        .iter()
+        .map(
+            |s| match fit_logistic_balanced(s, Some((penalty, pooled))) {
+                Ok(l) if l.alpha1 < 0.0 => l,
+                _ => pooled,
+            },
+        )
+        .collect();
+    (pooled, fits)
+}
+
 /// Build calibrated chamfer models for `classes` from the frames `train`. Per-class fits are
 /// pulled toward the fit pooled over all classes (few positives per class otherwise give flat
 /// or wrongly signed slopes).
@@ -302,26 +320,17 @@ pub fn build_models(
         samples.push(s);
         models.push(m);
     }
-    let pooled_samples: Vec<(f32, bool)> = samples.iter().flatten().copied().collect();
-    let pooled = fit_logistic_balanced(&pooled_samples, Some((1.0, Logistic::default())))
-        .unwrap_or_default();
+    let (pooled, fits) = fit_calibrations(&samples, o.calib_penalty);
     if log {
         eprintln!(
             "pooled calibration: alpha0 {:.3} alpha1 {:.3}",
             pooled.alpha0, pooled.alpha1
         );
     }
-    for (m, s) in models.iter_mut().zip(&samples) {
-        m.logistic = fit_logistic_balanced(s, Some((o.calib_penalty, pooled))).unwrap_or(pooled);
-        if m.logistic.alpha1 >= 0.0 {
-            // A slope with the wrong sign is never kept: fall back to the pooled fit.
-            m.logistic = pooled;
-        }
+    for (m, l) in models.iter_mut().zip(fits) {
+        m.logistic = l;
         if log {
-            eprintln!(
-                "{}: alpha0 {:.3} alpha1 {:.3}",
-                m.class, m.logistic.alpha0, m.logistic.alpha1
-            );
+            eprintln!("{}: alpha0 {:.3} alpha1 {:.3}", m.class, l.alpha0, l.alpha1);
         }
     }
     Ok(models)

@@ -2,6 +2,7 @@
 
 mod bench;
 mod build_models;
+mod calibrate;
 mod common;
 mod detect;
 mod eval;
@@ -28,6 +29,8 @@ enum Command {
     Detect(detect::DetectArgs),
     /// Extract a silhouette template into a chamfer model file.
     Template(template::TemplateArgs),
+    /// Refit the logistic calibration of chamfer model files on a dataset.
+    Calibrate(calibrate::CalibrateArgs),
     /// Rebuild calibrated chamfer models for every class of a dataset.
     BuildModels(build_models::BuildModelsArgs),
     /// Average precision per class on a dataset, optionally cross-validated.
@@ -49,6 +52,7 @@ pub fn main() -> ExitCode {
         Command::Detect(a) => detect::run(a),
         Command::Template(a) => template::run(a),
         Command::BuildModels(a) => build_models::run(a),
+        Command::Calibrate(a) => calibrate::run(a),
         Command::Bench(a) => bench::run(a),
         Command::Eval(a) => eval::run(a),
         Command::Synth(a) => synth::run(a),

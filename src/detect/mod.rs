@@ -40,7 +40,7 @@ pub struct DetectParams {
 impl Default for DetectParams {
     fn default() -> Self {
         DetectParams {
-            min_score: 0.05,
+            min_score: 0.3,
             max_detections: 100,
             nms_iou: 0.5,
             use_prior: true,

@@ -565,9 +565,8 @@ async fn openapi_matches_the_checked_in_file_and_docs_serve() {
 
 #[test]
 fn readme_error_table_is_current() {
-    let md =
-        std::fs::read_to_string(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("README.md"))
-            .unwrap();
+    let md = std::fs::read_to_string(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("README.md"))
+        .unwrap();
     assert!(
         md.contains(&depthprior::server::error::markdown_table()),
         "README.md error table differs from server::error::markdown_table()"
