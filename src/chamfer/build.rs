@@ -122,7 +122,7 @@ pub fn templates_and_prior(
     train: &[u64],
     class: &str,
     o: &BuildOptions,
-) -> Result<(Vec<Template>, SizePrior), String> {
+) -> Result<(Vec<Template>, SizePrior), BuildError> {
     let mut cands: Vec<(bool, Template)> = Vec::new();
     let mut heights = Vec::new();
     for tf in data.select(train) {
@@ -154,9 +154,9 @@ pub fn templates_and_prior(
         }
     }
     if cands.is_empty() {
-        return Err(format!(
-            "class {class:?}: no usable instance mask in the training frames"
-        ));
+        return Err(BuildError::NoMask {
+            class: class.to_string(),
+        });
     }
     // Prefer unoccluded (single-part) instances; then pick views spread over aspect ratio.
     let whole: Vec<Template> = cands.iter().filter(|c| c.0).map(|c| c.1.clone()).collect();
@@ -179,9 +179,10 @@ pub fn templates_and_prior(
         templates.push(t.mirror());
         templates.push(t);
     }
-    let prior = fit_size_prior(&heights, o.sigma_floor_frac).ok_or_else(|| {
-        format!("class {class:?}: no box with enough valid depth to fit the size prior")
-    })?;
+    let prior =
+        fit_size_prior(&heights, o.sigma_floor_frac).ok_or_else(|| BuildError::NoDepth {
+            class: class.to_string(),
+        })?;
     Ok((templates, prior))
 }
 
@@ -284,17 +285,15 @@ pub fn build_models(
     train: &[u64],
     classes: &[String],
     o: &BuildOptions,
-    log: bool,
-) -> Result<Vec<ChamferModel>, String> {
+) -> BuildOutput {
     let mut models = Vec::new();
     let mut samples = Vec::new();
+    let mut notes = Vec::new();
     for class in classes {
         let (templates, size_prior) = match templates_and_prior(data, train, class, o) {
             Ok(x) => x,
             Err(e) => {
-                if log {
-                    eprintln!("skip: {e}");
-                }
+                notes.push(format!("skip: {e}"));
                 continue;
             }
         };
@@ -306,32 +305,56 @@ pub fn build_models(
             params: o.params,
         };
         let s = calibration_samples(data, train, &m, o.negatives_per_frame);
-        if log {
-            let pos = s.iter().filter(|x| x.1).count();
-            eprintln!(
-                "{class}: {} templates, size prior {:.3} ± {:.3} m, calibration {} pos / {} neg",
-                m.templates.len(),
-                m.size_prior.mu_m,
-                m.size_prior.sigma_m,
-                pos,
-                s.len() - pos
-            );
-        }
+        let pos = s.iter().filter(|x| x.1).count();
+        notes.push(format!(
+            "{class}: {} templates, size prior {:.3} ± {:.3} m, calibration {} pos / {} neg",
+            m.templates.len(),
+            m.size_prior.mu_m,
+            m.size_prior.sigma_m,
+            pos,
+            s.len() - pos
+        ));
         samples.push(s);
         models.push(m);
     }
     let (pooled, fits) = fit_calibrations(&samples, o.calib_penalty);
-    if log {
-        eprintln!(
-            "pooled calibration: alpha0 {:.3} alpha1 {:.3}",
-            pooled.alpha0, pooled.alpha1
-        );
-    }
+    notes.push(format!(
+        "pooled calibration: alpha0 {:.3} alpha1 {:.3}",
+        pooled.alpha0, pooled.alpha1
+    ));
     for (m, l) in models.iter_mut().zip(fits) {
         m.logistic = l;
-        if log {
-            eprintln!("{}: alpha0 {:.3} alpha1 {:.3}", m.class, l.alpha0, l.alpha1);
-        }
+        notes.push(format!(
+            "{}: alpha0 {:.3} alpha1 {:.3}",
+            m.class, l.alpha0, l.alpha1
+        ));
     }
-    Ok(models)
+    BuildOutput { models, notes }
+}
+
+/// What [`build_models`] made, and what it has to say about it (classes skipped, priors,
+/// calibration counts and fits), for the caller to show.
+#[derive(Clone, Debug)]
+pub struct BuildOutput {
+    /// One model per class that could be built.
+    pub models: Vec<ChamferModel>,
+    /// One line per fact worth showing.
+    pub notes: Vec<String>,
+}
+
+/// Why a class's model could not be built.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum BuildError {
+    /// No instance of the class has a mask to extract a template from.
+    #[error("class {class:?}: no usable instance mask in the training frames")]
+    NoMask {
+        /// The class.
+        class: String,
+    },
+    /// No box of the class has enough valid depth to measure its real size.
+    #[error("class {class:?}: no box with enough valid depth (16 pixels and 10 % of the inner box) to fit the size prior")]
+    NoDepth {
+        /// The class.
+        class: String,
+    },
 }

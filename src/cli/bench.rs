@@ -55,7 +55,7 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
     };
     let configs = [
         Config {
-            name: "naive: full search, no prior, no early exit",
+            name: "naive: full search, no prior, min_score 0",
             threads: 1,
             params: DetectParams {
                 min_score: 0.0,

@@ -46,7 +46,11 @@ pub fn run(a: BuildModelsArgs) -> Result<(), String> {
         sigma_floor_frac: a.sigma_floor,
         ..BuildOptions::default()
     };
-    let models = build_models(&data, &ids, &classes, &opts, true)?;
+    let built = build_models(&data, &ids, &classes, &opts);
+    for n in &built.notes {
+        eprintln!("{n}");
+    }
+    let models = built.models;
     std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
     for m in &models {
         let prov = json!({

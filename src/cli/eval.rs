@@ -165,7 +165,7 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                     train.len(),
                     test.len()
                 );
-                let models = build_models(&data, &train, &classes, &opts, false)?;
+                let models = build_models(&data, &train, &classes, &opts).models;
                 out.push((test.clone(), registry_of(models)?));
             }
             out

@@ -72,8 +72,7 @@ fn registry() -> &'static Registry {
         let ts = training_set(&frames, &cfg);
         let ids: Vec<u64> = ts.frames.iter().map(|f| f.id).collect();
         let classes = ts.classes_in(&ids);
-        let models =
-            build_models(&ts, &ids, &classes, &BuildOptions::default(), false).expect("build");
+        let models = build_models(&ts, &ids, &classes, &BuildOptions::default()).models;
         let loaded = models
             .iter()
             .map(|m| {
