@@ -24,7 +24,7 @@ pub struct BuildModelsArgs {
     #[arg(long, num_args = 1..)]
     pub classes: Vec<String>,
     /// Views per class (each also mirrored).
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = 8)]
     pub views: usize,
     /// Floor of σ_s as a fraction of μ_s.
     #[arg(long, default_value_t = 0.25)]

@@ -57,7 +57,7 @@ pub struct EvalArgs {
     #[arg(long, default_value_t = 0.5)]
     pub iou: f32,
     /// Views per class when building models (--folds).
-    #[arg(long, default_value_t = 4)]
+    #[arg(long, default_value_t = 8)]
     pub views: usize,
     /// Floor of σ_s as a fraction of μ_s when building models (--folds).
     #[arg(long, default_value_t = 0.25)]
