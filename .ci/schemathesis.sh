@@ -26,10 +26,10 @@ fi
 cargo build --quiet --bin depthprior
 BIN=$TARGET/debug/depthprior
 
-MODELS=models
-if ! compgen -G "models/*.chamfer.json" >/dev/null && ! compgen -G "models/*.boost.json" >/dev/null; then
-    MODELS=tests/data/models
-fi
+# The contract check is about the API, not the models: the small fixture model keeps every
+# request fast and the run deterministic (the shipped models are loaded by the tests and the
+# load test).
+MODELS=tests/data/models
 
 PORT=${ST_PORT:-$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')}
 BASE=http://127.0.0.1:$PORT
