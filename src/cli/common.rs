@@ -2,10 +2,11 @@
 
 use std::path::{Path, PathBuf};
 
-use depthprior::detect::{DetectOutput, Detection};
+use depthprior::detect::DetectOutput;
 use depthprior::geometry::Camera;
 use depthprior::raster::decode::{decode_depth, decode_image, DepthSpec, Limits};
 use depthprior::raster::{Depth, Frame, Gray};
+use depthprior::server::dto::DetectionDto;
 use serde_json::{json, Value};
 
 /// Read a file, naming it in the error.
@@ -97,35 +98,11 @@ pub fn load_frame(
     Ok((frame, rgb))
 }
 
-fn r3(x: f32) -> f64 {
-    ((x as f64) * 1e3).round() / 1e3
-}
-
-fn r6(x: f32) -> f64 {
-    ((x as f64) * 1e6).round() / 1e6
-}
-
-/// The JSON record of one detection (same fields as the server's).
-pub fn detection_json(d: &Detection) -> Value {
-    json!({
-        "class": d.class,
-        "model": d.model,
-        "template": d.template,
-        "box": [r3(d.bbox.x0), r3(d.bbox.y0), r3(d.bbox.x1), r3(d.bbox.y1)],
-        "score": r6(d.score),
-        "appearance": r6(d.appearance),
-        "prior": r6(d.prior),
-        "depth_m": d.depth_m.map(r6),
-        "size_m": d.size_m.map(r6),
-        "depth_valid_fraction": r3(d.depth_valid_fraction),
-    })
-}
-
 /// The `detect` command's output document.
 pub fn output_json(frame: &Frame, out: &DetectOutput, decode_ms: f64) -> Value {
     json!({
         "image": {"width": frame.gray.width, "height": frame.gray.height},
-        "detections": out.detections.iter().map(detection_json).collect::<Vec<_>>(),
+        "detections": out.detections.iter().map(DetectionDto::from).collect::<Vec<_>>(),
         "timing_ms": {
             "decode": decode_ms,
             "features": out.timing.features_ms,
