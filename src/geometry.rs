@@ -197,8 +197,9 @@ impl Plane {
             return None;
         }
         let p = pitch_deg.to_radians();
-        // Up vector in camera coordinates for a camera pitched down by p.
-        let up = [0.0, -p.cos(), p.sin()];
+        // Up vector in camera coordinates for a camera pitched down by p: at p = 0 it is −y;
+        // looking straight down (p = 90°) it points back at the camera, −z.
+        let up = [0.0, -p.cos(), -p.sin()];
         // The camera centre (origin) is height_m above the plane: n·0 + d = height_m.
         Plane::new([up[0], up[1], up[2], height_m])
     }
@@ -238,5 +239,15 @@ mod tests {
         // The camera origin is 1 m above the floor; a point 1 m below the camera is on it.
         assert!((pl.height([0.0, 0.0, 0.0]) - 1.0).abs() < 1e-6);
         assert!(pl.height([0.0, 1.0, 3.0]).abs() < 1e-6);
+        // Looking straight down from 1 m: the point 1 m ahead on the optical axis is the floor.
+        let down = Plane::from_camera_height(1.0, 90.0).unwrap();
+        assert!(down.height([0.0, 0.0, 1.0]).abs() < 1e-6);
+        // Pitched down 30°: the optical axis meets the floor at range h / sin(30°) = 2 m.
+        let tilt = Plane::from_camera_height(1.0, 30.0).unwrap();
+        assert!(tilt.height([0.0, 0.0, 2.0]).abs() < 1e-5);
+        assert!(
+            tilt.height([0.0, 0.0, 1.0]) > 0.0,
+            "nearer points on the axis are above the floor"
+        );
     }
 }

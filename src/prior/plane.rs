@@ -321,10 +321,7 @@ mod tests {
     /// with a box standing on it covering part of the view.
     fn table_scene(pitch_deg: f32, h: f32, with_box: bool) -> (Depth, Camera, Plane) {
         let cam = Camera::kinect_default(160, 120);
-        // Up in camera coordinates for a camera pitched down by p: (0, −cos p, −sin p).
-        // (Built here rather than with `Plane::from_camera_height`, whose z sign is + sin p.)
-        let p = pitch_deg.to_radians();
-        let plane = Plane::new([0.0, -p.cos(), -p.sin(), h]).unwrap();
+        let plane = Plane::from_camera_height(h, pitch_deg).unwrap();
         let [a, b, c, d] = plane.coeffs;
         let mut data = vec![0.0f32; 160 * 120];
         for y in 0..120 {
