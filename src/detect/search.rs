@@ -183,7 +183,8 @@ pub fn chamfer_search(
             scan_scale(model, &model.templates[ti], h, feats, cf, &prior, params)
         })
         .collect();
-    super::check_deadline(params, std::time::Instant::now())?;
+    // Jobs started after the deadline were skipped; the facade reports the deadline with the
+    // call's true elapsed time right after this returns.
     let mut all = Vec::new();
     let mut stats = SearchStats::default();
     for (c, s) in results {
