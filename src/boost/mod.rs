@@ -610,4 +610,66 @@ mod tests {
             }
         }
     }
+
+    /// The facade estimates the support plane once, only when a boosted model's height prior
+    /// needs one and the caller gave none, and reports it.
+    #[test]
+    fn facade_reports_the_estimated_floor_only_when_it_estimated_one() {
+        use crate::model::{LoadedModel, ModelBody, Registry};
+        use crate::prior::geometric::Gaussian;
+        use crate::raster::Frame;
+        let (depth, cam, truth) = crate::prior::plane::tests::table_scene(30.0, 0.8, true);
+        let frame = Frame::new(Gray::filled(160, 120, 90.0), Some(depth), cam).unwrap();
+        let registry_with = |height: bool| {
+            let mut m = toy_model(
+                vec![Stump {
+                    feature: 0,
+                    threshold: 150.0,
+                    polarity: 1,
+                    alpha: 1.0,
+                }],
+                vec![Stage {
+                    end: 1,
+                    threshold: f32::NEG_INFINITY,
+                }],
+            );
+            if height {
+                m.priors.height = Some(Gaussian {
+                    mu: 0.1,
+                    sigma: 0.05,
+                });
+            }
+            Registry::from_models(vec![LoadedModel {
+                name: "toy".into(),
+                class: "toy".into(),
+                version: "1".into(),
+                sha256: String::new(),
+                source: "test".into(),
+                size_prior: None,
+                body: ModelBody::Boost(m),
+            }])
+            .unwrap()
+        };
+        let run = |reg: &Registry, p: DetectParams| crate::detect::detect(reg, &[], &frame, &p);
+        let est = run(&registry_with(true), DetectParams::default())
+            .unwrap()
+            .estimated_floor
+            .expect("estimated from the table's depth");
+        let dot: f32 = (0..3).map(|i| est.coeffs[i] * truth.coeffs[i]).sum();
+        assert!(dot > 0.99, "normal {:?} vs {:?}", est.coeffs, truth.coeffs);
+        assert!((est.coeffs[3] - truth.coeffs[3]).abs() < 0.03);
+        // Given a plane, no prior, or no height prior: nothing estimated.
+        let given = DetectParams {
+            floor_plane: Some(truth),
+            ..DetectParams::default()
+        };
+        assert_eq!(run(&registry_with(true), given).unwrap().estimated_floor, None);
+        let off = DetectParams {
+            use_prior: false,
+            ..DetectParams::default()
+        };
+        assert_eq!(run(&registry_with(true), off).unwrap().estimated_floor, None);
+        let no_height = run(&registry_with(false), DetectParams::default()).unwrap();
+        assert_eq!(no_height.estimated_floor, None);
+    }
 }

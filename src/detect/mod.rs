@@ -142,7 +142,9 @@ pub struct DetectOutput {
     pub timing: StageTiming,
     /// Search counters.
     pub stats: SearchStats,
-    /// The support plane used by the height prior, when one was estimated from depth.
+    /// The support plane used by the height prior when the caller gave none and it was
+    /// estimated from depth (RANSAC); `None` when a plane was given, no model needed one, or
+    /// the estimate failed (the height prior is then neutral).
     pub estimated_floor: Option<Plane>,
 }
 
@@ -183,6 +185,24 @@ pub fn detect(
     {
         feats.chamfer();
     }
+    // The support plane, once per frame for every model that needs one: the caller's, else a
+    // RANSAC estimate from depth, which is then reported.
+    let needs_plane = params.use_prior
+        && params.floor_plane.is_none()
+        && selected.iter().any(|&i| match &registry.models[i].body {
+            ModelBody::Boost(b) => b.switches.height && b.priors.height.is_some(),
+            ModelBody::Chamfer(_) => false,
+        });
+    let estimated_floor = if needs_plane {
+        crate::boost::support_plane(None, frame.depth.as_ref(), &frame.camera).0
+    } else {
+        None
+    };
+    let search_params = DetectParams {
+        floor_plane: params.floor_plane.or(estimated_floor),
+        ..params.clone()
+    };
+    let params = &search_params;
     let features_ms = ms_since(t0);
     check_deadline(params, start)?;
 
@@ -236,7 +256,7 @@ pub fn detect(
             nms_ms,
         },
         stats,
-        estimated_floor: None,
+        estimated_floor,
     })
 }
 

@@ -314,12 +314,12 @@ pub fn fit_ransac(
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
 
     /// A synthetic frame: a table plane seen by a camera `h` metres above it, pitched down,
     /// with a box standing on it covering part of the view.
-    fn table_scene(pitch_deg: f32, h: f32, with_box: bool) -> (Depth, Camera, Plane) {
+    pub(crate) fn table_scene(pitch_deg: f32, h: f32, with_box: bool) -> (Depth, Camera, Plane) {
         let cam = Camera::kinect_default(160, 120);
         let plane = Plane::from_camera_height(h, pitch_deg).unwrap();
         let [a, b, c, d] = plane.coeffs;

@@ -216,6 +216,10 @@ pub struct DetectResponse {
     pub detections: Vec<DetectionDto>,
     /// Time per stage.
     pub timing_ms: TimingMs,
+    /// The support plane `[a, b, c, d]` (camera frame, unit normal pointing up, metres) that
+    /// the height prior used, when the request gave none and it was estimated from the depth
+    /// map; `null` otherwise.
+    pub estimated_floor: Option<[f32; 4]>,
 }
 
 /// One DeepStack prediction.

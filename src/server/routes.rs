@@ -47,6 +47,7 @@ struct JobOutput {
     features_ms: f64,
     search_ms: f64,
     nms_ms: f64,
+    estimated_floor: Option<[f32; 4]>,
     png: Option<Vec<u8>>,
 }
 
@@ -148,6 +149,7 @@ fn run_job(input: JobInput) -> Result<JobOutput, ApiError> {
         features_ms: out.timing.features_ms,
         search_ms: out.timing.search_ms,
         nms_ms: out.timing.nms_ms,
+        estimated_floor: out.estimated_floor.map(|p| p.coeffs),
         png,
     })
 }
@@ -397,6 +399,7 @@ pub async fn detect(State(state): State<AppState>, req: Request) -> Response {
                 image: out.image,
                 detections: out.detections.iter().map(DetectionDto::from).collect(),
                 timing_ms: timing,
+                estimated_floor: out.estimated_floor,
             };
             state
                 .metrics()
