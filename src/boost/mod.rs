@@ -646,6 +646,7 @@ mod tests {
                 sha256: String::new(),
                 source: "test".into(),
                 size_prior: None,
+                score_calibration: None,
                 body: ModelBody::Boost(m),
             }])
             .unwrap()
@@ -663,12 +664,18 @@ mod tests {
             floor_plane: Some(truth),
             ..DetectParams::default()
         };
-        assert_eq!(run(&registry_with(true), given).unwrap().estimated_floor, None);
+        assert_eq!(
+            run(&registry_with(true), given).unwrap().estimated_floor,
+            None
+        );
         let off = DetectParams {
             use_prior: false,
             ..DetectParams::default()
         };
-        assert_eq!(run(&registry_with(true), off).unwrap().estimated_floor, None);
+        assert_eq!(
+            run(&registry_with(true), off).unwrap().estimated_floor,
+            None
+        );
         let no_height = run(&registry_with(false), DetectParams::default()).unwrap();
         assert_eq!(no_height.estimated_floor, None);
     }

@@ -295,6 +295,7 @@ pub fn from_json(
         sha256,
         source: file.to_string(),
         size_prior: None,
+        score_calibration: None,
         body: ModelBody::Boost(model),
     })
 }

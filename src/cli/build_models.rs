@@ -1,15 +1,20 @@
 //! `depthprior build-models`: rebuild every shipped chamfer model from a dataset,
 //! deterministically.
 
-use std::path::PathBuf;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
 
+use depthprior::boost::model_file::to_json;
+use depthprior::boost::train::{train, NoProgress, TrainParams};
 use depthprior::dataset::Dataset;
+use depthprior::detect::calibration::ScoreCalibration;
 use depthprior::model::chamfer_file::{to_file, validate};
+use depthprior::model::score_calibration_json;
 use serde_json::json;
 
 use depthprior::chamfer::build::{build_models, BuildOptions};
 
-use super::common::training_set;
+use super::common::{boost_images, support_planes, training_set};
 
 /// Build a calibrated chamfer model per class from every frame of a dataset.
 #[derive(clap::Args, Debug)]
@@ -29,6 +34,37 @@ pub struct BuildModelsArgs {
     /// Floor of σ_s as a fraction of μ_s.
     #[arg(long, default_value_t = 0.25)]
     pub sigma_floor: f32,
+    /// Also train a boosted cascade (`<class>-boost`, default training settings) for every
+    /// class with at least this many boxes; 0 = none.
+    #[arg(long, default_value_t = 40)]
+    pub boost_min_boxes: usize,
+    /// Per-model score calibrations to embed, from
+    /// `eval --folds K --fit-score-calibration FILE` (models absent from it stay raw).
+    #[arg(long)]
+    pub score_calibration: Option<PathBuf>,
+}
+
+/// The `models` map of a score-calibration file, validated.
+fn read_calibrations(p: &Path) -> Result<BTreeMap<String, ScoreCalibration>, String> {
+    let v: serde_json::Value = serde_json::from_slice(&super::common::read(p)?)
+        .map_err(|e| format!("{}: {e}", p.display()))?;
+    let models = v
+        .get("models")
+        .and_then(|m| m.as_object())
+        .ok_or_else(|| format!("{}: needs an object `models`", p.display()))?;
+    models
+        .iter()
+        .map(|(name, c)| {
+            let num = |k: &str| c.get(k).and_then(|x| x.as_f64()).map(|x| x as f32);
+            num("a")
+                .zip(num("b"))
+                .and_then(|(a, b)| ScoreCalibration::new(a, b))
+                .map(|c| (name.clone(), c))
+                .ok_or_else(|| {
+                    format!("{}: models.{name} needs finite a and b ≥ 0.05", p.display())
+                })
+        })
+        .collect()
 }
 
 /// Run the subcommand.
@@ -51,19 +87,82 @@ pub fn run(a: BuildModelsArgs) -> Result<(), String> {
         eprintln!("{n}");
     }
     let models = built.models;
+    let cals = match &a.score_calibration {
+        Some(p) => read_calibrations(p)?,
+        None => BTreeMap::new(),
+    };
+    let command = format!(
+        "depthprior build-models --dataset {} --out {} --views {} --sigma-floor {} --boost-min-boxes {}{}",
+        a.dataset.display(),
+        a.out.display(),
+        a.views,
+        a.sigma_floor,
+        a.boost_min_boxes,
+        a.score_calibration
+            .as_ref()
+            .map(|p| format!(" --score-calibration {}", p.display()))
+            .unwrap_or_default()
+    );
     std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
     for m in &models {
         let prov = json!({
             "source": a.dataset.display().to_string(),
             "frames": ids.len(),
-            "command": format!("depthprior build-models --dataset {} --out {} --views {} --sigma-floor {}", a.dataset.display(), a.out.display(), a.views, a.sigma_floor),
+            "command": command,
         });
-        let f = to_file(&m.class, "1", m, prov);
+        let mut f = to_file(&m.class, "1", m, prov);
+        f.score_calibration = cals.get(&m.class).map(score_calibration_json);
         let path = a.out.join(format!("{}.chamfer.json", m.class));
         validate(&path.display().to_string(), &f).map_err(|e| e.to_string())?;
         std::fs::write(&path, serde_json::to_string(&f).expect("json"))
             .map_err(|e| format!("{}: {e}", path.display()))?;
         eprintln!("wrote {}", path.display());
+    }
+    if a.boost_min_boxes > 0 {
+        let planes = support_planes(&ds, &data, 1)?;
+        for class in &classes {
+            let images = boost_images(&data, &planes, class, &ids);
+            let n: usize = images.iter().map(|i| i.boxes.len()).sum();
+            if n < a.boost_min_boxes {
+                eprintln!(
+                    "{class}: {n} boxes < --boost-min-boxes {}: no boosted cascade",
+                    a.boost_min_boxes
+                );
+                continue;
+            }
+            let p = TrainParams::default();
+            let (model, rep) =
+                train(&images, class, &p, &NoProgress).map_err(|e| format!("{class}: {e}"))?;
+            let name = format!("{class}-boost");
+            let training = json!({
+                "source": a.dataset.display().to_string(),
+                "frames": images.len(),
+                "boxes": n,
+                "command": command,
+                "positives": rep.positives,
+                "mined": rep.mined,
+                "stumps": rep.stumps,
+                "distinct_features": rep.distinct_features,
+                "final_train_tpr": rep.final_tpr,
+                "params": "depthprior train defaults (TrainParams::default), seed 1",
+            });
+            let mut doc = to_json(&model, &name, "1", training);
+            if let Some(c) = cals.get(&name) {
+                doc["score_calibration"] = score_calibration_json(c);
+            }
+            let path = a.out.join(format!("{class}.boost.json"));
+            let text = serde_json::to_string(&doc).expect("json");
+            // Round trip through the loader: what is written must load.
+            depthprior::model::parse_model(&path.display().to_string(), text.as_bytes())
+                .map_err(|e| e.to_string())?;
+            std::fs::write(&path, text).map_err(|e| format!("{}: {e}", path.display()))?;
+            eprintln!(
+                "wrote {} ({n} boxes, {} stumps, {} features)",
+                path.display(),
+                rep.stumps,
+                rep.distinct_features
+            );
+        }
     }
     Ok(())
 }

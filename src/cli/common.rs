@@ -162,3 +162,56 @@ pub fn training_set(
     }
     Ok(TrainingSet { frames })
 }
+
+/// Each frame's support plane, fitted (least squares) on the dataset mask's pixels of value
+/// `mask_value` (mosd-learn: 1 = the table), keyed by image id. Frames without a mask, without
+/// depth or with too few valid pixels there are absent (the detector then estimates the plane
+/// with RANSAC).
+pub fn support_planes(
+    ds: &depthprior::dataset::Dataset,
+    data: &depthprior::chamfer::build::TrainingSet,
+    mask_value: u8,
+) -> Result<std::collections::HashMap<u64, depthprior::geometry::Plane>, String> {
+    let mut out = std::collections::HashMap::new();
+    for tf in &data.frames {
+        let (Some(rec), Some(depth)) = (ds.images.iter().find(|r| r.id == tf.id), &tf.frame.depth)
+        else {
+            continue;
+        };
+        if let Some(mask) = ds.load_mask(rec).map_err(|e| e.to_string())? {
+            let px = mask
+                .enumerate_pixels()
+                .filter(|(_, _, p)| p[0] == mask_value)
+                .map(|(x, y, _)| (x as usize, y as usize));
+            if let Ok(f) = depthprior::prior::plane::fit_pixels(depth, &tf.frame.camera, px) {
+                out.insert(tf.id, f.plane);
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Training frames for a boosted cascade of `class`: the frames with ids in `ids`, each with
+/// every box of the class (suspect ones too: they are the class, only hard to see) and its
+/// support plane if known.
+pub fn boost_images(
+    data: &depthprior::chamfer::build::TrainingSet,
+    planes: &std::collections::HashMap<u64, depthprior::geometry::Plane>,
+    class: &str,
+    ids: &[u64],
+) -> Vec<depthprior::boost::train::TrainImage> {
+    data.frames
+        .iter()
+        .filter(|f| ids.contains(&f.id))
+        .map(|f| depthprior::boost::train::TrainImage {
+            frame: f.frame.clone(),
+            boxes: f
+                .objects
+                .iter()
+                .filter(|o| o.class == class)
+                .map(|o| o.bbox)
+                .collect(),
+            plane: planes.get(&f.id).copied(),
+        })
+        .collect()
+}

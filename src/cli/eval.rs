@@ -6,16 +6,29 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use depthprior::dataset::Dataset;
+use depthprior::detect::calibration::{self, ScoreCalibration};
+use depthprior::detect::fusion::combine;
+use depthprior::detect::Fusion;
 use depthprior::detect::{detect, DetectParams};
 use depthprior::eval::plot::plot_pr;
-use depthprior::eval::{evaluate, DetBox, EvalReport, FrameEval, GtBox};
+use depthprior::eval::{
+    evaluate, expected_calibration_error, match_frame, reliability, DetBox, EvalReport, FrameEval,
+    GtBox, Outcome, DEFAULT_IOU,
+};
+use depthprior::model::score_calibration_json;
 use depthprior::model::{LoadedModel, ModelBody, Registry};
 use depthprior::prior::PriorForm;
 use serde_json::json;
+use std::collections::BTreeMap;
 
-use depthprior::chamfer::build::{build_models, BuildOptions};
+use depthprior::boost::train::{train, NoProgress, TrainParams};
+use depthprior::boost::BoostModel;
+use depthprior::chamfer::build::{build_models, BuildOptions, TrainingSet};
+use depthprior::geometry::Plane;
+use depthprior::prior::geometric::PriorSwitches;
+use std::collections::HashMap;
 
-use super::common::training_set;
+use super::common::{boost_images, support_planes, training_set};
 
 /// Measure average precision per class (VOC all-point, IoU 0.5 by default).
 #[derive(clap::Args, Debug)]
@@ -62,6 +75,35 @@ pub struct EvalArgs {
     /// Floor of σ_s as a fraction of μ_s when building models (--folds).
     #[arg(long, default_value_t = 0.25)]
     pub sigma_floor: f32,
+    /// With --folds: also train a boosted cascade per fold for every class with at least
+    /// --boost-min-boxes boxes in the training frames (paper 001; default training settings).
+    #[arg(long)]
+    pub boost: bool,
+    /// With --folds: boosted cascades only, no chamfer models.
+    #[arg(long)]
+    pub boost_only: bool,
+    /// Fewest training boxes of a class for it to get a boosted cascade.
+    #[arg(long, default_value_t = 40)]
+    pub boost_min_boxes: usize,
+    /// The paper-001 table: boosted models only, AP with the image alone, + height, + size,
+    /// + disparity (internal depth spread), and all priors.
+    #[arg(long)]
+    pub ablate_priors: bool,
+    /// Estimate each frame's support plane by RANSAC, as for a request without one, instead
+    /// of the plane fitted on the dataset's table mask.
+    #[arg(long)]
+    pub ransac_plane: bool,
+    /// Mask value of the support surface (mosd-learn: 1 = table).
+    #[arg(long, default_value_t = 1)]
+    pub plane_mask_value: u8,
+    /// With --folds: fit each model's score calibration on the cross-validated detections
+    /// (prior on) and write them here, for `build-models --score-calibration`.
+    #[arg(long)]
+    pub fit_score_calibration: Option<PathBuf>,
+    /// With --folds: draw the reliability diagram (x: mean score of a bin, y: observed
+    /// precision) of raw and cross-fitted calibrated scores to this PNG.
+    #[arg(long)]
+    pub reliability_plot: Option<PathBuf>,
     /// Write the JSON report here.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -72,9 +114,166 @@ pub struct EvalArgs {
 
 /// One evaluated configuration.
 struct Run {
+    label: &'static str,
     prior: bool,
-    frames: Vec<FrameEval>,
+    /// Which geometric priors boosted models apply (with `prior`).
+    switches: PriorSwitches,
+    /// Per test frame: its fold, its ground truth, and every model's own detections (raw
+    /// scores, each model's NMS only) tagged with the model's name.
+    frames: Vec<TaggedFrame>,
     ms: Vec<f64>,
+}
+
+struct TaggedFrame {
+    fold: usize,
+    gt: Vec<GtBox>,
+    dets: Vec<(String, DetBox)>,
+}
+
+impl Run {
+    fn new(label: &'static str, prior: bool, switches: PriorSwitches) -> Run {
+        Run {
+            label,
+            prior,
+            switches,
+            frames: Vec::new(),
+            ms: Vec::new(),
+        }
+    }
+}
+
+/// Penalty pulling each model's score calibration toward the pooled one.
+const CALIBRATION_SHRINK: f64 = 20.0;
+
+/// `(raw score, is true positive)` of each model's own detections on the frames whose fold is
+/// not `exclude` (detections matching suspect boxes left out).
+fn calibration_samples(run: &Run, exclude: Option<usize>) -> BTreeMap<String, Vec<(f32, bool)>> {
+    let mut out: BTreeMap<String, Vec<(f32, bool)>> = BTreeMap::new();
+    for f in run.frames.iter().filter(|f| Some(f.fold) != exclude) {
+        let mut names: Vec<&String> = f.dets.iter().map(|(m, _)| m).collect();
+        names.sort();
+        names.dedup();
+        for name in names {
+            let fe = FrameEval {
+                gt: f.gt.clone(),
+                dets: f
+                    .dets
+                    .iter()
+                    .filter(|(m, _)| m == name)
+                    .map(|(_, d)| d.clone())
+                    .collect(),
+            };
+            let v = out.entry(name.clone()).or_default();
+            for (d, o) in fe.dets.iter().zip(match_frame(&fe, DEFAULT_IOU)) {
+                match o {
+                    Outcome::TruePositive => v.push((d.score, true)),
+                    Outcome::FalsePositive => v.push((d.score, false)),
+                    Outcome::Ignored => {}
+                }
+            }
+        }
+    }
+    out
+}
+
+/// Per-model score calibrations fitted on the frames outside fold `exclude` (all frames with
+/// `None`), each pulled toward the pooled fit; models whose fit fails get the pooled one.
+fn fit_calibrations(run: &Run, exclude: Option<usize>) -> BTreeMap<String, ScoreCalibration> {
+    let samples = calibration_samples(run, exclude);
+    let pooled: Vec<(f32, bool)> = samples.values().flatten().copied().collect();
+    let Ok(pooled) = calibration::fit(&pooled, None) else {
+        return BTreeMap::new();
+    };
+    samples
+        .iter()
+        .map(|(m, v)| {
+            let c = calibration::fit(v, Some((CALIBRATION_SHRINK, pooled))).unwrap_or(pooled);
+            (m.clone(), c)
+        })
+        .collect()
+}
+
+/// How a run's per-model detections are turned into final ones.
+#[derive(Clone, Copy, PartialEq)]
+enum Post {
+    /// Raw scores, one NMS over the models of a class.
+    Raw,
+    /// Cross-fitted calibration (fitted on the other folds), then `fusion`.
+    Calibrated(Fusion),
+}
+
+/// The final detections of every frame under `post`.
+fn finish(run: &Run, post: Post, nms_iou: f32, folds: usize) -> Vec<FrameEval> {
+    let cals: Vec<BTreeMap<String, ScoreCalibration>> = match post {
+        Post::Raw => Vec::new(),
+        Post::Calibrated(_) => (0..folds).map(|f| fit_calibrations(run, Some(f))).collect(),
+    };
+    let fusion = match post {
+        Post::Raw => Fusion::Nms,
+        Post::Calibrated(f) => f,
+    };
+    run.frames
+        .iter()
+        .map(|f| {
+            let mut names: Vec<&String> = f.dets.iter().map(|(m, _)| m).collect();
+            names.sort();
+            names.dedup();
+            let items: Vec<(usize, DetBox)> = f
+                .dets
+                .iter()
+                .map(|(m, d)| {
+                    let mi = names.binary_search(&m).unwrap_or(0);
+                    let mut d = d.clone();
+                    if let Some(c) = cals.get(f.fold).and_then(|c| c.get(m)) {
+                        d.score = c.apply(d.score);
+                    }
+                    (mi, d)
+                })
+                .collect();
+            let dets = combine(
+                items,
+                |(mi, d)| (*mi, d.class.clone(), d.bbox, d.score),
+                |(_, d), s| d.score = s,
+                fusion,
+                nms_iou,
+                usize::MAX,
+            )
+            .into_iter()
+            .map(|(_, d)| d)
+            .collect();
+            FrameEval {
+                gt: f.gt.clone(),
+                dets,
+            }
+        })
+        .collect()
+}
+
+/// The configurations a run of `eval` measures on the same models.
+fn runs_of(a: &EvalArgs) -> Vec<Run> {
+    let only = |size, height, spread| PriorSwitches {
+        size,
+        height,
+        spread,
+    };
+    if a.ablate_priors {
+        vec![
+            Run::new("image only", false, PriorSwitches::NONE),
+            Run::new("+ height", true, only(false, true, false)),
+            Run::new("+ size", true, only(true, false, false)),
+            Run::new("+ disparity", true, only(false, false, true)),
+            Run::new("all priors", true, PriorSwitches::ALL),
+        ]
+    } else if a.compare {
+        vec![
+            Run::new("no prior", false, PriorSwitches::ALL),
+            Run::new("prior", true, PriorSwitches::ALL),
+        ]
+    } else if a.no_prior {
+        vec![Run::new("no prior", false, PriorSwitches::ALL)]
+    } else {
+        vec![Run::new("prior", true, PriorSwitches::ALL)]
+    }
 }
 
 fn override_models(reg: &mut Registry, a: &EvalArgs) {
@@ -93,8 +292,11 @@ fn override_models(reg: &mut Registry, a: &EvalArgs) {
     }
 }
 
-fn registry_of(models: Vec<depthprior::chamfer::ChamferModel>) -> Result<Registry, String> {
-    let loaded = models
+fn registry_of(
+    models: Vec<depthprior::chamfer::ChamferModel>,
+    boosted: Vec<BoostModel>,
+) -> Result<Registry, String> {
+    let mut loaded: Vec<LoadedModel> = models
         .into_iter()
         .map(|m| LoadedModel {
             name: m.class.clone(),
@@ -103,10 +305,51 @@ fn registry_of(models: Vec<depthprior::chamfer::ChamferModel>) -> Result<Registr
             sha256: String::new(),
             source: "built in memory".into(),
             size_prior: Some(m.size_prior),
+            score_calibration: None,
             body: ModelBody::Chamfer(m),
         })
         .collect();
+    loaded.extend(boosted.into_iter().map(|m| LoadedModel {
+        name: format!("{}-boost", m.class),
+        class: m.class.clone(),
+        version: "cv".into(),
+        sha256: String::new(),
+        source: "trained in memory".into(),
+        size_prior: None,
+        score_calibration: None,
+        body: ModelBody::Boost(m),
+    }));
     Registry::from_models(loaded).map_err(|e| e.to_string())
+}
+
+/// Boosted cascades, default training settings, for every class with at least `min_boxes`
+/// boxes among the frames `train_ids`.
+fn train_boosted(
+    data: &TrainingSet,
+    planes: &HashMap<u64, Plane>,
+    train_ids: &[u64],
+    classes: &[String],
+    min_boxes: usize,
+) -> Result<Vec<BoostModel>, String> {
+    let mut out = Vec::new();
+    for class in classes {
+        let images = boost_images(data, planes, class, train_ids);
+        let n: usize = images.iter().map(|i| i.boxes.len()).sum();
+        if n < min_boxes {
+            continue;
+        }
+        let t = Instant::now();
+        let (model, rep) = train(&images, class, &TrainParams::default(), &NoProgress)
+            .map_err(|e| format!("training {class}: {e}"))?;
+        eprintln!(
+            "  boosted {class}: {n} boxes, {} stumps in {} stages, {:.0} s",
+            rep.stumps,
+            model.stages.len(),
+            t.elapsed().as_secs_f64()
+        );
+        out.push(model);
+    }
+    Ok(out)
 }
 
 fn gt_of(ds: &Dataset, id: u64) -> Vec<GtBox> {
@@ -127,19 +370,13 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
     let ds = Dataset::load(&a.dataset).map_err(|e| e.to_string())?;
     let data = training_set(&ds)?;
     let ids: Vec<u64> = ds.images.iter().map(|r| r.id).collect();
-    let variants: Vec<bool> = if a.compare {
-        vec![false, true]
+    let planes = if a.ransac_plane {
+        HashMap::new()
     } else {
-        vec![!a.no_prior]
+        support_planes(&ds, &data, a.plane_mask_value)?
     };
-    let mut runs: Vec<Run> = variants
-        .iter()
-        .map(|&p| Run {
-            prior: p,
-            frames: Vec::new(),
-            ms: Vec::new(),
-        })
-        .collect();
+    let mut runs = runs_of(&a);
+    let with_boost = a.boost || a.boost_only || a.ablate_priors;
     let mut modelled: Vec<String> = Vec::new();
     let splits: Vec<(Vec<u64>, Registry)> = match a.folds {
         Some(k) => {
@@ -165,8 +402,17 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                     train.len(),
                     test.len()
                 );
-                let models = build_models(&data, &train, &classes, &opts).models;
-                out.push((test.clone(), registry_of(models)?));
+                let models = if a.boost_only || a.ablate_priors {
+                    Vec::new()
+                } else {
+                    build_models(&data, &train, &classes, &opts).models
+                };
+                let boosted = if with_boost {
+                    train_boosted(&data, &planes, &train, &classes, a.boost_min_boxes)?
+                } else {
+                    Vec::new()
+                };
+                out.push((test.clone(), registry_of(models, boosted)?));
             }
             out
         }
@@ -180,14 +426,32 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
             )]
         }
     };
-    for (test, mut reg) in splits {
+    for (fold_no, (test, mut reg)) in splits.into_iter().enumerate() {
         override_models(&mut reg, &a);
+        if a.ablate_priors {
+            reg = Registry::from_models(
+                reg.models
+                    .into_iter()
+                    .filter(|m| matches!(m.body, ModelBody::Boost(_)))
+                    .collect(),
+            )
+            .map_err(|e| e.to_string())?;
+            if reg.models.is_empty() {
+                return Err("--ablate-priors needs boosted models (none loaded or trained)".into());
+            }
+        }
         for m in &reg.models {
             if !modelled.contains(&m.class) {
                 modelled.push(m.class.clone());
             }
         }
         for run in runs.iter_mut() {
+            let fold = fold_no;
+            for m in &mut reg.models {
+                if let ModelBody::Boost(b) = &mut m.body {
+                    b.switches = run.switches;
+                }
+            }
             // 100 detections per model and frame: a shared cap would let one class crowd
             // out the others and cut their PR curves short.
             let params = DetectParams {
@@ -200,22 +464,33 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                     PriorForm::PeakNormalized
                 },
                 prune_sigma: a.prune_sigma,
+                fusion: Fusion::Separate,
                 ..DetectParams::default()
             };
             for tf in data.frames.iter().filter(|f| test.contains(&f.id)) {
                 let frame = &tf.frame;
+                let params = DetectParams {
+                    floor_plane: planes.get(&tf.id).copied(),
+                    ..params.clone()
+                };
                 let t = Instant::now();
                 let out = detect(&reg, &[], frame, &params).map_err(|e| e.to_string())?;
                 run.ms.push(t.elapsed().as_secs_f64() * 1e3);
-                run.frames.push(FrameEval {
+                run.frames.push(TaggedFrame {
+                    fold,
                     gt: gt_of(&ds, tf.id),
                     dets: out
                         .detections
                         .iter()
-                        .map(|d| DetBox {
-                            class: d.class.clone(),
-                            bbox: d.bbox,
-                            score: d.score,
+                        .map(|d| {
+                            (
+                                d.model.clone(),
+                                DetBox {
+                                    class: d.class.clone(),
+                                    bbox: d.bbox,
+                                    score: d.score,
+                                },
+                            )
                         })
                         .collect(),
                 });
@@ -224,20 +499,104 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
     }
     modelled.sort();
     let mut docs = Vec::new();
+    let mut reports = Vec::new();
     let mut curves = Vec::new();
+    // Cross-fitted calibration needs folds; with given models their own calibration (if
+    // any) was applied by the detector already.
+    let nfolds = a.folds.unwrap_or(0);
+    let primary = if nfolds > 0 {
+        Post::Calibrated(Fusion::default())
+    } else {
+        Post::Raw
+    };
+    let mut reliability_doc = Vec::new();
+    let mut rel_curves = Vec::new();
     for run in &runs {
-        let rep = evaluate(&run.frames, a.iou, &modelled).map_err(|e| e.to_string())?;
+        let frames = finish(run, primary, 0.5, nfolds);
+        let rep = evaluate(&frames, a.iou, &modelled).map_err(|e| e.to_string())?;
         let mut ms = run.ms.clone();
         ms.sort_by(f64::total_cmp);
         let med = ms.get(ms.len() / 2).copied().unwrap_or(0.0);
-        print_table(&rep, run.prior, med, run.frames.len());
+        print_table(&rep, run.label, med, run.frames.len());
         for c in &rep.evaluated {
-            curves.push((
-                format!("{c} {}", if run.prior { "prior" } else { "no prior" }),
-                rep.classes[c].curve.clone(),
-            ));
+            curves.push((format!("{c} {}", run.label), rep.classes[c].curve.clone()));
         }
-        docs.push(report_json(&rep, &a, run.prior, run.frames.len(), med));
+        let mut doc = report_json(&rep, &a, run, med);
+        if nfolds > 0 && run.prior && run.switches == PriorSwitches::ALL {
+            // Fusion and calibration, measured on the same detections.
+            let variants = [
+                ("raw scores, NMS across models", Post::Raw),
+                (
+                    "calibrated, NMS across models",
+                    Post::Calibrated(Fusion::Nms),
+                ),
+                (
+                    "calibrated, noisy-or fusion",
+                    Post::Calibrated(Fusion::NoisyOr),
+                ),
+            ];
+            println!("\nscores and fusion ({}):", run.label);
+            let mut fusion_doc = Vec::new();
+            for (name, post) in variants {
+                let r = evaluate(&finish(run, post, 0.5, nfolds), a.iou, &modelled)
+                    .map_err(|e| e.to_string())?;
+                let per: Vec<String> = r
+                    .evaluated
+                    .iter()
+                    .map(|c| format!("{c} {:.3}", r.classes[c].ap))
+                    .collect();
+                let scored: Vec<(f32, bool)> =
+                    r.classes.values().flat_map(|c| c.scored.clone()).collect();
+                let bins = reliability(&scored, 10);
+                let ece = expected_calibration_error(&bins);
+                println!(
+                    "  {name:<32} mAP {:.3}  ECE {ece:.3}  ({})",
+                    r.mean_ap,
+                    per.join(", ")
+                );
+                rel_curves.push((
+                    name.to_string(),
+                    bins.iter()
+                        .filter(|b| b.count > 0)
+                        .map(|b| (b.mean_score, b.precision))
+                        .collect::<Vec<_>>(),
+                ));
+                fusion_doc.push(json!({
+                    "variant": name, "mean_ap": r.mean_ap, "ece": ece,
+                    "classes": r.evaluated.iter().map(|c| (c.clone(), json!(r.classes[c].ap))).collect::<serde_json::Map<_, _>>(),
+                    "reliability": bins.iter().map(|b| json!({"lo": b.lo, "hi": b.hi, "mean_score": b.mean_score, "precision": b.precision, "count": b.count})).collect::<Vec<_>>(),
+                }));
+            }
+            doc["scores_and_fusion"] = json!(fusion_doc);
+            reliability_doc.push(run.label);
+            if let Some(p) = &a.fit_score_calibration {
+                let cals = fit_calibrations(run, None);
+                let file = json!({
+                    "what": "per-model score calibration p = sigmoid(a + b logit(raw)), fitted on the cross-validated detections of every fold",
+                    "dataset": a.dataset.display().to_string(),
+                    "folds": nfolds,
+                    "seed": a.seed,
+                    "models": cals.iter().map(|(m, c)| (m.clone(), score_calibration_json(c))).collect::<serde_json::Map<_, _>>(),
+                });
+                std::fs::write(p, serde_json::to_string_pretty(&file).expect("json"))
+                    .map_err(|e| format!("{}: {e}", p.display()))?;
+                eprintln!(
+                    "score calibrations of {} models → {}",
+                    cals.len(),
+                    p.display()
+                );
+            }
+        }
+        docs.push(doc);
+        reports.push(rep);
+    }
+    if runs.len() > 1 {
+        print_summary(&runs, &reports);
+    }
+    if let Some(p) = &a.reliability_plot {
+        rel_curves.push(("ideal".into(), vec![(0.0, 0.0), (1.0, 1.0)]));
+        let png = plot_pr(&rel_curves, 600, 600);
+        std::fs::write(p, png).map_err(|e| format!("{}: {e}", p.display()))?;
     }
     if let Some(p) = &a.out {
         let doc = if docs.len() == 1 {
@@ -255,11 +614,8 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
     Ok(())
 }
 
-fn print_table(rep: &EvalReport, prior: bool, ms: f64, frames: usize) {
-    println!(
-        "prior: {}   frames: {frames}   median ms/frame: {ms:.1}",
-        if prior { "on" } else { "off" }
-    );
+fn print_table(rep: &EvalReport, label: &str, ms: f64, frames: usize) {
+    println!("run: {label}   frames: {frames}   median ms/frame: {ms:.1}");
     println!("{:<10} {:>6} {:>6} {:>8}", "class", "gt", "dets", "AP");
     for (name, c) in &rep.classes {
         if rep.evaluated.contains(name) {
@@ -272,13 +628,36 @@ fn print_table(rep: &EvalReport, prior: bool, ms: f64, frames: usize) {
     );
 }
 
-fn report_json(
-    rep: &EvalReport,
-    a: &EvalArgs,
-    prior: bool,
-    frames: usize,
-    ms: f64,
-) -> serde_json::Value {
+/// One row per class, one AP column per run (markdown, ready for the README).
+fn print_summary(runs: &[Run], reports: &[EvalReport]) {
+    let head: Vec<&str> = runs.iter().map(|r| r.label).collect();
+    println!("\n| class | boxes | {} |", head.join(" | "));
+    println!("|---|---|{}", "---|".repeat(runs.len()));
+    let first = &reports[0];
+    for name in &first.evaluated {
+        let aps: Vec<String> = reports
+            .iter()
+            .map(|r| {
+                r.classes
+                    .get(name)
+                    .map_or("–".into(), |c| format!("{:.3}", c.ap))
+            })
+            .collect();
+        println!(
+            "| {name} | {} | {} |",
+            first.classes[name].gt,
+            aps.join(" | ")
+        );
+    }
+    let means: Vec<String> = reports
+        .iter()
+        .map(|r| format!("**{:.3}**", r.mean_ap))
+        .collect();
+    println!("| **mean** | | {} |", means.join(" | "));
+}
+
+fn report_json(rep: &EvalReport, a: &EvalArgs, run: &Run, ms: f64) -> serde_json::Value {
+    let (prior, frames) = (run.prior, run.frames.len());
     let classes: serde_json::Map<String, serde_json::Value> = rep
         .classes
         .iter()
@@ -291,8 +670,11 @@ fn report_json(
         })
         .collect();
     json!({
+        "run": run.label,
         "iou": a.iou,
         "prior": prior,
+        "boost_priors": {"size": run.switches.size, "height": run.switches.height, "spread": run.switches.spread},
+        "support_plane": if a.ransac_plane { "ransac" } else { "dataset mask, else ransac" },
         "prior_form": if a.density_prior { "density" } else { "peak" },
         "folds": a.folds,
         "frames": frames,

@@ -6,11 +6,12 @@ use std::sync::Mutex;
 use std::time::Instant;
 
 use depthprior::boost::model_file::to_json;
-use depthprior::boost::train::{train, Progress, TrainImage, TrainParams};
+use depthprior::boost::train::{train, Progress, TrainParams};
 use depthprior::dataset::Dataset;
-use depthprior::prior::plane::fit_pixels;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
+
+use super::common::{boost_images, support_planes, training_set};
 
 /// Arguments of `train`.
 #[derive(clap::Args, Debug)]
@@ -118,42 +119,16 @@ pub fn run(a: TrainArgs) -> Result<(), String> {
         ));
     }
     let window = a.window.as_deref().map(parse_window).transpose()?;
-    let mut images = Vec::new();
-    let mut planes_from_mask = 0;
-    let recs: Vec<_> = ds
+    let data = training_set(&ds)?;
+    let planes = support_planes(&ds, &data, a.plane_mask_value)?;
+    let ids: Vec<u64> = ds
         .images
         .iter()
-        .filter(|r| a.image_ids.as_ref().is_none_or(|ids| ids.contains(&r.id)))
+        .map(|r| r.id)
+        .filter(|id| a.image_ids.as_ref().is_none_or(|ids| ids.contains(id)))
         .collect();
-    let bar = ProgressBar::new(recs.len() as u64);
-    bar.set_prefix("loading");
-    for rec in &recs {
-        let frame = ds.load_frame(rec).map_err(|e| e.to_string())?;
-        let boxes = ds
-            .gt_boxes(rec.id, &a.class)
-            .into_iter()
-            .map(|(b, _)| b)
-            .collect();
-        let plane = match (ds.load_mask(rec).map_err(|e| e.to_string())?, &frame.depth) {
-            (Some(mask), Some(depth)) => {
-                let v = a.plane_mask_value;
-                let px = mask
-                    .enumerate_pixels()
-                    .filter(|(_, _, p)| p[0] == v)
-                    .map(|(x, y, _)| (x as usize, y as usize));
-                fit_pixels(depth, &frame.camera, px).ok().map(|f| f.plane)
-            }
-            _ => None,
-        };
-        planes_from_mask += plane.is_some() as usize;
-        images.push(TrainImage {
-            frame,
-            boxes,
-            plane,
-        });
-        bar.inc(1);
-    }
-    bar.finish_and_clear();
+    let images = boost_images(&data, &planes, &a.class, &ids);
+    let planes_from_mask = images.iter().filter(|i| i.plane.is_some()).count();
     let n_boxes: usize = images.iter().map(|i| i.boxes.len()).sum();
     eprintln!(
         "{} frames, {n_boxes} boxes of {:?}, {planes_from_mask} support planes from mask value {}",

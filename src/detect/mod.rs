@@ -2,7 +2,9 @@
 //! `bench` all call. It computes the frame's features once, runs every selected model's
 //! window search (depth-guided scales, prior first, classifier second), then per-class NMS.
 
+pub mod calibration;
 pub mod features;
+pub mod fusion;
 pub mod nms;
 pub mod search;
 
@@ -14,6 +16,7 @@ use crate::prior::PriorForm;
 use crate::raster::Frame;
 
 pub use features::FrameFeatures;
+pub use fusion::Fusion;
 
 /// Search and output settings for one detection call.
 #[derive(Clone, Debug, PartialEq)]
@@ -35,6 +38,8 @@ pub struct DetectParams {
     pub floor_plane: Option<Plane>,
     /// Give up (with [`DetectError::DeadlineExceeded`]) once this instant has passed.
     pub deadline: Option<Instant>,
+    /// How the detections of several models of one class are combined.
+    pub fusion: Fusion,
 }
 
 impl Default for DetectParams {
@@ -48,6 +53,7 @@ impl Default for DetectParams {
             prune_sigma: 3.0,
             floor_plane: None,
             deadline: None,
+            fusion: Fusion::default(),
         }
     }
 }
@@ -78,7 +84,8 @@ pub struct Detection {
     pub template: String,
     /// Box in pixels, xyxy.
     pub bbox: BBox,
-    /// Final score = appearance × prior (peak-normalised form: in `[0, 1]`).
+    /// Final score in `[0, 1]`: appearance × prior, mapped by the model's score calibration
+    /// when it has one (then: the precision observed at this score in cross-validation).
     pub score: f32,
     /// The classifier's probability p(o | I).
     pub appearance: f32,
@@ -211,21 +218,63 @@ pub fn detect(
     let mut stats = SearchStats::default();
     for &i in &selected {
         let m = &registry.models[i];
-        let (cands, s) = match &m.body {
-            ModelBody::Chamfer(cm) => search::chamfer_search(cm, &feats, params)?,
-            ModelBody::Boost(bm) => crate::boost::search(bm, &feats, params)?,
+        // A calibrated model searches with the raw threshold that its map sends to
+        // `min_score`, so pruning stays exact; its scores are then mapped.
+        let cal = m.score_calibration;
+        let model_params = match cal {
+            Some(c) => DetectParams {
+                min_score: c.raw_threshold(params.min_score),
+                ..params.clone()
+            },
+            None => params.clone(),
+        };
+        let (cands, s) = if model_params.min_score > 1.0 {
+            (Vec::new(), SearchStats::default())
+        } else {
+            match &m.body {
+                ModelBody::Chamfer(cm) => search::chamfer_search(cm, &feats, &model_params)?,
+                ModelBody::Boost(bm) => crate::boost::search(bm, &feats, &model_params)?,
+            }
         };
         stats.add(&s);
-        all.extend(cands.into_iter().map(|c| (i, c)));
+        let cands: Vec<Candidate> = cands
+            .into_iter()
+            .filter_map(|mut c| {
+                if let Some(cal) = cal {
+                    c.score = cal.apply(c.score);
+                    if c.score < params.min_score {
+                        return None;
+                    }
+                }
+                Some(c)
+            })
+            .collect();
+        all.push((i, cands));
         check_deadline(params, start)?;
     }
     let search_ms = ms_since(t1);
 
+    // Each model's own NMS, then the models of a class are combined (see `fusion`).
     let t2 = Instant::now();
-    let kept = nms::per_class_nms(
-        all,
-        |(i, _)| registry.models[*i].class.as_str(),
-        |(_, c)| (c.bbox, c.score),
+    let per_model: Vec<(usize, Candidate)> = all
+        .into_iter()
+        .flat_map(|(i, cands)| {
+            nms::per_class_nms(
+                cands,
+                |_| (),
+                |c| (c.bbox, c.score),
+                params.nms_iou,
+                params.max_detections,
+            )
+            .into_iter()
+            .map(move |c| (i, c))
+        })
+        .collect();
+    let kept = fusion::combine(
+        per_model,
+        |(i, c)| (*i, registry.models[*i].class.as_str(), c.bbox, c.score),
+        |(_, c), s| c.score = s,
+        params.fusion,
         params.nms_iou,
         params.max_detections,
     );

@@ -181,6 +181,9 @@ pub struct ChamferFile {
     /// Where it came from: data, command, date, figures.
     #[serde(default)]
     pub provenance: serde_json::Value,
+    /// Raw-to-calibrated score map `{a, b}` (parsed and validated by `model::parse_model`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub score_calibration: Option<serde_json::Value>,
 }
 
 fn yes() -> bool {
@@ -253,6 +256,7 @@ pub fn from_json(
         sha256,
         source: file.to_string(),
         size_prior: Some(model.size_prior),
+        score_calibration: None,
         body: ModelBody::Chamfer(model),
     })
 }
@@ -470,6 +474,7 @@ pub fn to_file(
             })
             .collect(),
         provenance,
+        score_calibration: None,
     }
 }
 

@@ -9,6 +9,8 @@ pub mod chamfer_file;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
+use crate::detect::calibration::ScoreCalibration;
+
 use sha2::{Digest, Sha256};
 
 use crate::boost::BoostModel;
@@ -101,6 +103,8 @@ pub struct LoadedModel {
     pub source: String,
     /// The size prior, if the model has one.
     pub size_prior: Option<SizePrior>,
+    /// Map from raw to calibrated scores (file field `score_calibration: {a, b}`), if any.
+    pub score_calibration: Option<ScoreCalibration>,
     /// The detector.
     pub body: ModelBody,
 }
@@ -141,7 +145,8 @@ pub fn parse_model(file: &str, bytes: &[u8]) -> Result<LoadedModel, ModelError> 
     }
     let kind = v.get("kind").and_then(|x| x.as_str()).unwrap_or("");
     let sha = sha256_hex(bytes);
-    match kind {
+    let score_calibration = parse_score_calibration(file, &v)?;
+    let mut m = match kind {
         "chamfer" => chamfer_file::from_json(file, v, sha),
         "boost" => crate::boost::model_file::from_json(file, v, sha),
         other => Err(ModelError::Invalid {
@@ -149,7 +154,44 @@ pub fn parse_model(file: &str, bytes: &[u8]) -> Result<LoadedModel, ModelError> 
             field: "kind".into(),
             message: format!("must be \"chamfer\" or \"boost\" (got {other:?})"),
         }),
+    }?;
+    m.score_calibration = score_calibration;
+    Ok(m)
+}
+
+/// The optional `score_calibration: {"a": .., "b": ..}` of a model file (either kind).
+fn parse_score_calibration(
+    file: &str,
+    v: &serde_json::Value,
+) -> Result<Option<ScoreCalibration>, ModelError> {
+    let Some(c) = v.get("score_calibration").filter(|c| !c.is_null()) else {
+        return Ok(None);
+    };
+    let num = |k: &str| c.get(k).and_then(|x| x.as_f64()).map(|x| x as f32);
+    match (num("a"), num("b")) {
+        (Some(a), Some(b)) => {
+            ScoreCalibration::new(a, b)
+                .map(Some)
+                .ok_or_else(|| ModelError::Invalid {
+                    file: file.to_string(),
+                    field: "score_calibration".into(),
+                    message: format!(
+                        "a must be finite and b finite and at least {} (got a {a}, b {b})",
+                        crate::detect::calibration::MIN_SLOPE
+                    ),
+                })
+        }
+        _ => Err(ModelError::Invalid {
+            file: file.to_string(),
+            field: "score_calibration".into(),
+            message: "must be an object with numbers a and b".into(),
+        }),
     }
+}
+
+/// The `score_calibration` field of a model file.
+pub fn score_calibration_json(c: &ScoreCalibration) -> serde_json::Value {
+    serde_json::json!({ "a": c.a, "b": c.b })
 }
 
 /// Whether a path looks like a model file.
@@ -250,3 +292,51 @@ pub fn load_file(path: &Path) -> Result<LoadedModel, ModelError> {
 
 /// Shared handle to a registry, for the server's atomic swap.
 pub type SharedRegistry = Arc<Registry>;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const SQUARE: &str = include_str!("../../tests/data/models/square.chamfer.json");
+
+    fn with_calibration(c: serde_json::Value) -> Vec<u8> {
+        let mut v: serde_json::Value = serde_json::from_str(SQUARE).unwrap();
+        v["score_calibration"] = c;
+        serde_json::to_vec(&v).unwrap()
+    }
+
+    #[test]
+    fn score_calibration_is_optional_parsed_and_validated() {
+        let plain = parse_model("square.chamfer.json", SQUARE.as_bytes()).unwrap();
+        assert_eq!(plain.score_calibration, None);
+        let ok = parse_model(
+            "f.chamfer.json",
+            &with_calibration(score_calibration_json(&ScoreCalibration {
+                a: -0.5,
+                b: 1.5,
+            })),
+        )
+        .unwrap();
+        assert_eq!(
+            ok.score_calibration,
+            Some(ScoreCalibration { a: -0.5, b: 1.5 })
+        );
+        for bad in [
+            serde_json::json!({"a": 0.0, "b": 0.0}),
+            serde_json::json!({"a": 0.0}),
+            serde_json::json!("flat"),
+            serde_json::json!({"a": 1e39, "b": 1.0}),
+        ] {
+            match parse_model("f.chamfer.json", &with_calibration(bad.clone())) {
+                Err(ModelError::Invalid { file, field, .. }) => {
+                    assert_eq!(
+                        (file.as_str(), field.as_str()),
+                        ("f.chamfer.json", "score_calibration"),
+                        "{bad}"
+                    );
+                }
+                other => panic!("{bad}: {other:?}"),
+            }
+        }
+    }
+}

@@ -387,3 +387,62 @@ fn golden_detections_on_fixed_scenes() {
         );
     }
 }
+
+/// A calibrated model reports `cal(raw)` for exactly the windows whose raw score reaches the
+/// raw threshold of `min_score`, in the same order, with the same boxes.
+#[test]
+fn score_calibration_maps_scores_and_keeps_pruning_exact() {
+    use depthprior::detect::calibration::ScoreCalibration;
+    let cal = ScoreCalibration { a: -0.7, b: 1.8 };
+    let mut reg = registry().clone();
+    for m in &mut reg.models {
+        m.score_calibration = Some(cal);
+    }
+    let frame = frame_of(&test_frames()[0], &test_cfg());
+    let p = DetectParams {
+        min_score: 0.3,
+        max_detections: 1000,
+        ..DetectParams::default()
+    };
+    let raw = detect(
+        registry(),
+        &[],
+        &frame,
+        &DetectParams {
+            min_score: cal.raw_threshold(0.3),
+            ..p.clone()
+        },
+    )
+    .expect("raw");
+    let got = detect(&reg, &[], &frame, &p).expect("calibrated");
+    let expect: Vec<(String, [f32; 4], f32)> = raw
+        .detections
+        .iter()
+        .map(|d| {
+            (
+                d.class.clone(),
+                [d.bbox.x0, d.bbox.y0, d.bbox.x1, d.bbox.y1],
+                cal.apply(d.score),
+            )
+        })
+        .filter(|d| d.2 >= 0.3)
+        .collect();
+    let seen: Vec<(String, [f32; 4], f32)> = got
+        .detections
+        .iter()
+        .map(|d| {
+            (
+                d.class.clone(),
+                [d.bbox.x0, d.bbox.y0, d.bbox.x1, d.bbox.y1],
+                d.score,
+            )
+        })
+        .collect();
+    assert!(!seen.is_empty(), "the scene has objects above 0.3");
+    assert_eq!(seen, expect);
+    // The map is not the identity, so this is not a vacuous comparison.
+    assert!(raw
+        .detections
+        .iter()
+        .any(|d| (cal.apply(d.score) - d.score).abs() > 0.01));
+}

@@ -77,6 +77,7 @@ fn loaded(name: &str, version: &str) -> LoadedModel {
         sha256: "0".repeat(64),
         source: format!("{name}.chamfer.json"),
         size_prior: Some(m.size_prior),
+        score_calibration: None,
         body: ModelBody::Chamfer(m),
     }
 }

@@ -1,0 +1,146 @@
+//! Combining the detections of several models of the same class (a chamfer model and a
+//! boosted cascade, say) into one detection per object.
+//!
+//! Each model's detections have already been through that model's own NMS and, when it has
+//! one, its score calibration, so scores from different models are comparable.
+//!
+//! - [`Fusion::Nms`]: one NMS over all models of a class; the most confident model's box wins
+//!   and the others' overlapping boxes are dropped.
+//! - [`Fusion::NoisyOr`]: before that NMS, each detection's score becomes
+//!   `1 − (1 − s) · Π_m (1 − s_m)`, where `s_m` is the best score of another model `m` of the
+//!   same class among its boxes overlapping this one by IoU ≥ [`AGREE_IOU`]: independent
+//!   pieces of evidence for the same object. A box that only one model sees keeps its score.
+//! - [`Fusion::Separate`]: no cross-model step (each model's detections stand alone; used by
+//!   `eval` to see each model's own output).
+
+use crate::geometry::BBox;
+
+use super::nms::per_class_nms;
+
+/// Boxes of two models overlapping at least this much are taken to be the same object.
+pub const AGREE_IOU: f32 = 0.5;
+
+/// How detections of several models of one class are combined.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum Fusion {
+    /// One NMS over all models of the class.
+    Nms,
+    /// Noisy-or of agreeing models' scores, then NMS.
+    #[default]
+    NoisyOr,
+    /// Keep every model's detections (per-model NMS only).
+    Separate,
+}
+
+/// Noisy-or scores of `items` (model, class, box, score), in input order.
+pub fn noisy_or_scores<K: PartialEq>(items: &[(usize, K, BBox, f32)]) -> Vec<f32> {
+    items
+        .iter()
+        .map(|(m, k, b, s)| {
+            // Best agreeing score per other model.
+            let mut best: Vec<(usize, f32)> = Vec::new();
+            for (m2, k2, b2, s2) in items {
+                if m2 == m || k2 != k || b.iou(b2) < AGREE_IOU {
+                    continue;
+                }
+                match best.iter_mut().find(|(bm, _)| bm == m2) {
+                    Some(e) => e.1 = e.1.max(*s2),
+                    None => best.push((*m2, *s2)),
+                }
+            }
+            let miss: f32 = best
+                .iter()
+                .map(|(_, s2)| 1.0 - s2.clamp(0.0, 1.0))
+                .product();
+            1.0 - (1.0 - s.clamp(0.0, 1.0)) * miss
+        })
+        .collect()
+}
+
+/// Combine per-model detections by `fusion`, then keep at most `max`, score descending.
+/// `key` gives an item's (model, class, box, score); `set_score` writes a fused score.
+pub fn combine<T, K: PartialEq>(
+    mut items: Vec<T>,
+    key: impl Fn(&T) -> (usize, K, BBox, f32),
+    set_score: impl Fn(&mut T, f32),
+    fusion: Fusion,
+    nms_iou: f32,
+    max: usize,
+) -> Vec<T> {
+    match fusion {
+        Fusion::Separate => per_class_nms(
+            items,
+            |t| key(t).0,
+            |t| {
+                let (_, _, b, s) = key(t);
+                (b, s)
+            },
+            // Each model's NMS has run already: only cap and order here.
+            f32::INFINITY,
+            max,
+        ),
+        Fusion::Nms | Fusion::NoisyOr => {
+            if fusion == Fusion::NoisyOr {
+                let keys: Vec<_> = items.iter().map(&key).collect();
+                for (t, s) in items.iter_mut().zip(noisy_or_scores(&keys)) {
+                    set_score(t, s);
+                }
+            }
+            per_class_nms(
+                items,
+                |t| key(t).1,
+                |t| {
+                    let (_, _, b, s) = key(t);
+                    (b, s)
+                },
+                nms_iou,
+                max,
+            )
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn b(x: f32) -> BBox {
+        BBox::new(x, 0.0, x + 10.0, 10.0)
+    }
+
+    #[test]
+    fn noisy_or_rewards_agreement_only_across_models_of_one_class() {
+        let items = vec![
+            (0, "box", b(0.0), 0.5),
+            (1, "box", b(1.0), 0.6),  // agrees with the first (IoU 0.82)
+            (1, "box", b(0.5), 0.2),  // also agrees, weaker: the best one counts
+            (0, "box", b(40.0), 0.7), // alone
+            (2, "mug", b(0.0), 0.9),  // other class: no effect
+        ];
+        let s = noisy_or_scores(&items);
+        assert!((s[0] - (1.0 - 0.5 * 0.4)).abs() < 1e-6);
+        assert!((s[1] - (1.0 - 0.4 * 0.5)).abs() < 1e-6);
+        assert!((s[2] - (1.0 - 0.8 * 0.5)).abs() < 1e-6);
+        assert_eq!(s[3], 0.7);
+        assert_eq!(s[4], 0.9);
+    }
+
+    #[test]
+    fn combine_modes() {
+        let items = vec![
+            (0usize, "box", b(0.0), 0.5f32),
+            (1, "box", b(1.0), 0.6),
+            (0, "box", b(40.0), 0.7),
+        ];
+        let key = |t: &(usize, &'static str, BBox, f32)| *t;
+        let set = |t: &mut (usize, &'static str, BBox, f32), s: f32| t.3 = s;
+        let nms = combine(items.clone(), key, set, Fusion::Nms, 0.5, 10);
+        assert_eq!(nms.iter().map(|t| t.3).collect::<Vec<_>>(), vec![0.7, 0.6]);
+        let or = combine(items.clone(), key, set, Fusion::NoisyOr, 0.5, 10);
+        assert_eq!(or.len(), 2);
+        assert!((or[0].3 - 0.8).abs() < 1e-6, "{or:?}");
+        assert_eq!(or[1].3, 0.7);
+        let sep = combine(items, key, set, Fusion::Separate, 0.5, 2);
+        assert_eq!(sep.iter().map(|t| t.3).collect::<Vec<_>>(), vec![0.7, 0.6]);
+    }
+}
