@@ -3,8 +3,9 @@
 #   docker build -f docker/Dockerfile -t depthprior .          # from the repo root
 #   docker run --rm -p 8080:8080 --cpus 2 --memory 1g --read-only depthprior
 #
-# Stages: `builder` compiles the release binary (Cargo.lock, --locked); `runtime` is
-# debian:bookworm-slim with only the binary and models/. The runtime stage has no RUN step, so
+# Stages: `builder` compiles the release binary (Cargo.lock, --locked); `runtime` (the default,
+# last stage) is debian:bookworm-slim with only the binary and models/; `loadgen` is the
+# load generator of docker/compose.yaml. The runtime stage has no RUN step, so
 # it can also be assembled without a Rust image: docker/podman-smoke.sh replaces `builder` with
 # a directory holding a host-built binary (`--build-context builder=DIR`) and the base with a
 # debootstrap root filesystem (`--build-arg RUNTIME_IMAGE=...`).
@@ -19,6 +20,22 @@ RUN cargo build --release --locked --bin depthprior \
     && mkdir -p /out \
     && objcopy --strip-debug target/release/depthprior /out/depthprior
 
+# Load generator for docker/compose.yaml (not the default target): hey, curl, jq, the binary
+# (for `depthprior synth` bodies) and docker/loadtest/run.sh.
+FROM ${RUNTIME_IMAGE} AS loadgen
+# Unpinned on purpose: whatever bookworm ships; this image never serves traffic.
+# hadolint ignore=DL3008
+RUN apt-get update \
+    && apt-get install -y --no-install-recommends hey curl jq \
+    && rm -rf /var/lib/apt/lists/*
+COPY --from=builder /out/depthprior /usr/local/bin/depthprior
+COPY docker/loadtest/run.sh /loadtest/docker/loadtest/run.sh
+ENV DEPTHPRIOR_BIN=/usr/local/bin/depthprior
+USER 10001:10001
+WORKDIR /tmp
+ENTRYPOINT ["/loadtest/docker/loadtest/run.sh"]
+
+# The default (last) stage: the service.
 FROM ${RUNTIME_IMAGE} AS runtime
 LABEL org.opencontainers.image.title="depthprior" \
       org.opencontainers.image.description="RGB-D object detection service (depth-prior chamfer / boosted cascades)" \

@@ -7,6 +7,7 @@
 # Arguments: [SECONDS_PER_LEVEL (default 20)] [URL (default: a server this script starts)].
 # Environment:
 #   LOADTEST_LEVELS   concurrency levels (default "1 2 4 8"; 4 x workers is added if missing)
+#   LOADTEST_WORKERS  worker threads behind URL (default: depthprior_pool_threads of /metrics)
 #   LOADTEST_PID      PID whose RSS is sampled when URL is given (e.g. a container's PID 1)
 #   LOADTEST_PROFILE  sequential requests whose `timing_ms` stages are summarised (default 8)
 #   DEPTHPRIOR_BIN    binary used for `synth` (and `serve`); default: cargo build --release
@@ -87,7 +88,8 @@ metric() { # metric TEXT NAME: sum of a metric's samples (all label sets)
 rss_kb() { [ -n "$pid" ] && awk '/VmRSS/ {print $2}' "/proc/$pid/status" 2>/dev/null || echo 0; }
 mb() { awk -v k="$1" 'BEGIN {printf "%.1f MB", k / 1024}'; }
 m0=$(curl -sf "$url/metrics")
-workers=$(awk '$1 == "depthprior_pool_threads" {print $2}' <<<"$m0")
+# Behind a balancer /metrics is one replica's: set LOADTEST_WORKERS to replicas x workers.
+workers=${LOADTEST_WORKERS:-$(awk '$1 == "depthprior_pool_threads" {print $2}' <<<"$m0")}
 overload=$((4 * workers))
 case " $levels " in *" $overload "*) ;; *) levels="$levels $overload" ;; esac
 
@@ -154,4 +156,9 @@ if [ -n "$own_pid" ]; then
   if wait "$own_pid"; then echo "server exited 0 after SIGTERM"; else echo "server exit status $? after SIGTERM"; bad=1; fi
   own_pid=
 fi
-[ "$bad" = 0 ] && echo "loadtest: ok (no transport errors, no 5xx other than 503, overload shed with 503 + Retry-After)" || { echo "loadtest: FAILED"; exit 1; }
+if [ "$bad" = 0 ]; then
+  echo "loadtest: ok (no transport errors, no 5xx other than 503, overload shed with 503 + Retry-After)"
+else
+  echo "loadtest: FAILED"
+  exit 1
+fi
