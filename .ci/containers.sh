@@ -65,6 +65,8 @@ assert res["requests"]["cpu"] == res["limits"]["cpu"], "CPU requests must equal 
 env = {e["name"]: e for e in c["env"]}
 ref = env["DEPTHPRIOR_WORKERS"]["valueFrom"]["resourceFieldRef"]
 assert ref["resource"] == "limits.cpu", "DEPTHPRIOR_WORKERS must come from limits.cpu"
+ref = env["DEPTHPRIOR_MAX_INFLIGHT"]["valueFrom"]["resourceFieldRef"]
+assert ref["resource"] == "limits.cpu", "DEPTHPRIOR_MAX_INFLIGHT must come from limits.cpu"
 for p in ("startupProbe", "readinessProbe", "livenessProbe"):
     assert p in c, f"{p} missing"
 assert c["livenessProbe"]["httpGet"]["path"] == "/health/live", "liveness must not depend on load"

@@ -27,6 +27,9 @@ services:
           cpus: "1"
           memory: 512M
     environment:
+      # One admitted job per worker (1 under cpus: 1): the excess gets 503 + Retry-After at once
+      # rather than queueing toward a 504 (README, load test).
+      DEPTHPRIOR_MAX_INFLIGHT: "1"
       # haproxy checks readiness every 1 s and drops a replica at the first failure.
       DEPTHPRIOR_DRAIN_DELAY_MS: "3000"
       DEPTHPRIOR_SHUTDOWN_TIMEOUT_MS: "20000"

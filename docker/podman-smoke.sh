@@ -13,7 +13,8 @@
 # 3. Builds docker/Dockerfile's `runtime` stage, the same stage `docker build` produces, with
 #    the `builder` stage replaced by a directory holding the host-built binary
 #    (--build-context builder=DIR) and the base by the imported image (--build-arg).
-# 4. Runs it like production: --cpus 1 --memory 1g --read-only --user 10001 --cap-drop ALL,
+# 4. Runs it like production: --cpus 1 --memory 1g --read-only (no tmpfs either) --user 10001
+#    --cap-drop ALL,
 #    --network host on a free 127.0.0.1 port; checks the user, the read-only root, the worker
 #    count that follows the CPU limit, the image's HEALTHCHECK, /health/ready, one detection.
 # 5. Runs docker/loadtest/run.sh against it (127.0.0.1 only, bounded, RSS of the container's
@@ -73,7 +74,7 @@ else
     "$WORK/rootfs"/usr/share/doc/* "$WORK/rootfs"/usr/share/man/* "$WORK/rootfs"/usr/share/locale/* \
     "$WORK/rootfs"/var/log/*.log "$WORK/rootfs"/var/cache/debconf/*-old
   tar -C "$WORK/rootfs" --numeric-owner -c . \
-    | "${P[@]}" import --change 'CMD ["bash"]' - "$BASE" >/dev/null
+    | "${P[@]}" import -q --change 'CMD ["bash"]' - "$BASE" >/dev/null
   rm -rf "$WORK/rootfs"
 fi
 echo "base: $("${P[@]}" image inspect -f '{{.Size}}' "$BASE") bytes"
@@ -87,7 +88,7 @@ echo "image: $("${P[@]}" image inspect -f '{{.Size}}' "$IMAGE") bytes; user $("$
 PORT=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
 URL=http://127.0.0.1:$PORT
 step "run: --cpus 1 --memory 1g --read-only --user 10001:10001 --cap-drop ALL --network host, $URL"
-"${P[@]}" run -d --name "$NAME" --cpus 1 --memory 1g --read-only --user 10001:10001 \
+"${P[@]}" run -d --name "$NAME" --cpus 1 --memory 1g --read-only --read-only-tmpfs=false --user 10001:10001 \
   --cap-drop ALL --security-opt no-new-privileges --network host \
   --ulimit nofile=16384:16384 --ulimit nproc=4096:4096 \
   -e DEPTHPRIOR_ADDR="127.0.0.1:$PORT" -e DEPTHPRIOR_DRAIN_DELAY_MS=1000 "$IMAGE" >/dev/null
@@ -139,8 +140,8 @@ code=$("${P[@]}" inspect -f '{{.State.ExitCode}}' "$NAME")
 inflight=$(cat "$WORK/inflight.status")
 "${P[@]}" logs "$NAME" >"$WORK/container.log" 2>&1
 echo "podman stop took $(awk -v a="$stop0" -v b="$stop1" 'BEGIN {printf "%.1f", b - a}') s; exit code $code; in-flight request: HTTP $inflight"
-grep -E 'SIGTERM|shutdown|drain|stopped' "$WORK/container.log" | jq -rc '[.timestamp, .fields.message] | @tsv' 2>/dev/null \
-  || grep -E 'SIGTERM|shutdown|drain|stopped' "$WORK/container.log"
+grep '^{' "$WORK/container.log" \
+  | jq -r 'select(.fields.message | test("SIGTERM|shutdown")) | "\(.timestamp)  \(.fields.message)"'
 [ "$code" = 0 ] || { tail -20 "$WORK/container.log"; fail "exit code $code after SIGTERM"; }
 [ "$inflight" = 200 ] || fail "the in-flight request got HTTP $inflight during shutdown"
 grep -q 'SIGTERM received' "$WORK/container.log" || fail "no 'SIGTERM received' in the log"

@@ -1,5 +1,6 @@
 # Server settings (every `serve` flag has a DEPTHPRIOR_* mirror; README "The service").
-# DEPTHPRIOR_WORKERS is not here: the Deployment sets it from limits.cpu (downward API).
+# DEPTHPRIOR_WORKERS and DEPTHPRIOR_MAX_INFLIGHT are not here: the Deployment sets both from
+# limits.cpu (downward API).
 apiVersion: v1
 kind: ConfigMap
 metadata:

@@ -5,6 +5,8 @@
 #   docker/loadtest/run.sh 20 http://127.0.0.1:8080   # against a running server (e.g. a container)
 #
 # Arguments: [SECONDS_PER_LEVEL (default 20)] [URL (default: a server this script starts)].
+# hey prints a p95 from 20 answers and a p99 from 100 answers in a level: at ~1 s per
+# detection, give p99 levels 100 s or more.
 # Environment:
 #   LOADTEST_LEVELS   concurrency levels (default "1 2 4 8"; 4 x workers is added if missing)
 #   LOADTEST_WORKERS  worker threads behind URL (default: depthprior_pool_threads of /metrics)
@@ -97,7 +99,7 @@ echo "target: $url, pool threads (workers): $workers, ${secs} s per level, level
 echo "body: $(stat -c %s "$work/body0") bytes (640x480 RGB PNG + 16-bit depth PNG + params), synth seed 7 frame 0"
 echo "load average: $(cut -d' ' -f1-3 /proc/loadavg)"
 echo "RSS before: $(mb "$(rss_kb)")"
-printf '%-4s %7s %9s %9s %9s  %-26s %-10s %s\n' c req/s p50_ms p95_ms p99_ms statuses transport "RSS peak; server means: queue/decode/detect ms"
+printf '%-4s %7s %6s %9s %9s %9s  %-26s %-10s %s\n' c req/s 200/s p50_ms p95_ms p99_ms statuses transport "RSS peak; server means: queue/decode/detect ms"
 bad=0
 for c in $levels; do
   # RSS sampler: the peak over the level.
@@ -128,7 +130,8 @@ for c in $levels; do
         'BEGIN {if (n1 > n0) printf "%.0f", (s1 - s0) / (n1 - n0) * 1000; else printf "-"}'
   }
   srv="$(mean depthprior_queue_wait_seconds)/$(mean depthprior_decode_seconds)/$(mean depthprior_detect_seconds)"
-  printf '%-4s %7s %9s %9s %9s  %-26s %-10s %s; %s\n' "$c" "$rps" "$(p 50)" "$(p 95)" "$(p 99)" "${st% }" "$errs" "$(mb "$(cat "$work/peak")")" "$srv"
+  ok=$(awk -v s="$secs" '/Status code distribution/ {f=1; next} f && /\[200\]/ {printf "%.2f", $2 / s; d = 1} /Error distribution/ {f=0} END {if (!d) printf "0"}' <<<"$out")
+  printf '%-4s %7s %6s %9s %9s %9s  %-26s %-10s %s; %s\n' "$c" "$rps" "$ok" "$(p 50)" "$(p 95)" "$(p 99)" "${st% }" "$errs" "$(mb "$(cat "$work/peak")")" "$srv"
   [ "$errs" = 0 ] || { bad=1; awk '/Error distribution/ {f=1; next} f && NF' <<<"$out" | head -5; }
   other5xx=$(awk '/Status code distribution/ {f=1; next} f && /\[/ {gsub(/[\[\]]/, ""); if ($1 >= 500 && $1 != 503) n += $2} /Error distribution/ {f=0} END {print n + 0}' <<<"$out")
   [ "$other5xx" = 0 ] || { bad=1; echo "  $other5xx responses with a 5xx other than 503"; }

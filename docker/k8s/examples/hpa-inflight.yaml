@@ -18,8 +18,9 @@
 #
 # Check it with `kubectl get --raw
 # "/apis/custom.metrics.k8s.io/v1beta1/namespaces/NS/pods/*/depthprior_in_flight_requests"`.
-# Target: one request per worker thread (DEPTHPRIOR_WORKERS = limits.cpu = 2) keeps every
-# core busy with no queue; above it requests queue and then get 503 + Retry-After.
+# Target: the Deployment admits one detection per worker (DEPTHPRIOR_WORKERS =
+# DEPTHPRIOR_MAX_INFLIGHT = limits.cpu = 2) and sheds the rest with 503 + Retry-After, so
+# scale out before the pods are full: 1.5 requests in flight per pod on average (75 %).
 apiVersion: autoscaling/v2
 kind: HorizontalPodAutoscaler
 metadata:
@@ -40,7 +41,7 @@ spec:
           name: depthprior_in_flight_requests
         target:
           type: AverageValue
-          averageValue: "2"
+          averageValue: 1500m
   behavior:
     scaleDown:
       stabilizationWindowSeconds: 300
