@@ -88,9 +88,10 @@ metric() { # metric TEXT NAME: sum of a metric's samples (all label sets)
   awk -v n="$2" '$1 == n || index($1, n "{") == 1 {s += $2} END {printf "%.6f", s}' <<<"$1"
 }
 rss_kb() { [ -n "$pid" ] && awk '/VmRSS/ {print $2}' "/proc/$pid/status" 2>/dev/null || echo 0; }
-mb() { awk -v k="$1" 'BEGIN {printf "%.1f MB", k / 1024}'; }
+mb() { if [ -n "$pid" ]; then awk -v k="$1" 'BEGIN {printf "%.1f MB", k / 1024}'; else printf 'n/a'; fi; }
 m0=$(curl -sf "$url/metrics")
-# Behind a balancer /metrics is one replica's: set LOADTEST_WORKERS to replicas x workers.
+# Behind a balancer /metrics is one replica's (so are the server means printed per level):
+# set LOADTEST_WORKERS to replicas x workers.
 workers=${LOADTEST_WORKERS:-$(awk '$1 == "depthprior_pool_threads" {print $2}' <<<"$m0")}
 overload=$((4 * workers))
 case " $levels " in *" $overload "*) ;; *) levels="$levels $overload" ;; esac
