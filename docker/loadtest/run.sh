@@ -33,10 +33,10 @@ for tool in hey curl jq; do
 done
 if [ -n "$url" ]; then
   host=$(sed -E 's#^[a-z]+://(\[[^]]*\]|[^/:]*).*#\1#' <<<"$url")
-  case "$host" in
-    127.*|localhost|'[::1]') ;;
-    *) echo "run.sh: refusing non-loopback target $host (this load test aims at 127.0.0.1 only)" >&2; exit 2 ;;
-  esac
+  if ! [[ $host =~ ^(127\.[0-9]+\.[0-9]+\.[0-9]+|localhost|\[::1\])$ ]]; then
+    echo "run.sh: refusing non-loopback target $host (this load test aims at 127.0.0.1 only)" >&2
+    exit 2
+  fi
   url=${url%/}
 fi
 
