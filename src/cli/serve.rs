@@ -33,7 +33,7 @@ pub struct ServeArgs {
     /// Detection pool threads (default: the number of cores).
     #[arg(long, env = "DEPTHPRIOR_WORKERS")]
     pub workers: Option<usize>,
-    /// Detection jobs admitted at once, running or queued (default: 2 × workers).
+    /// Detection jobs admitted at once, running or queued (default: the worker count).
     #[arg(long, env = "DEPTHPRIOR_MAX_INFLIGHT")]
     pub max_inflight: Option<usize>,
     /// Request bodies received at once (default: 4 × workers); × max-body-bytes = memory bound.
@@ -88,7 +88,7 @@ impl ServeArgs {
             models: self.models.clone(),
             addr: self.addr,
             workers,
-            max_inflight: self.max_inflight.unwrap_or(2 * workers),
+            max_inflight: self.max_inflight.unwrap_or(workers),
             max_uploads: self.max_uploads.unwrap_or(4 * workers),
             max_body_bytes: self.max_body_bytes,
             max_pixels: self.max_pixels,

@@ -64,7 +64,7 @@ impl Default for ServerConfig {
             models: vec![PathBuf::from("models")],
             addr: SocketAddr::from(([127, 0, 0, 1], 8080)),
             workers,
-            max_inflight: 2 * workers,
+            max_inflight: workers,
             max_uploads: 4 * workers,
             max_body_bytes: 16 * 1024 * 1024,
             max_pixels: 4 * 1024 * 1024,
