@@ -138,10 +138,94 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
             "pruned_by_prior": stats.pruned_by_prior, "early_exits": stats.early_exits, "detections": dets,
         }));
     }
+    let boost_rows = bench_boosted(&reg, &frames, &base)?;
     if let Some(p) = &a.out {
-        let doc = json!({"frames": frames.len(), "templates": templates, "runs": rows});
+        let doc = json!({"frames": frames.len(), "templates": templates, "runs": rows, "boosted": boost_rows});
         std::fs::write(p, serde_json::to_string_pretty(&doc).expect("json"))
             .map_err(|e| format!("{}: {e}", p.display()))?;
     }
     Ok(())
+}
+
+/// Per boosted model, one thread, priors on and off: median ms per frame of the whole search
+/// (features included) and of its stages, and the fraction of windows reaching each stage.
+fn bench_boosted(
+    reg: &Registry,
+    frames: &[depthprior::raster::Frame],
+    base: &DetectParams,
+) -> Result<Vec<serde_json::Value>, String> {
+    use depthprior::boost::search_detailed;
+    use depthprior::detect::FrameFeatures;
+    use depthprior::model::ModelBody;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .map_err(|e| e.to_string())?;
+    let med = |mut v: Vec<f64>| {
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
+    let mut rows = Vec::new();
+    for m in &reg.models {
+        let ModelBody::Boost(bm) = &m.body else {
+            continue;
+        };
+        for prior in [true, false] {
+            let params = DetectParams {
+                use_prior: prior,
+                ..base.clone()
+            };
+            let (mut total, mut chan, mut integ, mut casc) = (vec![], vec![], vec![], vec![]);
+            let mut reached = vec![0u64; bm.stages.len()];
+            let (mut windows, mut by_prior, mut by_bound, mut by_stage) = (0u64, 0u64, 0u64, 0u64);
+            for f in frames {
+                let t = Instant::now();
+                let (_, st) = pool
+                    .install(|| {
+                        let feats = FrameFeatures::new(f, Default::default());
+                        search_detailed(bm, &feats, &params)
+                    })
+                    .map_err(|e| e.to_string())?;
+                total.push(t.elapsed().as_secs_f64() * 1e3);
+                chan.push(st.channels_ms - st.integrals_ms);
+                integ.push(st.integrals_ms);
+                casc.push(st.cascade_ms);
+                windows += st.windows;
+                by_prior += st.rejected_prior;
+                by_bound += st.rejected_bound.iter().sum::<u64>();
+                by_stage += st.rejected_stage.iter().sum::<u64>();
+                for (r, x) in reached.iter_mut().zip(&st.reached) {
+                    *r += x;
+                }
+            }
+            let frac: Vec<f64> = reached
+                .iter()
+                .map(|r| *r as f64 / windows.max(1) as f64)
+                .collect();
+            let pct = |x: u64| 100.0 * x as f64 / windows.max(1) as f64;
+            println!(
+                "boosted {:<12} priors {:<3}  1 thread  median {:>7.1} ms/frame (channels {:.1}, integrals {:.1}, cascade {:.1})  windows/frame {:.0}  rejected: prior {:.1}%, bound {:.1}%, stage {:.1}%",
+                m.name,
+                if prior { "on" } else { "off" },
+                med(total.clone()),
+                med(chan.clone()),
+                med(integ.clone()),
+                med(casc.clone()),
+                windows as f64 / frames.len() as f64,
+                pct(by_prior),
+                pct(by_bound),
+                pct(by_stage),
+            );
+            let fr: Vec<String> = frac.iter().map(|f| format!("{:.3}", f)).collect();
+            println!("  fraction of windows reaching each stage: {}", fr.join(" "));
+            rows.push(json!({
+                "model": m.name, "priors": prior, "median_ms": med(total), "channels_ms": med(chan),
+                "integrals_ms": med(integ), "cascade_ms": med(casc),
+                "windows_per_frame": windows as f64 / frames.len() as f64,
+                "rejected_prior": by_prior, "rejected_bound": by_bound, "rejected_stage": by_stage,
+                "reached_fraction": frac,
+            }));
+        }
+    }
+    Ok(rows)
 }

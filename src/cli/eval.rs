@@ -10,7 +10,7 @@ use depthprior::detect::calibration::{self, ScoreCalibration};
 use depthprior::detect::fusion::combine;
 use depthprior::detect::Fusion;
 use depthprior::detect::{detect, DetectParams};
-use depthprior::eval::plot::plot_pr;
+use depthprior::eval::plot::{plot_pr, plot_xy};
 use depthprior::eval::{
     evaluate, expected_calibration_error, match_frame, reliability, DetBox, EvalReport, FrameEval,
     GtBox, Outcome, DEFAULT_IOU,
@@ -595,7 +595,7 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
     }
     if let Some(p) = &a.reliability_plot {
         rel_curves.push(("ideal".into(), vec![(0.0, 0.0), (1.0, 1.0)]));
-        let png = plot_pr(&rel_curves, 600, 600);
+        let png = plot_xy(&rel_curves, 600, 600, "MEAN SCORE OF BIN", "OBSERVED PRECISION");
         std::fs::write(p, png).map_err(|e| format!("{}: {e}", p.display()))?;
     }
     if let Some(p) = &a.out {

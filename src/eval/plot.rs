@@ -34,6 +34,18 @@ const MARGIN_R: u32 = 12;
 /// of `(recall, precision)` points in `[0, 1]`; non-finite points are skipped and values are
 /// clamped to `[0, 1]`. `width` and `height` are clamped to `[MIN_SIDE, MAX_SIDE]`.
 pub fn plot_pr(curves: &[(String, Vec<(f32, f32)>)], width: u32, height: u32) -> Vec<u8> {
+    plot_xy(curves, width, height, "RECALL", "PRECISION")
+}
+
+/// The same plot with other axis labels (for example a reliability diagram: mean score of a
+/// bin against the observed precision).
+pub fn plot_xy(
+    curves: &[(String, Vec<(f32, f32)>)],
+    width: u32,
+    height: u32,
+    x_label: &str,
+    y_label: &str,
+) -> Vec<u8> {
     let w = width.clamp(MIN_SIDE, MAX_SIDE);
     let h = height.clamp(MIN_SIDE, MAX_SIDE);
     let mut buf = vec![255u8; (w * h * 3) as usize];
@@ -97,16 +109,16 @@ pub fn plot_pr(curves: &[(String, Vec<(f32, f32)>)], width: u32, height: u32) ->
             ink,
         );
     }
-    let (tw, _) = draw::text_size("RECALL", 1);
+    let (tw, _) = draw::text_size(x_label, 1);
     draw::draw_text(
         &mut img,
         ((x0 + x1) / 2 - tw as i32 / 2) as i64,
         (h - 11) as i64,
-        "RECALL",
+        x_label,
         1,
         ink,
     );
-    draw::draw_text(&mut img, 4, 5, "PRECISION", 1, ink);
+    draw::draw_text(&mut img, 4, 5, y_label, 1, ink);
     // Legend, top right inside the axes, one line per curve.
     let longest = curves
         .iter()
