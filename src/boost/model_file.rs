@@ -280,6 +280,12 @@ pub fn from_json(
 ) -> Result<LoadedModel, ModelError> {
     let c = Ctx { file };
     let name = c.string(&v, "name")?;
+    if !crate::model::chamfer_file::valid_name(&name) {
+        return Err(c.err(
+            "name",
+            format!("must be 1-64 characters of [A-Za-z0-9_.-] (got {name:?})"),
+        ));
+    }
     let version = match v.get("version") {
         None | Some(Value::Null) => String::new(),
         Some(s) => s
@@ -485,6 +491,8 @@ mod tests {
         expect_err(|v| v["scales"]["step"] = json!(1.0), "scales.step");
         expect_err(|v| v["scales"]["max"] = json!(0.5), "scales.max");
         expect_err(|v| v["class"] = json!(""), "class");
+        expect_err(|v| v["name"] = json!("../../etc/passwd"), "name");
+        expect_err(|v| v["name"] = json!(".."), "name");
         expect_err(|v| v["stride_fraction"] = json!(2.0), "stride_fraction");
     }
 

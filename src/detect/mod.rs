@@ -6,6 +6,8 @@ pub mod features;
 pub mod nms;
 pub mod search;
 
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::Instant;
 
 use crate::geometry::{BBox, Plane};
@@ -35,6 +37,37 @@ pub struct DetectParams {
     pub floor_plane: Option<Plane>,
     /// Give up (with [`DetectError::DeadlineExceeded`]) once this instant has passed.
     pub deadline: Option<Instant>,
+    /// Give up (with [`DetectError::Cancelled`]) once this is cancelled (the server's client
+    /// has gone). Checked where the deadline is: between (template, scale) jobs and rows.
+    pub cancel: Option<Cancel>,
+}
+
+/// A cancellation flag shared between a caller and a running detection. Cheap to clone;
+/// clones share the flag. Two handles are equal when they share the flag.
+#[derive(Clone, Debug, Default)]
+pub struct Cancel(Arc<AtomicBool>);
+
+impl Cancel {
+    /// A fresh, not cancelled, flag.
+    pub fn new() -> Cancel {
+        Cancel::default()
+    }
+
+    /// Ask every holder to stop.
+    pub fn cancel(&self) {
+        self.0.store(true, Ordering::Release);
+    }
+
+    /// Whether [`Cancel::cancel`] was called on any clone.
+    pub fn is_cancelled(&self) -> bool {
+        self.0.load(Ordering::Acquire)
+    }
+}
+
+impl PartialEq for Cancel {
+    fn eq(&self, other: &Cancel) -> bool {
+        Arc::ptr_eq(&self.0, &other.0)
+    }
 }
 
 impl Default for DetectParams {
@@ -48,6 +81,7 @@ impl Default for DetectParams {
             prune_sigma: 3.0,
             floor_plane: None,
             deadline: None,
+            cancel: None,
         }
     }
 }
@@ -59,6 +93,12 @@ pub enum DetectError {
     /// The deadline passed before the search finished.
     #[error("deadline exceeded after {elapsed_ms} ms")]
     DeadlineExceeded {
+        /// Time spent before giving up.
+        elapsed_ms: u64,
+    },
+    /// The caller cancelled the call ([`DetectParams::cancel`]).
+    #[error("cancelled after {elapsed_ms} ms")]
+    Cancelled {
         /// Time spent before giving up.
         elapsed_ms: u64,
     },
@@ -168,6 +208,7 @@ pub fn detect(
             return Err(DetectError::NoSuchModel(i));
         }
     }
+    check_deadline(params, start)?;
     let t0 = Instant::now();
     let edge_params = selected
         .iter()
@@ -240,8 +281,14 @@ pub fn detect(
     })
 }
 
-/// Fail with [`DetectError::DeadlineExceeded`] if the call's deadline has passed.
+/// Fail with [`DetectError::DeadlineExceeded`] if the call's deadline has passed, or with
+/// [`DetectError::Cancelled`] if the call was cancelled.
 pub fn check_deadline(params: &DetectParams, start: Instant) -> Result<(), DetectError> {
+    if params.cancel.as_ref().is_some_and(Cancel::is_cancelled) {
+        return Err(DetectError::Cancelled {
+            elapsed_ms: start.elapsed().as_millis() as u64,
+        });
+    }
     match params.deadline {
         Some(d) if Instant::now() >= d => Err(DetectError::DeadlineExceeded {
             elapsed_ms: start.elapsed().as_millis() as u64,

@@ -250,3 +250,72 @@ pub fn load_file(path: &Path) -> Result<LoadedModel, ModelError> {
 
 /// Shared handle to a registry, for the server's atomic swap.
 pub type SharedRegistry = Arc<Registry>;
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn chamfer_bytes() -> Vec<u8> {
+        let f = serde_json::json!({
+            "format_version": 1, "kind": "chamfer", "name": "mug", "class": "mug", "version": "t",
+            "size_prior": {"dimension": "height", "mu_m": 0.1, "sigma_m": 0.025},
+            "templates": [{"id": "v0", "aspect": 1.0, "model_height_px": 50.0,
+                           "edgels": [[0.0, 0.0, 0.0], [0.5, 0.0, 1.57], [1.0, 1.0, 3.0]]}]
+        });
+        serde_json::to_vec(&f).unwrap()
+    }
+
+    fn boost_bytes() -> Vec<u8> {
+        let f = serde_json::json!({
+            "format_version": 1, "kind": "boost", "name": "cascade", "class": "mug",
+            "window": {"width": 16, "height": 16},
+            "scales": {"min": 1.0, "max": 2.0, "step": 1.5}, "stride_fraction": 0.25,
+            "stumps": [{"feature": 12, "threshold": 0.25, "polarity": 1, "alpha": 0.7}],
+            "stages": [{"end": 1, "threshold": -0.7}]
+        });
+        serde_json::to_vec(&f).unwrap()
+    }
+
+    #[test]
+    fn the_seeds_load() {
+        parse_model("a.chamfer.json", &chamfer_bytes()).unwrap();
+        parse_model("a.boost.json", &boost_bytes()).unwrap();
+    }
+
+    fn check(bytes: &[u8]) -> Result<(), TestCaseError> {
+        if let Err(e) = parse_model("p.model.json", bytes) {
+            let msg = e.to_string();
+            prop_assert!(msg.starts_with("p.model.json: "), "{}", msg);
+            let typed = matches!(e, ModelError::Parse { .. } | ModelError::Invalid { .. });
+            prop_assert!(typed, "{:?}", e);
+        }
+        Ok(())
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(256))]
+
+        /// Arbitrary bytes: a typed error naming the file, never a panic.
+        #[test]
+        fn arbitrary_bytes_are_a_typed_error(bytes in proptest::collection::vec(any::<u8>(), 0..400)) {
+            check(&bytes)?;
+        }
+
+        /// A valid chamfer or boost file with bytes changed and cut: a model or a typed error.
+        #[test]
+        fn corrupted_model_files_are_a_typed_error(
+            boost in any::<bool>(),
+            edits in proptest::collection::vec((any::<usize>(), any::<u8>()), 1..6),
+            cut in any::<usize>(),
+        ) {
+            let mut b = if boost { boost_bytes() } else { chamfer_bytes() };
+            for (pos, v) in edits {
+                let i = pos % b.len();
+                b[i] = v;
+            }
+            b.truncate(1 + cut % b.len());
+            check(&b)?;
+        }
+    }
+}

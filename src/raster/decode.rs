@@ -511,6 +511,7 @@ fn depth_tiff(bytes: &[u8], scale: f32, limits: &Limits) -> Result<Raw, DecodeEr
     let mut tl = tiff::decoder::Limits::default();
     tl.decoding_buffer_size = budget;
     tl.intermediate_buffer_size = budget;
+    tiff_precheck(bytes)?;
     let mut dec = Decoder::new(Cursor::new(bytes))
         .map_err(|e| tiff_err(e, limits))?
         .with_limits(tl);
@@ -547,6 +548,117 @@ fn depth_tiff(bytes: &[u8], scale: f32, limits: &Limits) -> Result<Raw, DecodeEr
         });
     }
     Ok((w as usize, h as usize, values[..n].to_vec()))
+}
+
+/// Most entries accepted in a TIFF directory; a depth map needs about 12.
+const TIFF_MAX_ENTRIES: u64 = 512;
+
+/// Checks the `tiff` crate does not: it allocates a tag's or a strip's declared size before
+/// reading it (found by fuzzing: a 2 KB file made it allocate 266 MB, not bounded by its
+/// `Limits`). Every value and every strip / tile of the first directory must lie inside the
+/// file, so no read can ask for more bytes than were uploaded.
+fn tiff_precheck(bytes: &[u8]) -> Result<(), DecodeError> {
+    let trunc = |detail: String| DecodeError::Truncated {
+        field: "depth",
+        format: "TIFF",
+        detail,
+    };
+    let corrupt = |detail: String| DecodeError::Corrupt {
+        field: "depth",
+        format: "TIFF",
+        detail,
+    };
+    let len = bytes.len() as u64;
+    let le = bytes.starts_with(b"II");
+    let uint = |at: u64, n: usize| -> Result<u64, DecodeError> {
+        let start = usize::try_from(at).unwrap_or(usize::MAX);
+        let b = start
+            .checked_add(n)
+            .and_then(|end| bytes.get(start..end))
+            .ok_or_else(|| {
+                trunc(format!(
+                    "{n} bytes at offset {at} lie outside the {len}-byte file"
+                ))
+            })?;
+        let mut v = 0u64;
+        for i in 0..n {
+            let byte = if le { b[n - 1 - i] } else { b[i] };
+            v = (v << 8) | byte as u64;
+        }
+        Ok(v)
+    };
+    let big = uint(2, 2)? == 43;
+    let (ifd, count_size, entry_size, inline) = if big {
+        (uint(8, 8)?, 8usize, 20u64, 8u64)
+    } else {
+        (uint(4, 4)?, 2usize, 12u64, 4u64)
+    };
+    let n = uint(ifd, count_size)?;
+    if n > TIFF_MAX_ENTRIES {
+        return Err(corrupt(format!(
+            "directory of {n} entries (at most {TIFF_MAX_ENTRIES})"
+        )));
+    }
+    let first = ifd + count_size as u64;
+    let mut offsets: Vec<Vec<u64>> = vec![Vec::new(); 2];
+    let mut counts: Vec<Vec<u64>> = vec![Vec::new(); 2];
+    for k in 0..n {
+        let e = first + k * entry_size;
+        let tag = uint(e, 2)?;
+        let ty = uint(e + 2, 2)?;
+        let count = if big {
+            uint(e + 4, 8)?
+        } else {
+            uint(e + 4, 4)?
+        };
+        let value_at = e + if big { 12 } else { 8 };
+        let size = match ty {
+            1 | 2 | 6 | 7 => 1,
+            3 | 8 => 2,
+            4 | 9 | 11 | 13 => 4,
+            5 | 10 | 12 | 16 | 17 | 18 => 8,
+            _ => continue,
+        };
+        let total = count
+            .checked_mul(size)
+            .ok_or_else(|| corrupt(format!("tag {tag}: {count} values")))?;
+        let data_at = if total <= inline {
+            value_at
+        } else {
+            uint(value_at, inline as usize)?
+        };
+        if data_at.checked_add(total).is_none_or(|end| end > len) {
+            return Err(trunc(format!(
+                "tag {tag}: {total} bytes at offset {data_at} lie outside the {len}-byte file"
+            )));
+        }
+        let slot = match tag {
+            273 | 279 => 0, // StripOffsets, StripByteCounts
+            324 | 325 => 1, // TileOffsets, TileByteCounts
+            _ => continue,
+        };
+        if !matches!(size, 2 | 4 | 8) || ty == 11 || ty == 12 {
+            return Err(corrupt(format!("tag {tag}: not an integer type ({ty})")));
+        }
+        let values = (0..count)
+            .map(|i| uint(data_at + i * size, size as usize))
+            .collect::<Result<Vec<u64>, _>>()?;
+        if matches!(tag, 273 | 324) {
+            offsets[slot] = values;
+        } else {
+            counts[slot] = values;
+        }
+    }
+    for (offs, cnts) in offsets.iter().zip(&counts) {
+        for (i, (o, c)) in offs.iter().zip(cnts).enumerate() {
+            if o.checked_add(*c).is_none_or(|end| end > len) {
+                return Err(trunc(format!(
+                    "chunk {i}: {c} bytes at offset {o} lie outside the {len}-byte file"
+                )));
+            }
+        }
+    }
+    Ok(())
 }
 
 fn depth_npy(bytes: &[u8], scale: f32, limits: &Limits) -> Result<Raw, DecodeError> {
@@ -1331,6 +1443,33 @@ mod tests {
         )
         .unwrap_err();
         assert_eq!(e.code(), "truncated", "{e}");
+    }
+
+    /// Every count of a real TIFF's directory, then every strip byte count, set huge: each is
+    /// refused by the pre-check (the `tiff` crate would allocate the declared size first).
+    #[test]
+    fn tiff_values_beyond_the_file_are_refused() {
+        let t = tiff_f32(6, 5, &[1.0; 30]);
+        let ifd = u32::from_le_bytes(t[4..8].try_into().unwrap()) as usize;
+        let n = u16::from_le_bytes(t[ifd..ifd + 2].try_into().unwrap()) as usize;
+        assert!(n >= 8);
+        for k in 0..n {
+            let e = ifd + 2 + 12 * k;
+            let tag = u16::from_le_bytes(t[e..e + 2].try_into().unwrap());
+            let mut b = t.clone();
+            b[e + 4..e + 8].copy_from_slice(&0x0fff_ffffu32.to_le_bytes());
+            let r = decode_depth(&b, &DepthSpec::default(), &L);
+            assert!(r.is_err(), "tag {tag} with a huge count accepted");
+            if tag == 279 {
+                // StripByteCounts (one LONG, inline): its value, not its count.
+                let mut b = t.clone();
+                b[e + 8..e + 12].copy_from_slice(&0x0fff_ffffu32.to_le_bytes());
+                let e = decode_depth(&b, &DepthSpec::default(), &L).unwrap_err();
+                assert_eq!(e.code(), "truncated", "{e}");
+                assert!(e.to_string().contains("outside the"), "{e}");
+            }
+        }
+        assert!(decode_depth(&t, &DepthSpec::default(), &L).is_ok());
     }
 
     #[test]

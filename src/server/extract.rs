@@ -178,12 +178,21 @@ pub async fn parse_multipart(
     body: Bytes,
     kind: RouteKind,
 ) -> Result<Upload, ApiError> {
-    let boundary = multer::parse_boundary(content_type).map_err(|e| {
-        ApiError::new(
-            ErrorCode::InvalidMultipart,
-            format!("content type {content_type:?}: {e}"),
-        )
-    })?;
+    let boundary = multer::parse_boundary(content_type)
+        .map_err(|e| e.to_string())
+        .and_then(|b| {
+            if b.is_empty() {
+                Err("the boundary is empty".to_string())
+            } else {
+                Ok(b)
+            }
+        })
+        .map_err(|e| {
+            ApiError::new(
+                ErrorCode::InvalidMultipart,
+                format!("content type {content_type:?}: {e}"),
+            )
+        })?;
     let stream = futures_util::stream::once(async move { Ok::<Bytes, std::io::Error>(body) });
     let mut mp = multer::Multipart::new(stream, boundary);
     let mut up = Upload::default();
@@ -195,7 +204,12 @@ pub async fn parse_multipart(
         let field = match mp.next_field().await {
             Ok(Some(f)) => f,
             Ok(None) => break,
-            Err(e) => return Err(ApiError::new(ErrorCode::InvalidMultipart, e.to_string())),
+            Err(e) => {
+                return Err(ApiError::new(
+                    ErrorCode::InvalidMultipart,
+                    format!("multipart body: {e}"),
+                ))
+            }
         };
         let name = field.name().unwrap_or("").to_string();
         let data = field.bytes().await.map_err(|e| {
@@ -281,8 +295,7 @@ pub async fn parse_multipart(
         }
         merged.insert(k, v);
     }
-    up.params = serde_json::from_value(serde_json::Value::Object(merged))
-        .map_err(|e| invalid_json("params", e))?;
+    up.params = params_from_map(merged)?;
     up.image = image.ok_or_else(|| {
         ApiError::new(
             ErrorCode::MissingImage,
@@ -290,6 +303,21 @@ pub async fn parse_multipart(
         )
     })?;
     Ok(up)
+}
+
+/// The parameters of a JSON object; an error names the key that does not fit (serde alone
+/// does not say which field had the wrong type).
+fn params_from_map(m: serde_json::Map<String, serde_json::Value>) -> Result<ParamsDto, ApiError> {
+    serde_json::from_value(serde_json::Value::Object(m.clone())).map_err(|e| {
+        let key = m.iter().find(|(k, v)| {
+            let one = serde_json::Map::from_iter([((*k).clone(), (*v).clone())]);
+            serde_json::from_value::<ParamsDto>(serde_json::Value::Object(one)).is_err()
+        });
+        match key {
+            Some((k, _)) => invalid_json(&format!("params: `{k}`"), e),
+            None => invalid_json("params", e),
+        }
+    })
 }
 
 /// Parse an `application/json` detection body (on the pool).
@@ -688,5 +716,87 @@ mod tests {
         })
         .unwrap();
         assert!(r.detect.floor_plane.is_some());
+    }
+
+    fn any_f64() -> impl proptest::strategy::Strategy<Value = Option<f64>> {
+        use proptest::prelude::*;
+        prop_oneof![
+            Just(None),
+            any::<f64>().prop_map(Some),
+            (-2.0f64..2.0).prop_map(Some),
+            prop_oneof![
+                Just(f64::NAN),
+                Just(f64::INFINITY),
+                Just(1e39),
+                Just(-0.0),
+                Just(0.0)
+            ]
+            .prop_map(Some),
+        ]
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(256))]
+
+        /// Any parameter values: never a panic, and whatever is accepted is in range.
+        #[test]
+        fn any_parameters_are_refused_or_in_range(
+            fx in any_f64(), fy in any_f64(), cx in any_f64(), cy in any_f64(),
+            depth_scale in any_f64(), baseline_m in any_f64(), min_score in any_f64(),
+            nms_iou in any_f64(), height in any_f64(), pitch in any_f64(),
+            plane in proptest::option::of(proptest::collection::vec(proptest::prelude::any::<f64>(), 0..6)),
+            max_detections in proptest::option::of(proptest::prelude::any::<u64>()),
+            timeout_ms in proptest::option::of(proptest::prelude::any::<u64>()),
+        ) {
+            let p = ParamsDto {
+                fx, fy, cx, cy, depth_scale, baseline_m, min_score, nms_iou,
+                camera_height_m: height, camera_pitch_deg: pitch, floor_plane: plane,
+                max_detections, timeout_ms, ..Default::default()
+            };
+            match resolve(p) {
+                Ok(r) => {
+                    for v in [r.fx, r.fy, r.depth_scale, r.baseline_m].into_iter().flatten() {
+                        proptest::prop_assert!(v.is_finite() && v > 0.0);
+                    }
+                    for v in [r.cx, r.cy].into_iter().flatten() {
+                        proptest::prop_assert!(v.is_finite());
+                    }
+                    proptest::prop_assert!((0.0..=1.0).contains(&r.detect.min_score));
+                    proptest::prop_assert!((0.0..=1.0).contains(&r.detect.nms_iou));
+                    proptest::prop_assert!((1..=MAX_DETECTIONS_LIMIT as usize).contains(&r.detect.max_detections));
+                    proptest::prop_assert!(r.timeout.is_none_or(|t| t >= Duration::from_millis(1) && t <= Duration::from_secs(60)));
+                }
+                Err(e) => {
+                    proptest::prop_assert_eq!(e.code, ErrorCode::InvalidParameter);
+                    proptest::prop_assert!(e.message.contains(':'), "{}", e.message);
+                }
+            }
+        }
+
+        /// Arbitrary bytes as the `params` JSON, and arbitrary form-field text: a typed error or
+        /// a value, never a panic.
+        #[test]
+        fn arbitrary_params_text_never_panics(
+            bytes in proptest::collection::vec(proptest::prelude::any::<u8>(), 0..200),
+            text in ".{0,40}",
+            key in proptest::sample::select(vec![
+                "fx", "min_score", "max_detections", "timeout_ms", "use_prior", "models",
+                "floor_plane", "camera_pitch_deg", "other",
+            ]),
+        ) {
+            if let Ok(p) = serde_json::from_slice::<ParamsDto>(&bytes) {
+                let _ = resolve(p);
+            }
+            match form_value(key, &text) {
+                Ok(Some(serde_json::Value::Number(n))) => {
+                    proptest::prop_assert!(n.as_f64().is_some_and(f64::is_finite));
+                }
+                Ok(_) => {}
+                Err(e) => {
+                    proptest::prop_assert_eq!(e.code, ErrorCode::InvalidParameter);
+                    proptest::prop_assert!(e.message.starts_with(key), "{}", e.message);
+                }
+            }
+        }
     }
 }

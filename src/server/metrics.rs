@@ -123,6 +123,8 @@ pub struct Metrics {
     pub waiting: Gauge,
     /// Jobs panicked (each answered 500).
     pub panics: AtomicU64,
+    /// Detections stopped mid-way because their client had gone.
+    pub cancelled: AtomicU64,
 }
 
 impl Default for Metrics {
@@ -140,6 +142,7 @@ impl Default for Metrics {
             compute: Gauge::default(),
             waiting: Gauge::default(),
             panics: AtomicU64::new(0),
+            cancelled: AtomicU64::new(0),
         }
     }
 }
@@ -245,6 +248,11 @@ impl Metrics {
             out,
             "# HELP depthprior_job_panics_total Detection jobs that panicked.\n# TYPE depthprior_job_panics_total counter\ndepthprior_job_panics_total {}",
             self.panics.load(Ordering::Relaxed)
+        );
+        let _ = writeln!(
+            out,
+            "# HELP depthprior_jobs_cancelled_total Detections stopped mid-way because their client had gone.\n# TYPE depthprior_jobs_cancelled_total counter\ndepthprior_jobs_cancelled_total {}",
+            self.cancelled.load(Ordering::Relaxed)
         );
         for (name, help, v) in [
             (

@@ -16,7 +16,7 @@ use super::extract::{
 };
 use super::state::AppState;
 use super::worker::JobError;
-use crate::detect::{DetectError, Detection};
+use crate::detect::{Cancel, DetectError, Detection};
 use crate::model::Registry;
 use crate::raster::decode::Limits;
 
@@ -75,6 +75,23 @@ struct JobInput {
     received: Instant,
     default_timeout: Duration,
     max_timeout: Duration,
+    cancel: Cancel,
+}
+
+/// Cancels its flag when dropped: held by the handler, so a client that goes away (hyper
+/// drops the handler's future) stops its detection at the next job boundary.
+struct CancelOnDrop(Cancel);
+
+impl Drop for CancelOnDrop {
+    fn drop(&mut self) {
+        self.0.cancel();
+    }
+}
+
+/// The error of a detection stopped because its client had gone (never sent: nobody is
+/// listening; it exists so the job can return).
+fn cancelled_err() -> ApiError {
+    ApiError::new(ErrorCode::Internal, "cancelled: the client has gone")
 }
 
 /// Parse (JSON bodies), validate, decode and detect. Runs on the pool.
@@ -89,6 +106,7 @@ fn run_job(input: JobInput) -> Result<JobOutput, ApiError> {
     }
     let deadline = r.deadline(input.received, input.default_timeout);
     r.detect.deadline = Some(deadline);
+    r.detect.cancel = Some(input.cancel.clone());
     let deadline_err = || {
         ApiError::new(
             ErrorCode::DeadlineExceeded,
@@ -104,6 +122,9 @@ fn run_job(input: JobInput) -> Result<JobOutput, ApiError> {
     let t = Instant::now();
     let dec = decode_frame(&up, &r, &input.limits)?;
     let decode_ms = ms(t.elapsed());
+    if input.cancel.is_cancelled() {
+        return Err(cancelled_err());
+    }
     if Instant::now() >= deadline {
         return Err(deadline_err());
     }
@@ -111,6 +132,7 @@ fn run_job(input: JobInput) -> Result<JobOutput, ApiError> {
         (input.detector)(&input.registry, &r.models, &dec.frame, &r.detect).map_err(
             |e| match e {
                 DetectError::DeadlineExceeded { .. } => deadline_err(),
+                DetectError::Cancelled { .. } => cancelled_err(),
                 other => ApiError::internal(other),
             },
         )?;
@@ -290,6 +312,8 @@ async fn detect_common(
         }
     };
     let permit_wait = wait_start.elapsed();
+    let cancel = Cancel::new();
+    let _cancel_on_drop = CancelOnDrop(cancel.clone());
     let input = JobInput {
         body: raw,
         kind,
@@ -303,6 +327,7 @@ async fn detect_common(
         received,
         default_timeout: cfg.request_timeout,
         max_timeout: cfg.max_request_timeout,
+        cancel: cancel.clone(),
     };
     let st = state.clone();
     let result = state
@@ -311,7 +336,14 @@ async fn detect_common(
             let _permit = permit;
             let _c = st.metrics().compute.track();
             let queue = start.started.duration_since(start.submitted);
-            (queue, run_job(input))
+            let out = run_job(input);
+            if out.is_err() && cancel.is_cancelled() {
+                st.metrics()
+                    .cancelled
+                    .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                tracing::info!("client gone: detection stopped");
+            }
+            (queue, out)
         })
         .await;
     let (pool_queue, out) = match result {

@@ -7,7 +7,7 @@ use std::sync::OnceLock;
 use depthprior::chamfer::build::{
     build_models, BuildOptions, TrainFrame, TrainObject, TrainingSet,
 };
-use depthprior::detect::{detect, DetectOutput, DetectParams};
+use depthprior::detect::{detect, Cancel, DetectError, DetectOutput, DetectParams};
 use depthprior::eval::{evaluate, DetBox, FrameEval, GtBox};
 use depthprior::model::chamfer_file::to_file;
 use depthprior::model::{parse_model, Registry};
@@ -386,4 +386,24 @@ fn golden_detections_on_fixed_scenes() {
             want
         );
     }
+}
+
+/// A cancelled call does no search: it stops at its first check with `Cancelled` (the server
+/// cancels when the client has gone); an uncancelled token changes nothing.
+#[test]
+fn a_cancelled_detection_stops() {
+    let cfg = test_cfg();
+    let frame = frame_of(&test_frames()[0], &cfg);
+    let cancel = Cancel::new();
+    let p = DetectParams {
+        cancel: Some(cancel.clone()),
+        ..params(true)
+    };
+    let live = detect(registry(), &[], &frame, &p).expect("not cancelled");
+    assert_eq!(live.detections, run(&frame, true).detections);
+    cancel.cancel();
+    assert!(matches!(
+        detect(registry(), &[], &frame, &p),
+        Err(DetectError::Cancelled { .. })
+    ));
 }

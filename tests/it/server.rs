@@ -23,7 +23,7 @@ use tower::ServiceExt;
 
 // ---------------------------------------------------------------- fixtures
 
-fn square_model() -> ChamferModel {
+pub(crate) fn square_model() -> ChamferModel {
     // The outline of a unit square, 8 edgels a side, with gradient orientations.
     let mut edgels = Vec::new();
     for i in 0..8 {
@@ -68,7 +68,7 @@ fn square_model() -> ChamferModel {
     }
 }
 
-fn loaded(name: &str, version: &str) -> LoadedModel {
+pub(crate) fn loaded(name: &str, version: &str) -> LoadedModel {
     let m = square_model();
     LoadedModel {
         name: name.into(),
@@ -81,16 +81,16 @@ fn loaded(name: &str, version: &str) -> LoadedModel {
     }
 }
 
-fn registry() -> Registry {
+pub(crate) fn registry() -> Registry {
     Registry::from_models(vec![loaded("box", "1"), loaded("box2", "7")]).unwrap()
 }
 
-fn model_file_bytes(name: &str, version: &str) -> Vec<u8> {
+pub(crate) fn model_file_bytes(name: &str, version: &str) -> Vec<u8> {
     let f = depthprior::model::chamfer_file::to_file(name, version, &square_model(), Value::Null);
     serde_json::to_vec_pretty(&f).unwrap()
 }
 
-fn test_config() -> ServerConfig {
+pub(crate) fn test_config() -> ServerConfig {
     ServerConfig {
         workers: 2,
         max_inflight: 4,
@@ -105,7 +105,7 @@ fn test_config() -> ServerConfig {
     }
 }
 
-fn empty_output() -> DetectOutput {
+pub(crate) fn empty_output() -> DetectOutput {
     DetectOutput {
         detections: Vec::new(),
         timing: Default::default(),
@@ -115,7 +115,7 @@ fn empty_output() -> DetectOutput {
 }
 
 /// A detector returning fixed boxes in *ascending* score order (the server must sort them).
-fn fixed_detector() -> DetectFn {
+pub(crate) fn fixed_detector() -> DetectFn {
     Arc::new(|reg: &Registry, _: &[usize], frame, _| {
         let w = frame.gray.width as f32;
         let mk = |s: f32, x: f32| Detection {
@@ -137,7 +137,7 @@ fn fixed_detector() -> DetectFn {
     })
 }
 
-fn slow_detector(ms: u64, calls: Arc<AtomicUsize>) -> DetectFn {
+pub(crate) fn slow_detector(ms: u64, calls: Arc<AtomicUsize>) -> DetectFn {
     Arc::new(move |_: &Registry, _: &[usize], _, params| {
         calls.fetch_add(1, Ordering::SeqCst);
         let end = Instant::now() + Duration::from_millis(ms);
@@ -151,7 +151,7 @@ fn slow_detector(ms: u64, calls: Arc<AtomicUsize>) -> DetectFn {
     })
 }
 
-async fn state_with(cfg: ServerConfig, det: Option<DetectFn>) -> AppState {
+pub(crate) async fn state_with(cfg: ServerConfig, det: Option<DetectFn>) -> AppState {
     let mut b = StateBuilder::new(cfg).registry(registry());
     if let Some(d) = det {
         b = b.detector(d);
@@ -161,7 +161,7 @@ async fn state_with(cfg: ServerConfig, det: Option<DetectFn>) -> AppState {
     s
 }
 
-fn gray_png(w: u32, h: u32) -> Vec<u8> {
+pub(crate) fn gray_png(w: u32, h: u32) -> Vec<u8> {
     let img = image::GrayImage::from_fn(w, h, |x, y| {
         image::Luma([if (8..24).contains(&x) && (8..24).contains(&y) {
             220
@@ -176,7 +176,7 @@ fn gray_png(w: u32, h: u32) -> Vec<u8> {
     out
 }
 
-fn depth_png(w: u32, h: u32, mm: u16) -> Vec<u8> {
+pub(crate) fn depth_png(w: u32, h: u32, mm: u16) -> Vec<u8> {
     let img = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_pixel(w, h, image::Luma([mm]));
     let mut out = Vec::new();
     image::DynamicImage::ImageLuma16(img)
@@ -185,10 +185,10 @@ fn depth_png(w: u32, h: u32, mm: u16) -> Vec<u8> {
     out
 }
 
-const BOUNDARY: &str = "XdepthpriorX";
+pub(crate) const BOUNDARY: &str = "XdepthpriorX";
 
 /// (name, filename, bytes)
-fn multipart(parts: &[(&str, Option<&str>, &[u8])]) -> Vec<u8> {
+pub(crate) fn multipart(parts: &[(&str, Option<&str>, &[u8])]) -> Vec<u8> {
     let mut b = Vec::new();
     for (name, file, data) in parts {
         b.extend_from_slice(format!("--{BOUNDARY}\r\n").as_bytes());
@@ -207,30 +207,35 @@ fn multipart(parts: &[(&str, Option<&str>, &[u8])]) -> Vec<u8> {
     b
 }
 
-fn mp_request(path: &str, body: Vec<u8>) -> Request<Body> {
+pub(crate) fn mp_request(path: &str, body: Vec<u8>) -> Request<Body> {
+    mp_request_body(path, Body::from(body))
+}
+
+/// A multipart request with any body (e.g. a stream).
+pub(crate) fn mp_request_body(path: &str, body: Body) -> Request<Body> {
     Request::post(path)
         .header(
             header::CONTENT_TYPE,
             format!("multipart/form-data; boundary={BOUNDARY}"),
         )
-        .body(Body::from(body))
+        .body(body)
         .unwrap()
 }
 
-struct Resp {
-    status: StatusCode,
-    headers: axum::http::HeaderMap,
-    body: Vec<u8>,
+pub(crate) struct Resp {
+    pub(crate) status: StatusCode,
+    pub(crate) headers: axum::http::HeaderMap,
+    pub(crate) body: Vec<u8>,
 }
 
 impl Resp {
-    fn json(&self) -> Value {
+    pub(crate) fn json(&self) -> Value {
         serde_json::from_slice(&self.body)
             .unwrap_or_else(|e| panic!("not JSON ({e}): {}", String::from_utf8_lossy(&self.body)))
     }
 }
 
-async fn call(state: &AppState, req: Request<Body>) -> Resp {
+pub(crate) async fn call(state: &AppState, req: Request<Body>) -> Resp {
     let resp = server::router(state.clone()).oneshot(req).await.unwrap();
     let status = resp.status();
     let headers = resp.headers().clone();
@@ -248,12 +253,12 @@ async fn call(state: &AppState, req: Request<Body>) -> Resp {
     }
 }
 
-fn get(path: &str) -> Request<Body> {
+pub(crate) fn get(path: &str) -> Request<Body> {
     Request::get(path).body(Body::empty()).unwrap()
 }
 
 /// Check an error answer's shape and return its code.
-fn error_code(r: &Resp, status: StatusCode) -> String {
+pub(crate) fn error_code(r: &Resp, status: StatusCode) -> String {
     assert_eq!(
         r.status,
         status,
@@ -271,7 +276,7 @@ fn error_code(r: &Resp, status: StatusCode) -> String {
 }
 
 /// Wait (at most 5 s) until a job holds a compute slot.
-async fn wait_busy(s: &AppState) {
+pub(crate) async fn wait_busy(s: &AppState) {
     let t = Instant::now();
     while s.metrics().compute.get() == 0 {
         assert!(t.elapsed() < Duration::from_secs(5), "no job became busy");
@@ -742,13 +747,7 @@ async fn every_error_code_is_answered() {
             .map(|c| Ok::<_, std::io::Error>(bytes::Bytes::copy_from_slice(c)))
             .collect::<Vec<_>>(),
     );
-    let req = Request::post("/v1/detect")
-        .header(
-            header::CONTENT_TYPE,
-            format!("multipart/form-data; boundary={BOUNDARY}"),
-        )
-        .body(Body::from_stream(stream))
-        .unwrap();
+    let req = mp_request_body("/v1/detect", Body::from_stream(stream));
     expect(
         call(&s, req).await,
         StatusCode::PAYLOAD_TOO_LARGE,
@@ -816,13 +815,7 @@ async fn every_error_code_is_answered() {
     .chain(futures_util::stream::pending::<
         Result<bytes::Bytes, std::io::Error>,
     >());
-    let req = Request::post("/v1/detect")
-        .header(
-            header::CONTENT_TYPE,
-            format!("multipart/form-data; boundary={BOUNDARY}"),
-        )
-        .body(Body::from_stream(stream))
-        .unwrap();
+    let req = mp_request_body("/v1/detect", Body::from_stream(stream));
     expect(
         call(&s, req).await,
         StatusCode::REQUEST_TIMEOUT,
@@ -1105,13 +1098,15 @@ async fn dropped_client_leaks_no_permit() {
         tokio::time::sleep(Duration::from_millis(10)).await;
     }
     assert_eq!(s.compute_slots_free(), 1);
+    // Warm-up and the first request only: the dropped request's detection never ran.
+    assert_eq!(calls.load(Ordering::SeqCst), 2);
 }
 
 // ---------------------------------------------------------------- real sockets
 
 /// A minimal HTTP/1.1 client over a raw socket (Connection: close). Any I/O error or a
 /// truncated response is a transport error.
-async fn http(
+pub(crate) async fn http(
     addr: std::net::SocketAddr,
     method: &str,
     path: &str,
@@ -1141,7 +1136,7 @@ async fn http(
     .map_err(std::io::Error::other)?
 }
 
-fn parse_response(buf: &[u8]) -> std::io::Result<(u16, String, Vec<u8>)> {
+pub(crate) fn parse_response(buf: &[u8]) -> std::io::Result<(u16, String, Vec<u8>)> {
     let split = buf
         .windows(4)
         .position(|w| w == b"\r\n\r\n")
@@ -1168,7 +1163,7 @@ fn parse_response(buf: &[u8]) -> std::io::Result<(u16, String, Vec<u8>)> {
     Ok((status, headers, body))
 }
 
-async fn spawn_server(
+pub(crate) async fn spawn_server(
     s: AppState,
 ) -> (
     std::net::SocketAddr,
@@ -1182,6 +1177,19 @@ async fn spawn_server(
         let _ = rx.await;
     }));
     (addr, tx, h)
+}
+
+/// Stop a server from [`spawn_server`] and wait (at most 10 s) for a clean exit.
+pub(crate) async fn stop_server(
+    stop: tokio::sync::oneshot::Sender<()>,
+    h: tokio::task::JoinHandle<std::io::Result<()>>,
+) {
+    stop.send(()).unwrap();
+    tokio::time::timeout(Duration::from_secs(10), h)
+        .await
+        .expect("hang: the server did not stop")
+        .unwrap()
+        .unwrap();
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -1203,12 +1211,7 @@ async fn real_socket_round_trip() {
     assert_eq!(st, 200, "{}", String::from_utf8_lossy(&body));
     assert!(headers.to_ascii_lowercase().contains("content-length:"));
     assert!(!headers.to_ascii_lowercase().contains("transfer-encoding"));
-    stop.send(()).unwrap();
-    tokio::time::timeout(Duration::from_secs(10), h)
-        .await
-        .unwrap()
-        .unwrap()
-        .unwrap();
+    stop_server(stop, h).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -1267,12 +1270,7 @@ async fn overload_sheds_with_503_and_no_transport_errors() {
         calls.load(Ordering::SeqCst) - 1,
         "one detection per 200 (plus the warm-up)"
     );
-    stop.send(()).unwrap();
-    tokio::time::timeout(Duration::from_secs(10), h)
-        .await
-        .unwrap()
-        .unwrap()
-        .unwrap();
+    stop_server(stop, h).await;
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
