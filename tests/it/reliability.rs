@@ -1216,10 +1216,11 @@ fn sigterm_under_load_answers_every_accepted_request() {
         .collect();
     assert!(status.success(), "exit {status:?}\n{log}");
 
+    // When the probe had seen readiness false: the end of its first 503.
     let not_ready_at = probe
         .iter()
         .find(|(_, _, o)| *o == Outcome::Complete(503))
-        .map(|(a, _, _)| *a)
+        .map(|(_, e, _)| *e)
         .expect("readiness never seen false");
     assert!(not_ready_at >= kill_at);
     let mut counts = std::collections::BTreeMap::<String, usize>::new();
