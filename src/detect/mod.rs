@@ -8,6 +8,8 @@ pub mod fusion;
 pub mod nms;
 pub mod search;
 
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
 use std::time::Instant;
 
 use crate::geometry::{BBox, Plane};
@@ -40,6 +42,37 @@ pub struct DetectParams {
     pub deadline: Option<Instant>,
     /// How the detections of several models of one class are combined.
     pub fusion: Fusion,
+    /// Give up (with [`DetectError::Cancelled`]) once this is cancelled (the server's client
+    /// has gone). Checked where the deadline is: between (template, scale) jobs and rows.
+    pub cancel: Option<Cancel>,
+}
+
+/// A cancellation flag shared between a caller and a running detection. Cheap to clone;
+/// clones share the flag. Two handles are equal when they share the flag.
+#[derive(Clone, Debug, Default)]
+pub struct Cancel(Arc<AtomicBool>);
+
+impl Cancel {
+    /// A fresh, not cancelled, flag.
+    pub fn new() -> Cancel {
+        Cancel::default()
+    }
+
+    /// Ask every holder to stop.
+    pub fn cancel(&self) {
+        self.0.store(true, Ordering::Release);
+    }
+
+    /// Whether [`Cancel::cancel`] was called on any clone.
+    pub fn is_cancelled(&self) -> bool {
+        self.0.load(Ordering::Acquire)
+    }
+}
+
+impl PartialEq for Cancel {
+    fn eq(&self, other: &Cancel) -> bool {
+        Arc::ptr_eq(&self.0, &other.0)
+    }
 }
 
 impl Default for DetectParams {
@@ -54,6 +87,7 @@ impl Default for DetectParams {
             floor_plane: None,
             deadline: None,
             fusion: Fusion::default(),
+            cancel: None,
         }
     }
 }
@@ -65,6 +99,12 @@ pub enum DetectError {
     /// The deadline passed before the search finished.
     #[error("deadline exceeded after {elapsed_ms} ms")]
     DeadlineExceeded {
+        /// Time spent before giving up.
+        elapsed_ms: u64,
+    },
+    /// The caller cancelled the call ([`DetectParams::cancel`]).
+    #[error("cancelled after {elapsed_ms} ms")]
+    Cancelled {
         /// Time spent before giving up.
         elapsed_ms: u64,
     },
@@ -177,6 +217,7 @@ pub fn detect(
             return Err(DetectError::NoSuchModel(i));
         }
     }
+    check_deadline(params, start)?;
     let t0 = Instant::now();
     let edge_params = selected
         .iter()
@@ -309,8 +350,14 @@ pub fn detect(
     })
 }
 
-/// Fail with [`DetectError::DeadlineExceeded`] if the call's deadline has passed.
+/// Fail with [`DetectError::DeadlineExceeded`] if the call's deadline has passed, or with
+/// [`DetectError::Cancelled`] if the call was cancelled.
 pub fn check_deadline(params: &DetectParams, start: Instant) -> Result<(), DetectError> {
+    if params.cancel.as_ref().is_some_and(Cancel::is_cancelled) {
+        return Err(DetectError::Cancelled {
+            elapsed_ms: start.elapsed().as_millis() as u64,
+        });
+    }
     match params.deadline {
         Some(d) if Instant::now() >= d => Err(DetectError::DeadlineExceeded {
             elapsed_ms: start.elapsed().as_millis() as u64,
