@@ -217,7 +217,10 @@ fn bench_boosted(
                 pct(by_stage),
             );
             let fr: Vec<String> = frac.iter().map(|f| format!("{:.3}", f)).collect();
-            println!("  fraction of windows reaching each stage: {}", fr.join(" "));
+            println!(
+                "  fraction of windows reaching each stage: {}",
+                fr.join(" ")
+            );
             rows.push(json!({
                 "model": m.name, "priors": prior, "median_ms": med(total), "channels_ms": med(chan),
                 "integrals_ms": med(integ), "cascade_ms": med(casc),

@@ -595,7 +595,13 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
     }
     if let Some(p) = &a.reliability_plot {
         rel_curves.push(("ideal".into(), vec![(0.0, 0.0), (1.0, 1.0)]));
-        let png = plot_xy(&rel_curves, 600, 600, "MEAN SCORE OF BIN", "OBSERVED PRECISION");
+        let png = plot_xy(
+            &rel_curves,
+            600,
+            600,
+            "MEAN SCORE OF BIN",
+            "OBSERVED PRECISION",
+        );
         std::fs::write(p, png).map_err(|e| format!("{}: {e}", p.display()))?;
     }
     if let Some(p) = &a.out {
