@@ -41,7 +41,8 @@ pub struct ParamsDto {
     /// Model names to run; empty, absent or `["all"]` = every model. As a form field: a
     /// comma-separated list or `all`.
     pub models: Option<Vec<String>>,
-    /// Minimum final score in `[0, 1]` (default 0.05).
+    /// Minimum final score in `[0, 1]` (default 0.3). Scores of calibrated models estimate
+    /// precision, so the threshold means the same for every class and model.
     pub min_score: Option<f64>,
     /// At most this many detections, 1 ..= 1000 (default 100).
     pub max_detections: Option<u64>,
@@ -130,7 +131,8 @@ pub struct DetectionDto {
     pub template: String,
     /// Box, pixels.
     pub bbox: BBoxDto,
-    /// Final score = appearance × prior.
+    /// Final score in `[0, 1]`: appearance × prior, mapped by the model's score calibration
+    /// (the precision such detections had in cross-validation), fused across a class's models.
     pub score: f32,
     /// p(object | appearance).
     pub appearance: f32,
