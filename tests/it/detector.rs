@@ -466,3 +466,42 @@ fn a_cancelled_detection_stops() {
         Err(DetectError::Cancelled { .. })
     ));
 }
+
+/// What ships in `models/` is what the server loads: seven chamfer classes, box's boosted
+/// cascade, and every model carrying the calibration that `models/score_calibration.json`
+/// records for it.
+#[test]
+fn shipped_models_load_with_their_score_calibrations() {
+    use depthprior::model::ModelBody;
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models");
+    let reg = Registry::load_paths(&[dir.clone()]).expect("shipped models load");
+    let cal: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(dir.join("score_calibration.json")).expect("calibration file"),
+    )
+    .expect("json");
+    let mut chamfer = Vec::new();
+    let mut boosted = Vec::new();
+    for m in &reg.models {
+        match m.body {
+            ModelBody::Chamfer(_) => chamfer.push(m.class.as_str()),
+            ModelBody::Boost(_) => boosted.push(m.class.as_str()),
+        }
+        let c = m
+            .score_calibration
+            .unwrap_or_else(|| panic!("{} has no calibration", m.name));
+        let rec = &cal["models"][&m.name];
+        assert!(
+            (rec["a"].as_f64().unwrap() as f32 - c.a).abs() < 1e-6,
+            "{}",
+            m.name
+        );
+        assert!(
+            (rec["b"].as_f64().unwrap() as f32 - c.b).abs() < 1e-6,
+            "{}",
+            m.name
+        );
+    }
+    chamfer.sort();
+    assert_eq!(chamfer, ["bowl", "box", "can", "mug", "pot", "tin", "tube"]);
+    assert_eq!(boosted, ["box"]);
+}
