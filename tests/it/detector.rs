@@ -474,7 +474,7 @@ fn a_cancelled_detection_stops() {
 fn shipped_models_load_with_their_score_calibrations() {
     use depthprior::model::ModelBody;
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models");
-    let reg = Registry::load_paths(&[dir.clone()]).expect("shipped models load");
+    let reg = Registry::load_paths(std::slice::from_ref(&dir)).expect("shipped models load");
     let cal: serde_json::Value = serde_json::from_slice(
         &std::fs::read(dir.join("score_calibration.json")).expect("calibration file"),
     )
