@@ -196,8 +196,9 @@ fn fit_calibrations(run: &Run, exclude: Option<usize>) -> BTreeMap<String, Score
 /// How a run's per-model detections are turned into final ones.
 #[derive(Clone, Copy, PartialEq)]
 enum Post {
-    /// Raw scores, one NMS over the models of a class.
-    Raw,
+    /// Scores as the detector gave them (raw for models built per fold, the models' own
+    /// calibration for given model files), combined by `fusion`.
+    AsIs(Fusion),
     /// Cross-fitted calibration (fitted on the other folds), then `fusion`.
     Calibrated(Fusion),
 }
@@ -205,12 +206,11 @@ enum Post {
 /// The final detections of every frame under `post`.
 fn finish(run: &Run, post: Post, nms_iou: f32, folds: usize) -> Vec<FrameEval> {
     let cals: Vec<BTreeMap<String, ScoreCalibration>> = match post {
-        Post::Raw => Vec::new(),
+        Post::AsIs(_) => Vec::new(),
         Post::Calibrated(_) => (0..folds).map(|f| fit_calibrations(run, Some(f))).collect(),
     };
     let fusion = match post {
-        Post::Raw => Fusion::Nms,
-        Post::Calibrated(f) => f,
+        Post::AsIs(f) | Post::Calibrated(f) => f,
     };
     run.frames
         .iter()
@@ -507,7 +507,8 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
     let primary = if nfolds > 0 {
         Post::Calibrated(Fusion::default())
     } else {
-        Post::Raw
+        // As the server would answer: the files' calibrations, the default fusion.
+        Post::AsIs(Fusion::default())
     };
     let mut reliability_doc = Vec::new();
     let mut rel_curves = Vec::new();
@@ -525,7 +526,7 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
         if nfolds > 0 && run.prior && run.switches == PriorSwitches::ALL {
             // Fusion and calibration, measured on the same detections.
             let variants = [
-                ("raw scores, NMS across models", Post::Raw),
+                ("raw scores, NMS across models", Post::AsIs(Fusion::Nms)),
                 (
                     "calibrated, NMS across models",
                     Post::Calibrated(Fusion::Nms),
