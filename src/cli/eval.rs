@@ -504,7 +504,9 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
     // Cross-fitted calibration needs folds; with given models their own calibration (if
     // any) was applied by the detector already.
     let nfolds = a.folds.unwrap_or(0);
-    let primary = if nfolds > 0 {
+    // With one model per class (the ablation) a calibration cannot change a class's ranking,
+    // and cross-fitting it per fold only adds noise between folds: scores as they are.
+    let primary = if nfolds > 0 && !a.ablate_priors {
         Post::Calibrated(Fusion::default())
     } else {
         // As the server would answer: the files' calibrations, the default fusion.
