@@ -174,16 +174,25 @@ fn report(model: &BoostModel, frame: &Frame) {
         let t = std::time::Instant::now();
         let feats = FrameFeatures::new(frame, Default::default());
         let depth_ms = t.elapsed().as_secs_f64() * 1e3;
+        let tp = std::time::Instant::now();
+        let params = DetectParams {
+            floor_plane: if use_prior {
+                depthprior::boost::estimate_support_plane(frame.depth.as_ref(), &frame.camera)
+            } else {
+                None
+            },
+            ..params
+        };
+        let plane_ms = tp.elapsed().as_secs_f64() * 1e3;
         let (c, s) = search_detailed(model, &feats, &params).expect("no deadline");
         let total = t.elapsed().as_secs_f64() * 1e3;
         println!(
-            "priors {}: {} windows, {} candidates, total {total:.1} ms = depth integrals {depth_ms:.1} + channels+integrals {:.1} (of which integrals {:.1}) + plane {:.1} + priors&cascade {:.1}",
+            "priors {}: {} windows, {} candidates, total {total:.1} ms = depth integrals {depth_ms:.1} + channels+integrals {:.1} (of which integrals {:.1}) + plane {plane_ms:.1} + priors&cascade {:.1}",
             if use_prior { "on " } else { "off" },
             s.windows,
             c.len(),
             s.channels_ms,
             s.integrals_ms,
-            s.plane_ms,
             s.cascade_ms
         );
         println!(

@@ -5,7 +5,7 @@
 #      class, a boosted cascade for classes with >= 40 boxes); each model's score calibration
 #      is fitted on its cross-validated detections -> models/score_calibration.json;
 #   2. build-models on all 45 frames with those settings, embedding the calibrations.
-# Takes about 30 min on 2 cores. Usage: models/rebuild.sh [DATASET]
+# Took 23 min here (2 shared cores). Usage: models/rebuild.sh [DATASET]
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${1:-../shared/data/mosd-learn}

@@ -145,14 +145,8 @@ pub struct BoostStats {
     pub channels_ms: f64,
     /// Summed-area tables, ms (part of `channels_ms`).
     pub integrals_ms: f64,
-    /// Plane estimation, ms.
-    pub plane_ms: f64,
     /// Window loop (priors + cascade), ms.
     pub cascade_ms: f64,
-    /// The support plane used: given, or estimated by RANSAC (`estimated = true`).
-    pub plane: Option<Plane>,
-    /// Whether `plane` was estimated from the depth map.
-    pub plane_estimated: bool,
 }
 
 impl BoostStats {
@@ -363,23 +357,17 @@ pub fn search_windows(
     Ok((all, stats))
 }
 
-/// The support plane for a search: `given` if any, else RANSAC on `depth` (None if that
-/// fails). Returns the plane and whether it was estimated.
-pub fn support_plane(
-    given: Option<Plane>,
-    depth: Option<&Depth>,
-    camera: &Camera,
-) -> (Option<Plane>, bool) {
-    if given.is_some() {
-        return (given, false);
-    }
-    match depth.map(|d| fit_ransac(d, camera, &RansacParams::default())) {
-        Some(Ok(fit)) => (Some(fit.plane), true),
-        _ => (None, false),
-    }
+/// The support plane estimated from `depth` by RANSAC, `None` without depth or if the fit
+/// fails (the height prior is then neutral). The facade calls it once per frame.
+pub fn estimate_support_plane(depth: Option<&Depth>, camera: &Camera) -> Option<Plane> {
+    depth
+        .and_then(|d| fit_ransac(d, camera, &RansacParams::default()).ok())
+        .map(|fit| fit.plane)
 }
 
-/// Run the cascade over the frame's windows, with detailed statistics.
+/// Run the cascade over the frame's windows, with detailed statistics. The height prior uses
+/// `params.floor_plane` (neutral when `None`); estimating one is the caller's job, done once
+/// per frame by [`crate::detect::detect`].
 pub fn search_detailed(
     model: &BoostModel,
     feats: &FrameFeatures,
@@ -397,14 +385,6 @@ pub fn search_detailed(
     } else {
         PriorSwitches::NONE
     };
-    let t1 = Instant::now();
-    let (plane, estimated) = if params.use_prior && switches.height && model.priors.height.is_some()
-    {
-        support_plane(params.floor_plane, frame.depth.as_ref(), &frame.camera)
-    } else {
-        (params.floor_plane, false)
-    };
-    let plane_ms = t1.elapsed().as_secs_f64() * 1e3;
     let input = SearchInput {
         gray: &frame.gray,
         depth: if params.use_prior {
@@ -413,7 +393,7 @@ pub fn search_detailed(
             None
         },
         camera: frame.camera,
-        plane,
+        plane: params.floor_plane,
     };
     let t2 = Instant::now();
     let (c, mut stats) = search_windows(
@@ -427,10 +407,7 @@ pub fn search_detailed(
     )?;
     stats.channels_ms = channels_ms;
     stats.integrals_ms = set.integrals_ms;
-    stats.plane_ms = plane_ms;
     stats.cascade_ms = t2.elapsed().as_secs_f64() * 1e3;
-    stats.plane = plane;
-    stats.plane_estimated = estimated;
     Ok((c, stats))
 }
 

@@ -154,7 +154,7 @@ fn bench_boosted(
     frames: &[depthprior::raster::Frame],
     base: &DetectParams,
 ) -> Result<Vec<serde_json::Value>, String> {
-    use depthprior::boost::search_detailed;
+    use depthprior::boost::{estimate_support_plane, search_detailed};
     use depthprior::detect::FrameFeatures;
     use depthprior::model::ModelBody;
     let pool = rayon::ThreadPoolBuilder::new()
@@ -182,6 +182,15 @@ fn bench_boosted(
                 let t = Instant::now();
                 let (_, st) = pool
                     .install(|| {
+                        // As the facade does for a request without a plane.
+                        let params = DetectParams {
+                            floor_plane: if prior {
+                                estimate_support_plane(f.depth.as_ref(), &f.camera)
+                            } else {
+                                None
+                            },
+                            ..params.clone()
+                        };
                         let feats = FrameFeatures::new(f, Default::default());
                         search_detailed(bm, &feats, &params)
                     })

@@ -204,13 +204,16 @@ enum Post {
 }
 
 /// The final detections of every frame under `post`.
-fn finish(run: &Run, post: Post, nms_iou: f32, folds: usize) -> Vec<FrameEval> {
-    let cals: Vec<BTreeMap<String, ScoreCalibration>> = match post {
-        Post::AsIs(_) => Vec::new(),
-        Post::Calibrated(_) => (0..folds).map(|f| fit_calibrations(run, Some(f))).collect(),
-    };
-    let fusion = match post {
-        Post::AsIs(f) | Post::Calibrated(f) => f,
+/// `cross_fitted[f]` is the calibration for fold `f`, fitted on the other folds.
+fn finish(
+    run: &Run,
+    post: Post,
+    nms_iou: f32,
+    cross_fitted: &[BTreeMap<String, ScoreCalibration>],
+) -> Vec<FrameEval> {
+    let (cals, fusion) = match post {
+        Post::AsIs(f) => (&[][..], f),
+        Post::Calibrated(f) => (cross_fitted, f),
     };
     run.frames
         .iter()
@@ -515,7 +518,10 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
     let mut reliability_doc = Vec::new();
     let mut rel_curves = Vec::new();
     for run in &runs {
-        let frames = finish(run, primary, 0.5, nfolds);
+        let cross_fitted: Vec<BTreeMap<String, ScoreCalibration>> = (0..nfolds)
+            .map(|f| fit_calibrations(run, Some(f)))
+            .collect();
+        let frames = finish(run, primary, 0.5, &cross_fitted);
         let rep = evaluate(&frames, a.iou, &modelled).map_err(|e| e.to_string())?;
         let mut ms = run.ms.clone();
         ms.sort_by(f64::total_cmp);
@@ -541,7 +547,7 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
             println!("\nscores and fusion ({}):", run.label);
             let mut fusion_doc = Vec::new();
             for (name, post) in variants {
-                let r = evaluate(&finish(run, post, 0.5, nfolds), a.iou, &modelled)
+                let r = evaluate(&finish(run, post, 0.5, &cross_fitted), a.iou, &modelled)
                     .map_err(|e| e.to_string())?;
                 let per: Vec<String> = r
                     .evaluated

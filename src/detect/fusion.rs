@@ -68,17 +68,12 @@ pub fn combine<T, K: PartialEq>(
     max: usize,
 ) -> Vec<T> {
     match fusion {
-        Fusion::Separate => per_class_nms(
-            items,
-            |t| key(t).0,
-            |t| {
-                let (_, _, b, s) = key(t);
-                (b, s)
-            },
-            // Each model's NMS has run already: only cap and order here.
-            f32::INFINITY,
-            max,
-        ),
+        Fusion::Separate => {
+            // Each model's NMS has run already: only order (stable) and cap here.
+            items.sort_by(|a, b| key(b).3.total_cmp(&key(a).3));
+            items.truncate(max);
+            items
+        }
         Fusion::Nms | Fusion::NoisyOr => {
             if fusion == Fusion::NoisyOr {
                 let keys: Vec<_> = items.iter().map(&key).collect();

@@ -242,7 +242,7 @@ pub fn detect(
             ModelBody::Chamfer(_) => false,
         });
     let estimated_floor = if needs_plane {
-        crate::boost::support_plane(None, frame.depth.as_ref(), &frame.camera).0
+        crate::boost::estimate_support_plane(frame.depth.as_ref(), &frame.camera)
     } else {
         None
     };
