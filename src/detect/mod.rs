@@ -193,6 +193,61 @@ pub struct DetectOutput {
     /// estimated from depth (RANSAC); `None` when a plane was given, no model needed one, or
     /// the estimate failed (the height prior is then neutral).
     pub estimated_floor: Option<Plane>,
+    /// What the caller should know about this answer (missing or unusable depth), in a fixed
+    /// order, no duplicates.
+    pub warnings: Vec<DetectWarning>,
+}
+
+/// Below this fraction of valid depth pixels a frame's depth is reported as unusable.
+pub const MIN_USABLE_DEPTH_FRACTION: f32 = 0.05;
+
+/// Something about the input that changed how the answer was made.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum DetectWarning {
+    /// The frame carried no depth: every depth prior is neutral, and each window is scored
+    /// with its model's calibration for windows without depth.
+    DepthMissing,
+    /// The frame's depth has fewer than [`MIN_USABLE_DEPTH_FRACTION`] valid pixels: as for
+    /// missing depth, almost every window falls back to the neutral prior.
+    DepthUnusable,
+}
+
+impl DetectWarning {
+    /// The stable wire code (`depth_missing`, `depth_unusable`).
+    pub fn code(self) -> &'static str {
+        match self {
+            DetectWarning::DepthMissing => "depth_missing",
+            DetectWarning::DepthUnusable => "depth_unusable",
+        }
+    }
+
+    /// One sentence for people.
+    pub fn message(self) -> &'static str {
+        match self {
+            DetectWarning::DepthMissing => {
+                "no depth was given: depth priors are neutral and scores use the no-depth calibration"
+            }
+            DetectWarning::DepthUnusable => {
+                "fewer than 5% of depth pixels are valid: depth priors are mostly neutral"
+            }
+        }
+    }
+}
+
+/// The warnings a frame's depth calls for.
+pub fn depth_warnings(frame: &Frame) -> Vec<DetectWarning> {
+    match &frame.depth {
+        None => vec![DetectWarning::DepthMissing],
+        Some(d) => {
+            let n = d.data.len().max(1);
+            let valid = d.data.iter().filter(|&&z| z > 0.0).count();
+            if (valid as f32) < MIN_USABLE_DEPTH_FRACTION * n as f32 {
+                vec![DetectWarning::DepthUnusable]
+            } else {
+                Vec::new()
+            }
+        }
+    }
 }
 
 fn ms_since(t: Instant) -> f64 {
@@ -347,6 +402,7 @@ pub fn detect(
         },
         stats,
         estimated_floor,
+        warnings: depth_warnings(frame),
     })
 }
 

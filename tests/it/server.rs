@@ -112,6 +112,7 @@ pub(crate) fn empty_output() -> DetectOutput {
         timing: Default::default(),
         stats: Default::default(),
         estimated_floor: None,
+        warnings: Vec::new(),
     }
 }
 
