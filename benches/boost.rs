@@ -172,7 +172,7 @@ fn report(model: &BoostModel, frame: &Frame) {
             ..Default::default()
         };
         let t = std::time::Instant::now();
-        let feats = FrameFeatures::new(frame, Default::default());
+        let feats = FrameFeatures::new(frame);
         let depth_ms = t.elapsed().as_secs_f64() * 1e3;
         let tp = std::time::Instant::now();
         let params = DetectParams {
@@ -276,7 +276,7 @@ fn benches(c: &mut Criterion) {
             ..Default::default()
         };
         let (wall, cpu) = single_thread_ms(9, || {
-            let feats = FrameFeatures::new(&frame, Default::default());
+            let feats = FrameFeatures::new(&frame);
             search_detailed(&model, &feats, &params).expect("no deadline")
         });
         println!(
@@ -294,7 +294,7 @@ fn benches(c: &mut Criterion) {
         };
         g.bench_function(if use_prior { "priors" } else { "no_priors" }, |b| {
             b.iter(|| {
-                let feats = FrameFeatures::new(&frame, Default::default());
+                let feats = FrameFeatures::new(&frame);
                 black_box(search_detailed(&model, &feats, &params).expect("no deadline"))
             })
         });

@@ -11,7 +11,7 @@ cd "$(dirname "$0")/.."
 DATA=${1:-../shared/data/mosd-learn}
 cargo build --release --quiet
 BIN=${CARGO_TARGET_DIR:-target}/release/depthprior
-"$BIN" eval --dataset "$DATA" --folds 5 --boost --compare \
+"$BIN" eval --dataset "$DATA" --folds 5 --boost --compare --depthless \
     --fit-score-calibration models/score_calibration.json \
     --out "${CARGO_TARGET_DIR:-target}/cv_report.json" \
     --plot docs/pr_cv5.png --reliability-plot docs/reliability_cv5.png

@@ -624,6 +624,7 @@ mod tests {
                 source: "test".into(),
                 size_prior: None,
                 score_calibration: None,
+                score_calibration_no_depth: None,
                 body: ModelBody::Boost(m),
             }])
             .unwrap()

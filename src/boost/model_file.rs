@@ -302,6 +302,7 @@ pub fn from_json(
         source: file.to_string(),
         size_prior: None,
         score_calibration: None,
+        score_calibration_no_depth: None,
         body: ModelBody::Boost(model),
     })
 }

@@ -226,7 +226,7 @@ pub fn calibration_samples(
     };
     let mut out = Vec::new();
     for tf in data.select(train) {
-        let feats = FrameFeatures::new(&tf.frame, m.params.edges);
+        let feats = FrameFeatures::new(&tf.frame);
         let Ok((cands, _)) = chamfer_search(&m, &feats, &params) else {
             continue;
         };

@@ -28,9 +28,13 @@ pub struct Template {
 }
 
 impl Template {
-    /// The left-right mirror: u → aspect − u, θ → π − θ (mod π).
+    /// The left-right mirror: u → aspect − u − 1/h, θ → π − θ (mod π). `u` is a pixel's
+    /// *left* edge over the box height `h` (`model_height_px`), so the pixel in column `x` of
+    /// a `W`-pixel-wide box mirrors to column `W − 1 − x`, whose left edge is
+    /// `aspect − u − 1/h`.
     pub fn mirror(&self) -> Template {
         let pi = std::f32::consts::PI;
+        let px = 1.0 / self.model_height_px.max(1.0);
         Template {
             id: format!("{}_mirror", self.id),
             aspect: self.aspect,
@@ -41,7 +45,7 @@ impl Template {
                 .map(|e| {
                     let t = pi - e.theta;
                     Edgel {
-                        u: self.aspect - e.u,
+                        u: (self.aspect - e.u - px).max(0.0),
                         v: e.v,
                         theta: if t >= pi { t - pi } else { t },
                     }
@@ -375,6 +379,48 @@ mod tests {
                     && (a.v - b.v).abs() < 1e-6
                     && (a.theta - b.theta).abs() < 1e-5
             );
+        }
+    }
+
+    /// Mirroring a template gives the template of the mirrored mask: the same edgels, in
+    /// template units and, once scaled, on the same pixels (at the model scale and 1.5×, 2×,
+    /// 3× it).
+    #[test]
+    fn mirror_equals_the_template_of_the_flipped_mask() {
+        let (w, h) = (120usize, 100usize);
+        // An L: asymmetric left-right.
+        let mut m = rect_mask(w, h, 20, 10, 45, 90);
+        for y in 60..90 {
+            for x in 45..100 {
+                m[y * w + x] = 1;
+            }
+        }
+        let flipped: Vec<u8> = (0..w * h).map(|i| m[(i / w) * w + (w - 1 - i % w)]).collect();
+        let t = extract_template("l", w, h, &m, 100_000).unwrap().mirror();
+        let f = extract_template("l", w, h, &flipped, 100_000).unwrap();
+        assert_eq!(t.edgels.len(), f.edgels.len());
+        assert!((t.aspect - f.aspect).abs() < 1e-6);
+        let key = |e: &Edgel, s: f32| {
+            // A hair up: u·h is an integer up to rounding, on both sides.
+            ((e.u * s + 1e-3).floor() as i64, (e.v * s + 1e-3).floor() as i64)
+        };
+        for scale in [1.0f32, 1.5, 2.0, 3.0] {
+            let s = t.model_height_px * scale;
+            let mut a: Vec<_> = t.edgels.iter().map(|e| key(e, s)).collect();
+            let mut b: Vec<_> = f.edgels.iter().map(|e| key(e, s)).collect();
+            a.sort();
+            b.sort();
+            assert_eq!(a, b, "scale {scale}");
+        }
+        // Orientations match edgel by edgel (the same pixel in both).
+        let mut a: Vec<_> = t.edgels.iter().map(|e| (key(e, t.model_height_px), e.theta)).collect();
+        let mut b: Vec<_> = f.edgels.iter().map(|e| (key(e, f.model_height_px), e.theta)).collect();
+        a.sort_by(|x, y| x.0.cmp(&y.0));
+        b.sort_by(|x, y| x.0.cmp(&y.0));
+        for ((pa, ta), (pb, tb)) in a.iter().zip(&b) {
+            assert_eq!(pa, pb);
+            let d = (ta - tb).abs();
+            assert!(d.min(std::f32::consts::PI - d) < 1e-4, "{pa:?}: {ta} vs {tb}");
         }
     }
 

@@ -191,7 +191,7 @@ fn bench_boosted(
                             },
                             ..params.clone()
                         };
-                        let feats = FrameFeatures::new(f, Default::default());
+                        let feats = FrameFeatures::new(f);
                         search_detailed(bm, &feats, &params)
                     })
                     .map_err(|e| e.to_string())?;

@@ -45,13 +45,17 @@ pub struct BuildModelsArgs {
 }
 
 /// The `models` map of a score-calibration file, validated.
-fn read_calibrations(p: &Path) -> Result<BTreeMap<String, ScoreCalibration>, String> {
+/// The calibrations under `key` (`models`: required; `models_no_depth`: optional, empty when
+/// absent) of a file written by `eval --fit-score-calibration`.
+fn read_calibrations(p: &Path, key: &str) -> Result<BTreeMap<String, ScoreCalibration>, String> {
     let v: serde_json::Value = serde_json::from_slice(&super::common::read(p)?)
         .map_err(|e| format!("{}: {e}", p.display()))?;
-    let models = v
-        .get("models")
-        .and_then(|m| m.as_object())
-        .ok_or_else(|| format!("{}: needs an object `models`", p.display()))?;
+    let models = match v.get(key) {
+        None if key != "models" => return Ok(BTreeMap::new()),
+        m => m
+            .and_then(|m| m.as_object())
+            .ok_or_else(|| format!("{}: needs an object `{key}`", p.display()))?,
+    };
     models
         .iter()
         .map(|(name, c)| {
@@ -61,7 +65,7 @@ fn read_calibrations(p: &Path) -> Result<BTreeMap<String, ScoreCalibration>, Str
                 .and_then(|(a, b)| ScoreCalibration::new(a, b))
                 .map(|c| (name.clone(), c))
                 .ok_or_else(|| {
-                    format!("{}: models.{name} needs finite a and b ≥ 0.05", p.display())
+                    format!("{}: {key}.{name} needs finite a and b ≥ 0.05", p.display())
                 })
         })
         .collect()
@@ -87,9 +91,12 @@ pub fn run(a: BuildModelsArgs) -> Result<(), String> {
         eprintln!("{n}");
     }
     let models = built.models;
-    let cals = match &a.score_calibration {
-        Some(p) => read_calibrations(p)?,
-        None => BTreeMap::new(),
+    let (cals, cals_nd) = match &a.score_calibration {
+        Some(p) => (
+            read_calibrations(p, "models")?,
+            read_calibrations(p, "models_no_depth")?,
+        ),
+        None => (BTreeMap::new(), BTreeMap::new()),
     };
     let command = format!(
         "depthprior build-models --dataset {} --out {} --views {} --sigma-floor {} --boost-min-boxes {}{}",
@@ -112,6 +119,7 @@ pub fn run(a: BuildModelsArgs) -> Result<(), String> {
         });
         let mut f = to_file(&m.class, "1", m, prov);
         f.score_calibration = cals.get(&m.class).map(score_calibration_json);
+        f.score_calibration_no_depth = cals_nd.get(&m.class).map(score_calibration_json);
         let path = a.out.join(format!("{}.chamfer.json", m.class));
         validate(&path.display().to_string(), &f).map_err(|e| e.to_string())?;
         std::fs::write(&path, serde_json::to_string(&f).expect("json"))
@@ -149,6 +157,9 @@ pub fn run(a: BuildModelsArgs) -> Result<(), String> {
             let mut doc = to_json(&model, &name, "1", training);
             if let Some(c) = cals.get(&name) {
                 doc["score_calibration"] = score_calibration_json(c);
+            }
+            if let Some(c) = cals_nd.get(&name) {
+                doc["score_calibration_no_depth"] = score_calibration_json(c);
             }
             let path = a.out.join(format!("{class}.boost.json"));
             let text = serde_json::to_string(&doc).expect("json");

@@ -104,6 +104,11 @@ pub struct EvalArgs {
     /// precision) of raw and cross-fitted calibrated scores to this PNG.
     #[arg(long)]
     pub reliability_plot: Option<PathBuf>,
+    /// Also evaluate the prior run with every test frame's depth removed (as a request
+    /// without depth): its own AP table, and with --fit-score-calibration the calibrations
+    /// for windows without depth (`models_no_depth`).
+    #[arg(long)]
+    pub depthless: bool,
     /// Write the JSON report here.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -116,10 +121,13 @@ pub struct EvalArgs {
 struct Run {
     label: &'static str,
     prior: bool,
+    /// Test frames are run without their depth.
+    no_depth: bool,
     /// Which geometric priors boosted models apply (with `prior`).
     switches: PriorSwitches,
     /// Per test frame: its fold, its ground truth, and every model's own detections (raw
-    /// scores, each model's NMS only) tagged with the model's name.
+    /// scores, each model's NMS only) tagged with the model's name and whether the window
+    /// had usable depth.
     frames: Vec<TaggedFrame>,
     ms: Vec<f64>,
 }
@@ -127,14 +135,18 @@ struct Run {
 struct TaggedFrame {
     fold: usize,
     gt: Vec<GtBox>,
-    dets: Vec<(String, DetBox)>,
+    dets: Vec<(String, DetBox, bool)>,
 }
+
+/// A score calibration's key: the model's name, and whether it is for windows with depth.
+type CalKey = (String, bool);
 
 impl Run {
     fn new(label: &'static str, prior: bool, switches: PriorSwitches) -> Run {
         Run {
             label,
             prior,
+            no_depth: false,
             switches,
             frames: Vec::new(),
             ms: Vec::new(),
@@ -146,25 +158,23 @@ impl Run {
 const CALIBRATION_SHRINK: f64 = 20.0;
 
 /// `(raw score, is true positive)` of each model's own detections on the frames whose fold is
-/// not `exclude` (detections matching suspect boxes left out).
-fn calibration_samples(run: &Run, exclude: Option<usize>) -> BTreeMap<String, Vec<(f32, bool)>> {
-    let mut out: BTreeMap<String, Vec<(f32, bool)>> = BTreeMap::new();
+/// not `exclude` (detections matching suspect boxes left out), keyed by model and by whether
+/// the window had depth.
+fn calibration_samples(run: &Run, exclude: Option<usize>) -> BTreeMap<CalKey, Vec<(f32, bool)>> {
+    let mut out: BTreeMap<CalKey, Vec<(f32, bool)>> = BTreeMap::new();
     for f in run.frames.iter().filter(|f| Some(f.fold) != exclude) {
-        let mut names: Vec<&String> = f.dets.iter().map(|(m, _)| m).collect();
+        let mut names: Vec<&String> = f.dets.iter().map(|(m, _, _)| m).collect();
         names.sort();
         names.dedup();
         for name in names {
+            let mine: Vec<&(String, DetBox, bool)> =
+                f.dets.iter().filter(|(m, _, _)| m == name).collect();
             let fe = FrameEval {
                 gt: f.gt.clone(),
-                dets: f
-                    .dets
-                    .iter()
-                    .filter(|(m, _)| m == name)
-                    .map(|(_, d)| d.clone())
-                    .collect(),
+                dets: mine.iter().map(|(_, d, _)| d.clone()).collect(),
             };
-            let v = out.entry(name.clone()).or_default();
-            for (d, o) in fe.dets.iter().zip(match_frame(&fe, DEFAULT_IOU)) {
+            for ((_, d, has_depth), o) in mine.iter().zip(match_frame(&fe, DEFAULT_IOU)) {
+                let v = out.entry((name.clone(), *has_depth)).or_default();
                 match o {
                     Outcome::TruePositive => v.push((d.score, true)),
                     Outcome::FalsePositive => v.push((d.score, false)),
@@ -177,20 +187,37 @@ fn calibration_samples(run: &Run, exclude: Option<usize>) -> BTreeMap<String, Ve
 }
 
 /// Per-model score calibrations fitted on the frames outside fold `exclude` (all frames with
-/// `None`), each pulled toward the pooled fit; models whose fit fails get the pooled one.
-fn fit_calibrations(run: &Run, exclude: Option<usize>) -> BTreeMap<String, ScoreCalibration> {
+/// `None`), separately for windows with and without depth, each pulled toward the fit pooled
+/// over all models of its kind; models whose fit fails get the pooled one.
+fn fit_calibrations(run: &Run, exclude: Option<usize>) -> BTreeMap<CalKey, ScoreCalibration> {
     let samples = calibration_samples(run, exclude);
-    let pooled: Vec<(f32, bool)> = samples.values().flatten().copied().collect();
-    let Ok(pooled) = calibration::fit(&pooled, None) else {
-        return BTreeMap::new();
-    };
-    samples
-        .iter()
-        .map(|(m, v)| {
+    let mut out = BTreeMap::new();
+    for kind in [true, false] {
+        let pooled: Vec<(f32, bool)> = samples
+            .iter()
+            .filter(|((_, k), _)| *k == kind)
+            .flat_map(|(_, v)| v.iter().copied())
+            .collect();
+        let Ok(pooled) = calibration::fit(&pooled, None) else {
+            continue;
+        };
+        for ((m, k), v) in samples.iter().filter(|((_, k), _)| *k == kind) {
             let c = calibration::fit(v, Some((CALIBRATION_SHRINK, pooled))).unwrap_or(pooled);
-            (m.clone(), c)
-        })
-        .collect()
+            out.insert((m.clone(), *k), c);
+        }
+    }
+    out
+}
+
+/// The calibration of a model's window: the one of its kind (with or without depth), else
+/// the other one.
+fn calibration_for<'c>(
+    cals: &'c BTreeMap<CalKey, ScoreCalibration>,
+    model: &str,
+    has_depth: bool,
+) -> Option<&'c ScoreCalibration> {
+    cals.get(&(model.to_string(), has_depth))
+        .or_else(|| cals.get(&(model.to_string(), !has_depth)))
 }
 
 /// How a run's per-model detections are turned into final ones.
@@ -209,7 +236,7 @@ fn finish(
     run: &Run,
     post: Post,
     nms_iou: f32,
-    cross_fitted: &[BTreeMap<String, ScoreCalibration>],
+    cross_fitted: &[BTreeMap<CalKey, ScoreCalibration>],
 ) -> Vec<FrameEval> {
     let (cals, fusion) = match post {
         Post::AsIs(f) => (&[][..], f),
@@ -218,16 +245,19 @@ fn finish(
     run.frames
         .iter()
         .map(|f| {
-            let mut names: Vec<&String> = f.dets.iter().map(|(m, _)| m).collect();
+            let mut names: Vec<&String> = f.dets.iter().map(|(m, _, _)| m).collect();
             names.sort();
             names.dedup();
             let items: Vec<(usize, DetBox)> = f
                 .dets
                 .iter()
-                .map(|(m, d)| {
+                .map(|(m, d, has_depth)| {
                     let mi = names.binary_search(&m).unwrap_or(0);
                     let mut d = d.clone();
-                    if let Some(c) = cals.get(f.fold).and_then(|c| c.get(m)) {
+                    if let Some(c) = cals
+                        .get(f.fold)
+                        .and_then(|c| calibration_for(c, m, *has_depth))
+                    {
                         d.score = c.apply(d.score);
                     }
                     (mi, d)
@@ -260,14 +290,15 @@ fn runs_of(a: &EvalArgs) -> Vec<Run> {
         spread,
     };
     if a.ablate_priors {
-        vec![
+        return vec![
             Run::new("image only", false, PriorSwitches::NONE),
             Run::new("+ height", true, only(false, true, false)),
             Run::new("+ size", true, only(true, false, false)),
             Run::new("+ disparity", true, only(false, false, true)),
             Run::new("all priors", true, PriorSwitches::ALL),
-        ]
-    } else if a.compare {
+        ];
+    }
+    let mut runs = if a.compare {
         vec![
             Run::new("no prior", false, PriorSwitches::ALL),
             Run::new("prior", true, PriorSwitches::ALL),
@@ -276,7 +307,13 @@ fn runs_of(a: &EvalArgs) -> Vec<Run> {
         vec![Run::new("no prior", false, PriorSwitches::ALL)]
     } else {
         vec![Run::new("prior", true, PriorSwitches::ALL)]
+    };
+    if a.depthless {
+        let mut r = Run::new("prior, no depth", true, PriorSwitches::ALL);
+        r.no_depth = true;
+        runs.push(r);
     }
+    runs
 }
 
 fn override_models(reg: &mut Registry, a: &EvalArgs) {
@@ -309,6 +346,7 @@ fn registry_of(
             source: "built in memory".into(),
             size_prior: Some(m.size_prior),
             score_calibration: None,
+            score_calibration_no_depth: None,
             body: ModelBody::Chamfer(m),
         })
         .collect();
@@ -320,6 +358,7 @@ fn registry_of(
         source: "trained in memory".into(),
         size_prior: None,
         score_calibration: None,
+        score_calibration_no_depth: None,
         body: ModelBody::Boost(m),
     }));
     Registry::from_models(loaded).map_err(|e| e.to_string())
@@ -471,7 +510,16 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                 ..DetectParams::default()
             };
             for tf in data.frames.iter().filter(|f| test.contains(&f.id)) {
-                let frame = &tf.frame;
+                let depthless;
+                let frame = if run.no_depth {
+                    depthless = depthprior::raster::Frame {
+                        depth: None,
+                        ..tf.frame.clone()
+                    };
+                    &depthless
+                } else {
+                    &tf.frame
+                };
                 let params = DetectParams {
                     floor_plane: planes.get(&tf.id).copied(),
                     ..params.clone()
@@ -493,6 +541,7 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                                     bbox: d.bbox,
                                     score: d.score,
                                 },
+                                d.depth_m.is_some(),
                             )
                         })
                         .collect(),
@@ -516,9 +565,11 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
         Post::AsIs(Fusion::default())
     };
     let mut reliability_doc = Vec::new();
+    let mut depth_run: Option<&Run> = None;
+    let mut no_depth_reliability = Vec::new();
     let mut rel_curves = Vec::new();
     for run in &runs {
-        let cross_fitted: Vec<BTreeMap<String, ScoreCalibration>> = (0..nfolds)
+        let cross_fitted: Vec<BTreeMap<CalKey, ScoreCalibration>> = (0..nfolds)
             .map(|f| fit_calibrations(run, Some(f)))
             .collect();
         let frames = finish(run, primary, 0.5, &cross_fitted);
@@ -531,7 +582,14 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
             curves.push((format!("{c} {}", run.label), rep.classes[c].curve.clone()));
         }
         let mut doc = report_json(&rep, &a, run, med);
-        if nfolds > 0 && run.prior && run.switches == PriorSwitches::ALL {
+        if nfolds > 0 && run.no_depth {
+            // The reliability of the cross-fitted no-depth scores: what a score means for a
+            // request without depth (kept in the calibration file, checked by a test).
+            let scored: Vec<(f32, bool)> =
+                rep.classes.values().flat_map(|c| c.scored.clone()).collect();
+            no_depth_reliability = reliability(&scored, 10);
+        }
+        if nfolds > 0 && run.prior && !run.no_depth && run.switches == PriorSwitches::ALL {
             // Fusion and calibration, measured on the same detections.
             let variants = [
                 ("raw scores, NMS across models", Post::AsIs(Fusion::Nms)),
@@ -578,29 +636,16 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
             }
             doc["scores_and_fusion"] = json!(fusion_doc);
             reliability_doc.push(run.label);
-            if let Some(p) = &a.fit_score_calibration {
-                let cals = fit_calibrations(run, None);
-                let file = json!({
-                    "what": "per-model score calibration p = sigmoid(a + b logit(raw)), fitted on the cross-validated detections of every fold",
-                    "dataset": a.dataset.display().to_string(),
-                    "folds": nfolds,
-                    "seed": a.seed,
-                    "models": cals.iter().map(|(m, c)| (m.clone(), score_calibration_json(c))).collect::<serde_json::Map<_, _>>(),
-                });
-                std::fs::write(p, serde_json::to_string_pretty(&file).expect("json"))
-                    .map_err(|e| format!("{}: {e}", p.display()))?;
-                eprintln!(
-                    "score calibrations of {} models → {}",
-                    cals.len(),
-                    p.display()
-                );
-            }
+            depth_run = Some(run);
         }
         docs.push(doc);
         reports.push(rep);
     }
     if runs.len() > 1 {
         print_summary(&runs, &reports);
+    }
+    if let Some(p) = &a.fit_score_calibration {
+        write_calibrations(p, &a, nfolds, depth_run, &runs, &no_depth_reliability)?;
     }
     if let Some(p) = &a.reliability_plot {
         rel_curves.push(("ideal".into(), vec![(0.0, 0.0), (1.0, 1.0)]));
@@ -626,6 +671,51 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
         let png = plot_pr(&curves, 900, 600);
         std::fs::write(p, png).map_err(|e| format!("{}: {e}", p.display()))?;
     }
+    Ok(())
+}
+
+/// Write the calibrations fitted on every fold: `models` from the prior run's windows with
+/// depth, `models_no_depth` from the depthless run's windows (with `--depthless`), and that
+/// run's cross-fitted reliability.
+fn write_calibrations(
+    p: &std::path::Path,
+    a: &EvalArgs,
+    nfolds: usize,
+    depth_run: Option<&Run>,
+    runs: &[Run],
+    no_depth_reliability: &[depthprior::eval::Bin],
+) -> Result<(), String> {
+    let Some(depth_run) = depth_run else {
+        return Err("--fit-score-calibration needs --folds and a run with all priors".into());
+    };
+    let of_kind = |run: &Run, kind: bool| -> serde_json::Map<String, serde_json::Value> {
+        let cals = fit_calibrations(run, None);
+        let mut names: Vec<&String> = cals.keys().map(|(m, _)| m).collect();
+        names.dedup();
+        names
+            .into_iter()
+            .filter_map(|m| {
+                calibration_for(&cals, m, kind).map(|c| (m.clone(), score_calibration_json(c)))
+            })
+            .collect()
+    };
+    let mut file = json!({
+        "what": "per-model score calibration p = sigmoid(a + b logit(raw)), fitted on the cross-validated detections of every fold: `models` on windows with depth, `models_no_depth` on the same cross-validation with every test frame's depth removed",
+        "dataset": a.dataset.display().to_string(),
+        "folds": nfolds,
+        "seed": a.seed,
+        "models": of_kind(depth_run, true),
+    });
+    if let Some(nd) = runs.iter().find(|r| r.no_depth) {
+        file["models_no_depth"] = json!(of_kind(nd, false));
+        file["no_depth_reliability"] = json!(no_depth_reliability
+            .iter()
+            .map(|b| json!({"lo": b.lo, "hi": b.hi, "mean_score": b.mean_score, "precision": b.precision, "count": b.count}))
+            .collect::<Vec<_>>());
+    }
+    std::fs::write(p, serde_json::to_string_pretty(&file).expect("json"))
+        .map_err(|e| format!("{}: {e}", p.display()))?;
+    eprintln!("score calibrations → {}", p.display());
     Ok(())
 }
 

@@ -1,6 +1,6 @@
 //! Per-frame features, computed once and shared by every model and window.
 
-use std::sync::OnceLock;
+use std::sync::{Arc, Mutex};
 
 use crate::raster::dt::{distance_transform, DistanceMap};
 use crate::raster::edges::{detect_edges, EdgeMap, EdgeParams};
@@ -25,70 +25,85 @@ pub struct ChamferFeatures {
 }
 
 /// Everything a frame's windows are scored from. Expensive parts are computed on first use.
+/// Edges (and everything built on them) are computed once per distinct [`EdgeParams`], so
+/// every chamfer model is scored on the edges it was built with, whatever other models run
+/// beside it.
 #[derive(Debug)]
 pub struct FrameFeatures<'a> {
     /// The frame.
     pub frame: &'a Frame,
-    /// Edge settings.
-    pub edge_params: EdgeParams,
     /// Integral images of valid depth (None without depth).
     pub depth: Option<DepthIntegrals>,
-    chamfer: OnceLock<ChamferFeatures>,
+    chamfer: Mutex<Vec<(EdgeParams, Arc<ChamferFeatures>)>>,
 }
 
 impl<'a> FrameFeatures<'a> {
     /// Prepare the features of `frame`; depth integrals are built now (cheap), edges lazily.
-    pub fn new(frame: &'a Frame, edge_params: EdgeParams) -> FrameFeatures<'a> {
+    pub fn new(frame: &'a Frame) -> FrameFeatures<'a> {
         FrameFeatures {
             frame,
-            edge_params,
             depth: frame.depth.as_ref().map(DepthIntegrals::new),
-            chamfer: OnceLock::new(),
+            chamfer: Mutex::new(Vec::new()),
         }
     }
 
-    /// Edges, distance transform and the packed lookup table.
-    pub fn chamfer(&self) -> &ChamferFeatures {
-        self.chamfer.get_or_init(|| {
-            let f = self.frame;
-            let edges = detect_edges(&f.gray, f.depth.as_ref(), &self.edge_params);
-            let dt = distance_transform(edges.width, edges.height, &edges.edges);
-            let packed = dt
-                .dist
-                .iter()
-                .zip(&dt.nearest)
-                .map(|(&d, &n)| {
-                    if n == u32::MAX {
-                        [DIST_FAR, 0]
-                    } else {
-                        [
-                            quantize_dist(d),
-                            quantize_theta(edges.orientation[n as usize]),
-                        ]
-                    }
-                })
-                .collect();
-            let nearest_depth = match &f.depth {
-                Some(dm) => dt
-                    .nearest
-                    .iter()
-                    .map(|&n| {
-                        if n == u32::MAX {
-                            0.0
-                        } else {
-                            dm.data[n as usize]
-                        }
-                    })
-                    .collect(),
-                None => Vec::new(),
-            };
-            ChamferFeatures {
-                edges,
-                dt,
-                packed,
-                nearest_depth,
+    /// Edges with settings `p`, their distance transform and the packed lookup table:
+    /// computed on the first call with these settings, shared afterwards.
+    pub fn chamfer(&self, p: &EdgeParams) -> Arc<ChamferFeatures> {
+        // A handful of settings at most: a linear scan under a lock held while computing, so
+        // two models with the same settings never compute them twice.
+        let mut cache = self.chamfer.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((_, cf)) = cache.iter().find(|(q, _)| q == p) {
+            return Arc::clone(cf);
+        }
+        let cf = Arc::new(chamfer_features(self.frame, p));
+        cache.push((*p, Arc::clone(&cf)));
+        cf
+    }
+
+    /// How many distinct edge settings have been computed for this frame.
+    pub fn edge_settings_computed(&self) -> usize {
+        self.chamfer.lock().unwrap_or_else(|e| e.into_inner()).len()
+    }
+}
+
+fn chamfer_features(f: &Frame, p: &EdgeParams) -> ChamferFeatures {
+    let edges = detect_edges(&f.gray, f.depth.as_ref(), p);
+    let dt = distance_transform(edges.width, edges.height, &edges.edges);
+    let packed = dt
+        .dist
+        .iter()
+        .zip(&dt.nearest)
+        .map(|(&d, &n)| {
+            if n == u32::MAX {
+                [DIST_FAR, 0]
+            } else {
+                [
+                    quantize_dist(d),
+                    quantize_theta(edges.orientation[n as usize]),
+                ]
             }
         })
+        .collect();
+    let nearest_depth = match &f.depth {
+        Some(dm) => dt
+            .nearest
+            .iter()
+            .map(|&n| {
+                if n == u32::MAX {
+                    0.0
+                } else {
+                    dm.data[n as usize]
+                }
+            })
+            .collect(),
+        None => Vec::new(),
+    };
+    ChamferFeatures {
+        edges,
+        dt,
+        packed,
+        nearest_depth,
     }
 }
 

@@ -10,6 +10,8 @@
 //!   `1 − (1 − s) · Π_m (1 − s_m)`, where `s_m` is the best score of another model `m` of the
 //!   same class among its boxes overlapping this one by IoU ≥ [`AGREE_IOU`]: independent
 //!   pieces of evidence for the same object. A box that only one model sees keeps its score.
+//!   Evidence below [`super::FUSION_FLOOR`] is ignored, and the facade always searches down
+//!   to it, so a fused score does not depend on the `min_score` that filters it.
 //! - [`Fusion::Separate`]: no cross-model step (each model's detections stand alone; used by
 //!   `eval` to see each model's own output).
 
@@ -40,7 +42,7 @@ pub fn noisy_or_scores<K: PartialEq>(items: &[(usize, K, BBox, f32)]) -> Vec<f32
             // Best agreeing score per other model.
             let mut best: Vec<(usize, f32)> = Vec::new();
             for (m2, k2, b2, s2) in items {
-                if m2 == m || k2 != k || b.iou(b2) < AGREE_IOU {
+                if m2 == m || k2 != k || *s2 < super::FUSION_FLOOR || b.iou(b2) < AGREE_IOU {
                     continue;
                 }
                 match best.iter_mut().find(|(bm, _)| bm == m2) {

@@ -17,8 +17,14 @@ use crate::model::{ModelBody, Registry};
 use crate::prior::PriorForm;
 use crate::raster::Frame;
 
+pub use calibration::ScoreCalibration;
 pub use features::FrameFeatures;
 pub use fusion::Fusion;
+
+/// With noisy-or fusion, every model of a class that has several contributes its detections
+/// down to this calibrated score, whatever `min_score` is: evidence below it is ignored, so
+/// the fused score of a detection never depends on the threshold that filters it.
+pub const FUSION_FLOOR: f32 = 0.05;
 
 /// Search and output settings for one detection call.
 #[derive(Clone, Debug, PartialEq)]
@@ -274,19 +280,12 @@ pub fn detect(
     }
     check_deadline(params, start)?;
     let t0 = Instant::now();
-    let edge_params = selected
-        .iter()
-        .find_map(|&i| match &registry.models[i].body {
-            ModelBody::Chamfer(m) => Some(m.params.edges),
-            _ => None,
-        })
-        .unwrap_or_default();
-    let feats = FrameFeatures::new(frame, edge_params);
-    if selected
-        .iter()
-        .any(|&i| matches!(registry.models[i].body, ModelBody::Chamfer(_)))
-    {
-        feats.chamfer();
+    let feats = FrameFeatures::new(frame);
+    // Edges once per distinct edge setting of the selected chamfer models, timed here.
+    for &i in &selected {
+        if let ModelBody::Chamfer(m) = &registry.models[i].body {
+            feats.chamfer(&m.params.edges);
+        }
     }
     // The support plane, once per frame for every model that needs one: the caller's, else a
     // RANSAC estimate from depth, which is then reported.
@@ -312,17 +311,47 @@ pub fn detect(
     let t1 = Instant::now();
     let mut all = Vec::new();
     let mut stats = SearchStats::default();
+    // With noisy-or, a class with several models fuses every model's evidence down to
+    // [`FUSION_FLOOR`], so a detection's score does not depend on the `min_score` that then
+    // filters it. A class with one model (or another fusion) needs nothing below `min_score`.
+    let fused_classes: Vec<&str> = if params.fusion == Fusion::NoisyOr {
+        let mut classes: Vec<&str> = selected
+            .iter()
+            .map(|&i| registry.models[i].class.as_str())
+            .collect();
+        classes.sort_unstable();
+        let dup: Vec<&str> = classes
+            .windows(2)
+            .filter(|w| w[0] == w[1])
+            .map(|w| w[0])
+            .collect();
+        dup
+    } else {
+        Vec::new()
+    };
     for &i in &selected {
         let m = &registry.models[i];
-        // A calibrated model searches with the raw threshold that its map sends to
-        // `min_score`, so pruning stays exact; its scores are then mapped.
-        let cal = m.score_calibration;
-        let model_params = match cal {
-            Some(c) => DetectParams {
-                min_score: c.raw_threshold(params.min_score),
-                ..params.clone()
-            },
-            None => params.clone(),
+        let floor = if fused_classes.contains(&m.class.as_str()) {
+            params.min_score.min(FUSION_FLOOR)
+        } else {
+            params.min_score
+        };
+        // A calibrated model searches with the raw threshold that its maps send to `floor`
+        // (the lower of the two maps', windows with and without depth), so pruning stays
+        // exact; its scores are then mapped by the map that matches each window.
+        let (cal, cal_nd) = (m.score_calibration, m.score_calibration_no_depth);
+        let raw_floor = match (cal, cal_nd) {
+            (None, None) => floor,
+            _ => {
+                let t = |c: Option<ScoreCalibration>| c.map_or(floor, |c| c.raw_threshold(floor));
+                let with_depth = t(cal);
+                let without = t(cal_nd.or(cal));
+                with_depth.min(without)
+            }
+        };
+        let model_params = DetectParams {
+            min_score: raw_floor,
+            ..params.clone()
         };
         let (cands, s) = if model_params.min_score > 1.0 {
             (Vec::new(), SearchStats::default())
@@ -336,13 +365,15 @@ pub fn detect(
         let cands: Vec<Candidate> = cands
             .into_iter()
             .filter_map(|mut c| {
-                if let Some(cal) = cal {
-                    c.score = cal.apply(c.score);
-                    if c.score < params.min_score {
-                        return None;
-                    }
+                let map = if c.depth_m.is_some() {
+                    cal
+                } else {
+                    cal_nd.or(cal)
+                };
+                if let Some(map) = map {
+                    c.score = map.apply(c.score);
                 }
-                Some(c)
+                (c.score >= floor).then_some(c)
             })
             .collect();
         all.push((i, cands));
@@ -350,7 +381,9 @@ pub fn detect(
     }
     let search_ms = ms_since(t1);
 
-    // Each model's own NMS, then the models of a class are combined (see `fusion`).
+    // Each model's own NMS (uncapped: the cap applies to the final answer), then the models
+    // of a class are combined (see `fusion`), then `min_score` and the cap. Greedy NMS visits
+    // boxes in score order, so boxes below `min_score` never suppress boxes above it.
     let t2 = Instant::now();
     let per_model: Vec<(usize, Candidate)> = all
         .into_iter()
@@ -360,20 +393,22 @@ pub fn detect(
                 |_| (),
                 |c| (c.bbox, c.score),
                 params.nms_iou,
-                params.max_detections,
+                usize::MAX,
             )
             .into_iter()
             .map(move |c| (i, c))
         })
         .collect();
-    let kept = fusion::combine(
+    let mut kept = fusion::combine(
         per_model,
         |(i, c)| (*i, registry.models[*i].class.as_str(), c.bbox, c.score),
         |(_, c), s| c.score = s,
         params.fusion,
         params.nms_iou,
-        params.max_detections,
+        usize::MAX,
     );
+    kept.retain(|(_, c)| c.score >= params.min_score);
+    kept.truncate(params.max_detections);
     let detections = kept
         .into_iter()
         .map(|(i, c)| {

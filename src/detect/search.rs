@@ -81,7 +81,10 @@ pub fn scale_template(t: &Template, h: f32, max_edgels: usize) -> ScaledTemplate
 /// `depth_ref` is `Some((f_θ, real-size scale))` to add the depth-deviation term with weight
 /// `w_dev`.
 ///
-/// Exact: costs are non-negative, so `partial / |T|` is a lower bound on the final distance.
+/// Exact: costs are non-negative, so `partial / |T|` is a lower bound on the chamfer term
+/// `d`. With the depth-deviation term the final distance is `(1 − w)·d + w·dev` with
+/// `dev ∈ [0, 1]`, which can be as low as `(1 − w)·d`: the sum stops only once
+/// `(1 − w) · partial / |T|` exceeds `bound` (never, for `w = 1`).
 #[allow(clippy::too_many_arguments)]
 #[inline]
 pub fn chamfer_at(
@@ -103,7 +106,16 @@ pub fn chamfer_at(
     // Quantised distance → fraction of τ·h.
     let k_dist = DIST_UNIT_PX / (st.h as f32 * tau);
     let miss = (1.0 - lambda) + lambda * std::f32::consts::FRAC_2_PI;
-    let limit = bound * n as f32;
+    // The lowest final distance a partial chamfer sum still allows: (1 − w)·d (dev = 0).
+    let keep = match dev {
+        Some((_, _, w)) => 1.0 - w.clamp(0.0, 1.0),
+        None => 1.0,
+    };
+    let limit = if keep > 0.0 {
+        bound * n as f32 / keep
+    } else {
+        f32::INFINITY
+    };
     let mut acc = 0.0f32;
     let mut dev_acc = 0.0f32;
     let mut matched = 0u32;
@@ -160,7 +172,8 @@ pub fn chamfer_search(
     feats: &FrameFeatures,
     params: &DetectParams,
 ) -> Result<(Vec<Candidate>, SearchStats), DetectError> {
-    let cf = feats.chamfer();
+    let cf = feats.chamfer(&model.params.edges);
+    let cf = &*cf;
     let frame = feats.frame;
     let (width, height) = (frame.gray.width, frame.gray.height);
     let jobs: Vec<(usize, f32)> = model
@@ -589,6 +602,60 @@ mod tests {
                 prop_assert!(chamfer_at(&st, &packed, &nd, w, x0, y0, 0.25, 0.15, fast * 0.99 - 1e-4, None).is_none());
             }
         }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+        /// The early exit stays exact with the depth-deviation term: a window survives any
+        /// bound at or above its final distance `(1 − w)·d + w·dev`, and is dropped below it.
+        #[test]
+        fn early_exit_is_exact_with_depth_deviation(
+            tpl in prop::collection::vec((0u32..20, 0u32..20, 0f32..std::f32::consts::PI), 1..40),
+            edg in prop::collection::vec((0usize..32, 0usize..32, 0f32..std::f32::consts::PI), 1..40),
+            depths in prop::collection::vec(0.0f32..2.0, 32 * 32),
+            x0 in 0usize..12, y0 in 0usize..12,
+            w in 0.0f32..=1.0, f_theta in 0.3f32..2.0, size_m in 0.02f32..0.5,
+        ) {
+            let (wd, ht) = (32usize, 32usize);
+            let mut st = ScaledTemplate { w: 20, h: 20, offsets: vec![], thetas: vec![], thetas_q: vec![] };
+            let mut seen = std::collections::HashSet::new();
+            for &(dx, dy, t) in &tpl {
+                if seen.insert((dx, dy)) { st.offsets.push((dx, dy)); st.thetas.push(t); st.thetas_q.push(quantize_theta(t)); }
+            }
+            let (packed, _) = brute_packed(wd, ht, &edg);
+            // Some pixels without depth (0), as in real frames.
+            let nd: Vec<f32> = depths.iter().map(|&z| if z < 0.2 { 0.0 } else { z }).collect();
+            let dev = Some((f_theta, size_m, w));
+            let full = chamfer_at(&st, &packed, &nd, wd, x0, y0, 0.25, 0.15, f32::INFINITY, dev).unwrap();
+            prop_assert!(chamfer_at(&st, &packed, &nd, wd, x0, y0, 0.25, 0.15, full + 1e-5, dev).is_some(),
+                "dropped at bound {} with final distance {full} (w {w})", full + 1e-5);
+            if full > 1e-3 {
+                prop_assert!(chamfer_at(&st, &packed, &nd, wd, x0, y0, 0.25, 0.15, full * 0.99 - 1e-4, dev).is_none());
+            }
+        }
+    }
+
+    /// A window whose final distance is below the bound must survive even when its chamfer
+    /// term alone is above it (w = 0.5: chamfer term 0.91, deviation 0, final 0.45).
+    #[test]
+    fn depth_deviation_window_below_the_bound_is_kept() {
+        // Eight template edgels, no edgel anywhere: each costs `miss` = 0.75 + 0.25·2/π.
+        let st = ScaledTemplate {
+            w: 20,
+            h: 20,
+            offsets: (0..8).map(|i| (i, 0)).collect(),
+            thetas: vec![0.0; 8],
+            thetas_q: vec![0; 8],
+        };
+        let packed = vec![[DIST_FAR, 0]; 32 * 32];
+        let nd = vec![1.0f32; 32 * 32];
+        let miss = 0.75 + 0.25 * std::f32::consts::FRAC_2_PI;
+        let w = 0.5;
+        let final_d = (1.0 - w) * miss;
+        let dev = Some((1.0, 0.1, w));
+        let got = chamfer_at(&st, &packed, &nd, 32, 0, 0, 0.25, 0.15, final_d + 0.01, dev)
+            .expect("a window below its bound is kept");
+        assert!((got - final_d).abs() < 1e-5, "{got} vs {final_d}");
     }
 
     #[test]

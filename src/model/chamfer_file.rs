@@ -184,6 +184,9 @@ pub struct ChamferFile {
     /// Raw-to-calibrated score map `{a, b}` (parsed and validated by `model::parse_model`).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub score_calibration: Option<serde_json::Value>,
+    /// The map for windows without usable depth `{a, b}` (same validation).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub score_calibration_no_depth: Option<serde_json::Value>,
 }
 
 fn yes() -> bool {
@@ -257,6 +260,7 @@ pub fn from_json(
         source: file.to_string(),
         size_prior: Some(model.size_prior),
         score_calibration: None,
+        score_calibration_no_depth: None,
         body: ModelBody::Chamfer(model),
     })
 }
@@ -475,6 +479,7 @@ pub fn to_file(
             .collect(),
         provenance,
         score_calibration: None,
+        score_calibration_no_depth: None,
     }
 }
 

@@ -105,6 +105,10 @@ pub struct LoadedModel {
     pub size_prior: Option<SizePrior>,
     /// Map from raw to calibrated scores (file field `score_calibration: {a, b}`), if any.
     pub score_calibration: Option<ScoreCalibration>,
+    /// The map for windows without usable depth, whose depth priors are neutral (file field
+    /// `score_calibration_no_depth: {a, b}`), fitted on the same cross-validation with the
+    /// frames' depth removed. Such windows use `score_calibration` when this is absent.
+    pub score_calibration_no_depth: Option<ScoreCalibration>,
     /// The detector.
     pub body: ModelBody,
 }
@@ -145,7 +149,9 @@ pub fn parse_model(file: &str, bytes: &[u8]) -> Result<LoadedModel, ModelError> 
     }
     let kind = v.get("kind").and_then(|x| x.as_str()).unwrap_or("");
     let sha = sha256_hex(bytes);
-    let score_calibration = parse_score_calibration(file, &v)?;
+    let score_calibration = parse_score_calibration(file, &v, "score_calibration")?;
+    let score_calibration_no_depth =
+        parse_score_calibration(file, &v, "score_calibration_no_depth")?;
     let mut m = match kind {
         "chamfer" => chamfer_file::from_json(file, v, sha),
         "boost" => crate::boost::model_file::from_json(file, v, sha),
@@ -156,15 +162,17 @@ pub fn parse_model(file: &str, bytes: &[u8]) -> Result<LoadedModel, ModelError> 
         }),
     }?;
     m.score_calibration = score_calibration;
+    m.score_calibration_no_depth = score_calibration_no_depth;
     Ok(m)
 }
 
-/// The optional `score_calibration: {"a": .., "b": ..}` of a model file (either kind).
+/// The optional `field: {"a": .., "b": ..}` of a model file (either kind).
 fn parse_score_calibration(
     file: &str,
     v: &serde_json::Value,
+    field: &str,
 ) -> Result<Option<ScoreCalibration>, ModelError> {
-    let Some(c) = v.get("score_calibration").filter(|c| !c.is_null()) else {
+    let Some(c) = v.get(field).filter(|c| !c.is_null()) else {
         return Ok(None);
     };
     let num = |k: &str| c.get(k).and_then(|x| x.as_f64()).map(|x| x as f32);
@@ -174,7 +182,7 @@ fn parse_score_calibration(
                 .map(Some)
                 .ok_or_else(|| ModelError::Invalid {
                     file: file.to_string(),
-                    field: "score_calibration".into(),
+                    field: field.into(),
                     message: format!(
                         "a must be finite and b finite and at least {} (got a {a}, b {b})",
                         crate::detect::calibration::MIN_SLOPE
@@ -183,7 +191,7 @@ fn parse_score_calibration(
         }
         _ => Err(ModelError::Invalid {
             file: file.to_string(),
-            field: "score_calibration".into(),
+            field: field.into(),
             message: "must be an object with numbers a and b".into(),
         }),
     }

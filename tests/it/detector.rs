@@ -505,3 +505,199 @@ fn shipped_models_load_with_their_score_calibrations() {
     assert_eq!(chamfer, ["bowl", "box", "can", "mug", "pot", "tin", "tube"]);
     assert_eq!(boosted, ["box"]);
 }
+
+/// The synthetic models twice: the copies named `<name>-twin`, with `edit` applied to them.
+fn with_twins(edit: impl Fn(&mut depthprior::model::LoadedModel)) -> Registry {
+    let mut models = registry().models.clone();
+    let twins: Vec<_> = models
+        .iter()
+        .map(|m| {
+            let mut t = m.clone();
+            t.name = format!("{}-twin", m.name);
+            edit(&mut t);
+            t
+        })
+        .collect();
+    models.extend(twins);
+    Registry::from_models(models).expect("registry")
+}
+
+fn keyed(out: &DetectOutput) -> Vec<(String, String, [i64; 4], f32)> {
+    let mut v: Vec<_> = out
+        .detections
+        .iter()
+        .map(|d| {
+            let b = d.bbox;
+            (
+                d.class.clone(),
+                d.model.clone(),
+                [b.x0, b.y0, b.x1, b.y1].map(|x| (x * 8.0).round() as i64),
+                d.score,
+            )
+        })
+        .collect();
+    v.sort_by(|a, b| (&a.0, &a.1, a.2).cmp(&(&b.0, &b.1, b.2)));
+    v
+}
+
+/// A fused score does not depend on the `min_score` that filters it: two models of each class
+/// (the twin calibrated lower, so the two disagree), noisy-or fusion, the same frame at two
+/// thresholds; every detection kept at both has the same score at both. Not vacuous: some
+/// detection kept at the high threshold has a twin's agreeing evidence below it.
+#[test]
+fn fused_scores_do_not_depend_on_min_score() {
+    use depthprior::detect::calibration::ScoreCalibration;
+    let reg = with_twins(|t| t.score_calibration = Some(ScoreCalibration { a: -1.5, b: 1.0 }));
+    let frame = frame_of(&test_frames()[0], &test_cfg());
+    let at = |min_score: f32, fusion| {
+        let p = DetectParams {
+            min_score,
+            max_detections: 1000,
+            fusion,
+            ..DetectParams::default()
+        };
+        detect(&reg, &[], &frame, &p).expect("detect")
+    };
+    let (lo, hi) = (0.1, 0.35);
+    let low = keyed(&at(lo, depthprior::detect::Fusion::NoisyOr));
+    let high = keyed(&at(hi, depthprior::detect::Fusion::NoisyOr));
+    assert!(!high.is_empty(), "the scene has detections above {hi}");
+    for h in &high {
+        let l = low
+            .iter()
+            .find(|l| (&l.0, &l.1, l.2) == (&h.0, &h.1, h.2))
+            .unwrap_or_else(|| panic!("{h:?} kept at {hi} but not at {lo}"));
+        assert_eq!(l.3, h.3, "{h:?}: score {} at {lo}, {} at {hi}", l.3, h.3);
+    }
+    // Each model's own scores: some twin box agreeing with a kept detection is below `hi`.
+    let own = at(lo, depthprior::detect::Fusion::Separate);
+    let below = high.iter().any(|h| {
+        own.detections.iter().any(|d| {
+            d.model.ends_with("-twin")
+                && d.class == h.0
+                && d.score < hi
+                && d.score >= depthprior::detect::FUSION_FLOOR
+                && d.bbox.iou(&depthprior::geometry::BBox::new(
+                    h.2[0] as f32 / 8.0,
+                    h.2[1] as f32 / 8.0,
+                    h.2[2] as f32 / 8.0,
+                    h.2[3] as f32 / 8.0,
+                )) >= depthprior::detect::fusion::AGREE_IOU
+        })
+    });
+    assert!(below, "no kept detection had evidence below {hi}: the test would be vacuous");
+}
+
+/// Every chamfer model is scored on its own edge settings: two models with different
+/// settings give, together (in either order), the detections each gives alone.
+#[test]
+fn models_with_different_edge_settings_each_get_their_own_edges() {
+    use depthprior::model::ModelBody;
+    let reg = with_twins(|t| {
+        if let ModelBody::Chamfer(c) = &mut t.body {
+            c.params.edges.depth_edges = false;
+            c.params.edges.low = 4.0;
+            c.params.edges.high = 9.0;
+        }
+    });
+    let frame = frame_of(&test_frames()[1], &test_cfg());
+    let p = DetectParams {
+        fusion: depthprior::detect::Fusion::Separate,
+        ..params(true)
+    };
+    let n = registry().models.len();
+    let base: Vec<usize> = (0..reg.models.len())
+        .filter(|&i| !reg.models[i].name.ends_with("-twin"))
+        .collect();
+    let twin: Vec<usize> = (0..reg.models.len())
+        .filter(|&i| reg.models[i].name.ends_with("-twin"))
+        .collect();
+    assert_eq!((base.len(), twin.len()), (n, n));
+    let alone_base = keyed(&detect(&reg, &base, &frame, &p).expect("base"));
+    let alone_twin = keyed(&detect(&reg, &twin, &frame, &p).expect("twin"));
+    let mut union: Vec<_> = alone_base.iter().chain(&alone_twin).cloned().collect();
+    union.sort_by(|a, b| (&a.0, &a.1, a.2).cmp(&(&b.0, &b.1, b.2)));
+    for order in [
+        [base.clone(), twin.clone()].concat(),
+        [twin.clone(), base.clone()].concat(),
+    ] {
+        let together = keyed(&detect(&reg, &order, &frame, &p).expect("together"));
+        assert_eq!(together, union);
+    }
+    // The settings matter on this frame, so the comparison is not vacuous.
+    let strip = |v: &[(String, String, [i64; 4], f32)]| -> Vec<([i64; 4], u32)> {
+        v.iter().map(|d| (d.2, d.3.to_bits())).collect()
+    };
+    assert_ne!(strip(&alone_base), strip(&alone_twin));
+}
+
+/// `../shared/data/mosd-learn`, or `None` (with a message) when it is absent.
+fn mosd_learn() -> Option<depthprior::dataset::Dataset> {
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/mosd-learn");
+    if !dir.join("annotations.json").is_file() {
+        eprintln!(
+            "SKIP: {} is absent (real RGB-D frames; see ../shared/data/README.md)",
+            dir.display()
+        );
+        return None;
+    }
+    Some(depthprior::dataset::Dataset::load(&dir).expect("mosd-learn loads"))
+}
+
+/// Without depth a shipped model's calibrated score still means what it says: on a real
+/// mosd-learn frame with its depth removed, the answer warns `depth_missing`, and the best
+/// detection's score is within 0.1 of the precision that scores of its bin had in the
+/// cross-validation without depth (`no_depth_reliability` of models/score_calibration.json,
+/// written by `eval --folds 5 --depthless --fit-score-calibration`).
+#[test]
+fn without_depth_the_best_score_matches_its_cross_validated_precision() {
+    use depthprior::detect::DetectWarning;
+    let Some(ds) = mosd_learn() else { return };
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models");
+    let reg = Registry::load_paths(std::slice::from_ref(&dir)).expect("shipped models load");
+    let cal: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(dir.join("score_calibration.json")).expect("calibration file"),
+    )
+    .expect("json");
+    let bins = cal["no_depth_reliability"]
+        .as_array()
+        .expect("no_depth_reliability in score_calibration.json");
+    for m in &reg.models {
+        assert!(
+            m.score_calibration_no_depth.is_some(),
+            "{} has no calibration for windows without depth",
+            m.name
+        );
+    }
+    let rec = &ds.images[0];
+    let frame = Frame {
+        depth: None,
+        ..ds.load_frame(rec).expect("frame")
+    };
+    let out = detect(
+        &reg,
+        &[],
+        &frame,
+        &DetectParams {
+            min_score: 0.001,
+            ..DetectParams::default()
+        },
+    )
+    .expect("detect");
+    assert_eq!(out.warnings, vec![DetectWarning::DepthMissing]);
+    let best = out.detections.first().expect("a detection").score;
+    let bin = bins
+        .iter()
+        .find(|b| {
+            let (lo, hi) = (b["lo"].as_f64().unwrap(), b["hi"].as_f64().unwrap());
+            (lo..=hi).contains(&(best as f64))
+        })
+        .expect("a bin holds the score");
+    let (precision, count) = (bin["precision"].as_f64().unwrap(), bin["count"].as_u64().unwrap());
+    assert!(count >= 5, "bin {bin} has too few detections to say anything");
+    assert!(
+        (best as f64 - precision).abs() <= 0.1,
+        "{}: best score {best} but precision {precision} in cross-validation without depth ({bin})",
+        rec.file_name
+    );
+}
