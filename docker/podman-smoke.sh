@@ -16,7 +16,13 @@
 # 4. Runs it like production: --cpus 1 --memory 1g --read-only (no tmpfs either) --user 10001
 #    --cap-drop ALL,
 #    --network host on a free 127.0.0.1 port; checks the user, the read-only root, the worker
-#    count that follows the CPU limit, the image's HEALTHCHECK, /health/ready, one detection.
+#    count that follows the CPU limit, the image's HEALTHCHECK, /health/ready, and that the
+#    image's own models (models/, built from real Kinect frames) all load and answer a
+#    detection request with a well-formed response (its shape and timing, not a particular
+#    detection: a synthetic frame need not score with real-data models).
+# 4b. One detection: a second container of the same image, with the same limits, serves the
+#    synthetic-scene fixture model (tests/data/models/square.chamfer.json, bind-mounted
+#    read-only) on another port; a `depthprior synth` frame must give at least one box.
 # 5. Runs docker/loadtest/run.sh against it (127.0.0.1 only, bounded, RSS of the container's
 #    PID 1).
 #    --ulimit: podman raises nofile / nproc to the maximum by default, which fails ("error
@@ -48,9 +54,11 @@ done
 P=(podman --runtime "$RUNTIME")
 
 cleanup() {
-  if "${P[@]}" container exists "$NAME" 2>/dev/null; then
-    "${P[@]}" rm -f -t 5 "$NAME" >/dev/null 2>&1 || true
-  fi
+  for c in "$NAME" "$NAME-fixture"; do
+    if "${P[@]}" container exists "$c" 2>/dev/null; then
+      "${P[@]}" rm -f -t 5 "$c" >/dev/null 2>&1 || true
+    fi
+  done
   [ -n "${client:-}" ] && kill "$client" 2>/dev/null || true
 }
 trap cleanup EXIT
@@ -85,21 +93,40 @@ step "podman build -f docker/Dockerfile --target runtime"
   -t "$IMAGE" . >"$WORK/build.log" 2>&1 || { cat "$WORK/build.log"; fail "podman build"; }
 echo "image: $("${P[@]}" image inspect -f '{{.Size}}' "$IMAGE") bytes; user $("${P[@]}" image inspect -f '{{.Config.User}}' "$IMAGE"); stop signal $("${P[@]}" image inspect -f '{{.Config.StopSignal}}' "$IMAGE"); healthcheck: $("${P[@]}" image inspect -f '{{if .Config.Healthcheck}}yes{{else}}NO{{end}}' "$IMAGE")"
 
-PORT=$(python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])')
+free_port() { python3 -c 'import socket; s=socket.socket(); s.bind(("127.0.0.1", 0)); print(s.getsockname()[1])'; }
+# run_container NAME PORT [EXTRA podman run ARGS...]: the production flags, detached.
+run_container() {
+  local name=$1 port=$2
+  shift 2
+  "${P[@]}" run -d --name "$name" --cpus 1 --memory 1g --read-only --read-only-tmpfs=false --user 10001:10001 \
+    --cap-drop ALL --security-opt no-new-privileges --network host \
+    --ulimit nofile=16384:16384 --ulimit nproc=4096:4096 \
+    -e DEPTHPRIOR_ADDR="127.0.0.1:$port" -e DEPTHPRIOR_DRAIN_DELAY_MS=1000 "$@" "$IMAGE" >/dev/null
+}
+# wait_ready NAME URL: until /health/ready answers 200 (60 s at most, fails if the container exits).
+wait_ready() {
+  local name=$1 url=$2 start=$SECONDS
+  for _ in $(seq 1 300); do
+    curl -sf "$url/health/ready" >/dev/null 2>&1 && break
+    [ "$("${P[@]}" inspect -f '{{.State.Running}}' "$name")" = true ] || { "${P[@]}" logs "$name"; fail "$name exited"; }
+    sleep 0.2
+  done
+  curl -sf "$url/health/ready" >/dev/null || { "${P[@]}" logs "$name"; fail "$name not ready after 60 s"; }
+  echo "ready after ~$((SECONDS - start)) s: $(curl -s "$url/health/ready")"
+}
+# detect URL OUT: one /v1/detect request with the smoke frame, JSON into OUT.
+detect() {
+  curl -sf -F image=@"$WORK/ds/rgb/synth00000.png" -F depth=@"$WORK/ds/depth/synth00000.png" \
+    -F fx=525 -F fy=525 -F cx=319.5 -F cy=239.5 "$1/v1/detect" >"$2" || fail "detection request to $1"
+}
+# The smoke frame: synth seed 13, frame 0 (the README's "Try it" frame).
+"$BIN" synth --out "$WORK/ds" --frames 1 --seed 13 --force >/dev/null 2>&1
+
+PORT=$(free_port)
 URL=http://127.0.0.1:$PORT
 step "run: --cpus 1 --memory 1g --read-only --user 10001:10001 --cap-drop ALL --network host, $URL"
-"${P[@]}" run -d --name "$NAME" --cpus 1 --memory 1g --read-only --read-only-tmpfs=false --user 10001:10001 \
-  --cap-drop ALL --security-opt no-new-privileges --network host \
-  --ulimit nofile=16384:16384 --ulimit nproc=4096:4096 \
-  -e DEPTHPRIOR_ADDR="127.0.0.1:$PORT" -e DEPTHPRIOR_DRAIN_DELAY_MS=1000 "$IMAGE" >/dev/null
-start=$SECONDS
-for _ in $(seq 1 300); do
-  curl -sf "$URL/health/ready" >/dev/null 2>&1 && break
-  [ "$("${P[@]}" inspect -f '{{.State.Running}}' "$NAME")" = true ] || { "${P[@]}" logs "$NAME"; fail "container exited"; }
-  sleep 0.2
-done
-curl -sf "$URL/health/ready" >/dev/null || { "${P[@]}" logs "$NAME"; fail "not ready after 60 s"; }
-echo "ready after ~$((SECONDS - start)) s: $(curl -s "$URL/health/ready")"
+run_container "$NAME" "$PORT"
+wait_ready "$NAME" "$URL"
 
 uid=$("${P[@]}" exec "$NAME" id -u)
 [ "$uid" = 10001 ] || fail "runs as uid $uid"
@@ -112,12 +139,48 @@ echo "uid $uid; root filesystem and /tmp read-only; pool threads under --cpus 1:
 echo "HEALTHCHECK (podman healthcheck run): healthy"
 echo "KServe v2: /v2/health/live $(curl -s -o /dev/null -w '%{http_code}' "$URL/v2/health/live"), /v2/health/ready $(curl -s -o /dev/null -w '%{http_code}' "$URL/v2/health/ready")"
 
-step "one detection"
-"$BIN" synth --out "$WORK/ds" --frames 1 --seed 7 --force >/dev/null
-curl -sf -F image=@"$WORK/ds/rgb/synth00000.png" -F depth=@"$WORK/ds/depth/synth00000.png" \
-  -F fx=525 -F fy=525 "$URL/v1/detect" >"$WORK/detect.json" || fail "detection request"
-jq -e '.success == true and (.detections | length) > 0' "$WORK/detect.json" >/dev/null || { cat "$WORK/detect.json"; fail "no detection"; }
-jq -r '"detections: \(.detections | length), best: \(.detections[0].class) \(.detections[0].score * 1000 | round / 1000), timing_ms: \(.timing_ms)"' "$WORK/detect.json"
+step "the image's own models (/models): all load and answer a well-formed detection"
+# Shape and timing only: these models were fitted to real Kinect frames, so a synthetic frame
+# may well give no box at the default min_score.
+shipped=$(find models -maxdepth 1 \( -name '*.chamfer.json' -o -name '*.boost.json' \) | wc -l)
+detect "$URL" "$WORK/detect-shipped.json"
+jq -e --argjson n "$shipped" '
+  def num: type == "number" and . >= 0;
+  .success == true and (.request_id | type == "string")
+  and (.models | length) == $n and all(.models[]; (.name | type == "string") and (.version | type == "string"))
+  and .image == {"width": 640, "height": 480}
+  and (.detections | type == "array")
+  and all(.detections[]; (.class | type == "string") and (.score | num) and .score <= 1
+        and .bbox.x0 >= 0 and .bbox.x0 < .bbox.x1 and .bbox.x1 <= 640
+        and .bbox.y0 >= 0 and .bbox.y0 < .bbox.y1 and .bbox.y1 <= 480)
+  and all(.timing_ms | (.queue, .decode, .features, .search, .nms); num)
+  and .timing_ms.total > 0
+  and .timing_ms.total >= .timing_ms.queue + .timing_ms.decode + .timing_ms.features + .timing_ms.search + .timing_ms.nms
+' "$WORK/detect-shipped.json" >/dev/null || { cat "$WORK/detect-shipped.json"; fail "malformed detection response from the shipped models"; }
+jq -r '"models: \(.models | length) (\([.models[].name] | join(" "))); detections: \(.detections | length)\(if (.detections | length) > 0 then ", best: \(.detections[0].class) \(.detections[0].score * 1000 | round / 1000)" else "" end); timing_ms: total \(.timing_ms.total | round), search \(.timing_ms.search | round), features \(.timing_ms.features | round), decode \(.timing_ms.decode | round)"' "$WORK/detect-shipped.json"
+
+FIXTURE=$NAME-fixture
+FPORT=$(free_port)
+FURL=http://127.0.0.1:$FPORT
+step "one detection: fixture model tests/data/models (second container, read-only bind mount), $FURL"
+# A world-readable copy, so UID 10001 can read it whatever the checkout's umask.
+rm -rf "$WORK/fixture-models"
+mkdir -p "$WORK/fixture-models"
+cp tests/data/models/*.json "$WORK/fixture-models/"
+chmod 755 "$WORK/fixture-models"
+chmod 644 "$WORK/fixture-models"/*.json
+run_container "$FIXTURE" "$FPORT" -v "$WORK/fixture-models:/fixture-models:ro" -e DEPTHPRIOR_MODELS=/fixture-models
+wait_ready "$FIXTURE" "$FURL"
+detect "$FURL" "$WORK/detect.json"
+jq -e '.success == true and ([.models[].name] == ["square"]) and (.detections | length) > 0
+       and .detections[0].model == "square" and .detections[0].score >= 0.3' "$WORK/detect.json" >/dev/null \
+  || { cat "$WORK/detect.json"; fail "no detection from the fixture model"; }
+jq -r '"detections: \(.detections | length), best: \(.detections[0].class) \(.detections[0].score * 1000 | round / 1000) at \(.detections[0].bbox | [.x0, .y0, .x1, .y1]), timing_ms: total \(.timing_ms.total | round), search \(.timing_ms.search | round)"' "$WORK/detect.json"
+"${P[@]}" stop -t 10 "$FIXTURE" >/dev/null
+fcode=$("${P[@]}" inspect -f '{{.State.ExitCode}}' "$FIXTURE")
+[ "$fcode" = 0 ] || { "${P[@]}" logs "$FIXTURE" | tail -20; fail "fixture container exit code $fcode"; }
+"${P[@]}" rm "$FIXTURE" >/dev/null
+echo "fixture container stopped, exit code 0"
 
 step "load test (docker/loadtest/run.sh $secs $URL)"
 LOADTEST_PID=$("${P[@]}" inspect -f '{{.State.Pid}}' "$NAME") DEPTHPRIOR_BIN=$BIN \
