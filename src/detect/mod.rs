@@ -21,6 +21,12 @@ pub use calibration::ScoreCalibration;
 pub use features::FrameFeatures;
 pub use fusion::Fusion;
 
+/// Every model searches down to this calibrated score at least, whatever `min_score` is, and
+/// `min_score` then filters: so a higher `min_score` only removes detections, never moves or
+/// loses one above it (the coarse-to-fine search refines only windows above its threshold, so
+/// searching at a higher one could miss a peak whose coarse neighbours score below it).
+pub const SEARCH_FLOOR: f32 = 0.3;
+
 /// With noisy-or fusion, every model of a class that has several contributes its detections
 /// down to this calibrated score, whatever `min_score` is: evidence below it is ignored, so
 /// the fused score of a detection never depends on the threshold that filters it.
@@ -313,7 +319,7 @@ pub fn detect(
     let mut stats = SearchStats::default();
     // With noisy-or, a class with several models fuses every model's evidence down to
     // [`FUSION_FLOOR`], so a detection's score does not depend on the `min_score` that then
-    // filters it. A class with one model (or another fusion) needs nothing below `min_score`.
+    // filters it. Other models search down to [`SEARCH_FLOOR`] (or `min_score` if lower).
     let fused_classes: Vec<&str> = if params.fusion == Fusion::NoisyOr {
         let mut classes: Vec<&str> = selected
             .iter()
@@ -334,7 +340,7 @@ pub fn detect(
         let floor = if fused_classes.contains(&m.class.as_str()) {
             params.min_score.min(FUSION_FLOOR)
         } else {
-            params.min_score
+            params.min_score.min(SEARCH_FLOOR)
         };
         // A calibrated model searches with the raw threshold that its maps send to `floor`
         // (the lower of the two maps', windows with and without depth), so pruning stays

@@ -701,3 +701,47 @@ fn without_depth_the_best_score_matches_its_cross_validated_precision() {
         rec.file_name
     );
 }
+
+/// Raising `min_score` only removes detections: the answer at a high threshold is the answer
+/// at the default one, filtered (the coarse-to-fine search once lost peaks whose coarse
+/// neighbours scored below a high threshold).
+#[test]
+fn a_higher_min_score_only_filters() {
+    for (k, s) in test_frames().iter().enumerate().take(4) {
+        let frame = frame_of(s, &test_cfg());
+        let at = |min_score: f32| {
+            let p = DetectParams {
+                min_score,
+                max_detections: 1000,
+                ..DetectParams::default()
+            };
+            keyed(&detect(registry(), &[], &frame, &p).expect("detect"))
+        };
+        let base = at(0.3);
+        for t in [0.4f32, 0.6, 0.8] {
+            let want: Vec<_> = base.iter().filter(|d| d.3 >= t).cloned().collect();
+            assert_eq!(at(t), want, "frame {k}, min_score {t}");
+        }
+    }
+    // The case that showed it: the fixture square model on the README's `synth --seed 13`
+    // frame, where a 0.827 box was lost at min_score 0.8.
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/data/models");
+    let reg = Registry::load_paths(std::slice::from_ref(&dir)).expect("fixture model");
+    let cfg = SynthConfig {
+        seed: 13,
+        ..SynthConfig::default()
+    };
+    let frame = frame_of(&generate(&cfg, 1)[0], &cfg);
+    let at = |min_score: f32| {
+        let p = DetectParams {
+            min_score,
+            max_detections: 1000,
+            ..DetectParams::default()
+        };
+        keyed(&detect(&reg, &[], &frame, &p).expect("detect"))
+    };
+    let base = at(0.3);
+    let want: Vec<_> = base.iter().filter(|d| d.3 >= 0.8).cloned().collect();
+    assert!(!want.is_empty(), "the seed-13 frame has squares above 0.8");
+    assert_eq!(at(0.8), want);
+}
