@@ -78,6 +78,7 @@ pub(crate) fn loaded(name: &str, version: &str) -> LoadedModel {
         source: format!("{name}.chamfer.json"),
         size_prior: Some(m.size_prior),
         score_calibration: None,
+        score_calibration_no_depth: None,
         body: ModelBody::Chamfer(m),
     }
 }
