@@ -160,10 +160,58 @@ impl Camera {
         }
     }
 
+    /// A camera from the intrinsics a caller gave, the rest defaulted for a `width × height`
+    /// image, and the names of the defaulted values (in the order `fx`, `fy`, `cx`, `cy`).
+    ///
+    /// Defaults: a missing focal length is the other one when that was given (square pixels),
+    /// else the [`Camera::kinect_default`] focal length; a missing principal point coordinate
+    /// is the image centre. The result is checked as by [`Camera::new`].
+    pub fn with_defaults(
+        given: PartialCamera,
+        width: usize,
+        height: usize,
+    ) -> Result<(Camera, Vec<&'static str>), CameraError> {
+        // Check what was given first, so that an error names the value the caller sent.
+        for (field, value) in [("fx", given.fx), ("fy", given.fy)] {
+            if let Some(value) = value.filter(|v| !(v.is_finite() && *v > 0.0)) {
+                return Err(CameraError::BadFocal { field, value });
+            }
+        }
+        let d = Camera::kinect_default(width, height);
+        let fx = given.fx.or(given.fy).unwrap_or(d.fx);
+        let fy = given.fy.or(given.fx).unwrap_or(d.fy);
+        let cx = given.cx.unwrap_or(d.cx);
+        let cy = given.cy.unwrap_or(d.cy);
+        let defaulted = [
+            ("fx", given.fx),
+            ("fy", given.fy),
+            ("cx", given.cx),
+            ("cy", given.cy),
+        ]
+        .into_iter()
+        .filter(|(_, v)| v.is_none())
+        .map(|(name, _)| name)
+        .collect();
+        Ok((Camera::new(fx, fy, cx, cy)?, defaulted))
+    }
+
     /// Back-project pixel `(u, v)` at depth `z` metres to camera coordinates, metres.
     pub fn backproject(&self, u: f32, v: f32, z: f32) -> [f32; 3] {
         [(u - self.cx) * z / self.fx, (v - self.cy) * z / self.fy, z]
     }
+}
+
+/// The intrinsics a caller gave; `None` = not given (see [`Camera::with_defaults`]).
+#[derive(Clone, Copy, Debug, PartialEq, Default)]
+pub struct PartialCamera {
+    /// Focal length along x, pixels.
+    pub fx: Option<f32>,
+    /// Focal length along y, pixels.
+    pub fy: Option<f32>,
+    /// Principal point x, pixels.
+    pub cx: Option<f32>,
+    /// Principal point y, pixels.
+    pub cy: Option<f32>,
 }
 
 /// A plane `a·x + b·y + c·z + d = 0` in camera coordinates, with `(a, b, c)` a unit normal
@@ -231,6 +279,54 @@ mod tests {
         assert!(Camera::new(f32::NAN, 1.0, 0.0, 0.0).is_err());
         assert!(Camera::new(1.0, 1.0, f32::INFINITY, 0.0).is_err());
         assert!(Camera::new(525.0, 525.0, 319.5, 239.5).is_ok());
+    }
+
+    #[test]
+    fn a_missing_focal_length_is_the_given_one() {
+        let only_fx = PartialCamera {
+            fx: Some(615.0),
+            ..Default::default()
+        };
+        let (c, defaulted) = Camera::with_defaults(only_fx, 640, 480).unwrap();
+        assert_eq!((c.fx, c.fy), (615.0, 615.0));
+        assert_eq!(defaulted, ["fy", "cx", "cy"]);
+        let only_fy = PartialCamera {
+            fy: Some(600.0),
+            ..Default::default()
+        };
+        let (c, defaulted) = Camera::with_defaults(only_fy, 640, 480).unwrap();
+        assert_eq!((c.fx, c.fy), (600.0, 600.0));
+        assert_eq!(defaulted, ["fx", "cx", "cy"]);
+        // Nothing given: the Kinect default for the width, the image centre.
+        let (c, defaulted) = Camera::with_defaults(PartialCamera::default(), 320, 240).unwrap();
+        assert_eq!(c, Camera::kinect_default(320, 240));
+        assert_eq!(defaulted, ["fx", "fy", "cx", "cy"]);
+        // Everything given: nothing defaulted, and the values are checked.
+        let all = PartialCamera {
+            fx: Some(500.0),
+            fy: Some(510.0),
+            cx: Some(300.0),
+            cy: Some(200.0),
+        };
+        let (c, defaulted) = Camera::with_defaults(all, 640, 480).unwrap();
+        assert_eq!(c, Camera::new(500.0, 510.0, 300.0, 200.0).unwrap());
+        assert!(defaulted.is_empty());
+        let bad = PartialCamera {
+            fx: Some(-1.0),
+            ..Default::default()
+        };
+        assert!(Camera::with_defaults(bad, 640, 480).is_err());
+        let bad_fy = PartialCamera {
+            fy: Some(0.0),
+            ..Default::default()
+        };
+        assert_eq!(
+            Camera::with_defaults(bad_fy, 640, 480),
+            Err(CameraError::BadFocal {
+                field: "fy",
+                value: 0.0
+            })
+        );
     }
 
     #[test]

@@ -11,8 +11,11 @@
 //! - `.npy`, 2-D, C or Fortran order: float32/float64 metres, or uint16 × `depth_scale`;
 //! - PFM, grey (`Pf`): disparity in pixels (requires `baseline_m` and `fx`).
 //!
-//! When `baseline_m` is given, the decoded values (of any format) are disparities in pixels and
-//! become `z = fx · baseline_m / d`; `d ≤ 0` is missing. Every invalid value becomes missing via
+//! Disparity is signalled by the file (PFM always holds disparity) or by the caller giving
+//! `baseline_m` (then any format holds disparity). Disparity needs both `fx` and `baseline_m`
+//! from the caller, never a default: `z = fx · baseline_m / d`, `d ≤ 0` is missing. Stored
+//! values are disparities in pixels as they are: `depth_scale` (metres per unit) does not apply
+//! to disparity and is refused with it. Every invalid value becomes missing via
 //! [`Depth::from_metres`].
 
 use super::Depth;
@@ -45,7 +48,7 @@ pub struct DepthSpec {
     /// Stereo baseline in metres: when set, the file holds *disparity* in pixels and
     /// z = fx · baseline / d.
     pub baseline_m: Option<f32>,
-    /// Focal length in pixels, needed for disparity.
+    /// Focal length in pixels, needed for disparity: the caller's value, not a default.
     pub fx: Option<f32>,
 }
 
@@ -385,31 +388,31 @@ pub fn decode_depth(bytes: &[u8], spec: &DepthSpec, limits: &Limits) -> Result<D
     positive("depth_scale", spec.depth_scale)?;
     positive("baseline_m", spec.baseline_m)?;
     positive("fx", spec.fx)?;
-    let scale = spec.depth_scale.unwrap_or(DEFAULT_DEPTH_SCALE);
-
     let is_pfm = bytes.starts_with(b"Pf") || bytes.starts_with(b"PF");
     let disparity = spec.baseline_m.is_some() || is_pfm;
-    let fb = if disparity {
-        let Some(b) = spec.baseline_m else {
+    let (scale, fb) = if disparity {
+        const NEEDS_BOTH: &str = "disparity depth (a PFM file, or baseline_m given) needs both \
+                                  fx (pixels) and baseline_m (metres), given explicitly";
+        let missing = |name| DecodeError::BadParameter {
+            field: FIELD,
+            name,
+            value: None,
+            reason: NEEDS_BOTH,
+        };
+        let b = spec.baseline_m.ok_or_else(|| missing("baseline_m"))?;
+        let fx = spec.fx.ok_or_else(|| missing("fx"))?;
+        if spec.depth_scale.is_some() {
             return Err(DecodeError::BadParameter {
                 field: FIELD,
-                name: "baseline_m",
-                value: None,
-                reason:
-                    "PFM depth holds disparity: baseline_m (metres) and fx (pixels) are required",
+                name: "depth_scale",
+                value: spec.depth_scale,
+                reason: "depth_scale (metres per unit) applies to depth, not to disparity: \
+                         disparity is read in pixels as stored",
             });
-        };
-        let Some(fx) = spec.fx else {
-            return Err(DecodeError::BadParameter {
-                field: FIELD,
-                name: "fx",
-                value: None,
-                reason: "disparity needs the focal length fx in pixels",
-            });
-        };
-        Some(fx as f64 * b as f64)
+        }
+        (1.0, Some(fx as f64 * b as f64))
     } else {
-        None
+        (spec.depth_scale.unwrap_or(DEFAULT_DEPTH_SCALE), None)
     };
 
     let (w, h, mut values) = if bytes.starts_with(b"\x89PNG\r\n\x1a\n") {
@@ -1232,6 +1235,20 @@ mod tests {
         };
         let e = decode_depth(&pfm(2, 2, &rows, true), &only_b, &L).unwrap_err();
         assert!(e.to_string().contains("fx"), "{e}");
+        // Either one missing: the message names both.
+        let only_fx = DepthSpec {
+            fx: Some(500.0),
+            ..DepthSpec::default()
+        };
+        for s in [only_b, only_fx, DepthSpec::default()] {
+            let e = decode_depth(&pfm(2, 2, &rows, true), &s, &L).unwrap_err();
+            let m = e.to_string();
+            assert!(
+                m.contains("fx (pixels)") && m.contains("baseline_m (metres)"),
+                "{m}"
+            );
+            assert_eq!(e.code(), "bad_parameter");
+        }
         let mut colour = pfm(2, 2, &rows, true);
         colour[1] = b'F';
         let e = decode_depth(&colour, &spec, &L).unwrap_err();
@@ -1241,6 +1258,47 @@ mod tests {
         assert_eq!(e.code(), "truncated", "{e}");
         let e = decode_depth(b"Pf\n2 ", &spec, &L).unwrap_err();
         assert_eq!(e.code(), "truncated", "{e}");
+    }
+
+    #[test]
+    fn sixteen_bit_disparity_is_pixels_not_scaled() {
+        // A 16-bit PNG holding disparity 10 px and 40 px; fx · b = 500 · 0.1 = 50.
+        let img = ImageBuffer::<Luma<u16>, Vec<u16>>::from_raw(2, 1, vec![10, 40]).unwrap();
+        let bytes = encode(&DynamicImage::ImageLuma16(img), ImageFormat::Png);
+        let spec = DepthSpec {
+            baseline_m: Some(0.1),
+            fx: Some(500.0),
+            ..DepthSpec::default()
+        };
+        let z = decode_depth(&bytes, &spec, &L).unwrap();
+        assert_eq!(z.data, vec![5.0, 1.25]);
+        // Without fx: refused, not defaulted.
+        let no_fx = DepthSpec {
+            baseline_m: Some(0.1),
+            ..DepthSpec::default()
+        };
+        let e = decode_depth(&bytes, &no_fx, &L).unwrap_err();
+        assert!(
+            matches!(e, DecodeError::BadParameter { name: "fx", .. }),
+            "{e}"
+        );
+        // A depth_scale with disparity is refused, naming it.
+        let scaled = DepthSpec {
+            depth_scale: Some(0.001),
+            ..spec
+        };
+        let e = decode_depth(&bytes, &scaled, &L).unwrap_err();
+        assert!(
+            matches!(
+                e,
+                DecodeError::BadParameter {
+                    name: "depth_scale",
+                    ..
+                }
+            ),
+            "{e}"
+        );
+        assert!(e.to_string().contains("not to disparity"), "{e}");
     }
 
     #[test]
