@@ -46,7 +46,7 @@ echo "containers.sh: hadolint $("$VENV/bin/hadolint" --version | awk '{print $NF
 "$VENV/bin/hadolint" docker/Dockerfile
 
 echo "containers.sh: shellcheck (warnings and errors)"
-"$VENV/bin/shellcheck" --severity=warning docker/podman-smoke.sh docker/loadtest/run.sh .ci/*.sh .ci/run
+"$VENV/bin/shellcheck" --severity=warning docker/podman-smoke.sh docker/loadtest/run.sh docker/deepstack-clients.sh .ci/*.sh .ci/run
 
 RENDERED=$TARGET/k8s-rendered.yaml
 "$VENV/bin/python" .ci/kustomize_render.py docker/k8s >"$RENDERED"
