@@ -228,9 +228,15 @@ fn percent_decode(s: &str) -> String {
 #[derive(Clone, Copy, Debug)]
 pub struct KeyPending;
 
+/// The DeepStack routes, whose clients send the key as a form field.
+fn is_deepstack_path(path: &str) -> bool {
+    path == "/v1/vision/detection" || path.starts_with("/v1/vision/custom/")
+}
+
 /// Route layer of the `/v1` routes: with keys configured, a missing or wrong key is a 401.
-/// On the DeepStack route a request without a header or query key passes with
-/// [`KeyPending`] and the handler checks the `api_key` form field.
+/// On the DeepStack routes (`/v1/vision/detection`, `/v1/vision/custom/{name}`) a request
+/// without a header or query key passes with [`KeyPending`] and the handler checks the
+/// `api_key` form field.
 pub async fn require_key(State(state): State<AppState>, mut req: Request, next: Next) -> Response {
     if !state.auth_enabled() {
         return next.run(req).await;
@@ -238,7 +244,7 @@ pub async fn require_key(State(state): State<AppState>, mut req: Request, next: 
     let key = header_key(req.headers(), req.uri().query());
     match key {
         Some(k) if state.key_ok(Some(&k)) => next.run(req).await,
-        None if req.uri().path() == "/v1/vision/detection" => {
+        None if is_deepstack_path(req.uri().path()) => {
             req.extensions_mut().insert(KeyPending);
             next.run(req).await
         }

@@ -4,9 +4,10 @@
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-use crate::detect::Detection;
+use crate::detect::{DetectParams, DetectWarning, Detection};
 use crate::model::LoadedModel;
 use crate::prior::SizeDimension;
+use crate::server::extract::DEEPSTACK_MIN_CONFIDENCE;
 
 /// Every error body.
 #[derive(Clone, Debug, Serialize, Deserialize, ToSchema, PartialEq)]
@@ -21,34 +22,64 @@ pub struct ErrorBody {
     pub request_id: String,
 }
 
+/// An `f32` default as the JSON number people write (0.3, not 0.30000001192092896).
+fn wire_f32(v: f32) -> f64 {
+    v.to_string().parse().unwrap_or(f64::from(v))
+}
+
+fn default_min_score() -> f64 {
+    wire_f32(DetectParams::default().min_score)
+}
+
+fn default_max_detections() -> u64 {
+    DetectParams::default().max_detections as u64
+}
+
+fn default_nms_iou() -> f64 {
+    wire_f32(DetectParams::default().nms_iou)
+}
+
+fn default_use_prior() -> bool {
+    DetectParams::default().use_prior
+}
+
 /// Detection parameters: the `params` JSON part, the same keys as plain form fields, or the
-/// `params` object of a JSON body. Every key is optional.
+/// `params` object of a JSON body. Every key is optional; the defaults of `min_score`,
+/// `max_detections`, `nms_iou` and `use_prior` are `DetectParams::default()`'s, the same as
+/// the command line's.
 #[derive(Clone, Debug, Default, Serialize, Deserialize, ToSchema, PartialEq)]
 #[serde(deny_unknown_fields)]
 pub struct ParamsDto {
-    /// Focal length x, pixels (> 0). Default: Kinect 525 scaled to the image width.
+    /// Focal length x, pixels (> 0). Default: `fy` when given, else Kinect 525 scaled to the
+    /// image width. Required with disparity depth.
     pub fx: Option<f64>,
-    /// Focal length y, pixels (> 0).
+    /// Focal length y, pixels (> 0). Default: `fx` (given or defaulted).
     pub fy: Option<f64>,
     /// Principal point x, pixels. Default: image centre.
     pub cx: Option<f64>,
-    /// Principal point y, pixels.
+    /// Principal point y, pixels. Default: image centre.
     pub cy: Option<f64>,
-    /// Metres per unit of integer depth (default 0.001: millimetres).
+    /// Metres per unit of integer depth (default 0.001: millimetres). Not with disparity.
     pub depth_scale: Option<f64>,
-    /// Stereo baseline, metres: the depth part then holds disparity in pixels.
+    /// Stereo baseline, metres: the depth part then holds disparity in pixels (any format; a
+    /// PFM depth is always disparity). Disparity needs `fx` and `baseline_m`, both given.
     pub baseline_m: Option<f64>,
     /// Model names to run; empty, absent or `["all"]` = every model. As a form field: a
     /// comma-separated list or `all`.
     pub models: Option<Vec<String>>,
-    /// Minimum final score in `[0, 1]` (default 0.3). Scores of calibrated models estimate
-    /// precision, so the threshold means the same for every class and model.
+    /// Minimum final score in `[0, 1]`. Scores of calibrated models estimate precision, so the
+    /// threshold means the same for every class and model. On the DeepStack routes: instead of
+    /// `min_confidence` (both is `duplicate_part`).
+    #[schema(default = default_min_score)]
     pub min_score: Option<f64>,
-    /// At most this many detections, 1 ..= 1000 (default 100).
+    /// At most this many detections, 1 ..= 1000.
+    #[schema(default = default_max_detections)]
     pub max_detections: Option<u64>,
-    /// NMS overlap in `[0, 1]` (default 0.5).
+    /// NMS overlap in `[0, 1]`.
+    #[schema(default = default_nms_iou)]
     pub nms_iou: Option<f64>,
-    /// Use the depth priors (default true).
+    /// Use the depth priors.
+    #[schema(default = default_use_prior)]
     pub use_prior: Option<bool>,
     /// Support plane `[a, b, c, d]`, camera coordinates, normal pointing up.
     pub floor_plane: Option<Vec<f64>>,
@@ -89,15 +120,21 @@ pub struct DetectJsonRequest {
     pub params: Option<ParamsDto>,
 }
 
-/// Multipart body of `POST /v1/vision/detection` (DeepStack).
+fn default_min_confidence() -> f64 {
+    DEEPSTACK_MIN_CONFIDENCE
+}
+
+/// Multipart body of `POST /v1/vision/detection` and `POST /v1/vision/custom/{name}`
+/// (DeepStack).
 #[derive(Clone, Debug, ToSchema)]
 #[allow(dead_code)]
 pub struct DeepStackMultipart {
     /// The image.
     #[schema(value_type = String, format = Binary)]
     pub image: Vec<u8>,
-    /// Minimum confidence in `[0, 1]`, default 0.45.
-    #[schema(value_type = f64, minimum = 0.0, maximum = 1.0, required = false)]
+    /// Minimum confidence in `[0, 1]` (DeepStack's default). `min_score` may be sent instead;
+    /// both is `duplicate_part`.
+    #[schema(value_type = f64, minimum = 0.0, maximum = 1.0, required = false, default = default_min_confidence)]
     pub min_confidence: Option<String>,
     /// API key, when keys are configured (or send `Authorization: Bearer`).
     #[schema(value_type = Option<String>)]
@@ -203,6 +240,57 @@ pub struct TimingMs {
     pub total: f64,
 }
 
+/// The intrinsics the detection used.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct CameraDto {
+    /// Focal length x, pixels.
+    pub fx: f32,
+    /// Focal length y, pixels.
+    pub fy: f32,
+    /// Principal point x, pixels.
+    pub cx: f32,
+    /// Principal point y, pixels.
+    pub cy: f32,
+    /// The values the request did not give, which were defaulted (any of `fx`, `fy`, `cx`,
+    /// `cy`, in that order): a missing focal length is the other one if given, else Kinect 525
+    /// scaled to the width; a missing principal point coordinate is the image centre.
+    #[schema(example = json!(["fy", "cx", "cy"]))]
+    pub defaulted: Vec<String>,
+}
+
+impl CameraDto {
+    /// From the camera used and the names of its defaulted values.
+    pub fn new(c: &crate::geometry::Camera, defaulted: &[&str]) -> CameraDto {
+        CameraDto {
+            fx: c.fx,
+            fy: c.fy,
+            cx: c.cx,
+            cy: c.cy,
+            defaulted: defaulted.iter().map(|s| s.to_string()).collect(),
+        }
+    }
+}
+
+/// Something about the input that changed how the answer was made.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct WarningDto {
+    /// Stable `snake_case` code: `depth_missing` (no depth was sent) or `depth_unusable`
+    /// (fewer than 5 % of the depth pixels are valid).
+    #[schema(example = "depth_missing")]
+    pub code: String,
+    /// One sentence for people.
+    pub message: String,
+}
+
+impl From<&DetectWarning> for WarningDto {
+    fn from(w: &DetectWarning) -> Self {
+        WarningDto {
+            code: w.code().to_string(),
+            message: w.message().to_string(),
+        }
+    }
+}
+
 /// Response of `POST /v1/detect`.
 #[derive(Clone, Debug, Serialize, Deserialize, ToSchema, PartialEq)]
 pub struct DetectResponse {
@@ -222,6 +310,11 @@ pub struct DetectResponse {
     /// the height prior used, when the request gave none and it was estimated from the depth
     /// map; `null` otherwise.
     pub estimated_floor: Option<[f32; 4]>,
+    /// The intrinsics used, and which of them were defaulted.
+    pub camera: CameraDto,
+    /// What the caller should know about this answer (missing or unusable depth); always
+    /// present, often empty.
+    pub warnings: Vec<WarningDto>,
 }
 
 /// One DeepStack prediction.
@@ -241,7 +334,8 @@ pub struct DeepStackPrediction {
     pub y_max: i64,
 }
 
-/// Response of `POST /v1/vision/detection` (DeepStack shape).
+/// Response of `POST /v1/vision/detection` and `POST /v1/vision/custom/{name}` (DeepStack
+/// shape).
 #[derive(Clone, Debug, Serialize, Deserialize, ToSchema, PartialEq)]
 pub struct DeepStackResponse {
     /// Always `true`.

@@ -15,7 +15,7 @@ use futures_util::StreamExt;
 use super::dto::{DetectJsonRequest, ParamsDto};
 use super::error::{ApiError, ErrorCode};
 use crate::detect::DetectParams;
-use crate::geometry::{Camera, Plane};
+use crate::geometry::{Camera, PartialCamera, Plane};
 use crate::model::Registry;
 use crate::raster::decode::{decode_depth, decode_image, DecodeError, DepthSpec, Limits};
 use crate::raster::{Depth, Frame, Gray};
@@ -25,7 +25,7 @@ use crate::raster::{Depth, Frame, Gray};
 pub enum RouteKind {
     /// `POST /v1/detect`.
     Detect,
-    /// `POST /v1/vision/detection`.
+    /// `POST /v1/vision/detection` and `POST /v1/vision/custom/{name}`.
     DeepStack,
 }
 
@@ -407,6 +407,36 @@ fn unit(field: &str, v: Option<f64>, default: f32) -> Result<f32, ApiError> {
 /// Largest `max_detections` a request may ask for.
 pub const MAX_DETECTIONS_LIMIT: u64 = 1000;
 
+/// The DeepStack routes' default `min_confidence`: DeepStack's own default, which its clients
+/// also send. The other defaults are [`DetectParams::default`]'s.
+pub const DEEPSTACK_MIN_CONFIDENCE: f64 = 0.45;
+
+/// The models `POST /v1/vision/custom/{name}` runs: the model called `name`, else every model
+/// of the class `name`; neither is 404 `model_not_found`.
+pub fn custom_models(registry: &Registry, name: &str) -> Result<Vec<usize>, ApiError> {
+    if let Some(i) = registry.index_of(name) {
+        return Ok(vec![i]);
+    }
+    let of_class: Vec<usize> = (0..registry.models.len())
+        .filter(|&i| registry.models[i].class == name)
+        .collect();
+    if of_class.is_empty() {
+        let models: Vec<&str> = registry.models.iter().map(|m| m.name.as_str()).collect();
+        let mut classes: Vec<&str> = registry.models.iter().map(|m| m.class.as_str()).collect();
+        classes.sort_unstable();
+        classes.dedup();
+        return Err(ApiError::new(
+            ErrorCode::ModelNotFound,
+            format!(
+                "custom model {name:?}: no loaded model or class has this name (models: {}; classes: {})",
+                models.join(", "),
+                classes.join(", ")
+            ),
+        ));
+    }
+    Ok(of_class)
+}
+
 impl Resolved {
     /// Check every parameter; `max_timeout` caps `timeout_ms`.
     pub fn new(
@@ -527,6 +557,40 @@ impl Resolved {
         })
     }
 
+    /// The parameters of a DeepStack request. The minimum score is `min_confidence` (default
+    /// [`DEEPSTACK_MIN_CONFIDENCE`]) or `min_score`; both is `duplicate_part`. `custom` is the
+    /// `{name}` of `/v1/vision/custom/{name}` (see [`custom_models`]); with it, a `models` field
+    /// is `duplicate_part`.
+    pub fn deepstack(
+        up: &Upload,
+        custom: Option<&str>,
+        registry: &Registry,
+        max_timeout: Duration,
+    ) -> Result<Resolved, ApiError> {
+        if up.min_confidence.is_some() && up.params.min_score.is_some() {
+            return Err(ApiError::new(
+                ErrorCode::DuplicatePart,
+                "min_confidence and min_score are both given: they are the same threshold, send one",
+            ));
+        }
+        if let (Some(name), Some(_)) = (custom, &up.params.models) {
+            return Err(ApiError::new(
+                ErrorCode::DuplicatePart,
+                format!(
+                    "models: the path /v1/vision/custom/{name} already names the model; do not send a models field as well"
+                ),
+            ));
+        }
+        let mut r = Resolved::new(&up.params, registry, max_timeout)?;
+        if up.params.min_score.is_none() {
+            r.detect.min_score = up.min_confidence.unwrap_or(DEEPSTACK_MIN_CONFIDENCE) as f32;
+        }
+        if let Some(name) = custom {
+            r.models = custom_models(registry, name)?;
+        }
+        Ok(r)
+    }
+
     /// The deadline of a request that arrived at `received`.
     pub fn deadline(&self, received: Instant, default: Duration) -> Instant {
         received + self.timeout.unwrap_or(default)
@@ -551,6 +615,8 @@ pub struct Decoded {
     pub frame: Frame,
     /// The decoded RGB image (for overlays).
     pub rgb: image::RgbImage,
+    /// The intrinsics the request did not give (defaulted): any of `fx`, `fy`, `cx`, `cy`.
+    pub defaulted: Vec<&'static str>,
 }
 
 /// Decode the image and depth and assemble the frame (CPU-heavy: call on the pool).
@@ -573,14 +639,14 @@ pub fn decode_frame(up: &Upload, r: &Resolved, limits: &Limits) -> Result<Decode
             ),
         ));
     }
-    let def = Camera::kinect_default(w, h);
-    let camera = Camera::new(
-        r.fx.unwrap_or(def.fx),
-        r.fy.unwrap_or(def.fy),
-        r.cx.unwrap_or(def.cx),
-        r.cy.unwrap_or(def.cy),
-    )
-    .map_err(|e| ApiError::new(ErrorCode::InvalidParameter, e.to_string()))?;
+    let given = PartialCamera {
+        fx: r.fx,
+        fy: r.fy,
+        cx: r.cx,
+        cy: r.cy,
+    };
+    let (camera, defaulted) = Camera::with_defaults(given, w, h)
+        .map_err(|e| ApiError::new(ErrorCode::InvalidParameter, e.to_string()))?;
     let depth: Option<Depth> = match &up.depth {
         None => None,
         Some(b) if b.is_empty() => {
@@ -590,10 +656,11 @@ pub fn decode_frame(up: &Upload, r: &Resolved, limits: &Limits) -> Result<Decode
             ))
         }
         Some(b) => {
+            // Only the request's own fx: disparity must not fall back on a default.
             let spec = DepthSpec {
                 depth_scale: r.depth_scale,
                 baseline_m: r.baseline_m,
-                fx: Some(camera.fx),
+                fx: r.fx,
             };
             let d = decode_depth(b, &spec, limits).map_err(decode_err)?;
             if d.valid_fraction() == 0.0 {
@@ -612,7 +679,11 @@ pub fn decode_frame(up: &Upload, r: &Resolved, limits: &Limits) -> Result<Decode
     let gray = Gray::from_rgb(&rgb);
     let frame = Frame::new(gray, depth, camera)
         .map_err(|e| ApiError::new(ErrorCode::InvalidDepth, e.to_string()))?;
-    Ok(Decoded { frame, rgb })
+    Ok(Decoded {
+        frame,
+        rgb,
+        defaulted,
+    })
 }
 
 #[cfg(test)]
@@ -716,6 +787,208 @@ mod tests {
         })
         .unwrap();
         assert!(r.detect.floor_plane.is_some());
+    }
+
+    #[test]
+    fn empty_params_resolve_to_the_detector_defaults() {
+        assert_eq!(
+            resolve(ParamsDto::default()).unwrap().detect,
+            DetectParams::default()
+        );
+    }
+
+    fn png_bytes(img: image::DynamicImage) -> Bytes {
+        let mut out = Vec::new();
+        img.write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)
+            .unwrap();
+        Bytes::from(out)
+    }
+
+    fn upload(depth: Option<Bytes>, params: ParamsDto) -> (Upload, Resolved) {
+        let up = Upload {
+            image: png_bytes(image::DynamicImage::ImageLuma8(image::GrayImage::new(
+                64, 48,
+            ))),
+            depth,
+            params,
+            ..Default::default()
+        };
+        let r = resolve(up.params.clone()).unwrap();
+        (up, r)
+    }
+
+    #[test]
+    fn fy_defaults_to_the_given_fx_and_the_defaults_are_named() {
+        let (up, r) = upload(
+            None,
+            ParamsDto {
+                fx: Some(615.0),
+                ..Default::default()
+            },
+        );
+        let d = decode_frame(&up, &r, &Limits::default()).unwrap();
+        assert_eq!((d.frame.camera.fx, d.frame.camera.fy), (615.0, 615.0));
+        assert_eq!((d.frame.camera.cx, d.frame.camera.cy), (31.5, 23.5));
+        assert_eq!(d.defaulted, ["fy", "cx", "cy"]);
+        let (up, r) = upload(None, ParamsDto::default());
+        let d = decode_frame(&up, &r, &Limits::default()).unwrap();
+        assert_eq!(d.frame.camera, Camera::kinect_default(64, 48));
+        assert_eq!(d.defaulted, ["fx", "fy", "cx", "cy"]);
+    }
+
+    fn disparity_png(d: u16) -> Bytes {
+        let img =
+            image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_pixel(64, 48, image::Luma([d]));
+        png_bytes(image::DynamicImage::ImageLuma16(img))
+    }
+
+    fn pfm_bytes(d: f32) -> Bytes {
+        let mut b = b"Pf\n64 48\n-1.0\n".to_vec();
+        for _ in 0..64 * 48 {
+            b.extend_from_slice(&d.to_le_bytes());
+        }
+        Bytes::from(b)
+    }
+
+    #[test]
+    fn disparity_needs_an_explicit_fx_and_baseline() {
+        let cases = [
+            (pfm_bytes(20.0), None, None),
+            (pfm_bytes(20.0), Some(0.1), None),
+            (pfm_bytes(20.0), None, Some(500.0)),
+            (disparity_png(20), Some(0.1), None),
+        ];
+        for (depth, baseline_m, fx) in cases {
+            let (up, r) = upload(
+                Some(depth),
+                ParamsDto {
+                    baseline_m,
+                    fx,
+                    ..Default::default()
+                },
+            );
+            let e = decode_frame(&up, &r, &Limits::default()).unwrap_err();
+            assert_eq!(e.code, ErrorCode::InvalidParameter, "{e}");
+            assert!(
+                e.message.contains("fx (pixels)") && e.message.contains("baseline_m (metres)"),
+                "{e}"
+            );
+        }
+        // Both given: 16-bit disparity is pixels (no depth_scale): 500 · 0.1 / 20 = 2.5 m.
+        for depth in [disparity_png(20), pfm_bytes(20.0)] {
+            let (up, r) = upload(
+                Some(depth),
+                ParamsDto {
+                    baseline_m: Some(0.1),
+                    fx: Some(500.0),
+                    ..Default::default()
+                },
+            );
+            let d = decode_frame(&up, &r, &Limits::default()).unwrap();
+            let z = d.frame.depth.unwrap();
+            assert!(
+                z.data.iter().all(|&v| (v - 2.5).abs() < 1e-6),
+                "{}",
+                z.data[0]
+            );
+        }
+        // depth_scale with disparity is refused, naming it.
+        let (up, r) = upload(
+            Some(disparity_png(20)),
+            ParamsDto {
+                baseline_m: Some(0.1),
+                fx: Some(500.0),
+                depth_scale: Some(0.001),
+                ..Default::default()
+            },
+        );
+        let e = decode_frame(&up, &r, &Limits::default()).unwrap_err();
+        assert_eq!(e.code, ErrorCode::InvalidParameter);
+        assert!(e.message.contains("depth_scale"), "{e}");
+    }
+
+    fn two_classes() -> Registry {
+        let base = crate::model::parse_model(
+            "square.chamfer.json",
+            include_bytes!("../../tests/data/models/square.chamfer.json"),
+        )
+        .unwrap();
+        let named = |name: &str, class: &str| crate::model::LoadedModel {
+            name: name.into(),
+            class: class.into(),
+            ..base.clone()
+        };
+        Registry::from_models(vec![
+            named("box-a", "box"),
+            named("box-b", "box"),
+            named("cup", "mug"),
+        ])
+        .unwrap()
+    }
+
+    fn deepstack(up: &Upload, custom: Option<&str>) -> Result<Resolved, ApiError> {
+        Resolved::deepstack(up, custom, &two_classes(), Duration::from_secs(60))
+    }
+
+    #[test]
+    fn deepstack_min_confidence_or_min_score_never_both() {
+        let with = |min_confidence: Option<f64>, min_score: Option<f64>| Upload {
+            min_confidence,
+            params: ParamsDto {
+                min_score,
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        let r = deepstack(&with(None, None), None).unwrap();
+        assert_eq!(r.detect.min_score, DEEPSTACK_MIN_CONFIDENCE as f32);
+        assert_eq!(
+            deepstack(&with(Some(0.6), None), None)
+                .unwrap()
+                .detect
+                .min_score,
+            0.6
+        );
+        assert_eq!(
+            deepstack(&with(None, Some(0.2)), None)
+                .unwrap()
+                .detect
+                .min_score,
+            0.2
+        );
+        let e = deepstack(&with(Some(0.6), Some(0.2)), None).unwrap_err();
+        assert_eq!(e.code, ErrorCode::DuplicatePart);
+        assert!(
+            e.message.contains("min_confidence") && e.message.contains("min_score"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn custom_route_picks_a_model_or_a_class() {
+        let up = Upload::default();
+        assert_eq!(deepstack(&up, Some("box-b")).unwrap().models, [1]);
+        assert_eq!(deepstack(&up, Some("box")).unwrap().models, [0, 1]);
+        assert_eq!(deepstack(&up, Some("mug")).unwrap().models, [2]);
+        let e = deepstack(&up, Some("ghost")).unwrap_err();
+        assert_eq!(e.code, ErrorCode::ModelNotFound);
+        assert!(
+            e.message.contains("\"ghost\"") && e.message.contains("box-a, box-b, cup"),
+            "{e}"
+        );
+        assert!(e.message.contains("classes: box, mug"), "{e}");
+        let both = Upload {
+            params: ParamsDto {
+                models: Some(vec!["cup".into()]),
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        assert_eq!(
+            deepstack(&both, Some("box")).unwrap_err().code,
+            ErrorCode::DuplicatePart
+        );
+        assert_eq!(deepstack(&both, None).unwrap().models, [2]);
     }
 
     fn any_f64() -> impl proptest::strategy::Strategy<Value = Option<f64>> {

@@ -71,6 +71,7 @@ fn v1_routes() -> OpenApiRouter<AppState> {
     OpenApiRouter::new()
         .routes(routes!(routes::detect))
         .routes(routes!(routes::deepstack))
+        .routes(routes!(routes::deepstack_custom))
         .routes(routes!(routes::list_models))
         .routes(routes!(routes::reload))
         .routes(routes!(routes::get_model))

@@ -48,6 +48,8 @@ struct JobOutput {
     search_ms: f64,
     nms_ms: f64,
     estimated_floor: Option<[f32; 4]>,
+    camera: CameraDto,
+    warnings: Vec<WarningDto>,
     png: Option<Vec<u8>>,
 }
 
@@ -69,6 +71,8 @@ fn overlay_png(rgb: &image::RgbImage, dets: &[Detection]) -> Result<Vec<u8>, Str
 struct JobInput {
     body: RawBody,
     kind: RouteKind,
+    /// The `{name}` of `/v1/vision/custom/{name}`.
+    custom: Option<String>,
     annotate: bool,
     registry: Arc<Registry>,
     detector: super::state::DetectFn,
@@ -101,10 +105,15 @@ fn run_job(input: JobInput) -> Result<JobOutput, ApiError> {
         RawBody::Multipart(u) => *u,
         RawBody::Json(b) => parse_json_body(&b)?,
     };
-    let mut r = Resolved::new(&up.params, &input.registry, input.max_timeout)?;
-    if input.kind == RouteKind::DeepStack {
-        r.detect.min_score = up.min_confidence.unwrap_or(0.45) as f32;
-    }
+    let mut r = match input.kind {
+        RouteKind::Detect => Resolved::new(&up.params, &input.registry, input.max_timeout)?,
+        RouteKind::DeepStack => Resolved::deepstack(
+            &up,
+            input.custom.as_deref(),
+            &input.registry,
+            input.max_timeout,
+        )?,
+    };
     let deadline = r.deadline(input.received, input.default_timeout);
     r.detect.deadline = Some(deadline);
     r.detect.cancel = Some(input.cancel.clone());
@@ -172,6 +181,8 @@ fn run_job(input: JobInput) -> Result<JobOutput, ApiError> {
         search_ms: out.timing.search_ms,
         nms_ms: out.timing.nms_ms,
         estimated_floor: out.estimated_floor.map(|p| p.coeffs),
+        camera: CameraDto::new(&dec.frame.camera, &dec.defaulted),
+        warnings: out.warnings.iter().map(WarningDto::from).collect(),
         png,
     })
 }
@@ -204,6 +215,7 @@ async fn detect_common(
     state: AppState,
     req: Request,
     kind: RouteKind,
+    custom: Option<String>,
 ) -> Result<(JobOutput, TimingMs, Instant), ApiError> {
     let received = Instant::now();
     let annotate = kind == RouteKind::Detect && wants_png(&req)?;
@@ -319,6 +331,7 @@ async fn detect_common(
     let input = JobInput {
         body: raw,
         kind,
+        custom,
         annotate,
         registry: state.registry(),
         detector: state.inner.detector.clone(),
@@ -411,7 +424,7 @@ async fn detect_common(
     )
 )]
 pub async fn detect(State(state): State<AppState>, req: Request) -> Response {
-    match detect_common(state.clone(), req, RouteKind::Detect).await {
+    match detect_common(state.clone(), req, RouteKind::Detect, None).await {
         Ok((out, mut timing, received)) => {
             if let Some(png) = out.png {
                 state
@@ -432,6 +445,8 @@ pub async fn detect(State(state): State<AppState>, req: Request) -> Response {
                 detections: out.detections.iter().map(DetectionDto::from).collect(),
                 timing_ms: timing,
                 estimated_floor: out.estimated_floor,
+                camera: out.camera,
+                warnings: out.warnings,
             };
             state
                 .metrics()
@@ -449,7 +464,7 @@ pub async fn detect(State(state): State<AppState>, req: Request) -> Response {
     path = "/v1/vision/detection",
     tag = "detect",
     request_body(content = DeepStackMultipart, content_type = "multipart/form-data",
-        description = "multipart/form-data: `image`, optional `min_confidence` (default 0.45), `api_key`, `depth`, and the params of /v1/detect as form fields. Unknown fields are ignored."),
+        description = "multipart/form-data: `image`, optional `min_confidence` (default 0.45; or `min_score`, not both), `api_key`, `depth`, and the params of /v1/detect as form fields. Unknown fields are ignored."),
     responses(
         (status = 200, description = "Predictions, confidence descending", body = DeepStackResponse),
         (status = 400, description = "Bad parts or parameters", body = ErrorBody),
@@ -465,7 +480,45 @@ pub async fn detect(State(state): State<AppState>, req: Request) -> Response {
     )
 )]
 pub async fn deepstack(State(state): State<AppState>, req: Request) -> Response {
-    match detect_common(state.clone(), req, RouteKind::DeepStack).await {
+    deepstack_answer(state, req, None).await
+}
+
+/// DeepStack custom-model detection (`DeepstackObject(custom_model=...)`,
+/// `CodeProjectAIObject(custom_model=...)`): only the model called `{name}`, or, when no model
+/// has that name, every model of the class `{name}`.
+#[utoipa::path(
+    post,
+    path = "/v1/vision/custom/{name}",
+    tag = "detect",
+    params(("name" = String, Path, description = "A model name, or a class name (then every model of that class)")),
+    request_body(content = DeepStackMultipart, content_type = "multipart/form-data",
+        description = "As /v1/vision/detection. A `models` field is refused (`duplicate_part`): the path names the model."),
+    responses(
+        (status = 200, description = "Predictions, confidence descending", body = DeepStackResponse),
+        (status = 400, description = "Bad parts or parameters", body = ErrorBody),
+        (status = 401, description = "API key missing or wrong", body = ErrorBody),
+        (status = 404, description = "No loaded model or class has this name (`model_not_found`)", body = ErrorBody),
+        (status = 408, description = "Body not received in time", body = ErrorBody),
+        (status = 413, description = "Body or pixel limit exceeded", body = ErrorBody),
+        (status = 415, description = "Not multipart/form-data", body = ErrorBody),
+        (status = 422, description = "Depth unusable with this image", body = ErrorBody),
+        (status = 503, description = "Overloaded; see Retry-After", body = ErrorBody,
+            headers(("Retry-After" = u32, description = "Seconds to wait"))),
+        (status = 504, description = "Deadline exceeded", body = ErrorBody),
+        (status = 500, description = "Internal error", body = ErrorBody),
+    )
+)]
+pub async fn deepstack_custom(
+    State(state): State<AppState>,
+    Path(name): Path<String>,
+    req: Request,
+) -> Response {
+    deepstack_answer(state, req, Some(name)).await
+}
+
+/// Both DeepStack routes: the shared pipeline, answered in DeepStack's shape.
+async fn deepstack_answer(state: AppState, req: Request, custom: Option<String>) -> Response {
+    match detect_common(state.clone(), req, RouteKind::DeepStack, custom).await {
         Ok((out, _timing, received)) => {
             let predictions: Vec<DeepStackPrediction> = out
                 .detections

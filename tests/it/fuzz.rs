@@ -250,6 +250,7 @@ fn multipart_seeds() -> Vec<Vec<Part>> {
             part("image", Some("a.png"), gray_png(w, h)),
             part("depth", Some("d.pfm"), pfm(w as usize, h as usize, 12.0)),
             part("baseline_m", None, b"0.12".to_vec()),
+            part("fx", None, b"525".to_vec()),
             part(
                 "params",
                 None,

@@ -224,6 +224,32 @@ pub(crate) fn mp_request_body(path: &str, body: Body) -> Request<Body> {
         .unwrap()
 }
 
+/// A multipart request to `path`: an `image` part (`a.png`), then `extra`.
+pub(crate) fn image_request(
+    path: &str,
+    img: &[u8],
+    extra: &[(&str, Option<&str>, &[u8])],
+) -> Request<Body> {
+    let mut p: Vec<(&str, Option<&str>, &[u8])> = vec![("image", Some("a.png"), img)];
+    p.extend_from_slice(extra);
+    mp_request(path, multipart(&p))
+}
+
+/// Check the DeepStack answer's top-level keys.
+pub(crate) fn assert_deepstack_keys(v: &Value) {
+    let keys: HashSet<&str> = v.as_object().unwrap().keys().map(|k| k.as_str()).collect();
+    let want: HashSet<&str> = [
+        "success",
+        "predictions",
+        "count",
+        "inference_ms",
+        "request_id",
+    ]
+    .into_iter()
+    .collect();
+    assert_eq!(keys, want);
+}
+
 pub(crate) struct Resp {
     pub(crate) status: StatusCode,
     pub(crate) headers: axum::http::HeaderMap,
@@ -433,19 +459,7 @@ async fn deepstack_shape_sorted_with_content_length() {
         .unwrap();
     assert_eq!(len, r.body.len());
     let v = r.json();
-    let keys: HashSet<&str> = v.as_object().unwrap().keys().map(|k| k.as_str()).collect();
-    assert_eq!(
-        keys,
-        [
-            "success",
-            "predictions",
-            "count",
-            "inference_ms",
-            "request_id"
-        ]
-        .into_iter()
-        .collect()
-    );
+    assert_deepstack_keys(&v);
     let preds = v["predictions"].as_array().unwrap();
     assert_eq!(v["count"], preds.len());
     assert!(!preds.is_empty());
@@ -463,6 +477,367 @@ async fn deepstack_shape_sorted_with_content_length() {
                 .collect()
         );
         assert!(p["x_min"].is_i64() && p["y_max"].is_i64());
+    }
+}
+
+// ---------------------------------------------------------------- camera, warnings, DeepStack
+
+/// What one detection call was asked for.
+#[derive(Clone, Debug, PartialEq)]
+pub(crate) struct Call {
+    models: Vec<usize>,
+    min_score: f32,
+    fy: f32,
+    depth0: Option<f32>,
+}
+
+/// A detector that records each call and returns one box per model it ran.
+pub(crate) fn recording_detector(calls: Arc<std::sync::Mutex<Vec<Call>>>) -> DetectFn {
+    Arc::new(move |reg: &Registry, models: &[usize], frame, params| {
+        calls.lock().unwrap().push(Call {
+            models: models.to_vec(),
+            min_score: params.min_score,
+            fy: frame.camera.fy,
+            depth0: frame.depth.as_ref().map(|d| d.at(0, 0)),
+        });
+        let ran: Vec<usize> = if models.is_empty() {
+            (0..reg.models.len()).collect()
+        } else {
+            models.to_vec()
+        };
+        let detections = ran
+            .iter()
+            .map(|&i| Detection {
+                class: reg.models[i].class.clone(),
+                model: reg.models[i].name.clone(),
+                template: "view0".into(),
+                bbox: BBox::new(1.0, 2.0, 11.0, 12.0),
+                score: 0.9,
+                appearance: 0.9,
+                prior: 1.0,
+                depth_m: None,
+                size_m: None,
+                depth_valid_fraction: 0.0,
+            })
+            .collect();
+        Ok(DetectOutput {
+            detections,
+            ..empty_output()
+        })
+    })
+}
+
+type Calls = Arc<std::sync::Mutex<Vec<Call>>>;
+
+async fn recording_state(reg: Registry, keys: Option<&str>) -> (AppState, Calls) {
+    let calls: Calls = Default::default();
+    let mut b = StateBuilder::new(test_config())
+        .registry(reg)
+        .detector(recording_detector(calls.clone()));
+    if let Some(k) = keys {
+        b = b.api_keys(ApiKeys::new([k]));
+    }
+    let s = b.build().unwrap();
+    s.warm_up().await.unwrap();
+    calls.lock().unwrap().clear();
+    (s, calls)
+}
+
+fn last_call(calls: &Calls) -> Call {
+    calls
+        .lock()
+        .unwrap()
+        .last()
+        .cloned()
+        .expect("the detector ran")
+}
+
+#[tokio::test]
+async fn detect_answer_echoes_the_camera_and_the_warnings() {
+    // The real detector: its warnings reach the answer.
+    let s = state_with(test_config(), None).await;
+    let img = gray_png(40, 30);
+    let r = call(
+        &s,
+        mp_request(
+            "/v1/detect",
+            multipart(&[("image", Some("a.png"), &img), ("fx", None, b"615")]),
+        ),
+    )
+    .await;
+    assert_eq!(
+        r.status,
+        StatusCode::OK,
+        "{}",
+        String::from_utf8_lossy(&r.body)
+    );
+    let v = r.json();
+    assert_eq!(
+        v["camera"],
+        serde_json::json!({"fx": 615.0, "fy": 615.0, "cx": 19.5, "cy": 14.5,
+                           "defaulted": ["fy", "cx", "cy"]})
+    );
+    let missing = depthprior::detect::DetectWarning::DepthMissing;
+    assert_eq!(
+        v["warnings"],
+        serde_json::json!([{"code": missing.code(), "message": missing.message()}])
+    );
+    let r = call(
+        &s,
+        mp_request(
+            "/v1/detect",
+            multipart(&[
+                ("image", Some("a.png"), &img),
+                ("depth", Some("d.png"), &depth_png(40, 30, 1500)),
+                (
+                    "params",
+                    None,
+                    br#"{"fx": 500, "fy": 510, "cx": 20, "cy": 15}"#,
+                ),
+            ]),
+        ),
+    )
+    .await;
+    let v = r.json();
+    assert_eq!(
+        v["camera"],
+        serde_json::json!({"fx": 500.0, "fy": 510.0, "cx": 20.0, "cy": 15.0, "defaulted": []})
+    );
+    assert_eq!(v["warnings"], serde_json::json!([]), "present and empty");
+}
+
+#[tokio::test]
+async fn fy_follows_fx_and_disparity_needs_fx_and_baseline() {
+    let (s, calls) = recording_state(registry(), None).await;
+    let img = gray_png(40, 30);
+    let detect = |parts: &[(&str, Option<&str>, &[u8])]| image_request("/v1/detect", &img, parts);
+    let r = call(&s, detect(&[("fx", None, b"615")])).await;
+    assert_eq!(r.status, StatusCode::OK);
+    assert_eq!(last_call(&calls).fy, 615.0, "the size prior sees fy = fx");
+
+    let mut pfm = b"Pf\n40 30\n-1.0\n".to_vec();
+    for _ in 0..40 * 30 {
+        pfm.extend_from_slice(&20f32.to_le_bytes());
+    }
+    let disparity16 = depth_png(40, 30, 20);
+    for (depth, params) in [
+        (&pfm, &br#"{"baseline_m": 0.1}"#[..]),
+        (&pfm, br#"{"fx": 500}"#),
+        (&pfm, br#"{}"#),
+        (&disparity16, br#"{"baseline_m": 0.1}"#),
+    ] {
+        let r = call(
+            &s,
+            detect(&[("depth", Some("d"), depth), ("params", None, params)]),
+        )
+        .await;
+        assert_eq!(error_code(&r, StatusCode::BAD_REQUEST), "invalid_parameter");
+        let msg = r.json()["error"].as_str().unwrap().to_string();
+        assert!(
+            msg.contains("fx (pixels)") && msg.contains("baseline_m (metres)"),
+            "{msg}"
+        );
+    }
+    // Both given: 16-bit disparity in pixels, no depth_scale: 500 · 0.1 / 20 = 2.5 m.
+    for depth in [&pfm, &disparity16] {
+        let r = call(
+            &s,
+            detect(&[
+                ("depth", Some("d"), depth),
+                ("params", None, br#"{"baseline_m": 0.1, "fx": 500}"#),
+            ]),
+        )
+        .await;
+        assert_eq!(
+            r.status,
+            StatusCode::OK,
+            "{}",
+            String::from_utf8_lossy(&r.body)
+        );
+        assert_eq!(last_call(&calls).depth0, Some(2.5));
+    }
+    let r = call(
+        &s,
+        detect(&[
+            ("depth", Some("d"), &disparity16),
+            (
+                "params",
+                None,
+                br#"{"baseline_m": 0.1, "fx": 500, "depth_scale": 0.001}"#,
+            ),
+        ]),
+    )
+    .await;
+    assert_eq!(error_code(&r, StatusCode::BAD_REQUEST), "invalid_parameter");
+    assert!(r.json()["error"].as_str().unwrap().contains("depth_scale"));
+}
+
+#[tokio::test]
+async fn deepstack_takes_min_confidence_or_min_score_not_both() {
+    let (s, calls) = recording_state(registry(), None).await;
+    let img = gray_png(40, 30);
+    let ds =
+        |parts: &[(&str, Option<&str>, &[u8])]| image_request("/v1/vision/detection", &img, parts);
+    for (parts, want) in [
+        (&[][..], 0.45f32),
+        (&[("min_confidence", None, &b"0.6"[..])][..], 0.6),
+        (&[("min_score", None, &b"0.2"[..])][..], 0.2),
+        (
+            &[("params", None, &br#"{"min_score": 0.25}"#[..])][..],
+            0.25,
+        ),
+    ] {
+        let r = call(&s, ds(parts)).await;
+        assert_eq!(
+            r.status,
+            StatusCode::OK,
+            "{}",
+            String::from_utf8_lossy(&r.body)
+        );
+        assert_eq!(last_call(&calls).min_score, want, "{parts:?}");
+    }
+    let n = calls.lock().unwrap().len();
+    for both in [
+        &[
+            ("min_confidence", None, &b"0.6"[..]),
+            ("min_score", None, b"0.2"),
+        ][..],
+        &[
+            ("min_confidence", None, &b"0.6"[..]),
+            ("params", None, br#"{"min_score": 0.2}"#),
+        ][..],
+    ] {
+        let r = call(&s, ds(both)).await;
+        assert_eq!(error_code(&r, StatusCode::BAD_REQUEST), "duplicate_part");
+        let msg = r.json()["error"].as_str().unwrap().to_string();
+        assert!(
+            msg.contains("min_confidence") && msg.contains("min_score"),
+            "{msg}"
+        );
+    }
+    assert_eq!(calls.lock().unwrap().len(), n, "refused before detection");
+}
+
+/// `box` and `box2` of class `box`, and `cup` of class `mug`.
+fn two_class_registry() -> Registry {
+    let mut cup = loaded("cup", "3");
+    cup.class = "mug".into();
+    Registry::from_models(vec![loaded("box", "1"), loaded("box2", "7"), cup]).unwrap()
+}
+
+#[tokio::test]
+async fn deepstack_custom_runs_the_named_model_or_its_class() {
+    let (s, calls) = recording_state(two_class_registry(), None).await;
+    let img = gray_png(40, 30);
+    let custom = |name: &str, extra: &[(&str, Option<&str>, &[u8])]| {
+        image_request(&format!("/v1/vision/custom/{name}"), &img, extra)
+    };
+    for (name, want, labels) in [
+        ("box2", vec![1], vec!["box"]),
+        ("box", vec![0], vec!["box"]),
+        ("mug", vec![2], vec!["mug"]),
+        ("cup", vec![2], vec!["mug"]),
+    ] {
+        let r = call(&s, custom(name, &[("min_confidence", None, b"0.5")])).await;
+        assert_eq!(
+            r.status,
+            StatusCode::OK,
+            "{}",
+            String::from_utf8_lossy(&r.body)
+        );
+        let c = last_call(&calls);
+        assert_eq!((c.models, c.min_score), (want, 0.5), "{name}");
+        let v = r.json();
+        assert_deepstack_keys(&v);
+        let got: Vec<&str> = v["predictions"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|p| p["label"].as_str().unwrap())
+            .collect();
+        assert_eq!(got, labels, "{name}");
+    }
+    let r = call(&s, custom("ghost", &[])).await;
+    assert_eq!(error_code(&r, StatusCode::NOT_FOUND), "model_not_found");
+    let msg = r.json()["error"].as_str().unwrap().to_string();
+    assert!(
+        msg.contains("\"ghost\"") && msg.contains("box, box2, cup"),
+        "{msg}"
+    );
+    let r = call(&s, custom("box", &[("models", None, b"cup")])).await;
+    assert_eq!(error_code(&r, StatusCode::BAD_REQUEST), "duplicate_part");
+    // Same part policy as /v1/vision/detection: unknown client fields are ignored.
+    let r = call(&s, custom("box", &[("some_client_field", None, b"x")])).await;
+    assert_eq!(r.status, StatusCode::OK);
+}
+
+/// A request the real client sent, recorded by `docker/deepstack-clients.sh --capture`:
+/// (path, content type, body).
+fn captured(name: &str) -> (String, String, Vec<u8>) {
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/deepstack")
+        .join(name);
+    let raw = std::fs::read(&path).unwrap();
+    let split = raw.windows(4).position(|w| w == b"\r\n\r\n").unwrap();
+    let head = String::from_utf8(raw[..split].to_vec()).unwrap();
+    let mut lines = head.split("\r\n");
+    let target = lines.next().unwrap().split(' ').nth(1).unwrap().to_string();
+    let ct = lines
+        .find_map(|l| l.strip_prefix("Content-Type: "))
+        .unwrap()
+        .to_string();
+    (target, ct, raw[split + 4..].to_vec())
+}
+
+fn replay(name: &str, bearer: Option<&str>) -> Request<Body> {
+    let (target, ct, body) = captured(name);
+    let mut b = Request::post(target).header(header::CONTENT_TYPE, ct);
+    if let Some(k) = bearer {
+        b = b.header(header::AUTHORIZATION, format!("Bearer {k}"));
+    }
+    b.body(Body::from(body)).unwrap()
+}
+
+/// The recordings of deepstack-python 0.9 and codeproject-ai-api 0.1: `image` as a file part,
+/// `min_confidence` 0.55 as a form field, deepstack-python's `api_key` s3cret; to
+/// `/v1/vision/detection` and `/v1/vision/custom/box`.
+const CLIENTS: [(&str, bool); 2] = [
+    ("deepstack-python-0.9", true),
+    ("codeproject-ai-api-0.1", false),
+];
+
+#[tokio::test]
+async fn deepstack_clients_requests_replay_on_both_routes() {
+    let (open, calls) = recording_state(registry(), None).await;
+    let (keyed, keyed_calls) = recording_state(registry(), Some("s3cret")).await;
+    for (client, sends_key) in CLIENTS {
+        for (route, models) in [("detection", vec![]), ("custom", vec![0])] {
+            let name = format!("{client}-{route}.http");
+            let r = call(&open, replay(&name, None)).await;
+            assert_eq!(
+                r.status,
+                StatusCode::OK,
+                "{name}: {}",
+                String::from_utf8_lossy(&r.body)
+            );
+            let v = r.json();
+            assert_eq!(v["success"], true);
+            assert_eq!(v["count"], v["predictions"].as_array().unwrap().len());
+            let c = last_call(&calls);
+            assert_eq!((c.models, c.min_score), (models.clone(), 0.55), "{name}");
+
+            // With keys configured: deepstack-python's api_key field passes; codeproject-ai-api
+            // sends none (401) unless a header carries it.
+            let r = call(&keyed, replay(&name, None)).await;
+            if sends_key {
+                assert_eq!(r.status, StatusCode::OK, "{name}");
+                assert_eq!(last_call(&keyed_calls).models, models, "{name}");
+            } else {
+                assert_eq!(error_code(&r, StatusCode::UNAUTHORIZED), "unauthorized");
+                let r = call(&keyed, replay(&name, Some("s3cret"))).await;
+                assert_eq!(r.status, StatusCode::OK, "{name}");
+            }
+        }
     }
 }
 
@@ -543,6 +918,7 @@ async fn openapi_matches_the_checked_in_file_and_docs_serve() {
     for p in [
         "/v1/detect",
         "/v1/vision/detection",
+        "/v1/vision/custom/{name}",
         "/v1/models",
         "/v1/models/{name}",
         "/v1/models/reload",
@@ -580,6 +956,33 @@ fn readme_error_table_is_current() {
     );
 }
 
+#[test]
+fn documented_defaults_are_the_detector_defaults() {
+    let d = depthprior::detect::DetectParams::default();
+    let doc: Value = serde_json::from_str(&server::openapi_string()).unwrap();
+    let p = &doc["components"]["schemas"]["ParamsDto"]["properties"];
+    let num = |k: &str| {
+        p[k]["default"]
+            .as_f64()
+            .unwrap_or_else(|| panic!("{k}: no default"))
+    };
+    assert_eq!(num("min_score") as f32, d.min_score);
+    assert_eq!(num("max_detections") as usize, d.max_detections);
+    assert_eq!(num("nms_iou") as f32, d.nms_iou);
+    assert_eq!(p["use_prior"]["default"], d.use_prior);
+    let md = std::fs::read_to_string(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("README.md"))
+        .unwrap()
+        .replace('\n', " ");
+    for needle in [
+        format!("`min_score` [0,1] ({})", d.min_score),
+        format!("`max_detections` 1..=1000 ({})", d.max_detections),
+        format!("`nms_iou` [0,1] ({})", d.nms_iou),
+        format!("`use_prior` ({})", d.use_prior),
+    ] {
+        assert!(md.contains(&needle), "README.md params: {needle:?} missing");
+    }
+}
+
 // ---------------------------------------------------------------- every error code
 
 #[tokio::test]
@@ -593,11 +996,7 @@ async fn every_error_code_is_answered() {
         seen.insert(got);
     };
     let mp = |parts: &[(&str, Option<&str>, &[u8])]| mp_request("/v1/detect", multipart(parts));
-    let with_img = |extra: &[(&str, Option<&str>, &[u8])]| {
-        let mut p: Vec<(&str, Option<&str>, &[u8])> = vec![("image", Some("a.png"), &img[..])];
-        p.extend_from_slice(extra);
-        mp_request("/v1/detect", multipart(&p))
-    };
+    let with_img = |extra: &[(&str, Option<&str>, &[u8])]| image_request("/v1/detect", &img, extra);
 
     expect(
         call(&s, mp_request("/v1/detect?annotate=maybe", vec![])).await,
