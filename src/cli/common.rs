@@ -3,10 +3,10 @@
 use std::path::{Path, PathBuf};
 
 use depthprior::detect::DetectOutput;
-use depthprior::geometry::Camera;
+use depthprior::geometry::{Camera, PartialCamera};
 use depthprior::raster::decode::{decode_depth, decode_image, DepthSpec, Limits};
 use depthprior::raster::{Depth, Frame, Gray};
-use depthprior::server::dto::DetectionDto;
+use depthprior::server::dto::{CameraDto, DetectionDto, WarningDto};
 use serde_json::{json, Value};
 
 /// Read a file, naming it in the error.
@@ -14,40 +14,91 @@ pub fn read(path: &Path) -> Result<Vec<u8>, String> {
     std::fs::read(path).map_err(|e| format!("{}: {e}", path.display()))
 }
 
-/// Camera flags shared by `detect` and `bench`.
+/// Camera flags of `detect`.
 #[derive(clap::Args, Debug, Clone)]
 pub struct CameraArgs {
-    /// Focal length x, pixels (default: 525 scaled to the image width, the Kinect / OpenNI value).
+    /// Focal length x, pixels (default: --fy if given, else 525 scaled to the image width, the
+    /// Kinect / OpenNI value). Required with --disparity.
     #[arg(long)]
     pub fx: Option<f32>,
-    /// Focal length y, pixels.
+    /// Focal length y, pixels (default: --fx if given, else as --fx).
     #[arg(long)]
     pub fy: Option<f32>,
     /// Principal point x, pixels (default: image centre).
     #[arg(long)]
     pub cx: Option<f32>,
-    /// Principal point y, pixels.
+    /// Principal point y, pixels (default: image centre).
     #[arg(long)]
     pub cy: Option<f32>,
 }
 
 impl CameraArgs {
-    /// The camera for an image of this size; missing values fall back to the Kinect defaults.
-    pub fn camera(&self, width: usize, height: usize) -> Result<Camera, String> {
-        let d = Camera::kinect_default(width, height);
-        if self.fx.is_none() || self.fy.is_none() {
+    /// The camera for an image of this size (defaults: [`Camera::with_defaults`]) and the
+    /// names of the defaulted values.
+    pub fn camera(
+        &self,
+        width: usize,
+        height: usize,
+    ) -> Result<(Camera, Vec<&'static str>), String> {
+        let given = PartialCamera {
+            fx: self.fx,
+            fy: self.fy,
+            cx: self.cx,
+            cy: self.cy,
+        };
+        let (c, defaulted) =
+            Camera::with_defaults(given, width, height).map_err(|e| format!("--{e}"))?;
+        if defaulted.iter().any(|n| n.starts_with('f')) {
             eprintln!(
-                "note: --fx/--fy not given; using the Kinect default {:.1} px",
-                d.fx
+                "note: {} not given; using fx = {:.1}, fy = {:.1} px",
+                defaulted
+                    .iter()
+                    .filter(|n| n.starts_with('f'))
+                    .map(|n| format!("--{n}"))
+                    .collect::<Vec<_>>()
+                    .join(", "),
+                c.fx,
+                c.fy
             );
         }
-        Camera::new(
-            self.fx.unwrap_or(d.fx),
-            self.fy.unwrap_or(d.fy),
-            self.cx.unwrap_or(d.cx),
-            self.cy.unwrap_or(d.cy),
-        )
-        .map_err(|e| e.to_string())
+        Ok((c, defaulted))
+    }
+}
+
+/// A frame loaded from files, with what the command line defaulted.
+pub struct LoadedFrame {
+    /// The frame.
+    pub frame: Frame,
+    /// The decoded image (for overlays).
+    pub rgb: image::RgbImage,
+    /// Intrinsics not given on the command line: any of `fx`, `fy`, `cx`, `cy`.
+    pub defaulted: Vec<&'static str>,
+}
+
+/// Check the depth flags before reading any file: `--disparity` needs `--baseline-m` and
+/// `--fx` (never a default focal length) and takes no `--depth-scale`; `--baseline-m` goes
+/// with `--disparity` only.
+pub fn check_depth_flags(
+    depth: Option<&PathBuf>,
+    depth_scale: Option<f32>,
+    disparity: Option<&PathBuf>,
+    baseline_m: Option<f32>,
+    fx: Option<f32>,
+) -> Result<(), String> {
+    match (depth, disparity) {
+        (Some(_), Some(_)) => Err("give --depth or --disparity, not both".into()),
+        (None, Some(_)) if baseline_m.is_none() || fx.is_none() => Err(
+            "--disparity needs both --fx (pixels) and --baseline-m (metres): z = fx · baseline / disparity"
+                .into(),
+        ),
+        (None, Some(_)) if depth_scale.is_some() => Err(
+            "--depth-scale applies to --depth, not to --disparity (disparity is read in pixels as stored)"
+                .into(),
+        ),
+        (_, None) if baseline_m.is_some() => {
+            Err("--baseline-m goes with --disparity (a disparity map), not with --depth".into())
+        }
+        _ => Ok(()),
     }
 }
 
@@ -59,49 +110,39 @@ pub fn load_frame(
     disparity: Option<&PathBuf>,
     baseline_m: Option<f32>,
     cam: &CameraArgs,
-) -> Result<(Frame, image::RgbImage), String> {
+) -> Result<LoadedFrame, String> {
+    check_depth_flags(depth, depth_scale, disparity, baseline_m, cam.fx)?;
     let limits = Limits::default();
     let rgb =
         decode_image(&read(image)?, &limits).map_err(|e| format!("{}: {e}", image.display()))?;
     let gray = Gray::from_rgb(&rgb);
-    let camera = cam.camera(gray.width, gray.height)?;
-    let depth: Option<Depth> = match (depth, disparity) {
-        (Some(_), Some(_)) => return Err("give --depth or --disparity, not both".into()),
-        (Some(p), None) => {
-            let spec = DepthSpec {
-                depth_scale,
-                baseline_m: None,
-                fx: Some(camera.fx),
-            };
-            Some(
-                decode_depth(&read(p)?, &spec, &limits)
-                    .map_err(|e| format!("{}: {e}", p.display()))?,
-            )
-        }
-        (None, Some(p)) => {
-            let Some(b) = baseline_m else {
-                return Err("--disparity needs --baseline-m (metres)".into());
-            };
-            let spec = DepthSpec {
-                depth_scale: None,
-                baseline_m: Some(b),
-                fx: Some(camera.fx),
-            };
-            Some(
-                decode_depth(&read(p)?, &spec, &limits)
-                    .map_err(|e| format!("{}: {e}", p.display()))?,
-            )
-        }
-        (None, None) => None,
+    let (camera, defaulted) = cam.camera(gray.width, gray.height)?;
+    // Only the focal length given on the command line: disparity must not use a default.
+    let spec = DepthSpec {
+        depth_scale,
+        baseline_m,
+        fx: cam.fx,
+    };
+    let depth: Option<Depth> = match depth.or(disparity) {
+        Some(p) => Some(
+            decode_depth(&read(p)?, &spec, &limits).map_err(|e| format!("{}: {e}", p.display()))?,
+        ),
+        None => None,
     };
     let frame = Frame::new(gray, depth, camera).map_err(|e| e.to_string())?;
-    Ok((frame, rgb))
+    Ok(LoadedFrame {
+        frame,
+        rgb,
+        defaulted,
+    })
 }
 
 /// The `detect` command's output document.
-pub fn output_json(frame: &Frame, out: &DetectOutput, decode_ms: f64) -> Value {
+pub fn output_json(frame: &Frame, defaulted: &[&str], out: &DetectOutput, decode_ms: f64) -> Value {
     json!({
         "image": {"width": frame.gray.width, "height": frame.gray.height},
+        "camera": CameraDto::new(&frame.camera, defaulted),
+        "warnings": out.warnings.iter().map(WarningDto::from).collect::<Vec<_>>(),
         "detections": out.detections.iter().map(DetectionDto::from).collect::<Vec<_>>(),
         "timing_ms": {
             "decode": decode_ms,

@@ -21,13 +21,14 @@ pub struct DetectArgs {
     /// Aligned depth: 16-bit PNG, 32-bit float TIFF (metres) or .npy.
     #[arg(long)]
     pub depth: Option<PathBuf>,
-    /// Metres per unit of integer depth (default 0.001, millimetres).
+    /// Metres per unit of integer depth (default 0.001, millimetres); not with --disparity.
     #[arg(long)]
     pub depth_scale: Option<f32>,
-    /// PFM disparity instead of depth (needs --baseline-m).
+    /// Disparity in pixels instead of depth (PFM, or any depth format); needs --baseline-m and
+    /// --fx.
     #[arg(long)]
     pub disparity: Option<PathBuf>,
-    /// Stereo baseline, metres: z = fx · baseline / disparity.
+    /// Stereo baseline, metres: z = fx · baseline / disparity (with --disparity).
     #[arg(long)]
     pub baseline_m: Option<f32>,
     #[command(flatten)]
@@ -39,13 +40,13 @@ pub struct DetectArgs {
     #[arg(long)]
     pub density_prior: bool,
     /// Drop detections scoring below this, in [0, 1].
-    #[arg(long, default_value_t = 0.3)]
+    #[arg(long, default_value_t = DetectParams::default().min_score)]
     pub min_score: f32,
     /// Keep at most this many detections.
-    #[arg(long, default_value_t = 20)]
+    #[arg(long, default_value_t = DetectParams::default().max_detections)]
     pub max_detections: usize,
     /// NMS IoU.
-    #[arg(long, default_value_t = 0.5)]
+    #[arg(long, default_value_t = DetectParams::default().nms_iou)]
     pub nms_iou: f32,
     /// Also write the image with boxes, labels and scores drawn on it.
     #[arg(long)]
@@ -68,12 +69,30 @@ pub fn check_params(min_score: f32, max_detections: usize, nms_iou: f32) -> Resu
     Ok(())
 }
 
+impl DetectArgs {
+    /// The detector settings these flags ask for (the defaults are `DetectParams::default()`).
+    pub fn params(&self) -> DetectParams {
+        DetectParams {
+            min_score: self.min_score,
+            max_detections: self.max_detections,
+            nms_iou: self.nms_iou,
+            use_prior: !self.no_prior,
+            prior_form: if self.density_prior {
+                PriorForm::Density
+            } else {
+                PriorForm::PeakNormalized
+            },
+            ..DetectParams::default()
+        }
+    }
+}
+
 /// Run the subcommand.
 pub fn run(a: DetectArgs) -> Result<(), String> {
     check_params(a.min_score, a.max_detections, a.nms_iou)?;
     let registry = Registry::load_paths(&a.models).map_err(|e| e.to_string())?;
     let t0 = Instant::now();
-    let (frame, rgb) = load_frame(
+    let loaded = load_frame(
         &a.image,
         a.depth.as_ref(),
         a.depth_scale,
@@ -82,28 +101,72 @@ pub fn run(a: DetectArgs) -> Result<(), String> {
         &a.camera,
     )?;
     let decode_ms = t0.elapsed().as_secs_f64() * 1e3;
-    let params = DetectParams {
-        min_score: a.min_score,
-        max_detections: a.max_detections,
-        nms_iou: a.nms_iou,
-        use_prior: !a.no_prior,
-        prior_form: if a.density_prior {
-            PriorForm::Density
-        } else {
-            PriorForm::PeakNormalized
-        },
-        ..DetectParams::default()
-    };
-    let out = detect(&registry, &[], &frame, &params).map_err(|e| e.to_string())?;
+    let out = detect(&registry, &[], &loaded.frame, &a.params()).map_err(|e| e.to_string())?;
     if let Some(path) = &a.annotate {
-        let img = depthprior::draw::overlay_detections(&rgb, &out.detections);
+        let img = depthprior::draw::overlay_detections(&loaded.rgb, &out.detections);
         img.save(path)
             .map_err(|e| format!("{}: {e}", path.display()))?;
     }
-    let doc = output_json(&frame, &out, decode_ms);
+    let doc = output_json(&loaded.frame, &loaded.defaulted, &out, decode_ms);
     println!(
         "{}",
         serde_json::to_string_pretty(&doc).expect("JSON of plain values")
     );
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::common::check_depth_flags;
+    use super::*;
+    use clap::Parser;
+
+    fn parse(args: &[&str]) -> Result<DetectArgs, clap::Error> {
+        let argv = ["depthprior", "detect"].iter().chain(args);
+        match super::super::Cli::try_parse_from(argv)?.command {
+            super::super::Command::Detect(a) => Ok(a),
+            other => panic!("parsed as {other:?}"),
+        }
+    }
+
+    #[test]
+    fn no_options_are_the_detector_defaults() {
+        let a = parse(&["--image", "frame.png"]).unwrap();
+        assert_eq!(a.params(), DetectParams::default());
+        let a = parse(&[
+            "--image",
+            "f.png",
+            "--max-detections",
+            "7",
+            "--min-score",
+            "0.5",
+        ])
+        .unwrap();
+        assert_eq!((a.params().max_detections, a.params().min_score), (7, 0.5));
+    }
+
+    #[test]
+    fn disparity_needs_fx_and_baseline_and_no_depth_scale() {
+        let p = PathBuf::from("d.pfm");
+        for (baseline, fx) in [(None, None), (Some(0.1), None), (None, Some(525.0))] {
+            let e = check_depth_flags(None, None, Some(&p), baseline, fx).unwrap_err();
+            assert!(e.contains("--fx") && e.contains("--baseline-m"), "{e}");
+        }
+        assert!(check_depth_flags(None, None, Some(&p), Some(0.1), Some(525.0)).is_ok());
+        let e = check_depth_flags(None, Some(0.001), Some(&p), Some(0.1), Some(525.0)).unwrap_err();
+        assert!(e.contains("--depth-scale"), "{e}");
+        let e = check_depth_flags(Some(&p), None, None, Some(0.1), None).unwrap_err();
+        assert!(e.contains("--baseline-m goes with --disparity"), "{e}");
+        assert!(check_depth_flags(Some(&p), Some(0.001), None, None, None).is_ok());
+    }
+
+    #[test]
+    fn fy_defaults_to_the_given_fx() {
+        let a = parse(&["--image", "f.png", "--fx", "615"]).unwrap();
+        let (c, defaulted) = a.camera.camera(640, 480).unwrap();
+        assert_eq!((c.fx, c.fy), (615.0, 615.0));
+        assert_eq!(defaulted, ["fy", "cx", "cy"]);
+        let a = parse(&["--image", "f.png", "--fx", "0"]).unwrap();
+        assert!(a.camera.camera(640, 480).unwrap_err().starts_with("--fx"));
+    }
 }
