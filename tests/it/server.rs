@@ -235,6 +235,17 @@ pub(crate) fn image_request(
     mp_request(path, multipart(&p))
 }
 
+/// Check that an answer is 200 (showing the body if not) and return its JSON.
+pub(crate) fn ok_json(r: &Resp, what: &str) -> Value {
+    assert_eq!(
+        r.status,
+        StatusCode::OK,
+        "{what}: {}",
+        String::from_utf8_lossy(&r.body)
+    );
+    r.json()
+}
+
 /// Check the DeepStack answer's top-level keys.
 pub(crate) fn assert_deepstack_keys(v: &Value) {
     let keys: HashSet<&str> = v.as_object().unwrap().keys().map(|k| k.as_str()).collect();
@@ -565,13 +576,7 @@ async fn detect_answer_echoes_the_camera_and_the_warnings() {
         ),
     )
     .await;
-    assert_eq!(
-        r.status,
-        StatusCode::OK,
-        "{}",
-        String::from_utf8_lossy(&r.body)
-    );
-    let v = r.json();
+    let v = ok_json(&r, "fx only");
     assert_eq!(
         v["camera"],
         serde_json::json!({"fx": 615.0, "fy": 615.0, "cx": 19.5, "cy": 14.5,
@@ -648,12 +653,7 @@ async fn fy_follows_fx_and_disparity_needs_fx_and_baseline() {
             ]),
         )
         .await;
-        assert_eq!(
-            r.status,
-            StatusCode::OK,
-            "{}",
-            String::from_utf8_lossy(&r.body)
-        );
+        ok_json(&r, "disparity with fx and baseline_m");
         assert_eq!(last_call(&calls).depth0, Some(2.5));
     }
     let r = call(
@@ -688,12 +688,7 @@ async fn deepstack_takes_min_confidence_or_min_score_not_both() {
         ),
     ] {
         let r = call(&s, ds(parts)).await;
-        assert_eq!(
-            r.status,
-            StatusCode::OK,
-            "{}",
-            String::from_utf8_lossy(&r.body)
-        );
+        ok_json(&r, "DeepStack threshold");
         assert_eq!(last_call(&calls).min_score, want, "{parts:?}");
     }
     let n = calls.lock().unwrap().len();
@@ -739,15 +734,9 @@ async fn deepstack_custom_runs_the_named_model_or_its_class() {
         ("cup", vec![2], vec!["mug"]),
     ] {
         let r = call(&s, custom(name, &[("min_confidence", None, b"0.5")])).await;
-        assert_eq!(
-            r.status,
-            StatusCode::OK,
-            "{}",
-            String::from_utf8_lossy(&r.body)
-        );
+        let v = ok_json(&r, name);
         let c = last_call(&calls);
         assert_eq!((c.models, c.min_score), (want, 0.5), "{name}");
-        let v = r.json();
         assert_deepstack_keys(&v);
         let got: Vec<&str> = v["predictions"]
             .as_array()
@@ -814,13 +803,7 @@ async fn deepstack_clients_requests_replay_on_both_routes() {
         for (route, models) in [("detection", vec![]), ("custom", vec![0])] {
             let name = format!("{client}-{route}.http");
             let r = call(&open, replay(&name, None)).await;
-            assert_eq!(
-                r.status,
-                StatusCode::OK,
-                "{name}: {}",
-                String::from_utf8_lossy(&r.body)
-            );
-            let v = r.json();
+            let v = ok_json(&r, &name);
             assert_eq!(v["success"], true);
             assert_eq!(v["count"], v["predictions"].as_array().unwrap().len());
             let c = last_call(&calls);
