@@ -395,14 +395,19 @@ mod tests {
                 m[y * w + x] = 1;
             }
         }
-        let flipped: Vec<u8> = (0..w * h).map(|i| m[(i / w) * w + (w - 1 - i % w)]).collect();
+        let flipped: Vec<u8> = (0..w * h)
+            .map(|i| m[(i / w) * w + (w - 1 - i % w)])
+            .collect();
         let t = extract_template("l", w, h, &m, 100_000).unwrap().mirror();
         let f = extract_template("l", w, h, &flipped, 100_000).unwrap();
         assert_eq!(t.edgels.len(), f.edgels.len());
         assert!((t.aspect - f.aspect).abs() < 1e-6);
         let key = |e: &Edgel, s: f32| {
             // A hair up: u·h is an integer up to rounding, on both sides.
-            ((e.u * s + 1e-3).floor() as i64, (e.v * s + 1e-3).floor() as i64)
+            (
+                (e.u * s + 1e-3).floor() as i64,
+                (e.v * s + 1e-3).floor() as i64,
+            )
         };
         for scale in [1.0f32, 1.5, 2.0, 3.0] {
             let s = t.model_height_px * scale;
@@ -413,14 +418,25 @@ mod tests {
             assert_eq!(a, b, "scale {scale}");
         }
         // Orientations match edgel by edgel (the same pixel in both).
-        let mut a: Vec<_> = t.edgels.iter().map(|e| (key(e, t.model_height_px), e.theta)).collect();
-        let mut b: Vec<_> = f.edgels.iter().map(|e| (key(e, f.model_height_px), e.theta)).collect();
+        let mut a: Vec<_> = t
+            .edgels
+            .iter()
+            .map(|e| (key(e, t.model_height_px), e.theta))
+            .collect();
+        let mut b: Vec<_> = f
+            .edgels
+            .iter()
+            .map(|e| (key(e, f.model_height_px), e.theta))
+            .collect();
         a.sort_by(|x, y| x.0.cmp(&y.0));
         b.sort_by(|x, y| x.0.cmp(&y.0));
         for ((pa, ta), (pb, tb)) in a.iter().zip(&b) {
             assert_eq!(pa, pb);
             let d = (ta - tb).abs();
-            assert!(d.min(std::f32::consts::PI - d) < 1e-4, "{pa:?}: {ta} vs {tb}");
+            assert!(
+                d.min(std::f32::consts::PI - d) < 1e-4,
+                "{pa:?}: {ta} vs {tb}"
+            );
         }
     }
 

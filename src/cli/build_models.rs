@@ -64,9 +64,7 @@ fn read_calibrations(p: &Path, key: &str) -> Result<BTreeMap<String, ScoreCalibr
                 .zip(num("b"))
                 .and_then(|(a, b)| ScoreCalibration::new(a, b))
                 .map(|c| (name.clone(), c))
-                .ok_or_else(|| {
-                    format!("{}: {key}.{name} needs finite a and b ≥ 0.05", p.display())
-                })
+                .ok_or_else(|| format!("{}: {key}.{name} needs finite a and b ≥ 0.05", p.display()))
         })
         .collect()
 }

@@ -585,8 +585,11 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
         if nfolds > 0 && run.no_depth {
             // The reliability of the cross-fitted no-depth scores: what a score means for a
             // request without depth (kept in the calibration file, checked by a test).
-            let scored: Vec<(f32, bool)> =
-                rep.classes.values().flat_map(|c| c.scored.clone()).collect();
+            let scored: Vec<(f32, bool)> = rep
+                .classes
+                .values()
+                .flat_map(|c| c.scored.clone())
+                .collect();
             no_depth_reliability = reliability(&scored, 10);
         }
         if nfolds > 0 && run.prior && !run.no_depth && run.switches == PriorSwitches::ALL {

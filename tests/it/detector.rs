@@ -703,8 +703,14 @@ fn without_depth_the_best_score_matches_its_cross_validated_precision() {
             (lo..=hi).contains(&(best as f64))
         })
         .expect("a bin holds the score");
-    let (precision, count) = (bin["precision"].as_f64().unwrap(), bin["count"].as_u64().unwrap());
-    assert!(count >= 5, "bin {bin} has too few detections to say anything");
+    let (precision, count) = (
+        bin["precision"].as_f64().unwrap(),
+        bin["count"].as_u64().unwrap(),
+    );
+    assert!(
+        count >= 5,
+        "bin {bin} has too few detections to say anything"
+    );
     // Within 0.1, or within two standard errors of the bin's observed precision when the bin
     // is small (measured: best 0.209, bin 0.2–0.3 holds 6 detections at precision 0.333).
     let tol = 0.1f64.max(2.0 * (precision * (1.0 - precision) / count as f64).sqrt());
