@@ -428,8 +428,8 @@ mod tests {
             .iter()
             .map(|e| (key(e, f.model_height_px), e.theta))
             .collect();
-        a.sort_by(|x, y| x.0.cmp(&y.0));
-        b.sort_by(|x, y| x.0.cmp(&y.0));
+        a.sort_by_key(|x| x.0);
+        b.sort_by_key(|x| x.0);
         for ((pa, ta), (pb, tb)) in a.iter().zip(&b) {
             assert_eq!(pa, pb);
             let d = (ta - tb).abs();

@@ -556,6 +556,26 @@ mod tests {
         (q, vec![0.0; w * h])
     }
 
+    /// A 20×20 scaled template of the given edgels (duplicates dropped).
+    fn scaled_20(tpl: &[(u32, u32, f32)]) -> ScaledTemplate {
+        let mut st = ScaledTemplate {
+            w: 20,
+            h: 20,
+            offsets: vec![],
+            thetas: vec![],
+            thetas_q: vec![],
+        };
+        let mut seen = std::collections::HashSet::new();
+        for &(dx, dy, t) in tpl {
+            if seen.insert((dx, dy)) {
+                st.offsets.push((dx, dy));
+                st.thetas.push(t);
+                st.thetas_q.push(quantize_theta(t));
+            }
+        }
+        st
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(48))]
         #[test]
@@ -565,11 +585,7 @@ mod tests {
             x0 in 0usize..12, y0 in 0usize..12,
         ) {
             let (w, h) = (32usize, 32usize);
-            let mut st = ScaledTemplate { w: 20, h: 20, offsets: vec![], thetas: vec![], thetas_q: vec![] };
-            let mut seen = std::collections::HashSet::new();
-            for &(dx, dy, t) in &tpl {
-                if seen.insert((dx, dy)) { st.offsets.push((dx, dy)); st.thetas.push(t); st.thetas_q.push(quantize_theta(t)); }
-            }
+            let st = scaled_20(&tpl);
             let (packed, nd) = brute_packed(w, h, &edg);
             let fast = chamfer_at(&st, &packed, &nd, w, x0, y0, 0.25, 0.15, f32::INFINITY, None).unwrap();
             let pts: Vec<_> = st.offsets.iter().zip(&st.thetas)
@@ -617,11 +633,7 @@ mod tests {
             w in 0.0f32..=1.0, f_theta in 0.3f32..2.0, size_m in 0.02f32..0.5,
         ) {
             let (wd, ht) = (32usize, 32usize);
-            let mut st = ScaledTemplate { w: 20, h: 20, offsets: vec![], thetas: vec![], thetas_q: vec![] };
-            let mut seen = std::collections::HashSet::new();
-            for &(dx, dy, t) in &tpl {
-                if seen.insert((dx, dy)) { st.offsets.push((dx, dy)); st.thetas.push(t); st.thetas_q.push(quantize_theta(t)); }
-            }
+            let st = scaled_20(&tpl);
             let (packed, _) = brute_packed(wd, ht, &edg);
             // Some pixels without depth (0), as in real frames.
             let nd: Vec<f32> = depths.iter().map(|&z| if z < 0.2 { 0.0 } else { z }).collect();
