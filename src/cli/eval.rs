@@ -494,8 +494,9 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                     b.switches = run.switches;
                 }
             }
-            // 100 detections per model and frame: a shared cap would let one class crowd
-            // out the others and cut their PR curves short.
+            // At most 100 detections per model and frame on average (the cap applies to the
+            // frame's whole answer since issue 14: each model's NMS is uncapped), so that no
+            // class's PR curve is cut short by a cap sized for one model.
             let params = DetectParams {
                 min_score: 0.001,
                 max_detections: 100 * reg.models.len().max(1),
