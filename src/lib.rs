@@ -29,5 +29,6 @@ pub mod geometry;
 pub mod model;
 pub mod prior;
 pub mod raster;
+pub mod scene;
 pub mod server;
 pub mod synth;

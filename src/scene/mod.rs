@@ -1,0 +1,382 @@
+//! Scene geometry of one frame (the depth-first stage, issue 11; in progress): the organised
+//! point cloud and surface normals from integral images. Support planes and object segments
+//! come next. No I/O.
+//!
+//! Normals follow the AVERAGE_3D_GRADIENT mode of PCL's integral-image normal estimation
+//! (Holzer et al., "Adaptive neighborhood selection for real-time surface normal estimation
+//! from organized point cloud data using integral images", IROS 2012): the horizontal and
+//! vertical 3D gradients are differences of mean points over boxes either side of the pixel,
+//! each mean an O(1) lookup in integral images, and the normal is their cross product. The
+//! tests check it against a brute-force PCA of the neighbourhood. On strongly curved surfaces
+//! near a silhouette (within the 11-pixel support) the means lean toward the steep side: the
+//! tests compare the inner half of a small sphere only.
+
+use crate::geometry::Camera;
+use crate::raster::Depth;
+
+/// The organised point cloud: one camera-frame point per pixel, metres.
+#[derive(Clone, Debug, PartialEq)]
+pub struct PointCloud {
+    /// Columns.
+    pub width: usize,
+    /// Rows.
+    pub height: usize,
+    /// `width × height` points `[x, y, z]` (z forward, y down); `None` where depth is missing.
+    pub points: Vec<Option<[f32; 3]>>,
+}
+
+impl PointCloud {
+    /// Back-project every valid depth pixel through `camera`.
+    pub fn new(depth: &Depth, camera: &Camera) -> PointCloud {
+        let points = depth
+            .data
+            .iter()
+            .enumerate()
+            .map(|(i, &z)| {
+                (z > 0.0).then(|| {
+                    let (u, v) = ((i % depth.width) as f32, (i / depth.width) as f32);
+                    camera.backproject(u, v, z)
+                })
+            })
+            .collect();
+        PointCloud {
+            width: depth.width,
+            height: depth.height,
+            points,
+        }
+    }
+}
+
+/// Settings of [`normals`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct NormalParams {
+    /// Half-size of the smoothing box, pixels: each gradient compares the mean points of two
+    /// `(2r + 1) × (2r + 1)` boxes whose centres are `r + 1` pixels either side.
+    pub radius_px: usize,
+    /// A pixel whose left/right or upper/lower box means differ in depth by more than this
+    /// fraction of its depth lies on a depth discontinuity: no normal there.
+    pub max_depth_change: f32,
+    /// Fewest valid pixels in each box.
+    pub min_valid: u32,
+}
+
+impl Default for NormalParams {
+    /// 5 × 5 boxes; a jump above 4 % of depth (about 3 cm at 0.8 m) is a discontinuity.
+    fn default() -> Self {
+        NormalParams {
+            radius_px: 2,
+            max_depth_change: 0.04,
+            min_valid: 6,
+        }
+    }
+}
+
+/// Summed-area tables of x, y, z and the valid count. Hand-written rather than imageproc's:
+/// four channels of `f64` sums over optional points, with the count of valid ones.
+struct PointIntegrals {
+    w1: usize,
+    sums: Vec<[f64; 4]>,
+}
+
+impl PointIntegrals {
+    fn new(c: &PointCloud) -> PointIntegrals {
+        let w1 = c.width + 1;
+        let mut sums = vec![[0.0f64; 4]; w1 * (c.height + 1)];
+        for y in 0..c.height {
+            let mut row = [0.0f64; 4];
+            for x in 0..c.width {
+                if let Some(p) = c.points[y * c.width + x] {
+                    row[0] += p[0] as f64;
+                    row[1] += p[1] as f64;
+                    row[2] += p[2] as f64;
+                    row[3] += 1.0;
+                }
+                let above = sums[y * w1 + x + 1];
+                let s = &mut sums[(y + 1) * w1 + x + 1];
+                for k in 0..4 {
+                    s[k] = above[k] + row[k];
+                }
+            }
+        }
+        PointIntegrals { w1, sums }
+    }
+
+    /// Mean point and valid count of the box `[x0, x1) × [y0, y1)`.
+    fn mean(&self, x0: usize, y0: usize, x1: usize, y1: usize) -> ([f64; 3], u32) {
+        let at = |x: usize, y: usize| self.sums[y * self.w1 + x];
+        let (a, b, c, d) = (at(x0, y0), at(x1, y0), at(x0, y1), at(x1, y1));
+        let s: Vec<f64> = (0..4).map(|k| d[k] - b[k] - c[k] + a[k]).collect();
+        let n = s[3];
+        if n <= 0.0 {
+            return ([0.0; 3], 0);
+        }
+        ([s[0] / n, s[1] / n, s[2] / n], n.round() as u32)
+    }
+}
+
+fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
+/// Unit surface normals, pointing toward the camera; `None` where the pixel has no depth, is
+/// too near the border, lacks valid neighbours, or sits on a depth discontinuity.
+pub fn normals(c: &PointCloud, p: &NormalParams) -> Vec<Option<[f32; 3]>> {
+    let ii = PointIntegrals::new(c);
+    let r = p.radius_px;
+    let off = r + 1;
+    let reach = off + r;
+    let (w, h) = (c.width, c.height);
+    let mut out = vec![None; w * h];
+    if w <= 2 * reach || h <= 2 * reach {
+        return out;
+    }
+    for y in reach..h - reach {
+        for x in reach..w - reach {
+            let Some(pt) = c.points[y * w + x] else {
+                continue;
+            };
+            let bx = |cx: usize, cy: usize| ii.mean(cx - r, cy - r, cx + r + 1, cy + r + 1);
+            let (left, nl) = bx(x - off, y);
+            let (right, nr) = bx(x + off, y);
+            let (up, nu) = bx(x, y - off);
+            let (down, nd) = bx(x, y + off);
+            if nl.min(nr).min(nu).min(nd) < p.min_valid {
+                continue;
+            }
+            let z = pt[2] as f64;
+            let jump = p.max_depth_change as f64 * z;
+            if (right[2] - left[2]).abs() > jump || (down[2] - up[2]).abs() > jump {
+                continue;
+            }
+            let gh = [right[0] - left[0], right[1] - left[1], right[2] - left[2]];
+            let gv = [down[0] - up[0], down[1] - up[1], down[2] - up[2]];
+            let n = cross(gh, gv);
+            let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+            if len.is_nan() || len <= 1e-12 {
+                continue;
+            }
+            // Toward the camera: n · p < 0.
+            let s = if n[0] * pt[0] as f64 + n[1] * pt[1] as f64 + n[2] * z > 0.0 {
+                -1.0
+            } else {
+                1.0
+            };
+            out[y * w + x] = Some([
+                (s * n[0] / len) as f32,
+                (s * n[1] / len) as f32,
+                (s * n[2] / len) as f32,
+            ]);
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// Brute-force oracle: the normal of the least-squares plane through every valid point of
+    /// the `(2k + 1)²` neighbourhood, i.e. the eigenvector of their covariance with the
+    /// smallest eigenvalue, found by inverse iteration (Cramer's rule), toward the camera.
+    fn pca_normal(c: &PointCloud, x: usize, y: usize, k: usize) -> Option<[f64; 3]> {
+        let mut pts = Vec::new();
+        for yy in y.saturating_sub(k)..=(y + k).min(c.height - 1) {
+            for xx in x.saturating_sub(k)..=(x + k).min(c.width - 1) {
+                if let Some(p) = c.points[yy * c.width + xx] {
+                    pts.push([p[0] as f64, p[1] as f64, p[2] as f64]);
+                }
+            }
+        }
+        if pts.len() < 3 {
+            return None;
+        }
+        let n = pts.len() as f64;
+        let m: Vec<f64> = (0..3)
+            .map(|i| pts.iter().map(|p| p[i]).sum::<f64>() / n)
+            .collect();
+        let mut cov = [[0.0f64; 3]; 3];
+        for p in &pts {
+            for i in 0..3 {
+                for j in 0..3 {
+                    cov[i][j] += (p[i] - m[i]) * (p[j] - m[j]) / n;
+                }
+            }
+        }
+        let tr = cov[0][0] + cov[1][1] + cov[2][2];
+        for (i, row) in cov.iter_mut().enumerate() {
+            row[i] += 1e-9 * tr + 1e-15;
+        }
+        let det3 = |a: [[f64; 3]; 3]| {
+            a[0][0] * (a[1][1] * a[2][2] - a[1][2] * a[2][1])
+                - a[0][1] * (a[1][0] * a[2][2] - a[1][2] * a[2][0])
+                + a[0][2] * (a[1][0] * a[2][1] - a[1][1] * a[2][0])
+        };
+        let d = det3(cov);
+        let mut v = [0.3f64, 0.5, 0.8];
+        for _ in 0..60 {
+            // Solve cov · x = v by Cramer's rule.
+            let mut x = [0.0f64; 3];
+            for (col, xc) in x.iter_mut().enumerate() {
+                let mut a = cov;
+                for row in 0..3 {
+                    a[row][col] = v[row];
+                }
+                *xc = det3(a) / d;
+            }
+            let len = (x[0] * x[0] + x[1] * x[1] + x[2] * x[2]).sqrt();
+            v = [x[0] / len, x[1] / len, x[2] / len];
+        }
+        let c0 = c.points[y * c.width + x]?;
+        let dot = v[0] * c0[0] as f64 + v[1] * c0[1] as f64 + v[2] * c0[2] as f64;
+        Some(if dot > 0.0 { [-v[0], -v[1], -v[2]] } else { v })
+    }
+
+    fn cam() -> Camera {
+        Camera::new(525.0, 525.0, 31.5, 23.5).unwrap()
+    }
+
+    /// Depth of the plane `n · p = d` along each pixel's ray (0 where it is behind).
+    fn plane_depth(w: usize, h: usize, c: &Camera, n: [f32; 3], d: f32) -> Depth {
+        let data = (0..w * h)
+            .map(|i| {
+                let ray = c.backproject((i % w) as f32, (i / w) as f32, 1.0);
+                let den = n[0] * ray[0] + n[1] * ray[1] + n[2] * ray[2];
+                let z = d / den;
+                if z.is_finite() && (0.2..5.0).contains(&z) {
+                    z
+                } else {
+                    0.0
+                }
+            })
+            .collect();
+        Depth {
+            width: w,
+            height: h,
+            data,
+        }
+    }
+
+    fn angle_deg(a: [f64; 3], b: [f64; 3]) -> f64 {
+        let d = (a[0] * b[0] + a[1] * b[1] + a[2] * b[2]).clamp(-1.0, 1.0);
+        d.acos().to_degrees()
+    }
+
+    fn f64s(a: [f32; 3]) -> [f64; 3] {
+        [a[0] as f64, a[1] as f64, a[2] as f64]
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(24))]
+        /// On any plane seen from the front, every normal found is the plane's normal, and
+        /// agrees with the PCA oracle.
+        #[test]
+        fn plane_normals_are_the_plane_normal(
+            tx in -0.5f32..0.5, ty in -0.5f32..0.5, d in 0.6f32..2.0,
+        ) {
+            let len = (tx * tx + ty * ty + 1.0).sqrt();
+            // Normal toward the camera (−z).
+            let n = [tx / len, ty / len, -1.0 / len];
+            let c = cam();
+            let cloud = PointCloud::new(&plane_depth(64, 48, &c, n, -d / len), &c);
+            let ns = normals(&cloud, &NormalParams::default());
+            let mut found = 0;
+            for y in 0..48 {
+                for x in 0..64 {
+                    if let Some(got) = ns[y * 64 + x] {
+                        found += 1;
+                        prop_assert!(angle_deg(f64s(got), f64s(n)) < 0.5, "({x},{y}): {got:?} vs {n:?}");
+                        let o = pca_normal(&cloud, x, y, 2).unwrap();
+                        prop_assert!(angle_deg(f64s(got), o) < 0.5, "oracle {o:?}");
+                    }
+                }
+            }
+            prop_assert!(found > 500, "only {found} normals");
+        }
+    }
+
+    /// On a sphere the normals agree with the PCA oracle and with the true radial normal, and
+    /// none are given across its silhouette (a depth discontinuity) or where depth is missing.
+    #[test]
+    fn sphere_normals_match_the_oracle_and_stop_at_its_rim() {
+        let (w, h) = (64usize, 48usize);
+        let c = cam();
+        let (centre, rad) = ([0.0f32, 0.0, 1.0], 0.03f32);
+        let mut data = vec![1.5f32; w * h];
+        for (i, z) in data.iter_mut().enumerate() {
+            let r = c.backproject((i % w) as f32, (i / w) as f32, 1.0);
+            // Ray-sphere intersection: |t r − c|² = rad².
+            let (a, b) = (
+                r[0] * r[0] + r[1] * r[1] + r[2] * r[2],
+                -2.0 * (r[0] * centre[0] + r[1] * centre[1] + r[2] * centre[2]),
+            );
+            let cc = centre.iter().map(|v| v * v).sum::<f32>() - rad * rad;
+            let disc = b * b - 4.0 * a * cc;
+            if disc >= 0.0 {
+                *z = (-b - disc.sqrt()) / (2.0 * a);
+            }
+        }
+        data[5 * w + 5] = 0.0; // a hole in the background
+        let cloud = PointCloud::new(
+            &Depth {
+                width: w,
+                height: h,
+                data,
+            },
+            &c,
+        );
+        let ns = normals(&cloud, &NormalParams::default());
+        assert_eq!(ns[5 * w + 5], None, "no depth, no normal");
+        let mut on_sphere = 0;
+        for y in 0..h {
+            for x in 0..w {
+                let (Some(got), Some(p)) = (ns[y * w + x], cloud.points[y * w + x]) else {
+                    continue;
+                };
+                if p[2] > 1.2 {
+                    continue; // the background plane
+                }
+                // Toward the rim the surface turns within the gradient's 11-pixel support, and
+                // the box means lean toward the steep side (measured: 16° off the radial
+                // normal at 0.67 of the radius, for a 16-pixel sphere); compare the inner
+                // half of the disc.
+                let (dx, dy) = (x as f32 - c.cx, y as f32 - c.cy);
+                if (dx * dx + dy * dy).sqrt() > 0.5 * rad * c.fx / centre[2] {
+                    continue;
+                }
+                on_sphere += 1;
+                let radial = {
+                    let v = [p[0] - centre[0], p[1] - centre[1], p[2] - centre[2]];
+                    let l = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+                    [v[0] / l, v[1] / l, v[2] / l]
+                };
+                let o = pca_normal(&cloud, x, y, 2).unwrap();
+                assert!(
+                    angle_deg(f64s(got), o) < 8.0,
+                    "({x},{y}) {got:?} vs oracle {o:?}"
+                );
+                assert!(
+                    angle_deg(f64s(got), f64s(radial)) < 10.0,
+                    "({x},{y}) {got:?} vs {radial:?}"
+                );
+            }
+        }
+        assert!(on_sphere > 10, "only {on_sphere} normals on the sphere");
+        // The rim: a pixel whose 5-pixel neighbourhood holds both sphere and background.
+        let rim = (0..w * h).filter(|&i| {
+            let (x, y) = (i % w, i / w);
+            x >= 5 && y >= 5 && x + 5 < w && y + 5 < h && {
+                let zs = [(x - 3, y), (x + 3, y), (x, y - 3), (x, y + 3)]
+                    .map(|(a, b)| cloud.points[b * w + a].map_or(0.0, |p| p[2]));
+                zs.iter().any(|&z| z > 1.2) && zs.iter().any(|&z| z < 1.2 && z > 0.0)
+            }
+        });
+        for i in rim {
+            assert_eq!(ns[i], None, "a normal across the silhouette at {i}");
+        }
+    }
+}
