@@ -231,6 +231,39 @@ pub fn overlay_detections(rgb: &RgbImage, dets: &[crate::detect::Detection]) -> 
     img
 }
 
+/// Tint `img` where `segments` have masks (each segment in its own colour, half blended) and
+/// outline each segment's box with a thin line and its id: the overlay of the depth-first
+/// stage. Segments are drawn in list order, so later hypotheses (parts, merges) tint over
+/// their components.
+pub fn draw_segments(img: &mut RgbImage, segments: &[crate::scene::Segment]) {
+    const TINTS: [[u8; 3]; 6] = [
+        [255, 140, 0],
+        [0, 200, 255],
+        [180, 0, 255],
+        [0, 255, 120],
+        [255, 0, 120],
+        [200, 255, 0],
+    ];
+    let (w, h) = img.dimensions();
+    for s in segments {
+        let t = TINTS[s.id % TINTS.len()];
+        let (ox, oy) = s.mask_origin;
+        for (k, _) in s.mask.iter().enumerate().filter(|(_, m)| **m) {
+            let (x, y) = (ox + k % s.mask_width, oy + k / s.mask_width);
+            if x as u32 >= w || y as u32 >= h {
+                continue;
+            }
+            let p = img.get_pixel_mut(x as u32, y as u32);
+            for c in 0..3 {
+                p.0[c] = ((p.0[c] as u16 + t[c] as u16) / 2) as u8;
+            }
+        }
+        draw_bbox(img, &s.bbox, 1, Rgb(t));
+        let label = format!("s{}", s.id);
+        draw_label(img, s.bbox.x0 as i64, s.bbox.y1 as i64, &label, 1, Rgb([0, 0, 0]), Rgb(t));
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -109,6 +109,16 @@ pub struct EvalArgs {
     /// for windows without depth (`models_no_depth`).
     #[arg(long)]
     pub depthless: bool,
+    /// Report the recall of the depth-first stage's segments (best segment box IoU ≥ 0.5 and
+    /// ≥ 0.7 per ground-truth box, per class), segments per frame and the stage's time, with
+    /// support planes from RANSAC (never from the dataset's masks). Alone (without --models
+    /// or --folds) it runs only this.
+    #[arg(long)]
+    pub proposals: bool,
+    /// With --proposals: write each frame's segments drawn over its image, and its ground
+    /// truth in white, as `DIR/<frame>.png`.
+    #[arg(long)]
+    pub proposals_png: Option<PathBuf>,
     /// Write the JSON report here.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -407,6 +417,79 @@ fn gt_of(ds: &Dataset, id: u64) -> Vec<GtBox> {
         .collect()
 }
 
+/// `--proposals`: segment recall of every frame, printed.
+fn proposal_report(
+    ds: &Dataset,
+    data: &TrainingSet,
+    png: Option<&std::path::Path>,
+) -> Result<(), String> {
+    use depthprior::eval::proposals::ProposalReport;
+    use depthprior::scene::{SceneGeometry, SceneParams};
+    let mut rep = ProposalReport::default();
+    let mut ms = Vec::new();
+    let mut planes = 0usize;
+    for tf in &data.frames {
+        let f = &tf.frame;
+        let g = SceneGeometry::analyse(f.depth.as_ref(), &f.camera, None, &SceneParams::default());
+        ms.push(g.ms);
+        planes += g.planes.len();
+        let boxes: Vec<_> = g.segments.iter().map(|s| s.bbox).collect();
+        let gt = gt_of(ds, tf.id);
+        rep.add_frame(tf.id, &gt, &boxes);
+        if let Some(dir) = png {
+            let rec = ds.images.iter().find(|r| r.id == tf.id).ok_or("frame record")?;
+            let rgb = ds.load_rgb(rec).map_err(|e| e.to_string())?;
+            let mut img = rgb.clone();
+            depthprior::draw::draw_segments(&mut img, &g.segments);
+            for b in &gt {
+                depthprior::draw::draw_bbox(&mut img, &b.bbox, 1, image::Rgb([255, 255, 255]));
+            }
+            std::fs::create_dir_all(dir).map_err(|e| format!("{}: {e}", dir.display()))?;
+            let stem = std::path::Path::new(&rec.file_name)
+                .file_stem()
+                .map_or("frame".into(), |s| s.to_string_lossy().into_owned());
+            let out = dir.join(format!("{stem}.png"));
+            img.save(&out).map_err(|e| format!("{}: {e}", out.display()))?;
+        }
+    }
+    println!(
+        "proposals: {} frames, {:.2} segments/frame, {:.2} planes/frame, scene geometry {:.1} ms/frame (median {:.1})",
+        rep.frames,
+        rep.per_frame(),
+        planes as f64 / rep.frames.max(1) as f64,
+        ms.iter().sum::<f64>() / ms.len().max(1) as f64,
+        median(&mut ms)
+    );
+    println!("{:<8} {:>6} {:>9} {:>9} {:>9}", "class", "boxes", "R@0.5", "R@0.7", "mean IoU");
+    let total = rep.total();
+    for (name, c) in rep.classes.iter().chain(std::iter::once((&"all".to_string(), &total))) {
+        println!(
+            "{:<8} {:>6} {:>9.3} {:>9.3} {:>9.3}",
+            name,
+            c.boxes,
+            c.recall_50(),
+            c.recall_70(),
+            c.iou_sum / c.boxes.max(1) as f64
+        );
+    }
+    for m in &rep.misses {
+        let name = ds.images.iter().find(|r| r.id == m.frame).map_or("?", |r| r.file_name.as_str());
+        println!(
+            "  missed {} {} [{:.0},{:.0},{:.0},{:.0}] best IoU {:.2}",
+            name, m.class, m.bbox.x0, m.bbox.y0, m.bbox.x1, m.bbox.y1, m.best_iou
+        );
+    }
+    Ok(())
+}
+
+fn median(v: &mut [f64]) -> f64 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
 /// Run the subcommand.
 pub fn run(a: EvalArgs) -> Result<(), String> {
     let ds = Dataset::load(&a.dataset).map_err(|e| e.to_string())?;
@@ -417,6 +500,12 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
     } else {
         support_planes(&ds, &data, a.plane_mask_value)?
     };
+    if a.proposals {
+        proposal_report(&ds, &data, a.proposals_png.as_deref())?;
+        if a.models.is_empty() && a.folds.is_none() {
+            return Ok(());
+        }
+    }
     let mut runs = runs_of(&a);
     let with_boost = a.boost || a.boost_only || a.ablate_priors;
     let mut modelled: Vec<String> = Vec::new();

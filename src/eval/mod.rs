@@ -17,6 +17,7 @@
 //! precision `p(r) = max{precision at recall ≥ r}` over recall `[0, 1]` (VOC 2010+ "all point").
 
 pub mod plot;
+pub mod proposals;
 mod reliability;
 
 pub use plot::plot_pr;

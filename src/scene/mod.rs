@@ -1,6 +1,6 @@
-//! Scene geometry of one frame (the depth-first stage, issue 11; in progress): the organised
-//! point cloud and surface normals from integral images. Support planes and object segments
-//! come next. No I/O.
+//! Scene geometry of one frame, the depth-first stage: the organised point cloud, surface
+//! normals from integral images, the support surfaces ([`support`]) and the object segments
+//! above them ([`segments`]). [`SceneGeometry::analyse`] runs them in order. No I/O.
 //!
 //! Normals follow the AVERAGE_3D_GRADIENT mode of PCL's integral-image normal estimation
 //! (Holzer et al., "Adaptive neighborhood selection for real-time surface normal estimation
@@ -11,8 +11,155 @@
 //! near a silhouette (within the 11-pixel support) the means lean toward the steep side: the
 //! tests compare the inner half of a small sphere only.
 
+pub mod segments;
+pub mod support;
+
+use std::time::Instant;
+
+pub use segments::{Segment, SegmentKind, SegmentParams};
+pub use support::{SupportParams, SupportPlane};
+
+use crate::geometry::Plane;
 use crate::geometry::Camera;
 use crate::raster::Depth;
+
+/// Settings of the whole stage.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SceneParams {
+    /// Support surfaces.
+    pub support: SupportParams,
+    /// Object segments (pixel sizes in them are at the analysis resolution).
+    pub segments: SegmentParams,
+    /// Analyse every `downsample`-th pixel in x and y (1 = full resolution); masks and boxes
+    /// are mapped back to full resolution, each analysed pixel covering a `downsample²` block.
+    pub downsample: usize,
+}
+
+impl Default for SceneParams {
+    /// Half resolution: 320×240 for a VGA frame, four times less work, boxes to 2 pixels.
+    /// The normals' boxes (3 × 3) and the crease test's offset (2) are set for it, covering
+    /// about what 5 × 5 boxes and ±3 pixels cover at full resolution.
+    fn default() -> Self {
+        let mut segments = SegmentParams::default();
+        segments.normals.radius_px = 1;
+        segments.normals.min_valid = 3;
+        segments.crease_step_px = 2;
+        SceneParams {
+            support: SupportParams {
+                step: 2,
+                ransac: crate::prior::plane::RansacParams {
+                    step: 2,
+                    ..Default::default()
+                },
+                ..Default::default()
+            },
+            segments,
+            downsample: 2,
+        }
+    }
+}
+
+/// Every `k`-th depth pixel in x and y (the even ones for `k = 2`), and the camera that
+/// sees them: pixel `(u, v)` of the result is pixel `(k u, k v)` of the input.
+fn subsample(depth: &Depth, camera: &Camera, k: usize) -> (Depth, Camera) {
+    let (w, h) = (depth.width.div_ceil(k), depth.height.div_ceil(k));
+    let mut data = Vec::with_capacity(w * h);
+    for y in 0..h {
+        for x in 0..w {
+            data.push(depth.at(x * k, y * k));
+        }
+    }
+    let kf = k as f32;
+    let cam = Camera {
+        fx: camera.fx / kf,
+        fy: camera.fy / kf,
+        cx: camera.cx / kf,
+        cy: camera.cy / kf,
+    };
+    (
+        Depth {
+            width: w,
+            height: h,
+            data,
+        },
+        cam,
+    )
+}
+
+/// A segment found at `1/k` resolution, in full-resolution pixels (each pixel a `k × k`
+/// block, clipped to the `width × height` image).
+fn upscale(s: &mut Segment, k: usize, width: usize, height: usize) {
+    let (ox, oy) = (s.mask_origin.0 * k, s.mask_origin.1 * k);
+    let mh = s.mask.len() / s.mask_width.max(1);
+    let (fw, fh) = ((s.mask_width * k).min(width - ox), (mh * k).min(height - oy));
+    let mut mask = vec![false; fw * fh];
+    for y in 0..fh {
+        for x in 0..fw {
+            mask[y * fw + x] = s.mask[(y / k) * s.mask_width + x / k];
+        }
+    }
+    s.pixels = mask.iter().filter(|&&m| m).count();
+    s.mask = mask;
+    s.mask_origin = (ox, oy);
+    s.mask_width = fw;
+    s.bbox = crate::geometry::BBox::new(ox as f32, oy as f32, (ox + fw) as f32, (oy + fh) as f32);
+}
+
+/// What depth says about a frame: its support surfaces and the object hypotheses on them.
+#[derive(Clone, Debug, PartialEq, Default)]
+pub struct SceneGeometry {
+    /// Support surfaces, the caller's plane or the largest first.
+    pub planes: Vec<SupportPlane>,
+    /// Object hypotheses (see [`segments::segment`]), ids = indices.
+    pub segments: Vec<Segment>,
+    /// Per pixel, row-major: the id of the component segment it belongs to, if any.
+    pub labels: Vec<Option<u32>>,
+    /// Time spent, milliseconds.
+    pub ms: f64,
+}
+
+impl SceneGeometry {
+    /// Analyse one frame's depth: points, support planes (`given` used as given), segments.
+    /// Without depth, or with no support surface, the result has no segments.
+    pub fn analyse(
+        depth: Option<&Depth>,
+        camera: &Camera,
+        given: Option<Plane>,
+        p: &SceneParams,
+    ) -> SceneGeometry {
+        let t = Instant::now();
+        let Some(depth) = depth else {
+            return SceneGeometry::default();
+        };
+        let k = p.downsample.max(1);
+        let small;
+        let (d, cam) = if k > 1 {
+            small = subsample(depth, camera, k);
+            (&small.0, &small.1)
+        } else {
+            (depth, camera)
+        };
+        let cloud = PointCloud::new(d, cam);
+        let planes = support::find_support_planes(d, cam, &cloud, given, &p.support);
+        let (mut segments, small_labels) = segments::segment(&cloud, &planes, &p.segments);
+        let labels = if k > 1 {
+            for s in &mut segments {
+                upscale(s, k, depth.width, depth.height);
+            }
+            (0..depth.width * depth.height)
+                .map(|i| small_labels[(i / depth.width / k) * d.width + (i % depth.width) / k])
+                .collect()
+        } else {
+            small_labels
+        };
+        SceneGeometry {
+            planes,
+            segments,
+            labels,
+            ms: t.elapsed().as_secs_f64() * 1e3,
+        }
+    }
+}
 
 /// The organised point cloud: one camera-frame point per pixel, metres.
 #[derive(Clone, Debug, PartialEq)]
@@ -23,6 +170,8 @@ pub struct PointCloud {
     pub height: usize,
     /// `width × height` points `[x, y, z]` (z forward, y down); `None` where depth is missing.
     pub points: Vec<Option<[f32; 3]>>,
+    /// The intrinsics they were back-projected with.
+    pub camera: Camera,
 }
 
 impl PointCloud {
@@ -43,6 +192,7 @@ impl PointCloud {
             width: depth.width,
             height: depth.height,
             points,
+            camera: *camera,
         }
     }
 }
@@ -105,12 +255,54 @@ impl PointIntegrals {
     fn mean(&self, x0: usize, y0: usize, x1: usize, y1: usize) -> ([f64; 3], u32) {
         let at = |x: usize, y: usize| self.sums[y * self.w1 + x];
         let (a, b, c, d) = (at(x0, y0), at(x1, y0), at(x0, y1), at(x1, y1));
-        let s: Vec<f64> = (0..4).map(|k| d[k] - b[k] - c[k] + a[k]).collect();
+        let s = [0, 1, 2, 3].map(|k| d[k] - b[k] - c[k] + a[k]);
         let n = s[3];
         if n <= 0.0 {
             return ([0.0; 3], 0);
         }
         ([s[0] / n, s[1] / n, s[2] / n], n.round() as u32)
+    }
+
+    /// The normal at `(x, y)` (see [`normals`]), `None` where [`normals`] gives none.
+    fn normal_at(&self, c: &PointCloud, p: &NormalParams, x: usize, y: usize) -> Option<[f32; 3]> {
+        let r = p.radius_px;
+        let off = r + 1;
+        let reach = off + r;
+        if x < reach || y < reach || x + reach >= c.width || y + reach >= c.height {
+            return None;
+        }
+        let pt = c.points[y * c.width + x]?;
+        let bx = |cx: usize, cy: usize| self.mean(cx - r, cy - r, cx + r + 1, cy + r + 1);
+        let (left, nl) = bx(x - off, y);
+        let (right, nr) = bx(x + off, y);
+        let (up, nu) = bx(x, y - off);
+        let (down, nd) = bx(x, y + off);
+        if nl.min(nr).min(nu).min(nd) < p.min_valid {
+            return None;
+        }
+        let z = pt[2] as f64;
+        let jump = p.max_depth_change as f64 * z;
+        if (right[2] - left[2]).abs() > jump || (down[2] - up[2]).abs() > jump {
+            return None;
+        }
+        let gh = [right[0] - left[0], right[1] - left[1], right[2] - left[2]];
+        let gv = [down[0] - up[0], down[1] - up[1], down[2] - up[2]];
+        let n = cross(gh, gv);
+        let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+        if len.is_nan() || len <= 1e-12 {
+            return None;
+        }
+        // Toward the camera: n · p < 0.
+        let s = if n[0] * pt[0] as f64 + n[1] * pt[1] as f64 + n[2] * z > 0.0 {
+            -1.0
+        } else {
+            1.0
+        };
+        Some([
+            (s * n[0] / len) as f32,
+            (s * n[1] / len) as f32,
+            (s * n[2] / len) as f32,
+        ])
     }
 }
 
@@ -126,53 +318,24 @@ fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
 /// too near the border, lacks valid neighbours, or sits on a depth discontinuity.
 pub fn normals(c: &PointCloud, p: &NormalParams) -> Vec<Option<[f32; 3]>> {
     let ii = PointIntegrals::new(c);
-    let r = p.radius_px;
-    let off = r + 1;
-    let reach = off + r;
-    let (w, h) = (c.width, c.height);
-    let mut out = vec![None; w * h];
-    if w <= 2 * reach || h <= 2 * reach {
-        return out;
-    }
-    for y in reach..h - reach {
-        for x in reach..w - reach {
-            let Some(pt) = c.points[y * w + x] else {
-                continue;
-            };
-            let bx = |cx: usize, cy: usize| ii.mean(cx - r, cy - r, cx + r + 1, cy + r + 1);
-            let (left, nl) = bx(x - off, y);
-            let (right, nr) = bx(x + off, y);
-            let (up, nu) = bx(x, y - off);
-            let (down, nd) = bx(x, y + off);
-            if nl.min(nr).min(nu).min(nd) < p.min_valid {
-                continue;
-            }
-            let z = pt[2] as f64;
-            let jump = p.max_depth_change as f64 * z;
-            if (right[2] - left[2]).abs() > jump || (down[2] - up[2]).abs() > jump {
-                continue;
-            }
-            let gh = [right[0] - left[0], right[1] - left[1], right[2] - left[2]];
-            let gv = [down[0] - up[0], down[1] - up[1], down[2] - up[2]];
-            let n = cross(gh, gv);
-            let len = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
-            if len.is_nan() || len <= 1e-12 {
-                continue;
-            }
-            // Toward the camera: n · p < 0.
-            let s = if n[0] * pt[0] as f64 + n[1] * pt[1] as f64 + n[2] * z > 0.0 {
-                -1.0
+    (0..c.width * c.height)
+        .map(|i| ii.normal_at(c, p, i % c.width, i / c.width))
+        .collect()
+}
+
+/// Normals at the pixels where `want` is true only (the rest `None`): the same values as
+/// [`normals`] there, at the cost of the integral images plus the pixels asked for.
+pub fn normals_where(c: &PointCloud, p: &NormalParams, want: &[bool]) -> Vec<Option<[f32; 3]>> {
+    let ii = PointIntegrals::new(c);
+    (0..c.width * c.height)
+        .map(|i| {
+            if want[i] {
+                ii.normal_at(c, p, i % c.width, i / c.width)
             } else {
-                1.0
-            };
-            out[y * w + x] = Some([
-                (s * n[0] / len) as f32,
-                (s * n[1] / len) as f32,
-                (s * n[2] / len) as f32,
-            ]);
-        }
-    }
-    out
+                None
+            }
+        })
+        .collect()
 }
 
 #[cfg(test)]

@@ -1,0 +1,530 @@
+//! Object segments: the points in a height band above a support surface and inside its hull,
+//! grouped into connected components on the pixel grid (the organised connected components of
+//! Trevor et al., 2013, with a depth comparator), then split where the surface creases (the
+//! normal turns sharply) into parts, and offered as hypotheses: each component, its parts,
+//! and the unions of adjacent parts (a box's front and top faces form one object).
+//!
+//! Every hypothesis carries its mask, its box, and its 3D measurements on the support surface.
+
+use crate::geometry::BBox;
+
+use super::support::{project, SupportPlane};
+use super::{normals_where, NormalParams, PointCloud};
+
+/// Settings of [`segment`].
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct SegmentParams {
+    /// Points at least this high above their support are object points, metres (lower ones
+    /// are the surface itself, within its noise).
+    pub min_height_m: f32,
+    /// Points higher than this above every support are not objects on it, metres.
+    pub max_height_m: f32,
+    /// Neighbouring pixels whose depths differ by more than this fraction of the nearer one
+    /// are not connected (a depth jump).
+    pub depth_jump: f32,
+    /// A pixel whose normals `crease_step_px` to either side (horizontally or vertically)
+    /// differ by more than this angle lies on a crease, degrees.
+    pub crease_deg: f32,
+    /// Offset of the crease test, pixels.
+    pub crease_step_px: usize,
+    /// Fewest pixels of a component at 640×480 (scaled with the image area).
+    pub min_pixels: usize,
+    /// Fewest pixels of a part (a piece between creases) at 640×480.
+    pub min_part_pixels: usize,
+    /// Occlusion merges: two components whose tops differ in height by at most this, metres,
+    pub merge_height_m: f32,
+    /// whose mean depths differ by at most this, metres,
+    pub merge_depth_m: f32,
+    /// and whose boxes are at most this far apart at their depth, metres, are also offered
+    /// as one object (the two pieces of a box seen either side of a nearer one).
+    pub merge_gap_m: f32,
+    /// Most hypotheses per frame.
+    pub max_segments: usize,
+    /// Two hypotheses whose boxes overlap by more than this IoU are one (the first kept).
+    pub dedup_iou: f32,
+    /// Normals for the crease test.
+    pub normals: NormalParams,
+}
+
+impl Default for SegmentParams {
+    /// The height band 1.2–50 cm and the 3 % depth jump of the plain segmentation measured on
+    /// real frames (`../shared/DESIGN.md`); creases at 35° over ±3 pixels.
+    fn default() -> Self {
+        SegmentParams {
+            min_height_m: 0.012,
+            max_height_m: 0.5,
+            depth_jump: 0.03,
+            crease_deg: 35.0,
+            crease_step_px: 3,
+            min_pixels: 150,
+            min_part_pixels: 80,
+            max_segments: 15,
+            dedup_iou: 0.9,
+            merge_height_m: 0.03,
+            merge_depth_m: 0.08,
+            merge_gap_m: 0.15,
+            normals: NormalParams::default(),
+        }
+    }
+}
+
+/// How a hypothesis was formed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum SegmentKind {
+    /// A connected component of the points above a support (cut at depth jumps only).
+    Component,
+    /// A piece of a component between creases.
+    Part,
+    /// The union of two adjacent parts of one component.
+    Merge,
+}
+
+impl SegmentKind {
+    /// Stable name: `component`, `part`, `merge`.
+    pub fn name(self) -> &'static str {
+        match self {
+            SegmentKind::Component => "component",
+            SegmentKind::Part => "part",
+            SegmentKind::Merge => "merge",
+        }
+    }
+}
+
+/// One object hypothesis.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Segment {
+    /// Index in the frame's list, from 0.
+    pub id: usize,
+    /// How it was formed.
+    pub kind: SegmentKind,
+    /// Index of its support surface in the frame's list.
+    pub support: usize,
+    /// Its box, pixels (the mask's bounds).
+    pub bbox: BBox,
+    /// Left column and top row of `mask` in the image.
+    pub mask_origin: (usize, usize),
+    /// Mask columns (= the box's width in pixels).
+    pub mask_width: usize,
+    /// Row-major mask over the box: true where the pixel belongs to the segment.
+    pub mask: Vec<bool>,
+    /// Pixels in the mask.
+    pub pixels: usize,
+    /// Mean 3D point, camera frame, metres.
+    pub centroid_m: [f32; 3],
+    /// Height of its top above the support (98th percentile of its points), metres.
+    pub height_above_support_m: f32,
+    /// Width and length on the support (its points' 2–98 % spread along their principal axes
+    /// on the plane, the larger first) and height, metres. The camera sees the near side
+    /// only, so the length is a lower bound.
+    pub extent_m: [f32; 3],
+    /// Mean depth of its points, metres.
+    pub mean_depth_m: f32,
+    /// Fraction of its box's pixels with valid depth.
+    pub valid_fraction: f32,
+}
+
+impl Segment {
+    /// Whether image pixel `(x, y)` belongs to the segment.
+    pub fn contains_pixel(&self, x: usize, y: usize) -> bool {
+        let (ox, oy) = self.mask_origin;
+        if x < ox || y < oy || x >= ox + self.mask_width {
+            return false;
+        }
+        self.mask
+            .get((y - oy) * self.mask_width + (x - ox))
+            .copied()
+            .unwrap_or(false)
+    }
+}
+
+/// Disjoint-set forest over pixel indices, with path halving.
+struct UnionFind(Vec<u32>);
+
+impl UnionFind {
+    fn new(n: usize) -> Self {
+        UnionFind((0..n as u32).collect())
+    }
+    fn find(&mut self, mut a: u32) -> u32 {
+        while self.0[a as usize] != a {
+            let p = self.0[self.0[a as usize] as usize];
+            self.0[a as usize] = p;
+            a = p;
+        }
+        a
+    }
+    fn union(&mut self, a: u32, b: u32) {
+        let (ra, rb) = (self.find(a), self.find(b));
+        if ra != rb {
+            let (lo, hi) = (ra.min(rb), ra.max(rb));
+            self.0[hi as usize] = lo;
+        }
+    }
+}
+
+const NONE: u32 = u32::MAX;
+
+/// Label the connected components of the pixels where `on` holds, 4-connected through pairs
+/// that `link` accepts; components below `min` pixels get [`NONE`]. Labels are 0.. in
+/// raster order of their first pixel.
+fn components(
+    w: usize,
+    h: usize,
+    on: &[bool],
+    link: impl Fn(usize, usize) -> bool,
+    min: usize,
+) -> (Vec<u32>, usize) {
+    let mut uf = UnionFind::new(w * h);
+    for y in 0..h {
+        for x in 0..w {
+            let i = y * w + x;
+            if !on[i] {
+                continue;
+            }
+            if x + 1 < w && on[i + 1] && link(i, i + 1) {
+                uf.union(i as u32, (i + 1) as u32);
+            }
+            if y + 1 < h && on[i + w] && link(i, i + w) {
+                uf.union(i as u32, (i + w) as u32);
+            }
+        }
+    }
+    let mut size = vec![0u32; w * h];
+    for i in 0..w * h {
+        if on[i] {
+            let r = uf.find(i as u32);
+            size[r as usize] += 1;
+        }
+    }
+    let mut label = vec![NONE; w * h];
+    let mut root_label = vec![NONE; w * h];
+    let mut n = 0usize;
+    for i in 0..w * h {
+        if !on[i] {
+            continue;
+        }
+        let r = uf.find(i as u32) as usize;
+        if (size[r] as usize) < min {
+            continue;
+        }
+        if root_label[r] == NONE {
+            root_label[r] = n as u32;
+            n += 1;
+        }
+        label[i] = root_label[r];
+    }
+    (label, n)
+}
+
+fn angle_deg(a: [f32; 3], b: [f32; 3]) -> f32 {
+    (a[0] * b[0] + a[1] * b[1] + a[2] * b[2])
+        .clamp(-1.0, 1.0)
+        .acos()
+        .to_degrees()
+}
+
+fn quantile(v: &mut [f32], q: f32) -> f32 {
+    if v.is_empty() {
+        return 0.0;
+    }
+    let k = ((v.len() - 1) as f32 * q).round() as usize;
+    let (_, x, _) = v.select_nth_unstable_by(k, f32::total_cmp);
+    *x
+}
+
+/// The segment of the pixels `members` (indices into the image), measured.
+fn measure(
+    members: &[u32],
+    kind: SegmentKind,
+    support: usize,
+    cloud: &PointCloud,
+    planes: &[SupportPlane],
+) -> Segment {
+    let w = cloud.width;
+    let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
+    for &i in members {
+        let (x, y) = (i as usize % w, i as usize / w);
+        x0 = x0.min(x);
+        y0 = y0.min(y);
+        x1 = x1.max(x + 1);
+        y1 = y1.max(y + 1);
+    }
+    let mw = x1 - x0;
+    let mut mask = vec![false; mw * (y1 - y0)];
+    let sp = &planes[support];
+    let mut sum = [0.0f64; 3];
+    let mut heights = Vec::with_capacity(members.len());
+    let mut uv = Vec::with_capacity(members.len());
+    for &i in members {
+        let (x, y) = (i as usize % w, i as usize / w);
+        mask[(y - y0) * mw + (x - x0)] = true;
+        if let Some(p) = cloud.points[i as usize] {
+            for k in 0..3 {
+                sum[k] += p[k] as f64;
+            }
+            heights.push(sp.plane.height(p));
+            uv.push(project(&sp.axes, p));
+        }
+    }
+    let n = heights.len().max(1) as f64;
+    let centroid_m = sum.map(|s| (s / n) as f32);
+    let height = quantile(&mut heights, 0.98).max(0.0);
+    // Principal axes of the footprint on the plane.
+    let m = uv.len().max(1) as f32;
+    let (mu, mv) = (
+        uv.iter().map(|q| q[0]).sum::<f32>() / m,
+        uv.iter().map(|q| q[1]).sum::<f32>() / m,
+    );
+    let (mut suu, mut suv, mut svv) = (0.0f32, 0.0f32, 0.0f32);
+    for q in &uv {
+        let (a, b) = (q[0] - mu, q[1] - mv);
+        suu += a * a;
+        suv += a * b;
+        svv += b * b;
+    }
+    let theta = 0.5 * (2.0 * suv).atan2(suu - svv);
+    let (c, s) = (theta.cos(), theta.sin());
+    let mut along: Vec<f32> = uv.iter().map(|q| c * (q[0] - mu) + s * (q[1] - mv)).collect();
+    let mut across: Vec<f32> = uv.iter().map(|q| -s * (q[0] - mu) + c * (q[1] - mv)).collect();
+    let spread = |v: &mut Vec<f32>| quantile(v, 0.98) - quantile(v, 0.02);
+    let (a, b) = (spread(&mut along), spread(&mut across));
+    let (box_px, valid_px) = {
+        let mut valid = 0usize;
+        for y in y0..y1 {
+            for x in x0..x1 {
+                valid += cloud.points[y * w + x].is_some() as usize;
+            }
+        }
+        (mw * (y1 - y0), valid)
+    };
+    Segment {
+        id: 0,
+        kind,
+        support,
+        bbox: BBox::new(x0 as f32, y0 as f32, x1 as f32, y1 as f32),
+        mask_origin: (x0, y0),
+        mask_width: mw,
+        mask,
+        pixels: members.len(),
+        centroid_m,
+        height_above_support_m: height,
+        extent_m: [a.max(b), a.min(b), height],
+        mean_depth_m: centroid_m[2],
+        valid_fraction: valid_px as f32 / box_px.max(1) as f32,
+    }
+}
+
+/// The object hypotheses above `planes` (see the module docs), at most `max_segments`:
+/// components first (largest first), then parts and merges of components that have several
+/// parts (largest first), near-duplicate boxes dropped. Also returns the per-pixel component
+/// label (`None` outside every component), for drawing.
+pub fn segment(
+    cloud: &PointCloud,
+    planes: &[SupportPlane],
+    p: &SegmentParams,
+) -> (Vec<Segment>, Vec<Option<u32>>) {
+    let (w, h) = (cloud.width, cloud.height);
+    let n = w * h;
+    if planes.is_empty() || n == 0 {
+        return (Vec::new(), vec![None; n]);
+    }
+    let scale = (n as f32 / (640.0 * 480.0)).min(1.0);
+    let min_px = ((p.min_pixels as f32 * scale).round() as usize).max(8);
+    let min_part = ((p.min_part_pixels as f32 * scale).round() as usize).max(4);
+    // Object points and their support: the lowest support they stand in the band above.
+    let mut support = vec![u8::MAX; n];
+    for (i, pt) in cloud.points.iter().enumerate() {
+        let Some(pt) = *pt else { continue };
+        let mut best = f32::INFINITY;
+        for (k, sp) in planes.iter().enumerate() {
+            let hgt = sp.plane.height(pt);
+            if hgt >= p.min_height_m && hgt <= p.max_height_m && hgt < best && sp.contains(pt) {
+                best = hgt;
+                support[i] = k as u8;
+            }
+        }
+    }
+    let on: Vec<bool> = support.iter().map(|&s| s != u8::MAX).collect();
+    let z = |i: usize| cloud.points[i].map_or(0.0, |q| q[2]);
+    let jump_ok = |a: usize, b: usize| {
+        let (za, zb) = (z(a), z(b));
+        support[a] == support[b] && (za - zb).abs() <= p.depth_jump * za.min(zb)
+    };
+    let (coarse, n_coarse) = components(w, h, &on, jump_ok, min_px);
+    // Creases: compare normals `step` pixels to either side.
+    let near: Vec<bool> = {
+        let s = p.crease_step_px;
+        let mut near = vec![false; n];
+        for (i, &l) in coarse.iter().enumerate() {
+            if l == NONE {
+                continue;
+            }
+            let (x, y) = (i % w, i / w);
+            for (xx, yy) in [
+                (x.saturating_sub(s), y),
+                ((x + s).min(w - 1), y),
+                (x, y.saturating_sub(s)),
+                (x, (y + s).min(h - 1)),
+            ] {
+                near[yy * w + xx] = true;
+            }
+        }
+        near
+    };
+    let nrm = normals_where(cloud, &p.normals, &near);
+    let s = p.crease_step_px;
+    let crease = |i: usize| -> bool {
+        let (x, y) = (i % w, i / w);
+        let pairs = [
+            (x >= s && x + s < w).then(|| (i - s, i + s)),
+            (y >= s && y + s < h).then(|| (i - s * w, i + s * w)),
+        ];
+        // Where a normal is missing (near a silhouette or a hole) the test cannot say: the
+        // pixel is left out of the parts and rejoins them by growth, so that a crease line
+        // that fades out near the silhouette does not leak one face into the next.
+        pairs.iter().any(Option::is_none)
+            || pairs.into_iter().flatten().any(|(a, b)| match (nrm[a], nrm[b]) {
+                (Some(na), Some(nb)) => angle_deg(na, nb) > p.crease_deg,
+                _ => true,
+            })
+    };
+    let flat: Vec<bool> = (0..n).map(|i| coarse[i] != NONE && !crease(i)).collect();
+    let same_comp = |a: usize, b: usize| coarse[a] == coarse[b] && jump_ok(a, b);
+    let (mut part, _) = components(w, h, &flat, same_comp, min_part);
+    // Grow the parts into the crease pixels of their component, breadth first.
+    let mut frontier: Vec<usize> = (0..n).filter(|&i| part[i] != NONE).collect();
+    while !frontier.is_empty() {
+        let mut next = Vec::new();
+        for &i in &frontier {
+            let (x, y) = (i % w, i / w);
+            let mut nb = [usize::MAX; 4];
+            if x > 0 {
+                nb[0] = i - 1;
+            }
+            if x + 1 < w {
+                nb[1] = i + 1;
+            }
+            if y > 0 {
+                nb[2] = i - w;
+            }
+            if y + 1 < h {
+                nb[3] = i + w;
+            }
+            for j in nb.into_iter().filter(|&j| j != usize::MAX) {
+                if part[j] == NONE && coarse[j] != NONE && same_comp(i, j) {
+                    part[j] = part[i];
+                    next.push(j);
+                }
+            }
+        }
+        frontier = next;
+    }
+    // Members of components and parts; adjacency of parts.
+    let mut comp_members: Vec<Vec<u32>> = vec![Vec::new(); n_coarse];
+    let mut part_ids: Vec<u32> = part.iter().copied().filter(|&l| l != NONE).collect();
+    part_ids.sort_unstable();
+    part_ids.dedup();
+    let n_parts = part_ids.last().map_or(0, |&l| l as usize + 1);
+    let mut part_members: Vec<Vec<u32>> = vec![Vec::new(); n_parts];
+    let mut part_comp = vec![NONE; n_parts];
+    let mut adjacent: Vec<(u32, u32)> = Vec::new();
+    for i in 0..n {
+        if coarse[i] == NONE {
+            continue;
+        }
+        comp_members[coarse[i] as usize].push(i as u32);
+        let l = part[i];
+        if l == NONE {
+            continue;
+        }
+        part_members[l as usize].push(i as u32);
+        part_comp[l as usize] = coarse[i];
+        for j in [i + 1, i + w] {
+            if j < n && (j != i + 1 || (i + 1) % w != 0) {
+                let m = part[j];
+                if m != NONE && m != l && same_comp(i, j) {
+                    adjacent.push((l.min(m), l.max(m)));
+                }
+            }
+        }
+    }
+    adjacent.sort_unstable();
+    adjacent.dedup();
+    let mut out: Vec<Segment> = Vec::new();
+    let mut comps: Vec<usize> = (0..n_coarse).collect();
+    comps.sort_by_key(|&c| std::cmp::Reverse(comp_members[c].len()));
+    for &c in &comps {
+        let m = &comp_members[c];
+        let sup = support[m[0] as usize] as usize;
+        out.push(measure(m, SegmentKind::Component, sup, cloud, planes));
+    }
+    let mut extra: Vec<(usize, Vec<u32>, SegmentKind)> = Vec::new();
+    for c in 0..n_coarse {
+        let parts: Vec<usize> = (0..n_parts)
+            .filter(|&l| part_comp[l] == c as u32 && !part_members[l].is_empty())
+            .collect();
+        if parts.len() < 2 {
+            continue;
+        }
+        for &l in &parts {
+            if part_members[l].len() >= min_px {
+                extra.push((c, part_members[l].clone(), SegmentKind::Part));
+            }
+        }
+        for &(a, b) in adjacent
+            .iter()
+            .filter(|(a, _)| part_comp[*a as usize] == c as u32)
+        {
+            let mut m = part_members[a as usize].clone();
+            m.extend_from_slice(&part_members[b as usize]);
+            extra.push((c, m, SegmentKind::Merge));
+        }
+    }
+    // Two components that look like the pieces of one occluded object: the same support,
+    // tops at the same height, about the same depth, and close together.
+    for a in 0..out.len().min(n_coarse) {
+        for b in a + 1..out.len().min(n_coarse) {
+            let (sa, sb) = (&out[a], &out[b]);
+            let gap_px = (sa.bbox.x0.max(sb.bbox.x0) - sa.bbox.x1.min(sb.bbox.x1))
+                .max(sa.bbox.y0.max(sb.bbox.y0) - sa.bbox.y1.min(sb.bbox.y1))
+                .max(0.0);
+            let z = sa.mean_depth_m.min(sb.mean_depth_m);
+            let gap_m = gap_px * z / cloud.camera.fx.max(cloud.camera.fy);
+            if sa.support == sb.support
+                && (sa.height_above_support_m - sb.height_above_support_m).abs()
+                    <= p.merge_height_m
+                && (sa.mean_depth_m - sb.mean_depth_m).abs() <= p.merge_depth_m
+                && gap_m <= p.merge_gap_m
+            {
+                let mut m = comp_members[comps[a]].clone();
+                m.extend_from_slice(&comp_members[comps[b]]);
+                extra.push((comps[a], m, SegmentKind::Merge));
+            }
+        }
+    }
+    extra.sort_by_key(|(_, m, _)| std::cmp::Reverse(m.len()));
+    for (c, m, kind) in extra {
+        if out.len() >= p.max_segments {
+            break;
+        }
+        let sup = support[comp_members[c][0] as usize] as usize;
+        let s = measure(&m, kind, sup, cloud, planes);
+        if out.iter().any(|o| o.bbox.iou(&s.bbox) > p.dedup_iou) {
+            continue;
+        }
+        out.push(s);
+    }
+    out.truncate(p.max_segments);
+    for (k, s) in out.iter_mut().enumerate() {
+        s.id = k;
+    }
+    // The label image names each component's own segment (components come first in `out`).
+    let mut seg_of = vec![None; n_coarse];
+    for (k, &c) in comps.iter().enumerate().take(out.len()) {
+        seg_of[c] = Some(k as u32);
+    }
+    let labels = coarse
+        .iter()
+        .map(|&l| if l == NONE { None } else { seg_of[l as usize] })
+        .collect();
+    (out, labels)
+}
