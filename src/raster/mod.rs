@@ -7,6 +7,8 @@ pub mod decode;
 pub mod dt;
 pub mod edges;
 pub mod integral;
+/// COCO run-length encoding of binary masks, as pycocotools' `mask.encode` writes it.
+pub mod rle;
 
 use crate::geometry::Camera;
 
