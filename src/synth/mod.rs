@@ -22,6 +22,8 @@
 //!   at the wrong size for their depth (2–3× or 0.35–0.45× the real size). They are not
 //!   objects: they are not annotated and not in the mask; only a depth prior can reject them.
 
+pub mod tabletop;
+
 use image::{GrayImage, RgbImage};
 
 use crate::geometry::{BBox, Camera};

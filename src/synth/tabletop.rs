@@ -1,0 +1,1325 @@
+//! Ray-cast, 3D-consistent table-top scenes: objects standing on a real support plane,
+//! including boxes touching side by side, a box stacked on a box and a cylinder against a box.
+//!
+//! Pure like the rest of [`crate::synth`]: [`generate_tabletop`] returns images in memory and
+//! the same `(config, index)` always gives the same frame.
+//!
+//! # Scene model
+//! - Camera: pinhole, fx = fy = 525, cx = 319.5, cy = 239.5 at 640×480 (scaled with the image
+//!   size), 0.4–0.7 m above the table, pitched down by 30–60°, no roll.
+//! - Table coordinates `(a, b, h)`, metres: `a` to the right, `b` forward (horizontal), `h` up;
+//!   the table top is `h = 0` and the camera centre is at `(0, 0, camera_height)`. See
+//!   [`TableCoords`] for the conversion to the camera frame.
+//! - Planes: the table top (a rectangle whose far edge is seen at 12–40 % of the image height
+//!   and, in some frames, whose left and right edges are in view), a floor 0.6–0.8 m below it
+//!   and a wall facing the camera, either just behind the table edge or 1.5–3 m behind it.
+//! - Objects stand on the table or on a box: upright cuboids (`box`, random yaw, 0.06–0.25 m
+//!   sides) and upright cylinders (`mug`, radius 0.035–0.045 m, height 0.08–0.11 m; `tin`,
+//!   radius 0.045–0.06 m, height 0.06–0.15 m). Every pixel's ray is intersected with every
+//!   solid and plane; the nearest hit wins, so masks are exact and occlusion is physical.
+//! - Depth: the ray's z plus Gaussian noise σ = [`TABLETOP_DEPTH_NOISE_K`] · z² m, a few small
+//!   elliptical holes and sparse dropouts (missing = 0). Colour: albedo with procedural texture
+//!   times Lambertian shading, plus a little pixel noise.
+
+use image::{GrayImage, RgbImage};
+
+use super::{frame_seed, Rng, SynthClass};
+use crate::geometry::{BBox, Camera, Plane};
+use crate::raster::{Depth, Frame, Gray};
+
+/// Depth noise of table-top frames: σ = `TABLETOP_DEPTH_NOISE_K` · z², metres.
+pub const TABLETOP_DEPTH_NOISE_K: f32 = 0.0015;
+
+/// Salt that separates the table-top frame seeds from [`super::generate_frame`]'s.
+const SEED_SALT: u64 = 0x7AB1_E70F_5CE7_E5A1;
+
+/// Which object configurations a frame draws.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum Layout {
+    /// Frame `i` has group kind `i mod 4` (isolated, touching, stacked, cylinder against a
+    /// box), plus isolated objects up to 1–5 in all.
+    Mixed,
+    /// 1–5 isolated objects.
+    Isolated,
+    /// Two boxes touching side by side, plus isolated objects.
+    Touching,
+    /// A box stacked on a box, plus isolated objects.
+    Stacked,
+    /// A cylinder touching a box, plus isolated objects.
+    CylinderAgainstBox,
+}
+
+/// Generator parameters.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TabletopConfig {
+    /// Image columns, pixels (≥ 64).
+    pub width: u32,
+    /// Image rows, pixels (≥ 64).
+    pub height: u32,
+    /// Master seed; frame `i` uses a seed derived from `(seed, i)`.
+    pub seed: u64,
+    /// The object configurations drawn.
+    pub layout: Layout,
+    /// Add depth noise, holes and intensity noise. The geometry, masks and annotations are the
+    /// same either way.
+    pub noise: bool,
+    /// Probability that the table's left and right edges are in view (floor at the sides).
+    pub side_floor_rate: f32,
+}
+
+impl Default for TabletopConfig {
+    fn default() -> Self {
+        TabletopConfig {
+            width: 640,
+            height: 480,
+            seed: 0,
+            layout: Layout::Mixed,
+            noise: true,
+            side_floor_rate: 0.4,
+        }
+    }
+}
+
+impl TabletopConfig {
+    /// The intrinsics: 525 px focal length and centred principal point at 640×480, scaled.
+    pub fn camera(&self) -> Camera {
+        let (sx, sy) = (self.width as f32 / 640.0, self.height as f32 / 480.0);
+        Camera {
+            fx: 525.0 * sx,
+            fy: 525.0 * sy,
+            cx: 320.0 * sx - 0.5,
+            cy: 240.0 * sy - 0.5,
+        }
+    }
+}
+
+/// The table coordinate axes expressed in the camera frame (x right, y down, z forward).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct TableCoords {
+    /// Unit vector of `a` (right along the table).
+    pub right: [f32; 3],
+    /// Unit vector of `b` (forward, horizontal).
+    pub forward: [f32; 3],
+    /// Unit vector of `h` (up, the table normal).
+    pub up: [f32; 3],
+    /// Camera height above the table, metres.
+    pub camera_height: f32,
+    /// Camera pitch below the horizontal, degrees.
+    pub pitch_deg: f32,
+}
+
+impl TableCoords {
+    fn new(camera_height: f32, pitch_deg: f32) -> TableCoords {
+        let p = pitch_deg.to_radians();
+        TableCoords {
+            right: [1.0, 0.0, 0.0],
+            forward: [0.0, -p.sin(), p.cos()],
+            up: [0.0, -p.cos(), -p.sin()],
+            camera_height,
+            pitch_deg,
+        }
+    }
+
+    /// Camera-frame point of table coordinates `[a, b, h]`.
+    pub fn to_camera(&self, p: [f32; 3]) -> [f32; 3] {
+        let hh = p[2] - self.camera_height;
+        [0, 1, 2].map(|k| p[0] * self.right[k] + p[1] * self.forward[k] + hh * self.up[k])
+    }
+
+    /// Table coordinates `[a, b, h]` of a camera-frame point.
+    pub fn to_table(&self, p: [f32; 3]) -> [f32; 3] {
+        [
+            dot(p, self.right),
+            dot(p, self.forward),
+            dot(p, self.up) + self.camera_height,
+        ]
+    }
+
+    /// A camera-frame direction in table axes.
+    fn dir(&self, d: [f32; 3]) -> [f32; 3] {
+        [dot(d, self.right), dot(d, self.forward), dot(d, self.up)]
+    }
+}
+
+fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
+    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+}
+
+/// An object's solid in table coordinates (see [`TableCoords`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Solid {
+    /// An upright cuboid.
+    Cuboid {
+        /// Footprint centre `[a, b]`, metres.
+        center: [f32; 2],
+        /// Rotation about the up axis, radians: local x is `(cos, sin)` in `(a, b)`.
+        yaw: f32,
+        /// `[width along local x, length along local y, height]`, metres.
+        size: [f32; 3],
+        /// Height of its bottom face above the table, metres.
+        base: f32,
+    },
+    /// An upright cylinder.
+    Cylinder {
+        /// Axis position `[a, b]`, metres.
+        center: [f32; 2],
+        /// Radius, metres.
+        radius: f32,
+        /// Height, metres.
+        height: f32,
+        /// Height of its bottom face above the table, metres.
+        base: f32,
+    },
+}
+
+impl Solid {
+    /// `[width, length, height]`, metres (a cylinder's footprint is `2r × 2r`).
+    pub fn extent(&self) -> [f32; 3] {
+        match *self {
+            Solid::Cuboid { size, .. } => size,
+            Solid::Cylinder { radius, height, .. } => [2.0 * radius, 2.0 * radius, height],
+        }
+    }
+
+    /// Height of the bottom face above the table, metres.
+    pub fn base(&self) -> f32 {
+        match *self {
+            Solid::Cuboid { base, .. } | Solid::Cylinder { base, .. } => base,
+        }
+    }
+
+    /// Height of the top face above the table, metres.
+    pub fn top(&self) -> f32 {
+        self.base() + self.extent()[2]
+    }
+
+    fn center(&self) -> [f32; 2] {
+        match *self {
+            Solid::Cuboid { center, .. } | Solid::Cylinder { center, .. } => center,
+        }
+    }
+
+    /// Radius of a vertical cylinder around the axis that holds the footprint.
+    fn footprint_radius(&self) -> f32 {
+        match *self {
+            Solid::Cuboid { size, .. } => 0.5 * (size[0] * size[0] + size[1] * size[1]).sqrt(),
+            Solid::Cylinder { radius, .. } => radius,
+        }
+    }
+
+    /// The solid's centroid in table coordinates.
+    pub fn centroid(&self) -> [f32; 3] {
+        let c = self.center();
+        [c[0], c[1], 0.5 * (self.base() + self.top())]
+    }
+
+    fn translated(mut self, da: f32, db: f32) -> Solid {
+        match &mut self {
+            Solid::Cuboid { center, .. } | Solid::Cylinder { center, .. } => {
+                center[0] += da;
+                center[1] += db;
+            }
+        }
+        self
+    }
+
+    /// Rotate about the table origin's up axis by `yaw`.
+    fn rotated(mut self, c: f32, s: f32) -> Solid {
+        let rot = |p: [f32; 2]| [c * p[0] - s * p[1], s * p[0] + c * p[1]];
+        match &mut self {
+            Solid::Cuboid { center, yaw, .. } => {
+                *center = rot(*center);
+                *yaw += s.atan2(c);
+            }
+            Solid::Cylinder { center, .. } => *center = rot(*center),
+        }
+        self
+    }
+
+    /// Distance of table point `p` from the solid's surface (0 on it), metres.
+    pub fn surface_distance(&self, p: [f32; 3]) -> f32 {
+        let c = self.centroid();
+        let q = [p[0] - c[0], p[1] - c[1], p[2] - c[2]];
+        let hz = 0.5 * self.extent()[2];
+        let (d0, d1) = match *self {
+            Solid::Cuboid { yaw, size, .. } => {
+                let (s, co) = yaw.sin_cos();
+                let lx = co * q[0] + s * q[1];
+                let ly = -s * q[0] + co * q[1];
+                let e = [
+                    lx.abs() - 0.5 * size[0],
+                    ly.abs() - 0.5 * size[1],
+                    q[2].abs() - hz,
+                ];
+                let out = e.iter().map(|v| v.max(0.0).powi(2)).sum::<f32>().sqrt();
+                return (out + e[0].max(e[1]).max(e[2]).min(0.0)).abs();
+            }
+            Solid::Cylinder { radius, .. } => {
+                ((q[0] * q[0] + q[1] * q[1]).sqrt() - radius, q[2].abs() - hz)
+            }
+        };
+        let out = (d0.max(0.0).powi(2) + d1.max(0.0).powi(2)).sqrt();
+        (out + d0.max(d1).min(0.0)).abs()
+    }
+
+    /// Nearest entry of the ray `o + t·d` (table coordinates), with the outward normal and
+    /// surface coordinates for texturing.
+    fn intersect(&self, o: [f32; 3], d: [f32; 3]) -> Option<(f32, [f32; 3], [f32; 2])> {
+        match *self {
+            Solid::Cuboid {
+                center,
+                yaw,
+                size,
+                base,
+            } => {
+                let (s, c) = yaw.sin_cos();
+                let p = [
+                    o[0] - center[0],
+                    o[1] - center[1],
+                    o[2] - base - 0.5 * size[2],
+                ];
+                let lo = [c * p[0] + s * p[1], -s * p[0] + c * p[1], p[2]];
+                let ld = [c * d[0] + s * d[1], -s * d[0] + c * d[1], d[2]];
+                let (mut t0, mut t1, mut axis) = (f32::NEG_INFINITY, f32::INFINITY, 0usize);
+                for k in 0..3 {
+                    let half = 0.5 * size[k];
+                    if ld[k].abs() < 1e-12 {
+                        if lo[k].abs() > half {
+                            return None;
+                        }
+                        continue;
+                    }
+                    let (ta, tb) = ((-half - lo[k]) / ld[k], (half - lo[k]) / ld[k]);
+                    let (ta, tb) = (ta.min(tb), ta.max(tb));
+                    if ta > t0 {
+                        t0 = ta;
+                        axis = k;
+                    }
+                    t1 = t1.min(tb);
+                }
+                if t0 > t1 || t0 <= 1e-6 {
+                    return None;
+                }
+                let sign = -ld[axis].signum();
+                let mut ln = [0.0; 3];
+                ln[axis] = sign;
+                let n = [c * ln[0] - s * ln[1], s * ln[0] + c * ln[1], ln[2]];
+                let hit = [0, 1, 2].map(|k| lo[k] + t0 * ld[k]);
+                let uv = match axis {
+                    0 => [hit[1], hit[2]],
+                    1 => [hit[0], hit[2]],
+                    _ => [hit[0], hit[1]],
+                };
+                Some((t0, n, uv))
+            }
+            Solid::Cylinder {
+                center,
+                radius,
+                height,
+                base,
+            } => {
+                let (px, py) = (o[0] - center[0], o[1] - center[1]);
+                let mut best: Option<(f32, [f32; 3], [f32; 2])> = None;
+                let a = d[0] * d[0] + d[1] * d[1];
+                if a > 1e-12 {
+                    let b = px * d[0] + py * d[1];
+                    let cc = px * px + py * py - radius * radius;
+                    let disc = b * b - a * cc;
+                    if disc >= 0.0 {
+                        let t = (-b - disc.sqrt()) / a;
+                        let z = o[2] + t * d[2];
+                        if t > 1e-6 && z >= base && z <= base + height {
+                            let (hx, hy) = (px + t * d[0], py + t * d[1]);
+                            let n = [hx / radius, hy / radius, 0.0];
+                            best = Some((t, n, [radius * hy.atan2(hx), z - base]));
+                        }
+                    }
+                }
+                for (hcap, nz) in [(base + height, 1.0f32), (base, -1.0)] {
+                    if d[2].abs() < 1e-12 {
+                        continue;
+                    }
+                    let t = (hcap - o[2]) / d[2];
+                    let (hx, hy) = (px + t * d[0], py + t * d[1]);
+                    if t > 1e-6
+                        && hx * hx + hy * hy <= radius * radius
+                        && best.is_none_or(|b| t < b.0)
+                    {
+                        best = Some((t, [0.0, 0.0, nz], [hx, hy]));
+                    }
+                }
+                best
+            }
+        }
+    }
+}
+
+/// What an object stands on.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Support {
+    /// The table plane.
+    Table,
+    /// The object with this index in [`TabletopFrame::objects`].
+    Object(usize),
+}
+
+/// How two objects of a frame touch.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum RelationKind {
+    /// Two boxes of the same yaw with side faces in contact.
+    SideBySide,
+    /// `b` stands on `a`'s top face.
+    Stacked,
+    /// Cylinder `b` touches a side face of box `a` along a vertical line.
+    CylinderAgainstBox,
+}
+
+/// A contact between objects `a` and `b` (indices in [`TabletopFrame::objects`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Relation {
+    /// First object (the box; the lower box when stacked).
+    pub a: usize,
+    /// Second object.
+    pub b: usize,
+    /// The kind of contact.
+    pub kind: RelationKind,
+}
+
+/// One annotated object of a table-top frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TabletopObject {
+    /// Its class.
+    pub class: SynthClass,
+    /// Its pixels' value in [`TabletopFrame::mask`] (index + 2).
+    pub mask_value: u8,
+    /// Tight box of its visible mask pixels.
+    pub bbox: BBox,
+    /// Visible pixels.
+    pub area: u32,
+    /// The solid's centroid in the camera frame, metres.
+    pub centroid_m: [f32; 3],
+    /// Height of its top face above the table, metres.
+    pub top_height_m: f32,
+    /// `[width, length, height]` of the solid, metres.
+    pub extent_m: [f32; 3],
+    /// What it stands on.
+    pub support: Support,
+    /// Its solid, in table coordinates.
+    pub solid: Solid,
+}
+
+/// What a pixel's ray hit first.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Surface {
+    /// Nothing (cannot happen in the generated scenes, kept for completeness).
+    Nothing,
+    /// The table top.
+    Table,
+    /// The floor below the table.
+    Floor,
+    /// The wall behind the table.
+    Wall,
+    /// An object (see the mask for which).
+    Object,
+}
+
+/// One generated table-top frame.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TabletopFrame {
+    /// Frame index.
+    pub index: usize,
+    /// File stem (`table00042`).
+    pub name: String,
+    /// Colour image.
+    pub rgb: RgbImage,
+    /// Luma of `rgb`.
+    pub gray: Gray,
+    /// Depth in metres, 0 = missing.
+    pub depth: Depth,
+    /// Instance map: 0 = no object, `k + 2` = object `k`.
+    pub mask: GrayImage,
+    /// Per pixel (row-major), the surface its ray hit first.
+    pub surface: Vec<Surface>,
+    /// Intrinsics.
+    pub camera: Camera,
+    /// The table axes in the camera frame.
+    pub coords: TableCoords,
+    /// The table plane (normal up, camera at positive height).
+    pub table: Plane,
+    /// The table top's extent `[a0, a1, b0, b1]` in table coordinates, metres.
+    pub table_extent: [f32; 4],
+    /// The floor, then the wall (normal towards the camera).
+    pub other_planes: Vec<Plane>,
+    /// Annotated objects, in mask-value order.
+    pub objects: Vec<TabletopObject>,
+    /// Contacts between objects.
+    pub relations: Vec<Relation>,
+}
+
+impl TabletopFrame {
+    /// The frame as detector input (grey, depth, intrinsics).
+    pub fn to_frame(&self) -> Frame {
+        Frame::new(self.gray.clone(), Some(self.depth.clone()), self.camera)
+            .expect("generated depth matches the image")
+    }
+}
+
+/// The static scene: planes and solids.
+struct Scene {
+    coords: TableCoords,
+    /// Table top `[a0, a1, b0, b1]`.
+    table: [f32; 4],
+    floor_h: f32,
+    wall_b: f32,
+    solids: Vec<Solid>,
+}
+
+#[derive(Clone, Copy)]
+struct Hit {
+    t: f32,
+    surface: Surface,
+    /// Object index for [`Surface::Object`].
+    obj: usize,
+    normal: [f32; 3],
+    uv: [f32; 2],
+}
+
+impl Scene {
+    fn cast(&self, d_cam: [f32; 3]) -> Hit {
+        let o = [0.0, 0.0, self.coords.camera_height];
+        let d = self.coords.dir(d_cam);
+        let mut best = Hit {
+            t: f32::INFINITY,
+            surface: Surface::Nothing,
+            obj: 0,
+            normal: [0.0; 3],
+            uv: [0.0; 2],
+        };
+        let mut offer = |t: f32, surface, obj, normal, uv| {
+            if t > 1e-6 && t < best.t {
+                best = Hit {
+                    t,
+                    surface,
+                    obj,
+                    normal,
+                    uv,
+                };
+            }
+        };
+        if d[2] < 0.0 {
+            let t = -o[2] / d[2];
+            let (a, b) = (t * d[0], t * d[1]);
+            let [a0, a1, b0, b1] = self.table;
+            if a >= a0 && a <= a1 && b >= b0 && b <= b1 {
+                offer(t, Surface::Table, 0, [0.0, 0.0, 1.0], [a, b]);
+            }
+            let t = (self.floor_h - o[2]) / d[2];
+            offer(t, Surface::Floor, 0, [0.0, 0.0, 1.0], [t * d[0], t * d[1]]);
+        }
+        if d[1] > 0.0 {
+            let t = self.wall_b / d[1];
+            let h = o[2] + t * d[2];
+            if h >= self.floor_h {
+                offer(t, Surface::Wall, 0, [0.0, -1.0, 0.0], [t * d[0], h]);
+            }
+        }
+        for (k, s) in self.solids.iter().enumerate() {
+            if let Some((t, n, uv)) = s.intersect(o, d) {
+                offer(t, Surface::Object, k, n, uv);
+            }
+        }
+        best
+    }
+
+    fn render(&self, cam: &Camera, w: usize, h: usize) -> Vec<Hit> {
+        let mut out = Vec::with_capacity(w * h);
+        for y in 0..h {
+            for x in 0..w {
+                let d = [
+                    (x as f32 - cam.cx) / cam.fx,
+                    (y as f32 - cam.cy) / cam.fy,
+                    1.0,
+                ];
+                out.push(self.cast(d));
+            }
+        }
+        out
+    }
+}
+
+/// An object being placed: class, solid, support.
+type Entry = (SynthClass, Solid, Support);
+
+/// A group of touching objects in its own frame (footprint around the origin).
+struct Group {
+    solids: Vec<Entry>,
+    relations: Vec<(usize, usize, RelationKind)>,
+}
+
+fn random_box(rng: &mut Rng, max_h: f32) -> Solid {
+    Solid::Cuboid {
+        center: [0.0, 0.0],
+        yaw: 0.0,
+        size: [
+            rng.range(0.06, 0.25),
+            rng.range(0.06, 0.25),
+            rng.range(0.06, max_h),
+        ],
+        base: 0.0,
+    }
+}
+
+fn random_cylinder(rng: &mut Rng) -> (SynthClass, Solid) {
+    let (class, radius, height) = if rng.chance(0.5) {
+        (
+            SynthClass::Mug,
+            rng.range(0.035, 0.045),
+            rng.range(0.08, 0.11),
+        )
+    } else {
+        (
+            SynthClass::Tin,
+            rng.range(0.045, 0.06),
+            rng.range(0.06, 0.15),
+        )
+    };
+    (
+        class,
+        Solid::Cylinder {
+            center: [0.0, 0.0],
+            radius,
+            height,
+            base: 0.0,
+        },
+    )
+}
+
+#[derive(Clone, Copy, PartialEq)]
+enum GroupKind {
+    Isolated,
+    Touching,
+    Stacked,
+    CylinderBox,
+}
+
+fn make_group(rng: &mut Rng, kind: GroupKind) -> Group {
+    let mut g = Group {
+        solids: Vec::new(),
+        relations: Vec::new(),
+    };
+    match kind {
+        GroupKind::Isolated => {
+            if rng.chance(0.5) {
+                g.solids
+                    .push((SynthClass::Box, random_box(rng, 0.25), Support::Table));
+            } else {
+                let (c, s) = random_cylinder(rng);
+                g.solids.push((c, s, Support::Table));
+            }
+        }
+        GroupKind::Touching => {
+            let a = random_box(rng, 0.2);
+            let b = random_box(rng, 0.2);
+            let (wa, la) = (a.extent()[0], a.extent()[1]);
+            let (wb, lb) = (b.extent()[0], b.extent()[1]);
+            let slide = rng.range(-0.4, 0.4) * la.min(lb);
+            g.solids.push((SynthClass::Box, a, Support::Table));
+            g.solids.push((
+                SynthClass::Box,
+                b.translated(0.5 * (wa + wb), slide),
+                Support::Table,
+            ));
+            g.relations.push((0, 1, RelationKind::SideBySide));
+        }
+        GroupKind::Stacked => {
+            let a = random_box(rng, 0.15);
+            let [wa, la, ha] = a.extent();
+            let (wb, lb) = (wa * rng.range(0.5, 0.95), la * rng.range(0.5, 0.95));
+            let hb = rng.range(0.05, 0.12);
+            let b = Solid::Cuboid {
+                center: [
+                    rng.range(-0.5, 0.5) * (wa - wb),
+                    rng.range(-0.5, 0.5) * (la - lb),
+                ],
+                yaw: 0.0,
+                size: [wb, lb, hb],
+                base: ha,
+            };
+            g.solids.push((SynthClass::Box, a, Support::Table));
+            g.solids.push((SynthClass::Box, b, Support::Object(0)));
+            g.relations.push((0, 1, RelationKind::Stacked));
+        }
+        GroupKind::CylinderBox => {
+            let a = random_box(rng, 0.2);
+            let [wa, la, _] = a.extent();
+            let (class, c) = random_cylinder(rng);
+            let r = c.extent()[0] * 0.5;
+            let side = if rng.chance(0.5) { 1.0 } else { -1.0 };
+            let c = if rng.chance(0.5) {
+                c.translated(side * (0.5 * wa + r), rng.range(-0.4, 0.4) * la)
+            } else {
+                c.translated(rng.range(-0.4, 0.4) * wa, side * (0.5 * la + r))
+            };
+            g.solids.push((SynthClass::Box, a, Support::Table));
+            g.solids.push((class, c, Support::Table));
+            g.relations.push((0, 1, RelationKind::CylinderAgainstBox));
+        }
+    }
+    // Re-centre the footprint on the origin, then give the group a random yaw.
+    let n = g.solids.len() as f32;
+    let (ma, mb) = g.solids.iter().fold((0.0, 0.0), |(a, b), s| {
+        (a + s.1.center()[0] / n, b + s.1.center()[1] / n)
+    });
+    let (s, c) = rng.range(0.0, std::f32::consts::PI).sin_cos();
+    for e in &mut g.solids {
+        e.1 = e.1.translated(-ma, -mb).rotated(c, s);
+    }
+    g
+}
+
+fn group_radius(g: &Group) -> f32 {
+    g.solids
+        .iter()
+        .map(|s| {
+            let c = s.1.center();
+            (c[0] * c[0] + c[1] * c[1]).sqrt() + s.1.footprint_radius()
+        })
+        .fold(0.0, f32::max)
+}
+
+/// Group kinds of a frame: the layout's main group first.
+fn group_kinds(rng: &mut Rng, layout: Layout, index: usize) -> Vec<GroupKind> {
+    let main = match layout {
+        Layout::Mixed => [
+            GroupKind::Isolated,
+            GroupKind::Touching,
+            GroupKind::Stacked,
+            GroupKind::CylinderBox,
+        ][index % 4],
+        Layout::Isolated => GroupKind::Isolated,
+        Layout::Touching => GroupKind::Touching,
+        Layout::Stacked => GroupKind::Stacked,
+        Layout::CylinderAgainstBox => GroupKind::CylinderBox,
+    };
+    let n_main = if main == GroupKind::Isolated { 1 } else { 2 };
+    let extra = rng.int(0, if n_main == 1 { 4 } else { 2 }) as usize;
+    let mut kinds = vec![main];
+    kinds.extend(std::iter::repeat_n(GroupKind::Isolated, extra));
+    kinds
+}
+
+/// Whether some pixel of value `va` has a 4-neighbour of value `vb`.
+fn four_adjacent(mask: &[u8], w: usize, h: usize, va: u8, vb: u8) -> bool {
+    (0..h).any(|y| {
+        (0..w).any(|x| {
+            mask[y * w + x] == va
+                && ((x + 1 < w && mask[y * w + x + 1] == vb)
+                    || (x > 0 && mask[y * w + x - 1] == vb)
+                    || (y + 1 < h && mask[(y + 1) * w + x] == vb)
+                    || (y > 0 && mask[(y - 1) * w + x] == vb))
+        })
+    })
+}
+
+/// A hash of integer cell coordinates to `[0, 1)`, for procedural texture.
+fn cell_hash(seed: u64, i: i64, j: i64) -> f32 {
+    let mut r = Rng::new(
+        seed ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            ^ (j as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F),
+    );
+    r.unit()
+}
+
+/// Albedo of a hit, `[0, 255]` per channel.
+struct Look {
+    table: [f32; 3],
+    floor: [[f32; 3]; 2],
+    wall: [f32; 3],
+    objects: Vec<([f32; 3], [f32; 3], [f32; 2])>,
+    seed: u64,
+}
+
+impl Look {
+    fn albedo(&self, hit: &Hit) -> [f32; 3] {
+        let [s, t] = hit.uv;
+        let sd = self.seed;
+        match hit.surface {
+            Surface::Nothing => [0.0; 3],
+            Surface::Table => {
+                let grain = 1.0 + 0.08 * (s * 55.0 + 3.0 * (t * 6.0).sin()).sin();
+                let cell = 0.94
+                    + 0.12 * cell_hash(sd, (s / 0.03).floor() as i64, (t / 0.03).floor() as i64);
+                self.table.map(|c| c * grain * cell)
+            }
+            Surface::Floor => {
+                let k = ((s / 0.3).floor() as i64 + (t / 0.3).floor() as i64).rem_euclid(2);
+                self.floor[k as usize]
+            }
+            Surface::Wall => {
+                let cell = 0.9
+                    + 0.2 * cell_hash(sd ^ 1, (s / 0.05).floor() as i64, (t / 0.05).floor() as i64);
+                self.wall.map(|c| c * cell)
+            }
+            Surface::Object => {
+                let (base, print, band) = self.objects[hit.obj];
+                let obj_seed = sd ^ (hit.obj as u64 + 7).wrapping_mul(0xA24B_AED4_963E_E407);
+                let in_band = t >= band[0] && t < band[1] && hit.normal[2].abs() < 0.5;
+                let dots = cell_hash(
+                    obj_seed,
+                    (s / 0.012).floor() as i64,
+                    (t / 0.008).floor() as i64,
+                ) < 0.25;
+                if in_band {
+                    print
+                } else if dots {
+                    base.map(|c| c * 0.6)
+                } else {
+                    base
+                }
+            }
+        }
+    }
+}
+
+/// Generate frame `index` of the table-top dataset described by `cfg`.
+///
+/// # Panics
+/// If `cfg.width` or `cfg.height` is below 64 (programmer error: the scenes need room).
+pub fn generate_tabletop(cfg: &TabletopConfig, index: usize) -> TabletopFrame {
+    assert!(
+        cfg.width >= 64 && cfg.height >= 64,
+        "tabletop: image too small"
+    );
+    let seed = frame_seed(cfg.seed ^ SEED_SALT, index);
+    let mut rng = Rng::new(seed);
+    let (w, h) = (cfg.width as usize, cfg.height as usize);
+    let cam = cfg.camera();
+
+    // ---- camera and planes
+    let cam_h = rng.range(0.4, 0.7);
+    let pitch = rng.range(30.0, 60.0);
+    let coords = TableCoords::new(cam_h, pitch);
+    let edge_row = rng.range(0.12, 0.4) * h as f32;
+    let below = (pitch.to_radians() + ((edge_row - cam.cy) / cam.fy).atan()).max(4f32.to_radians());
+    let b_far = (cam_h / below.tan()).min(3.0);
+    let (a0, a1) = if rng.chance(cfg.side_floor_rate) {
+        (-rng.range(0.3, 0.55), rng.range(0.3, 0.55))
+    } else {
+        (-3.0, 3.0)
+    };
+    let floor_h = -rng.range(0.6, 0.8);
+    let wall_b = b_far
+        + if rng.chance(0.6) {
+            rng.range(0.0, 0.25)
+        } else {
+            rng.range(1.5, 3.0)
+        };
+    let mut scene = Scene {
+        coords,
+        table: [a0, a1, -2.0, b_far],
+        floor_h,
+        wall_b,
+        solids: Vec::new(),
+    };
+
+    // ---- objects: place groups on the table; redraw until every object shows and every
+    // contact shows as touching masks
+    let min_area = (80 * w * h / (640 * 480)).max(12);
+    let kinds = group_kinds(&mut rng, cfg.layout, index);
+    let mut placed: Option<(Vec<Entry>, Vec<Relation>, Vec<Hit>)> = None;
+    for _attempt in 0..40 {
+        let mut entries: Vec<Entry> = Vec::new();
+        let mut relations = Vec::new();
+        let mut circles: Vec<([f32; 2], f32)> = Vec::new();
+        for (gi, kind) in kinds.iter().enumerate() {
+            let g = make_group(&mut rng, *kind);
+            let r = group_radius(&g);
+            for _try in 0..30 {
+                let x = rng.range(0.12, 0.88) * w as f32;
+                let y = rng.range(0.35, 0.92) * h as f32;
+                let d = coords.dir([(x - cam.cx) / cam.fx, (y - cam.cy) / cam.fy, 1.0]);
+                if d[2] >= 0.0 {
+                    continue;
+                }
+                let t = -cam_h / d[2];
+                let (a, b) = (t * d[0], t * d[1]);
+                let fits = a - r > a0 + 0.02
+                    && a + r < a1 - 0.02
+                    && b - r > 0.1
+                    && b + r < b_far - 0.02
+                    && circles.iter().all(|(c, rc)| {
+                        ((c[0] - a).powi(2) + (c[1] - b).powi(2)).sqrt() > r + rc + 0.02
+                    });
+                if !fits {
+                    continue;
+                }
+                circles.push(([a, b], r));
+                let first = entries.len();
+                for (class, s, sup) in &g.solids {
+                    let sup = match sup {
+                        Support::Object(k) => Support::Object(first + k),
+                        Support::Table => Support::Table,
+                    };
+                    entries.push((*class, s.translated(a, b), sup));
+                }
+                for (ra, rb, kind) in &g.relations {
+                    relations.push(Relation {
+                        a: first + ra,
+                        b: first + rb,
+                        kind: *kind,
+                    });
+                }
+                break;
+            }
+            if gi == 0 && entries.is_empty() {
+                break;
+            }
+        }
+        if entries.is_empty() {
+            continue;
+        }
+        scene.solids = entries.iter().map(|e| e.1).collect();
+        let hits = scene.render(&cam, w, h);
+        let mask: Vec<u8> = hits.iter().map(instance_value).collect();
+        let mut area = vec![0usize; entries.len()];
+        for v in &mask {
+            if *v >= 2 {
+                area[(*v - 2) as usize] += 1;
+            }
+        }
+        let ok = area.iter().all(|a| *a >= min_area)
+            && relations
+                .iter()
+                .all(|r| four_adjacent(&mask, w, h, (r.a + 2) as u8, (r.b + 2) as u8));
+        if ok {
+            placed = Some((entries, relations, hits));
+            break;
+        }
+    }
+    let (entries, relations, hits) = placed.unwrap_or_else(|| {
+        // Fallback: one small box where the image centre column meets the table low down.
+        let d = coords.dir([0.0, (0.8 * h as f32 - cam.cy) / cam.fy, 1.0]);
+        let t = -cam_h / d[2];
+        let s = Solid::Cuboid {
+            center: [t * d[0], t * d[1]],
+            yaw: 0.3,
+            size: [0.1, 0.1, 0.08],
+            base: 0.0,
+        };
+        scene.solids = vec![s];
+        let hits = scene.render(&cam, w, h);
+        (vec![(SynthClass::Box, s, Support::Table)], Vec::new(), hits)
+    });
+
+    // ---- appearance
+    let table_c = rng.color(80.0, 190.0);
+    let look = Look {
+        table: table_c,
+        floor: [rng.color(40.0, 120.0), rng.color(60.0, 150.0)],
+        wall: rng.color(120.0, 220.0),
+        objects: entries
+            .iter()
+            .map(|_| {
+                let lo = rng.range(0.1, 0.6);
+                (
+                    rng.color(30.0, 230.0),
+                    rng.color(30.0, 230.0),
+                    [lo, lo + rng.range(0.01, 0.04)],
+                )
+            })
+            .collect(),
+        seed,
+    };
+    let light = {
+        let l = [rng.range(-0.5, 0.5), rng.range(-0.8, -0.2), 1.0];
+        let n = dot(l, l).sqrt();
+        l.map(|c| c / n)
+    };
+    let mut noise_rng = Rng::new(seed ^ 0x0123_4567_89AB_CDEF);
+    let mut rgb = RgbImage::new(cfg.width, cfg.height);
+    let mut depth = vec![0.0f32; w * h];
+    for (i, px) in rgb.pixels_mut().enumerate() {
+        let hit = &hits[i];
+        let shade = 0.35 + 0.65 * dot(hit.normal, light).max(0.0);
+        let g = if cfg.noise {
+            3.0 * noise_rng.gauss()
+        } else {
+            0.0
+        };
+        let c = look
+            .albedo(hit)
+            .map(|k| (k * shade + g).round().clamp(0.0, 255.0) as u8);
+        *px = image::Rgb(c);
+        if hit.surface != Surface::Nothing {
+            let z = hit.t;
+            depth[i] = if cfg.noise {
+                z + TABLETOP_DEPTH_NOISE_K * z * z * noise_rng.gauss()
+            } else {
+                z
+            };
+        }
+    }
+    if cfg.noise {
+        for _ in 0..noise_rng.int(2, 5) {
+            let (cx, cy) = (
+                noise_rng.range(0.0, w as f32),
+                noise_rng.range(0.0, h as f32),
+            );
+            let (ax, ay) = (noise_rng.range(2.0, 8.0), noise_rng.range(2.0, 8.0));
+            for y in ((cy - ay) as i64).max(0)..((cy + ay) as i64 + 1).min(h as i64) {
+                for x in ((cx - ax) as i64).max(0)..((cx + ax) as i64 + 1).min(w as i64) {
+                    let (dx, dy) = ((x as f32 - cx) / ax, (y as f32 - cy) / ay);
+                    if dx * dx + dy * dy <= 1.0 {
+                        depth[y as usize * w + x as usize] = 0.0;
+                    }
+                }
+            }
+        }
+        for z in depth.iter_mut() {
+            if noise_rng.chance(0.002) {
+                *z = 0.0;
+            }
+        }
+    }
+
+    // ---- annotations
+    let mask: Vec<u8> = hits.iter().map(instance_value).collect();
+    let objects = entries
+        .iter()
+        .enumerate()
+        .map(|(k, (class, solid, support))| {
+            let v = (k + 2) as u8;
+            let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
+            let mut area = 0u32;
+            for (i, m) in mask.iter().enumerate() {
+                if *m == v {
+                    let (x, y) = (i % w, i / w);
+                    x0 = x0.min(x);
+                    y0 = y0.min(y);
+                    x1 = x1.max(x + 1);
+                    y1 = y1.max(y + 1);
+                    area += 1;
+                }
+            }
+            TabletopObject {
+                class: *class,
+                mask_value: v,
+                bbox: BBox::new(x0 as f32, y0 as f32, x1 as f32, y1 as f32),
+                area,
+                centroid_m: coords.to_camera(solid.centroid()),
+                top_height_m: solid.top(),
+                extent_m: solid.extent(),
+                support: *support,
+                solid: *solid,
+            }
+        })
+        .collect();
+    let f = coords.forward;
+    let up = coords.up;
+    TabletopFrame {
+        index,
+        name: format!("table{index:05}"),
+        gray: Gray::from_rgb(&rgb),
+        rgb,
+        depth: Depth::from_metres(w, h, depth),
+        mask: GrayImage::from_raw(cfg.width, cfg.height, mask).expect("mask size"),
+        surface: hits.iter().map(|h| h.surface).collect(),
+        camera: cam,
+        coords,
+        table: Plane::new([up[0], up[1], up[2], cam_h]).expect("unit normal"),
+        table_extent: [a0, a1, -2.0, b_far],
+        other_planes: vec![
+            Plane::new([up[0], up[1], up[2], cam_h - floor_h]).expect("unit normal"),
+            Plane::new([-f[0], -f[1], -f[2], wall_b]).expect("unit normal"),
+        ],
+        objects,
+        relations,
+    }
+}
+
+fn instance_value(h: &Hit) -> u8 {
+    if h.surface == Surface::Object {
+        (h.obj + 2) as u8
+    } else {
+        0
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn clean(layout: Layout, seed: u64) -> TabletopConfig {
+        TabletopConfig {
+            seed,
+            layout,
+            noise: false,
+            ..Default::default()
+        }
+    }
+
+    fn point(f: &TabletopFrame, i: usize) -> [f32; 3] {
+        let w = f.depth.width;
+        f.camera
+            .backproject((i % w) as f32, (i / w) as f32, f.depth.data[i])
+    }
+
+    #[test]
+    fn same_index_same_frame_and_noise_keeps_geometry() {
+        let cfg = TabletopConfig::default();
+        let a = generate_tabletop(&cfg, 5);
+        assert_eq!(a, generate_tabletop(&cfg, 5));
+        assert_ne!(a.rgb, generate_tabletop(&cfg, 6).rgb);
+        let other = TabletopConfig {
+            seed: 1,
+            ..cfg.clone()
+        };
+        assert_ne!(a.rgb, generate_tabletop(&other, 5).rgb);
+        let c = generate_tabletop(
+            &TabletopConfig {
+                noise: false,
+                ..cfg
+            },
+            5,
+        );
+        assert_eq!(a.mask, c.mask);
+        assert_eq!(a.objects, c.objects);
+        // Noise: σ = 0.0015 z² and a few holes.
+        let (mut n, mut missing, mut sq) = (0usize, 0usize, 0.0f64);
+        for (za, zc) in a.depth.data.iter().zip(&c.depth.data) {
+            if *za == 0.0 {
+                missing += 1;
+                continue;
+            }
+            let s = TABLETOP_DEPTH_NOISE_K * zc * zc;
+            sq += (((za - zc) / s) as f64).powi(2);
+            n += 1;
+        }
+        let rms = (sq / n as f64).sqrt();
+        assert!((rms - 1.0).abs() < 0.05, "normalised noise rms {rms}");
+        assert!(missing > 0 && missing * 50 < a.depth.data.len());
+    }
+
+    #[test]
+    fn pixels_lie_on_their_surfaces() {
+        for layout in [
+            Layout::Touching,
+            Layout::Stacked,
+            Layout::CylinderAgainstBox,
+            Layout::Isolated,
+        ] {
+            for index in 0..2 {
+                let f = generate_tabletop(&clean(layout, 3), index);
+                let floor = f.other_planes[0];
+                let wall = f.other_planes[1];
+                assert!(f.table.height([0.0; 3]) > 0.3, "camera above the table");
+                let (mut n_table, mut n_other) = (0, 0);
+                for (i, s) in f.surface.iter().enumerate() {
+                    let p = point(&f, i);
+                    let z = p[2];
+                    let tol = 1e-5 + 2e-5 * z;
+                    let m = f.mask.as_raw()[i];
+                    match s {
+                        Surface::Object => {
+                            let o = &f.objects[(m - 2) as usize];
+                            let q = f.coords.to_table(p);
+                            let d = o.solid.surface_distance(q);
+                            assert!(d < tol, "{layout:?} {index} px {i}: {d} off its solid");
+                            let ht = f.table.height(p);
+                            let bottom = o.top_height_m - o.extent_m[2];
+                            assert!(bottom >= 0.0);
+                            assert!(
+                                ht > bottom - tol && ht < o.top_height_m + tol,
+                                "height {ht} outside [{bottom}, {}]",
+                                o.top_height_m
+                            );
+                        }
+                        Surface::Table => {
+                            assert_eq!(m, 0);
+                            assert!(f.table.height(p).abs() < tol);
+                            n_table += 1;
+                        }
+                        Surface::Floor => {
+                            assert!(floor.height(p).abs() < tol);
+                            assert!(f.table.height(p) < -0.5);
+                            n_other += 1;
+                        }
+                        Surface::Wall => {
+                            assert!(wall.height(p).abs() < tol);
+                            n_other += 1;
+                        }
+                        Surface::Nothing => panic!("a ray hit nothing"),
+                    }
+                }
+                // The table covers much of the image, and there are non-support surfaces.
+                assert!(n_table * 4 > f.surface.len(), "{layout:?}: table {n_table}");
+                assert!(n_other > 0);
+            }
+        }
+    }
+
+    #[test]
+    fn masks_are_disjoint_and_boxes_match_them() {
+        let cfg = TabletopConfig::default();
+        let mut counts = [0usize; 3];
+        for index in 0..8 {
+            let f = generate_tabletop(&cfg, index);
+            assert!((1..=5).contains(&f.objects.len()));
+            let w = f.depth.width;
+            for (k, o) in f.objects.iter().enumerate() {
+                assert_eq!(o.mask_value as usize, k + 2);
+                let px: Vec<usize> = (0..f.surface.len())
+                    .filter(|i| f.mask.as_raw()[*i] == o.mask_value)
+                    .collect();
+                assert_eq!(px.len() as u32, o.area);
+                assert!(o.area >= 80);
+                let x0 = px.iter().map(|i| i % w).min().unwrap() as f32;
+                let x1 = px.iter().map(|i| i % w).max().unwrap() as f32 + 1.0;
+                let y0 = px.iter().map(|i| i / w).min().unwrap() as f32;
+                let y1 = px.iter().map(|i| i / w).max().unwrap() as f32 + 1.0;
+                assert_eq!(o.bbox, BBox::new(x0, y0, x1, y1));
+                counts[SynthClass::ALL.iter().position(|c| *c == o.class).unwrap()] += 1;
+                // The centroid is the solid's, in the camera frame, and in front of it.
+                assert!(o.centroid_m[2] > 0.1);
+                let hc = f.table.height(o.centroid_m);
+                assert!((hc - (o.top_height_m - 0.5 * o.extent_m[2])).abs() < 1e-4);
+            }
+            // One value per pixel: disjoint by construction; objects sum to the mask.
+            let total: u32 = f.objects.iter().map(|o| o.area).sum();
+            let n_mask = f.mask.as_raw().iter().filter(|v| **v != 0).count();
+            assert_eq!(total as usize, n_mask);
+            assert_eq!(
+                n_mask,
+                f.surface.iter().filter(|s| **s == Surface::Object).count()
+            );
+        }
+        assert!(counts.iter().all(|c| *c > 0), "classes {counts:?}");
+    }
+
+    #[test]
+    fn stacked_box_sits_on_the_lower_box() {
+        for index in 0..4 {
+            let f = generate_tabletop(&clean(Layout::Stacked, 9), index);
+            let r = f
+                .relations
+                .iter()
+                .find(|r| r.kind == RelationKind::Stacked)
+                .expect("a stacked pair");
+            let (lo, up) = (&f.objects[r.a], &f.objects[r.b]);
+            assert_eq!(up.support, Support::Object(r.a));
+            assert_eq!(lo.support, Support::Table);
+            let bottom = up.top_height_m - up.extent_m[2];
+            assert!((bottom - lo.top_height_m).abs() < 1e-6);
+            // The upper footprint is within the lower top face.
+            if let (
+                Solid::Cuboid {
+                    center: cl,
+                    yaw,
+                    size: sl,
+                    ..
+                },
+                Solid::Cuboid {
+                    center: cu,
+                    size: su,
+                    ..
+                },
+            ) = (lo.solid, up.solid)
+            {
+                let (s, c) = yaw.sin_cos();
+                let (da, db) = (cu[0] - cl[0], cu[1] - cl[1]);
+                let (lx, ly) = (c * da + s * db, -s * da + c * db);
+                assert!(lx.abs() + 0.5 * su[0] <= 0.5 * sl[0] + 1e-5);
+                assert!(ly.abs() + 0.5 * su[1] <= 0.5 * sl[1] + 1e-5);
+            } else {
+                panic!("stacked objects are boxes");
+            }
+            // Points of the upper box are never below the lower box's top.
+            let w = f.depth.width;
+            for i in 0..f.surface.len() {
+                if f.mask.as_raw()[i] == up.mask_value {
+                    let p = f
+                        .camera
+                        .backproject((i % w) as f32, (i / w) as f32, f.depth.data[i]);
+                    assert!(f.table.height(p) > lo.top_height_m - 1e-4);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn touching_objects_have_adjacent_disjoint_masks() {
+        for (layout, kind) in [
+            (Layout::Touching, RelationKind::SideBySide),
+            (Layout::CylinderAgainstBox, RelationKind::CylinderAgainstBox),
+        ] {
+            for index in 0..4 {
+                let f = generate_tabletop(&clean(layout, 4), index);
+                let r = f.relations.iter().find(|r| r.kind == kind).expect("a pair");
+                let (a, b) = (&f.objects[r.a], &f.objects[r.b]);
+                let (w, h) = (f.depth.width, f.depth.height);
+                let m = f.mask.as_raw();
+                assert!(four_adjacent(m, w, h, a.mask_value, b.mask_value));
+                assert_ne!(a.mask_value, b.mask_value);
+                assert!(a.area > 0 && b.area > 0);
+                // In 3D the solids touch: the gap between them is zero.
+                match (a.solid, b.solid) {
+                    (
+                        Solid::Cuboid {
+                            center: ca,
+                            yaw: ya,
+                            size: sa,
+                            ..
+                        },
+                        Solid::Cuboid {
+                            center: cb,
+                            yaw: yb,
+                            size: sb,
+                            ..
+                        },
+                    ) => {
+                        assert!((ya - yb).abs() < 1e-5, "same yaw");
+                        let (s, c) = ya.sin_cos();
+                        let (da, db) = (cb[0] - ca[0], cb[1] - ca[1]);
+                        let lx = c * da + s * db;
+                        assert!((lx.abs() - 0.5 * (sa[0] + sb[0])).abs() < 1e-5);
+                    }
+                    (
+                        Solid::Cuboid { .. },
+                        Solid::Cylinder {
+                            center,
+                            radius,
+                            base,
+                            ..
+                        },
+                    ) => {
+                        // The cylinder's axis is `radius` from the box surface.
+                        let d = a
+                            .solid
+                            .surface_distance([center[0], center[1], base + 0.03]);
+                        assert!((d - radius).abs() < 1e-5, "{d} vs {radius}");
+                    }
+                    _ => panic!("unexpected pair"),
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn smaller_images_scale_the_camera_and_make_detector_frames() {
+        let cfg = TabletopConfig {
+            width: 320,
+            height: 240,
+            ..Default::default()
+        };
+        assert_eq!(cfg.camera(), Camera::kinect_default(320, 240));
+        assert_eq!(
+            TabletopConfig::default().camera(),
+            Camera::kinect_default(640, 480)
+        );
+        let f = generate_tabletop(&cfg, 2);
+        let fr = f.to_frame();
+        assert_eq!((fr.gray.width, fr.gray.height), (320, 240));
+        assert_eq!(fr.depth.as_ref().unwrap().width, 320);
+        assert!(!f.objects.is_empty());
+    }
+}
