@@ -177,14 +177,17 @@ fn report(model: &BoostModel, frame: &Frame) {
         let tp = std::time::Instant::now();
         let params = DetectParams {
             floor_plane: if use_prior {
-                depthprior::boost::estimate_support_plane(frame.depth.as_ref(), &frame.camera)
+                depthprior::prior::plane::estimate_support_plane(
+                    frame.depth.as_ref(),
+                    &frame.camera,
+                )
             } else {
                 None
             },
             ..params
         };
         let plane_ms = tp.elapsed().as_secs_f64() * 1e3;
-        let (c, s) = search_detailed(model, &feats, &params).expect("no deadline");
+        let (c, s) = search_detailed(model, &feats, &params.search()).expect("no deadline");
         let total = t.elapsed().as_secs_f64() * 1e3;
         println!(
             "priors {}: {} windows, {} candidates, total {total:.1} ms = depth integrals {depth_ms:.1} + channels+integrals {:.1} (of which integrals {:.1}) + plane {plane_ms:.1} + priors&cascade {:.1}",
@@ -277,7 +280,7 @@ fn benches(c: &mut Criterion) {
         };
         let (wall, cpu) = single_thread_ms(9, || {
             let feats = FrameFeatures::new(&frame);
-            search_detailed(&model, &feats, &params).expect("no deadline")
+            search_detailed(&model, &feats, &params.search()).expect("no deadline")
         });
         println!(
             "full frame, one thread, priors {}: median wall {wall:.1} ms, thread CPU {:.1} ms",
@@ -295,7 +298,7 @@ fn benches(c: &mut Criterion) {
         g.bench_function(if use_prior { "priors" } else { "no_priors" }, |b| {
             b.iter(|| {
                 let feats = FrameFeatures::new(&frame);
-                black_box(search_detailed(&model, &feats, &params).expect("no deadline"))
+                black_box(search_detailed(&model, &feats, &params.search()).expect("no deadline"))
             })
         });
     }

@@ -12,8 +12,12 @@
 //! ```
 //!
 //! # Layout
-//! - Pure computation, no I/O, no HTTP: [`geometry`], [`raster`], [`prior`], [`chamfer`],
-//!   [`boost`], [`detect`], [`eval`], [`synth`].
+//! - Pure computation, no I/O, no HTTP: [`geometry`], [`raster`], [`scene`], [`prior`],
+//!   [`window`], [`chamfer`], [`boost`], [`detect`], [`eval`], [`synth`].
+//! - Layers (each imports only those before it): [`geometry`], [`raster`] → [`scene`],
+//!   [`prior`] → [`window`] (what every family's window search shares) → the families
+//!   [`chamfer`], [`boost`] (neither imports the other) → [`model`] → [`detect`] (the facade,
+//!   calling each family through [`window::Scorer`]) → [`eval`], [`server`], `cli`.
 //! - Formats and files: [`model`] (versioned model files, [`model::Registry`]),
 //!   [`dataset`] (COCO with depth).
 //! - The two doors to the outside: [`server`] (HTTP) and `cli` (in the binary).
@@ -32,3 +36,4 @@ pub mod raster;
 pub mod scene;
 pub mod server;
 pub mod synth;
+pub mod window;

@@ -4,8 +4,12 @@
 //!   and their summed-area tables;
 //! - [`features`]: the 4116-feature pool (21 patches × 196) evaluated in O(1) per window;
 //! - [`adaboost`]: discrete AdaBoost over decision stumps with presorted features;
-//! - [`train`]: samples, cascade stages, hard-negative mining and prior fitting;
-//! - [`model_file`]: the `kind: "boost"` JSON format.
+//! - [`train`]: samples, cascade stages, hard-negative mining and prior fitting.
+//!
+//! The `kind: "boost"` JSON format is `model::boost_file`; the support plane the height prior
+//! needs is estimated once per frame by the facade ([`crate::prior::plane`]). Like every
+//! family, this module imports only the layers below it ([`crate::window`], [`crate::prior`],
+//! [`crate::raster`], [`crate::geometry`]) and implements [`Scorer`] for [`BoostModel`].
 //!
 //! # Score
 //! A window's appearance score is equation 11's `H2 = (Σ α_t h_t + Σ α_t) / (2 Σ α_t)` in
@@ -24,21 +28,19 @@
 pub mod adaboost;
 pub mod channels;
 pub mod features;
-pub mod model_file;
 pub mod train;
 
 use std::time::Instant;
 
 use rayon::prelude::*;
 
-use crate::detect::{
-    check_deadline, Candidate, DetectError, DetectParams, FrameFeatures, SearchStats,
-};
 use crate::geometry::{BBox, Camera, Plane};
 use crate::prior::geometric::{measure, GeometricPriors, MeasureParams, PriorSwitches};
-use crate::prior::plane::{fit_ransac, RansacParams};
 use crate::raster::integral::DepthIntegrals;
-use crate::raster::{Depth, Gray};
+use crate::raster::Gray;
+use crate::window::{
+    check_deadline, Candidate, DetectError, FrameFeatures, Scorer, SearchParams, SearchStats,
+};
 
 pub use adaboost::Stump;
 use channels::{ChannelSet, Rect};
@@ -256,7 +258,7 @@ pub fn search_windows(
     input: &SearchInput,
     min_score: f32,
     switches: PriorSwitches,
-    params: &DetectParams,
+    params: &SearchParams,
     start: Instant,
 ) -> Result<(Vec<Candidate>, BoostStats), DetectError> {
     let feats: Vec<BoundFeature> = model
@@ -357,21 +359,13 @@ pub fn search_windows(
     Ok((all, stats))
 }
 
-/// The support plane estimated from `depth` by RANSAC, `None` without depth or if the fit
-/// fails (the height prior is then neutral). The facade calls it once per frame.
-pub fn estimate_support_plane(depth: Option<&Depth>, camera: &Camera) -> Option<Plane> {
-    depth
-        .and_then(|d| fit_ransac(d, camera, &RansacParams::default()).ok())
-        .map(|fit| fit.plane)
-}
-
 /// Run the cascade over the frame's windows, with detailed statistics. The height prior uses
 /// `params.floor_plane` (neutral when `None`); estimating one is the caller's job, done once
-/// per frame by [`crate::detect::detect`].
+/// per frame by the facade ([`crate::prior::plane::estimate_support_plane`]).
 pub fn search_detailed(
     model: &BoostModel,
     feats: &FrameFeatures,
-    params: &DetectParams,
+    params: &SearchParams,
 ) -> Result<(Vec<Candidate>, BoostStats), DetectError> {
     let start = Instant::now();
     let frame = feats.frame;
@@ -415,16 +409,30 @@ pub fn search_detailed(
 pub fn search(
     model: &BoostModel,
     feats: &FrameFeatures,
-    params: &DetectParams,
+    params: &SearchParams,
 ) -> Result<(Vec<Candidate>, SearchStats), DetectError> {
     let (c, s) = search_detailed(model, feats, params)?;
     Ok((c, s.to_search_stats()))
 }
 
+impl Scorer for BoostModel {
+    fn search(
+        &self,
+        feats: &FrameFeatures,
+        params: &SearchParams,
+    ) -> Result<(Vec<Candidate>, SearchStats), DetectError> {
+        search(self, feats, params)
+    }
+
+    /// A height prior (switched on and fitted) is measured above the support plane.
+    fn needs_support_plane(&self) -> bool {
+        self.switches.height && self.priors.height.is_some()
+    }
+}
+
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
-    use crate::raster::Gray;
 
     pub(crate) fn toy_model(stumps: Vec<Stump>, stages: Vec<Stage>) -> BoostModel {
         BoostModel {
@@ -498,7 +506,7 @@ mod tests {
             &input,
             0.1,
             PriorSwitches::ALL,
-            &DetectParams::default(),
+            &SearchParams::default(),
             Instant::now(),
         )
         .unwrap();
@@ -529,7 +537,7 @@ mod tests {
             &input,
             0.1,
             PriorSwitches::ALL,
-            &DetectParams::default(),
+            &SearchParams::default(),
             Instant::now(),
         )
         .unwrap();
@@ -574,7 +582,7 @@ mod tests {
                     &input,
                     min,
                     PriorSwitches::ALL,
-                    &DetectParams::default(),
+                    &SearchParams::default(),
                     Instant::now(),
                 )
                 .unwrap()
@@ -586,75 +594,5 @@ mod tests {
                 assert!(sa.rejected_bound.iter().sum::<u64>() > 0);
             }
         }
-    }
-
-    /// The facade estimates the support plane once, only when a boosted model's height prior
-    /// needs one and the caller gave none, and reports it.
-    #[test]
-    fn facade_reports_the_estimated_floor_only_when_it_estimated_one() {
-        use crate::model::{LoadedModel, ModelBody, Registry};
-        use crate::prior::geometric::Gaussian;
-        use crate::raster::Frame;
-        let (depth, cam, truth) = crate::prior::plane::tests::table_scene(30.0, 0.8, true);
-        let frame = Frame::new(Gray::filled(160, 120, 90.0), Some(depth), cam).unwrap();
-        let registry_with = |height: bool| {
-            let mut m = toy_model(
-                vec![Stump {
-                    feature: 0,
-                    threshold: 150.0,
-                    polarity: 1,
-                    alpha: 1.0,
-                }],
-                vec![Stage {
-                    end: 1,
-                    threshold: f32::NEG_INFINITY,
-                }],
-            );
-            if height {
-                m.priors.height = Some(Gaussian {
-                    mu: 0.1,
-                    sigma: 0.05,
-                });
-            }
-            Registry::from_models(vec![LoadedModel {
-                name: "toy".into(),
-                class: "toy".into(),
-                version: "1".into(),
-                sha256: String::new(),
-                source: "test".into(),
-                size_prior: None,
-                score_calibration: None,
-                score_calibration_no_depth: None,
-                body: ModelBody::Boost(m),
-            }])
-            .unwrap()
-        };
-        let run = |reg: &Registry, p: DetectParams| crate::detect::detect(reg, &[], &frame, &p);
-        let est = run(&registry_with(true), DetectParams::default())
-            .unwrap()
-            .estimated_floor
-            .expect("estimated from the table's depth");
-        let dot: f32 = (0..3).map(|i| est.coeffs[i] * truth.coeffs[i]).sum();
-        assert!(dot > 0.99, "normal {:?} vs {:?}", est.coeffs, truth.coeffs);
-        assert!((est.coeffs[3] - truth.coeffs[3]).abs() < 0.03);
-        // Given a plane, no prior, or no height prior: nothing estimated.
-        let given = DetectParams {
-            floor_plane: Some(truth),
-            ..DetectParams::default()
-        };
-        assert_eq!(
-            run(&registry_with(true), given).unwrap().estimated_floor,
-            None
-        );
-        let off = DetectParams {
-            use_prior: false,
-            ..DetectParams::default()
-        };
-        assert_eq!(
-            run(&registry_with(true), off).unwrap().estimated_floor,
-            None
-        );
-        let no_height = run(&registry_with(false), DetectParams::default()).unwrap();
-        assert_eq!(no_height.estimated_floor, None);
     }
 }

@@ -21,7 +21,6 @@ use super::adaboost::{boost_round, Presorted, SampleMatrix, Stump};
 use super::channels::{ChannelId, ChannelSet, Rect};
 use super::features::{all_features, N_FEATURES};
 use super::{search_windows, BoostModel, ScaleRange, SearchInput, Stage};
-use crate::detect::DetectParams;
 use crate::geometry::{BBox, Plane};
 use crate::prior::geometric::{
     fit, measure, FitParams, GeometricPriors, MeasureParams, PriorSwitches,
@@ -29,6 +28,7 @@ use crate::prior::geometric::{
 use crate::prior::plane::{fit_ransac, RansacParams, SplitMix};
 use crate::raster::integral::DepthIntegrals;
 use crate::raster::{Frame, Gray};
+use crate::window::SearchParams;
 
 /// One training frame.
 #[derive(Clone, Debug)]
@@ -638,7 +638,7 @@ fn mine(
                 &input,
                 0.0,
                 PriorSwitches::NONE,
-                &DetectParams::default(),
+                &SearchParams::default(),
                 Instant::now(),
             )
             .unwrap_or_default();
@@ -779,7 +779,7 @@ mod tests {
             &input,
             0.0,
             PriorSwitches::NONE,
-            &DetectParams::default(),
+            &SearchParams::default(),
             Instant::now(),
         )
         .unwrap();

@@ -3,14 +3,14 @@
 //! from the detector's own windows. Used by `build-models`, `calibrate` and `eval --folds`.
 
 use super::calibrate::fit_logistic_balanced;
+use super::search::{chamfer_search, INNER_GAMMA};
 use super::template::extract_template;
 use super::{ChamferModel, ChamferParams, Logistic, Template};
-use crate::detect::search::{chamfer_search, INNER_GAMMA};
-use crate::detect::{nms, DetectParams, FrameFeatures};
 use crate::geometry::BBox;
 use crate::prior::{SizeDimension, SizePrior};
 use crate::raster::integral::DepthIntegrals;
 use crate::raster::Frame;
+use crate::window::{nms, FrameFeatures, SearchParams};
 
 /// Settings of the model build.
 #[derive(Clone, Debug)]
@@ -218,11 +218,10 @@ pub fn calibration_samples(
     let mut m = model.clone();
     m.logistic = Logistic::default();
     // Windows farther than this distance are never among a frame's best: skip them early.
-    let params = DetectParams {
+    let params = SearchParams {
         min_score: m.logistic.prob(CALIBRATION_MAX_DISTANCE),
         use_prior: false,
-        max_detections: usize::MAX,
-        ..DetectParams::default()
+        ..SearchParams::default()
     };
     let mut out = Vec::new();
     for tf in data.select(train) {

@@ -1,9 +1,20 @@
 //! Silhouette templates, the oriented chamfer score (paper 000, eqs. 8–10) and its logistic
 //! calibration (eq. 11).
+//!
+//! - [`template`]: exterior-contour extraction from a mask, mirroring;
+//! - [`score`]: eqs. 8–10 and the reference implementation used as the test oracle;
+//! - [`calibrate`]: IRLS fit of α0, α1;
+//! - [`search`]: the window search (the family's [`crate::window::Scorer`]);
+//! - [`build`]: templates, size prior and calibration from annotated frames.
+//!
+//! Like every family, this module imports only the layers below it ([`crate::window`],
+//! [`crate::prior`], [`crate::raster`], [`crate::geometry`]), never the facade or the model
+//! files.
 
 pub mod build;
 pub mod calibrate;
 pub mod score;
+pub mod search;
 pub mod template;
 
 pub use score::{ChamferParams, ChamferScore};

@@ -154,9 +154,10 @@ fn bench_boosted(
     frames: &[depthprior::raster::Frame],
     base: &DetectParams,
 ) -> Result<Vec<serde_json::Value>, String> {
-    use depthprior::boost::{estimate_support_plane, search_detailed};
+    use depthprior::boost::search_detailed;
     use depthprior::detect::FrameFeatures;
     use depthprior::model::ModelBody;
+    use depthprior::prior::plane::estimate_support_plane;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build()
@@ -192,7 +193,7 @@ fn bench_boosted(
                             ..params.clone()
                         };
                         let feats = FrameFeatures::new(f);
-                        search_detailed(bm, &feats, &params)
+                        search_detailed(bm, &feats, &params.search())
                     })
                     .map_err(|e| e.to_string())?;
                 total.push(t.elapsed().as_secs_f64() * 1e3);

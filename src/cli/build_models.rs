@@ -4,10 +4,10 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
-use depthprior::boost::model_file::to_json;
 use depthprior::boost::train::{train, NoProgress, TrainParams};
 use depthprior::dataset::Dataset;
 use depthprior::detect::calibration::ScoreCalibration;
+use depthprior::model::boost_file::to_json;
 use depthprior::model::chamfer_file::{to_file, validate};
 use depthprior::model::score_calibration_json;
 use serde_json::json;

@@ -5,9 +5,9 @@ use std::path::PathBuf;
 use std::sync::Mutex;
 use std::time::Instant;
 
-use depthprior::boost::model_file::to_json;
 use depthprior::boost::train::{train, Progress, TrainParams};
 use depthprior::dataset::Dataset;
+use depthprior::model::boost_file::to_json;
 use indicatif::{ProgressBar, ProgressStyle};
 use serde_json::json;
 

@@ -1,24 +1,29 @@
 //! The detector facade: one entry point, [`detect`], that the server, `detect`, `eval` and
 //! `bench` all call. It computes the frame's features once, runs every selected model's
-//! window search (depth-guided scales, prior first, classifier second), then per-class NMS.
+//! window search through the [`Scorer`] trait its family implements (depth-guided scales,
+//! prior first, classifier second), then score calibration, per-model NMS, fusion and the cap.
+//!
+//! The facade sits above the families: it imports [`crate::model`] (the registry) and the
+//! shared window primitives of [`crate::window`], never a family's internals, and no family
+//! imports it. The names that moved to [`crate::window`] and [`crate::model::calibration`]
+//! are re-exported here for the doors (`cli`, `server`) and the tests.
 
-pub mod calibration;
-pub mod features;
 pub mod fusion;
-pub mod nms;
-pub mod search;
 
-use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
 use std::time::Instant;
 
 use crate::geometry::{BBox, Plane};
-use crate::model::{ModelBody, Registry};
+use crate::model::Registry;
 use crate::prior::PriorForm;
 use crate::raster::Frame;
 
+pub use crate::model::calibration;
+pub use crate::window::{features, nms};
+
+pub use crate::window::{
+    Cancel, Candidate, DetectError, FrameFeatures, Scorer, SearchParams, SearchStats,
+};
 pub use calibration::ScoreCalibration;
-pub use features::FrameFeatures;
 pub use fusion::Fusion;
 
 /// Every model searches down to this calibrated score at least, whatever `min_score` is, and
@@ -59,70 +64,46 @@ pub struct DetectParams {
     pub cancel: Option<Cancel>,
 }
 
-/// A cancellation flag shared between a caller and a running detection. Cheap to clone;
-/// clones share the flag. Two handles are equal when they share the flag.
-#[derive(Clone, Debug, Default)]
-pub struct Cancel(Arc<AtomicBool>);
-
-impl Cancel {
-    /// A fresh, not cancelled, flag.
-    pub fn new() -> Cancel {
-        Cancel::default()
-    }
-
-    /// Ask every holder to stop.
-    pub fn cancel(&self) {
-        self.0.store(true, Ordering::Release);
-    }
-
-    /// Whether [`Cancel::cancel`] was called on any clone.
-    pub fn is_cancelled(&self) -> bool {
-        self.0.load(Ordering::Acquire)
-    }
-}
-
-impl PartialEq for Cancel {
-    fn eq(&self, other: &Cancel) -> bool {
-        Arc::ptr_eq(&self.0, &other.0)
-    }
-}
-
 impl Default for DetectParams {
+    /// The search settings' defaults come from [`SearchParams::default`].
     fn default() -> Self {
+        let SearchParams {
+            min_score,
+            use_prior,
+            prior_form,
+            prune_sigma,
+            floor_plane,
+            deadline,
+            cancel,
+        } = SearchParams::default();
         DetectParams {
-            min_score: 0.3,
+            min_score,
             max_detections: 100,
             nms_iou: 0.5,
-            use_prior: true,
-            prior_form: PriorForm::PeakNormalized,
-            prune_sigma: 3.0,
-            floor_plane: None,
-            deadline: None,
+            use_prior,
+            prior_form,
+            prune_sigma,
+            floor_plane,
+            deadline,
             fusion: Fusion::default(),
-            cancel: None,
+            cancel,
         }
     }
 }
 
-/// Why a detection call failed. Bad *input* is refused before this point (decode, frame
-/// assembly); these are run-time outcomes.
-#[derive(Debug, thiserror::Error, PartialEq)]
-pub enum DetectError {
-    /// The deadline passed before the search finished.
-    #[error("deadline exceeded after {elapsed_ms} ms")]
-    DeadlineExceeded {
-        /// Time spent before giving up.
-        elapsed_ms: u64,
-    },
-    /// The caller cancelled the call ([`DetectParams::cancel`]).
-    #[error("cancelled after {elapsed_ms} ms")]
-    Cancelled {
-        /// Time spent before giving up.
-        elapsed_ms: u64,
-    },
-    /// A model index out of the registry's range (programmer error at the caller).
-    #[error("no model at index {0}")]
-    NoSuchModel(usize),
+impl DetectParams {
+    /// The settings a family's window search reads, as given here.
+    pub fn search(&self) -> SearchParams {
+        SearchParams {
+            min_score: self.min_score,
+            use_prior: self.use_prior,
+            prior_form: self.prior_form,
+            prune_sigma: self.prune_sigma,
+            floor_plane: self.floor_plane,
+            deadline: self.deadline,
+            cancel: self.cancel.clone(),
+        }
+    }
 }
 
 /// One detected object.
@@ -160,36 +141,6 @@ pub struct StageTiming {
     pub search_ms: f64,
     /// Non-maximum suppression.
     pub nms_ms: f64,
-}
-
-/// Counters of the window search.
-#[derive(Clone, Copy, Debug, Default, PartialEq)]
-pub struct SearchStats {
-    /// (window, template) pairs enumerated.
-    pub windows: u64,
-    /// Pairs dropped by the depth prior before scoring.
-    pub pruned_by_prior: u64,
-    /// Pairs skipped because even a perfect appearance could not reach `min_score` with
-    /// their prior.
-    pub unreachable: u64,
-    /// Pairs whose classifier was evaluated (chamfer sums started / cascades entered).
-    pub evaluated: u64,
-    /// Chamfer sums stopped early by the bound.
-    pub early_exits: u64,
-    /// Candidates above `min_score` before NMS.
-    pub candidates: u64,
-}
-
-impl SearchStats {
-    /// Add another search's counters.
-    pub fn add(&mut self, o: &SearchStats) {
-        self.windows += o.windows;
-        self.pruned_by_prior += o.pruned_by_prior;
-        self.unreachable += o.unreachable;
-        self.evaluated += o.evaluated;
-        self.early_exits += o.early_exits;
-        self.candidates += o.candidates;
-    }
 }
 
 /// The result of one call.
@@ -289,20 +240,17 @@ pub fn detect(
     let feats = FrameFeatures::new(frame);
     // Edges once per distinct edge setting of the selected chamfer models, timed here.
     for &i in &selected {
-        if let ModelBody::Chamfer(m) = &registry.models[i].body {
-            feats.chamfer(&m.params.edges);
-        }
+        registry.models[i].body.scorer().prepare(&feats);
     }
     // The support plane, once per frame for every model that needs one: the caller's, else a
     // RANSAC estimate from depth, which is then reported.
     let needs_plane = params.use_prior
         && params.floor_plane.is_none()
-        && selected.iter().any(|&i| match &registry.models[i].body {
-            ModelBody::Boost(b) => b.switches.height && b.priors.height.is_some(),
-            ModelBody::Chamfer(_) => false,
-        });
+        && selected
+            .iter()
+            .any(|&i| registry.models[i].body.scorer().needs_support_plane());
     let estimated_floor = if needs_plane {
-        crate::boost::estimate_support_plane(frame.depth.as_ref(), &frame.camera)
+        crate::prior::plane::estimate_support_plane(frame.depth.as_ref(), &frame.camera)
     } else {
         None
     };
@@ -355,17 +303,14 @@ pub fn detect(
                 with_depth.min(without)
             }
         };
-        let model_params = DetectParams {
+        let model_params = SearchParams {
             min_score: raw_floor,
-            ..params.clone()
+            ..params.search()
         };
         let (cands, s) = if model_params.min_score > 1.0 {
             (Vec::new(), SearchStats::default())
         } else {
-            match &m.body {
-                ModelBody::Chamfer(cm) => search::chamfer_search(cm, &feats, &model_params)?,
-                ModelBody::Boost(bm) => crate::boost::search(bm, &feats, &model_params)?,
-            }
+            m.body.scorer().search(&feats, &model_params)?
         };
         stats.add(&s);
         let cands: Vec<Candidate> = cands
@@ -448,41 +393,85 @@ pub fn detect(
 }
 
 /// Fail with [`DetectError::DeadlineExceeded`] if the call's deadline has passed, or with
-/// [`DetectError::Cancelled`] if the call was cancelled.
+/// [`DetectError::Cancelled`] if the call was cancelled (as [`crate::window::check_deadline`]
+/// does for a family's search).
 pub fn check_deadline(params: &DetectParams, start: Instant) -> Result<(), DetectError> {
-    if params.cancel.as_ref().is_some_and(Cancel::is_cancelled) {
-        return Err(DetectError::Cancelled {
-            elapsed_ms: start.elapsed().as_millis() as u64,
-        });
-    }
-    match params.deadline {
-        Some(d) if Instant::now() >= d => Err(DetectError::DeadlineExceeded {
-            elapsed_ms: start.elapsed().as_millis() as u64,
-        }),
-        _ => Ok(()),
-    }
+    crate::window::deadline_or_cancel(params.deadline, params.cancel.as_ref(), start)
 }
 
-/// A scored window before NMS, produced by a model family's search.
-#[derive(Clone, Debug, PartialEq)]
-pub struct Candidate {
-    /// Template id or `cascade`.
-    pub template: String,
-    /// Box in pixels.
-    pub bbox: BBox,
-    /// appearance × prior.
-    pub score: f32,
-    /// p(o | I).
-    pub appearance: f32,
-    /// The classifier's raw distance before calibration (chamfer: eq. 10's `d`, lower is
-    /// better; boosted: `1 − H2`). Used to fit the calibration.
-    pub distance: f32,
-    /// Prior product.
-    pub prior: f32,
-    /// f_θ, metres.
-    pub depth_m: Option<f32>,
-    /// Implied real size, metres.
-    pub size_m: Option<f32>,
-    /// Valid fraction of the inner box.
-    pub depth_valid_fraction: f32,
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// The facade estimates the support plane once, only when a boosted model's height prior
+    /// needs one and the caller gave none, and reports it.
+    #[test]
+    fn facade_reports_the_estimated_floor_only_when_it_estimated_one() {
+        use crate::boost::tests::toy_model;
+        use crate::boost::{Stage, Stump};
+        use crate::model::{LoadedModel, ModelBody, Registry};
+        use crate::prior::geometric::Gaussian;
+        use crate::raster::Gray;
+        let (depth, cam, truth) = crate::prior::plane::tests::table_scene(30.0, 0.8, true);
+        let frame = Frame::new(Gray::filled(160, 120, 90.0), Some(depth), cam).unwrap();
+        let registry_with = |height: bool| {
+            let mut m = toy_model(
+                vec![Stump {
+                    feature: 0,
+                    threshold: 150.0,
+                    polarity: 1,
+                    alpha: 1.0,
+                }],
+                vec![Stage {
+                    end: 1,
+                    threshold: f32::NEG_INFINITY,
+                }],
+            );
+            if height {
+                m.priors.height = Some(Gaussian {
+                    mu: 0.1,
+                    sigma: 0.05,
+                });
+            }
+            Registry::from_models(vec![LoadedModel {
+                name: "toy".into(),
+                class: "toy".into(),
+                version: "1".into(),
+                sha256: String::new(),
+                source: "test".into(),
+                size_prior: None,
+                score_calibration: None,
+                score_calibration_no_depth: None,
+                body: ModelBody::Boost(m),
+            }])
+            .unwrap()
+        };
+        let run = |reg: &Registry, p: DetectParams| detect(reg, &[], &frame, &p);
+        let est = run(&registry_with(true), DetectParams::default())
+            .unwrap()
+            .estimated_floor
+            .expect("estimated from the table's depth");
+        let dot: f32 = (0..3).map(|i| est.coeffs[i] * truth.coeffs[i]).sum();
+        assert!(dot > 0.99, "normal {:?} vs {:?}", est.coeffs, truth.coeffs);
+        assert!((est.coeffs[3] - truth.coeffs[3]).abs() < 0.03);
+        // Given a plane, no prior, or no height prior: nothing estimated.
+        let given = DetectParams {
+            floor_plane: Some(truth),
+            ..DetectParams::default()
+        };
+        assert_eq!(
+            run(&registry_with(true), given).unwrap().estimated_floor,
+            None
+        );
+        let off = DetectParams {
+            use_prior: false,
+            ..DetectParams::default()
+        };
+        assert_eq!(
+            run(&registry_with(true), off).unwrap().estimated_floor,
+            None
+        );
+        let no_height = run(&registry_with(false), DetectParams::default()).unwrap();
+        assert_eq!(no_height.estimated_floor, None);
+    }
 }

@@ -3,19 +3,29 @@
 //! A model file is JSON with a `format_version` and a `kind` (`chamfer` or `boost`). The
 //! registry is loaded once (start-up or reload), validated whole, and never mutated: a reload
 //! builds a new one and swaps it in.
+//!
+//! - [`chamfer_file`], [`boost_file`]: the two `kind`s' JSON formats;
+//! - [`calibration`]: the per-model score calibration a file carries (and its fit).
+//!
+//! Layering: `model` sits above the families ([`crate::chamfer`], [`crate::boost`]) and the
+//! shared [`crate::window`] primitives, and below the facade (`detect`), which it never
+//! imports; [`ModelBody::scorer`] is how the facade reaches a family.
 
+pub mod boost_file;
+pub mod calibration;
 pub mod chamfer_file;
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
-use crate::detect::calibration::ScoreCalibration;
+use calibration::ScoreCalibration;
 
 use sha2::{Digest, Sha256};
 
 use crate::boost::BoostModel;
 use crate::chamfer::ChamferModel;
 use crate::prior::SizePrior;
+use crate::window::Scorer;
 
 /// The only `format_version` this build reads and writes.
 pub const FORMAT_VERSION: u32 = 1;
@@ -79,6 +89,14 @@ pub enum ModelBody {
 }
 
 impl ModelBody {
+    /// The family's window search, through the trait the facade calls.
+    pub fn scorer(&self) -> &dyn Scorer {
+        match self {
+            ModelBody::Chamfer(m) => m,
+            ModelBody::Boost(m) => m,
+        }
+    }
+
     /// `chamfer` or `boost`.
     pub fn kind(&self) -> &'static str {
         match self {
@@ -154,7 +172,7 @@ pub fn parse_model(file: &str, bytes: &[u8]) -> Result<LoadedModel, ModelError> 
         parse_score_calibration(file, &v, "score_calibration_no_depth")?;
     let mut m = match kind {
         "chamfer" => chamfer_file::from_json(file, v, sha),
-        "boost" => crate::boost::model_file::from_json(file, v, sha),
+        "boost" => boost_file::from_json(file, v, sha),
         other => Err(ModelError::Invalid {
             file: file.to_string(),
             field: "kind".into(),
@@ -185,7 +203,7 @@ fn parse_score_calibration(
                     field: field.into(),
                     message: format!(
                         "a must be finite and b finite and at least {} (got a {a}, b {b})",
-                        crate::detect::calibration::MIN_SLOPE
+                        calibration::MIN_SLOPE
                     ),
                 })
         }

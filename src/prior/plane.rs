@@ -227,6 +227,15 @@ impl SplitMix {
     }
 }
 
+/// The support plane estimated from `depth` by RANSAC with the default settings, `None`
+/// without depth or if the fit fails (the height prior is then neutral). The detector facade
+/// calls it once per frame when a model's height prior needs a plane and the caller gave none.
+pub fn estimate_support_plane(depth: Option<&Depth>, camera: &Camera) -> Option<Plane> {
+    depth
+        .and_then(|d| fit_ransac(d, camera, &RansacParams::default()).ok())
+        .map(|fit| fit.plane)
+}
+
 /// RANSAC support plane of the whole depth map: the largest roughly horizontal plane, refit by
 /// least squares on its inliers. Deterministic for a given map and `params.seed`.
 pub fn fit_ransac(

@@ -1,9 +1,10 @@
 //! The one integration-test binary: the detector on generated scenes, the server, its
-//! faults, and the bounded fuzz runs.
+//! faults, the bounded fuzz runs, and the layering rule on the source tree.
 
 mod alloc;
 mod detector;
 mod fuzz;
+mod layering;
 mod reliability;
 mod server;
 

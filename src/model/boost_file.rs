@@ -19,9 +19,9 @@
 
 use serde_json::{json, Map, Value};
 
-use super::features::N_FEATURES;
-use super::{BoostModel, ScaleRange, Stage, Stump};
-use crate::model::{LoadedModel, ModelBody, ModelError, FORMAT_VERSION};
+use super::{LoadedModel, ModelBody, ModelError, FORMAT_VERSION};
+use crate::boost::features::N_FEATURES;
+use crate::boost::{BoostModel, ScaleRange, Stage, Stump};
 use crate::prior::geometric::{Gaussian, GeometricPriors, MeasureParams, PriorSwitches};
 
 struct Ctx<'a> {
@@ -280,7 +280,7 @@ pub fn from_json(
 ) -> Result<LoadedModel, ModelError> {
     let c = Ctx { file };
     let name = c.string(&v, "name")?;
-    if !crate::model::chamfer_file::valid_name(&name) {
+    if !super::chamfer_file::valid_name(&name) {
         return Err(c.err(
             "name",
             format!("must be 1-64 characters of [A-Za-z0-9_.-] (got {name:?})"),

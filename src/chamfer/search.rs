@@ -10,14 +10,21 @@
 //!
 //! Work is split over (template, scale) pairs with rayon; results are merged in a fixed order,
 //! so the output does not depend on the thread count.
+//!
+//! This is the chamfer family's [`Scorer`]: it reads the frame's edges and distance transform
+//! from [`crate::window::features`] and returns [`Candidate`]s to the facade.
 
 use rayon::prelude::*;
 
-use super::features::{orient_cost_q, quantize_theta, DIST_FAR, DIST_UNIT_PX};
-use super::{Candidate, DetectError, DetectParams, FrameFeatures, SearchStats};
-use crate::chamfer::{ChamferModel, Template};
+use super::{ChamferModel, Template};
 use crate::geometry::BBox;
 use crate::prior::ScalePrior;
+use crate::window::features::{
+    orient_cost_q, quantize_theta, ChamferFeatures, DIST_FAR, DIST_UNIT_PX,
+};
+use crate::window::{
+    check_deadline, Candidate, DetectError, FrameFeatures, Scorer, SearchParams, SearchStats,
+};
 
 /// The γ of eq. 7: the depth mean is taken over the inner `γ`-scaled box.
 pub const INNER_GAMMA: f32 = 0.8;
@@ -36,7 +43,7 @@ pub struct ScaledTemplate {
     pub offsets: Vec<(u32, u32)>,
     /// Edgel orientations, parallel to `offsets`.
     pub thetas: Vec<f32>,
-    /// The same, quantised as in [`super::features::quantize_theta`].
+    /// The same, quantised as in [`crate::window::features::quantize_theta`].
     pub thetas_q: Vec<u8>,
 }
 
@@ -170,7 +177,7 @@ pub fn window_heights(model: &ChamferModel, t: &Template, width: usize, height: 
 pub fn chamfer_search(
     model: &ChamferModel,
     feats: &FrameFeatures,
-    params: &DetectParams,
+    params: &SearchParams,
 ) -> Result<(Vec<Candidate>, SearchStats), DetectError> {
     let cf = feats.chamfer(&model.params.edges);
     let cf = &*cf;
@@ -190,7 +197,7 @@ pub fn chamfer_search(
     let results: Vec<(Vec<Candidate>, SearchStats)> = jobs
         .par_iter()
         .map(|&(ti, h)| {
-            if super::check_deadline(params, std::time::Instant::now()).is_err() {
+            if check_deadline(params, std::time::Instant::now()).is_err() {
                 return (Vec::new(), SearchStats::default());
             }
             scan_scale(model, &model.templates[ti], h, feats, cf, &prior, params)
@@ -226,7 +233,7 @@ struct BoundTable {
 const BOUND_STEPS: usize = 256;
 
 impl BoundTable {
-    fn new(model: &ChamferModel, params: &DetectParams) -> BoundTable {
+    fn new(model: &ChamferModel, params: &SearchParams) -> BoundTable {
         let table = (params.prior_form == crate::prior::PriorForm::PeakNormalized).then(|| {
             (0..=BOUND_STEPS)
                 .map(|k| {
@@ -266,10 +273,10 @@ struct Hit {
 struct ScaleCtx<'a> {
     model: &'a ChamferModel,
     st: ScaledTemplate,
-    cf: &'a super::features::ChamferFeatures,
+    cf: &'a ChamferFeatures,
     depth: Option<&'a crate::raster::integral::DepthIntegrals>,
     prior: &'a ScalePrior,
-    params: &'a DetectParams,
+    params: &'a SearchParams,
     bounds: BoundTable,
     width: usize,
     s_theta: f32,
@@ -378,9 +385,9 @@ fn scan_scale(
     t: &Template,
     h: f32,
     feats: &FrameFeatures,
-    cf: &super::features::ChamferFeatures,
+    cf: &ChamferFeatures,
     prior: &ScalePrior,
-    params: &DetectParams,
+    params: &SearchParams,
 ) -> (Vec<Candidate>, SearchStats) {
     let frame = feats.frame;
     let (width, height) = (frame.gray.width, frame.gray.height);
@@ -523,6 +530,26 @@ fn scan_scale(
     (out, stats)
 }
 
+impl Scorer for ChamferModel {
+    fn search(
+        &self,
+        feats: &FrameFeatures,
+        params: &SearchParams,
+    ) -> Result<(Vec<Candidate>, SearchStats), DetectError> {
+        chamfer_search(self, feats, params)
+    }
+
+    /// The scale prior reads depth only, never a support plane.
+    fn needs_support_plane(&self) -> bool {
+        false
+    }
+
+    /// Edges and their distance transform for this model's edge settings, once per frame.
+    fn prepare(&self, feats: &FrameFeatures) {
+        feats.chamfer(&self.params.edges);
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -551,7 +578,7 @@ mod tests {
         }
         let q = best
             .iter()
-            .map(|&(d, t)| [crate::detect::features::quantize_dist(d), quantize_theta(t)])
+            .map(|&(d, t)| [crate::window::features::quantize_dist(d), quantize_theta(t)])
             .collect();
         (q, vec![0.0; w * h])
     }
