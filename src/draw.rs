@@ -260,7 +260,15 @@ pub fn draw_segments(img: &mut RgbImage, segments: &[crate::scene::Segment]) {
         }
         draw_bbox(img, &s.bbox, 1, Rgb(t));
         let label = format!("s{}", s.id);
-        draw_label(img, s.bbox.x0 as i64, s.bbox.y1 as i64, &label, 1, Rgb([0, 0, 0]), Rgb(t));
+        draw_label(
+            img,
+            s.bbox.x0 as i64,
+            s.bbox.y1 as i64,
+            &label,
+            1,
+            Rgb([0, 0, 0]),
+            Rgb(t),
+        );
     }
 }
 

@@ -143,6 +143,8 @@ pub struct BoostStats {
     pub below_min_score: u64,
     /// Candidates returned.
     pub candidates: u64,
+    /// Windows outside every region (region search only).
+    pub outside_regions: u64,
     /// Channel images (FFT, gradients), ms.
     pub channels_ms: f64,
     /// Summed-area tables, ms (part of `channels_ms`).
@@ -161,6 +163,7 @@ impl BoostStats {
             evaluated: self.reached.first().copied().unwrap_or(0),
             early_exits: self.rejected_stage.iter().sum(),
             candidates: self.candidates,
+            outside_regions: self.outside_regions,
             ..SearchStats::default()
         }
     }
@@ -278,8 +281,15 @@ pub fn search_windows(
     };
     let (w, h) = (input.gray.width, input.gray.height);
     let mut rows = Vec::new();
+    let regions = params.regions.as_deref();
     for (ww, wh, stride) in model.scan_sizes(w, h) {
+        if regions.is_some_and(|r| !r.allows_size(ww as f32, wh as f32)) {
+            continue;
+        }
         for y in (0..=h - wh).step_by(stride) {
+            if regions.is_some_and(|r| !r.allows_rows(y as f32, wh as f32)) {
+                continue;
+            }
             rows.push((ww, wh, stride, y));
         }
     }
@@ -303,6 +313,13 @@ pub fn search_windows(
                     x1: x + ww,
                     y1: y + wh,
                 };
+                if let Some(reg) = regions {
+                    let b = BBox::new(x as f32, y as f32, (x + ww) as f32, (y + wh) as f32);
+                    if !reg.allows(&b) {
+                        st.outside_regions += 1;
+                        continue;
+                    }
+                }
                 let o = eval_window(&b, set, input, r, min_score, switches);
                 let last = match &o {
                     Outcome::Prior => {
@@ -350,6 +367,7 @@ pub fn search_windows(
         stats.rejected_prior += s.rejected_prior;
         stats.below_min_score += s.below_min_score;
         stats.candidates += s.candidates;
+        stats.outside_regions += s.outside_regions;
         for i in 0..ns {
             stats.reached[i] += s.reached[i];
             stats.rejected_stage[i] += s.rejected_stage[i];

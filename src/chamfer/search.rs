@@ -190,6 +190,12 @@ pub fn chamfer_search(
         .flat_map(|(ti, t)| {
             window_heights(model, t, width, height)
                 .into_iter()
+                .filter(move |&h| {
+                    params
+                        .regions
+                        .as_ref()
+                        .is_none_or(|r| r.allows_size(t.aspect * h, h))
+                })
                 .map(move |h| (ti, h))
         })
         .collect();
@@ -294,6 +300,18 @@ impl ScaleCtx<'_> {
         let (ix0, iy0, ix1, iy1) = self.inner;
         let (wx0, wy0, wx1, wy1) = (x0 + ix0, y0 + iy0, x0 + ix1, y0 + iy1);
         stats.windows += 1;
+        if let Some(r) = &params.regions {
+            let (w, h) = (self.st.w as f32, self.st.h as f32);
+            if !r.allows(&BBox::new(
+                x0 as f32,
+                y0 as f32,
+                x0 as f32 + w,
+                y0 as f32 + h,
+            )) {
+                stats.outside_regions += 1;
+                return None;
+            }
+        }
         let mut dev = None;
         let wp = match (self.depth, params.use_prior) {
             (Some(di), true) => {

@@ -9,7 +9,7 @@ use depthprior::dataset::Dataset;
 use depthprior::detect::calibration::{self, ScoreCalibration};
 use depthprior::detect::fusion::combine;
 use depthprior::detect::Fusion;
-use depthprior::detect::{detect, DetectParams};
+use depthprior::detect::{detect, DetectParams, SearchMode};
 use depthprior::eval::plot::{plot_pr, plot_xy};
 use depthprior::eval::{
     evaluate, expected_calibration_error, match_frame, reliability, DetBox, EvalReport, FrameEval,
@@ -119,6 +119,14 @@ pub struct EvalArgs {
     /// truth in white, as `DIR/<frame>.png`.
     #[arg(long)]
     pub proposals_png: Option<PathBuf>,
+    /// Where the detector looks: `auto` (regions when depth finds objects on a support
+    /// surface, else windows), `regions` or `windows`. Several (comma-separated) evaluate the
+    /// same models once per mode, side by side.
+    #[arg(long, value_delimiter = ',', value_parser = parse_search, default_value = "auto")]
+    pub search: Vec<SearchMode>,
+    /// Keep the window's own box in a region search, rather than its segment's box.
+    #[arg(long)]
+    pub no_snap: bool,
     /// Write the JSON report here.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -127,9 +135,17 @@ pub struct EvalArgs {
     pub plot: Option<PathBuf>,
 }
 
+/// `--search` values.
+pub fn parse_search(s: &str) -> Result<SearchMode, String> {
+    SearchMode::parse(s)
+        .ok_or_else(|| format!("--search must be auto, regions or windows (got {s:?})"))
+}
+
 /// One evaluated configuration.
 struct Run {
-    label: &'static str,
+    label: String,
+    /// Where the detector looks.
+    search: SearchMode,
     prior: bool,
     /// Test frames are run without their depth.
     no_depth: bool,
@@ -152,9 +168,10 @@ struct TaggedFrame {
 type CalKey = (String, bool);
 
 impl Run {
-    fn new(label: &'static str, prior: bool, switches: PriorSwitches) -> Run {
+    fn new(label: &str, prior: bool, switches: PriorSwitches) -> Run {
         Run {
-            label,
+            label: label.to_string(),
+            search: SearchMode::Auto,
             prior,
             no_depth: false,
             switches,
@@ -323,7 +340,27 @@ fn runs_of(a: &EvalArgs) -> Vec<Run> {
         r.no_depth = true;
         runs.push(r);
     }
-    runs
+    // One copy of every run per search mode asked for, labelled with it when there are
+    // several.
+    let modes = &a.search;
+    if modes.len() <= 1 {
+        let m = modes.first().copied().unwrap_or_default();
+        runs.iter_mut().for_each(|r| r.search = m);
+        return runs;
+    }
+    runs.into_iter()
+        .flat_map(|r| {
+            modes.iter().map(move |&m| Run {
+                label: format!("{}, {}", r.label, m.name()),
+                search: m,
+                prior: r.prior,
+                no_depth: r.no_depth,
+                switches: r.switches,
+                frames: Vec::new(),
+                ms: Vec::new(),
+            })
+        })
+        .collect()
 }
 
 fn override_models(reg: &mut Registry, a: &EvalArgs) {
@@ -437,7 +474,11 @@ fn proposal_report(
         let gt = gt_of(ds, tf.id);
         rep.add_frame(tf.id, &gt, &boxes);
         if let Some(dir) = png {
-            let rec = ds.images.iter().find(|r| r.id == tf.id).ok_or("frame record")?;
+            let rec = ds
+                .images
+                .iter()
+                .find(|r| r.id == tf.id)
+                .ok_or("frame record")?;
             let rgb = ds.load_rgb(rec).map_err(|e| e.to_string())?;
             let mut img = rgb.clone();
             depthprior::draw::draw_segments(&mut img, &g.segments);
@@ -449,7 +490,8 @@ fn proposal_report(
                 .file_stem()
                 .map_or("frame".into(), |s| s.to_string_lossy().into_owned());
             let out = dir.join(format!("{stem}.png"));
-            img.save(&out).map_err(|e| format!("{}: {e}", out.display()))?;
+            img.save(&out)
+                .map_err(|e| format!("{}: {e}", out.display()))?;
         }
     }
     println!(
@@ -460,9 +502,16 @@ fn proposal_report(
         ms.iter().sum::<f64>() / ms.len().max(1) as f64,
         median(&mut ms)
     );
-    println!("{:<8} {:>6} {:>9} {:>9} {:>9}", "class", "boxes", "R@0.5", "R@0.7", "mean IoU");
+    println!(
+        "{:<8} {:>6} {:>9} {:>9} {:>9}",
+        "class", "boxes", "R@0.5", "R@0.7", "mean IoU"
+    );
     let total = rep.total();
-    for (name, c) in rep.classes.iter().chain(std::iter::once((&"all".to_string(), &total))) {
+    for (name, c) in rep
+        .classes
+        .iter()
+        .chain(std::iter::once((&"all".to_string(), &total)))
+    {
         println!(
             "{:<8} {:>6} {:>9.3} {:>9.3} {:>9.3}",
             name,
@@ -473,7 +522,11 @@ fn proposal_report(
         );
     }
     for m in &rep.misses {
-        let name = ds.images.iter().find(|r| r.id == m.frame).map_or("?", |r| r.file_name.as_str());
+        let name = ds
+            .images
+            .iter()
+            .find(|r| r.id == m.frame)
+            .map_or("?", |r| r.file_name.as_str());
         println!(
             "  missed {} {} [{:.0},{:.0},{:.0},{:.0}] best IoU {:.2}",
             name, m.class, m.bbox.x0, m.bbox.y0, m.bbox.x1, m.bbox.y1, m.best_iou
@@ -597,6 +650,8 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                 },
                 prune_sigma: a.prune_sigma,
                 fusion: Fusion::Separate,
+                search: run.search,
+                snap_to_segment: !a.no_snap,
                 ..DetectParams::default()
             };
             for tf in data.frames.iter().filter(|f| test.contains(&f.id)) {
@@ -667,7 +722,7 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
         let mut ms = run.ms.clone();
         ms.sort_by(f64::total_cmp);
         let med = ms.get(ms.len() / 2).copied().unwrap_or(0.0);
-        print_table(&rep, run.label, med, run.frames.len());
+        print_table(&rep, &run.label, med, run.frames.len());
         for c in &rep.evaluated {
             curves.push((format!("{c} {}", run.label), rep.classes[c].curve.clone()));
         }
@@ -728,7 +783,7 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                 }));
             }
             doc["scores_and_fusion"] = json!(fusion_doc);
-            reliability_doc.push(run.label);
+            reliability_doc.push(run.label.clone());
             depth_run = Some(run);
         }
         docs.push(doc);
@@ -828,7 +883,7 @@ fn print_table(rep: &EvalReport, label: &str, ms: f64, frames: usize) {
 
 /// One row per class, one AP column per run (markdown, ready for the README).
 fn print_summary(runs: &[Run], reports: &[EvalReport]) {
-    let head: Vec<&str> = runs.iter().map(|r| r.label).collect();
+    let head: Vec<&str> = runs.iter().map(|r| r.label.as_str()).collect();
     println!("\n| class | boxes | {} |", head.join(" | "));
     println!("|---|---|{}", "---|".repeat(runs.len()));
     let first = &reports[0];

@@ -10,12 +10,15 @@
 
 pub mod fusion;
 
+use std::sync::Arc;
 use std::time::Instant;
 
 use crate::geometry::{BBox, Plane};
 use crate::model::Registry;
 use crate::prior::PriorForm;
 use crate::raster::Frame;
+use crate::scene::{SceneGeometry, SceneParams};
+use crate::window::Regions;
 
 pub use crate::model::calibration;
 pub use crate::window::{features, nms};
@@ -62,6 +65,48 @@ pub struct DetectParams {
     /// Give up (with [`DetectError::Cancelled`]) once this is cancelled (the server's client
     /// has gone). Checked where the deadline is: between (template, scale) jobs and rows.
     pub cancel: Option<Cancel>,
+    /// Where to look: around the object segments that depth finds, or everywhere.
+    pub search: SearchMode,
+    /// In a region search, report a detection that overlaps a segment's box by at least
+    /// [`SNAP_IOU`] with that segment's box (the segment's mask bounds), and give it the
+    /// segment's 3D measurements. Off = the window's own box (the 3D facts still come).
+    pub snap_to_segment: bool,
+}
+
+/// A detection is tied to the segment whose box it overlaps most, if by at least this IoU.
+pub const SNAP_IOU: f32 = 0.5;
+
+/// Where the detector looks.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum SearchMode {
+    /// Regions when depth finds a support surface with objects on it, else windows.
+    #[default]
+    Auto,
+    /// Only windows in and around the object segments; no detection without a segment.
+    Regions,
+    /// The full multi-scale sliding-window search of the papers.
+    Windows,
+}
+
+impl SearchMode {
+    /// Stable name: `auto`, `regions`, `windows`.
+    pub fn name(self) -> &'static str {
+        match self {
+            SearchMode::Auto => "auto",
+            SearchMode::Regions => "regions",
+            SearchMode::Windows => "windows",
+        }
+    }
+
+    /// Parse a stable name.
+    pub fn parse(s: &str) -> Option<SearchMode> {
+        match s {
+            "auto" => Some(SearchMode::Auto),
+            "regions" => Some(SearchMode::Regions),
+            "windows" => Some(SearchMode::Windows),
+            _ => None,
+        }
+    }
 }
 
 impl Default for DetectParams {
@@ -75,6 +120,7 @@ impl Default for DetectParams {
             floor_plane,
             deadline,
             cancel,
+            regions: _,
         } = SearchParams::default();
         DetectParams {
             min_score,
@@ -87,6 +133,8 @@ impl Default for DetectParams {
             deadline,
             fusion: Fusion::default(),
             cancel,
+            search: SearchMode::default(),
+            snap_to_segment: true,
         }
     }
 }
@@ -102,6 +150,7 @@ impl DetectParams {
             floor_plane: self.floor_plane,
             deadline: self.deadline,
             cancel: self.cancel.clone(),
+            regions: None,
         }
     }
 }
@@ -130,6 +179,16 @@ pub struct Detection {
     pub size_m: Option<f32>,
     /// Fraction of the inner box with valid depth.
     pub depth_valid_fraction: f32,
+    /// Index of its segment in [`DetectOutput::scene`], if it overlaps one by [`SNAP_IOU`].
+    pub segment: Option<usize>,
+    /// 3D position, camera frame (x right, y down, z forward), metres: the segment's centroid,
+    /// else the box centre back-projected at `depth_m`; `None` without depth.
+    pub position_m: Option<[f32; 3]>,
+    /// Height of its top above its support surface, metres (from its segment).
+    pub height_above_support_m: Option<f32>,
+    /// Width, length and height on its support surface, metres (from its segment; the
+    /// length is a lower bound, as the camera sees the near side only).
+    pub extent_m: Option<[f32; 3]>,
 }
 
 /// Wall-clock time per stage, milliseconds.
@@ -137,6 +196,8 @@ pub struct Detection {
 pub struct StageTiming {
     /// Edges, distance transform, integral images, channels.
     pub features_ms: f64,
+    /// Scene geometry: points, support planes, segments (0 for a window search).
+    pub scene_ms: f64,
     /// Window search and scoring.
     pub search_ms: f64,
     /// Non-maximum suppression.
@@ -159,6 +220,11 @@ pub struct DetectOutput {
     /// What the caller should know about this answer (missing or unusable depth), in a fixed
     /// order, no duplicates.
     pub warnings: Vec<DetectWarning>,
+    /// The search that ran: [`SearchMode::Regions`] or [`SearchMode::Windows`].
+    pub search: SearchMode,
+    /// The support planes and object segments, when the scene was analysed (every mode but
+    /// `windows`).
+    pub scene: Option<Arc<SceneGeometry>>,
 }
 
 /// Below this fraction of valid depth pixels a frame's depth is reported as unusable.
@@ -173,6 +239,8 @@ pub enum DetectWarning {
     /// The frame's depth has fewer than [`MIN_USABLE_DEPTH_FRACTION`] valid pixels: as for
     /// missing depth, almost every window falls back to the neutral prior.
     DepthUnusable,
+    /// `auto` found no support surface with objects on it, and ran the full window search.
+    NoSupportSurface,
 }
 
 impl DetectWarning {
@@ -181,6 +249,7 @@ impl DetectWarning {
         match self {
             DetectWarning::DepthMissing => "depth_missing",
             DetectWarning::DepthUnusable => "depth_unusable",
+            DetectWarning::NoSupportSurface => "no_support_surface",
         }
     }
 
@@ -192,6 +261,9 @@ impl DetectWarning {
             }
             DetectWarning::DepthUnusable => {
                 "fewer than 5% of depth pixels are valid: depth priors are mostly neutral"
+            }
+            DetectWarning::NoSupportSurface => {
+                "depth shows no support surface with objects on it: the full window search ran"
             }
         }
     }
@@ -242,27 +314,61 @@ pub fn detect(
     for &i in &selected {
         registry.models[i].body.scorer().prepare(&feats);
     }
-    // The support plane, once per frame for every model that needs one: the caller's, else a
-    // RANSAC estimate from depth, which is then reported.
+    let features_ms = ms_since(t0);
+    check_deadline(params, start)?;
+    // Scene geometry: support planes and the object segments on them, unless the caller asked
+    // for the window search. `auto` falls back to windows without segments.
+    let ts = Instant::now();
+    let mut warnings = depth_warnings(frame);
+    let scene = (params.search != SearchMode::Windows).then(|| {
+        Arc::new(SceneGeometry::analyse(
+            frame.depth.as_ref(),
+            &frame.camera,
+            params.floor_plane,
+            &SceneParams::default(),
+        ))
+    });
+    let has_segments = scene.as_ref().is_some_and(|g| !g.segments.is_empty());
+    let mode = match params.search {
+        SearchMode::Auto if has_segments => SearchMode::Regions,
+        SearchMode::Auto => {
+            if frame.depth.is_some() && warnings.is_empty() {
+                warnings.push(DetectWarning::NoSupportSurface);
+            }
+            SearchMode::Windows
+        }
+        m => m,
+    };
+    let regions = (mode == SearchMode::Regions).then(|| {
+        let boxes = scene
+            .as_ref()
+            .map_or(Vec::new(), |g| g.segments.iter().map(|s| s.bbox).collect());
+        Arc::new(Regions::around(boxes))
+    });
+    let scene_ms = ms_since(ts);
+    // The support plane, once per frame for every model that needs one: the caller's, else
+    // the scene's largest, else (window search) a RANSAC estimate from depth; reported.
     let needs_plane = params.use_prior
         && params.floor_plane.is_none()
         && selected
             .iter()
             .any(|&i| registry.models[i].body.scorer().needs_support_plane());
-    let estimated_floor = if needs_plane {
-        crate::prior::plane::estimate_support_plane(frame.depth.as_ref(), &frame.camera)
-    } else {
+    let estimated_floor = if !needs_plane {
         None
+    } else if let Some(g) = scene.as_ref().filter(|g| !g.planes.is_empty()) {
+        Some(g.planes[0].plane)
+    } else {
+        crate::prior::plane::estimate_support_plane(frame.depth.as_ref(), &frame.camera)
     };
     let search_params = DetectParams {
         floor_plane: params.floor_plane.or(estimated_floor),
         ..params.clone()
     };
     let params = &search_params;
-    let features_ms = ms_since(t0);
     check_deadline(params, start)?;
 
     let t1 = Instant::now();
+    let segments = scene.as_ref().map_or(&[][..], |g| &g.segments[..]);
     let mut all = Vec::new();
     let mut stats = SearchStats::default();
     // With noisy-or, a class with several models fuses every model's evidence down to
@@ -305,6 +411,7 @@ pub fn detect(
         };
         let model_params = SearchParams {
             min_score: raw_floor,
+            regions: regions.clone(),
             ..params.search()
         };
         let (cands, s) = if model_params.min_score > 1.0 {
@@ -323,6 +430,11 @@ pub fn detect(
                 };
                 if let Some(map) = map {
                     c.score = map.apply(c.score);
+                }
+                if params.snap_to_segment {
+                    if let Some(seg) = best_segment(segments, &c.bbox) {
+                        c.bbox = seg.bbox;
+                    }
                 }
                 (c.score >= floor).then_some(c)
             })
@@ -364,6 +476,12 @@ pub fn detect(
         .into_iter()
         .map(|(i, c)| {
             let m = &registry.models[i];
+            // The segment this detection is, if any: the best box overlap above SNAP_IOU.
+            let seg = best_segment(segments, &c.bbox);
+            let position_m = seg.map(|s| s.centroid_m).or_else(|| {
+                let (u, v) = c.bbox.center();
+                c.depth_m.map(|z| frame.camera.backproject(u, v, z))
+            });
             Detection {
                 class: m.class.clone(),
                 model: m.name.clone(),
@@ -375,6 +493,10 @@ pub fn detect(
                 depth_m: c.depth_m,
                 size_m: c.size_m,
                 depth_valid_fraction: c.depth_valid_fraction,
+                segment: seg.map(|s| s.id),
+                position_m,
+                height_above_support_m: seg.map(|s| s.height_above_support_m),
+                extent_m: seg.map(|s| s.extent_m),
             }
         })
         .collect();
@@ -383,13 +505,31 @@ pub fn detect(
         detections,
         timing: StageTiming {
             features_ms,
+            scene_ms,
             search_ms,
             nms_ms,
         },
         stats,
         estimated_floor,
-        warnings: depth_warnings(frame),
+        warnings,
+        search: mode,
+        scene,
     })
+}
+
+/// The segment whose box overlaps `b` most, if by at least [`SNAP_IOU`] (ties: the first).
+fn best_segment<'s>(
+    segments: &'s [crate::scene::Segment],
+    b: &BBox,
+) -> Option<&'s crate::scene::Segment> {
+    let mut best: Option<(&crate::scene::Segment, f32)> = None;
+    for s in segments {
+        let iou = s.bbox.iou(b);
+        if iou >= SNAP_IOU && best.is_none_or(|(_, v)| iou > v) {
+            best = Some((s, iou));
+        }
+    }
+    best.map(|(s, _)| s)
 }
 
 /// Fail with [`DetectError::DeadlineExceeded`] if the call's deadline has passed, or with

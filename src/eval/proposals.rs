@@ -122,13 +122,21 @@ mod tests {
         let mut r = ProposalReport::default();
         // `a` matched exactly, `b` at IoU 0.6 (a 10×10 box against one shifted by 2.5 px).
         let p = [a, BBox::new(22.5, 0.0, 32.5, 10.0)];
-        r.add_frame(1, &[gt("mug", a, false), gt("box", b, false), gt("box", a, true)], &p);
+        r.add_frame(
+            1,
+            &[gt("mug", a, false), gt("box", b, false), gt("box", a, true)],
+            &p,
+        );
         assert_eq!(r.frames, 1);
         assert_eq!(r.proposals, 2);
         let mug = r.classes["mug"];
         assert_eq!((mug.boxes, mug.at_50, mug.at_70), (1, 1, 1));
         let bx = r.classes["box"];
-        assert_eq!((bx.boxes, bx.at_50, bx.at_70), (1, 1, 0), "suspect left out");
+        assert_eq!(
+            (bx.boxes, bx.at_50, bx.at_70),
+            (1, 1, 0),
+            "suspect left out"
+        );
         assert!((bx.iou_sum - 0.6).abs() < 1e-6);
         r.add_frame(2, &[gt("box", b, false)], &[]);
         assert_eq!(r.misses.len(), 1);

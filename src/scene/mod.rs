@@ -19,8 +19,8 @@ use std::time::Instant;
 pub use segments::{Segment, SegmentKind, SegmentParams};
 pub use support::{SupportParams, SupportPlane};
 
-use crate::geometry::Plane;
 use crate::geometry::Camera;
+use crate::geometry::Plane;
 use crate::raster::Depth;
 
 /// Settings of the whole stage.
@@ -91,7 +91,10 @@ fn subsample(depth: &Depth, camera: &Camera, k: usize) -> (Depth, Camera) {
 fn upscale(s: &mut Segment, k: usize, width: usize, height: usize) {
     let (ox, oy) = (s.mask_origin.0 * k, s.mask_origin.1 * k);
     let mh = s.mask.len() / s.mask_width.max(1);
-    let (fw, fh) = ((s.mask_width * k).min(width - ox), (mh * k).min(height - oy));
+    let (fw, fh) = (
+        (s.mask_width * k).min(width - ox),
+        (mh * k).min(height - oy),
+    );
     let mut mask = vec![false; fw * fh];
     for y in 0..fh {
         for x in 0..fw {

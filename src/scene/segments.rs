@@ -283,8 +283,14 @@ fn measure(
     }
     let theta = 0.5 * (2.0 * suv).atan2(suu - svv);
     let (c, s) = (theta.cos(), theta.sin());
-    let mut along: Vec<f32> = uv.iter().map(|q| c * (q[0] - mu) + s * (q[1] - mv)).collect();
-    let mut across: Vec<f32> = uv.iter().map(|q| -s * (q[0] - mu) + c * (q[1] - mv)).collect();
+    let mut along: Vec<f32> = uv
+        .iter()
+        .map(|q| c * (q[0] - mu) + s * (q[1] - mv))
+        .collect();
+    let mut across: Vec<f32> = uv
+        .iter()
+        .map(|q| -s * (q[0] - mu) + c * (q[1] - mv))
+        .collect();
     let spread = |v: &mut Vec<f32>| quantile(v, 0.98) - quantile(v, 0.02);
     let (a, b) = (spread(&mut along), spread(&mut across));
     let (box_px, valid_px) = {
@@ -382,10 +388,13 @@ pub fn segment(
         // pixel is left out of the parts and rejoins them by growth, so that a crease line
         // that fades out near the silhouette does not leak one face into the next.
         pairs.iter().any(Option::is_none)
-            || pairs.into_iter().flatten().any(|(a, b)| match (nrm[a], nrm[b]) {
-                (Some(na), Some(nb)) => angle_deg(na, nb) > p.crease_deg,
-                _ => true,
-            })
+            || pairs
+                .into_iter()
+                .flatten()
+                .any(|(a, b)| match (nrm[a], nrm[b]) {
+                    (Some(na), Some(nb)) => angle_deg(na, nb) > p.crease_deg,
+                    _ => true,
+                })
     };
     let flat: Vec<bool> = (0..n).map(|i| coarse[i] != NONE && !crease(i)).collect();
     let same_comp = |a: usize, b: usize| coarse[a] == coarse[b] && jump_ok(a, b);
@@ -490,8 +499,7 @@ pub fn segment(
             let z = sa.mean_depth_m.min(sb.mean_depth_m);
             let gap_m = gap_px * z / cloud.camera.fx.max(cloud.camera.fy);
             if sa.support == sb.support
-                && (sa.height_above_support_m - sb.height_above_support_m).abs()
-                    <= p.merge_height_m
+                && (sa.height_above_support_m - sb.height_above_support_m).abs() <= p.merge_height_m
                 && (sa.mean_depth_m - sb.mean_depth_m).abs() <= p.merge_depth_m
                 && gap_m <= p.merge_gap_m
             {

@@ -178,7 +178,8 @@ fn convex_hull(mut pts: Vec<[f32; 2]>) -> Vec<[f32; 2]> {
             Box::new(pts.iter().rev())
         };
         for &p in iter {
-            while hull.len() >= start + 2 && cross(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0
+            while hull.len() >= start + 2
+                && cross(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0
             {
                 hull.pop();
             }
@@ -301,13 +302,17 @@ mod tests {
             data: vec![0.0; 64 * 48],
         };
         let cloud = PointCloud::new(&empty, &cam);
-        assert!(find_support_planes(&empty, &cam, &cloud, None, &SupportParams::default()).is_empty());
+        assert!(
+            find_support_planes(&empty, &cam, &cloud, None, &SupportParams::default()).is_empty()
+        );
         let wall = Depth {
             width: 64,
             height: 48,
             data: vec![1.5; 64 * 48],
         };
         let cloud = PointCloud::new(&wall, &cam);
-        assert!(find_support_planes(&wall, &cam, &cloud, None, &SupportParams::default()).is_empty());
+        assert!(
+            find_support_planes(&wall, &cam, &cloud, None, &SupportParams::default()).is_empty()
+        );
     }
 }

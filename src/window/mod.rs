@@ -42,6 +42,72 @@ pub struct SearchParams {
     /// Give up (with [`DetectError::Cancelled`]) once this is cancelled. Checked where the
     /// deadline is: between (template, scale) jobs and rows.
     pub cancel: Option<Cancel>,
+    /// Score only the windows these regions allow (the depth-first search); every window
+    /// when `None` (the full sliding-window search).
+    pub regions: Option<Arc<Regions>>,
+}
+
+/// The zones a region search scores: windows that overlap one of the boxes (object segments)
+/// by at least `min_iou`, or lie mostly inside one (`min_inside` of the window's area: the
+/// windows of an object inside a segment that merged it with others).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Regions {
+    /// The segments' boxes, pixels.
+    pub boxes: Vec<BBox>,
+    /// Lowest IoU with a box, in `(0, 1]`.
+    pub min_iou: f32,
+    /// Lowest fraction of the window inside a box, in `(0, 1]`.
+    pub min_inside: f32,
+    /// A window inside a box must have at least this fraction of the box's area.
+    pub min_inside_area: f32,
+}
+
+impl Regions {
+    /// Regions around `boxes` with the defaults: IoU ≥ 0.4, or ≥ 85 % inside a box while
+    /// covering ≥ 5 % of it.
+    pub fn around(boxes: Vec<BBox>) -> Regions {
+        Regions {
+            boxes,
+            min_iou: 0.4,
+            min_inside: 0.85,
+            min_inside_area: 0.05,
+        }
+    }
+
+    /// Whether the window `w` may be scored.
+    #[inline]
+    pub fn allows(&self, w: &BBox) -> bool {
+        let wa = w.area();
+        self.boxes.iter().any(|b| {
+            let i = w.intersection(b);
+            if i <= 0.0 {
+                return false;
+            }
+            let ba = b.area();
+            let iou = i / (wa + ba - i);
+            iou >= self.min_iou || (i >= self.min_inside * wa && wa >= self.min_inside_area * ba)
+        })
+    }
+
+    /// Whether any `w × h` window may be scored: false when the size alone rules out every
+    /// box (IoU ≤ the ratio of the smaller area to the larger, and an inside window has at
+    /// most the box's area).
+    pub fn allows_size(&self, w: f32, h: f32) -> bool {
+        let wa = w * h;
+        self.boxes.iter().any(|b| {
+            let ba = b.area();
+            let fits = w <= b.width() && h <= b.height();
+            wa.min(ba) >= self.min_iou * wa.max(ba)
+                || (fits && wa >= self.min_inside_area * ba)
+                || (wa <= ba && wa >= self.min_inside_area * ba)
+        })
+    }
+
+    /// Whether any window of height `h` whose top row is `y0` may be scored: its rows must
+    /// overlap some box's rows.
+    pub fn allows_rows(&self, y0: f32, h: f32) -> bool {
+        self.boxes.iter().any(|b| y0 < b.y1 && y0 + h > b.y0)
+    }
 }
 
 impl Default for SearchParams {
@@ -56,6 +122,7 @@ impl Default for SearchParams {
             floor_plane: None,
             deadline: None,
             cancel: None,
+            regions: None,
         }
     }
 }
@@ -150,6 +217,8 @@ pub struct SearchStats {
     pub early_exits: u64,
     /// Candidates above `min_score` before NMS.
     pub candidates: u64,
+    /// Pairs not scored because they lie outside every region (region search only).
+    pub outside_regions: u64,
 }
 
 impl SearchStats {
@@ -161,6 +230,7 @@ impl SearchStats {
         self.evaluated += o.evaluated;
         self.early_exits += o.early_exits;
         self.candidates += o.candidates;
+        self.outside_regions += o.outside_regions;
     }
 }
 
