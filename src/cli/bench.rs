@@ -1,11 +1,13 @@
-//! `depthprior bench`: time the whole detector on real frames, with and without the prior,
-//! beside a naive full evaluation (no prior, no early exit) measured in the same run.
+//! `depthprior bench`: time the whole detector on real frames, the full window search with and
+//! without the prior and the depth-first region search (with its scene-geometry stage timed
+//! on its own), beside a naive full evaluation (no prior, no early exit) measured in the same
+//! run.
 
 use std::path::PathBuf;
 use std::time::Instant;
 
 use depthprior::dataset::Dataset;
-use depthprior::detect::{detect, DetectParams, SearchStats};
+use depthprior::detect::{detect, DetectParams, SearchMode, SearchStats};
 use depthprior::model::Registry;
 use serde_json::json;
 
@@ -53,33 +55,54 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
         min_score: a.min_score,
         ..DetectParams::default()
     };
+    let windows = DetectParams {
+        search: SearchMode::Windows,
+        ..base.clone()
+    };
+    let regions = DetectParams {
+        search: SearchMode::Auto,
+        ..base.clone()
+    };
     let configs = [
         Config {
-            name: "naive: full search, no prior, min_score 0",
+            name: "naive: windows, no prior, min_score 0",
             threads: 1,
             params: DetectParams {
                 min_score: 0.0,
                 use_prior: false,
-                ..base.clone()
+                ..windows.clone()
             },
         },
         Config {
-            name: "no prior, early exit",
+            name: "windows, no prior, early exit",
             threads: 1,
             params: DetectParams {
                 use_prior: false,
-                ..base.clone()
+                ..windows.clone()
             },
         },
         Config {
-            name: "prior (depth-guided scales), early exit",
+            name: "windows, prior, early exit",
             threads: 1,
-            params: base.clone(),
+            params: windows.clone(),
         },
         Config {
-            name: "prior, early exit, all cores",
+            name: "auto (regions), prior, early exit",
+            threads: 1,
+            params: regions.clone(),
+        },
+        Config {
+            name: "auto (regions), no prior",
+            threads: 1,
+            params: DetectParams {
+                use_prior: false,
+                ..regions.clone()
+            },
+        },
+        Config {
+            name: "auto (regions), prior, all cores",
             threads: cores,
-            params: base.clone(),
+            params: regions.clone(),
         },
     ];
     let templates: usize = reg
@@ -108,6 +131,8 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
         let mut ms = Vec::new();
         let mut stats = SearchStats::default();
         let mut dets = 0usize;
+        let mut scene_ms = Vec::new();
+        let mut ran_regions = 0usize;
         for f in &frames {
             let t = Instant::now();
             let out = pool
@@ -116,9 +141,15 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
             ms.push(t.elapsed().as_secs_f64() * 1e3);
             stats.add(&out.stats);
             dets += out.detections.len();
+            if out.scene.is_some() {
+                scene_ms.push(out.timing.scene_ms);
+            }
+            ran_regions += (out.search == SearchMode::Regions) as usize;
         }
         ms.sort_by(f64::total_cmp);
         let med = ms[ms.len() / 2];
+        scene_ms.sort_by(f64::total_cmp);
+        let scene_med = scene_ms.get(scene_ms.len() / 2).copied();
         let naive = *naive_ms.get_or_insert(med);
         let n = frames.len() as f64;
         println!(
@@ -132,10 +163,21 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
             100.0 * stats.pruned_by_prior as f64 / stats.windows.max(1) as f64,
             100.0 * stats.early_exits as f64 / stats.evaluated.max(1) as f64,
         );
+        if let Some(sm) = scene_med {
+            println!(
+                "{:<46}   scene geometry median {:>6.1} ms; regions ran on {}/{} frames; windows outside regions {:>5.1}%",
+                "",
+                sm,
+                ran_regions,
+                frames.len(),
+                100.0 * stats.outside_regions as f64 / stats.windows.max(1) as f64
+            );
+        }
         rows.push(json!({
             "config": c.name, "threads": c.threads, "median_ms": med, "speedup_vs_naive": naive / med,
             "windows_per_frame": stats.windows as f64 / n, "evaluated_per_frame": stats.evaluated as f64 / n,
             "pruned_by_prior": stats.pruned_by_prior, "early_exits": stats.early_exits, "detections": dets,
+            "scene_median_ms": scene_med, "frames_searched_by_regions": ran_regions, "outside_regions": stats.outside_regions,
         }));
     }
     let boost_rows = bench_boosted(&reg, &frames, &base)?;

@@ -64,7 +64,7 @@ fn test_cfg() -> SynthConfig {
 
 /// Models built once from 10 synthetic training frames, written to JSON and read back exactly
 /// as the server would load them.
-fn registry() -> &'static Registry {
+pub(crate) fn registry() -> &'static Registry {
     static REG: OnceLock<Registry> = OnceLock::new();
     REG.get_or_init(|| {
         let cfg = train_cfg();
@@ -90,11 +90,15 @@ fn test_frames() -> &'static Vec<SynthFrame> {
     F.get_or_init(|| generate(&test_cfg(), 8))
 }
 
+/// The settings these scenes were designed for: their objects float in front of the table
+/// (no support surface under them), so they pin the full window search; the region search
+/// has its own scenes in `regions.rs`.
 fn params(use_prior: bool) -> DetectParams {
     DetectParams {
         min_score: 0.001,
         max_detections: 50,
         use_prior,
+        search: depthprior::detect::SearchMode::Windows,
         ..DetectParams::default()
     }
 }
@@ -347,7 +351,7 @@ fn detections_json(out: &DetectOutput) -> serde_json::Value {
     )
 }
 
-fn close(a: &serde_json::Value, b: &serde_json::Value) -> bool {
+pub(crate) fn close(a: &serde_json::Value, b: &serde_json::Value) -> bool {
     use serde_json::Value::*;
     match (a, b) {
         (Number(x), Number(y)) => {

@@ -5,6 +5,7 @@ mod alloc;
 mod detector;
 mod fuzz;
 mod layering;
+mod regions;
 mod reliability;
 mod server;
 
