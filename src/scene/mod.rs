@@ -14,6 +14,9 @@
 pub mod segments;
 pub mod support;
 
+#[cfg(test)]
+mod scene_tests;
+
 use std::time::Instant;
 
 pub use segments::{Segment, SegmentKind, SegmentParams};

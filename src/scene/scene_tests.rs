@@ -1,0 +1,656 @@
+//! Tests of the whole scene stage ([`SceneGeometry::analyse`]) on synthetic table tops with
+//! exact ground truth ([`crate::synth::tabletop`]) and on hand-made bad or degenerate input.
+//!
+//! Frames are 320×240 (analysed at 160×120 with the default `downsample: 2`), so pixel
+//! thresholds stated at 640×480 are divided by 4 here.
+
+use super::*;
+use crate::synth::tabletop::{
+    generate_tabletop, Layout, RelationKind, Solid, Support, TabletopConfig, TabletopFrame,
+};
+use proptest::prelude::*;
+
+/// 150 px at 640×480, scaled to 320×240.
+const MIN_AREA: u32 = 40;
+const FRAMES: usize = 6;
+
+fn config(layout: Layout, seed: u64) -> TabletopConfig {
+    TabletopConfig {
+        width: 320,
+        height: 240,
+        seed,
+        layout,
+        noise: true,
+        ..Default::default()
+    }
+}
+
+fn frame(layout: Layout, index: usize) -> TabletopFrame {
+    generate_tabletop(&config(layout, 0), index)
+}
+
+fn analyse(f: &TabletopFrame) -> SceneGeometry {
+    SceneGeometry::analyse(Some(&f.depth), &f.camera, None, &SceneParams::default())
+}
+
+/// Full-resolution mask of object `k`.
+fn object_mask(f: &TabletopFrame, k: usize) -> Vec<bool> {
+    let v = f.objects[k].mask_value;
+    f.mask.as_raw().iter().map(|&m| m == v).collect()
+}
+
+/// Mask IoU of a segment with a full-resolution mask of an image `w` wide.
+fn mask_iou(s: &Segment, mask: &[bool], w: usize) -> f32 {
+    let mut inter = 0usize;
+    for (i, &m) in mask.iter().enumerate() {
+        if m && s.contains_pixel(i % w, i / w) {
+            inter += 1;
+        }
+    }
+    let area = mask.iter().filter(|&&m| m).count();
+    let union = area + s.pixels - inter;
+    inter as f32 / union.max(1) as f32
+}
+
+/// Best box IoU of any segment with `b`, and that segment's id.
+fn best_iou(g: &SceneGeometry, b: &crate::geometry::BBox) -> (f32, Option<usize>) {
+    g.segments
+        .iter()
+        .map(|s| (s.bbox.iou(b), Some(s.id)))
+        .fold((0.0, None), |a, c| if c.0 > a.0 { c } else { a })
+}
+
+/// Objects, where their pixels went (component labels), and the segments: for failure messages.
+fn describe(f: &TabletopFrame, g: &SceneGeometry) -> String {
+    let w = f.depth.width;
+    let mut s = format!("frame {} ({}), planes:", f.index, f.name);
+    for p in &g.planes {
+        s += &format!(" {:?} ({} inliers)", p.plane.coeffs, p.inliers);
+    }
+    s += &format!("; truth table {:?}\n", f.table.coeffs);
+    for (k, o) in f.objects.iter().enumerate() {
+        let m = object_mask(f, k);
+        let mut by_label = std::collections::BTreeMap::<Option<u32>, usize>::new();
+        for (i, _) in m.iter().enumerate().filter(|(_, &b)| b) {
+            *by_label.entry(g.labels[i]).or_default() += 1;
+        }
+        let (iou, id) = best_iou(g, &o.bbox);
+        s += &format!(
+            "  obj {k} {:?} area {} box ({},{})-({},{}) top {:.3} extent {:?} on {:?}: best box \
+             IoU {iou:.2} (seg {id:?}); pixels by component label {by_label:?}\n",
+            o.class, o.area, o.bbox.x0, o.bbox.y0, o.bbox.x1, o.bbox.y1, o.top_height_m,
+            o.extent_m, o.support,
+        );
+    }
+    for sg in &g.segments {
+        let mi: Vec<String> = (0..f.objects.len())
+            .map(|k| format!("{:.2}", mask_iou(sg, &object_mask(f, k), w)))
+            .collect();
+        s += &format!(
+            "  seg {} {:?} on {} box ({},{})-({},{}) px {} h {:.3} extent {:?}; mask IoU with \
+             objects [{}]\n",
+            sg.id, sg.kind, sg.support, sg.bbox.x0, sg.bbox.y0, sg.bbox.x1, sg.bbox.y1, sg.pixels,
+            sg.height_above_support_m, sg.extent_m, mi.join(", "),
+        );
+    }
+    s
+}
+
+/// The structural invariants of a result for a `w × h` depth map: labels cover the image,
+/// ids are indices, at most `max_segments`, supports exist, every mask is the size its box
+/// says and lies inside the image, `pixels` counts it, heights lie in the band, measurements
+/// are finite, and the label image names each component segment on exactly its pixels.
+fn check_invariants(g: &SceneGeometry, w: usize, h: usize, p: &SceneParams) -> Result<(), String> {
+    let sp = &p.segments;
+    if g.labels.len() != w * h {
+        return Err(format!("labels {} for {w}×{h}", g.labels.len()));
+    }
+    if g.segments.len() > sp.max_segments {
+        return Err(format!("{} segments > {}", g.segments.len(), sp.max_segments));
+    }
+    if !g.planes.is_empty() && g.planes.iter().any(|pl| pl.plane.coeffs.iter().any(|c| !c.is_finite())) {
+        return Err("a non-finite plane".into());
+    }
+    for (k, s) in g.segments.iter().enumerate() {
+        let e = |m: String| Err(format!("segment {k}: {m}"));
+        if s.id != k {
+            return e(format!("id {}", s.id));
+        }
+        if s.support >= g.planes.len() {
+            return e(format!("support {} of {} planes", s.support, g.planes.len()));
+        }
+        let mw = s.mask_width;
+        if mw == 0 || s.mask.is_empty() || s.mask.len() % mw != 0 {
+            return e(format!("mask {} for width {mw}", s.mask.len()));
+        }
+        let mh = s.mask.len() / mw;
+        let (ox, oy) = s.mask_origin;
+        if ox + mw > w || oy + mh > h {
+            return e(format!("mask ({ox},{oy}) {mw}×{mh} outside {w}×{h}"));
+        }
+        let b = s.bbox;
+        if (b.x0, b.y0, b.x1, b.y1) != (ox as f32, oy as f32, (ox + mw) as f32, (oy + mh) as f32) {
+            return e(format!("box {b:?} is not the mask's ({ox},{oy}) {mw}×{mh}"));
+        }
+        let count = s.mask.iter().filter(|&&m| m).count();
+        if count != s.pixels || count == 0 {
+            return e(format!("pixels {} but mask holds {count}", s.pixels));
+        }
+        let hg = s.height_above_support_m;
+        if !(sp.min_height_m - 1e-4..=sp.max_height_m + 1e-4).contains(&hg) {
+            return e(format!("height {hg} outside the band"));
+        }
+        if (s.extent_m[2] - hg).abs() > 1e-6 {
+            return e(format!("extent height {} vs height {hg}", s.extent_m[2]));
+        }
+        let finite = s.centroid_m.iter().chain(&s.extent_m).all(|v| v.is_finite())
+            && s.extent_m.iter().all(|&v| v >= 0.0)
+            && s.extent_m[0] >= s.extent_m[1]
+            && s.mean_depth_m > 0.0
+            && (0.0..=1.0).contains(&s.valid_fraction);
+        if !finite {
+            return e(format!(
+                "measurements {:?} {:?} {} {}",
+                s.centroid_m, s.extent_m, s.mean_depth_m, s.valid_fraction
+            ));
+        }
+    }
+    for (i, l) in g.labels.iter().enumerate() {
+        if let Some(l) = *l {
+            let s = g
+                .segments
+                .get(l as usize)
+                .ok_or(format!("label {l} at {i}: no such segment"))?;
+            if s.kind != SegmentKind::Component || !s.contains_pixel(i % w, i / w) {
+                return Err(format!("label {l} at pixel {i}: {:?} without that pixel", s.kind));
+            }
+        }
+    }
+    for s in g.segments.iter().filter(|s| s.kind == SegmentKind::Component) {
+        let (ox, oy) = s.mask_origin;
+        for (j, &m) in s.mask.iter().enumerate() {
+            let (x, y) = (ox + j % s.mask_width, oy + j / s.mask_width);
+            if m && g.labels[y * w + x] != Some(s.id as u32) {
+                return Err(format!("component {} pixel ({x},{y}) labelled {:?}", s.id, g.labels[y * w + x]));
+            }
+        }
+    }
+    Ok(())
+}
+
+fn assert_invariants(g: &SceneGeometry, w: usize, h: usize, p: &SceneParams) {
+    if let Err(e) = check_invariants(g, w, h, p) {
+        panic!("{e}\n{g:#?}");
+    }
+}
+
+const LAYOUTS: [Layout; 4] = [
+    Layout::Isolated,
+    Layout::Touching,
+    Layout::Stacked,
+    Layout::CylinderAgainstBox,
+];
+
+/// Item 1: every object of ≥ 150 px (at 640×480) has a segment with box IoU ≥ 0.5.
+#[test]
+fn every_visible_object_has_a_segment() {
+    let mut report = String::new();
+    let mut failures = String::new();
+    for layout in LAYOUTS {
+        let (mut n, mut at5, mut at7) = (0, 0, 0);
+        for i in 0..FRAMES {
+            let f = frame(layout, i);
+            let g = analyse(&f);
+            assert_invariants(&g, f.depth.width, f.depth.height, &SceneParams::default());
+            let mut missed = false;
+            for o in f.objects.iter().filter(|o| o.area >= MIN_AREA) {
+                let (iou, _) = best_iou(&g, &o.bbox);
+                n += 1;
+                at5 += (iou >= 0.5) as usize;
+                at7 += (iou >= 0.7) as usize;
+                missed |= iou < 0.5;
+            }
+            if missed {
+                failures += &describe(&f, &g);
+            }
+        }
+        report += &format!(
+            "{layout:?}: {n} objects, {:.3} at IoU 0.5, {:.3} at 0.7; ",
+            at5 as f32 / n as f32,
+            at7 as f32 / n as f32
+        );
+    }
+    println!("{report}");
+    assert!(failures.is_empty(), "{report}\nmissed:\n{failures}");
+}
+
+/// Item 1: the two objects of a touching, stacked or cylinder-against-box pair are each found
+/// by a segment of their own: two different segments, each with box IoU ≥ 0.5 with its
+/// object and a larger mask IoU with it than with the partner (so one merged segment over
+/// both does not count, even when the boxes overlap so much that it has box IoU ≥ 0.5 with
+/// each).
+#[test]
+fn touching_and_stacked_objects_are_found_apart() {
+    let mut report = String::new();
+    let mut failures = String::new();
+    for layout in [Layout::Touching, Layout::Stacked, Layout::CylinderAgainstBox] {
+        let (mut n, mut ok) = (0, 0);
+        for i in 0..FRAMES {
+            let f = frame(layout, i);
+            let g = analyse(&f);
+            let w = f.depth.width;
+            for r in &f.relations {
+                let (a, b) = (&f.objects[r.a], &f.objects[r.b]);
+                if a.area < MIN_AREA || b.area < MIN_AREA {
+                    continue;
+                }
+                let (ma, mb) = (object_mask(&f, r.a), object_mask(&f, r.b));
+                let own = |s: &Segment, o: &crate::synth::tabletop::TabletopObject, mo: &[bool], mp: &[bool]| {
+                    s.bbox.iou(&o.bbox) >= 0.5 && mask_iou(s, mo, w) > mask_iou(s, mp, w)
+                };
+                let sa: Vec<usize> = g.segments.iter().filter(|s| own(s, a, &ma, &mb)).map(|s| s.id).collect();
+                let sb: Vec<usize> = g.segments.iter().filter(|s| own(s, b, &mb, &ma)).map(|s| s.id).collect();
+                let apart = sa.iter().any(|x| sb.iter().any(|y| x != y));
+                n += 1;
+                if apart {
+                    ok += 1;
+                } else {
+                    failures += &format!(
+                        "{layout:?} frame {i}: {:?} pair {}+{} (tops {:.3}, {:.3}) not apart: own \
+                         segments {sa:?} / {sb:?}\n{}",
+                        r.kind, r.a, r.b, a.top_height_m, b.top_height_m, describe(&f, &g)
+                    );
+                }
+            }
+        }
+        report += &format!("{layout:?}: {ok}/{n} pairs apart; ");
+    }
+    println!("{report}");
+    assert!(failures.is_empty(), "{report}\n{failures}");
+}
+
+/// Whether object `k`'s mask touches another object's mask or the image border.
+fn isolated_in_view(f: &TabletopFrame, k: usize) -> bool {
+    let (w, h) = (f.depth.width, f.depth.height);
+    let m = f.mask.as_raw();
+    let v = f.objects[k].mask_value;
+    let b = f.objects[k].bbox;
+    if b.x0 < 2.0 || b.y0 < 2.0 || b.x1 > (w - 2) as f32 || b.y1 > (h - 2) as f32 {
+        return false;
+    }
+    (0..w * h).all(|i| {
+        m[i] != v || {
+            let (x, y) = (i % w, i / w);
+            [(x + 1, y), (x.wrapping_sub(1), y), (x, y + 1), (x, y.wrapping_sub(1))]
+                .iter()
+                .all(|&(a, c)| a >= w || c >= h || m[c * w + a] < 2 || m[c * w + a] == v)
+        }
+    })
+}
+
+/// Item 2: on isolated boxes standing on the table, fully in view and touching nothing, the
+/// best-matching segment measures the box.
+/// - Height above the support and `extent_m[2]`: within 1.5 cm of the true top height.
+/// - Centroid: within 2 cm of the mean of the object's visible points (back-projected from
+///   the frame's depth under its ground-truth mask): the segment sees the visible surface,
+///   not the solid, so the solid's centroid is not the oracle.
+/// - Footprint: the camera is above the table looking down, so an unoccluded box's top face
+///   is seen whole and the visible points span the whole footprint; the visible points all
+///   lie inside it. So the larger extent is at most the footprint's diagonal (any axis), and
+///   when the box is clearly oblong (sides differ by ≥ 25 %, so that the principal axes are
+///   the box's sides) the larger extent is within 2 cm of the longer side and the smaller one
+///   within 2 cm of the shorter. (A near-square footprint has no stable principal axes; its
+///   spread along a diagonal can exceed the side.)
+#[test]
+fn an_isolated_box_is_measured() {
+    let (mut n, mut oblong) = (0, 0);
+    let (mut max_dh, mut max_dc, mut max_dl, mut max_dw) = (0.0f32, 0.0f32, 0.0f32, 0.0f32);
+    let mut lines = String::new();
+    for i in 0..12 {
+        let f = frame(Layout::Isolated, i);
+        let g = analyse(&f);
+        let (w, cam) = (f.depth.width, f.camera);
+        for (k, o) in f.objects.iter().enumerate() {
+            let Solid::Cuboid { size, .. } = o.solid else { continue };
+            if o.support != Support::Table || o.area < 400 || !isolated_in_view(&f, k) {
+                continue;
+            }
+            let (iou, id) = best_iou(&g, &o.bbox);
+            assert!(iou >= 0.7, "box {k} best IoU {iou}\n{}", describe(&f, &g));
+            let s = &g.segments[id.unwrap()];
+            // The oracle: mean of the visible points.
+            let mut sum = [0.0f64; 3];
+            let mut cnt = 0.0f64;
+            for (j, &m) in object_mask(&f, k).iter().enumerate() {
+                let z = f.depth.data[j];
+                if m && z > 0.0 {
+                    let p = cam.backproject((j % w) as f32, (j / w) as f32, z);
+                    for c in 0..3 {
+                        sum[c] += p[c] as f64;
+                    }
+                    cnt += 1.0;
+                }
+            }
+            let mean = sum.map(|v| (v / cnt) as f32);
+            let dc = (0..3).map(|c| (s.centroid_m[c] - mean[c]).powi(2)).sum::<f32>().sqrt();
+            let dh = (s.height_above_support_m - o.top_height_m).abs();
+            let (long, short) = (size[0].max(size[1]), size[0].min(size[1]));
+            let diag = (long * long + short * short).sqrt();
+            n += 1;
+            max_dh = max_dh.max(dh);
+            max_dc = max_dc.max(dc);
+            lines += &format!(
+                "frame {i} box {k}: size {size:?} extent {:?} height err {dh:.4} centroid err \
+                 {dc:.4}\n",
+                s.extent_m
+            );
+            assert!(dh <= 0.015, "height {} vs {}", s.height_above_support_m, o.top_height_m);
+            assert!((s.extent_m[2] - o.top_height_m).abs() <= 0.015);
+            assert!(dc <= 0.02, "centroid {:?} vs visible mean {mean:?}", s.centroid_m);
+            assert!(s.extent_m[0] <= diag + 0.01, "{lines}");
+            if long >= 1.25 * short {
+                oblong += 1;
+                let (dl, dw) = (s.extent_m[0] - long, s.extent_m[1] - short);
+                max_dl = max_dl.max(dl.abs());
+                max_dw = max_dw.max(dw.abs());
+                assert!(dl.abs() <= 0.02 && dw.abs() <= 0.02, "{lines}");
+            }
+        }
+    }
+    println!(
+        "{n} boxes ({oblong} oblong): max height err {max_dh:.4}, centroid err {max_dc:.4}, \
+         long side err {max_dl:.4}, short side err {max_dw:.4}\n{lines}"
+    );
+    assert!(n >= 5 && oblong >= 2, "only {n} boxes, {oblong} oblong\n{lines}");
+}
+
+fn angle_deg(a: [f32; 4], b: [f32; 4]) -> f32 {
+    (a[0] * b[0] + a[1] * b[1] + a[2] * b[2]).clamp(-1.0, 1.0).acos().to_degrees()
+}
+
+/// Item 3: the first support plane is the table: normal within 2°, offset within 1 cm.
+#[test]
+fn the_table_is_the_first_support_plane() {
+    let mut worst = (0.0f32, 0.0f32);
+    for layout in LAYOUTS {
+        for i in 0..3 {
+            let f = frame(layout, i);
+            let g = analyse(&f);
+            assert!(!g.planes.is_empty(), "{}", describe(&f, &g));
+            let (p, t) = (g.planes[0].plane.coeffs, f.table.coeffs);
+            let (da, dd) = (angle_deg(p, t), (p[3] - t[3]).abs());
+            worst = (worst.0.max(da), worst.1.max(dd));
+            assert!(!g.planes[0].given);
+            assert!(da < 2.0 && dd < 0.01, "{da}° {dd} m\n{}", describe(&f, &g));
+        }
+    }
+    println!("worst table plane: {:.3}°, {:.4} m", worst.0, worst.1);
+}
+
+/// Item 3: a given plane is used as given, the only support; objects are still found on it.
+#[test]
+fn a_given_plane_is_used_as_given() {
+    let f = frame(Layout::Isolated, 1);
+    let p = SceneParams::default();
+    let g = SceneGeometry::analyse(Some(&f.depth), &f.camera, Some(f.table), &p);
+    assert_eq!(g.planes.len(), 1);
+    assert!(g.planes[0].given);
+    assert_eq!(g.planes[0].plane, f.table);
+    assert_invariants(&g, f.depth.width, f.depth.height, &p);
+    for o in f.objects.iter().filter(|o| o.area >= MIN_AREA) {
+        assert!(best_iou(&g, &o.bbox).0 >= 0.5, "{}", describe(&f, &g));
+    }
+}
+
+/// Deterministic Gaussian noise for hand-made depth maps.
+struct Noise(u64);
+
+impl Noise {
+    fn unit(&mut self) -> f32 {
+        self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((self.0 >> 40) as f32 + 0.5) / (1u64 << 24) as f32
+    }
+    fn gauss(&mut self) -> f32 {
+        let (a, b) = (self.unit(), self.unit());
+        (-2.0 * a.ln()).sqrt() * (std::f32::consts::TAU * b).cos()
+    }
+}
+
+/// Depth of the table plane alone seen from `cam_h` metres above it, pitched down by
+/// `pitch_deg` (no objects), Kinect-like noise; the plane `[n, d]`, normal up.
+fn table_only(w: usize, h: usize, cam_h: f32, pitch_deg: f32) -> (Depth, Camera, Plane) {
+    let cam = Camera::kinect_default(w, h);
+    let p = pitch_deg.to_radians();
+    let up = [0.0, -p.cos(), -p.sin()];
+    let mut noise = Noise(7);
+    let data = (0..w * h)
+        .map(|i| {
+            let r = cam.backproject((i % w) as f32, (i / w) as f32, 1.0);
+            let den = up[0] * r[0] + up[1] * r[1] + up[2] * r[2];
+            let z = -cam_h / den;
+            if den < 0.0 && z < 4.0 {
+                z + 0.0015 * z * z * noise.gauss()
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    let plane = Plane::new([up[0], up[1], up[2], cam_h]).unwrap();
+    (Depth::from_metres(w, h, data), cam, plane)
+}
+
+/// Item 4: no depth: nothing (and no label image: without depth there is no image size).
+#[test]
+fn no_depth_gives_nothing() {
+    let g = SceneGeometry::analyse(None, &Camera::kinect_default(64, 48), None, &SceneParams::default());
+    assert!(g.planes.is_empty() && g.segments.is_empty() && g.labels.is_empty());
+}
+
+/// Item 4: all-zero depth: no planes, no segments, an empty label image of the right size.
+#[test]
+fn all_zero_depth_gives_nothing() {
+    let (w, h) = (320, 240);
+    let p = SceneParams::default();
+    let g = SceneGeometry::analyse(Some(&Depth::missing(w, h)), &Camera::kinect_default(w, h), None, &p);
+    assert!(g.planes.is_empty() && g.segments.is_empty());
+    assert_invariants(&g, w, h, &p);
+    assert!(g.labels.iter().all(Option::is_none));
+}
+
+/// Item 4: a table with nothing on it: one support plane, the table, and no segments.
+#[test]
+fn an_empty_table_gives_a_plane_and_no_segments() {
+    let (w, h) = (320, 240);
+    let (depth, cam, truth) = table_only(w, h, 0.6, 45.0);
+    let p = SceneParams::default();
+    let g = SceneGeometry::analyse(Some(&depth), &cam, None, &p);
+    assert_invariants(&g, w, h, &p);
+    assert!(!g.planes.is_empty());
+    let (a, d) = (angle_deg(g.planes[0].plane.coeffs, truth.coeffs), (g.planes[0].plane.coeffs[3] - truth.coeffs[3]).abs());
+    assert!(a < 2.0 && d < 0.01, "{:?} vs {truth:?}", g.planes[0].plane);
+    assert!(g.segments.is_empty(), "{:#?}", g.segments);
+}
+
+/// Item 4: a camera facing a wall (a fronto-parallel plane, with noise): walls are not
+/// supports, so no plane and no segments.
+#[test]
+fn a_wall_is_no_support() {
+    let (w, h) = (320, 240);
+    let mut noise = Noise(3);
+    let data = (0..w * h).map(|_| 1.5 + 0.0015 * 2.25 * noise.gauss()).collect();
+    let depth = Depth::from_metres(w, h, data);
+    let p = SceneParams::default();
+    let g = SceneGeometry::analyse(Some(&depth), &Camera::kinect_default(w, h), None, &p);
+    assert_invariants(&g, w, h, &p);
+    assert!(g.planes.is_empty(), "{:?}", g.planes);
+    assert!(g.segments.is_empty());
+}
+
+/// Item 4: the table seen edge-on: the camera at table height, pitch 0, so the table is the
+/// single image row through the principal point (at 1 m); a wall at 2 m above the horizon and
+/// the floor 0.7 m below the table below it. Whatever comes out must be consistent, with and
+/// without the edge-on table given as the support.
+#[test]
+fn an_edge_on_table_does_not_break_anything() {
+    let (w, h) = (320, 241);
+    let cam = Camera::kinect_default(w, h); // cy = 120 exactly
+    let data = (0..w * h)
+        .map(|i| {
+            let v = (i / w) as f32;
+            if v == cam.cy {
+                1.0
+            } else if v > cam.cy {
+                (0.7 * cam.fy / (v - cam.cy)).min(2.0)
+            } else {
+                2.0
+            }
+        })
+        .collect();
+    let depth = Depth::from_metres(w, h, data);
+    let p = SceneParams::default();
+    let g = SceneGeometry::analyse(Some(&depth), &cam, None, &p);
+    assert_invariants(&g, w, h, &p);
+    let edge_on = Plane::new([0.0, -1.0, 0.0, 0.0]).unwrap();
+    let g = SceneGeometry::analyse(Some(&depth), &cam, Some(edge_on), &p);
+    assert_invariants(&g, w, h, &p);
+    assert!(g.planes[0].given);
+}
+
+/// Item 4: `Depth::from_metres` turns NaN, ±inf, negative, tiny and huge values into missing
+/// ones; a frame with 5 % of its pixels so spoilt still yields the table and its objects.
+#[test]
+fn invalid_depth_values_are_sanitised_and_harmless() {
+    let f = frame(Layout::Isolated, 2);
+    let (w, h) = (f.depth.width, f.depth.height);
+    let bad = [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, -1.0, 1e30, 1e-9, f32::MAX];
+    let mut data = f.depth.data.clone();
+    for (i, z) in data.iter_mut().enumerate() {
+        if i % 20 == 7 {
+            *z = bad[(i / 20) % bad.len()];
+        }
+    }
+    let depth = Depth::from_metres(w, h, data.clone());
+    assert!(depth.data.iter().all(|&z| z == 0.0 || Depth::is_valid(z)));
+    let p = SceneParams::default();
+    let g = SceneGeometry::analyse(Some(&depth), &f.camera, None, &p);
+    assert_invariants(&g, w, h, &p);
+    assert!(!g.planes.is_empty());
+    for o in f.objects.iter().filter(|o| o.area >= MIN_AREA) {
+        assert!(best_iou(&g, &o.bbox).0 >= 0.5, "{}", describe(&f, &g));
+    }
+}
+
+/// Item 4: the same spoilt values put straight into a `Depth` (its fields are public, so the
+/// sanitising constructor can be bypassed): no panic, and the result is consistent.
+#[test]
+fn unsanitised_invalid_depth_does_not_panic() {
+    let f = frame(Layout::Isolated, 2);
+    let (w, h) = (f.depth.width, f.depth.height);
+    let bad = [f32::NAN, f32::INFINITY, f32::NEG_INFINITY, -1.0, 1e30, f32::MAX];
+    let mut depth = f.depth.clone();
+    for (i, z) in depth.data.iter_mut().enumerate() {
+        if i % 20 == 7 {
+            *z = bad[(i / 20) % bad.len()];
+        }
+    }
+    let p = SceneParams::default();
+    let g = SceneGeometry::analyse(Some(&depth), &f.camera, None, &p);
+    assert_invariants(&g, w, h, &p);
+}
+
+/// A support given as the plane 1 m in front of the camera (`height = 1 − z`), so that depth
+/// 0.9 m is 10 cm above it: a way to make object pixels on any image, however small.
+fn wall_support() -> Plane {
+    Plane::new([0.0, 0.0, -1.0, 1.0]).unwrap()
+}
+
+/// Item 4: tiny and one-pixel-wide images, with estimated planes and with a given support
+/// that puts every pixel 10 cm above it: no panic, consistent results; where the analysed
+/// image (half size, rounded up) holds at least the 8-pixel minimum component, the whole
+/// image is one segment with its box clipped to the image.
+#[test]
+fn tiny_and_thin_images() {
+    let p = SceneParams::default();
+    for (w, h) in [(1, 1), (3, 2), (2, 3), (7, 5), (1, 240), (240, 1), (1, 2), (5, 7)] {
+        let cam = Camera::kinect_default(w, h);
+        for z in [0.0, 0.9, 1.5] {
+            let depth = Depth::from_metres(w, h, vec![z; w * h]);
+            let g = SceneGeometry::analyse(Some(&depth), &cam, None, &p);
+            assert_invariants(&g, w, h, &p);
+            let g = SceneGeometry::analyse(Some(&depth), &cam, Some(wall_support()), &p);
+            assert_invariants(&g, w, h, &p);
+            let analysed = w.div_ceil(2) * h.div_ceil(2);
+            if z == 0.9 && analysed >= 8 {
+                assert_eq!(g.segments.len(), 1, "{w}×{h}: {:#?}", g.segments);
+                let b = g.segments[0].bbox;
+                assert_eq!((b.x0, b.y0, b.x1, b.y1), (0.0, 0.0, w as f32, h as f32), "{w}×{h}");
+                assert_eq!(g.segments[0].pixels, w * h);
+            } else {
+                assert!(g.segments.is_empty(), "{w}×{h} at {z}: {:#?}", g.segments);
+            }
+        }
+    }
+}
+
+/// Item 4: odd sizes: a 641×481 image whose bottom-right 41×41 corner is 10 cm above a given
+/// support: the mapped-back segment is exactly that corner, clipped to the image; and a
+/// 641×481 table-top frame gives a consistent result.
+#[test]
+fn odd_sizes_map_back_to_the_image() {
+    let (w, h) = (641, 481);
+    let p = SceneParams::default();
+    let data = (0..w * h)
+        .map(|i| if i % w >= 600 && i / w >= 440 { 0.9 } else { 1.0 })
+        .collect();
+    let depth = Depth::from_metres(w, h, data);
+    let g = SceneGeometry::analyse(Some(&depth), &Camera::kinect_default(w, h), Some(wall_support()), &p);
+    assert_invariants(&g, w, h, &p);
+    assert_eq!(g.segments.len(), 1, "{:#?}", g.segments);
+    let s = &g.segments[0];
+    assert_eq!((s.bbox.x0, s.bbox.y0, s.bbox.x1, s.bbox.y1), (600.0, 440.0, 641.0, 481.0));
+    assert_eq!(s.pixels, 41 * 41);
+    let f = generate_tabletop(
+        &TabletopConfig {
+            width: 641,
+            height: 481,
+            ..config(Layout::Mixed, 5)
+        },
+        3,
+    );
+    let g = analyse(&f);
+    assert_invariants(&g, w, h, &p);
+    assert!(!g.segments.is_empty(), "{}", describe(&f, &g));
+}
+
+/// Item 5: the same frame twice gives the same result (but for the time taken).
+#[test]
+fn analysis_is_deterministic() {
+    for layout in [Layout::Touching, Layout::Mixed] {
+        let f = frame(layout, 4);
+        let (mut a, mut b) = (analyse(&f), analyse(&f));
+        a.ms = 0.0;
+        b.ms = 0.0;
+        assert_eq!(a, b);
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(12))]
+    /// Item 6: the invariants of [`check_invariants`] on random table-top frames, at random
+    /// analysis resolutions.
+    #[test]
+    fn random_frames_keep_the_invariants(seed in any::<u64>(), index in 0usize..1000, k in 1usize..=3) {
+        let f = generate_tabletop(&config(Layout::Mixed, seed), index);
+        let p = SceneParams { downsample: k, ..SceneParams::default() };
+        let g = SceneGeometry::analyse(Some(&f.depth), &f.camera, None, &p);
+        if let Err(e) = check_invariants(&g, f.depth.width, f.depth.height, &p) {
+            return Err(TestCaseError::fail(e));
+        }
+    }
+}
+
+/// Silence the unused-import lint for `RelationKind` in builds where it is only named.
+#[allow(dead_code)]
+fn _kinds() -> [RelationKind; 3] {
+    [RelationKind::SideBySide, RelationKind::Stacked, RelationKind::CylinderAgainstBox]
+}
