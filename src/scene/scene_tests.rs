@@ -425,8 +425,8 @@ fn an_isolated_box_is_measured() {
                 let z = f.depth.data[j];
                 if m && z > 0.0 {
                     let p = cam.backproject((j % w) as f32, (j / w) as f32, z);
-                    for c in 0..3 {
-                        sum[c] += p[c] as f64;
+                    for (acc, v) in sum.iter_mut().zip(p) {
+                        *acc += v as f64;
                     }
                     cnt += 1.0;
                 }
@@ -503,7 +503,8 @@ fn the_table_is_the_first_support_plane() {
 /// BUG (support.rs, sequential RANSAC): after the table's inliers are removed, the second
 /// RANSAC plane can be a copy of the table raised onto the objects' top faces (plus the wall
 /// strip), tilted a few degrees: its ~5 % of the frame passes `min_frame_fraction`. Seed 0,
-/// 320×240: Isolated frame 4, plane 1 is 15.5 cm above the table and 2.7° off it (493
+/// 320×240, frames 0–5 of the four layouts: 14 of 24 frames have such a plane (0.9–23° off
+/// the table, 7–38 cm above it in offset). Isolated frame 4, plane 1 is 15.5 cm above the table and 2.7° off it (493
 /// sampled inliers); Touching 4, 15.8 cm and 3.5°; Stacked 4, 16.8 cm and 10°;
 /// CylinderAgainstBox 5, 8.7 cm and 1.9°. `segments` then gives each object pixel "the lowest
 /// support it stands in the band above": a box's top face goes to the raised plane and its
