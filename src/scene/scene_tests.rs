@@ -500,7 +500,8 @@ fn the_table_is_the_first_support_plane() {
     println!("worst table plane: {:.3}°, {:.4} m", worst.0, worst.1);
 }
 
-/// BUG (support.rs, sequential RANSAC): after the table's inliers are removed, the second
+/// Was a bug (support.rs, sequential RANSAC; fixed by rejecting a later plane parallel to an
+/// earlier one and at most `max_raise_m` above it): after the table's inliers are removed, the second
 /// RANSAC plane can be a copy of the table raised onto the objects' top faces (plus the wall
 /// strip), tilted a few degrees: its ~5 % of the frame passes `min_frame_fraction`. Seed 0,
 /// 320×240, frames 0–5 of the four layouts: 14 of 24 frames have such a plane (0.9–23° off
@@ -516,7 +517,6 @@ fn the_table_is_the_first_support_plane() {
 /// it when its inliers are not one connected surface, or assign a point to the support whose
 /// hull it lies in and that is found first; that is for the owner of support.rs.
 #[test]
-#[ignore = "bug: a second support plane is fitted through object tops (see doc comment)"]
 fn a_raised_copy_of_the_table_is_not_a_support() {
     let mut bad = String::new();
     for layout in LAYOUTS {

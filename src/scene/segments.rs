@@ -19,6 +19,8 @@ pub struct SegmentParams {
     pub min_height_m: f32,
     /// Points higher than this above every support are not objects on it, metres.
     pub max_height_m: f32,
+    /// A component whose top comes within this of `max_height_m` is dropped, metres.
+    pub ceiling_margin_m: f32,
     /// Neighbouring pixels whose depths differ by more than this fraction of the nearer one
     /// are not connected (a depth jump).
     pub depth_jump: f32,
@@ -53,6 +55,7 @@ impl Default for SegmentParams {
         SegmentParams {
             min_height_m: 0.012,
             max_height_m: 0.5,
+            ceiling_margin_m: 0.03,
             depth_jump: 0.03,
             crease_deg: 35.0,
             crease_step_px: 3,
@@ -189,11 +192,9 @@ fn components(
         }
     }
     let mut size = vec![0u32; w * h];
-    for i in 0..w * h {
-        if on[i] {
-            let r = uf.find(i as u32);
-            size[r as usize] += 1;
-        }
+    for (i, _) in on.iter().enumerate().filter(|(_, o)| **o) {
+        let r = uf.find(i as u32);
+        size[r as usize] += 1;
     }
     let mut label = vec![NONE; w * h];
     let mut root_label = vec![NONE; w * h];
@@ -461,13 +462,24 @@ pub fn segment(
     let mut out: Vec<Segment> = Vec::new();
     let mut comps: Vec<usize> = (0..n_coarse).collect();
     comps.sort_by_key(|&c| std::cmp::Reverse(comp_members[c].len()));
+    // A component whose top reaches the band's ceiling continues above it: a wall, a chair
+    // back, a person; not an object standing on the surface. It is dropped with its parts.
+    let mut dropped = vec![false; n_coarse];
+    let mut kept = Vec::with_capacity(comps.len());
     for &c in &comps {
         let m = &comp_members[c];
         let sup = support[m[0] as usize] as usize;
-        out.push(measure(m, SegmentKind::Component, sup, cloud, planes));
+        let seg = measure(m, SegmentKind::Component, sup, cloud, planes);
+        if seg.height_above_support_m >= p.max_height_m - p.ceiling_margin_m {
+            dropped[c] = true;
+            continue;
+        }
+        out.push(seg);
+        kept.push(c);
     }
+    let comps = kept;
     let mut extra: Vec<(usize, Vec<u32>, SegmentKind)> = Vec::new();
-    for c in 0..n_coarse {
+    for c in (0..n_coarse).filter(|&c| !dropped[c]) {
         let parts: Vec<usize> = (0..n_parts)
             .filter(|&l| part_comp[l] == c as u32 && !part_members[l].is_empty())
             .collect();
@@ -490,8 +502,8 @@ pub fn segment(
     }
     // Two components that look like the pieces of one occluded object: the same support,
     // tops at the same height, about the same depth, and close together.
-    for a in 0..out.len().min(n_coarse) {
-        for b in a + 1..out.len().min(n_coarse) {
+    for a in 0..comps.len() {
+        for b in a + 1..comps.len() {
             let (sa, sb) = (&out[a], &out[b]);
             let gap_px = (sa.bbox.x0.max(sb.bbox.x0) - sa.bbox.x1.min(sb.bbox.x1))
                 .max(sa.bbox.y0.max(sb.bbox.y0) - sa.bbox.y1.min(sb.bbox.y1))

@@ -27,6 +27,13 @@ pub struct SupportParams {
     pub hull_margin_m: f32,
     /// Pixels sampled for inliers and hull, every `step`-th in x and y.
     pub step: usize,
+    /// A later plane whose normal is within `acos(parallel_cos)` of an earlier one's
+    pub parallel_cos: f32,
+    /// and that lies at most this far above it, metres, is rejected (and the search stops):
+    /// it runs through the tops of the objects standing on the earlier surface. A real shelf
+    /// that close above a table is then not a support of its own (its objects still rise
+    /// from the table, within the height band).
+    pub max_raise_m: f32,
 }
 
 impl Default for SupportParams {
@@ -40,6 +47,8 @@ impl Default for SupportParams {
             min_frame_fraction: 0.05,
             hull_margin_m: 0.03,
             step: 4,
+            parallel_cos: 10f32.to_radians().cos(),
+            max_raise_m: 0.5,
         }
     }
 }
@@ -56,8 +65,8 @@ pub struct SupportPlane {
     /// Image box of those inliers, pixels; empty when there are none.
     pub footprint: BBox,
     /// Convex hull of the inliers on the plane, in the plane's `(u, v)` coordinates,
-    /// counter-clockwise; empty when the plane has fewer than 3 inliers (then the whole plane
-    /// counts as its footprint).
+    /// counter-clockwise; fewer than 3 points when the inliers are fewer or collinear (then a
+    /// given plane's footprint is the whole plane, and an estimated one's is empty).
     pub hull: Vec<[f32; 2]>,
     /// In-plane unit axes `u` and `v`, camera frame.
     pub axes: [[f32; 3]; 2],
@@ -112,7 +121,9 @@ impl SupportPlane {
     /// margin). A plane without a hull contains every point.
     pub fn contains(&self, p: [f32; 3]) -> bool {
         if self.hull.len() < 3 {
-            return true;
+            // A given plane without inliers in view is taken on trust; an estimated one whose
+            // inliers are collinear (seen edge-on) supports nothing.
+            return self.given;
         }
         let q = project(&self.axes, p);
         let n = self.hull.len();
@@ -216,6 +227,17 @@ pub fn find_support_planes(
         if k > 0 && (sp.inliers as f32) < needed {
             break;
         }
+        // A later plane nearly parallel to an earlier one and at most `max_raise_m` above it
+        // is the earlier surface's objects' tops (a table's boxes), not a new support.
+        let raised = planes.iter().any(|q| {
+            let (a, b) = (q.plane.coeffs, fit.plane.coeffs);
+            let cos = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+            let above = a[3] - b[3];
+            cos >= p.parallel_cos && above > 0.0 && above <= p.max_raise_m
+        });
+        if raised {
+            break;
+        }
         // Remove this plane's inliers before looking for the next.
         for (i, z) in rest.data.iter_mut().enumerate() {
             if let Some(pt) = cloud.points[i] {
@@ -261,10 +283,13 @@ mod tests {
         assert!(dn > 0.999, "normal {:?} vs {:?}", t.plane, truth);
         assert!((t.plane.coeffs[3] - truth.coeffs[3]).abs() < 0.01);
         assert!(t.hull.len() >= 3);
-        // Every table inlier is inside; a point 3 m beyond the far edge is not.
-        for pt in cloud.points.iter().flatten() {
-            if truth.height(*pt).abs() < 0.005 {
-                assert!(t.contains(*pt));
+        // Every sampled table inlier (the hull is of those) is inside; a point 3 m beyond the
+        // far edge is not.
+        for (i, pt) in cloud.points.iter().enumerate() {
+            let Some(pt) = pt else { continue };
+            let (x, y) = (i % cloud.width, i / cloud.width);
+            if x % 4 == 0 && y % 4 == 0 && truth.height(*pt).abs() < 0.005 {
+                assert!(t.contains(*pt), "({x}, {y})");
             }
         }
         let far = {
