@@ -231,6 +231,22 @@ pub fn overlay_detections(rgb: &RgbImage, dets: &[crate::detect::Detection]) -> 
     img
 }
 
+/// [`overlay_detections`] drawn over the object segments ([`draw_segments`]): the overlay of
+/// `detect --annotate` and of the server's `?annotate=true`. With no segments (a window
+/// search), exactly [`overlay_detections`].
+pub fn overlay_scene(
+    rgb: &RgbImage,
+    segments: &[crate::scene::Segment],
+    dets: &[crate::detect::Detection],
+) -> RgbImage {
+    if segments.is_empty() {
+        return overlay_detections(rgb, dets);
+    }
+    let mut base = rgb.clone();
+    draw_segments(&mut base, segments);
+    overlay_detections(&base, dets)
+}
+
 /// Tint `img` where `segments` have masks (each segment in its own colour, half blended) and
 /// outline each segment's box with a thin line and its id: the overlay of the depth-first
 /// stage. Segments are drawn in list order, so later hypotheses (parts, merges) tint over

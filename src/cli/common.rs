@@ -6,7 +6,7 @@ use depthprior::detect::DetectOutput;
 use depthprior::geometry::{Camera, PartialCamera};
 use depthprior::raster::decode::{decode_depth, decode_image, DepthSpec, Limits};
 use depthprior::raster::{Depth, Frame, Gray};
-use depthprior::server::dto::{CameraDto, DetectionDto, WarningDto};
+use depthprior::server::dto::{CameraDto, DetectionDto, SceneSummary, WarningDto};
 use serde_json::{json, Value};
 
 /// Read a file, naming it in the error.
@@ -137,16 +137,34 @@ pub fn load_frame(
     })
 }
 
-/// The `detect` command's output document.
-pub fn output_json(frame: &Frame, defaulted: &[&str], out: &DetectOutput, decode_ms: f64) -> Value {
+/// The `detect` command's output document: the detections (with their segment masks, COCO
+/// RLE, when `masks` is set) and the scene fields of the server's answer.
+pub fn output_json(
+    frame: &Frame,
+    defaulted: &[&str],
+    out: &DetectOutput,
+    decode_ms: f64,
+    masks: bool,
+) -> Value {
+    let (w, h) = (frame.gray.width, frame.gray.height);
+    let scene = SceneSummary::from(out);
+    let detections: Vec<DetectionDto> = out
+        .detections
+        .iter()
+        .map(|d| DetectionDto::with_mask(d, out.scene.as_deref(), masks, w, h))
+        .collect();
     json!({
-        "image": {"width": frame.gray.width, "height": frame.gray.height},
+        "image": {"width": w, "height": h},
         "camera": CameraDto::new(&frame.camera, defaulted),
         "warnings": out.warnings.iter().map(WarningDto::from).collect::<Vec<_>>(),
-        "detections": out.detections.iter().map(DetectionDto::from).collect::<Vec<_>>(),
+        "search": scene.search,
+        "support_planes": scene.support_planes,
+        "segments_found": scene.segments_found,
+        "detections": detections,
         "timing_ms": {
             "decode": decode_ms,
             "features": out.timing.features_ms,
+            "scene": out.timing.scene_ms,
             "search": out.timing.search_ms,
             "nms": out.timing.nms_ms,
         },

@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use depthprior::detect::{detect, DetectParams};
+use depthprior::detect::{detect, DetectParams, SearchMode};
 use depthprior::model::Registry;
 use depthprior::prior::PriorForm;
 
@@ -48,9 +48,26 @@ pub struct DetectArgs {
     /// NMS IoU.
     #[arg(long, default_value_t = DetectParams::default().nms_iou)]
     pub nms_iou: f32,
-    /// Also write the image with boxes, labels and scores drawn on it.
+    /// Where to look: auto (the object segments depth finds on a support surface, else
+    /// everywhere), regions (only around those segments) or windows (the full sliding-window
+    /// search).
+    #[arg(long, default_value = DetectParams::default().search.name(), value_parser = parse_search)]
+    pub search: SearchMode,
+    /// Keep each detection's own window box instead of snapping it to its segment's box.
+    #[arg(long)]
+    pub no_snap: bool,
+    /// Add each detection's segment mask (COCO RLE over the whole image) to the output.
+    #[arg(long)]
+    pub masks: bool,
+    /// Also write the image with the object segments tinted and the boxes, labels and scores
+    /// drawn on it.
     #[arg(long)]
     pub annotate: Option<PathBuf>,
+}
+
+/// A `--search` value: `auto`, `regions` or `windows`.
+fn parse_search(s: &str) -> Result<SearchMode, String> {
+    SearchMode::parse(s).ok_or_else(|| format!("{s:?} is not one of auto, regions, windows"))
 }
 
 /// Check user-facing parameter ranges, naming the flag and the limit.
@@ -82,6 +99,8 @@ impl DetectArgs {
             } else {
                 PriorForm::PeakNormalized
             },
+            search: self.search,
+            snap_to_segment: !self.no_snap,
             ..DetectParams::default()
         }
     }
@@ -103,11 +122,12 @@ pub fn run(a: DetectArgs) -> Result<(), String> {
     let decode_ms = t0.elapsed().as_secs_f64() * 1e3;
     let out = detect(&registry, &[], &loaded.frame, &a.params()).map_err(|e| e.to_string())?;
     if let Some(path) = &a.annotate {
-        let img = depthprior::draw::overlay_detections(&loaded.rgb, &out.detections);
+        let segments = out.scene.as_ref().map_or(&[][..], |g| &g.segments[..]);
+        let img = depthprior::draw::overlay_scene(&loaded.rgb, segments, &out.detections);
         img.save(path)
             .map_err(|e| format!("{}: {e}", path.display()))?;
     }
-    let doc = output_json(&loaded.frame, &loaded.defaulted, &out, decode_ms);
+    let doc = output_json(&loaded.frame, &loaded.defaulted, &out, decode_ms, a.masks);
     println!(
         "{}",
         serde_json::to_string_pretty(&doc).expect("JSON of plain values")
@@ -143,6 +163,11 @@ mod tests {
         ])
         .unwrap();
         assert_eq!((a.params().max_detections, a.params().min_score), (7, 0.5));
+        let a = parse(&["--image", "f.png", "--search", "windows", "--no-snap"]).unwrap();
+        assert_eq!(a.params().search, SearchMode::Windows);
+        assert!(!a.params().snap_to_segment);
+        let e = parse(&["--image", "f.png", "--search", "bogus"]).unwrap_err();
+        assert!(e.to_string().contains("auto, regions, windows"), "{e}");
     }
 
     #[test]

@@ -4,9 +4,12 @@
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-use crate::detect::{DetectParams, DetectWarning, Detection};
+use crate::detect::{DetectOutput, DetectParams, DetectWarning, Detection, SearchMode};
+use crate::geometry::BBox;
 use crate::model::LoadedModel;
 use crate::prior::SizeDimension;
+use crate::raster::rle;
+use crate::scene::{SceneGeometry, Segment, SupportPlane};
 use crate::server::extract::DEEPSTACK_MIN_CONFIDENCE;
 
 /// Every error body.
@@ -41,6 +44,42 @@ fn default_nms_iou() -> f64 {
 
 fn default_use_prior() -> bool {
     DetectParams::default().use_prior
+}
+
+fn default_search() -> SearchDto {
+    DetectParams::default().search.into()
+}
+
+fn default_snap() -> bool {
+    DetectParams::default().snap_to_segment
+}
+
+fn default_masks() -> bool {
+    false
+}
+
+/// Where the detector looks: `auto` (the object segments that depth finds on a support
+/// surface, else everywhere), `regions` (only in and around those segments) or `windows` (the
+/// full multi-scale sliding-window search).
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, ToSchema, PartialEq, Eq)]
+#[serde(rename_all = "lowercase")]
+pub enum SearchDto {
+    /// Regions when depth finds a support surface with objects on it, else windows.
+    Auto,
+    /// Only windows in and around the object segments.
+    Regions,
+    /// The full sliding-window search.
+    Windows,
+}
+
+impl From<SearchMode> for SearchDto {
+    fn from(m: SearchMode) -> Self {
+        match m {
+            SearchMode::Auto => SearchDto::Auto,
+            SearchMode::Regions => SearchDto::Regions,
+            SearchMode::Windows => SearchDto::Windows,
+        }
+    }
 }
 
 /// Detection parameters: the `params` JSON part, the same keys as plain form fields, or the
@@ -89,6 +128,19 @@ pub struct ParamsDto {
     pub camera_pitch_deg: Option<f64>,
     /// Deadline for queue wait plus detection, milliseconds, 1 ..= 600000.
     pub timeout_ms: Option<u64>,
+    /// Where to look: `auto`, `regions` or `windows` (see [`SearchDto`]); any other value is
+    /// `invalid_parameter`.
+    #[schema(value_type = Option<SearchDto>, default = default_search)]
+    pub search: Option<String>,
+    /// Attach each detection's segment mask (COCO RLE) to `/v1/detect` answers. No effect on
+    /// the DeepStack routes.
+    #[schema(default = default_masks)]
+    pub masks: Option<bool>,
+    /// In a region search, report a detection that overlaps an object segment's box by at
+    /// least IoU 0.5 with that segment's box; `false` keeps the window's own box (the 3D
+    /// measurements come either way).
+    #[schema(default = default_snap)]
+    pub snap: Option<bool>,
 }
 
 /// Multipart body of `POST /v1/detect` (documentation of the parts).
@@ -157,6 +209,47 @@ pub struct BBoxDto {
     pub y1: f32,
 }
 
+impl From<&BBox> for BBoxDto {
+    fn from(b: &BBox) -> Self {
+        BBoxDto {
+            x0: b.x0,
+            y0: b.y0,
+            x1: b.x1,
+            y1: b.y1,
+        }
+    }
+}
+
+/// A binary mask over the whole image, COCO run-length encoded (compressed `counts` string,
+/// as pycocotools' `maskUtils.encode` writes it; column-major runs, zeros first).
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct RleDto {
+    /// `[height, width]` of the image, pixels.
+    #[schema(example = json!([480, 640]))]
+    pub size: [usize; 2],
+    /// The compressed COCO RLE counts string.
+    pub counts: String,
+}
+
+impl RleDto {
+    /// The mask of `segment` in an image of `width × height` pixels.
+    pub fn of_segment(segment: &Segment, width: usize, height: usize) -> RleDto {
+        let crop_w = segment.mask_width;
+        let crop_h = segment.mask.len().checked_div(crop_w).unwrap_or(0);
+        let (x0, y0) = segment.mask_origin;
+        let crop = &segment.mask[..crop_w * crop_h];
+        let r = rle::encode_crop(crop, x0, y0, crop_w, crop_h, width, height);
+        RleDto {
+            size: [r.height, r.width],
+            counts: r.to_coco_string(),
+        }
+    }
+}
+
+fn finite3(v: Option<[f32; 3]>) -> Option<[f32; 3]> {
+    v.filter(|a| a.iter().all(|x| x.is_finite()))
+}
+
 /// One detection (the same record the CLI prints).
 #[derive(Clone, Debug, Serialize, Deserialize, ToSchema, PartialEq)]
 pub struct DetectionDto {
@@ -181,6 +274,26 @@ pub struct DetectionDto {
     pub size_m: Option<f32>,
     /// Fraction of the inner box with valid depth.
     pub depth_valid_fraction: f32,
+    /// 3D position `[x, y, z]`, metres, camera frame (x right, y down, z forward): its
+    /// segment's centroid, else the box centre back-projected at `depth_m`; `null` without
+    /// depth.
+    #[schema(example = json!([0.05, 0.12, 0.91]))]
+    pub position_m: Option<[f32; 3]>,
+    /// Height of its top above its support surface, metres (from its segment); `null`
+    /// without a segment.
+    pub height_above_support_m: Option<f32>,
+    /// `[width, length, height]` on its support surface, metres (from its segment; the
+    /// length is a lower bound, as the camera sees the near side only); `null` without a
+    /// segment.
+    #[schema(example = json!([0.08, 0.06, 0.11]))]
+    pub extent_m: Option<[f32; 3]>,
+    /// Id of its object segment (an index into the frame's segments: `segments_found`), when
+    /// its box overlaps that segment's box by IoU ≥ 0.5; `null` otherwise.
+    pub segment: Option<usize>,
+    /// Its segment's pixels over the whole image, COCO RLE: present only when the request
+    /// asked for `masks` and the detection has a segment.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub mask: Option<RleDto>,
 }
 
 impl From<&Detection> for DetectionDto {
@@ -189,18 +302,90 @@ impl From<&Detection> for DetectionDto {
             class: d.class.clone(),
             model: d.model.clone(),
             template: d.template.clone(),
-            bbox: BBoxDto {
-                x0: d.bbox.x0,
-                y0: d.bbox.y0,
-                x1: d.bbox.x1,
-                y1: d.bbox.y1,
-            },
+            bbox: BBoxDto::from(&d.bbox),
             score: d.score,
             appearance: d.appearance,
             prior: d.prior,
             depth_m: d.depth_m.filter(|v| v.is_finite()),
             size_m: d.size_m.filter(|v| v.is_finite()),
             depth_valid_fraction: d.depth_valid_fraction,
+            position_m: finite3(d.position_m),
+            height_above_support_m: d.height_above_support_m.filter(|v| v.is_finite()),
+            extent_m: finite3(d.extent_m),
+            segment: d.segment,
+            mask: None,
+        }
+    }
+}
+
+impl DetectionDto {
+    /// The wire form of `d`, with its segment's mask (an image of `width × height` pixels)
+    /// when `masks` is set and the detection has a segment in `scene`.
+    pub fn with_mask(
+        d: &Detection,
+        scene: Option<&SceneGeometry>,
+        masks: bool,
+        width: usize,
+        height: usize,
+    ) -> DetectionDto {
+        let mask = d
+            .segment
+            .filter(|_| masks)
+            .and_then(|id| scene?.segments.iter().find(|s| s.id == id))
+            .map(|s| RleDto::of_segment(s, width, height));
+        DetectionDto {
+            mask,
+            ..DetectionDto::from(d)
+        }
+    }
+}
+
+/// A support surface (table, floor, shelf) that depth found, or the one the request gave.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct SupportPlaneDto {
+    /// The plane `[a, b, c, d]`, camera frame, metres: `a·x + b·y + c·z + d = 0`, unit normal
+    /// pointing up (away from the surface, toward the camera side).
+    pub coeffs: [f32; 4],
+    /// Given by the request (`floor_plane` or `camera_height_m`) rather than estimated.
+    pub given: bool,
+    /// Sampled depth pixels within the inlier distance of the plane.
+    pub inliers: usize,
+    /// Image box of those inliers, pixels (all zero when there are none).
+    pub footprint: BBoxDto,
+}
+
+impl From<&SupportPlane> for SupportPlaneDto {
+    fn from(p: &SupportPlane) -> Self {
+        SupportPlaneDto {
+            coeffs: p.plane.coeffs,
+            given: p.given,
+            inliers: p.inliers,
+            footprint: BBoxDto::from(&p.footprint),
+        }
+    }
+}
+
+/// The scene fields of a detection answer: the search that ran, the support planes, the
+/// number of object segments.
+#[derive(Clone, Debug, PartialEq)]
+pub struct SceneSummary {
+    /// The search that ran.
+    pub search: SearchDto,
+    /// The support planes (none for a window search).
+    pub support_planes: Vec<SupportPlaneDto>,
+    /// Object segments found (0 for a window search).
+    pub segments_found: usize,
+}
+
+impl From<&DetectOutput> for SceneSummary {
+    fn from(out: &DetectOutput) -> Self {
+        let scene = out.scene.as_deref();
+        SceneSummary {
+            search: out.search.into(),
+            support_planes: scene.map_or(Vec::new(), |g| {
+                g.planes.iter().map(SupportPlaneDto::from).collect()
+            }),
+            segments_found: scene.map_or(0, |g| g.segments.len()),
         }
     }
 }
@@ -232,6 +417,8 @@ pub struct TimingMs {
     pub decode: f64,
     /// Edges, distance transform, integral images.
     pub features: f64,
+    /// Scene geometry: 3D points, support planes, object segments (0 for a window search).
+    pub scene: f64,
     /// Window search.
     pub search: f64,
     /// Non-maximum suppression.
@@ -274,8 +461,9 @@ impl CameraDto {
 /// Something about the input that changed how the answer was made.
 #[derive(Clone, Debug, Serialize, Deserialize, ToSchema, PartialEq)]
 pub struct WarningDto {
-    /// Stable `snake_case` code: `depth_missing` (no depth was sent) or `depth_unusable`
-    /// (fewer than 5 % of the depth pixels are valid).
+    /// Stable `snake_case` code: `depth_missing` (no depth was sent), `depth_unusable`
+    /// (fewer than 5 % of the depth pixels are valid) or `no_support_surface` (`auto` search:
+    /// depth shows no support surface with objects on it, so the full window search ran).
     #[schema(example = "depth_missing")]
     pub code: String,
     /// One sentence for people.
@@ -315,6 +503,15 @@ pub struct DetectResponse {
     /// What the caller should know about this answer (missing or unusable depth); always
     /// present, often empty.
     pub warnings: Vec<WarningDto>,
+    /// The search that ran: `regions` (around the object segments) or `windows` (the full
+    /// sliding-window search); `auto` resolves to one of them.
+    #[schema(example = "regions")]
+    pub search: SearchDto,
+    /// The support planes the scene analysis found (and the one the request gave), largest
+    /// first; empty for a window search.
+    pub support_planes: Vec<SupportPlaneDto>,
+    /// Number of object segments found on the support planes (0 for a window search).
+    pub segments_found: usize,
 }
 
 /// One DeepStack prediction.

@@ -14,7 +14,7 @@ use futures_util::StreamExt;
 
 use super::dto::{DetectJsonRequest, ParamsDto};
 use super::error::{ApiError, ErrorCode};
-use crate::detect::DetectParams;
+use crate::detect::{DetectParams, SearchMode};
 use crate::geometry::{Camera, PartialCamera, Plane};
 use crate::model::Registry;
 use crate::raster::decode::{decode_depth, decode_image, DecodeError, DepthSpec, Limits};
@@ -113,6 +113,8 @@ const NUMBER_KEYS: &[&str] = &[
     "camera_pitch_deg",
 ];
 const INT_KEYS: &[&str] = &["max_detections", "timeout_ms"];
+const BOOL_KEYS: &[&str] = &["use_prior", "masks", "snap"];
+const SEARCH_VALUES: &str = "auto, regions, windows";
 
 fn bad_param(field: &str, msg: impl std::fmt::Display) -> ApiError {
     ApiError::new(ErrorCode::InvalidParameter, format!("{field}: {msg}"))
@@ -136,12 +138,15 @@ fn form_value(key: &str, text: &str) -> Result<Option<serde_json::Value>, ApiErr
             .map_err(|_| bad_param(key, format!("must be a non-negative integer (got {t:?})")))?;
         return Ok(Some(Value::from(v)));
     }
-    match key {
-        "use_prior" => match t.to_ascii_lowercase().as_str() {
+    if BOOL_KEYS.contains(&key) {
+        return match t.to_ascii_lowercase().as_str() {
             "true" | "1" | "yes" | "on" => Ok(Some(Value::Bool(true))),
             "false" | "0" | "no" | "off" => Ok(Some(Value::Bool(false))),
             _ => Err(bad_param(key, format!("must be true or false (got {t:?})"))),
-        },
+        };
+    }
+    match key {
+        "search" => Ok(Some(Value::String(t.to_string()))),
         "models" => Ok(Some(Value::Array(
             t.split(',')
                 .map(str::trim)
@@ -218,7 +223,8 @@ pub async fn parse_multipart(
         let known = matches!(name.as_str(), "image" | "depth" | "params")
             || NUMBER_KEYS.contains(&name.as_str())
             || INT_KEYS.contains(&name.as_str())
-            || matches!(name.as_str(), "use_prior" | "models" | "floor_plane")
+            || BOOL_KEYS.contains(&name.as_str())
+            || matches!(name.as_str(), "models" | "floor_plane" | "search")
             || (kind == RouteKind::DeepStack
                 && matches!(name.as_str(), "min_confidence" | "api_key"));
         if !known {
@@ -370,6 +376,8 @@ pub struct Resolved {
     pub baseline_m: Option<f32>,
     /// The request's deadline budget.
     pub timeout: Option<Duration>,
+    /// Attach each detection's segment mask to the answer.
+    pub masks: bool,
 }
 
 fn finite_f32(field: &str, v: f64) -> Result<f32, ApiError> {
@@ -516,6 +524,15 @@ impl Resolved {
                 ))
             }
         };
+        let search = match p.search.as_deref() {
+            None => defaults.search,
+            Some(s) => SearchMode::parse(s.trim()).ok_or_else(|| {
+                bad_param(
+                    "search",
+                    format!("must be one of {SEARCH_VALUES} (got {s:?})"),
+                )
+            })?,
+        };
         let mut models = Vec::new();
         if let Some(names) = &p.models {
             if !(names.is_empty() || (names.len() == 1 && names[0] == "all")) {
@@ -544,6 +561,8 @@ impl Resolved {
                 nms_iou,
                 use_prior: p.use_prior.unwrap_or(defaults.use_prior),
                 floor_plane,
+                search,
+                snap_to_segment: p.snap.unwrap_or(defaults.snap_to_segment),
                 ..defaults
             },
             models,
@@ -554,6 +573,7 @@ impl Resolved {
             depth_scale,
             baseline_m,
             timeout,
+            masks: p.masks.unwrap_or(false),
         })
     }
 

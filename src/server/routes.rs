@@ -41,10 +41,14 @@ fn json_response<T: serde::Serialize>(status: StatusCode, v: &T) -> Response {
 /// What a detection job hands back.
 struct JobOutput {
     detections: Vec<Detection>,
+    /// The wire form of `detections` (with masks when asked for); `/v1/detect` only.
+    wire: Vec<DetectionDto>,
+    scene: SceneSummary,
     models: Vec<ModelRef>,
     image: ImageSize,
     decode_ms: f64,
     features_ms: f64,
+    scene_ms: f64,
     search_ms: f64,
     nms_ms: f64,
     estimated_floor: Option<[f32; 4]>,
@@ -57,9 +61,14 @@ fn ms(d: Duration) -> f64 {
     d.as_secs_f64() * 1e3
 }
 
-/// The shared overlay (`crate::draw`, the same as `detect --annotate`), encoded as PNG.
-fn overlay_png(rgb: &image::RgbImage, dets: &[Detection]) -> Result<Vec<u8>, String> {
-    let img = crate::draw::overlay_detections(rgb, dets);
+/// The shared overlay (`crate::draw`, the same as `detect --annotate`): the scene's object
+/// segments, then the detections' boxes, encoded as PNG.
+fn overlay_png(
+    rgb: &image::RgbImage,
+    segments: &[crate::scene::Segment],
+    dets: &[Detection],
+) -> Result<Vec<u8>, String> {
+    let img = crate::draw::overlay_scene(rgb, segments, dets);
     let mut out = Vec::new();
     image::DynamicImage::ImageRgb8(img)
         .write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)
@@ -138,15 +147,15 @@ fn run_job(input: JobInput) -> Result<JobOutput, ApiError> {
     if Instant::now() >= deadline {
         return Err(deadline_err());
     }
-    let out =
-        (input.detector)(&input.registry, &r.models, &dec.frame, &r.detect).map_err(
-            |e| match e {
-                DetectError::DeadlineExceeded { .. } => deadline_err(),
-                DetectError::Cancelled { .. } => cancelled_err(),
-                other => ApiError::internal(other),
-            },
-        )?;
-    let mut detections = out.detections;
+    let mut out = (input.detector)(&input.registry, &r.models, &dec.frame, &r.detect).map_err(
+        |e| match e {
+            DetectError::DeadlineExceeded { .. } => deadline_err(),
+            DetectError::Cancelled { .. } => cancelled_err(),
+            other => ApiError::internal(other),
+        },
+    )?;
+    let summary = SceneSummary::from(&out);
+    let mut detections = std::mem::take(&mut out.detections);
     // The contract is score descending; enforce it here too (DeepStack clients rely on it).
     detections.sort_by(|a, b| b.score.total_cmp(&a.score));
     let idx: Vec<usize> = if r.models.is_empty() {
@@ -164,20 +173,33 @@ fn run_job(input: JobInput) -> Result<JobOutput, ApiError> {
             }
         })
         .collect();
+    let segments = out.scene.as_ref().map_or(&[][..], |g| &g.segments[..]);
     let png = if input.annotate {
-        Some(overlay_png(&dec.rgb, &detections).map_err(ApiError::internal)?)
+        Some(overlay_png(&dec.rgb, segments, &detections).map_err(ApiError::internal)?)
     } else {
         None
     };
+    let (w, h) = (dec.frame.gray.width, dec.frame.gray.height);
+    let wire = if input.kind == RouteKind::Detect && !input.annotate {
+        detections
+            .iter()
+            .map(|d| DetectionDto::with_mask(d, out.scene.as_deref(), r.masks, w, h))
+            .collect()
+    } else {
+        Vec::new()
+    };
     Ok(JobOutput {
         image: ImageSize {
-            width: dec.frame.gray.width as u32,
-            height: dec.frame.gray.height as u32,
+            width: w as u32,
+            height: h as u32,
         },
+        scene: summary,
         detections,
+        wire,
         models,
         decode_ms,
         features_ms: out.timing.features_ms,
+        scene_ms: out.timing.scene_ms,
         search_ms: out.timing.search_ms,
         nms_ms: out.timing.nms_ms,
         estimated_floor: out.estimated_floor.map(|p| p.coeffs),
@@ -383,11 +405,12 @@ async fn detect_common(
     m.queue_wait.observe(queue.as_secs_f64());
     m.decode.observe(out.decode_ms / 1e3);
     m.detect
-        .observe((out.features_ms + out.search_ms + out.nms_ms) / 1e3);
+        .observe((out.features_ms + out.scene_ms + out.search_ms + out.nms_ms) / 1e3);
     let timing = TimingMs {
         queue: ms(queue),
         decode: out.decode_ms,
         features: out.features_ms,
+        scene: out.scene_ms,
         search: out.search_ms,
         nms: out.nms_ms,
         total: 0.0,
@@ -442,11 +465,14 @@ pub async fn detect(State(state): State<AppState>, req: Request) -> Response {
                 request_id: current_request_id(),
                 models: out.models,
                 image: out.image,
-                detections: out.detections.iter().map(DetectionDto::from).collect(),
+                detections: out.wire,
                 timing_ms: timing,
                 estimated_floor: out.estimated_floor,
                 camera: out.camera,
                 warnings: out.warnings,
+                search: out.scene.search,
+                support_planes: out.scene.support_planes,
+                segments_found: out.scene.segments_found,
             };
             state
                 .metrics()

@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 use axum::body::Body;
 use axum::http::{header, Request, StatusCode};
 use depthprior::chamfer::{ChamferModel, ChamferParams, Edgel, Logistic, Template};
-use depthprior::detect::{DetectError, DetectOutput, Detection};
+use depthprior::detect::{DetectError, DetectOutput, Detection, SearchMode};
 use depthprior::geometry::BBox;
 use depthprior::model::{LoadedModel, ModelBody, Registry};
 use depthprior::prior::{SizeDimension, SizePrior};
@@ -114,6 +114,8 @@ pub(crate) fn empty_output() -> DetectOutput {
         stats: Default::default(),
         estimated_floor: None,
         warnings: Vec::new(),
+        search: SearchMode::Windows,
+        scene: None,
     }
 }
 
@@ -132,6 +134,10 @@ pub(crate) fn fixed_detector() -> DetectFn {
             depth_m: None,
             size_m: None,
             depth_valid_fraction: 0.0,
+            segment: None,
+            position_m: None,
+            height_above_support_m: None,
+            extent_m: None,
         };
         Ok(DetectOutput {
             detections: vec![mk(0.3, 1.0), mk(0.9, 5.0), mk(0.6, 9.0)],
@@ -530,6 +536,10 @@ pub(crate) fn recording_detector(calls: Arc<std::sync::Mutex<Vec<Call>>>) -> Det
                 depth_m: None,
                 size_m: None,
                 depth_valid_fraction: 0.0,
+                segment: None,
+                position_m: None,
+                height_above_support_m: None,
+                extent_m: None,
             })
             .collect();
         Ok(DetectOutput {
@@ -1736,4 +1746,360 @@ async fn cors_only_when_configured() {
     )
     .await;
     assert!(r.headers.get(header::ACCESS_CONTROL_ALLOW_ORIGIN).is_none());
+}
+
+// ---------------------------------------------------------------- scene fields (search, masks)
+
+/// A small synthetic table-top frame as the upload parts: the RGB image as PNG, the depth as a
+/// 16-bit PNG in millimetres, and the intrinsics as form fields.
+struct TabletopUpload {
+    rgb: Vec<u8>,
+    depth: Vec<u8>,
+    camera: depthprior::geometry::Camera,
+    width: usize,
+    height: usize,
+}
+
+fn tabletop_upload(i: usize) -> TabletopUpload {
+    use depthprior::synth::tabletop::{generate_tabletop, TabletopConfig};
+    let cfg = TabletopConfig {
+        width: 320,
+        height: 240,
+        ..TabletopConfig::default()
+    };
+    let f = generate_tabletop(&cfg, i);
+    let mut rgb = Vec::new();
+    image::DynamicImage::ImageRgb8(f.rgb.clone())
+        .write_to(&mut std::io::Cursor::new(&mut rgb), image::ImageFormat::Png)
+        .unwrap();
+    let (w, h) = (f.depth.width, f.depth.height);
+    let mm =
+        image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(w as u32, h as u32, |x, y| {
+            let z = f.depth.data[y as usize * w + x as usize];
+            image::Luma([(z * 1000.0).round().clamp(0.0, 65535.0) as u16])
+        });
+    let mut depth = Vec::new();
+    image::DynamicImage::ImageLuma16(mm)
+        .write_to(
+            &mut std::io::Cursor::new(&mut depth),
+            image::ImageFormat::Png,
+        )
+        .unwrap();
+    TabletopUpload {
+        rgb,
+        depth,
+        camera: f.camera,
+        width: w,
+        height: h,
+    }
+}
+
+impl TabletopUpload {
+    /// A `/v1/detect` (or DeepStack) request: image, depth, intrinsics, then `extra` fields.
+    fn request(&self, path: &str, extra: &[(&str, &str)]) -> Request<Body> {
+        let c = self.camera;
+        let cam: Vec<(&str, String)> = vec![
+            ("fx", c.fx.to_string()),
+            ("fy", c.fy.to_string()),
+            ("cx", c.cx.to_string()),
+            ("cy", c.cy.to_string()),
+        ];
+        let mut parts: Vec<(&str, Option<&str>, &[u8])> = vec![
+            ("image", Some("rgb.png"), &self.rgb),
+            ("depth", Some("depth.png"), &self.depth),
+        ];
+        parts.extend(cam.iter().map(|(k, v)| (*k, None, v.as_bytes())));
+        parts.extend(extra.iter().map(|(k, v)| (*k, None, v.as_bytes())));
+        mp_request(path, multipart(&parts))
+    }
+
+    /// The scene the server computes from these bytes (the same decoding, the same analysis).
+    fn scene(&self) -> depthprior::scene::SceneGeometry {
+        use depthprior::raster::decode::{decode_depth, DepthSpec, Limits};
+        let spec = DepthSpec {
+            depth_scale: None,
+            baseline_m: None,
+            fx: Some(self.camera.fx),
+        };
+        let d = decode_depth(&self.depth, &spec, &Limits::default()).unwrap();
+        depthprior::scene::SceneGeometry::analyse(
+            Some(&d),
+            &self.camera,
+            None,
+            &depthprior::scene::SceneParams::default(),
+        )
+    }
+}
+
+/// Large enough for the table-top uploads.
+fn scene_config() -> ServerConfig {
+    ServerConfig {
+        max_body_bytes: 4 << 20,
+        request_timeout: Duration::from_secs(30),
+        ..test_config()
+    }
+}
+
+/// The real detector with the fixture square models: the scene it found, and the detections
+/// the models found (possibly none on a table-top frame), plus one detection per segment so that
+/// the masks of segment detections are always exercised on the real scene.
+fn real_detector_plus_segments() -> DetectFn {
+    Arc::new(|reg: &Registry, models: &[usize], frame, params| {
+        let mut out = depthprior::detect::detect(reg, models, frame, params)?;
+        let segs = out
+            .scene
+            .as_ref()
+            .map_or(Vec::new(), |g| g.segments.clone());
+        for s in segs.iter().take(3) {
+            out.detections.push(Detection {
+                class: reg.models[0].class.clone(),
+                model: reg.models[0].name.clone(),
+                template: "segment".into(),
+                bbox: s.bbox,
+                score: 0.5,
+                appearance: 0.5,
+                prior: 1.0,
+                depth_m: Some(s.mean_depth_m),
+                size_m: None,
+                depth_valid_fraction: s.valid_fraction,
+                segment: Some(s.id),
+                position_m: Some(s.centroid_m),
+                height_above_support_m: Some(s.height_above_support_m),
+                extent_m: Some(s.extent_m),
+            });
+        }
+        Ok(out)
+    })
+}
+
+/// Check every detection's scene fields; return how many masks were checked against the
+/// segment's pixels.
+fn check_detection_scene_fields(
+    v: &Value,
+    up: &TabletopUpload,
+    scene: &depthprior::scene::SceneGeometry,
+    masks: bool,
+) -> usize {
+    use depthprior::raster::rle::Rle;
+    let mut checked = 0;
+    for d in v["detections"].as_array().unwrap() {
+        for k in [
+            "position_m",
+            "height_above_support_m",
+            "extent_m",
+            "segment",
+        ] {
+            assert!(d.get(k).is_some(), "detection.{k} missing: {d}");
+        }
+        let Some(id) = d["segment"].as_u64() else {
+            assert!(d.get("mask").is_none(), "a mask without a segment: {d}");
+            continue;
+        };
+        assert_eq!(d["position_m"].as_array().map(Vec::len), Some(3), "{d}");
+        assert_eq!(d["extent_m"].as_array().map(Vec::len), Some(3), "{d}");
+        assert!(d["height_above_support_m"].as_f64().is_some(), "{d}");
+        if !masks {
+            assert!(d.get("mask").is_none(), "a mask not asked for: {d}");
+            continue;
+        }
+        let m = &d["mask"];
+        assert_eq!(
+            m["size"],
+            serde_json::json!([up.height, up.width]),
+            "mask size is [h, w]"
+        );
+        let rle = Rle::from_coco_string(m["counts"].as_str().unwrap(), up.height, up.width)
+            .expect("the counts string decodes");
+        assert!(rle.area() > 0, "empty mask for segment {id}");
+        let seg = scene
+            .segments
+            .iter()
+            .find(|s| s.id as u64 == id)
+            .expect("the segment exists");
+        let bits = rle.decode();
+        for y in 0..up.height {
+            for x in 0..up.width {
+                assert_eq!(
+                    bits[y * up.width + x],
+                    seg.contains_pixel(x, y),
+                    "segment {id} pixel ({x}, {y})"
+                );
+            }
+        }
+        assert_eq!(rle.area() as usize, seg.pixels);
+        checked += 1;
+    }
+    checked
+}
+
+#[tokio::test]
+async fn region_search_answers_planes_segments_and_masks() {
+    let up = tabletop_upload(0);
+    let scene = up.scene();
+    assert!(
+        !scene.segments.is_empty(),
+        "the table-top frame has segments"
+    );
+
+    // The real detector and models: the answer's scene fields.
+    let s = state_with(scene_config(), None).await;
+    let r = call(
+        &s,
+        up.request("/v1/detect", &[("search", "regions"), ("masks", "true")]),
+    )
+    .await;
+    let v = ok_json(&r, "search=regions");
+    assert_eq!(v["search"], "regions");
+    let planes = v["support_planes"].as_array().unwrap();
+    assert!(!planes.is_empty(), "no support plane: {v}");
+    for p in planes {
+        assert_eq!(p["coeffs"].as_array().map(Vec::len), Some(4), "{p}");
+        assert_eq!(p["given"], false);
+        assert!(p["inliers"].as_u64().is_some_and(|n| n > 0), "{p}");
+        for k in ["x0", "y0", "x1", "y1"] {
+            assert!(p["footprint"][k].as_f64().is_some(), "footprint.{k}: {p}");
+        }
+    }
+    assert_eq!(
+        v["segments_found"].as_u64(),
+        Some(scene.segments.len() as u64)
+    );
+    assert!(v["timing_ms"]["scene"].as_f64().is_some_and(|t| t >= 0.0));
+    check_detection_scene_fields(&v, &up, &scene, true);
+
+    // Detections that have segments carry their masks, which decode to the segment's pixels.
+    let s = state_with(scene_config(), Some(real_detector_plus_segments())).await;
+    let r = call(
+        &s,
+        up.request("/v1/detect", &[("search", "regions"), ("masks", "true")]),
+    )
+    .await;
+    let v = ok_json(&r, "masks=true");
+    let checked = check_detection_scene_fields(&v, &up, &scene, true);
+    assert!(checked >= 1, "no mask was checked: {v}");
+    // Without `masks`, the same detections have no mask.
+    let r = call(&s, up.request("/v1/detect", &[("search", "regions")])).await;
+    let v = ok_json(&r, "masks default");
+    check_detection_scene_fields(&v, &up, &scene, false);
+}
+
+#[tokio::test]
+async fn window_search_answers_no_planes_and_bad_values_name_the_field() {
+    let up = tabletop_upload(0);
+    let s = state_with(scene_config(), Some(real_detector_plus_segments())).await;
+    let r = call(
+        &s,
+        up.request("/v1/detect", &[("search", "windows"), ("masks", "true")]),
+    )
+    .await;
+    let v = ok_json(&r, "search=windows");
+    assert_eq!(v["search"], "windows");
+    assert_eq!(v["support_planes"], serde_json::json!([]));
+    assert_eq!(v["segments_found"], 0);
+    for d in v["detections"].as_array().unwrap() {
+        assert!(d["segment"].is_null() && d.get("mask").is_none(), "{d}");
+    }
+    // `auto` on a table top resolves to regions; `snap=false` is accepted.
+    let r = call(
+        &s,
+        up.request("/v1/detect", &[("search", "auto"), ("snap", "false")]),
+    )
+    .await;
+    assert_eq!(ok_json(&r, "search=auto")["search"], "regions");
+
+    for (key, value, needle) in [
+        ("search", "bogus", "auto, regions, windows"),
+        ("masks", "maybe", "true or false"),
+        ("snap", "2", "true or false"),
+    ] {
+        let r = call(&s, up.request("/v1/detect", &[(key, value)])).await;
+        assert_eq!(error_code(&r, StatusCode::BAD_REQUEST), "invalid_parameter");
+        let msg = r.json()["error"].as_str().unwrap().to_string();
+        assert!(msg.starts_with(&format!("{key}:")), "{msg}");
+        assert!(msg.contains(needle), "{msg}");
+    }
+    // The same in the `params` JSON part.
+    let img = gray_png(40, 30);
+    let r = call(
+        &s,
+        image_request(
+            "/v1/detect",
+            &img,
+            &[("params", None, br#"{"search": "bogus"}"#)],
+        ),
+    )
+    .await;
+    assert_eq!(error_code(&r, StatusCode::BAD_REQUEST), "invalid_parameter");
+    assert!(r.json()["error"].as_str().unwrap().contains("search"));
+}
+
+#[tokio::test]
+async fn deepstack_answers_keep_their_shape_with_a_region_search() {
+    let up = tabletop_upload(0);
+    let s = state_with(scene_config(), Some(real_detector_plus_segments())).await;
+    for path in ["/v1/vision/detection", "/v1/vision/custom/box"] {
+        let r = call(
+            &s,
+            up.request(
+                path,
+                &[
+                    ("search", "regions"),
+                    ("masks", "true"),
+                    ("min_confidence", "0.1"),
+                ],
+            ),
+        )
+        .await;
+        let v = ok_json(&r, path);
+        assert_deepstack_keys(&v);
+        let preds = v["predictions"].as_array().unwrap();
+        assert!(!preds.is_empty(), "{path}: {v}");
+        for p in preds {
+            let keys: HashSet<&str> = p.as_object().unwrap().keys().map(|k| k.as_str()).collect();
+            let want: HashSet<&str> = ["label", "confidence", "x_min", "y_min", "x_max", "y_max"]
+                .into_iter()
+                .collect();
+            assert_eq!(keys, want, "{path}");
+        }
+    }
+}
+
+#[tokio::test]
+async fn annotated_overlay_tints_the_segments() {
+    let up = tabletop_upload(0);
+    let s = state_with(scene_config(), Some(real_detector_plus_segments())).await;
+    let png = |r: Resp| {
+        assert_eq!(
+            r.status,
+            StatusCode::OK,
+            "{}",
+            String::from_utf8_lossy(&r.body)
+        );
+        assert_eq!(r.headers[header::CONTENT_TYPE], "image/png");
+        image::load_from_memory(&r.body).unwrap().to_rgb8()
+    };
+    let regions = png(call(
+        &s,
+        up.request("/v1/detect?annotate=true", &[("search", "regions")]),
+    )
+    .await);
+    let windows = png(call(
+        &s,
+        up.request("/v1/detect?annotate=true", &[("search", "windows")]),
+    )
+    .await);
+    assert_eq!(regions.dimensions(), (up.width as u32, up.height as u32));
+    assert_eq!(windows.dimensions(), regions.dimensions());
+    // The segments are tinted (and only in the region search's overlay).
+    let scene = up.scene();
+    let seg = &scene.segments[0];
+    let (ox, oy) = seg.mask_origin;
+    let k = seg.mask.iter().position(|&m| m).unwrap();
+    let (x, y) = (
+        (ox + k % seg.mask_width) as u32,
+        (oy + k / seg.mask_width) as u32,
+    );
+    let original = image::load_from_memory(&up.rgb).unwrap().to_rgb8();
+    assert_ne!(regions.get_pixel(x, y), original.get_pixel(x, y));
+    assert_ne!(regions, windows);
 }
