@@ -270,8 +270,8 @@ pub fn draw_segments(img: &mut RgbImage, segments: &[crate::scene::Segment]) {
                 continue;
             }
             let p = img.get_pixel_mut(x as u32, y as u32);
-            for c in 0..3 {
-                p.0[c] = ((p.0[c] as u16 + t[c] as u16) / 2) as u8;
+            for (v, tc) in p.0.iter_mut().zip(t) {
+                *v = ((*v as u16 + tc as u16) / 2) as u8;
             }
         }
         draw_bbox(img, &s.bbox, 1, Rgb(t));

@@ -598,20 +598,20 @@ async fn detect_answer_echoes_the_camera_and_the_warnings() {
         v["warnings"],
         serde_json::json!([{"code": missing.code(), "message": missing.message()}])
     );
-    let r = call(
-        &s,
+    let wall = depth_png(40, 30, 1500);
+    let on_wall = |extra: (&'static str, &'static [u8])| {
         mp_request(
             "/v1/detect",
             multipart(&[
                 ("image", Some("a.png"), &img),
-                ("depth", Some("d.png"), &depth_png(40, 30, 1500)),
-                (
-                    "params",
-                    None,
-                    br#"{"fx": 500, "fy": 510, "cx": 20, "cy": 15}"#,
-                ),
+                ("depth", Some("d.png"), &wall),
+                (extra.0, None, extra.1),
             ]),
-        ),
+        )
+    };
+    let r = call(
+        &s,
+        on_wall(("params", br#"{"fx": 500, "fy": 510, "cx": 20, "cy": 15}"#)),
     )
     .await;
     let v = r.json();
@@ -619,6 +619,15 @@ async fn detect_answer_echoes_the_camera_and_the_warnings() {
         v["camera"],
         serde_json::json!({"fx": 500.0, "fy": 510.0, "cx": 20.0, "cy": 15.0, "defaulted": []})
     );
+    // A flat wall has no support surface: `auto` says so, and ran the window search.
+    let none = depthprior::detect::DetectWarning::NoSupportSurface;
+    assert_eq!(
+        v["warnings"],
+        serde_json::json!([{"code": none.code(), "message": none.message()}])
+    );
+    assert_eq!(v["search"], "windows");
+    let r = call(&s, on_wall(("search", b"windows"))).await;
+    let v = ok_json(&r, "search=windows");
     assert_eq!(v["warnings"], serde_json::json!([]), "present and empty");
 }
 
@@ -1760,6 +1769,13 @@ struct TabletopUpload {
     height: usize,
 }
 
+fn png_of(img: image::DynamicImage) -> Vec<u8> {
+    let mut out = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)
+        .unwrap();
+    out
+}
+
 fn tabletop_upload(i: usize) -> TabletopUpload {
     use depthprior::synth::tabletop::{generate_tabletop, TabletopConfig};
     let cfg = TabletopConfig {
@@ -1768,23 +1784,13 @@ fn tabletop_upload(i: usize) -> TabletopUpload {
         ..TabletopConfig::default()
     };
     let f = generate_tabletop(&cfg, i);
-    let mut rgb = Vec::new();
-    image::DynamicImage::ImageRgb8(f.rgb.clone())
-        .write_to(&mut std::io::Cursor::new(&mut rgb), image::ImageFormat::Png)
-        .unwrap();
     let (w, h) = (f.depth.width, f.depth.height);
-    let mm =
-        image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_fn(w as u32, h as u32, |x, y| {
-            let z = f.depth.data[y as usize * w + x as usize];
-            image::Luma([(z * 1000.0).round().clamp(0.0, 65535.0) as u16])
-        });
-    let mut depth = Vec::new();
-    image::DynamicImage::ImageLuma16(mm)
-        .write_to(
-            &mut std::io::Cursor::new(&mut depth),
-            image::ImageFormat::Png,
-        )
-        .unwrap();
+    let mm = image::ImageBuffer::from_fn(w as u32, h as u32, |x, y| {
+        let z = f.depth.data[y as usize * w + x as usize];
+        image::Luma([(z * 1000.0).round().clamp(0.0, 65535.0) as u16])
+    });
+    let rgb = png_of(image::DynamicImage::ImageRgb8(f.rgb.clone()));
+    let depth = png_of(image::DynamicImage::ImageLuma16(mm));
     TabletopUpload {
         rgb,
         depth,
@@ -1965,7 +1971,9 @@ async fn region_search_answers_planes_segments_and_masks() {
         Some(scene.segments.len() as u64)
     );
     assert!(v["timing_ms"]["scene"].as_f64().is_some_and(|t| t >= 0.0));
-    check_detection_scene_fields(&v, &up, &scene, true);
+    // On this frame the square models find the box that segment 2 is: its mask is real.
+    let real = check_detection_scene_fields(&v, &up, &scene, true);
+    assert!(real >= 1, "no model detection with a segment: {v}");
 
     // Detections that have segments carry their masks, which decode to the segment's pixels.
     let s = state_with(scene_config(), Some(real_detector_plus_segments())).await;
