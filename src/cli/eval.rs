@@ -127,6 +127,9 @@ pub struct EvalArgs {
     /// Keep the window's own box in a region search, rather than its segment's box.
     #[arg(long)]
     pub no_snap: bool,
+    /// In a region search, also answer with windows not tied to a segment.
+    #[arg(long)]
+    pub keep_untied: bool,
     /// Write the JSON report here.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -652,6 +655,7 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                 fusion: Fusion::Separate,
                 search: run.search,
                 snap_to_segment: !a.no_snap,
+                require_segment: !a.keep_untied,
                 ..DetectParams::default()
             };
             for tf in data.frames.iter().filter(|f| test.contains(&f.id)) {

@@ -71,6 +71,10 @@ pub struct DetectParams {
     /// [`SNAP_IOU`] with that segment's box (the segment's mask bounds), and give it the
     /// segment's 3D measurements. Off = the window's own box (the 3D facts still come).
     pub snap_to_segment: bool,
+    /// In a region search, answer only with detections tied to a segment (box IoU ≥
+    /// [`SNAP_IOU`]): one hypothesis per (model, segment) after NMS, rather than every
+    /// window scored inside the regions.
+    pub require_segment: bool,
 }
 
 /// A detection is tied to the segment whose box it overlaps most, if by at least this IoU.
@@ -135,6 +139,7 @@ impl Default for DetectParams {
             cancel,
             search: SearchMode::default(),
             snap_to_segment: true,
+            require_segment: true,
         }
     }
 }
@@ -431,12 +436,12 @@ pub fn detect(
                 if let Some(map) = map {
                     c.score = map.apply(c.score);
                 }
-                if params.snap_to_segment {
-                    if let Some(seg) = best_segment(segments, &c.bbox) {
-                        c.bbox = seg.bbox;
-                    }
+                let seg = best_segment(segments, &c.bbox);
+                if let (true, Some(seg)) = (params.snap_to_segment, seg) {
+                    c.bbox = seg.bbox;
                 }
-                (c.score >= floor).then_some(c)
+                let tied = seg.is_some() || !(params.require_segment && mode == SearchMode::Regions);
+                (c.score >= floor && tied).then_some(c)
             })
             .collect();
         all.push((i, cands));

@@ -146,11 +146,21 @@ impl SceneGeometry {
             (depth, camera)
         };
         let cloud = PointCloud::new(d, cam);
-        let planes = support::find_support_planes(d, cam, &cloud, given, &p.support);
+        let mut planes = support::find_support_planes(d, cam, &cloud, given, &p.support);
         let (mut segments, small_labels) = segments::segment(&cloud, &planes, &p.segments);
         let labels = if k > 1 {
             for s in &mut segments {
                 upscale(s, k, depth.width, depth.height);
+            }
+            let kf = k as f32;
+            for pl in &mut planes {
+                let f = pl.footprint;
+                pl.footprint = crate::geometry::BBox::new(
+                    f.x0 * kf,
+                    f.y0 * kf,
+                    (f.x1 * kf).min(depth.width as f32),
+                    (f.y1 * kf).min(depth.height as f32),
+                );
             }
             (0..depth.width * depth.height)
                 .map(|i| small_labels[(i / depth.width / k) * d.width + (i % depth.width) / k])

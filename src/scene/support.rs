@@ -60,9 +60,10 @@ pub struct SupportPlane {
     pub plane: Plane,
     /// Given by the caller rather than estimated.
     pub given: bool,
-    /// Sampled pixels within the inlier distance (every `step`-th pixel in x and y).
+    /// Sampled pixels within the inlier distance (every `step`-th pixel of the analysed
+    /// resolution in x and y).
     pub inliers: usize,
-    /// Image box of those inliers, pixels; empty when there are none.
+    /// Image box of those inliers, full-resolution pixels; empty when there are none.
     pub footprint: BBox,
     /// Convex hull of the inliers on the plane, in the plane's `(u, v)` coordinates,
     /// counter-clockwise; fewer than 3 points when the inliers are fewer or collinear (then a
