@@ -440,7 +440,8 @@ pub fn detect(
                 if let (true, Some(seg)) = (params.snap_to_segment, seg) {
                     c.bbox = seg.bbox;
                 }
-                let tied = seg.is_some() || !(params.require_segment && mode == SearchMode::Regions);
+                let tied =
+                    seg.is_some() || !(params.require_segment && mode == SearchMode::Regions);
                 (c.score >= floor && tied).then_some(c)
             })
             .collect();

@@ -14,9 +14,6 @@
 pub mod segments;
 pub mod support;
 
-#[cfg(test)]
-mod scene_tests;
-
 use std::time::Instant;
 
 pub use segments::{Segment, SegmentKind, SegmentParams};

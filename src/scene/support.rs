@@ -236,7 +236,28 @@ pub fn find_support_planes(
             let above = a[3] - b[3];
             cos >= p.parallel_cos && above > 0.0 && above <= p.max_raise_m
         });
-        if raised {
+        // Nor is a plane most of whose inliers stand on an earlier surface (inside its hull,
+        // at most `max_raise_m` above it): a tilted plane through box tops and the wall's foot.
+        let on_earlier = {
+            let (mut n, mut standing) = (0usize, 0usize);
+            for y in (0..cloud.height).step_by(step) {
+                for x in (0..cloud.width).step_by(step) {
+                    let Some(pt) = cloud.points[y * cloud.width + x] else {
+                        continue;
+                    };
+                    if fit.plane.height(pt).abs() > p.inlier_dist_m {
+                        continue;
+                    }
+                    n += 1;
+                    standing += planes.iter().any(|q| {
+                        let h = q.plane.height(pt);
+                        h > p.inlier_dist_m && h <= p.max_raise_m && q.contains(pt)
+                    }) as usize;
+                }
+            }
+            2 * standing > n
+        };
+        if raised || on_earlier {
             break;
         }
         // Remove this plane's inliers before looking for the next.

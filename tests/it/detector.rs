@@ -90,6 +90,16 @@ fn test_frames() -> &'static Vec<SynthFrame> {
     F.get_or_init(|| generate(&test_cfg(), 8))
 }
 
+/// The detector's defaults, but the full window search: these scenes' objects float in front
+/// of the table (no support surface under them), so they pin the window search; the region
+/// search has its own scenes in `regions.rs`.
+fn windows() -> DetectParams {
+    DetectParams {
+        search: depthprior::detect::SearchMode::Windows,
+        ..DetectParams::default()
+    }
+}
+
 /// The settings these scenes were designed for: their objects float in front of the table
 /// (no support surface under them), so they pin the full window search; the region search
 /// has its own scenes in `regions.rs`.
@@ -98,8 +108,7 @@ fn params(use_prior: bool) -> DetectParams {
         min_score: 0.001,
         max_detections: 50,
         use_prior,
-        search: depthprior::detect::SearchMode::Windows,
-        ..DetectParams::default()
+        ..windows()
     }
 }
 
@@ -286,7 +295,7 @@ fn depth_guided_search_evaluates_far_fewer_windows_and_keeps_recall() {
     let cfg = test_cfg();
     let p = |use_prior| DetectParams {
         use_prior,
-        ..DetectParams::default()
+        ..windows()
     };
     let (mut eval_with, mut eval_without) = (0u64, 0u64);
     let (mut found_with, mut found_without, mut total) = (0, 0, 0);
@@ -411,7 +420,7 @@ fn score_calibration_maps_scores_and_keeps_pruning_exact() {
     let p = DetectParams {
         min_score: 0.3,
         max_detections: 1000,
-        ..DetectParams::default()
+        ..windows()
     };
     let raw = detect(
         registry(),
@@ -563,7 +572,7 @@ fn fused_scores_do_not_depend_on_min_score() {
             min_score,
             max_detections: 1000,
             fusion,
-            ..DetectParams::default()
+            ..windows()
         };
         detect(&reg, &[], &frame, &p).expect("detect")
     };
@@ -694,7 +703,7 @@ fn without_depth_the_best_score_matches_its_cross_validated_precision() {
         &frame,
         &DetectParams {
             min_score: 0.001,
-            ..DetectParams::default()
+            ..windows()
         },
     )
     .expect("detect");
@@ -736,7 +745,7 @@ fn a_higher_min_score_only_filters() {
             let p = DetectParams {
                 min_score,
                 max_detections: 1000,
-                ..DetectParams::default()
+                ..windows()
             };
             keyed(&detect(registry(), &[], &frame, &p).expect("detect"))
         };
@@ -759,7 +768,7 @@ fn a_higher_min_score_only_filters() {
         let p = DetectParams {
             min_score,
             max_detections: 1000,
-            ..DetectParams::default()
+            ..windows()
         };
         keyed(&detect(&reg, &[], &frame, &p).expect("detect"))
     };

@@ -7,6 +7,7 @@ mod fuzz;
 mod layering;
 mod regions;
 mod reliability;
+mod scene;
 mod server;
 
 #[global_allocator]

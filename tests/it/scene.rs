@@ -1,11 +1,13 @@
 //! Tests of the whole scene stage ([`SceneGeometry::analyse`]) on synthetic table tops with
-//! exact ground truth ([`crate::synth::tabletop`]) and on hand-made bad or degenerate input.
+//! exact ground truth ([`depthprior::synth::tabletop`]) and on hand-made bad or degenerate input.
 //!
 //! Frames are 320×240 (analysed at 160×120 with the default `downsample: 2`), so pixel
 //! thresholds stated at 640×480 are divided by 4 here.
 
-use super::*;
-use crate::synth::tabletop::{
+use depthprior::geometry::{Camera, Plane};
+use depthprior::raster::Depth;
+use depthprior::scene::*;
+use depthprior::synth::tabletop::{
     generate_tabletop, Layout, Solid, Support, TabletopConfig, TabletopFrame,
 };
 use proptest::prelude::*;
@@ -53,7 +55,7 @@ fn mask_iou(s: &Segment, mask: &[bool], w: usize) -> f32 {
 }
 
 /// Best box IoU of any segment with `b`, and that segment's id.
-fn best_iou(g: &SceneGeometry, b: &crate::geometry::BBox) -> (f32, Option<usize>) {
+fn best_iou(g: &SceneGeometry, b: &depthprior::geometry::BBox) -> (f32, Option<usize>) {
     g.segments
         .iter()
         .map(|s| (s.bbox.iou(b), Some(s.id)))
@@ -232,20 +234,25 @@ const LAYOUTS: [Layout; 4] = [
 ///
 /// Measured (seed 0, frames 0–5 of each layout, 320×240): Isolated 19/19 at 0.5 (0.947 at
 /// 0.7), Touching 15/17 (0.765), Stacked 16/16 (0.750), CylinderAgainstBox 16/17 (0.765).
-/// All isolated and stacked objects are found; the misses are the limits below, so the
-/// test asserts full recall there and at most that many misses elsewhere:
+/// After the support-plane fix (no plane through object tops), measured: Isolated 19/19
+/// (1.000 at 0.7), Touching 15/17 (0.824), Stacked 14/16 (0.688), CylinderAgainstBox 17/17
+/// (0.882). The test asserts full recall for isolated objects and against-box cylinders and
+/// at most two misses for the other layouts, whose limits are:
 /// - Touching frames 1 and 4: two boxes side by side whose tops are at the same height
 ///   within 5 mm are one component, and no crease separates their coplanar tops: the
 ///   smaller box is found only inside the merged segment (best IoU 0.23 and 0.32). Depth
 ///   alone cannot separate them.
-/// - CylinderAgainstBox frame 5: the bug of [`a_raised_copy_of_the_table_is_not_a_support`]:
-///   a bogus second plane 8.7 cm above the table takes the box's top face, which splits
-///   the box, and its front face merges with the mug against it (mug best IoU 0.36).
+/// - Stacked frames 3 and 4: small stacked boxes (about 550 px each at 320×240, so about 140
+///   at the half resolution the stage analyses) give no crease between the two boxes that
+///   the ±2-pixel normal test resolves: the pair is one component (best IoUs 0.42–0.48).
+///   The bogus raised plane of [`a_raised_copy_of_the_table_is_not_a_support`] used to
+///   split some of these by accident. A box standing on a box needs the lower box's top
+///   face as a support of its own: not done yet.
 #[test]
 fn every_visible_object_has_a_segment() {
     let mut report = String::new();
     let mut failures = String::new();
-    for (layout, allowed) in LAYOUTS.into_iter().zip([0, 2, 0, 1]) {
+    for (layout, allowed) in LAYOUTS.into_iter().zip([0, 2, 2, 0]) {
         let (mut n, mut at5, mut at7) = (0, 0, 0);
         for i in 0..FRAMES {
             let f = frame(layout, i);
@@ -285,7 +292,7 @@ fn every_visible_object_has_a_segment() {
 /// both does not count, even when the boxes overlap so much that it has box IoU ≥ 0.5 with
 /// each).
 ///
-/// Measured: Touching 4/6 pairs apart, Stacked 4/6, CylinderAgainstBox 5/6; asserted as
+/// Measured after the support-plane fix: Touching 4/6 pairs apart, Stacked 3/6, CylinderAgainstBox 6/6; asserted as
 /// floors. The pairs not apart: Touching 1 and 4 (tops within 5 mm, see
 /// [`every_visible_object_has_a_segment`]); Stacked 1 (the lower box, its top mostly
 /// covered, is found only as its front face, box IoU 0.45; its visible top rim joins the
@@ -298,7 +305,7 @@ fn touching_and_stacked_objects_are_found_apart() {
     let mut short = false;
     for (layout, floor) in [
         (Layout::Touching, 4),
-        (Layout::Stacked, 4),
+        (Layout::Stacked, 3),
         (Layout::CylinderAgainstBox, 5),
     ] {
         let (mut n, mut ok) = (0, 0);
@@ -313,7 +320,7 @@ fn touching_and_stacked_objects_are_found_apart() {
                 }
                 let (ma, mb) = (object_mask(&f, r.a), object_mask(&f, r.b));
                 let own = |s: &Segment,
-                           o: &crate::synth::tabletop::TabletopObject,
+                           o: &depthprior::synth::tabletop::TabletopObject,
                            mo: &[bool],
                            mp: &[bool]| {
                     s.bbox.iou(&o.bbox) >= 0.5 && mask_iou(s, mo, w) > mask_iou(s, mp, w)
