@@ -91,15 +91,12 @@ impl Regions {
 
     /// Whether any `w × h` window may be scored: false when the size alone rules out every
     /// box (IoU ≤ the ratio of the smaller area to the larger, and an inside window has at
-    /// most the box's area).
+    /// most the box's area and at least `min_inside_area` of it).
     pub fn allows_size(&self, w: f32, h: f32) -> bool {
         let wa = w * h;
         self.boxes.iter().any(|b| {
             let ba = b.area();
-            let fits = w <= b.width() && h <= b.height();
-            wa.min(ba) >= self.min_iou * wa.max(ba)
-                || (fits && wa >= self.min_inside_area * ba)
-                || (wa <= ba && wa >= self.min_inside_area * ba)
+            wa.min(ba) >= self.min_iou * wa.max(ba) || (wa <= ba && wa >= self.min_inside_area * ba)
         })
     }
 

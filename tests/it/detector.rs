@@ -360,7 +360,7 @@ fn detections_json(out: &DetectOutput) -> serde_json::Value {
     )
 }
 
-pub(crate) fn close(a: &serde_json::Value, b: &serde_json::Value) -> bool {
+fn close(a: &serde_json::Value, b: &serde_json::Value) -> bool {
     use serde_json::Value::*;
     match (a, b) {
         (Number(x), Number(y)) => {
@@ -385,25 +385,29 @@ fn golden_detections_on_fixed_scenes() {
         let out = run(&frame_of(s, &cfg), true);
         let mut got = detections_json(&out);
         got.as_array_mut().unwrap().truncate(10);
-        let path = golden_path(&format!("synth_{i}.json"));
-        if std::env::var_os("UPDATE_GOLDEN").is_some() {
-            std::fs::create_dir_all(path.parent().unwrap()).unwrap();
-            std::fs::write(&path, serde_json::to_string_pretty(&got).unwrap()).unwrap();
-            continue;
-        }
-        let want: serde_json::Value = serde_json::from_str(
-            &std::fs::read_to_string(&path)
-                .unwrap_or_else(|e| panic!("{}: {e}; run with UPDATE_GOLDEN=1", path.display())),
-        )
-        .unwrap();
-        assert!(
-            close(&got, &want),
-            "frame {i} differs from {}:\n got {}\nwant {}",
-            path.display(),
-            got,
-            want
-        );
+        check_golden(&format!("synth_{i}.json"), &got);
     }
+}
+
+/// Compare `got` with the golden file `tests/data/golden/{name}` (numbers to 1e-4 relative),
+/// or write it when `UPDATE_GOLDEN` is set.
+pub(crate) fn check_golden(name: &str, got: &serde_json::Value) {
+    let path = golden_path(name);
+    if std::env::var_os("UPDATE_GOLDEN").is_some() {
+        std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+        std::fs::write(&path, serde_json::to_string_pretty(got).unwrap()).unwrap();
+        return;
+    }
+    let want: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(&path)
+            .unwrap_or_else(|e| panic!("{}: {e}; run with UPDATE_GOLDEN=1", path.display())),
+    )
+    .unwrap();
+    assert!(
+        close(got, &want),
+        "output differs from {}:\n got {got}\nwant {want}",
+        path.display()
+    );
 }
 
 /// A calibrated model reports `cal(raw)` for exactly the windows whose raw score reaches the

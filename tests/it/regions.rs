@@ -1,8 +1,6 @@
 //! The depth-first search on ray-cast table-top scenes (objects standing on a support plane):
 //! where it looks, what it reports, when it falls back to the window search.
 
-use std::path::PathBuf;
-
 use depthprior::detect::{detect, DetectOutput, DetectParams, DetectWarning, SearchMode};
 use depthprior::raster::{Depth, Frame};
 use depthprior::synth::tabletop::{generate_tabletop, TabletopConfig};
@@ -137,23 +135,9 @@ fn golden_region_detections_on_table_scenes() {
                 })
             })
             .collect();
-        let got = serde_json::Value::Array(got);
-        let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-            .join("tests/data/golden")
-            .join(format!("tabletop_{i}.json"));
-        if std::env::var_os("UPDATE_GOLDEN").is_some() {
-            std::fs::write(&path, serde_json::to_string_pretty(&got).unwrap()).unwrap();
-            continue;
-        }
-        let want: serde_json::Value = serde_json::from_str(
-            &std::fs::read_to_string(&path)
-                .unwrap_or_else(|e| panic!("{}: {e}; run with UPDATE_GOLDEN=1", path.display())),
-        )
-        .unwrap();
-        assert!(
-            super::detector::close(&got, &want),
-            "table frame {i} differs from {}:\n got {got}\nwant {want}",
-            path.display()
+        super::detector::check_golden(
+            &format!("tabletop_{i}.json"),
+            &serde_json::Value::Array(got),
         );
     }
 }
