@@ -177,6 +177,10 @@ pub struct ChannelTables {
     pub sum: SumTable,
     /// Σ v², when the channel's features need a std.
     pub sq: Option<SumTable>,
+    /// Where the tables' pixel (0, 0) lies on the channel's pyramid level: `(0, 0)` for a
+    /// whole frame, the crop's corner for [`ChannelSet::compute_within`]. Rectangles are
+    /// given in the level's pixels and shifted here.
+    pub origin: (usize, usize),
 }
 
 /// A pixel rectangle `[x0, x1) × [y0, y1)` at full resolution.
@@ -217,9 +221,30 @@ impl Rect {
 }
 
 impl ChannelTables {
+    /// Rectangle `r` (level pixels) in the tables' own pixels; `r` must lie in the part the
+    /// tables cover.
+    #[inline]
+    pub fn local(&self, r: Rect) -> Rect {
+        let (ox, oy) = self.origin;
+        Rect {
+            x0: r.x0 - ox,
+            y0: r.y0 - oy,
+            x1: r.x1 - ox,
+            y1: r.y1 - oy,
+        }
+    }
+
+    /// Σ v over `r` (level pixels).
+    #[inline]
+    pub fn sum_over(&self, r: Rect) -> f64 {
+        let r = self.local(r);
+        self.sum.sum(r.x0, r.y0, r.x1, r.y1)
+    }
+
     /// Mean and standard deviation (population) of the channel over `r` (level coordinates).
     #[inline]
     pub fn mean_std(&self, r: Rect) -> (f64, f64) {
+        let r = self.local(r);
         let n = r.area() as f64;
         let s = self.sum.sum(r.x0, r.y0, r.x1, r.y1);
         let mean = s / n;
@@ -247,6 +272,9 @@ pub struct ChannelSet {
     pub level_sizes: Vec<(usize, usize)>,
     /// Time spent building the summed-area tables, ms (part of the compute time).
     pub integrals_ms: f64,
+    /// The full-resolution windows the tables can score: the whole frame, or the part given
+    /// to [`ChannelSet::compute_within`].
+    pub covers: Rect,
 }
 
 /// A float raster used internally (one pyramid level or one channel).
@@ -305,7 +333,15 @@ pub fn gabor_response(k: usize, o: usize, u: f32, v: f32) -> f32 {
     let vr = -u * s + v * c;
     let sr = 0.1497 * f;
     let st = 0.169 * f;
-    (-(ur - f) * (ur - f) / (2.0 * sr * sr) - vr * vr / (2.0 * st * st)).exp()
+    let e = -(ur - f) * (ur - f) / (2.0 * sr * sr) - vr * vr / (2.0 * st * st);
+    // Most of the frequency plane lies far out on the Gaussian's tails: below e^-40 (4e-18,
+    // under f32's resolution of any sum it joins) the response is 0, and the `exp` (most of
+    // this function's time) is skipped.
+    if e < -40.0 {
+        0.0
+    } else {
+        e.exp()
+    }
 }
 
 /// In-place 2-D FFT of a `w × h` row-major complex buffer (rows, then columns via transpose).
@@ -414,38 +450,138 @@ pub fn hog_bin(a: f32, n: usize) -> usize {
     ((a / std::f32::consts::PI * n as f32) as usize).min(n - 1)
 }
 
+/// Margin, in a level's pixels, around the part of a pyramid level that a Gabor channel is
+/// computed on for [`ChannelSet::compute_within`]: three times the widest spatial σ of the
+/// filter bank, where its envelope has fallen to about 1 %. The widest is the lower
+/// frequency f = [`GABOR_F0`]/√2, with σ = 1/(2π · 0.1497 · f) ≈ 6 px (see [`gabor_response`]).
+pub const GABOR_MARGIN_PX: usize = 18;
+
+/// Margin for grey and gradient channels: central differences read one pixel either side.
+pub const LOCAL_MARGIN_PX: usize = 2;
+
+/// The part of pyramid level `l` (size `lw × lh`) that holds the full-resolution rectangle
+/// `r`, widened by `margin` level pixels, clipped to the level; with `fft`, widened further
+/// to a length an FFT does fast.
+fn level_crop(r: Rect, l: u32, (lw, lh): (usize, usize), margin: usize, fft: bool) -> Rect {
+    let s = 1usize << l;
+    let x0 = (r.x0 / s).min(lw.saturating_sub(1)).saturating_sub(margin);
+    let y0 = (r.y0 / s).min(lh.saturating_sub(1)).saturating_sub(margin);
+    let x1 = (r.x1.div_ceil(s) + margin).min(lw);
+    let y1 = (r.y1.div_ceil(s) + margin).min(lh);
+    let (x0, x1) = if fft {
+        fft_friendly(x0, x1, lw)
+    } else {
+        (x0, x1)
+    };
+    let (y0, y1) = if fft {
+        fft_friendly(y0, y1, lh)
+    } else {
+        (y0, y1)
+    };
+    Rect { x0, y0, x1, y1 }
+}
+
+/// Widen `[lo, hi)` inside `[0, n)` to a length whose prime factors are 2, 3 and 5 (an FFT
+/// of a length with a large prime factor is many times slower). Unchanged when none fits.
+pub fn fft_friendly(lo: usize, hi: usize, n: usize) -> (usize, usize) {
+    let smooth = |mut k: usize| {
+        for p in [2, 3, 5] {
+            while k > 0 && k % p == 0 {
+                k /= p;
+            }
+        }
+        k == 1
+    };
+    let Some(len) = (hi - lo..=n).find(|&k| smooth(k)) else {
+        return (lo, hi);
+    };
+    let lo = lo.min(n - len);
+    (lo, lo + len)
+}
+
+/// The part `r` of a plane.
+fn crop_plane(p: &Plane2, r: Rect) -> Plane2 {
+    let mut data = Vec::with_capacity((r.x1 - r.x0) * (r.y1 - r.y0));
+    for y in r.y0..r.y1 {
+        data.extend_from_slice(&p.data[y * p.width + r.x0..y * p.width + r.x1]);
+    }
+    Plane2 {
+        width: r.x1 - r.x0,
+        height: r.y1 - r.y0,
+        data,
+    }
+}
+
 impl ChannelSet {
     /// Compute the channels `ids` of `gray` and their tables. Duplicates are ignored; the
     /// gradient-magnitude normaliser is added when any HOG channel is requested.
     pub fn compute(gray: &Gray, ids: &[ChannelId]) -> ChannelSet {
+        ChannelSet::compute_within(gray, ids, None)
+    }
+
+    /// As [`ChannelSet::compute`], but when `within` is given, for windows inside it only
+    /// (full-resolution pixels): each channel is computed on that part of its pyramid level,
+    /// widened by the filter's support ([`crop_margin`]). The pyramid itself is the whole
+    /// frame's, so levels line up exactly. Inside the part, grey and gradient channels are
+    /// exact; a Gabor response differs from the whole frame's only by what its filter's tail
+    /// reaches beyond the margin (the FFT convolution wraps around the crop, as it wraps
+    /// around the frame), and the region search uses this to skip most of the frame.
+    pub fn compute_within(gray: &Gray, ids: &[ChannelId], within: Option<Rect>) -> ChannelSet {
         let mut ids: Vec<ChannelId> = ids.to_vec();
         if ids.iter().any(|c| matches!(c, ChannelId::Hog { .. })) {
             ids.push(ChannelId::GradMag);
         }
         ids.sort();
         ids.dedup();
+        let (w, h) = (gray.width, gray.height);
+        let covers = within.unwrap_or(Rect {
+            x0: 0,
+            y0: 0,
+            x1: w,
+            y1: h,
+        });
         let max_level = ids.iter().map(|c| c.level()).max().unwrap_or(0);
         let pyr = pyramid(gray, max_level);
         let level_sizes: Vec<(usize, usize)> = pyr.iter().map(|p| (p.width, p.height)).collect();
+        // The part of each level a channel is computed on (level pixels): Gabor channels with
+        // their filter's margin, FFT-friendly; grey and gradients with one pixel to spare.
+        let crop = |l: usize, margin: usize, fft: bool| match within {
+            None => Rect {
+                x0: 0,
+                y0: 0,
+                x1: level_sizes[l].0,
+                y1: level_sizes[l].1,
+            },
+            Some(r) => level_crop(r, l as u32, level_sizes[l], margin, fft),
+        };
+        let local = crop(0, LOCAL_MARGIN_PX, false);
+        let local_plane = crop_plane(&pyr[0], local);
         let mut planner = FftPlanner::<f32>::new();
-        let mut spectra: Vec<Option<Vec<Complex<f32>>>> = vec![None; pyr.len()];
+        let mut spectra: Vec<Option<(Rect, Plane2, Vec<Complex<f32>>)>> = vec![None; pyr.len()];
         let needs_grad = ids
             .iter()
             .any(|c| matches!(c, ChannelId::Hog { .. } | ChannelId::GradMag));
-        let grads = needs_grad.then(|| gradients(gray));
-        let (w, h) = (gray.width, gray.height);
+        let grads = needs_grad.then(|| {
+            gradients(&Gray {
+                width: local_plane.width,
+                height: local_plane.height,
+                data: local_plane.data.clone(),
+            })
+        });
         let mut tables = Vec::with_capacity(ids.len());
         let mut integrals_ms = 0.0;
         for id in ids {
-            let (cw, ch, vals): (usize, usize, Vec<f32>) = match id {
-                ChannelId::Grey => (w, h, gray.data.clone()),
+            let (part, vals): (Rect, Vec<f32>) = match id {
+                ChannelId::Grey => (local, local_plane.data.clone()),
                 ChannelId::Gabor { scale, orientation } => {
                     let l = id.level() as usize;
-                    let p = &pyr[l];
                     if spectra[l].is_none() {
-                        spectra[l] = Some(spectrum(&mut planner, p));
+                        let c = crop(l, GABOR_MARGIN_PX, true);
+                        let p = crop_plane(&pyr[l], c);
+                        let spec = spectrum(&mut planner, &p);
+                        spectra[l] = Some((c, p, spec));
                     }
-                    let spec = spectra[l].as_ref().expect("just set");
+                    let (c, p, spec) = spectra[l].as_ref().expect("just set");
                     let v = gabor_from_spectrum(
                         &mut planner,
                         spec,
@@ -454,7 +590,7 @@ impl ChannelSet {
                         scale as usize,
                         orientation as usize,
                     );
-                    (p.width, p.height, v)
+                    (*c, v)
                 }
                 ChannelId::Hog { set, bin } => {
                     let (mag, ang) = grads.as_ref().expect("computed when HOG requested");
@@ -470,20 +606,26 @@ impl ChannelSet {
                             }
                         })
                         .collect();
-                    (w, h, v)
+                    (local, v)
                 }
                 ChannelId::GradMag => {
                     let (mag, _) = grads.as_ref().expect("computed when HOG requested");
-                    (w, h, mag.clone())
+                    (local, mag.clone())
                 }
             };
+            let (cw, ch) = (part.x1 - part.x0, part.y1 - part.y0);
             let ti = std::time::Instant::now();
             let sum = SumTable::new(cw, ch, &vals, false);
             let sq = id
                 .needs_squares()
                 .then(|| SumTable::new(cw, ch, &vals, true));
             integrals_ms += ti.elapsed().as_secs_f64() * 1e3;
-            tables.push(ChannelTables { id, sum, sq });
+            tables.push(ChannelTables {
+                id,
+                sum,
+                sq,
+                origin: (part.x0, part.y0),
+            });
         }
         ChannelSet {
             width: w,
@@ -491,6 +633,7 @@ impl ChannelSet {
             tables,
             level_sizes,
             integrals_ms,
+            covers,
         }
     }
 
@@ -574,6 +717,124 @@ mod tests {
             width: w,
             height: h,
             data,
+        }
+    }
+
+    /// A smooth scene with edges (blobs and a ramp) plus mild noise: Gabor responses with
+    /// structure at every scale, unlike pure noise.
+    fn scene_gray(w: usize, h: usize) -> Gray {
+        let n = noise_gray(w, h, 5);
+        let data = (0..w * h)
+            .map(|i| {
+                let (x, y) = ((i % w) as f32, (i / w) as f32);
+                let blob = if ((x - 90.0).powi(2) + (y - 70.0).powi(2)).sqrt() < 25.0 {
+                    120.0
+                } else {
+                    0.0
+                };
+                let bar = if (150.0..170.0).contains(&x) {
+                    80.0
+                } else {
+                    0.0
+                };
+                0.3 * x + blob + bar + 0.1 * n.data[i]
+            })
+            .collect();
+        Gray {
+            width: w,
+            height: h,
+            data,
+        }
+    }
+
+    #[test]
+    fn channels_within_a_part_match_the_whole_frame_inside_it() {
+        let g = scene_gray(240, 180);
+        let ids = ChannelId::all();
+        let full = ChannelSet::compute(&g, &ids);
+        let within = Rect {
+            x0: 50,
+            y0: 40,
+            x1: 150,
+            y1: 120,
+        };
+        let part = ChannelSet::compute_within(&g, &ids, Some(within));
+        assert_eq!(part.covers, within);
+        let mut worst_gabor = 0.0f64;
+        for (tf, tp) in full.tables.iter().zip(&part.tables) {
+            assert_eq!(tf.id, tp.id);
+            let l = tf.id.level();
+            let (lw, lh) = full.level_sizes[l as usize];
+            // At full resolution the part is smaller than the frame (deeper levels of this
+            // small frame are all margin).
+            if l == 0 {
+                assert!(
+                    tp.sum.width < lw && tp.sum.height < lh,
+                    "{:?} not cropped",
+                    tf.id
+                );
+            }
+            let scale = tf.sum_over(Rect {
+                x0: 0,
+                y0: 0,
+                x1: lw,
+                y1: lh,
+            }) / (lw * lh) as f64;
+            for (x0, y0, x1, y1) in [(50, 40, 150, 120), (60, 50, 90, 80), (120, 90, 150, 120)] {
+                let r = Rect { x0, y0, x1, y1 }.at_level(l, lw, lh);
+                let (mf, sf) = tf.mean_std(r);
+                let (mp, sp) = tp.mean_std(r);
+                match tf.id {
+                    ChannelId::Gabor { .. } => {
+                        let d = ((mf - mp).abs()).max((sf - sp).abs()) / scale.max(1e-9);
+                        worst_gabor = worst_gabor.max(d);
+                    }
+                    _ => {
+                        let tol = 1e-9 * (1.0 + mf.abs());
+                        assert!((mf - mp).abs() < tol, "{:?} mean {mf} vs {mp}", tf.id);
+                        assert!((sf - sp).abs() < 1e-6 * (1.0 + sf), "{:?} std", tf.id);
+                    }
+                }
+            }
+        }
+        // What remains is the filters' tails beyond the margin, and the crop's wrap-around
+        // instead of the frame's.
+        eprintln!("largest Gabor difference: {worst_gabor:.5} of the channel's mean");
+        assert!(
+            worst_gabor < 0.02,
+            "Gabor part differs by {worst_gabor} of its mean"
+        );
+    }
+
+    #[test]
+    fn fft_friendly_lengths_hold_the_interval_and_have_small_factors() {
+        for n in [1usize, 7, 97, 160, 480, 641] {
+            for lo in (0..n).step_by(7) {
+                for hi in (lo + 1..=n).step_by(5) {
+                    let (a, b) = fft_friendly(lo, hi, n);
+                    assert!(
+                        a <= lo && hi <= b && b <= n,
+                        "{lo}..{hi} in {n} -> {a}..{b}"
+                    );
+                    let mut k = b - a;
+                    for p in [2, 3, 5] {
+                        while k % p == 0 {
+                            k /= p;
+                        }
+                    }
+                    // A 2-3-5 length unless none fits between hi - lo and n.
+                    let fits = (hi - lo..=n).any(|m| {
+                        let mut m = m;
+                        for p in [2, 3, 5] {
+                            while m % p == 0 {
+                                m /= p;
+                            }
+                        }
+                        m == 1
+                    });
+                    assert!(k == 1 || !fits, "{lo}..{hi} in {n} -> {a}..{b}");
+                }
+            }
         }
     }
 

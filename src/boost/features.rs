@@ -161,8 +161,8 @@ impl BoundFeature {
                 }
             }
             Stat::HogFraction => {
-                let b = t.sum.sum(r.x0, r.y0, r.x1, r.y1);
-                let m = set.tables[self.norm].sum.sum(r.x0, r.y0, r.x1, r.y1);
+                let b = t.sum_over(r);
+                let m = set.tables[self.norm].sum_over(r);
                 (b / (m + HOG_EPS * r.area() as f64)) as f32
             }
         }

@@ -39,7 +39,8 @@ use crate::prior::geometric::{measure, GeometricPriors, MeasureParams, PriorSwit
 use crate::raster::integral::DepthIntegrals;
 use crate::raster::Gray;
 use crate::window::{
-    check_deadline, Candidate, DetectError, FrameFeatures, Scorer, SearchParams, SearchStats,
+    check_deadline, Candidate, DetectError, FrameFeatures, Regions, Scorer, SearchParams,
+    SearchStats,
 };
 
 pub use adaboost::Stump;
@@ -315,7 +316,12 @@ pub fn search_windows(
                 };
                 if let Some(reg) = regions {
                     let b = BBox::new(x as f32, y as f32, (x + ww) as f32, (y + wh) as f32);
-                    if !reg.allows(&b) {
+                    // A window outside the part the channels cover is outside every region
+                    // by construction (`region_hull`); tested first, it keeps the tables'
+                    // crop offsets in range.
+                    let c = set.covers;
+                    let inside = r.x0 >= c.x0 && r.y0 >= c.y0 && r.x1 <= c.x1 && r.y1 <= c.y1;
+                    if !inside || !reg.allows(&b) {
                         st.outside_regions += 1;
                         continue;
                     }
@@ -377,6 +383,36 @@ pub fn search_windows(
     Ok((all, stats))
 }
 
+/// The smallest rectangle of a `w × h` frame that holds every window of `model` that
+/// `regions` can allow (from [`Regions::origin_bounds`]); `None` when none can be.
+pub fn region_hull(model: &BoostModel, regions: &Regions, w: usize, h: usize) -> Option<Rect> {
+    let mut hull: Option<[f32; 4]> = None;
+    for (ww, wh, _) in model.scan_sizes(w, h) {
+        let (wf, hf) = (ww as f32, wh as f32);
+        for [x_lo, x_hi, y_lo, y_hi] in regions.origin_bounds(wf, hf) {
+            let (x0, y0) = (x_lo.max(0.0), y_lo.max(0.0));
+            let (x1, y1) = (
+                x_hi.min((w - ww) as f32) + wf,
+                y_hi.min((h - wh) as f32) + hf,
+            );
+            if x0 + wf > x1 || y0 + hf > y1 {
+                continue;
+            }
+            hull = Some(match hull {
+                None => [x0, y0, x1, y1],
+                Some(u) => [u[0].min(x0), u[1].min(y0), u[2].max(x1), u[3].max(y1)],
+            });
+        }
+    }
+    let [x0, y0, x1, y1] = hull?;
+    Some(Rect {
+        x0: x0.floor() as usize,
+        y0: y0.floor() as usize,
+        x1: (x1.ceil() as usize).min(w),
+        y1: (y1.ceil() as usize).min(h),
+    })
+}
+
 /// Run the cascade over the frame's windows, with detailed statistics. The height prior uses
 /// `params.floor_plane` (neutral when `None`); estimating one is the caller's job, done once
 /// per frame by the facade ([`crate::prior::plane::estimate_support_plane`]).
@@ -389,7 +425,17 @@ pub fn search_detailed(
     let frame = feats.frame;
     let t0 = Instant::now();
     let ids = features::channels_for(&model.distinct_features());
-    let set = ChannelSet::compute(&frame.gray, &ids);
+    let (w, h) = (frame.gray.width, frame.gray.height);
+    // A region search computes the channels only on the part of the frame that its windows
+    // can reach (plus a margin), not on the whole frame: the Gabor filters by FFT are most
+    // of a boosted model's time.
+    let set = match params.regions.as_deref() {
+        None => ChannelSet::compute(&frame.gray, &ids),
+        Some(r) => match region_hull(model, r, w, h) {
+            Some(hull) => ChannelSet::compute_within(&frame.gray, &ids, Some(hull)),
+            None => return Ok((Vec::new(), BoostStats::default())),
+        },
+    };
     let channels_ms = t0.elapsed().as_secs_f64() * 1e3;
     check_deadline(params, start)?;
     let switches = if params.use_prior {
@@ -560,6 +606,71 @@ pub(crate) mod tests {
         )
         .unwrap();
         assert_eq!((c, st), (c2, st2));
+    }
+
+    #[test]
+    fn region_search_on_channels_within_the_regions_matches_the_whole_frame() {
+        // Grey and HOG features are exact on the part of the frame the regions reach, so a
+        // region search must give exactly what the same regions give on whole-frame channels.
+        let stumps: Vec<Stump> = [(0usize, 150.0f32), (196 + 1, 20.0), (5 * 196 + 140, 0.05)]
+            .iter()
+            .map(|&(feature, threshold)| Stump {
+                feature,
+                threshold,
+                polarity: 1,
+                alpha: 0.5,
+            })
+            .collect();
+        let model = toy_model(
+            stumps,
+            vec![Stage {
+                end: 3,
+                threshold: f32::NEG_INFINITY,
+            }],
+        );
+        let mut g = Gray::filled(160, 120, 40.0);
+        for (i, v) in g.data.iter_mut().enumerate() {
+            let (x, y) = (i % 160, i / 160);
+            if (70..100).contains(&x) && (40..80).contains(&y) {
+                *v = 200.0 + ((x * 7 + y * 3) % 23) as f32;
+            }
+        }
+        let frame = crate::raster::Frame::new(g, None, Camera::kinect_default(160, 120)).unwrap();
+        let feats = FrameFeatures::new(&frame);
+        let regions = std::sync::Arc::new(Regions::around(vec![BBox::new(72.0, 42.0, 98.0, 78.0)]));
+        let params = SearchParams {
+            min_score: 0.2,
+            regions: Some(std::sync::Arc::clone(&regions)),
+            ..SearchParams::default()
+        };
+        let (c, st) = search_detailed(&model, &feats, &params).unwrap();
+        let ids = features::channels_for(&model.distinct_features());
+        let whole = ChannelSet::compute(&frame.gray, &ids);
+        let input = SearchInput {
+            gray: &frame.gray,
+            depth: None,
+            camera: frame.camera,
+            plane: None,
+        };
+        let (c2, st2) = search_windows(
+            &model,
+            &whole,
+            &input,
+            0.2,
+            PriorSwitches::ALL,
+            &params,
+            Instant::now(),
+        )
+        .unwrap();
+        assert!(!c.is_empty(), "the object's windows score");
+        assert_eq!(c, c2);
+        assert_eq!(
+            (st.windows, st.outside_regions, st.candidates),
+            (st2.windows, st2.outside_regions, st2.candidates)
+        );
+        // The channels covered only the part of the frame the regions reach.
+        let hull = region_hull(&model, &regions, 160, 120).unwrap();
+        assert!(hull.area() < 160 * 120 / 2, "{hull:?}");
     }
 
     #[test]

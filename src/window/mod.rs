@@ -105,6 +105,128 @@ impl Regions {
     pub fn allows_rows(&self, y0: f32, h: f32) -> bool {
         self.boxes.iter().any(|b| y0 < b.y1 && y0 + h > b.y0)
     }
+
+    /// Where the top-left corner of a `w × h` window that [`Regions::allows`] may lie: one
+    /// rectangle `[x_lo, x_hi, y_lo, y_hi]` per box that a window of this size can pass. The
+    /// conditions are necessary, not sufficient (the caller still asks `allows`), so a search
+    /// can enumerate only these corners instead of testing every window of the frame.
+    ///
+    /// Why it holds: a window passes a box only if their intersection `i` reaches
+    /// `need` = the IoU bound `t·(wa + ba)/(1 + t)` (from `i ≥ t·(wa + ba − i)`), or, where the
+    /// inside rule can apply at this size, `min_inside · wa`. The intersection's height is at
+    /// most `min(h, bh)`, so its width is at least `need / min(h, bh)`, which bounds `x0`
+    /// from both sides of the box; the same for `y0`.
+    pub fn origin_bounds(&self, w: f32, h: f32) -> Vec<[f32; 4]> {
+        let wa = w * h;
+        // A relative slack against rounding in `allows`' float arithmetic.
+        const SLACK: f32 = 1e-3;
+        self.boxes
+            .iter()
+            .filter_map(|b| {
+                let (bw, bh) = (b.width(), b.height());
+                let ba = bw * bh;
+                if !(ba > 0.0 && wa > 0.0) {
+                    return None;
+                }
+                let t = self.min_iou;
+                let mut need = t * (wa + ba) / (1.0 + t);
+                // The inside rule needs i ≥ min_inside·wa with i ≤ ba, and wa ≥ min_inside_area·ba.
+                if ba >= self.min_inside * wa * (1.0 - SLACK)
+                    && wa >= self.min_inside_area * ba * (1.0 - SLACK)
+                {
+                    need = need.min(self.min_inside * wa);
+                }
+                let need = need * (1.0 - SLACK);
+                let kx = need / h.min(bh);
+                let ky = need / w.min(bw);
+                (kx <= w.min(bw) * (1.0 + SLACK) && ky <= h.min(bh) * (1.0 + SLACK))
+                    .then(|| [b.x0 - w + kx, b.x1 - kx, b.y0 - h + ky, b.y1 - ky])
+            })
+            .collect()
+    }
+
+    /// Which corners of a window grid may be allowed: `nx × ny` flags, row-major, for
+    /// `w × h` windows whose corners lie at `(gx·step, gy·step)` (see [`Regions::origin_bounds`]).
+    pub fn grid_mask(&self, w: f32, h: f32, step: usize, nx: usize, ny: usize) -> Vec<bool> {
+        let mut mask = vec![false; nx * ny];
+        if nx == 0 || ny == 0 {
+            return mask;
+        }
+        let s = step.max(1) as f32;
+        let span = |lo: f32, hi: f32, n: usize| -> Option<(usize, usize)> {
+            let a = (lo / s).ceil().max(0.0);
+            let b = (hi / s).floor().min((n - 1) as f32);
+            (a <= b).then_some((a as usize, b as usize))
+        };
+        for [x_lo, x_hi, y_lo, y_hi] in self.origin_bounds(w, h) {
+            let (Some((gx0, gx1)), Some((gy0, gy1))) = (span(x_lo, x_hi, nx), span(y_lo, y_hi, ny))
+            else {
+                continue;
+            };
+            for gy in gy0..=gy1 {
+                mask[gy * nx + gx0..=gy * nx + gx1].fill(true);
+            }
+        }
+        mask
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    fn arb_box() -> impl Strategy<Value = BBox> {
+        (0.0f32..120.0, 0.0f32..90.0, 2.0f32..80.0, 2.0f32..70.0)
+            .prop_map(|(x, y, w, h)| BBox::new(x, y, x + w, y + h))
+    }
+
+    proptest! {
+        /// Oracle: every integer corner whose window `allows` accepts lies in some rectangle
+        /// of `origin_bounds`, and in the grid mask when it is a grid corner.
+        #[test]
+        fn origin_bounds_contain_every_allowed_corner(
+            boxes in prop::collection::vec(arb_box(), 1..4),
+            w in 2usize..90,
+            h in 2usize..80,
+            step in 1usize..7,
+        ) {
+            let r = Regions::around(boxes);
+            let (wf, hf) = (w as f32, h as f32);
+            let rects = r.origin_bounds(wf, hf);
+            let (fw, fh) = (220usize, 180usize);
+            let nx = (fw - w) / step + 1;
+            let ny = (fh - h) / step + 1;
+            let mask = r.grid_mask(wf, hf, step, nx, ny);
+            for y0 in 0..=(fh - h) {
+                for x0 in 0..=(fw - w) {
+                    let win = BBox::new(x0 as f32, y0 as f32, (x0 + w) as f32, (y0 + h) as f32);
+                    if !r.allows(&win) {
+                        continue;
+                    }
+                    let (x, y) = (x0 as f32, y0 as f32);
+                    prop_assert!(
+                        rects.iter().any(|q| q[0] <= x && x <= q[1] && q[2] <= y && y <= q[3]),
+                        "corner ({x0}, {y0}) of a {w}x{h} window is allowed but outside {rects:?}"
+                    );
+                    if x0 % step == 0 && y0 % step == 0 {
+                        prop_assert!(mask[(y0 / step) * nx + x0 / step]);
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn origin_bounds_are_tight_enough_to_matter() {
+        // One 40×40 box in a 640×480 frame: a 40×40 window can only sit near it.
+        let r = Regions::around(vec![BBox::new(300.0, 200.0, 340.0, 240.0)]);
+        let mask = r.grid_mask(40.0, 40.0, 4, 151, 111);
+        let n = mask.iter().filter(|&&m| m).count();
+        assert!(n > 0 && n < 400, "{n} of {} corners kept", mask.len());
+        // A window far too large for the box is allowed nowhere.
+        assert!(r.origin_bounds(400.0, 400.0).is_empty());
+    }
 }
 
 impl Default for SearchParams {
