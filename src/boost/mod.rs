@@ -36,6 +36,7 @@ use rayon::prelude::*;
 
 use crate::geometry::{BBox, Camera, Plane};
 use crate::prior::geometric::{measure, GeometricPriors, MeasureParams, PriorSwitches};
+use crate::prior::{SizeDimension, SizePrior};
 use crate::raster::integral::DepthIntegrals;
 use crate::raster::Gray;
 use crate::window::{
@@ -383,6 +384,26 @@ pub fn search_windows(
     Ok((all, stats))
 }
 
+/// `model` with its real-size prior set from a caller's size prior: the measured dimension
+/// (width or height of the window, metres) takes the caller's mean and σ, and the other
+/// dimension's Gaussian is scaled by the same ratio of means, so the model's aspect stays.
+pub fn with_size_prior(model: &BoostModel, sp: SizePrior) -> BoostModel {
+    let mut m = model.clone();
+    if let Some(mut g) = m.priors.size {
+        let (k, other) = match sp.dimension {
+            SizeDimension::Width => (0, 1),
+            SizeDimension::Height => (1, 0),
+        };
+        let ratio = sp.mu_m / g[k].mu.max(f32::MIN_POSITIVE);
+        g[k].mu = sp.mu_m;
+        g[k].sigma = sp.sigma_m;
+        g[other].mu *= ratio;
+        g[other].sigma *= ratio;
+        m.priors.size = Some(g);
+    }
+    m
+}
+
 /// The smallest rectangle of a `w × h` frame that holds every window of `model` that
 /// `regions` can allow (from [`Regions::origin_bounds`]); `None` when none can be.
 pub fn region_hull(model: &BoostModel, regions: &Regions, w: usize, h: usize) -> Option<Rect> {
@@ -423,6 +444,16 @@ pub fn search_detailed(
 ) -> Result<(Vec<Candidate>, BoostStats), DetectError> {
     let start = Instant::now();
     let frame = feats.frame;
+    // The caller's size prior for this call, if any, replaces the model's (see
+    // [`with_size_prior`]).
+    let overridden;
+    let model = match params.size_prior {
+        Some(sp) if model.priors.size.is_some() => {
+            overridden = with_size_prior(model, sp);
+            &overridden
+        }
+        _ => model,
+    };
     let t0 = Instant::now();
     let ids = features::channels_for(&model.distinct_features());
     let (w, h) = (frame.gray.width, frame.gray.height);

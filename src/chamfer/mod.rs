@@ -15,6 +15,7 @@ pub mod build;
 pub mod calibrate;
 pub mod score;
 pub mod search;
+pub mod teach;
 pub mod template;
 
 pub use score::{ChamferParams, ChamferScore};

@@ -179,7 +179,14 @@ pub fn chamfer_search(
     feats: &FrameFeatures,
     params: &SearchParams,
 ) -> Result<(Vec<Candidate>, SearchStats), DetectError> {
-    let cf = feats.chamfer(&model.params.edges);
+    let cf = if params.silhouette {
+        match feats.silhouette() {
+            Some(cf) => cf,
+            None => return Ok((Vec::new(), SearchStats::default())),
+        }
+    } else {
+        feats.chamfer(&model.params.edges)
+    };
     let cf = &*cf;
     let frame = feats.frame;
     let (width, height) = (frame.gray.width, frame.gray.height);
@@ -199,7 +206,11 @@ pub fn chamfer_search(
                 .map(move |h| (ti, h))
         })
         .collect();
-    let prior = ScalePrior::new(model.size_prior, params.prior_form);
+    // The caller's size prior for this call, if any, replaces the model's.
+    let prior = ScalePrior::new(
+        params.size_prior.unwrap_or(model.size_prior),
+        params.prior_form,
+    );
     let results: Vec<(Vec<Candidate>, SearchStats)> = jobs
         .par_iter()
         .map(|&(ti, h)| {
@@ -572,6 +583,10 @@ impl Scorer for ChamferModel {
     /// The scale prior reads depth only, never a support plane.
     fn needs_support_plane(&self) -> bool {
         false
+    }
+
+    fn scores_edges(&self) -> bool {
+        true
     }
 
     /// Edges and their distance transform for this model's edge settings, once per frame.

@@ -1,5 +1,7 @@
 //! Silhouette templates: exterior contour edgels of a prototype, with orientations.
 
+use crate::raster::silhouette::{boundary_edgels, fill_holes};
+
 /// One template edgel, in template units: `u`, `v` are offsets from the template box's
 /// top-left corner divided by the box *height* (so `v ∈ [0, 1]`, `u ∈ [0, aspect]`).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -123,38 +125,7 @@ pub fn extract_template(
     }
     let bh = (by1 - by0) as f32;
     let bw = (bx1 - bx0) as f32;
-    let smooth = box_blur(width, height, &filled, 2);
-    let at = |x: usize, y: usize| smooth[y * width + x];
-    let inside = |x: isize, y: isize| {
-        x >= 0
-            && y >= 0
-            && (x as usize) < width
-            && (y as usize) < height
-            && filled[y as usize * width + x as usize]
-    };
-    let mut boundary = Vec::new();
-    for y in by0..by1 {
-        for x in bx0..bx1 {
-            if !filled[y * width + x] {
-                continue;
-            }
-            let (xi, yi) = (x as isize, y as isize);
-            if inside(xi - 1, yi) && inside(xi + 1, yi) && inside(xi, yi - 1) && inside(xi, yi + 1)
-            {
-                continue;
-            }
-            let gx = at((x + 1).min(width - 1), y) - at(x.saturating_sub(1), y);
-            let gy = at(x, (y + 1).min(height - 1)) - at(x, y.saturating_sub(1));
-            let mut th = gy.atan2(gx);
-            if th < 0.0 {
-                th += std::f32::consts::PI;
-            }
-            if th >= std::f32::consts::PI {
-                th -= std::f32::consts::PI;
-            }
-            boundary.push((x, y, th));
-        }
-    }
+    let boundary = boundary_edgels(width, height, &filled, (bx0, by0, bx1, by1));
     let kept = thin(&boundary, max_edgels);
     let edgels = kept
         .iter()
@@ -171,62 +142,6 @@ pub fn extract_template(
         edgels,
         mirrored: false,
     })
-}
-
-/// Mask with holes filled: every non-object pixel not 4-connected to the image border becomes
-/// object.
-fn fill_holes(width: usize, height: usize, mask: &[u8]) -> Vec<bool> {
-    let mut outside = vec![false; width * height];
-    let mut stack = Vec::new();
-    for x in 0..width {
-        stack.push((x, 0));
-        stack.push((x, height - 1));
-    }
-    for y in 0..height {
-        stack.push((0, y));
-        stack.push((width - 1, y));
-    }
-    while let Some((x, y)) = stack.pop() {
-        let i = y * width + x;
-        if outside[i] || mask[i] != 0 {
-            continue;
-        }
-        outside[i] = true;
-        if x > 0 {
-            stack.push((x - 1, y));
-        }
-        if x + 1 < width {
-            stack.push((x + 1, y));
-        }
-        if y > 0 {
-            stack.push((x, y - 1));
-        }
-        if y + 1 < height {
-            stack.push((x, y + 1));
-        }
-    }
-    outside.iter().map(|o| !o).collect()
-}
-
-/// Mean over a `(2r+1)²` square, clamped at the borders.
-fn box_blur(width: usize, height: usize, m: &[bool], r: usize) -> Vec<f32> {
-    let mut tmp = vec![0f32; width * height];
-    for y in 0..height {
-        for x in 0..width {
-            let (a, b) = (x.saturating_sub(r), (x + r).min(width - 1));
-            let s: usize = (a..=b).filter(|&k| m[y * width + k]).count();
-            tmp[y * width + x] = s as f32 / (b - a + 1) as f32;
-        }
-    }
-    let mut out = vec![0f32; width * height];
-    for y in 0..height {
-        let (a, b) = (y.saturating_sub(r), (y + r).min(height - 1));
-        for x in 0..width {
-            let s: f32 = (a..=b).map(|k| tmp[k * width + x]).sum();
-            out[y * width + x] = s / (b - a + 1) as f32;
-        }
-    }
-    out
 }
 
 /// Greedy spatial thinning: grow a minimum spacing until at most `max` points remain.

@@ -5,7 +5,7 @@ use std::time::Instant;
 
 use depthprior::detect::{detect, DetectParams, SearchMode};
 use depthprior::model::Registry;
-use depthprior::prior::PriorForm;
+use depthprior::prior::{PriorForm, SizeDimension, SizePrior};
 
 use super::common::{load_frame, output_json, CameraArgs};
 
@@ -59,10 +59,54 @@ pub struct DetectArgs {
     /// Add each detection's segment mask (COCO RLE over the whole image) to the output.
     #[arg(long)]
     pub masks: bool,
+    /// A size prior of your own for a class, replacing its models' prior on the real height
+    /// of the object's box: `CLASS=MEAN,SD` or `CLASS=MIN..MAX` in metres (a range is read as
+    /// mean = its middle, sd = a quarter of its width). Repeatable.
+    #[arg(long, value_parser = parse_size_prior)]
+    pub size_prior: Vec<(String, SizePrior)>,
     /// Also write the image with the object segments tinted and the boxes, labels and scores
     /// drawn on it.
     #[arg(long)]
     pub annotate: Option<PathBuf>,
+}
+
+/// A `--size-prior` value: `CLASS=MEAN,SD` or `CLASS=MIN..MAX`, metres in (0, 10].
+pub fn parse_size_prior(s: &str) -> Result<(String, SizePrior), String> {
+    let (class, v) = s
+        .split_once('=')
+        .ok_or_else(|| format!("{s:?}: write CLASS=MEAN,SD or CLASS=MIN..MAX (metres)"))?;
+    let num = |t: &str| -> Result<f32, String> {
+        let x: f32 = t
+            .trim()
+            .parse()
+            .map_err(|_| format!("{s:?}: {t:?} is not a number"))?;
+        if x.is_finite() && x > 0.0 && x <= 10.0 {
+            Ok(x)
+        } else {
+            Err(format!("{s:?}: sizes must be in (0, 10] metres (got {t})"))
+        }
+    };
+    let (mu, sigma) = if let Some((lo, hi)) = v.split_once("..") {
+        let (lo, hi) = (num(lo)?, num(hi)?);
+        if lo >= hi {
+            return Err(format!("{s:?}: MIN must be below MAX"));
+        }
+        (0.5 * (lo + hi), 0.25 * (hi - lo))
+    } else if let Some((m, sd)) = v.split_once(',') {
+        (num(m)?, num(sd)?)
+    } else {
+        return Err(format!(
+            "{s:?}: write CLASS=MEAN,SD or CLASS=MIN..MAX (metres)"
+        ));
+    };
+    Ok((
+        class.trim().to_string(),
+        SizePrior {
+            dimension: SizeDimension::Height,
+            mu_m: mu,
+            sigma_m: sigma,
+        },
+    ))
 }
 
 /// A `--search` value: `auto`, `regions` or `windows`.
@@ -101,6 +145,7 @@ impl DetectArgs {
             },
             search: self.search,
             snap_to_segment: !self.no_snap,
+            size_priors: self.size_prior.iter().cloned().collect(),
             ..DetectParams::default()
         }
     }
@@ -110,6 +155,13 @@ impl DetectArgs {
 pub fn run(a: DetectArgs) -> Result<(), String> {
     check_params(a.min_score, a.max_detections, a.nms_iou)?;
     let registry = Registry::load_paths(&a.models).map_err(|e| e.to_string())?;
+    for (class, _) in &a.size_prior {
+        if !registry.models.iter().any(|m| &m.class == class) {
+            return Err(format!(
+                "--size-prior {class}=...: no loaded model detects class {class:?}"
+            ));
+        }
+    }
     let t0 = Instant::now();
     let loaded = load_frame(
         &a.image,

@@ -130,6 +130,10 @@ pub struct EvalArgs {
     /// In a region search, also answer with windows not tied to a segment.
     #[arg(long)]
     pub keep_untied: bool,
+    /// Beside every run, a twin whose chamfer models are also scored against the object
+    /// segments' own contours (in region searches), on the same models.
+    #[arg(long)]
+    pub silhouette: bool,
     /// Write the JSON report here.
     #[arg(long)]
     pub out: Option<PathBuf>,
@@ -154,6 +158,8 @@ struct Run {
     no_depth: bool,
     /// Which geometric priors boosted models apply (with `prior`).
     switches: PriorSwitches,
+    /// Chamfer models are also scored against the segments' contours.
+    silhouette: bool,
     /// Per test frame: its fold, its ground truth, and every model's own detections (raw
     /// scores, each model's NMS only) tagged with the model's name and whether the window
     /// had usable depth.
@@ -178,6 +184,7 @@ impl Run {
             prior,
             no_depth: false,
             switches,
+            silhouette: false,
             frames: Vec::new(),
             ms: Vec::new(),
         }
@@ -346,11 +353,35 @@ fn runs_of(a: &EvalArgs) -> Vec<Run> {
     // One copy of every run per search mode asked for, labelled with it when there are
     // several.
     let modes = &a.search;
-    if modes.len() <= 1 {
+    let runs: Vec<Run> = if modes.len() <= 1 {
         let m = modes.first().copied().unwrap_or_default();
         runs.iter_mut().for_each(|r| r.search = m);
+        runs
+    } else {
+        per_mode(runs, modes)
+    };
+    if !a.silhouette {
         return runs;
     }
+    runs.into_iter()
+        .flat_map(|r| {
+            let twin = Run {
+                label: format!("{}, + silhouettes", r.label),
+                silhouette: true,
+                ..Run::new(&r.label, r.prior, r.switches)
+            };
+            let twin = Run {
+                search: r.search,
+                no_depth: r.no_depth,
+                ..twin
+            };
+            [r, twin]
+        })
+        .collect()
+}
+
+/// One copy of every run per search mode, labelled with it.
+fn per_mode(runs: Vec<Run>, modes: &[SearchMode]) -> Vec<Run> {
     runs.into_iter()
         .flat_map(|r| {
             modes.iter().map(move |&m| Run {
@@ -359,6 +390,7 @@ fn runs_of(a: &EvalArgs) -> Vec<Run> {
                 prior: r.prior,
                 no_depth: r.no_depth,
                 switches: r.switches,
+                silhouette: r.silhouette,
                 frames: Vec::new(),
                 ms: Vec::new(),
             })
@@ -655,6 +687,7 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                 fusion: Fusion::Separate,
                 search: run.search,
                 snap_to_segment: !a.no_snap,
+                silhouette_chamfer: run.silhouette,
                 require_segment: !a.keep_untied,
                 ..DetectParams::default()
             };

@@ -7,6 +7,7 @@ mod common;
 mod detect;
 mod eval;
 pub mod serve;
+mod teach;
 mod template;
 mod train;
 
@@ -43,6 +44,8 @@ enum Command {
     Serve(serve::ServeArgs),
     /// Train a boosted cascade with geometric priors for one class of a dataset.
     Train(train::TrainArgs),
+    /// Teach a new object from a few RGB-D frames (rough boxes, or none): writes its model.
+    Teach(teach::TeachArgs),
 }
 
 /// Parse arguments and run the subcommand.
@@ -58,6 +61,7 @@ pub fn main() -> ExitCode {
         Command::Synth(a) => synth::run(a),
         Command::Serve(a) => serve::run(a),
         Command::Train(a) => train::run(a),
+        Command::Teach(a) => teach::run(a),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,

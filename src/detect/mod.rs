@@ -10,12 +10,13 @@
 
 pub mod fusion;
 
+use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::Instant;
 
 use crate::geometry::{BBox, Plane};
 use crate::model::Registry;
-use crate::prior::PriorForm;
+use crate::prior::{PriorForm, SizePrior};
 use crate::raster::Frame;
 use crate::scene::{SceneGeometry, SceneParams};
 use crate::window::Regions;
@@ -75,6 +76,13 @@ pub struct DetectParams {
     /// [`SNAP_IOU`]): one hypothesis per (model, segment) after NMS, rather than every
     /// window scored inside the regions.
     pub require_segment: bool,
+    /// The caller's size priors by class name, replacing the models' own for this call (for
+    /// objects of their own whose size they know). Classes without an entry keep the model's.
+    pub size_priors: BTreeMap<String, SizePrior>,
+    /// In a region search, also score each edge-based (chamfer) model against the object
+    /// segments' own contours, beside the image's edges, and keep the better window of the
+    /// two (their union goes through the model's NMS).
+    pub silhouette_chamfer: bool,
 }
 
 /// A detection is tied to the segment whose box it overlaps most, if by at least this IoU.
@@ -125,6 +133,8 @@ impl Default for DetectParams {
             deadline,
             cancel,
             regions: _,
+            size_prior: _,
+            silhouette: _,
         } = SearchParams::default();
         DetectParams {
             min_score,
@@ -140,6 +150,8 @@ impl Default for DetectParams {
             search: SearchMode::default(),
             snap_to_segment: true,
             require_segment: true,
+            size_priors: BTreeMap::new(),
+            silhouette_chamfer: false,
         }
     }
 }
@@ -156,6 +168,8 @@ impl DetectParams {
             deadline: self.deadline,
             cancel: self.cancel.clone(),
             regions: None,
+            size_prior: None,
+            silhouette: false,
         }
     }
 }
@@ -374,6 +388,10 @@ pub fn detect(
 
     let t1 = Instant::now();
     let segments = scene.as_ref().map_or(&[][..], |g| &g.segments[..]);
+    let silhouettes = params.silhouette_chamfer && mode == SearchMode::Regions;
+    if silhouettes {
+        feats.set_silhouettes(segments);
+    }
     let mut all = Vec::new();
     let mut stats = SearchStats::default();
     // With noisy-or, a class with several models fuses every model's evidence down to
@@ -417,14 +435,24 @@ pub fn detect(
         let model_params = SearchParams {
             min_score: raw_floor,
             regions: regions.clone(),
+            size_prior: params.size_priors.get(&m.class).copied(),
             ..params.search()
         };
-        let (cands, s) = if model_params.min_score > 1.0 {
+        let (mut cands, s) = if model_params.min_score > 1.0 {
             (Vec::new(), SearchStats::default())
         } else {
             m.body.scorer().search(&feats, &model_params)?
         };
         stats.add(&s);
+        if silhouettes && model_params.min_score <= 1.0 && m.body.scorer().scores_edges() {
+            let sil = SearchParams {
+                silhouette: true,
+                ..model_params.clone()
+            };
+            let (c, s) = m.body.scorer().search(&feats, &sil)?;
+            stats.add(&s);
+            cands.extend(c);
+        }
         let cands: Vec<Candidate> = cands
             .into_iter()
             .filter_map(|mut c| {

@@ -9,6 +9,7 @@ pub mod edges;
 pub mod integral;
 /// COCO run-length encoding of binary masks, as pycocotools' `mask.encode` writes it.
 pub mod rle;
+pub mod silhouette;
 
 use crate::geometry::Camera;
 

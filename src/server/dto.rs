@@ -141,6 +141,26 @@ pub struct ParamsDto {
     /// measurements come either way).
     #[schema(default = default_snap)]
     pub snap: Option<bool>,
+    /// Size priors of your own objects, by class name, for this request: each replaces the
+    /// class's models' prior on the real height of the object's box (box height × depth /
+    /// fy, metres). Either `{"mean_m": 0.10, "sd_m": 0.02}` or a range
+    /// `{"min_m": 0.08, "max_m": 0.12}` (read as mean = its middle, sd = a quarter of its
+    /// width, so the range holds 95 %). As a form field: the same JSON object as text.
+    pub size_prior: Option<std::collections::BTreeMap<String, SizePriorRequestDto>>,
+}
+
+/// One class's size prior in a request: mean and sd, or a range, in metres (0 < v ≤ 10).
+#[derive(Clone, Debug, Default, Serialize, Deserialize, ToSchema, PartialEq)]
+#[serde(deny_unknown_fields)]
+pub struct SizePriorRequestDto {
+    /// Mean real height, metres (with `sd_m`).
+    pub mean_m: Option<f64>,
+    /// Standard deviation, metres (with `mean_m`).
+    pub sd_m: Option<f64>,
+    /// Smallest real height, metres (with `max_m`).
+    pub min_m: Option<f64>,
+    /// Largest real height, metres (with `min_m`).
+    pub max_m: Option<f64>,
 }
 
 /// Multipart body of `POST /v1/detect` (documentation of the parts).

@@ -147,6 +147,12 @@ fn form_value(key: &str, text: &str) -> Result<Option<serde_json::Value>, ApiErr
     }
     match key {
         "search" => Ok(Some(Value::String(t.to_string()))),
+        "size_prior" => serde_json::from_str::<Value>(t).map(Some).map_err(|e| {
+            bad_param(
+                key,
+                format!("must be a JSON object by class, e.g. {{\"mug\": {{\"mean_m\": 0.1, \"sd_m\": 0.02}}}} ({e})"),
+            )
+        }),
         "models" => Ok(Some(Value::Array(
             t.split(',')
                 .map(str::trim)
@@ -224,7 +230,10 @@ pub async fn parse_multipart(
             || NUMBER_KEYS.contains(&name.as_str())
             || INT_KEYS.contains(&name.as_str())
             || BOOL_KEYS.contains(&name.as_str())
-            || matches!(name.as_str(), "models" | "floor_plane" | "search")
+            || matches!(
+                name.as_str(),
+                "models" | "floor_plane" | "search" | "size_prior"
+            )
             || (kind == RouteKind::DeepStack
                 && matches!(name.as_str(), "min_confidence" | "api_key"));
         if !known {
@@ -380,6 +389,72 @@ pub struct Resolved {
     pub masks: bool,
 }
 
+/// Largest size a request's size prior may give, metres.
+pub const SIZE_PRIOR_MAX_M: f64 = 10.0;
+
+/// The request's size priors, checked: every class is one a loaded model detects, and each
+/// gives a mean and sd, or a range, in `(0, SIZE_PRIOR_MAX_M]` metres.
+fn size_priors(
+    m: &std::collections::BTreeMap<String, super::dto::SizePriorRequestDto>,
+    registry: &Registry,
+) -> Result<std::collections::BTreeMap<String, crate::prior::SizePrior>, ApiError> {
+    use crate::prior::{SizeDimension, SizePrior};
+    let mut out = std::collections::BTreeMap::new();
+    for (class, d) in m {
+        let field = |k: &str| format!("size_prior.{class}.{k}");
+        if !registry.models.iter().any(|x| &x.class == class) {
+            let mut classes: Vec<&str> = registry.models.iter().map(|x| x.class.as_str()).collect();
+            classes.sort_unstable();
+            classes.dedup();
+            return Err(bad_param(
+                &format!("size_prior.{class}"),
+                format!(
+                    "no loaded model detects class {class:?} (classes: {})",
+                    classes.join(", ")
+                ),
+            ));
+        }
+        let metres = |k: &str, v: f64| -> Result<f32, ApiError> {
+            if v.is_finite() && v > 0.0 && v <= SIZE_PRIOR_MAX_M {
+                Ok(v as f32)
+            } else {
+                Err(bad_param(
+                    &field(k),
+                    format!("must be in (0, {SIZE_PRIOR_MAX_M}] metres (got {v})"),
+                ))
+            }
+        };
+        let (mu, sigma) = match (d.mean_m, d.sd_m, d.min_m, d.max_m) {
+            (Some(mean), Some(sd), None, None) => (metres("mean_m", mean)?, metres("sd_m", sd)?),
+            (None, None, Some(lo), Some(hi)) => {
+                let (lo, hi) = (metres("min_m", lo)?, metres("max_m", hi)?);
+                if lo >= hi {
+                    return Err(bad_param(
+                        &field("max_m"),
+                        format!("must be above min_m ({lo} m)"),
+                    ));
+                }
+                (0.5 * (lo + hi), 0.25 * (hi - lo))
+            }
+            _ => {
+                return Err(bad_param(
+                    &format!("size_prior.{class}"),
+                    "give mean_m and sd_m, or min_m and max_m",
+                ))
+            }
+        };
+        out.insert(
+            class.clone(),
+            SizePrior {
+                dimension: SizeDimension::Height,
+                mu_m: mu,
+                sigma_m: sigma,
+            },
+        );
+    }
+    Ok(out)
+}
+
 fn finite_f32(field: &str, v: f64) -> Result<f32, ApiError> {
     let f = v as f32;
     if !f.is_finite() {
@@ -533,6 +608,10 @@ impl Resolved {
                 )
             })?,
         };
+        let size_priors = match &p.size_prior {
+            None => std::collections::BTreeMap::new(),
+            Some(m) => size_priors(m, registry)?,
+        };
         let mut models = Vec::new();
         if let Some(names) = &p.models {
             if !(names.is_empty() || (names.len() == 1 && names[0] == "all")) {
@@ -563,6 +642,7 @@ impl Resolved {
                 floor_plane,
                 search,
                 snap_to_segment: p.snap.unwrap_or(defaults.snap_to_segment),
+                size_priors,
                 ..defaults
             },
             models,
@@ -1074,7 +1154,7 @@ mod tests {
             text in ".{0,40}",
             key in proptest::sample::select(vec![
                 "fx", "min_score", "max_detections", "timeout_ms", "use_prior", "models",
-                "floor_plane", "camera_pitch_deg", "other",
+                "floor_plane", "camera_pitch_deg", "size_prior", "other",
             ]),
         ) {
             if let Ok(p) = serde_json::from_slice::<ParamsDto>(&bytes) {

@@ -1,6 +1,6 @@
 //! Per-frame features, computed once and shared by every model and window.
 
-use std::sync::{Arc, Mutex};
+use std::sync::{Arc, Mutex, OnceLock};
 
 use crate::raster::dt::{distance_transform, DistanceMap};
 use crate::raster::edges::{detect_edges, EdgeMap, EdgeParams};
@@ -35,6 +35,8 @@ pub struct FrameFeatures<'a> {
     /// Integral images of valid depth (None without depth).
     pub depth: Option<DepthIntegrals>,
     chamfer: Mutex<Vec<(EdgeParams, Arc<ChamferFeatures>)>>,
+    /// The object segments' contours as edges (see [`FrameFeatures::set_silhouettes`]).
+    silhouette: OnceLock<Arc<ChamferFeatures>>,
 }
 
 impl<'a> FrameFeatures<'a> {
@@ -44,7 +46,36 @@ impl<'a> FrameFeatures<'a> {
             frame,
             depth: frame.depth.as_ref().map(DepthIntegrals::new),
             chamfer: Mutex::new(Vec::new()),
+            silhouette: OnceLock::new(),
         }
+    }
+
+    /// Give the frame's object segments: their exterior contours become a second edge map
+    /// ([`crate::raster::silhouette::silhouette_edge_map`]) that chamfer models can be scored
+    /// against (`SearchParams::silhouette`), a clean silhouette where the image has weak
+    /// edges. The first call wins.
+    pub fn set_silhouettes(&self, segments: &[crate::scene::Segment]) {
+        use crate::raster::silhouette::{silhouette_edge_map, MaskPart};
+        self.silhouette.get_or_init(|| {
+            let parts: Vec<MaskPart> = segments
+                .iter()
+                .map(|s| MaskPart {
+                    origin: s.mask_origin,
+                    width: s.mask_width,
+                    mask: &s.mask,
+                })
+                .collect();
+            let (w, h) = (self.frame.gray.width, self.frame.gray.height);
+            Arc::new(features_of_edges(
+                self.frame,
+                silhouette_edge_map(w, h, &parts),
+            ))
+        });
+    }
+
+    /// The segments' contour features, if [`FrameFeatures::set_silhouettes`] was called.
+    pub fn silhouette(&self) -> Option<Arc<ChamferFeatures>> {
+        self.silhouette.get().cloned()
     }
 
     /// Edges with settings `p`, their distance transform and the packed lookup table:
@@ -68,7 +99,11 @@ impl<'a> FrameFeatures<'a> {
 }
 
 fn chamfer_features(f: &Frame, p: &EdgeParams) -> ChamferFeatures {
-    let edges = detect_edges(&f.gray, f.depth.as_ref(), p);
+    features_of_edges(f, detect_edges(&f.gray, f.depth.as_ref(), p))
+}
+
+/// The distance transform and lookup tables of an edge map of frame `f`.
+fn features_of_edges(f: &Frame, edges: EdgeMap) -> ChamferFeatures {
     let dt = distance_transform(edges.width, edges.height, &edges.edges);
     let packed = dt
         .dist

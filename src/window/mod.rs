@@ -17,7 +17,7 @@ use std::sync::Arc;
 use std::time::Instant;
 
 use crate::geometry::{BBox, Plane};
-use crate::prior::PriorForm;
+use crate::prior::{PriorForm, SizePrior};
 
 pub use features::FrameFeatures;
 
@@ -45,6 +45,13 @@ pub struct SearchParams {
     /// Score only the windows these regions allow (the depth-first search); every window
     /// when `None` (the full sliding-window search).
     pub regions: Option<Arc<Regions>>,
+    /// The caller's size prior for this model's class, replacing the model's own for this
+    /// call (the dimension is the model's: see each family's search); `None` = the model's.
+    pub size_prior: Option<SizePrior>,
+    /// Score chamfer templates against the object segments' contours
+    /// ([`FrameFeatures::silhouette`]) instead of the image's edges; no candidates when the
+    /// frame has none. Other families ignore it.
+    pub silhouette: bool,
 }
 
 /// The zones a region search scores: windows that overlap one of the boxes (object segments)
@@ -242,6 +249,8 @@ impl Default for SearchParams {
             deadline: None,
             cancel: None,
             regions: None,
+            size_prior: None,
+            silhouette: false,
         }
     }
 }
@@ -401,4 +410,10 @@ pub trait Scorer: Sync {
     /// its feature stage, so the time is reported there). Default: nothing; the search
     /// computes what it needs lazily either way.
     fn prepare(&self, _feats: &FrameFeatures) {}
+
+    /// Whether the model scores edges, and so can also be scored against the segments'
+    /// silhouettes (`SearchParams::silhouette`). Default: no.
+    fn scores_edges(&self) -> bool {
+        false
+    }
 }

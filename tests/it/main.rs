@@ -9,6 +9,8 @@ mod regions;
 mod reliability;
 mod scene;
 mod server;
+mod size_prior;
+mod teach;
 
 #[global_allocator]
 static ALLOC: alloc::Counting = alloc::Counting;

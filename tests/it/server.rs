@@ -1761,12 +1761,12 @@ async fn cors_only_when_configured() {
 
 /// A small synthetic table-top frame as the upload parts: the RGB image as PNG, the depth as a
 /// 16-bit PNG in millimetres, and the intrinsics as form fields.
-struct TabletopUpload {
-    rgb: Vec<u8>,
-    depth: Vec<u8>,
-    camera: depthprior::geometry::Camera,
-    width: usize,
-    height: usize,
+pub(crate) struct TabletopUpload {
+    pub(crate) rgb: Vec<u8>,
+    pub(crate) depth: Vec<u8>,
+    pub(crate) camera: depthprior::geometry::Camera,
+    pub(crate) width: usize,
+    pub(crate) height: usize,
 }
 
 fn png_of(img: image::DynamicImage) -> Vec<u8> {
@@ -1783,7 +1783,11 @@ fn tabletop_upload(i: usize) -> TabletopUpload {
         height: 240,
         ..TabletopConfig::default()
     };
-    let f = generate_tabletop(&cfg, i);
+    upload_of(&generate_tabletop(&cfg, i))
+}
+
+/// A generated table-top frame as the upload parts.
+pub(crate) fn upload_of(f: &depthprior::synth::tabletop::TabletopFrame) -> TabletopUpload {
     let (w, h) = (f.depth.width, f.depth.height);
     let mm = image::ImageBuffer::from_fn(w as u32, h as u32, |x, y| {
         let z = f.depth.data[y as usize * w + x as usize];
@@ -1802,7 +1806,7 @@ fn tabletop_upload(i: usize) -> TabletopUpload {
 
 impl TabletopUpload {
     /// A `/v1/detect` (or DeepStack) request: image, depth, intrinsics, then `extra` fields.
-    fn request(&self, path: &str, extra: &[(&str, &str)]) -> Request<Body> {
+    pub(crate) fn request(&self, path: &str, extra: &[(&str, &str)]) -> Request<Body> {
         let c = self.camera;
         let cam: Vec<(&str, String)> = vec![
             ("fx", c.fx.to_string()),

@@ -1,0 +1,317 @@
+//! `depthprior teach`, end to end: synthetic frames of a new object on a table → the `teach`
+//! command (no boxes, and with rough boxes) → the server reloads its models → the new
+//! object is detected in a frame it was not taught on.
+
+use axum::http::StatusCode;
+use depthprior::chamfer::teach::{find_object, TeachFrame, TeachOptions};
+use depthprior::geometry::BBox;
+use depthprior::server::{ServerConfig, StateBuilder};
+use depthprior::synth::tabletop::{generate_tabletop, Layout, TabletopConfig, TabletopFrame};
+use depthprior::synth::SynthClass;
+
+use super::server::{call, test_config, upload_of};
+
+fn config() -> TabletopConfig {
+    TabletopConfig {
+        width: 320,
+        height: 240,
+        layout: Layout::Isolated,
+        ..TabletopConfig::default()
+    }
+}
+
+/// The first `n` frames from index `from` on whose objects are exactly one of `class`
+/// (with `alone`) or include one of `class` among several (without).
+fn frames_with(class: SynthClass, alone: bool, from: usize, n: usize) -> Vec<TabletopFrame> {
+    (from..from + 400)
+        .map(|i| generate_tabletop(&config(), i))
+        .filter(|f| {
+            let k = f.objects.iter().filter(|o| o.class == class).count();
+            if alone {
+                f.objects.len() == 1 && k == 1
+            } else {
+                f.objects.len() >= 2 && k == 1
+            }
+        })
+        .take(n)
+        .collect()
+}
+
+fn write_frames(dir: &std::path::Path, frames: &[TabletopFrame]) {
+    std::fs::create_dir_all(dir.join("rgb")).unwrap();
+    std::fs::create_dir_all(dir.join("depth")).unwrap();
+    for f in frames {
+        let up = upload_of(f);
+        std::fs::write(dir.join("rgb").join(format!("{}.png", f.name)), &up.rgb).unwrap();
+        std::fs::write(dir.join("depth").join(format!("{}.png", f.name)), &up.depth).unwrap();
+    }
+}
+
+fn teach_cmd(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(env!("CARGO_BIN_EXE_depthprior"))
+        .arg("teach")
+        .args(args)
+        .output()
+        .expect("run depthprior teach")
+}
+
+fn intrinsics(f: &TabletopFrame) -> Vec<String> {
+    let c = f.camera;
+    vec![
+        "--fx".into(),
+        c.fx.to_string(),
+        "--fy".into(),
+        c.fy.to_string(),
+        "--cx".into(),
+        c.cx.to_string(),
+        "--cy".into(),
+        c.cy.to_string(),
+    ]
+}
+
+#[test]
+fn a_rough_box_picks_the_object_it_surrounds() {
+    let frames = frames_with(SynthClass::Mug, false, 0, 3);
+    assert_eq!(
+        frames.len(),
+        3,
+        "the generator makes cluttered frames with a mug"
+    );
+    for f in &frames {
+        let gt = f
+            .objects
+            .iter()
+            .find(|o| o.class == SynthClass::Mug)
+            .unwrap()
+            .bbox;
+        // A loose box, 15 % larger than the object on each side.
+        let (dx, dy) = (0.15 * gt.width(), 0.15 * gt.height());
+        let rough = BBox::new(gt.x0 - dx, gt.y0 - dy, gt.x1 + dx, gt.y1 + dy);
+        let tf = TeachFrame {
+            name: f.name.clone(),
+            frame: f.to_frame(),
+            rough_box: Some(rough),
+        };
+        let (mask, view) = find_object(&tf, &TeachOptions::default()).unwrap();
+        assert!(
+            view.bbox.iou(&gt) >= 0.7,
+            "{}: found {:?}, the mug is {:?}",
+            f.name,
+            view.bbox,
+            gt
+        );
+        assert_eq!(mask.iter().filter(|&&m| m != 0).count(), view.pixels);
+        // Without the box the frame is ambiguous: several objects stand on the table.
+        let alone = TeachFrame {
+            rough_box: None,
+            ..tf
+        };
+        if let Err(e) = find_object(&alone, &TeachOptions::default()) {
+            assert!(e.to_string().contains("--boxes") || e.to_string().contains("no object"));
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_taught_object_is_detected_after_a_reload() {
+    let all = frames_with(SynthClass::Mug, true, 0, 7);
+    assert_eq!(all.len(), 7, "the generator makes frames with a mug alone");
+    let (taught, held_out) = all.split_at(6);
+    let tmp = tempfile::tempdir().unwrap();
+    let frames_dir = tmp.path().join("frames");
+    let models_dir = tmp.path().join("models");
+    write_frames(&frames_dir, taught);
+    std::fs::create_dir_all(&models_dir).unwrap();
+    // One rough box per frame: the mug's box grown by 15 % on each side.
+    let boxes: String = taught
+        .iter()
+        .map(|f| {
+            let b = f.objects[0].bbox;
+            let (dx, dy) = (0.15 * b.width(), 0.15 * b.height());
+            format!(
+                "{{\"file\": \"rgb/{}.png\", \"bbox\": [{}, {}, {}, {}]}}\n",
+                f.name,
+                (b.x0 - dx).max(0.0),
+                (b.y0 - dy).max(0.0),
+                b.width() + 2.0 * dx,
+                b.height() + 2.0 * dy
+            )
+        })
+        .collect();
+    let boxes_file = tmp.path().join("boxes.jsonl");
+    std::fs::write(&boxes_file, boxes).unwrap();
+    // The server starts on the fixture model alone.
+    let fixture = std::path::Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("tests/data/models/square.chamfer.json");
+    std::fs::copy(&fixture, models_dir.join("square.chamfer.json")).unwrap();
+    let state = StateBuilder::new(ServerConfig {
+        models: vec![models_dir.clone()],
+        ..test_config()
+    })
+    .build()
+    .unwrap();
+    state.warm_up().await.unwrap();
+    assert_eq!(state.registry().models.len(), 1);
+
+    // Teach from rough boxes (the scene may hold other segments beside the mug).
+    let mut args: Vec<String> = vec![
+        "--class".into(),
+        "widget".into(),
+        "--frames".into(),
+        frames_dir.display().to_string(),
+        "--boxes".into(),
+        boxes_file.display().to_string(),
+        "--out".into(),
+        models_dir.display().to_string(),
+        "--save-dataset".into(),
+        tmp.path().join("saved").display().to_string(),
+    ];
+    args.extend(intrinsics(&taught[0]));
+    let argv: Vec<&str> = args.iter().map(String::as_str).collect();
+    let out = teach_cmd(&argv);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "teach failed: {}\n{stdout}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    let views = 6;
+    assert!(stdout.contains("6 views of \"widget\""), "{stdout}{stderr}");
+    assert!(stdout.contains("leave-one-out AP"), "{stdout}");
+    assert!(models_dir.join("widget.chamfer.json").exists());
+    // The saved dataset loads, with one box per view.
+    let saved = depthprior::dataset::Dataset::load(tmp.path().join("saved")).unwrap();
+    assert_eq!(saved.images.len(), views);
+    assert_eq!(saved.annotations.len(), views);
+    // A second run refuses to overwrite without --force.
+    let again = teach_cmd(&argv);
+    assert!(!again.status.success());
+    assert!(String::from_utf8_lossy(&again.stderr).contains("--force"));
+
+    let r = call(
+        &state,
+        axum::http::Request::post("/v1/models/reload")
+            .body(axum::body::Body::empty())
+            .unwrap(),
+    )
+    .await;
+    assert_eq!(
+        r.status,
+        StatusCode::OK,
+        "{}",
+        String::from_utf8_lossy(&r.body)
+    );
+    assert_eq!(r.json()["models"].as_array().unwrap().len(), 2);
+
+    // The held-out frame: its mug is found as a widget.
+    let f = &held_out[0];
+    let gt = f.objects[0].bbox;
+    let up = upload_of(f);
+    let r = call(&state, up.request("/v1/detect", &[("models", "widget")])).await;
+    assert_eq!(
+        r.status,
+        StatusCode::OK,
+        "{}",
+        String::from_utf8_lossy(&r.body)
+    );
+    let v = r.json();
+    let dets = v["detections"].as_array().unwrap();
+    let hit = dets.iter().any(|d| {
+        let b = &d["bbox"];
+        let bb = BBox::new(
+            b["x0"].as_f64().unwrap() as f32,
+            b["y0"].as_f64().unwrap() as f32,
+            b["x1"].as_f64().unwrap() as f32,
+            b["y1"].as_f64().unwrap() as f32,
+        );
+        d["class"] == "widget" && bb.iou(&gt) >= 0.5
+    });
+    assert!(hit, "no widget at {gt:?} in {v}");
+}
+
+#[test]
+fn without_a_box_the_lone_object_on_the_table_is_found() {
+    use depthprior::scene::{SceneGeometry, SceneParams};
+    // Frames whose scene holds one segment: the lone mug. (Frames where the scene also finds
+    // other segments need a box: `a_rough_box_picks_the_object_it_surrounds`.)
+    let frames: Vec<TabletopFrame> = frames_with(SynthClass::Mug, true, 0, 40)
+        .into_iter()
+        .filter(|f| {
+            let g =
+                SceneGeometry::analyse(Some(&f.depth), &f.camera, None, &SceneParams::default());
+            g.segments.len() == 1
+        })
+        .take(3)
+        .collect();
+    assert!(
+        !frames.is_empty(),
+        "some lone-mug frames have a clean scene"
+    );
+    for f in &frames {
+        let tf = TeachFrame {
+            name: f.name.clone(),
+            frame: f.to_frame(),
+            rough_box: None,
+        };
+        let (_, view) = find_object(&tf, &TeachOptions::default()).unwrap();
+        assert!(
+            view.bbox.iou(&f.objects[0].bbox) >= 0.7,
+            "{}: {:?}",
+            f.name,
+            view.bbox
+        );
+        assert!((view.height_above_support_m - f.objects[0].top_height_m).abs() < 0.02);
+    }
+}
+
+#[test]
+fn teach_refuses_bad_input_with_a_clear_message() {
+    let tmp = tempfile::tempdir().unwrap();
+    let frames = frames_with(SynthClass::Mug, true, 0, 1);
+    let dir = tmp.path().join("frames");
+    write_frames(&dir, &frames);
+    let out_dir = tmp.path().join("m");
+    let d = dir.display().to_string();
+    let o = out_dir.display().to_string();
+    let cases: Vec<(Vec<&str>, &str, &str)> = vec![
+        (
+            vec!["--class", "bad name", "--frames", &d, "--out", &o],
+            "",
+            "--class",
+        ),
+        (
+            vec!["--class", "w", "--frames", "/nonexistent/x", "--out", &o],
+            "",
+            "rgb",
+        ),
+        (
+            vec!["--class", "w", "--frames", &d, "--out", &o, "--boxes"],
+            "{\"file\": \"rgb/nope.png\", \"bbox\": [1, 2, 3, 4]}\n",
+            "not a frame",
+        ),
+        (
+            vec!["--class", "w", "--frames", &d, "--out", &o, "--boxes"],
+            "{\"file\": \"rgb/x.png\", \"bbox\": [1, 2, -3, 4]}\n",
+            "w, h > 0",
+        ),
+        (
+            vec!["--class", "w", "--frames", &d, "--out", &o, "--boxes"],
+            "not json\n",
+            "boxes.jsonl:1",
+        ),
+    ];
+    for (mut args, boxes, want) in cases {
+        let bp = tmp.path().join("boxes.jsonl");
+        let bps = bp.display().to_string();
+        if args.last() == Some(&"--boxes") {
+            std::fs::write(&bp, boxes).unwrap();
+            args.push(&bps);
+        }
+        let out = teach_cmd(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{args:?} succeeded");
+        assert!(err.contains(want), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+}
