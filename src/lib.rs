@@ -17,10 +17,12 @@
 //! - Layers (each imports only those before it): [`geometry`], [`raster`] → [`scene`],
 //!   [`prior`] → [`window`] (what every family's window search shares) → the families
 //!   [`chamfer`], [`boost`] (neither imports the other) → [`model`] → [`detect`] (the facade,
-//!   calling each family through [`window::Scorer`]) → [`eval`], [`server`], `cli`.
+//!   calling each family through [`window::Scorer`]) → [`eval`], [`engine`] (the registry,
+//!   reload and worker pool the long-running doors share) → [`server`], `ros2` → `cli`.
 //! - Formats and files: [`model`] (versioned model files, [`model::Registry`]),
 //!   [`dataset`] (COCO with depth).
-//! - The two doors to the outside: [`server`] (HTTP) and `cli` (in the binary).
+//! - The doors to the outside: [`server`] (HTTP), `ros2` (the ROS 2 node, cargo feature
+//!   `ros2`) and `cli` (in the binary).
 #![deny(missing_docs)]
 
 pub mod boost;
@@ -28,11 +30,14 @@ pub mod chamfer;
 pub mod dataset;
 pub mod detect;
 pub mod draw;
+pub mod engine;
 pub mod eval;
 pub mod geometry;
 pub mod model;
 pub mod prior;
 pub mod raster;
+#[cfg(feature = "ros2")]
+pub mod ros2;
 pub mod scene;
 pub mod server;
 pub mod synth;

@@ -6,6 +6,8 @@ mod calibrate;
 mod common;
 mod detect;
 mod eval;
+#[cfg(feature = "ros2")]
+mod ros2;
 pub mod serve;
 mod template;
 mod train;
@@ -43,6 +45,9 @@ enum Command {
     Serve(serve::ServeArgs),
     /// Train a boosted cascade with geometric priors for one class of a dataset.
     Train(train::TrainArgs),
+    /// Run the ROS 2 node: RGB-D images in, vision_msgs detections out (feature `ros2`).
+    #[cfg(feature = "ros2")]
+    Ros2(ros2::Ros2Args),
 }
 
 /// Parse arguments and run the subcommand.
@@ -58,6 +63,8 @@ pub fn main() -> ExitCode {
         Command::Synth(a) => synth::run(a),
         Command::Serve(a) => serve::run(a),
         Command::Train(a) => train::run(a),
+        #[cfg(feature = "ros2")]
+        Command::Ros2(a) => ros2::run(a),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,

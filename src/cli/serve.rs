@@ -109,7 +109,8 @@ impl ServeArgs {
     }
 }
 
-fn init_logging(format: LogFormat) {
+/// Logging for a long-running door: `DEPTHPRIOR_LOG` filter (default `info`), text or JSON.
+pub(crate) fn init_logging(format: LogFormat) {
     let filter = tracing_subscriber::EnvFilter::try_from_env("DEPTHPRIOR_LOG")
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
     let b = tracing_subscriber::fmt().with_env_filter(filter);

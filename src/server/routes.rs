@@ -356,7 +356,7 @@ async fn detect_common(
         custom,
         annotate,
         registry: state.registry(),
-        detector: state.inner.detector.clone(),
+        detector: state.engine().detector(),
         limits: Limits {
             max_pixels: cfg.max_pixels,
             max_bytes: cfg.max_body_bytes,

@@ -1,5 +1,6 @@
-//! Shared server state: the current registry (swapped whole on reload), admission
-//! semaphores, the worker pool, metrics, readiness and API keys.
+//! Shared server state: the [`Engine`] (the current registry, swapped whole on reload, and
+//! the worker pool, shared with the other doors), admission semaphores, metrics, readiness
+//! and API keys.
 
 use std::path::PathBuf;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -12,22 +13,9 @@ use tokio::sync::Semaphore;
 use super::config::ServerConfig;
 use super::metrics::Metrics;
 use super::worker::WorkerPool;
-use crate::detect::{DetectError, DetectOutput, DetectParams};
-use crate::geometry::Camera;
+use crate::engine::Engine;
+pub use crate::engine::{DetectFn, Loader};
 use crate::model::{ModelError, Registry};
-use crate::raster::{Frame, Gray};
-
-/// Builds a fresh registry (start-up and every reload).
-pub type Loader = Arc<dyn Fn() -> Result<Registry, ModelError> + Send + Sync>;
-
-/// The detection function. Always [`crate::detect::detect`] in the product; a test seam so
-/// tests can inject slow or panicking detectors (issue 7: panic isolation is testable only
-/// there, never from a request).
-pub type DetectFn = Arc<
-    dyn Fn(&Registry, &[usize], &Frame, &DetectParams) -> Result<DetectOutput, DetectError>
-        + Send
-        + Sync,
->;
 
 /// Why the state could not be built.
 #[derive(Debug, thiserror::Error)]
@@ -122,17 +110,13 @@ pub struct AppState {
 
 pub(crate) struct Inner {
     pub config: ServerConfig,
-    pub registry: RwLock<Arc<Registry>>,
-    pub loader: Loader,
-    pub detector: DetectFn,
-    pub pool: WorkerPool,
+    pub engine: Engine,
     pub uploads: Arc<Semaphore>,
     pub compute: Arc<Semaphore>,
     pub metrics: Metrics,
     pub warmed: AtomicBool,
     pub shutting_down: AtomicBool,
     pub api_keys: RwLock<ApiKeys>,
-    pub reload_lock: tokio::sync::Mutex<()>,
 }
 
 /// Builds an [`AppState`].
@@ -205,30 +189,14 @@ impl StateBuilder {
                 uploads: Arc::new(Semaphore::new(c.max_uploads)),
                 compute: Arc::new(Semaphore::new(c.max_inflight)),
                 config: self.config,
-                registry: RwLock::new(Arc::new(registry)),
-                loader,
-                detector: self.detector,
-                pool,
+                engine: Engine::new(registry, loader, self.detector, pool),
                 metrics: Metrics::default(),
                 warmed: AtomicBool::new(false),
                 shutting_down: AtomicBool::new(false),
                 api_keys: RwLock::new(api_keys),
-                reload_lock: tokio::sync::Mutex::new(()),
             }),
         })
     }
-}
-
-/// A small synthetic frame for warm-up detections: a bright square on a dark ground.
-fn warm_up_frame() -> Frame {
-    let (w, h) = (64usize, 48usize);
-    let mut g = Gray::filled(w, h, 40.0);
-    for y in 12..36 {
-        for x in 20..44 {
-            g.data[y * w + x] = 200.0;
-        }
-    }
-    Frame::new(g, None, Camera::kinect_default(w, h)).expect("no depth: sizes cannot mismatch")
 }
 
 impl AppState {
@@ -239,11 +207,12 @@ impl AppState {
 
     /// The current registry (an `Arc` snapshot: a concurrent reload does not affect it).
     pub fn registry(&self) -> Arc<Registry> {
-        self.inner
-            .registry
-            .read()
-            .unwrap_or_else(|e| e.into_inner())
-            .clone()
+        self.inner.engine.registry()
+    }
+
+    /// The engine: registry, detection function and pool (shared machinery of the doors).
+    pub fn engine(&self) -> &Engine {
+        &self.inner.engine
     }
 
     /// The metrics.
@@ -253,7 +222,7 @@ impl AppState {
 
     /// The worker pool.
     pub fn pool(&self) -> &WorkerPool {
-        &self.inner.pool
+        self.inner.engine.pool()
     }
 
     /// Ready: models loaded, one warm-up detection done, not shutting down.
@@ -279,22 +248,9 @@ impl AppState {
     /// Run one detection of a synthetic frame with every model on the pool, then mark ready.
     pub async fn warm_up(&self) -> Result<(), String> {
         let reg = self.registry();
-        self.warm_up_registry(reg).await?;
+        self.inner.engine.warm_up(reg).await?;
         self.inner.warmed.store(true, Ordering::Release);
         Ok(())
-    }
-
-    async fn warm_up_registry(&self, reg: Arc<Registry>) -> Result<(), String> {
-        let det = self.inner.detector.clone();
-        self.inner
-            .pool
-            .run(None, move |_| {
-                let frame = warm_up_frame();
-                det(&reg, &[], &frame, &DetectParams::default()).map(|_| ())
-            })
-            .await
-            .map_err(|e| e.to_string())?
-            .map_err(|e| e.to_string())
     }
 
     /// Whether API keys are configured.
@@ -324,33 +280,13 @@ impl AppState {
     /// failure the old registry stays and the error (naming the file and field) is returned.
     /// Also re-reads the API key file, keeping the old keys if it fails.
     pub async fn reload(&self) -> Result<(Arc<Registry>, bool), String> {
-        let _guard = self.inner.reload_lock.lock().await;
-        let loader = self.inner.loader.clone();
-        let loaded = self
-            .inner
-            .pool
-            .run(None, move |_| loader())
-            .await
-            .map_err(|e| e.to_string())
-            .and_then(|r| r.map_err(|e| e.to_string()));
-        let new = match loaded {
-            Ok(r) => Arc::new(r),
+        let new = match self.inner.engine.reload().await {
+            Ok(r) => r,
             Err(e) => {
                 self.inner.metrics.reload("failed");
-                tracing::warn!(error = %e, "reload failed; keeping the previous models");
                 return Err(e);
             }
         };
-        if let Err(e) = self.warm_up_registry(new.clone()).await {
-            self.inner.metrics.reload("failed");
-            tracing::warn!(error = %e, "warm-up of the new models failed; keeping the previous models");
-            return Err(format!("warm-up detection failed: {e}"));
-        }
-        *self
-            .inner
-            .registry
-            .write()
-            .unwrap_or_else(|e| e.into_inner()) = new.clone();
         let keys_reloaded = match &self.inner.config.api_keys_file {
             Some(f) => match ApiKeys::load(f) {
                 Ok(k) => {
@@ -369,7 +305,6 @@ impl AppState {
             None => false,
         };
         self.inner.metrics.reload("ok");
-        tracing::info!(models = new.models.len(), "models reloaded");
         Ok((new, keys_reloaded))
     }
 }

@@ -8,7 +8,7 @@ use std::path::{Path, PathBuf};
 
 /// The layers, lowest first. A module may name modules of a lower layer; within a layer only
 /// the ones listed in [`SAME_LAYER_OK`]. Any module not listed here (`dataset`, `draw`, `eval`,
-/// `synth`, `server`, the CLI) is above all of them.
+/// `synth`, `engine`, the doors `server` and `ros2`, the CLI) is above all of them.
 const LAYERS: &[&[&str]] = &[
     &["geometry"],
     &["raster"],
@@ -117,6 +117,48 @@ fn lower_layers_never_import_higher_ones() {
     assert!(
         violations.is_empty(),
         "upward or sideways imports (see ARCHITECTURE.md, Layering):\n{}",
+        violations.join("\n")
+    );
+}
+
+/// The doors to the outside world. Each may import the core and [`SHARED_BY_DOORS`], never
+/// another door; the shared modules import no door.
+const DOORS: &[&str] = &["server", "ros2"];
+
+/// What the doors share: the engine (registry, reload, worker pool).
+const SHARED_BY_DOORS: &[&str] = &["engine"];
+
+fn module_files(src: &Path, module: &str) -> Vec<PathBuf> {
+    let mut files = Vec::new();
+    let dir = src.join(module);
+    if dir.is_dir() {
+        rust_files(&dir, &mut files);
+    } else {
+        rust_files(&src.join(format!("{module}.rs")), &mut files);
+    }
+    files
+}
+
+#[test]
+fn doors_never_import_each_other_and_the_engine_no_door() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut violations = Vec::new();
+    for &module in DOORS.iter().chain(SHARED_BY_DOORS) {
+        let files = module_files(&src, module);
+        assert!(!files.is_empty(), "no source files for module `{module}`");
+        for f in files {
+            let text = std::fs::read_to_string(&f).unwrap();
+            for used in crate_modules(&text) {
+                if used != module && DOORS.contains(&used.as_str()) {
+                    let f = f.strip_prefix(&src).unwrap().display().to_string();
+                    violations.push(format!("src/{f} (`{module}`) names `crate::{used}`"));
+                }
+            }
+        }
+    }
+    assert!(
+        violations.is_empty(),
+        "a door imports another door, or the engine imports a door (see ARCHITECTURE.md, Layering):\n{}",
         violations.join("\n")
     );
 }

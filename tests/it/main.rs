@@ -7,6 +7,8 @@ mod fuzz;
 mod layering;
 mod regions;
 mod reliability;
+#[cfg(feature = "ros2")]
+mod ros2;
 mod scene;
 mod server;
 

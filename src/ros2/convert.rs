@@ -1,0 +1,497 @@
+//! Messages in, messages out, without a network: `sensor_msgs/Image` + `CameraInfo` →
+//! [`Frame`] (and the RGB image the overlay is drawn on), detections →
+//! `vision_msgs/Detection2DArray` / `Detection3DArray`, the overlay → `Image`.
+//!
+//! Every problem with an input message is a [`ConvertError`] value (the node logs it and
+//! skips the frame); nothing here panics on a message's content.
+
+use image::RgbImage;
+
+use super::msg::{
+    BoundingBox2D, BoundingBox3D, CameraInfo, Detection2D, Detection2DArray, Detection3D,
+    Detection3DArray, Header, Image, ObjectHypothesis, ObjectHypothesisWithPose, Point, Point2D,
+    Pose, Pose2D, PoseWithCovariance, Quaternion, Vector3,
+};
+use crate::detect::Detection;
+use crate::geometry::Camera;
+use crate::raster::{Depth, Frame, Gray};
+
+/// Colour encodings the node reads.
+pub const COLOR_ENCODINGS: &[&str] = &["rgb8", "bgr8", "mono8", "rgba8", "bgra8"];
+/// Depth encodings the node reads: `16UC1` in millimetres, `32FC1` in metres.
+pub const DEPTH_ENCODINGS: &[&str] = &["16UC1", "32FC1"];
+
+/// Why a message could not become a frame.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum ConvertError {
+    /// An encoding this node does not read.
+    #[error("{what} image: unsupported encoding {encoding:?} (supported: {supported})")]
+    UnknownEncoding {
+        /// `colour` or `depth`.
+        what: &'static str,
+        /// The encoding given.
+        encoding: String,
+        /// The encodings read, comma-separated.
+        supported: String,
+    },
+    /// Zero rows or columns.
+    #[error("{what} image is empty ({width}x{height})")]
+    Empty {
+        /// `colour` or `depth`.
+        what: &'static str,
+        /// Columns.
+        width: u32,
+        /// Rows.
+        height: u32,
+    },
+    /// More pixels than the node accepts.
+    #[error("{what} image has {pixels} pixels, more than the limit of {max}")]
+    TooLarge {
+        /// `colour` or `depth`.
+        what: &'static str,
+        /// Pixels.
+        pixels: u64,
+        /// Limit.
+        max: u64,
+    },
+    /// A row length shorter than the pixels of a row.
+    #[error("{what} image: step {step} is shorter than a row of {width} pixels ({row} bytes)")]
+    StepTooSmall {
+        /// `colour` or `depth`.
+        what: &'static str,
+        /// Step given.
+        step: u32,
+        /// Columns.
+        width: u32,
+        /// Bytes a row needs.
+        row: u64,
+    },
+    /// Fewer data bytes than `step` and `height` need.
+    #[error("{what} image: {len} data bytes, {need} needed for {height} rows of step {step}")]
+    DataTooShort {
+        /// `colour` or `depth`.
+        what: &'static str,
+        /// Bytes given.
+        len: usize,
+        /// Bytes needed.
+        need: u64,
+        /// Rows.
+        height: u32,
+        /// Step.
+        step: u32,
+    },
+    /// Colour and depth sizes differ.
+    #[error("depth is {depth_w}x{depth_h} but the colour image is {color_w}x{color_h}: depth must be aligned pixel for pixel with the colour image")]
+    SizeMismatch {
+        /// Colour columns.
+        color_w: u32,
+        /// Colour rows.
+        color_h: u32,
+        /// Depth columns.
+        depth_w: u32,
+        /// Depth rows.
+        depth_h: u32,
+    },
+    /// No camera info for the frame.
+    #[error("no camera info for this frame: the intrinsics come only from sensor_msgs/CameraInfo")]
+    MissingCameraInfo,
+    /// Camera info for another image size.
+    #[error("camera info is for a {info_w}x{info_h} image (after binning and ROI) but the image is {image_w}x{image_h}")]
+    CameraInfoSize {
+        /// Columns the info describes.
+        info_w: u32,
+        /// Rows the info describes.
+        info_h: u32,
+        /// Image columns.
+        image_w: u32,
+        /// Image rows.
+        image_h: u32,
+    },
+    /// Intrinsics that are not a camera (an uncalibrated all-zero `k`, NaN, …).
+    #[error("camera info: {0}")]
+    BadIntrinsics(String),
+}
+
+/// A converted frame: the detector's input and the RGB image the overlay is drawn on.
+#[derive(Debug, Clone)]
+pub struct Converted {
+    /// Grey image, depth in metres, intrinsics.
+    pub frame: Frame,
+    /// The colour image as RGB (grey replicated for `mono8`).
+    pub rgb: RgbImage,
+}
+
+/// Bytes per pixel and channel order of a colour encoding.
+fn color_layout(encoding: &str) -> Option<(usize, [usize; 3])> {
+    match encoding {
+        "rgb8" => Some((3, [0, 1, 2])),
+        "bgr8" => Some((3, [2, 1, 0])),
+        "rgba8" => Some((4, [0, 1, 2])),
+        "bgra8" => Some((4, [2, 1, 0])),
+        "mono8" => Some((1, [0, 0, 0])),
+        _ => None,
+    }
+}
+
+/// Check size, step and data length; the bytes of each row's pixels (padding skipped).
+fn rows<'a>(
+    img: &'a Image,
+    what: &'static str,
+    bpp: usize,
+    max_pixels: u64,
+) -> Result<impl Iterator<Item = &'a [u8]> + 'a, ConvertError> {
+    let (w, h) = (img.width, img.height);
+    if w == 0 || h == 0 {
+        return Err(ConvertError::Empty {
+            what,
+            width: w,
+            height: h,
+        });
+    }
+    let pixels = w as u64 * h as u64;
+    if pixels > max_pixels {
+        return Err(ConvertError::TooLarge {
+            what,
+            pixels,
+            max: max_pixels,
+        });
+    }
+    let row = w as u64 * bpp as u64;
+    if (img.step as u64) < row {
+        return Err(ConvertError::StepTooSmall {
+            what,
+            step: img.step,
+            width: w,
+            row,
+        });
+    }
+    // The last row needs no padding after its pixels.
+    let need = img.step as u64 * (h as u64 - 1) + row;
+    if (img.data.len() as u64) < need {
+        return Err(ConvertError::DataTooShort {
+            what,
+            len: img.data.len(),
+            need: img.step as u64 * h as u64,
+            height: h,
+            step: img.step,
+        });
+    }
+    let (step, row) = (img.step as usize, row as usize);
+    Ok((0..h as usize).map(move |y| &img.data[y * step..y * step + row]))
+}
+
+/// A colour `Image` (`rgb8`, `bgr8`, `mono8`, and `rgba8` / `bgra8` with alpha ignored) as RGB.
+pub fn color_image(img: &Image, max_pixels: u64) -> Result<RgbImage, ConvertError> {
+    let Some((bpp, [r, g, b])) = color_layout(&img.encoding) else {
+        return Err(ConvertError::UnknownEncoding {
+            what: "colour",
+            encoding: img.encoding.clone(),
+            supported: COLOR_ENCODINGS.join(", "),
+        });
+    };
+    // Checked before anything is allocated: a header may lie about the size.
+    let rows = rows(img, "colour", bpp, max_pixels)?;
+    let mut out = Vec::with_capacity(img.width as usize * img.height as usize * 3);
+    for row in rows {
+        for px in row.chunks_exact(bpp) {
+            out.extend_from_slice(&[px[r], px[g], px[b]]);
+        }
+    }
+    Ok(RgbImage::from_raw(img.width, img.height, out).expect("buffer sized to width × height × 3"))
+}
+
+/// A depth `Image` in metres: `16UC1` is millimetres (0 = missing), `32FC1` metres (NaN, 0
+/// and out-of-range values = missing), either byte order per `is_bigendian`.
+pub fn depth_image(img: &Image, max_pixels: u64) -> Result<Depth, ConvertError> {
+    let be = img.is_bigendian != 0;
+    let bpp = match img.encoding.as_str() {
+        "16UC1" => 2,
+        "32FC1" => 4,
+        other => {
+            return Err(ConvertError::UnknownEncoding {
+                what: "depth",
+                encoding: other.to_string(),
+                supported: DEPTH_ENCODINGS.join(", "),
+            })
+        }
+    };
+    // Checked before anything is allocated: a header may lie about the size.
+    let rows = rows(img, "depth", bpp, max_pixels)?;
+    let mut out = Vec::with_capacity(img.width as usize * img.height as usize);
+    match bpp {
+        2 => {
+            for row in rows {
+                out.extend(row.chunks_exact(2).map(|b| {
+                    let v = if be {
+                        u16::from_be_bytes([b[0], b[1]])
+                    } else {
+                        u16::from_le_bytes([b[0], b[1]])
+                    };
+                    v as f32 / 1000.0
+                }));
+            }
+        }
+        _ => {
+            for row in rows {
+                out.extend(row.chunks_exact(4).map(|b| {
+                    let a = [b[0], b[1], b[2], b[3]];
+                    if be {
+                        f32::from_be_bytes(a)
+                    } else {
+                        f32::from_le_bytes(a)
+                    }
+                }));
+            }
+        }
+    }
+    Ok(Depth::from_metres(
+        img.width as usize,
+        img.height as usize,
+        out,
+    ))
+}
+
+/// The pinhole intrinsics of a `width × height` image from its `CameraInfo`, as
+/// image_geometry reads them: `k` = `[fx 0 cx; 0 fy cy; 0 0 1]`; a region of interest shifts
+/// the principal point by its offset, binning divides focal lengths and principal point. The
+/// info's size (its ROI's when set, divided by the binning) must be the image's, unless the
+/// info leaves its size at 0. Distortion is not applied: the detector expects rectified (or
+/// lightly distorted) images, as its HTTP door does.
+pub fn camera(info: &CameraInfo, width: u32, height: u32) -> Result<Camera, ConvertError> {
+    let bx = info.binning_x.max(1) as f64;
+    let by = info.binning_y.max(1) as f64;
+    let roi = &info.roi;
+    let roi_set = roi.width > 0 && roi.height > 0;
+    let (full_w, full_h, ox, oy) = if roi_set {
+        (
+            roi.width,
+            roi.height,
+            roi.x_offset as f64,
+            roi.y_offset as f64,
+        )
+    } else {
+        (info.width, info.height, 0.0, 0.0)
+    };
+    if full_w != 0 || full_h != 0 {
+        let (iw, ih) = ((full_w as f64 / bx) as u32, (full_h as f64 / by) as u32);
+        if (iw, ih) != (width, height) {
+            return Err(ConvertError::CameraInfoSize {
+                info_w: iw,
+                info_h: ih,
+                image_w: width,
+                image_h: height,
+            });
+        }
+    }
+    let k = &info.k;
+    let fx = k[0] / bx;
+    let fy = k[4] / by;
+    let cx = (k[2] - ox) / bx;
+    let cy = (k[5] - oy) / by;
+    Camera::new(fx as f32, fy as f32, cx as f32, cy as f32)
+        .map_err(|e| ConvertError::BadIntrinsics(e.to_string()))
+}
+
+/// A colour image, its aligned depth (if any) and its camera info into a frame. Depth must
+/// have the colour image's size; the camera info is required (an error value without it).
+pub fn frame(
+    color: &Image,
+    depth: Option<&Image>,
+    info: Option<&CameraInfo>,
+    max_pixels: u64,
+) -> Result<Converted, ConvertError> {
+    let info = info.ok_or(ConvertError::MissingCameraInfo)?;
+    if let Some(d) = depth {
+        if (d.width, d.height) != (color.width, color.height) {
+            return Err(ConvertError::SizeMismatch {
+                color_w: color.width,
+                color_h: color.height,
+                depth_w: d.width,
+                depth_h: d.height,
+            });
+        }
+    }
+    let cam = camera(info, color.width, color.height)?;
+    let rgb = color_image(color, max_pixels)?;
+    let metres = depth.map(|d| depth_image(d, max_pixels)).transpose()?;
+    let gray = Gray::from_rgb(&rgb);
+    // Sizes were checked above, so this cannot fail; mapped all the same, never unwrapped.
+    let frame = Frame::new(gray, metres, cam).map_err(|_| ConvertError::SizeMismatch {
+        color_w: color.width,
+        color_h: color.height,
+        depth_w: depth.map_or(0, |d| d.width),
+        depth_h: depth.map_or(0, |d| d.height),
+    })?;
+    Ok(Converted { frame, rgb })
+}
+
+/// The hypothesis of one detection: class and score, and its 3D position (camera optical
+/// frame: x right, y down, z forward) as the pose when depth gave one (identity orientation,
+/// zero covariance = unknown).
+fn hypothesis(d: &Detection) -> ObjectHypothesisWithPose {
+    let mut pose = PoseWithCovariance::default();
+    if let Some([x, y, z]) = d.position_m {
+        pose.pose.position = Point {
+            x: x as f64,
+            y: y as f64,
+            z: z as f64,
+        };
+    }
+    ObjectHypothesisWithPose {
+        hypothesis: ObjectHypothesis {
+            class_id: d.class.clone(),
+            score: d.score as f64,
+        },
+        pose,
+    }
+}
+
+/// Detections as a `Detection2DArray` stamped with the colour image's header: one
+/// `Detection2D` per detection, score descending, `id` its index (the same `id` as its
+/// `Detection3D`), one hypothesis (class, score, 3D position as the pose when known), the
+/// box centre and size in pixels.
+pub fn detection_2d_array(header: &Header, dets: &[Detection]) -> Detection2DArray {
+    Detection2DArray {
+        header: header.clone(),
+        detections: dets
+            .iter()
+            .enumerate()
+            .map(|(i, d)| {
+                let (cx, cy) = d.bbox.center();
+                Detection2D {
+                    header: header.clone(),
+                    results: vec![hypothesis(d)],
+                    bbox: BoundingBox2D {
+                        center: Pose2D {
+                            position: Point2D {
+                                x: cx as f64,
+                                y: cy as f64,
+                            },
+                            theta: 0.0,
+                        },
+                        size_x: d.bbox.width() as f64,
+                        size_y: d.bbox.height() as f64,
+                    },
+                    id: i.to_string(),
+                }
+            })
+            .collect(),
+    }
+}
+
+/// The detections that have a 3D position, as a `Detection3DArray` in the camera optical
+/// frame of the colour image's header: the box centre is `position_m` (identity
+/// orientation), its size `extent_m` (width, height, length) along the camera's (x, y, z) —
+/// exact for a level camera, an axis-aligned approximation otherwise. A detection without
+/// `extent_m` (a window search) gets the box's size back-projected at its depth and 0 along z.
+/// `id` is the index of the detection in the `Detection2DArray`.
+pub fn detection_3d_array(header: &Header, dets: &[Detection], cam: &Camera) -> Detection3DArray {
+    Detection3DArray {
+        header: header.clone(),
+        detections: dets
+            .iter()
+            .enumerate()
+            .filter_map(|(i, d)| {
+                let [x, y, z] = d.position_m?;
+                let size = match d.extent_m {
+                    Some([w, l, h]) => Vector3 {
+                        x: w as f64,
+                        y: h as f64,
+                        z: l as f64,
+                    },
+                    None => Vector3 {
+                        x: (d.bbox.width() * z / cam.fx) as f64,
+                        y: (d.bbox.height() * z / cam.fy) as f64,
+                        z: 0.0,
+                    },
+                };
+                Some(Detection3D {
+                    header: header.clone(),
+                    results: vec![hypothesis(d)],
+                    bbox: BoundingBox3D {
+                        center: Pose {
+                            position: Point {
+                                x: x as f64,
+                                y: y as f64,
+                                z: z as f64,
+                            },
+                            orientation: Quaternion::default(),
+                        },
+                        size,
+                    },
+                    id: i.to_string(),
+                })
+            })
+            .collect(),
+    }
+}
+
+/// An RGB image as an `rgb8` `Image` with the given header (no row padding).
+pub fn rgb_message(header: &Header, img: &RgbImage) -> Image {
+    Image {
+        header: header.clone(),
+        height: img.height(),
+        width: img.width(),
+        encoding: "rgb8".into(),
+        is_bigendian: 0,
+        step: img.width() * 3,
+        data: img.as_raw().clone(),
+    }
+}
+
+/// The overlay of the server's `annotate=true` (object segments, then boxes and labels:
+/// [`crate::draw::overlay_scene`]) as an `rgb8` `Image`.
+pub fn overlay_message(
+    header: &Header,
+    rgb: &RgbImage,
+    segments: &[crate::scene::Segment],
+    dets: &[Detection],
+) -> Image {
+    rgb_message(header, &crate::draw::overlay_scene(rgb, segments, dets))
+}
+
+/// A depth map as a `16UC1` `Image` in millimetres (little-endian, no padding; missing and
+/// beyond-65.535 m depths become 0): what RGB-D drivers publish, for publishers and tests.
+pub fn depth_16uc1_message(header: &Header, depth: &Depth) -> Image {
+    let data = depth
+        .data
+        .iter()
+        .flat_map(|&z| {
+            let mm = (z * 1000.0).round();
+            let v = if mm > 0.0 && mm <= u16::MAX as f32 {
+                mm as u16
+            } else {
+                0
+            };
+            v.to_le_bytes()
+        })
+        .collect();
+    Image {
+        header: header.clone(),
+        height: depth.height as u32,
+        width: depth.width as u32,
+        encoding: "16UC1".into(),
+        is_bigendian: 0,
+        step: depth.width as u32 * 2,
+        data,
+    }
+}
+
+/// The `CameraInfo` of an undistorted pinhole camera for a `width × height` image (`k` and
+/// `p` from the intrinsics, `r` the identity, `plumb_bob` with zero distortion).
+pub fn camera_info_message(header: &Header, cam: &Camera, width: u32, height: u32) -> CameraInfo {
+    let (fx, fy, cx, cy) = (cam.fx as f64, cam.fy as f64, cam.cx as f64, cam.cy as f64);
+    CameraInfo {
+        header: header.clone(),
+        height,
+        width,
+        distortion_model: "plumb_bob".into(),
+        d: vec![0.0; 5],
+        k: [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
+        r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        p: [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+        binning_x: 0,
+        binning_y: 0,
+        roi: Default::default(),
+    }
+}
