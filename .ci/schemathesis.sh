@@ -23,7 +23,7 @@ if ! "$VENV/bin/schemathesis" --version 2>/dev/null | grep -q "$ST_VERSION"; the
     timeout 600 "$VENV/bin/pip" install --quiet --disable-pip-version-check "schemathesis==$ST_VERSION"
 fi
 
-cargo build --quiet --bin depthprior
+cargo build --quiet --features ros2 --bin depthprior
 BIN=$TARGET/debug/depthprior
 
 # The contract check is about the API, not the models: the small fixture model keeps every
