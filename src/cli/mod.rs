@@ -6,6 +6,8 @@ mod calibrate;
 mod common;
 mod detect;
 mod eval;
+#[cfg(feature = "ros2")]
+mod ros2;
 pub mod serve;
 mod teach;
 mod template;
@@ -46,6 +48,9 @@ enum Command {
     Train(train::TrainArgs),
     /// Teach a new object from a few RGB-D frames (rough boxes, or none): writes its model.
     Teach(teach::TeachArgs),
+    /// Run the ROS 2 node: RGB-D images in, vision_msgs detections out (feature `ros2`).
+    #[cfg(feature = "ros2")]
+    Ros2(ros2::Ros2Args),
 }
 
 /// Parse arguments and run the subcommand.
@@ -62,6 +67,8 @@ pub fn main() -> ExitCode {
         Command::Serve(a) => serve::run(a),
         Command::Train(a) => train::run(a),
         Command::Teach(a) => teach::run(a),
+        #[cfg(feature = "ros2")]
+        Command::Ros2(a) => ros2::run(a),
     };
     match r {
         Ok(()) => ExitCode::SUCCESS,
