@@ -1,6 +1,9 @@
 //! `depthprior eval`: VOC average precision on a COCO-with-depth dataset, either of given
 //! models on every frame, or cross-validated (`--folds K`): models are built on k−1 folds of
-//! frames and measured on the held-out fold, so no figure is a training-set figure.
+//! frames and measured on the held-out fold, so no figure is a training-set figure; or
+//! leave-one-group-out (`--group-by FIELD`): each value of an image field in turn is the
+//! test set, the frames of the other values build the models. Both are a list of
+//! [`Split`]s, whose models are built the same way.
 
 use std::path::PathBuf;
 use std::time::Instant;
@@ -11,6 +14,7 @@ use depthprior::detect::fusion::combine;
 use depthprior::detect::Fusion;
 use depthprior::detect::{detect, DetectParams, SearchMode};
 use depthprior::eval::plot::{plot_pr, plot_xy};
+use depthprior::eval::splits::{self, Split, SplitError};
 use depthprior::eval::{
     evaluate, expected_calibration_error, match_frame, reliability, DetBox, EvalReport, FrameEval,
     GtBox, Outcome, DEFAULT_IOU,
@@ -33,15 +37,29 @@ use super::common::{boost_images, support_planes, training_set};
 /// Measure average precision per class (VOC all-point, IoU 0.5 by default).
 #[derive(clap::Args, Debug)]
 pub struct EvalArgs {
-    /// Model files or directories (omit with --folds to build models per fold).
+    /// Model files or directories (omit with --folds or --group-by to build models per
+    /// split).
     #[arg(long, num_args = 1..)]
     pub models: Vec<PathBuf>,
     /// Dataset directory (COCO with depth).
     #[arg(long)]
     pub dataset: PathBuf,
     /// Frame-level k-fold cross-validation: build models on k−1 folds, test on the rest.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "group_by")]
     pub folds: Option<usize>,
+    /// Leave-one-group-out cross-validation by an image field of the dataset (mosd-learn:
+    /// `subset`): each group in turn is the test set, models are built on the others. Every
+    /// frame must have the field. Reports the per-group breakdown too.
+    #[arg(long)]
+    pub group_by: Option<String>,
+    /// Write the splits used (--folds or --group-by) as JSON: a list of {name, train:
+    /// [file_name], test: [file_name]}.
+    #[arg(long)]
+    pub splits_out: Option<PathBuf>,
+    /// Write every run's final detections per test frame (the ones its AP table scores) as
+    /// JSON, with that run's per-class AP.
+    #[arg(long)]
+    pub detections_out: Option<PathBuf>,
     /// Seed of the fold split.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -69,17 +87,18 @@ pub struct EvalArgs {
     /// IoU threshold for a true positive.
     #[arg(long, default_value_t = 0.5)]
     pub iou: f32,
-    /// Views per class when building models (--folds).
+    /// Views per class when building models (--folds, --group-by).
     #[arg(long, default_value_t = 8)]
     pub views: usize,
-    /// Floor of σ_s as a fraction of μ_s when building models (--folds).
+    /// Floor of σ_s as a fraction of μ_s when building models (--folds, --group-by).
     #[arg(long, default_value_t = 0.25)]
     pub sigma_floor: f32,
-    /// With --folds: also train a boosted cascade per fold for every class with at least
-    /// --boost-min-boxes boxes in the training frames (paper 001; default training settings).
+    /// With --folds or --group-by: also train a boosted cascade per split for every class
+    /// with at least --boost-min-boxes boxes in the training frames (paper 001; default
+    /// training settings).
     #[arg(long)]
     pub boost: bool,
-    /// With --folds: boosted cascades only, no chamfer models.
+    /// With --folds or --group-by: boosted cascades only, no chamfer models.
     #[arg(long)]
     pub boost_only: bool,
     /// Fewest training boxes of a class for it to get a boosted cascade.
@@ -96,11 +115,11 @@ pub struct EvalArgs {
     /// Mask value of the support surface (mosd-learn: 1 = table).
     #[arg(long, default_value_t = 1)]
     pub plane_mask_value: u8,
-    /// With --folds: fit each model's score calibration on the cross-validated detections
+    /// With --folds or --group-by: fit each model's score calibration on the cross-validated detections
     /// (prior on) and write them here, for `build-models --score-calibration`.
     #[arg(long)]
     pub fit_score_calibration: Option<PathBuf>,
-    /// With --folds: draw the reliability diagram (x: mean score of a bin, y: observed
+    /// With --folds or --group-by: draw the reliability diagram (x: mean score of a bin, y: observed
     /// precision) of raw and cross-fitted calibrated scores to this PNG.
     #[arg(long)]
     pub reliability_plot: Option<PathBuf>,
@@ -162,7 +181,9 @@ struct Run {
 }
 
 struct TaggedFrame {
+    /// Index of the split that tested it.
     fold: usize,
+    id: u64,
     gt: Vec<GtBox>,
     dets: Vec<(String, DetBox, bool)>,
 }
@@ -558,54 +579,65 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
     };
     if a.proposals {
         proposal_report(&ds, &data, a.proposals_png.as_deref())?;
-        if a.models.is_empty() && a.folds.is_none() {
+        if a.models.is_empty() && a.folds.is_none() && a.group_by.is_none() {
             return Ok(());
         }
     }
     let mut runs = runs_of(&a);
     let with_boost = a.boost || a.boost_only || a.ablate_priors;
     let mut modelled: Vec<String> = Vec::new();
-    let splits: Vec<(Vec<u64>, Registry)> = match a.folds {
-        Some(k) => {
+    let cv = cv_splits(&ds, &a)?;
+    if let Some(p) = &a.splits_out {
+        let Some(cv) = &cv else {
+            return Err("--splits-out needs --folds or --group-by".into());
+        };
+        write_splits(p, &ds, cv)?;
+    }
+    let split_names: Vec<String> = match &cv {
+        Some(cv) => cv.iter().map(|s| s.name.clone()).collect(),
+        None => vec!["all".into()],
+    };
+    let splits: Vec<(Vec<u64>, Registry)> = match &cv {
+        Some(cv) => {
             if !a.models.is_empty() {
-                return Err("give --models or --folds, not both".into());
+                return Err("give --models or --folds / --group-by, not both".into());
             }
-            if k < 2 || k > ids.len() {
-                return Err(format!("--folds must be in [2, {}] (got {k})", ids.len()));
-            }
-            let folds = ds.folds(k, a.seed);
             let opts = BuildOptions {
                 views: a.views,
                 sigma_floor_frac: a.sigma_floor,
                 ..BuildOptions::default()
             };
             let mut out = Vec::new();
-            for (fi, test) in folds.iter().enumerate() {
-                let train: Vec<u64> = ids.iter().copied().filter(|i| !test.contains(i)).collect();
-                let classes = data.classes_in(&train);
+            for (si, split) in cv.iter().enumerate() {
+                let train = &split.train;
+                // A class without a box in the training frames gets no model in this split,
+                // so no detection.
+                let classes = data.classes_in(train);
                 eprintln!(
-                    "fold {}/{k}: {} train frames, {} test frames",
-                    fi + 1,
+                    "split {}/{} ({}): {} train frames, {} test frames",
+                    si + 1,
+                    cv.len(),
+                    split.name,
                     train.len(),
-                    test.len()
+                    split.test.len()
                 );
                 let models = if a.boost_only || a.ablate_priors {
                     Vec::new()
                 } else {
-                    build_models(&data, &train, &classes, &opts).models
+                    build_models(&data, train, &classes, &opts).models
                 };
                 let boosted = if with_boost {
-                    train_boosted(&data, &planes, &train, &classes, a.boost_min_boxes)?
+                    train_boosted(&data, &planes, train, &classes, a.boost_min_boxes)?
                 } else {
                     Vec::new()
                 };
-                out.push((test.clone(), registry_of(models, boosted)?));
+                out.push((split.test.clone(), registry_of(models, boosted)?));
             }
             out
         }
         None => {
             if a.models.is_empty() {
-                return Err("give --models PATH... or --folds K".into());
+                return Err("give --models PATH..., --folds K or --group-by FIELD".into());
             }
             vec![(
                 ids.clone(),
@@ -678,6 +710,7 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                 run.ms.push(t.elapsed().as_secs_f64() * 1e3);
                 run.frames.push(TaggedFrame {
                     fold,
+                    id: tf.id,
                     gt: gt_of(&ds, tf.id),
                     dets: out
                         .detections
@@ -702,9 +735,9 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
     let mut docs = Vec::new();
     let mut reports = Vec::new();
     let mut curves = Vec::new();
-    // Cross-fitted calibration needs folds; with given models their own calibration (if
+    // Cross-fitted calibration needs splits; with given models their own calibration (if
     // any) was applied by the detector already.
-    let nfolds = a.folds.unwrap_or(0);
+    let nfolds = cv.as_ref().map_or(0, Vec::len);
     // With one model per class (the ablation) a calibration cannot change a class's ranking,
     // and cross-fitting it per fold only adds noise between folds: scores as they are.
     let primary = if nfolds > 0 && !a.ablate_priors {
@@ -717,6 +750,7 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
     let mut depth_run: Option<&Run> = None;
     let mut no_depth_reliability = Vec::new();
     let mut rel_curves = Vec::new();
+    let mut det_docs = Vec::new();
     for run in &runs {
         let cross_fitted: Vec<BTreeMap<CalKey, ScoreCalibration>> = (0..nfolds)
             .map(|f| fit_calibrations(run, Some(f)))
@@ -731,6 +765,27 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
             curves.push((format!("{c} {}", run.label), rep.classes[c].curve.clone()));
         }
         let mut doc = report_json(&rep, &a, run, med);
+        if nfolds > 0 {
+            let per = per_split(run, &frames, &split_names, a.iou, &modelled)?;
+            print_splits(&per, &run.label, a.group_by.is_some());
+            doc["splits"] = json!(per
+                .iter()
+                .map(
+                    |(name, n, r)| json!({"name": name, "frames": n, "mean_ap": r.mean_ap,
+                    "classes": classes_json(r)})
+                )
+                .collect::<Vec<_>>());
+        }
+        if a.detections_out.is_some() {
+            det_docs.push(detections_json(
+                &ds,
+                run,
+                &frames,
+                &split_names,
+                &rep,
+                &modelled,
+            ));
+        }
         if nfolds > 0 && run.no_depth {
             // The reliability of the cross-fitted no-depth scores: what a score means for a
             // request without depth (kept in the calibration file, checked by a test).
@@ -796,6 +851,17 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
     if runs.len() > 1 {
         print_summary(&runs, &reports);
     }
+    if let Some(p) = &a.detections_out {
+        let doc = json!({
+            "what": "each run's final detections per test frame (the ones its AP table scores); bbox is [x0, y0, x1, y1] in pixels; classes holds the run's own VOC all-point AP at `iou`",
+            "dataset": a.dataset.display().to_string(),
+            "iou": a.iou,
+            "runs": det_docs,
+        });
+        std::fs::write(p, serde_json::to_string_pretty(&doc).expect("json"))
+            .map_err(|e| format!("{}: {e}", p.display()))?;
+        eprintln!("detections → {}", p.display());
+    }
     if let Some(p) = &a.fit_score_calibration {
         write_calibrations(p, &a, nfolds, depth_run, &runs, &no_depth_reliability)?;
     }
@@ -838,7 +904,9 @@ fn write_calibrations(
     no_depth_reliability: &[depthprior::eval::Bin],
 ) -> Result<(), String> {
     let Some(depth_run) = depth_run else {
-        return Err("--fit-score-calibration needs --folds and a run with all priors".into());
+        return Err(
+            "--fit-score-calibration needs --folds or --group-by and a run with all priors".into(),
+        );
     };
     let of_kind = |run: &Run, kind: bool| -> serde_json::Map<String, serde_json::Value> {
         let cals = fit_calibrations(run, None);
@@ -854,7 +922,9 @@ fn write_calibrations(
     let mut file = json!({
         "what": "per-model score calibration p = sigmoid(a + b logit(raw)), fitted on the cross-validated detections of every fold: `models` on windows with depth, `models_no_depth` on the same cross-validation with every test frame's depth removed",
         "dataset": a.dataset.display().to_string(),
-        "folds": nfolds,
+        "splits": nfolds,
+        "folds": a.folds,
+        "group_by": a.group_by,
         "seed": a.seed,
         "models": of_kind(depth_run, true),
     });
@@ -913,10 +983,116 @@ fn print_summary(runs: &[Run], reports: &[EvalReport]) {
     println!("| **mean** | | {} |", means.join(" | "));
 }
 
-fn report_json(rep: &EvalReport, a: &EvalArgs, run: &Run, ms: f64) -> serde_json::Value {
-    let (prior, frames) = (run.prior, run.frames.len());
-    let classes: serde_json::Map<String, serde_json::Value> = rep
-        .classes
+/// The splits of a cross-validation run: `--folds K` (frame-level k-fold) or `--group-by
+/// FIELD` (leave one group out); `None` for neither.
+fn cv_splits(ds: &Dataset, a: &EvalArgs) -> Result<Option<Vec<Split>>, String> {
+    let ids: Vec<u64> = ds.images.iter().map(|r| r.id).collect();
+    if let Some(k) = a.folds {
+        if k < 2 || k > ids.len() {
+            return Err(format!("--folds must be in [2, {}] (got {k})", ids.len()));
+        }
+        return Ok(Some(splits::kfold(&ids, &ds.folds(k, a.seed))));
+    }
+    let Some(field) = &a.group_by else {
+        return Ok(None);
+    };
+    // The record as JSON, so that a known field (`split`) groups as well as one kept in
+    // `extra` (`subset`).
+    let frames: Vec<(u64, Option<String>)> = ds
+        .images
+        .iter()
+        .map(|r| {
+            let v = serde_json::to_value(r).ok();
+            let g = match v.as_ref().and_then(|v| v.get(field)) {
+                Some(serde_json::Value::String(s)) => Some(s.clone()),
+                Some(serde_json::Value::Number(n)) => Some(n.to_string()),
+                Some(serde_json::Value::Bool(b)) => Some(b.to_string()),
+                _ => None,
+            };
+            (r.id, g)
+        })
+        .collect();
+    splits::leave_one_group_out(field, &frames)
+        .map(Some)
+        .map_err(|e| match e {
+            SplitError::MissingField { frame, .. } => {
+                let file = ds
+                    .images
+                    .iter()
+                    .find(|r| r.id == frame)
+                    .map_or("?", |r| r.file_name.as_str());
+                format!("--group-by {field}: image {frame} ({file}) has no `{field}` field (a string or a number)")
+            }
+            e => format!("--group-by {field}: {e}"),
+        })
+}
+
+fn file_name_of(ds: &Dataset, id: u64) -> String {
+    ds.images
+        .iter()
+        .find(|r| r.id == id)
+        .map_or_else(|| id.to_string(), |r| r.file_name.clone())
+}
+
+/// `--splits-out`: the splits as JSON, frames by `file_name`.
+fn write_splits(p: &std::path::Path, ds: &Dataset, cv: &[Split]) -> Result<(), String> {
+    let names = |ids: &[u64]| -> Vec<String> { ids.iter().map(|&i| file_name_of(ds, i)).collect() };
+    let doc: Vec<serde_json::Value> = cv
+        .iter()
+        .map(|s| json!({"name": s.name, "train": names(&s.train), "test": names(&s.test)}))
+        .collect();
+    std::fs::write(p, serde_json::to_string_pretty(&doc).expect("json") + "\n")
+        .map_err(|e| format!("{}: {e}", p.display()))?;
+    eprintln!("splits → {}", p.display());
+    Ok(())
+}
+
+/// Each split's test frames evaluated on their own: `(name, frames, report)`.
+fn per_split(
+    run: &Run,
+    frames: &[FrameEval],
+    names: &[String],
+    iou: f32,
+    modelled: &[String],
+) -> Result<Vec<(String, usize, EvalReport)>, String> {
+    names
+        .iter()
+        .enumerate()
+        .map(|(si, name)| {
+            let mine: Vec<FrameEval> = run
+                .frames
+                .iter()
+                .zip(frames)
+                .filter(|(t, _)| t.fold == si)
+                .map(|(_, f)| f.clone())
+                .collect();
+            let r = evaluate(&mine, iou, modelled).map_err(|e| e.to_string())?;
+            Ok((name.clone(), mine.len(), r))
+        })
+        .collect()
+}
+
+fn print_splits(per: &[(String, usize, EvalReport)], label: &str, groups: bool) {
+    println!(
+        "\nper {} ({label}): AP per class (its non-suspect boxes in the test frames)",
+        if groups { "group" } else { "fold" }
+    );
+    for (name, n, r) in per {
+        let cls: Vec<String> = r
+            .evaluated
+            .iter()
+            .map(|c| format!("{c} {:.3} ({})", r.classes[c].ap, r.classes[c].gt))
+            .collect();
+        println!(
+            "  {name:<14} {n:>3} frames  mAP {:.3}  {}",
+            r.mean_ap,
+            cls.join(", ")
+        );
+    }
+}
+
+fn classes_json(rep: &EvalReport) -> serde_json::Map<String, serde_json::Value> {
+    rep.classes
         .iter()
         .filter(|(n, _)| rep.evaluated.contains(n))
         .map(|(n, c)| {
@@ -925,7 +1101,47 @@ fn report_json(rep: &EvalReport, a: &EvalArgs, run: &Run, ms: f64) -> serde_json
                 json!({"ap": c.ap, "gt": c.gt, "detections": c.detections}),
             )
         })
+        .collect()
+}
+
+/// One run's final detections per frame, for `--detections-out`.
+fn detections_json(
+    ds: &Dataset,
+    run: &Run,
+    frames: &[FrameEval],
+    names: &[String],
+    rep: &EvalReport,
+    modelled: &[String],
+) -> serde_json::Value {
+    let per: Vec<serde_json::Value> = run
+        .frames
+        .iter()
+        .zip(frames)
+        .map(|(t, f)| {
+            json!({
+                "file_name": file_name_of(ds, t.id),
+                "image_id": t.id,
+                "split": names.get(t.fold),
+                "detections": f.dets.iter().map(|d| json!({
+                    "class": d.class,
+                    "bbox": [d.bbox.x0, d.bbox.y0, d.bbox.x1, d.bbox.y1],
+                    "score": d.score,
+                })).collect::<Vec<_>>(),
+            })
+        })
         .collect();
+    json!({
+        "run": run.label,
+        "mean_ap": rep.mean_ap,
+        "modelled": modelled,
+        "classes": classes_json(rep),
+        "frames": per,
+    })
+}
+
+fn report_json(rep: &EvalReport, a: &EvalArgs, run: &Run, ms: f64) -> serde_json::Value {
+    let (prior, frames) = (run.prior, run.frames.len());
+    let classes = classes_json(rep);
     json!({
         "run": run.label,
         "iou": a.iou,
@@ -934,6 +1150,7 @@ fn report_json(rep: &EvalReport, a: &EvalArgs, run: &Run, ms: f64) -> serde_json
         "support_plane": if a.ransac_plane { "ransac" } else { "dataset mask, else ransac" },
         "prior_form": if a.density_prior { "density" } else { "peak" },
         "folds": a.folds,
+        "group_by": a.group_by,
         "frames": frames,
         "ms_per_frame": ms,
         "mean_ap": rep.mean_ap,

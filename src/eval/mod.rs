@@ -1,5 +1,6 @@
 //! Evaluation: VOC all-point average precision per class, precision/recall curves, score
-//! reliability (calibration) bins, and PR plots as PNG bytes.
+//! reliability (calibration) bins, PR plots as PNG bytes, and cross-validation splits
+//! ([`splits`]).
 //!
 //! Pure: no I/O. `eval` and `bench` in the CLI feed it the detections of the one `Detector`.
 //!
@@ -19,6 +20,7 @@
 pub mod plot;
 pub mod proposals;
 mod reliability;
+pub mod splits;
 
 pub use plot::plot_pr;
 pub use reliability::{expected_calibration_error, reliability, Bin};

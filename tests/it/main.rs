@@ -3,6 +3,7 @@
 
 mod alloc;
 mod detector;
+mod eval_cli;
 mod fuzz;
 mod layering;
 mod regions;
