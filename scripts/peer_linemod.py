@@ -6,7 +6,8 @@ What it does, in one run (docs/peer.md has the commands and the measured table):
 1. Runs our release binary, `depthprior eval --dataset D (--folds K | --group-by FIELD)
    <our flags> --splits-out S --detections-out DET --out REPORT`, so that both detectors see
    exactly the same splits (with `--reuse` it reads those three files from an earlier run
-   in `--work` instead).
+   in `--work` instead, and LINEMOD's detections from `linemod.json` there when they were
+   made on the same splits and threshold).
 2. Checks this script's AP code against ours: it scores every run in DET (our final
    detections per test frame) with the Python AP below and compares the result with the AP
    our binary reported for the same detections. A difference above 1e-4 stops the script.
@@ -287,7 +288,11 @@ def main():
         help="our eval's other flags (default: the shipped pipeline)",
     )
     p.add_argument("--work", type=Path, help="folder for our files (default /tmp/peer-<protocol>)")
-    p.add_argument("--reuse", action="store_true", help="reuse our files in --work if present")
+    p.add_argument(
+        "--reuse",
+        action="store_true",
+        help="reuse our files in --work, and LINEMOD's detections (linemod.json) made on the same splits and threshold, if present",
+    )
     p.add_argument("--threshold", type=float, default=60.0, help="LINEMOD similarity, percent")
     p.add_argument("--only-splits", help="comma-separated split names (a labelled subset)")
     p.add_argument(
@@ -334,19 +339,47 @@ def main():
     import cv2
 
     only = set(args.only_splits.split(",")) if args.only_splits else None
-    lm_frames, lm_ms, modelled, used = [], [], set(), []
-    for s in splits:
-        if only and s["name"] not in only:
-            continue
-        used.append(s["name"])
-        log(f"split {s['name']}: {len(s['train'])} train, {len(s['test'])} test frames")
-        det, offsets = train_linemod(ds, s["train"], log)
-        modelled |= set(det.classIds())
-        for fn in s["test"]:
-            bgr, depth, _ = ds.load(fn)
-            dets, ms = detect_linemod(det, offsets, bgr, depth, args.threshold)
-            lm_frames.append((fn, s["name"], ds.gt(fn), dets))
-            lm_ms.append(ms)
+    used = [s["name"] for s in splits if not only or s["name"] in only]
+    cache = work / "linemod.json"
+    key = {"threshold": args.threshold, "splits": [s for s in splits if s["name"] in used]}
+    old = json.loads(cache.read_text()) if args.reuse and cache.is_file() else None
+    if old is not None and old["key"] == key:
+        # LINEMOD's own earlier run on these very splits and threshold.
+        log(f"reusing LINEMOD's detections in {cache}")
+        modelled = set(old["modelled"])
+        lm_frames = [
+            (f["file_name"], f["split"], ds.gt(f["file_name"]), [tuple(d) for d in f["detections"]])
+            for f in old["frames"]
+        ]
+        lm_ms = old["ms"]
+    else:
+        lm_frames, lm_ms, modelled = [], [], set()
+        for s in key["splits"]:
+            log(f"split {s['name']}: {len(s['train'])} train, {len(s['test'])} test frames")
+            det, offsets = train_linemod(ds, s["train"], log)
+            modelled |= set(det.classIds())
+            for fn in s["test"]:
+                bgr, depth, _ = ds.load(fn)
+                dets, ms = detect_linemod(det, offsets, bgr, depth, args.threshold)
+                lm_frames.append((fn, s["name"], ds.gt(fn), dets))
+                lm_ms.append(ms)
+        cache.write_text(
+            json.dumps(
+                {
+                    "key": key,
+                    "modelled": sorted(modelled),
+                    "ms": lm_ms,
+                    "frames": [
+                        {
+                            "file_name": fn,
+                            "split": sp,
+                            "detections": [[c, [float(v) for v in b], float(sc)] for c, b, sc in d],
+                        }
+                        for fn, sp, _, d in lm_frames
+                    ],
+                }
+            )
+        )
     lm_classes, lm_mean, lm_eval = evaluate([(g, d) for _, _, g, d in lm_frames], modelled)
 
     # Ours, restricted to the same splits when --only-splits picks some.
