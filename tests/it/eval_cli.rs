@@ -119,7 +119,9 @@ fn group_by_tests_each_group_once_and_writes_splits_and_detections() {
         assert_eq!(f["split"], g.as_str());
         for d in f["detections"].as_array().unwrap() {
             assert_eq!(d["bbox"].as_array().unwrap().len(), 4);
-            assert!(d["score"].as_f64().unwrap() > 0.0);
+            // Cross-fitted calibrated scores: probabilities.
+            let score = d["score"].as_f64().unwrap();
+            assert!((0.0..=1.0).contains(&score), "{score}");
         }
     }
     let report = read_json(&dir.join("report.json"));
