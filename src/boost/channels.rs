@@ -486,7 +486,7 @@ fn level_crop(r: Rect, l: u32, (lw, lh): (usize, usize), margin: usize, fft: boo
 pub fn fft_friendly(lo: usize, hi: usize, n: usize) -> (usize, usize) {
     let smooth = |mut k: usize| {
         for p in [2, 3, 5] {
-            while k > 0 && k % p == 0 {
+            while k > 0 && k.is_multiple_of(p) {
                 k /= p;
             }
         }
@@ -498,6 +498,9 @@ pub fn fft_friendly(lo: usize, hi: usize, n: usize) -> (usize, usize) {
     let lo = lo.min(n - len);
     (lo, lo + len)
 }
+
+/// A pyramid level's part (level pixels), its pixels and their spectrum.
+type LevelSpectrum = (Rect, Plane2, Vec<Complex<f32>>);
 
 /// The part `r` of a plane.
 fn crop_plane(p: &Plane2, r: Rect) -> Plane2 {
@@ -557,7 +560,7 @@ impl ChannelSet {
         let local = crop(0, LOCAL_MARGIN_PX, false);
         let local_plane = crop_plane(&pyr[0], local);
         let mut planner = FftPlanner::<f32>::new();
-        let mut spectra: Vec<Option<(Rect, Plane2, Vec<Complex<f32>>)>> = vec![None; pyr.len()];
+        let mut spectra: Vec<Option<LevelSpectrum>> = vec![None; pyr.len()];
         let needs_grad = ids
             .iter()
             .any(|c| matches!(c, ChannelId::Hog { .. } | ChannelId::GradMag));
@@ -818,7 +821,7 @@ mod tests {
                     );
                     let mut k = b - a;
                     for p in [2, 3, 5] {
-                        while k % p == 0 {
+                        while k.is_multiple_of(p) {
                             k /= p;
                         }
                     }
@@ -826,7 +829,7 @@ mod tests {
                     let fits = (hi - lo..=n).any(|m| {
                         let mut m = m;
                         for p in [2, 3, 5] {
-                            while m % p == 0 {
+                            while m.is_multiple_of(p) {
                                 m /= p;
                             }
                         }

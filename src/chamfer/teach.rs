@@ -149,7 +149,7 @@ fn object_segments<'s>(
                 !sheet && !cut
             };
             let mut by_size: Vec<&Segment> = segments.iter().filter(object_like).collect();
-            by_size.sort_by(|a, b| b.pixels.cmp(&a.pixels));
+            by_size.sort_by_key(|s| std::cmp::Reverse(s.pixels));
             match by_size.as_slice() {
                 [] => Err(TeachError::NoSegment {
                     frame,

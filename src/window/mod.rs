@@ -146,8 +146,12 @@ impl Regions {
                 let need = need * (1.0 - SLACK);
                 let kx = need / h.min(bh);
                 let ky = need / w.min(bw);
-                (kx <= w.min(bw) * (1.0 + SLACK) && ky <= h.min(bh) * (1.0 + SLACK))
-                    .then(|| [b.x0 - w + kx, b.x1 - kx, b.y0 - h + ky, b.y1 - ky])
+                (kx <= w.min(bw) * (1.0 + SLACK) && ky <= h.min(bh) * (1.0 + SLACK)).then_some([
+                    b.x0 - w + kx,
+                    b.x1 - kx,
+                    b.y0 - h + ky,
+                    b.y1 - ky,
+                ])
             })
             .collect()
     }
