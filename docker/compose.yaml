@@ -28,7 +28,7 @@ services:
           memory: 512M
     environment:
       # One admitted job per worker (1 under cpus: 1): the excess gets 503 + Retry-After at once
-      # rather than queueing toward a 504 (README, load test).
+      # rather than queueing toward a 504 (docs/service.md, load test).
       DEPTHPRIOR_MAX_INFLIGHT: "1"
       # haproxy checks readiness every 1 s and drops a replica at the first failure.
       DEPTHPRIOR_DRAIN_DELAY_MS: "3000"

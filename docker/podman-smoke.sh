@@ -119,7 +119,7 @@ detect() {
   curl -sf -F image=@"$WORK/ds/rgb/synth00000.png" -F depth=@"$WORK/ds/depth/synth00000.png" \
     -F fx=525 -F fy=525 -F cx=319.5 -F cy=239.5 -F search=windows "$1/v1/detect" >"$2" || fail "detection request to $1"
 }
-# The smoke frame: synth seed 13, frame 0 (the README's "Try it" frame).
+# The smoke frame: synth seed 13, frame 0 (the README's synthetic frame).
 "$BIN" synth --out "$WORK/ds" --frames 1 --seed 13 --force >/dev/null 2>&1
 
 PORT=$(free_port)

@@ -1,4 +1,4 @@
-# Server settings (every `serve` flag has a DEPTHPRIOR_* mirror; README "The service").
+# Server settings (every `serve` flag has a DEPTHPRIOR_* mirror; docs/service.md, "Configuration").
 # DEPTHPRIOR_WORKERS and DEPTHPRIOR_MAX_INFLIGHT are not here: the Deployment sets both from
 # limits.cpu (downward API).
 apiVersion: v1

@@ -65,7 +65,8 @@ spec:
             # One admitted job per worker: a request that finds every worker busy waits at most
             # DEPTHPRIOR_QUEUE_WAIT_MS, then gets 503 + Retry-After and the client or balancer
             # retries another pod. The default (2 x workers) queues one job behind each
-            # running one; on a CPU-starved node that queue turned into 504s (README, load test).
+            # running one; on a CPU-starved node that queue turned into 504s (docs/service.md,
+            # load test).
             - name: DEPTHPRIOR_MAX_INFLIGHT
               valueFrom:
                 resourceFieldRef:

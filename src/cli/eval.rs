@@ -10,7 +10,7 @@ use depthprior::detect::calibration::{self, ScoreCalibration};
 use depthprior::detect::fusion::combine;
 use depthprior::detect::Fusion;
 use depthprior::detect::{detect, DetectParams, SearchMode};
-use depthprior::eval::plot::{plot_pr, plot_xy};
+use depthprior::eval::plot::{plot_pr_panels, plot_reliability};
 use depthprior::eval::{
     evaluate, expected_calibration_error, match_frame, reliability, DetBox, EvalReport, FrameEval,
     GtBox, Outcome, DEFAULT_IOU,
@@ -728,7 +728,12 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
         let med = ms.get(ms.len() / 2).copied().unwrap_or(0.0);
         print_table(&rep, &run.label, med, run.frames.len());
         for c in &rep.evaluated {
-            curves.push((format!("{c} {}", run.label), rep.classes[c].curve.clone()));
+            let e = &rep.classes[c];
+            curves.push((
+                format!("{c} ({} boxes)", e.gt),
+                format!("{} AP {:.3}", run.label, e.ap),
+                e.curve.clone(),
+            ));
         }
         let mut doc = report_json(&rep, &a, run, med);
         if nfolds > 0 && run.no_depth {
@@ -773,13 +778,7 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                     r.mean_ap,
                     per.join(", ")
                 );
-                rel_curves.push((
-                    name.to_string(),
-                    bins.iter()
-                        .filter(|b| b.count > 0)
-                        .map(|b| (b.mean_score, b.precision))
-                        .collect::<Vec<_>>(),
-                ));
+                rel_curves.push((name.to_string(), bins.clone()));
                 fusion_doc.push(json!({
                     "variant": name, "mean_ap": r.mean_ap, "ece": ece,
                     "classes": r.evaluated.iter().map(|c| (c.clone(), json!(r.classes[c].ap))).collect::<serde_json::Map<_, _>>(),
@@ -800,14 +799,7 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
         write_calibrations(p, &a, nfolds, depth_run, &runs, &no_depth_reliability)?;
     }
     if let Some(p) = &a.reliability_plot {
-        rel_curves.push(("ideal".into(), vec![(0.0, 0.0), (1.0, 1.0)]));
-        let png = plot_xy(
-            &rel_curves,
-            600,
-            600,
-            "MEAN SCORE OF BIN",
-            "OBSERVED PRECISION",
-        );
+        let png = plot_reliability(&rel_curves, 400);
         std::fs::write(p, png).map_err(|e| format!("{}: {e}", p.display()))?;
     }
     if let Some(p) = &a.out {
@@ -820,7 +812,7 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
             .map_err(|e| format!("{}: {e}", p.display()))?;
     }
     if let Some(p) = &a.plot {
-        let png = plot_pr(&curves, 900, 600);
+        let png = plot_pr_panels(&curves, 300);
         std::fs::write(p, png).map_err(|e| format!("{}: {e}", p.display()))?;
     }
     Ok(())

@@ -54,6 +54,14 @@ pub struct ServeArgs {
     /// Longest time for a request body to arrive before a 408, ms.
     #[arg(long, env = "DEPTHPRIOR_BODY_TIMEOUT_MS", default_value_t = 30_000)]
     pub body_timeout_ms: u64,
+    /// Longest time for a request's head (request line and headers) to arrive before the
+    /// connection is closed, ms; also how long an idle keep-alive connection stays open.
+    #[arg(long, env = "DEPTHPRIOR_HEADER_TIMEOUT_MS", default_value_t = 10_000)]
+    pub header_timeout_ms: u64,
+    /// Connections open at once; at the limit further connections wait (in the kernel's
+    /// accept queue) until one closes.
+    #[arg(long, env = "DEPTHPRIOR_MAX_CONNECTIONS", default_value_t = 512)]
+    pub max_connections: usize,
     /// File of API keys, one a line (re-read on SIGHUP). Off when absent.
     #[arg(long, env = "DEPTHPRIOR_API_KEYS")]
     pub api_keys: Option<PathBuf>,
@@ -96,6 +104,8 @@ impl ServeArgs {
             max_request_timeout: d.max_request_timeout,
             queue_wait: Duration::from_millis(self.queue_wait_ms),
             body_timeout: Duration::from_millis(self.body_timeout_ms),
+            header_timeout: Duration::from_millis(self.header_timeout_ms),
+            max_connections: self.max_connections,
             retry_after_s: d.retry_after_s,
             api_keys_file: self.api_keys.clone(),
             cors_origins: self.cors_origin.clone(),

@@ -39,6 +39,12 @@ pub struct ServerConfig {
     pub queue_wait: Duration,
     /// How long a body may take to arrive before a 408 (slow clients).
     pub body_timeout: Duration,
+    /// How long a client may take to send a request's head (request line and headers) before
+    /// its connection is closed; also how long an idle keep-alive connection stays open.
+    pub header_timeout: Duration,
+    /// Connections open at once. At the limit the server stops accepting: further
+    /// connections wait in the kernel's accept queue until one closes.
+    pub max_connections: usize,
     /// Seconds sent in `Retry-After` with a 503.
     pub retry_after_s: u32,
     /// File of API keys, one a line; `None` = no authentication.
@@ -72,6 +78,8 @@ impl Default for ServerConfig {
             max_request_timeout: Duration::from_millis(600_000),
             queue_wait: Duration::from_millis(100),
             body_timeout: Duration::from_millis(30_000),
+            header_timeout: Duration::from_millis(10_000),
+            max_connections: 512,
             retry_after_s: 1,
             api_keys_file: None,
             cors_origins: Vec::new(),
@@ -111,6 +119,11 @@ impl ServerConfig {
                 "--request-timeout-ms",
                 self.request_timeout.as_millis() as u64,
             ),
+            (
+                "--header-timeout-ms",
+                self.header_timeout.as_millis() as u64,
+            ),
+            ("--max-connections", self.max_connections as u64),
         ] {
             if value == 0 {
                 return Err(ConfigError::Zero { field, value });

@@ -31,7 +31,7 @@ macro_rules! error_table {
                 match self { $(ErrorCode::$variant => $code,)* }
             }
 
-            /// One-line description, used for the README table and as the fixed public text of
+            /// One-line description, used for the table in docs/api.md and as the fixed public text of
             /// 5xx errors.
             pub fn description(self) -> &'static str {
                 match self { $(ErrorCode::$variant => $public,)* }
@@ -172,7 +172,7 @@ impl IntoResponse for ApiError {
 #[derive(Clone, Copy, Debug)]
 pub struct ErrorMarker(pub ErrorCode);
 
-/// The error table as a Markdown table (for `README.md`; a test keeps them in sync).
+/// The error table as a Markdown table (for `docs/api.md`; a test keeps them in sync).
 pub fn markdown_table() -> String {
     let mut s = String::from("| status | code | meaning |\n|---|---|---|\n");
     for c in ErrorCode::ALL {

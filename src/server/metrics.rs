@@ -125,6 +125,15 @@ pub struct Metrics {
     pub panics: AtomicU64,
     /// Detections stopped mid-way because their client had gone.
     pub cancelled: AtomicU64,
+    /// Open connections.
+    pub connections: Gauge,
+    /// Connections accepted.
+    pub connections_accepted: AtomicU64,
+    /// Times the accept loop reached `max_connections` and waited for a connection to close.
+    pub connection_limit_waits: AtomicU64,
+    /// Connections closed because a request's head did not arrive within `header_timeout`
+    /// (idle keep-alive connections included).
+    pub header_timeouts: AtomicU64,
 }
 
 impl Default for Metrics {
@@ -143,6 +152,10 @@ impl Default for Metrics {
             waiting: Gauge::default(),
             panics: AtomicU64::new(0),
             cancelled: AtomicU64::new(0),
+            connections: Gauge::default(),
+            connections_accepted: AtomicU64::new(0),
+            connection_limit_waits: AtomicU64::new(0),
+            header_timeouts: AtomicU64::new(0),
         }
     }
 }
@@ -255,6 +268,34 @@ impl Metrics {
             self.cancelled.load(Ordering::Relaxed)
         );
         for (name, help, v) in [
+            (
+                "depthprior_connections_accepted_total",
+                "Connections accepted.",
+                &self.connections_accepted,
+            ),
+            (
+                "depthprior_connection_limit_waits_total",
+                "Times the server reached --max-connections and stopped accepting until a connection closed.",
+                &self.connection_limit_waits,
+            ),
+            (
+                "depthprior_header_timeouts_total",
+                "Connections closed because a request head did not arrive within --header-timeout-ms (idle keep-alive included).",
+                &self.header_timeouts,
+            ),
+        ] {
+            let _ = writeln!(
+                out,
+                "# HELP {name} {help}\n# TYPE {name} counter\n{name} {}",
+                v.load(Ordering::Relaxed)
+            );
+        }
+        for (name, help, v) in [
+            (
+                "depthprior_connections_open",
+                "Open connections.",
+                self.connections.get(),
+            ),
             (
                 "depthprior_in_flight_requests",
                 "Requests being handled.",

@@ -13,6 +13,9 @@
 //! - [`context`]: request ids, spans, counters, JSON errors, API keys. [`metrics`]: Prometheus.
 //!
 //! # Request path of a detection
+//! 0. a connection slot (at most `max_connections` open; the accept loop in [`run`] waits for
+//!    one before accepting), and the request head within `header_timeout` (else the
+//!    connection is closed);
 //! 1. upload slot (bounded: `max_uploads × max_body_bytes` is the memory bound);
 //! 2. body read whole, with a size limit (413) and a body deadline (408);
 //! 3. multipart parsed (cheap) and API key checked;
@@ -31,14 +34,19 @@ pub mod routes;
 pub mod state;
 pub mod worker;
 
-use std::future::{Future, IntoFuture};
+use std::future::Future;
+use std::sync::atomic::Ordering::Relaxed;
 use std::sync::Arc;
+use std::time::Duration;
 
-use axum::http::{header, HeaderName, HeaderValue, Method};
+use axum::http::{header, HeaderName, HeaderValue, Method, Request};
 use axum::middleware::{from_fn, from_fn_with_state};
 use axum::Router;
+use hyper_util::rt::TokioIo;
+use hyper_util::service::TowerToHyperService;
 use tokio::net::TcpListener;
-use tokio::sync::Notify;
+use tokio::sync::Semaphore;
+use tower::ServiceExt as _;
 use tower_http::cors::{AllowOrigin, CorsLayer};
 use utoipa::OpenApi as _;
 use utoipa_axum::router::OpenApiRouter;
@@ -53,7 +61,7 @@ pub use state::{AppState, StateBuilder};
     info(
         title = "depthprior",
         description = "RGB-D object detection with depth priors. Errors are always JSON \
-`{success: false, error, code, request_id}` with a stable `code` (see the README table). \
+`{success: false, error, code, request_id}` with a stable `code` (the table is in docs/api.md). \
 When the server runs with `--api-keys`, every `/v1` route needs a key: `Authorization: Bearer <key>`, \
 `X-API-Key`, `?api_key=`, or (DeepStack route) the `api_key` form field. Swagger UI: `/docs`.",
         license(name = "MIT OR Apache-2.0")
@@ -157,6 +165,13 @@ pub fn router(state: AppState) -> Router {
 /// 4. in-flight requests get `shutdown_timeout` to finish;
 /// 5. return `Ok`.
 ///
+/// Connections are HTTP/1.1, served by hyper's connection builder with the header-read
+/// timeout (`header_timeout`: a client must send a request's whole head, request line and
+/// headers, within it, else the connection is closed; an idle keep-alive connection is closed
+/// after the same time). At most `max_connections` are open at once: at the limit the accept
+/// loop stops accepting, so further connections wait in the kernel's accept queue (they are
+/// not refused) and are taken, oldest first, as open ones close.
+///
 /// Runs the warm-up detection first if it has not run.
 pub async fn run<F>(listener: TcpListener, state: AppState, shutdown: F) -> std::io::Result<()>
 where
@@ -173,8 +188,6 @@ where
             .map_err(|e| std::io::Error::other(format!("warm-up detection failed: {e}")))?;
     }
     let app = router(state.clone());
-    let fired = Arc::new(Notify::new());
-    let f2 = fired.clone();
     let st = state.clone();
     let drain = state.config().drain_delay;
     let signal = async move {
@@ -186,16 +199,88 @@ where
         );
         tokio::time::sleep(drain).await;
         tracing::info!("shutdown: no longer accepting; finishing in-flight requests");
-        f2.notify_one();
     };
+    tokio::pin!(signal);
+    let cfg = state.config();
+    let mut http = hyper::server::conn::http1::Builder::new();
+    http.timer(hyper_util::rt::TokioTimer::new())
+        .header_read_timeout(cfg.header_timeout);
+    let slots = Arc::new(Semaphore::new(cfg.max_connections));
+    let graceful = hyper_util::server::graceful::GracefulShutdown::new();
+    loop {
+        let slot = match slots.clone().try_acquire_owned() {
+            Ok(slot) => slot,
+            Err(_) => {
+                state.metrics().connection_limit_waits.fetch_add(1, Relaxed);
+                tracing::debug!(
+                    max_connections = cfg.max_connections,
+                    "connection limit reached; waiting for a connection to close"
+                );
+                tokio::select! {
+                    slot = slots.clone().acquire_owned() => slot.expect("the semaphore is never closed"),
+                    () = &mut signal => break,
+                }
+            }
+        };
+        let (stream, peer) = tokio::select! {
+            r = listener.accept() => match r {
+                Ok(accepted) => accepted,
+                Err(e) => {
+                    if !is_connection_error(&e) {
+                        // Out of file descriptors, say: wait for some to close.
+                        tracing::error!(error = %e, "accept failed");
+                        tokio::select! {
+                            () = tokio::time::sleep(Duration::from_secs(1)) => {}
+                            () = &mut signal => break,
+                        }
+                    }
+                    continue;
+                }
+            },
+            () = &mut signal => break,
+        };
+        let service = TowerToHyperService::new(
+            app.clone()
+                .map_request(|req: Request<hyper::body::Incoming>| req.map(axum::body::Body::new)),
+        );
+        let conn = graceful.watch(http.serve_connection(TokioIo::new(stream), service));
+        let st = state.clone();
+        tokio::spawn(async move {
+            let m = st.metrics();
+            m.connections_accepted.fetch_add(1, Relaxed);
+            let _open = m.connections.track();
+            if let Err(e) = conn.await {
+                if e.is_timeout() {
+                    m.header_timeouts.fetch_add(1, Relaxed);
+                    tracing::debug!(%peer, "request head not received in time; connection closed");
+                } else {
+                    tracing::debug!(%peer, error = %e, "connection ended with an error");
+                }
+            }
+            drop(slot);
+        });
+    }
+    drop(listener);
     let bound = state.config().shutdown_timeout;
-    let serve = axum::serve(listener, app).with_graceful_shutdown(signal);
-    tokio::select! {
-        r = serve.into_future() => r?,
-        _ = async { fired.notified().await; tokio::time::sleep(bound).await } => {
-            tracing::warn!(bound_ms = bound.as_millis() as u64, "in-flight requests did not finish in time; exiting");
-        }
+    if tokio::time::timeout(bound, graceful.shutdown())
+        .await
+        .is_err()
+    {
+        tracing::warn!(
+            bound_ms = bound.as_millis() as u64,
+            "in-flight requests did not finish in time; exiting"
+        );
     }
     tracing::info!("shutdown complete");
     Ok(())
+}
+
+/// Accept errors that concern one connection only (the next accept can succeed at once).
+fn is_connection_error(e: &std::io::Error) -> bool {
+    matches!(
+        e.kind(),
+        std::io::ErrorKind::ConnectionRefused
+            | std::io::ErrorKind::ConnectionAborted
+            | std::io::ErrorKind::ConnectionReset
+    )
 }

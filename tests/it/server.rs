@@ -949,13 +949,15 @@ async fn openapi_matches_the_checked_in_file_and_docs_serve() {
     assert!(String::from_utf8_lossy(&r.body).contains("swagger"));
 }
 
+fn api_doc() -> String {
+    std::fs::read_to_string(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("docs/api.md")).unwrap()
+}
+
 #[test]
-fn readme_error_table_is_current() {
-    let md = std::fs::read_to_string(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("README.md"))
-        .unwrap();
+fn api_doc_error_table_is_current() {
     assert!(
-        md.contains(&depthprior::server::error::markdown_table()),
-        "README.md error table differs from server::error::markdown_table()"
+        api_doc().contains(&depthprior::server::error::markdown_table()),
+        "docs/api.md error table differs from server::error::markdown_table()"
     );
 }
 
@@ -973,16 +975,38 @@ fn documented_defaults_are_the_detector_defaults() {
     assert_eq!(num("max_detections") as usize, d.max_detections);
     assert_eq!(num("nms_iou") as f32, d.nms_iou);
     assert_eq!(p["use_prior"]["default"], d.use_prior);
-    let md = std::fs::read_to_string(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("README.md"))
-        .unwrap()
-        .replace('\n', " ");
+    let md = api_doc();
     for needle in [
-        format!("`min_score` [0,1] ({})", d.min_score),
-        format!("`max_detections` 1..=1000 ({})", d.max_detections),
-        format!("`nms_iou` [0,1] ({})", d.nms_iou),
-        format!("`use_prior` ({})", d.use_prior),
+        format!("| `min_score` | [0,1] | {} |", d.min_score),
+        format!("| `max_detections` | 1..=1000 | {} |", d.max_detections),
+        format!("| `nms_iou` | [0,1] | {} |", d.nms_iou),
+        format!("| `use_prior` | bool | {} |", d.use_prior),
     ] {
-        assert!(md.contains(&needle), "README.md params: {needle:?} missing");
+        assert!(
+            md.contains(&needle),
+            "docs/api.md parameters: {needle:?} missing"
+        );
+    }
+    let readme =
+        std::fs::read_to_string(PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("README.md"))
+            .unwrap()
+            .split_whitespace()
+            .collect::<Vec<_>>()
+            .join(" ");
+    for needle in [
+        format!(
+            "`min_score`: the lowest score to keep (default {})",
+            d.min_score
+        ),
+        format!(
+            "caps the number of detections (default {})",
+            d.max_detections
+        ),
+    ] {
+        assert!(
+            readme.contains(&needle),
+            "README.md parameters: {needle:?} missing"
+        );
     }
 }
 
@@ -1707,6 +1731,162 @@ async fn shutdown_lets_the_in_flight_request_finish() {
         std::net::TcpStream::connect(addr).is_err(),
         "listener must be closed"
     );
+}
+
+/// Read from `s` until the server closes the connection (EOF or reset), for at most `bound`.
+/// `Ok(bytes)` when it closed, `Err` when it was still open at the bound.
+fn read_until_closed(s: &mut std::net::TcpStream, bound: Duration) -> Result<Vec<u8>, String> {
+    use std::io::Read;
+    let t = Instant::now();
+    let mut got = Vec::new();
+    let mut buf = [0u8; 4096];
+    s.set_read_timeout(Some(Duration::from_millis(100)))
+        .unwrap();
+    while t.elapsed() < bound {
+        match s.read(&mut buf) {
+            Ok(0) => return Ok(got),
+            Ok(n) => got.extend_from_slice(&buf[..n]),
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) => {}
+            Err(_) => return Ok(got),
+        }
+    }
+    Err(format!(
+        "still open after {bound:?} ({} bytes received)",
+        got.len()
+    ))
+}
+
+/// One keep-alive request on an open connection; returns the status once the whole answer
+/// (headers + Content-Length body) is in.
+fn keep_alive_get(s: &mut std::net::TcpStream, path: &str) -> std::io::Result<u16> {
+    use std::io::{Read, Write};
+    s.write_all(format!("GET {path} HTTP/1.1\r\nHost: t\r\n\r\n").as_bytes())?;
+    s.set_read_timeout(Some(Duration::from_secs(20)))?;
+    let mut buf = Vec::new();
+    let mut chunk = [0u8; 4096];
+    loop {
+        let n = s.read(&mut chunk)?;
+        if n == 0 {
+            return Err(std::io::Error::other("closed before the answer"));
+        }
+        buf.extend_from_slice(&chunk[..n]);
+        if let Ok((status, _, _)) = parse_response(&buf) {
+            return Ok(status);
+        }
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_slow_request_head_is_disconnected_after_the_header_timeout() {
+    let cfg = ServerConfig {
+        header_timeout: Duration::from_millis(300),
+        ..test_config()
+    };
+    let s = state_with(cfg, Some(fixed_detector())).await;
+    let (addr, stop, h) = spawn_server(s.clone()).await;
+    let (half, idle) = tokio::task::spawn_blocking(move || {
+        use std::io::Write;
+        // Half a request line, then nothing.
+        let mut slow = std::net::TcpStream::connect(addr).unwrap();
+        slow.write_all(b"GET /health/li").unwrap();
+        let half = read_until_closed(&mut slow, Duration::from_secs(15));
+        // A keep-alive connection that answered one request, then idles.
+        let mut ka = std::net::TcpStream::connect(addr).unwrap();
+        assert_eq!(keep_alive_get(&mut ka, "/health/live").unwrap(), 200);
+        let idle = read_until_closed(&mut ka, Duration::from_secs(15));
+        (half, idle)
+    })
+    .await
+    .unwrap();
+    let half = half.expect("the half-sent request line holds its connection");
+    assert!(
+        half.is_empty() || String::from_utf8_lossy(&half).starts_with("HTTP/1.1 4"),
+        "{}",
+        String::from_utf8_lossy(&half)
+    );
+    idle.expect("an idle keep-alive connection is closed after the header timeout");
+    assert!(s.metrics().header_timeouts.load(Ordering::Relaxed) >= 1);
+    // The server still serves, and says so in its metrics.
+    let (st, _, body) = http(addr, "GET", "/metrics", None, b"").await.unwrap();
+    assert_eq!(st, 200);
+    let text = String::from_utf8(body).unwrap();
+    let timeouts = text
+        .lines()
+        .find_map(|l| l.strip_prefix("depthprior_header_timeouts_total "))
+        .expect("header timeouts counted in /metrics");
+    assert!(timeouts.parse::<u64>().unwrap() >= 1, "{timeouts}");
+    stop_server(stop, h).await;
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn connections_over_the_limit_wait_until_one_closes() {
+    const N: usize = 2;
+    let cfg = ServerConfig {
+        max_connections: N,
+        // Long enough that no idle connection is closed by it during the test.
+        header_timeout: Duration::from_secs(120),
+        ..test_config()
+    };
+    let s = state_with(cfg, Some(fixed_detector())).await;
+    let (addr, stop, h) = spawn_server(s.clone()).await;
+    let s2 = s.clone();
+    tokio::task::spawn_blocking(move || {
+        use std::io::{Read, Write};
+        // N keep-alive connections, each served once and left open.
+        let mut open: Vec<std::net::TcpStream> = (0..N)
+            .map(|_| {
+                let mut c = std::net::TcpStream::connect(addr).unwrap();
+                assert_eq!(keep_alive_get(&mut c, "/health/live").unwrap(), 200);
+                c
+            })
+            .collect();
+        let t = Instant::now();
+        while s2.metrics().connections.get() != N as i64 {
+            assert!(
+                t.elapsed() < Duration::from_secs(10),
+                "gauge never reached {N}"
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        // The N+1-th: the kernel completes its handshake, but the server does not take it.
+        let mut extra = std::net::TcpStream::connect(addr).unwrap();
+        extra
+            .write_all(b"GET /health/live HTTP/1.1\r\nHost: t\r\nConnection: close\r\n\r\n")
+            .unwrap();
+        extra
+            .set_read_timeout(Some(Duration::from_millis(500)))
+            .unwrap();
+        let mut buf = [0u8; 64];
+        match extra.read(&mut buf) {
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) => {}
+            other => panic!("served while {N} connections are open: {other:?}"),
+        }
+        assert!(s2.metrics().connection_limit_waits.load(Ordering::Relaxed) >= 1);
+        // One closes: the waiting connection is taken and answered.
+        drop(open.pop());
+        extra
+            .set_read_timeout(Some(Duration::from_secs(15)))
+            .unwrap();
+        let mut all = Vec::new();
+        extra
+            .read_to_end(&mut all)
+            .expect("answered after a slot freed");
+        let (st, _, _) = parse_response(&all).unwrap();
+        assert_eq!(st, 200);
+        // The connections still open are still served.
+        assert_eq!(keep_alive_get(&mut open[0], "/health/live").unwrap(), 200);
+    })
+    .await
+    .unwrap();
+    stop_server(stop, h).await;
 }
 
 /// `tests/data/models/` is the model directory `.ci/schemathesis.sh` serves when `models/`
