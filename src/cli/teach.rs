@@ -201,16 +201,23 @@ fn loaded(m: ChamferModel) -> LoadedModel {
     }
 }
 
-/// Leave-one-out AP of the class over the taught frames: each view's frame is detected by a
-/// model built from the other views, with the detector's defaults.
+/// Leave-one-frame-out AP of the class over the taught frames: each frame is detected by a
+/// model built from the views of the other frames (a frame with two views of the object is
+/// held out whole, with both as its ground truth), with the detector's defaults.
 pub fn leave_one_out_ap(data: &TrainingSet, class: &str, o: &TeachOptions) -> Result<f32, String> {
     let mut frames = Vec::new();
-    for held in &data.frames {
+    let mut names: Vec<&str> = data.frames.iter().map(|f| f.name.as_str()).collect();
+    names.sort_unstable();
+    names.dedup();
+    for name in names {
+        let views: Vec<&depthprior::chamfer::build::TrainFrame> =
+            data.frames.iter().filter(|f| f.name == name).collect();
+        let held = views[0];
         let train: Vec<u64> = data
             .frames
             .iter()
+            .filter(|f| f.name != name)
             .map(|f| f.id)
-            .filter(|&i| i != held.id)
             .collect();
         let built = build_models(data, &train, &[class.to_string()], &o.build);
         let dets = match built.models.into_iter().next() {
@@ -230,9 +237,9 @@ pub fn leave_one_out_ap(data: &TrainingSet, class: &str, o: &TeachOptions) -> Re
             None => Vec::new(),
         };
         frames.push(FrameEval {
-            gt: held
-                .objects
+            gt: views
                 .iter()
+                .flat_map(|v| &v.objects)
                 .map(|g| GtBox {
                     class: g.class.clone(),
                     bbox: g.bbox,
@@ -359,7 +366,7 @@ pub fn run(a: TeachArgs) -> Result<(), String> {
     if taught.views.len() >= MIN_VIEWS_FOR_CV {
         let ap = leave_one_out_ap(&taught.training, &a.class, &o)?;
         println!(
-            "leave-one-out AP over the {} views (IoU 0.5): {ap:.3}",
+            "leave-one-out AP, frame by frame, over the {} views (IoU 0.5): {ap:.3}",
             taught.views.len()
         );
     } else {

@@ -220,9 +220,17 @@ fn readme_curl_examples_work_against_a_live_server() {
     }
     let md = std::fs::read_to_string(manifest().join("README.md")).unwrap();
     let cmds = sh_commands(&md);
+    // The test command `.ci/run` runs (it must be the README's).
+    let ci = std::fs::read_to_string(manifest().join(".ci/run")).unwrap();
+    let test_cmd = ci
+        .lines()
+        .find(|l| l.trim_start().starts_with("cargo test"))
+        .expect(".ci/run runs cargo test")
+        .trim()
+        .to_string();
     assert!(
-        cmds.iter().any(|c| c == "cargo test"),
-        "README: the test command is gone"
+        cmds.iter().any(|c| *c == test_cmd),
+        "README: the test command `{test_cmd}` of .ci/run is gone"
     );
     let serves: Vec<Serve> = cmds.iter().filter_map(|c| parse_serve(c)).collect();
     assert!(!serves.is_empty(), "README: no `serve` command");
@@ -264,10 +272,14 @@ fn readme_curl_examples_work_against_a_live_server() {
     let bin = env!("CARGO_BIN_EXE_depthprior");
     let (mut ran, mut skipped) = (0, Vec::new());
     for cmd in &cmds {
-        if parse_serve(cmd).is_some() || cmd == "cargo test" {
+        if parse_serve(cmd).is_some() || *cmd == test_cmd {
             continue;
         }
         if let Some(rest) = cmd.strip_prefix(BIN_PREFIX) {
+            if rest.contains("../shared/") && !data_present {
+                eprintln!("SKIP: `{cmd}` (../shared/data/mosd-learn is absent)");
+                continue;
+            }
             // The files the curl commands send: `synth` (and `detect`) with the built binary.
             assert!(!rest.contains(['\'', '"', '$']), "`{cmd}`: quoting");
             let mut c = Command::new(bin);
@@ -335,6 +347,12 @@ fn readme_curl_examples_work_against_a_live_server() {
                     f.display(),
                     String::from_utf8_lossy(&bytes[..bytes.len().min(300)])
                 );
+            }
+            // A reload answers with the models now loaded.
+            None if cmd.contains("/v1/models/reload") => {
+                let v: Value = serde_json::from_slice(&stdout)
+                    .unwrap_or_else(|e| panic!("`{cmd}`: not JSON ({e})"));
+                assert!(v["models"].is_array(), "`{cmd}`: {v}");
             }
             None => check_json(cmd, &fields, &stdout),
         }
