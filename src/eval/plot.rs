@@ -112,6 +112,45 @@ impl Axes {
     }
 }
 
+/// `n` cells of `cell_w × cell_h` pixels in rows of at most [`MAX_COLS`], under a header
+/// `header` pixels high; the whole image is `w × h` (at most [`MAX_SIDE`] high).
+struct Grid {
+    cols: usize,
+    cell_w: u32,
+    cell_h: u32,
+    header: u32,
+    w: u32,
+    h: u32,
+}
+
+impl Grid {
+    fn new(n: usize, cell_w: u32, cell_h: u32, header: u32) -> Grid {
+        let cols = n.clamp(1, MAX_COLS);
+        let rows = n.max(1).div_ceil(cols);
+        Grid {
+            cols,
+            cell_w,
+            cell_h,
+            header,
+            w: cols as u32 * cell_w,
+            h: (header + rows as u32 * cell_h).min(MAX_SIDE),
+        }
+    }
+
+    /// Top-left pixel of cell `k`.
+    fn origin(&self, k: usize) -> (i32, i32) {
+        (
+            (k % self.cols) as i32 * self.cell_w as i32,
+            self.header as i32 + (k / self.cols) as i32 * self.cell_h as i32,
+        )
+    }
+
+    /// A white RGB buffer of the whole image.
+    fn buffer(&self) -> Vec<u8> {
+        vec![255u8; (self.w * self.h * 3) as usize]
+    }
+}
+
 fn text(img: &mut RgbImage, x: i32, y: i32, s: &str) {
     draw::draw_text(img, x as i64, y as i64, s, 1, INK);
 }
@@ -240,21 +279,19 @@ pub fn plot_pr_panels(curves: &[PanelCurve], panel_side: u32) -> Vec<u8> {
             None => panels.push((panel, vec![(label, pts)])),
         }
     }
-    let n = panels.len().max(1);
-    let cols = n.min(MAX_COLS);
-    let rows = n.div_ceil(cols);
     let legend = panels.iter().map(|(_, l)| l.len()).max().unwrap_or(0) as u32;
     let side = panel_side.clamp(MIN_SIDE, MAX_SIDE / MAX_COLS as u32);
-    let header = 2 * LINE as u32 + 4;
     // Title, axes (side − margins), ticks, then the legend's lines.
-    let cell_w = side;
-    let cell_h = side + legend * LINE as u32;
-    let w = cols as u32 * cell_w;
-    let h = (header + rows as u32 * cell_h).min(MAX_SIDE);
-    let mut buf = vec![255u8; (w * h * 3) as usize];
+    let grid = Grid::new(
+        panels.len(),
+        side,
+        side + legend * LINE as u32,
+        2 * LINE as u32 + 4,
+    );
+    let (w, h, cols) = (grid.w, grid.h, grid.cols);
+    let mut buf = grid.buffer();
     let axes_of = |k: usize| {
-        let cx = (k % cols) as i32 * cell_w as i32;
-        let cy = header as i32 + (k / cols) as i32 * cell_h as i32;
+        let (cx, cy) = grid.origin(k);
         Axes {
             x0: cx + MARGIN_L as i32,
             y0: cy + MARGIN_T as i32,
@@ -316,21 +353,16 @@ fn short_count(n: usize) -> String {
 /// axes, the number of detections in each bin, written out and as a bar on a log scale. The
 /// title carries the expected calibration error of the bins.
 pub fn plot_reliability(panels: &[(String, Vec<Bin>)], panel_width: u32) -> Vec<u8> {
-    let n = panels.len().max(1);
-    let cols = n.min(MAX_COLS);
-    let rows = n.div_ceil(cols);
     let side = panel_width.clamp(MIN_SIDE, MAX_SIDE / MAX_COLS as u32);
-    let header = 3 * LINE as u32 + 4;
     let axes_side = side as i32 - MARGIN_L as i32 - MARGIN_R as i32;
     // Title line, square axes, count numbers, the log-count strip, ticks and the x label.
     let strip = 40;
     let cell_h = (MARGIN_T as i32 + axes_side + 4 + LINE + strip + 6 + 2 * LINE + 4) as u32;
-    let w = cols as u32 * side;
-    let h = (header + rows as u32 * cell_h).min(MAX_SIDE);
-    let mut buf = vec![255u8; (w * h * 3) as usize];
+    let grid = Grid::new(panels.len(), side, cell_h, 3 * LINE as u32 + 4);
+    let (w, h) = (grid.w, grid.h);
+    let mut buf = grid.buffer();
     let layout = |k: usize| {
-        let cx = (k % cols) as i32 * side as i32;
-        let cy = header as i32 + (k / cols) as i32 * cell_h as i32;
+        let (cx, cy) = grid.origin(k);
         let main = Axes {
             x0: cx + MARGIN_L as i32,
             y0: cy + MARGIN_T as i32,
