@@ -229,7 +229,7 @@ fn readme_curl_examples_work_against_a_live_server() {
         .trim()
         .to_string();
     assert!(
-        cmds.iter().any(|c| *c == test_cmd),
+        cmds.contains(&test_cmd),
         "README: the test command `{test_cmd}` of .ci/run is gone"
     );
     let serves: Vec<Serve> = cmds.iter().filter_map(|c| parse_serve(c)).collect();
