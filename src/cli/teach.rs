@@ -332,11 +332,15 @@ pub fn run(a: TeachArgs) -> Result<(), String> {
     for e in &taught.skipped {
         eprintln!("skipped: {e}");
     }
+    // A dataset frame with several boxes of the class gives several views.
+    let mut distinct: Vec<&str> = frames.iter().map(|f| f.name.as_str()).collect();
+    distinct.sort_unstable();
+    distinct.dedup();
     println!(
         "{} views of {:?} from {} frames:",
         taught.views.len(),
         a.class,
-        frames.len()
+        distinct.len()
     );
     for v in &taught.views {
         println!(
