@@ -190,27 +190,6 @@ impl Ros2Args {
     }
 }
 
-async fn shutdown_signal() {
-    let ctrl_c = async {
-        let _ = tokio::signal::ctrl_c().await;
-    };
-    #[cfg(unix)]
-    let term = async {
-        match tokio::signal::unix::signal(tokio::signal::unix::SignalKind::terminate()) {
-            Ok(mut s) => {
-                s.recv().await;
-            }
-            Err(_) => std::future::pending::<()>().await,
-        }
-    };
-    #[cfg(not(unix))]
-    let term = std::future::pending::<()>();
-    tokio::select! {
-        _ = ctrl_c => tracing::info!("Ctrl-C received"),
-        _ = term => tracing::info!("SIGTERM received"),
-    }
-}
-
 /// Run the node until SIGTERM or Ctrl-C; SIGHUP reloads the models.
 pub fn run(args: Ros2Args) -> Result<(), String> {
     let cfg = args.config()?;
@@ -254,6 +233,6 @@ pub fn run(args: Ros2Args) -> Result<(), String> {
                 }
             });
         }
-        ros2::run(engine, cfg, shutdown_signal(), |_| {}).await
+        ros2::run(engine, cfg, super::serve::shutdown_signal(), |_| {}).await
     })
 }

@@ -130,7 +130,8 @@ pub(crate) fn init_logging(format: LogFormat) {
     };
 }
 
-async fn shutdown_signal() {
+/// Wait for Ctrl-C or SIGTERM (logged); shared by the long-running doors (`serve`, `ros2`).
+pub(crate) async fn shutdown_signal() {
     let ctrl_c = async {
         let _ = tokio::signal::ctrl_c().await;
     };
