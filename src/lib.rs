@@ -40,5 +40,6 @@ pub mod raster;
 pub mod ros2;
 pub mod scene;
 pub mod server;
+pub mod shape;
 pub mod synth;
 pub mod window;

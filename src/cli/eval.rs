@@ -27,6 +27,8 @@ use std::collections::BTreeMap;
 
 use depthprior::boost::train::{train, NoProgress, TrainParams};
 use depthprior::boost::BoostModel;
+use depthprior::shape::train::{frame_samples, train_shape, ShapeSample, ShapeTrainFrame, ShapeTrainParams};
+use depthprior::shape::ShapeModel;
 use depthprior::chamfer::build::{build_models, BuildOptions, TrainingSet};
 use depthprior::geometry::Plane;
 use depthprior::prior::geometric::PriorSwitches;
@@ -101,6 +103,22 @@ pub struct EvalArgs {
     /// With --folds or --group-by: boosted cascades only, no chamfer models.
     #[arg(long)]
     pub boost_only: bool,
+    /// With --folds or --group-by: also train the shape family per split (one classifier
+    /// shared by every class over the object segments' 3D shape, JointBoost, plus size
+    /// priors on their measured extent), and measure every run twice: without the shape
+    /// models, and with them (`+ shape`).
+    #[arg(long)]
+    pub shape: bool,
+    /// With --folds or --group-by: shape models only.
+    #[arg(long)]
+    pub shape_only: bool,
+    /// Give the shape classifier the segments' sizes too (scale-jittered ±15 %), not only
+    /// their scale-free shape.
+    #[arg(long)]
+    pub shape_sized: bool,
+    /// Boosting rounds of the shape classifier.
+    #[arg(long, default_value_t = depthprior::shape::joint::JointParams::default().rounds)]
+    pub shape_rounds: usize,
     /// Fewest training boxes of a class for it to get a boosted cascade.
     #[arg(long, default_value_t = 40)]
     pub boost_min_boxes: usize,
@@ -179,6 +197,8 @@ struct Run {
     switches: PriorSwitches,
     /// Chamfer models are also scored against the segments' contours.
     silhouette: bool,
+    /// Leave the shape models out of this run.
+    without_shape: bool,
     /// Per test frame: its fold, its ground truth, and every model's own detections (raw
     /// scores, each model's NMS only) tagged with the model's name and whether the window
     /// had usable depth.
@@ -206,6 +226,7 @@ impl Run {
             no_depth: false,
             switches,
             silhouette: false,
+            without_shape: false,
             frames: Vec::new(),
             ms: Vec::new(),
         }
@@ -381,6 +402,26 @@ fn runs_of(a: &EvalArgs) -> Vec<Run> {
     } else {
         per_mode(runs, modes)
     };
+    let runs = if a.shape {
+        runs.into_iter()
+            .flat_map(|r| {
+                let twin = Run {
+                    label: format!("{}, + shape", r.label),
+                    search: r.search,
+                    no_depth: r.no_depth,
+                    silhouette: r.silhouette,
+                    ..Run::new(&r.label, r.prior, r.switches)
+                };
+                let r = Run {
+                    without_shape: true,
+                    ..r
+                };
+                [r, twin]
+            })
+            .collect()
+    } else {
+        runs
+    };
     if !a.silhouette {
         return runs;
     }
@@ -394,6 +435,7 @@ fn runs_of(a: &EvalArgs) -> Vec<Run> {
             let twin = Run {
                 search: r.search,
                 no_depth: r.no_depth,
+                without_shape: r.without_shape,
                 ..twin
             };
             [r, twin]
@@ -412,6 +454,7 @@ fn per_mode(runs: Vec<Run>, modes: &[SearchMode]) -> Vec<Run> {
                 no_depth: r.no_depth,
                 switches: r.switches,
                 silhouette: r.silhouette,
+                without_shape: r.without_shape,
                 frames: Vec::new(),
                 ms: Vec::new(),
             })
@@ -438,6 +481,7 @@ fn override_models(reg: &mut Registry, a: &EvalArgs) {
 fn registry_of(
     models: Vec<depthprior::chamfer::ChamferModel>,
     boosted: Vec<BoostModel>,
+    shapes: Vec<ShapeModel>,
 ) -> Result<Registry, String> {
     let mut loaded: Vec<LoadedModel> = models
         .into_iter()
@@ -464,7 +508,80 @@ fn registry_of(
         score_calibration_no_depth: None,
         body: ModelBody::Boost(m),
     }));
+    loaded.extend(shapes.into_iter().map(|m| LoadedModel {
+        name: format!("{}-shape", m.class),
+        class: m.class.clone(),
+        version: "cv".into(),
+        sha256: String::new(),
+        source: "trained in memory".into(),
+        size_prior: None,
+        score_calibration: None,
+        score_calibration_no_depth: None,
+        body: ModelBody::Shape(m),
+    }));
     Registry::from_models(loaded).map_err(|e| e.to_string())
+}
+
+/// The shape family's settings from the command line.
+pub fn shape_params(sized: bool, rounds: usize) -> ShapeTrainParams {
+    let mut p = ShapeTrainParams {
+        sized,
+        ..ShapeTrainParams::default()
+    };
+    p.joint.rounds = rounds;
+    p
+}
+
+/// Shape models from the frames `train_ids` (every class with a segment matching one of its
+/// boxes), with the planes the detector will be given.
+fn train_shapes(
+    data: &TrainingSet,
+    planes: &HashMap<u64, Plane>,
+    train_ids: &[u64],
+    a: &EvalArgs,
+) -> Result<Vec<ShapeModel>, String> {
+    let t = Instant::now();
+    let p = shape_params(a.shape_sized, a.shape_rounds);
+    let samples = shape_samples(data, planes, train_ids, &p);
+    let (models, rep) = train_shape(&samples, &p).map_err(|e| format!("training shapes: {e}"))?;
+    eprintln!(
+        "  shape: {} segments, examples {:?}, {} shared stumps on {} features, {:.1} s",
+        rep.samples,
+        rep.examples,
+        rep.stumps,
+        rep.features,
+        t.elapsed().as_secs_f64()
+    );
+    Ok(models)
+}
+
+/// Every training frame's segments, labelled by the frame's non-suspect boxes.
+pub fn shape_samples(
+    data: &TrainingSet,
+    planes: &HashMap<u64, Plane>,
+    train_ids: &[u64],
+    p: &ShapeTrainParams,
+) -> Vec<ShapeSample> {
+    data.frames
+        .iter()
+        .filter(|f| train_ids.contains(&f.id))
+        .flat_map(|f| {
+            let objects: Vec<(String, depthprior::geometry::BBox)> = f
+                .objects
+                .iter()
+                .filter(|o| !o.suspect)
+                .map(|o| (o.class.clone(), o.bbox))
+                .collect();
+            frame_samples(
+                &ShapeTrainFrame {
+                    frame: &f.frame,
+                    floor: planes.get(&f.id).copied(),
+                    objects: &objects,
+                },
+                p,
+            )
+        })
+        .collect()
 }
 
 /// Boosted cascades, default training settings, for every class with at least `min_boxes`
@@ -653,7 +770,7 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                     train.len(),
                     split.test.len()
                 );
-                let models = if a.boost_only || a.ablate_priors {
+                let models = if a.boost_only || a.ablate_priors || a.shape_only {
                     Vec::new()
                 } else {
                     build_models(&data, train, &classes, &opts).models
@@ -663,7 +780,12 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                 } else {
                     Vec::new()
                 };
-                out.push((split.test.clone(), registry_of(models, boosted)?));
+                let shapes = if a.shape || a.shape_only {
+                    train_shapes(&data, &planes, train, &a)?
+                } else {
+                    Vec::new()
+                };
+                out.push((split.test.clone(), registry_of(models, boosted, shapes)?));
             }
             out
         }
@@ -723,6 +845,14 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                 require_segment: !a.keep_untied,
                 ..DetectParams::default()
             };
+            // Every model, or every model but the shape ones; never an empty selection
+            // (which `detect` reads as "all").
+            let selected: Vec<usize> = (0..reg.models.len())
+                .filter(|&i| !(run.without_shape && matches!(reg.models[i].body, ModelBody::Shape(_))))
+                .collect();
+            if selected.is_empty() {
+                return Err("--shape: this run leaves no model (use --shape-only instead)".into());
+            }
             for tf in data.frames.iter().filter(|f| test.contains(&f.id)) {
                 let depthless;
                 let frame = if run.no_depth {
@@ -739,7 +869,7 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                     ..params.clone()
                 };
                 let t = Instant::now();
-                let out = detect(&reg, &[], frame, &params).map_err(|e| e.to_string())?;
+                let out = detect(&reg, &selected, frame, &params).map_err(|e| e.to_string())?;
                 run.ms.push(t.elapsed().as_secs_f64() * 1e3);
                 run.frames.push(TaggedFrame {
                     fold,

@@ -135,6 +135,7 @@ impl Default for DetectParams {
             regions: _,
             size_prior: _,
             silhouette: _,
+            scene: _,
         } = SearchParams::default();
         DetectParams {
             min_score,
@@ -170,6 +171,7 @@ impl DetectParams {
             regions: None,
             size_prior: None,
             silhouette: false,
+            scene: None,
         }
     }
 }
@@ -435,6 +437,7 @@ pub fn detect(
         let model_params = SearchParams {
             min_score: raw_floor,
             regions: regions.clone(),
+            scene: regions.as_ref().and(scene.clone()),
             size_prior: params.size_priors.get(&m.class).copied(),
             ..params.search()
         };

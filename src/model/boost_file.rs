@@ -24,12 +24,12 @@ use crate::boost::features::N_FEATURES;
 use crate::boost::{BoostModel, ScaleRange, Stage, Stump};
 use crate::prior::geometric::{Gaussian, GeometricPriors, MeasureParams, PriorSwitches};
 
-struct Ctx<'a> {
-    file: &'a str,
+pub(crate) struct Ctx<'a> {
+    pub(crate) file: &'a str,
 }
 
 impl Ctx<'_> {
-    fn err(&self, field: &str, message: impl Into<String>) -> ModelError {
+    pub(crate) fn err(&self, field: &str, message: impl Into<String>) -> ModelError {
         ModelError::Invalid {
             file: self.file.to_string(),
             field: field.to_string(),
@@ -37,12 +37,12 @@ impl Ctx<'_> {
         }
     }
 
-    fn get<'v>(&self, v: &'v Value, path: &str, key: &str) -> Result<&'v Value, ModelError> {
+    pub(crate) fn get<'v>(&self, v: &'v Value, path: &str, key: &str) -> Result<&'v Value, ModelError> {
         v.get(key)
             .ok_or_else(|| self.err(&join(path, key), "missing"))
     }
 
-    fn num(&self, v: &Value, path: &str, key: &str) -> Result<f32, ModelError> {
+    pub(crate) fn num(&self, v: &Value, path: &str, key: &str) -> Result<f32, ModelError> {
         let p = join(path, key);
         let x = self
             .get(v, path, key)?
@@ -55,7 +55,7 @@ impl Ctx<'_> {
         Ok(f)
     }
 
-    fn positive(&self, v: &Value, path: &str, key: &str) -> Result<f32, ModelError> {
+    pub(crate) fn positive(&self, v: &Value, path: &str, key: &str) -> Result<f32, ModelError> {
         let f = self.num(v, path, key)?;
         if f <= 0.0 {
             return Err(self.err(&join(path, key), format!("must be > 0 (got {f})")));
@@ -63,7 +63,7 @@ impl Ctx<'_> {
         Ok(f)
     }
 
-    fn uint(&self, v: &Value, path: &str, key: &str, lo: u64, hi: u64) -> Result<u64, ModelError> {
+    pub(crate) fn uint(&self, v: &Value, path: &str, key: &str, lo: u64, hi: u64) -> Result<u64, ModelError> {
         let p = join(path, key);
         let x = self
             .get(v, path, key)?
@@ -75,7 +75,7 @@ impl Ctx<'_> {
         Ok(x)
     }
 
-    fn string(&self, v: &Value, key: &str) -> Result<String, ModelError> {
+    pub(crate) fn string(&self, v: &Value, key: &str) -> Result<String, ModelError> {
         let s = self
             .get(v, "", key)?
             .as_str()
@@ -86,14 +86,14 @@ impl Ctx<'_> {
         Ok(s.to_string())
     }
 
-    fn gaussian(&self, v: &Value, path: &str) -> Result<Gaussian, ModelError> {
+    pub(crate) fn gaussian(&self, v: &Value, path: &str) -> Result<Gaussian, ModelError> {
         Ok(Gaussian {
             mu: self.num(v, path, "mu")?,
             sigma: self.positive(v, path, "sigma")?,
         })
     }
 
-    fn opt_gaussian(
+    pub(crate) fn opt_gaussian(
         &self,
         v: &Value,
         path: &str,
@@ -106,7 +106,7 @@ impl Ctx<'_> {
     }
 }
 
-fn join(path: &str, key: &str) -> String {
+pub(crate) fn join(path: &str, key: &str) -> String {
     if path.is_empty() {
         key.to_string()
     } else {
@@ -307,7 +307,7 @@ pub fn from_json(
     })
 }
 
-fn gauss_json(g: &Gaussian) -> Value {
+pub(crate) fn gauss_json(g: &Gaussian) -> Value {
     json!({"mu": g.mu, "sigma": g.sigma})
 }
 

@@ -1,10 +1,10 @@
 //! Versioned on-disk model formats and the [`Registry`] of loaded models.
 //!
-//! A model file is JSON with a `format_version` and a `kind` (`chamfer` or `boost`). The
+//! A model file is JSON with a `format_version` and a `kind` (`chamfer`, `boost` or `shape`). The
 //! registry is loaded once (start-up or reload), validated whole, and never mutated: a reload
 //! builds a new one and swaps it in.
 //!
-//! - [`chamfer_file`], [`boost_file`]: the two `kind`s' JSON formats;
+//! - [`chamfer_file`], [`boost_file`], [`shape_file`]: the three `kind`s' JSON formats;
 //! - [`calibration`]: the per-model score calibration a file carries (and its fit).
 //!
 //! Layering: `model` sits above the families ([`crate::chamfer`], [`crate::boost`]) and the
@@ -14,6 +14,7 @@
 pub mod boost_file;
 pub mod calibration;
 pub mod chamfer_file;
+pub mod shape_file;
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -24,6 +25,7 @@ use sha2::{Digest, Sha256};
 
 use crate::boost::BoostModel;
 use crate::chamfer::ChamferModel;
+use crate::shape::ShapeModel;
 use crate::prior::SizePrior;
 use crate::window::Scorer;
 
@@ -72,7 +74,7 @@ pub enum ModelError {
         other: String,
     },
     /// The directory holds no model.
-    #[error("{dir}: no model files (*.chamfer.json, *.boost.json)")]
+    #[error("{dir}: no model files (*.chamfer.json, *.boost.json, *.shape.json)")]
     Empty {
         /// Directory.
         dir: String,
@@ -86,6 +88,8 @@ pub enum ModelBody {
     Chamfer(ChamferModel),
     /// Boosted cascade with geometric priors (paper 001).
     Boost(BoostModel),
+    /// Object segments scored by their 3D shape and size (a shared JointBoost classifier).
+    Shape(ShapeModel),
 }
 
 impl ModelBody {
@@ -94,14 +98,16 @@ impl ModelBody {
         match self {
             ModelBody::Chamfer(m) => m,
             ModelBody::Boost(m) => m,
+            ModelBody::Shape(m) => m,
         }
     }
 
-    /// `chamfer` or `boost`.
+    /// `chamfer`, `boost` or `shape`.
     pub fn kind(&self) -> &'static str {
         match self {
             ModelBody::Chamfer(_) => "chamfer",
             ModelBody::Boost(_) => "boost",
+            ModelBody::Shape(_) => "shape",
         }
     }
 }
@@ -173,10 +179,11 @@ pub fn parse_model(file: &str, bytes: &[u8]) -> Result<LoadedModel, ModelError> 
     let mut m = match kind {
         "chamfer" => chamfer_file::from_json(file, v, sha),
         "boost" => boost_file::from_json(file, v, sha),
+        "shape" => shape_file::from_json(file, v, sha),
         other => Err(ModelError::Invalid {
             file: file.to_string(),
             field: "kind".into(),
-            message: format!("must be \"chamfer\" or \"boost\" (got {other:?})"),
+            message: format!("must be \"chamfer\", \"boost\" or \"shape\" (got {other:?})"),
         }),
     }?;
     m.score_calibration = score_calibration;
@@ -223,7 +230,7 @@ pub fn score_calibration_json(c: &ScoreCalibration) -> serde_json::Value {
 /// Whether a path looks like a model file.
 pub fn is_model_file(p: &Path) -> bool {
     let n = p.file_name().and_then(|s| s.to_str()).unwrap_or("");
-    n.ends_with(".chamfer.json") || n.ends_with(".boost.json")
+    n.ends_with(".chamfer.json") || n.ends_with(".boost.json") || n.ends_with(".shape.json")
 }
 
 impl Registry {
@@ -249,7 +256,8 @@ impl Registry {
         })
     }
 
-    /// Load model files and directories (every `*.chamfer.json` / `*.boost.json` directly in a
+    /// Load model files and directories (every `*.chamfer.json` / `*.boost.json` /
+    /// `*.shape.json` directly in a
     /// directory). Any bad file fails the whole load.
     pub fn load_paths(paths: &[PathBuf]) -> Result<Registry, ModelError> {
         let mut files = Vec::new();

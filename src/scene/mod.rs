@@ -12,6 +12,7 @@
 //! tests compare the inner half of a small sphere only.
 
 pub mod segments;
+pub mod shape;
 pub mod support;
 
 use std::time::Instant;

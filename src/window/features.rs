@@ -6,6 +6,7 @@ use crate::raster::dt::{distance_transform, DistanceMap};
 use crate::raster::edges::{detect_edges, EdgeMap, EdgeParams};
 use crate::raster::integral::DepthIntegrals;
 use crate::raster::Frame;
+use crate::scene::shape::{describe, N_SHAPE};
 
 /// Edge map and distance transform for chamfer scoring.
 #[derive(Debug)]
@@ -37,6 +38,8 @@ pub struct FrameFeatures<'a> {
     chamfer: Mutex<Vec<(EdgeParams, Arc<ChamferFeatures>)>>,
     /// The object segments' contours as edges (see [`FrameFeatures::set_silhouettes`]).
     silhouette: OnceLock<Arc<ChamferFeatures>>,
+    /// The object segments' shape descriptors (see [`FrameFeatures::shape_descriptors`]).
+    shapes: OnceLock<Arc<Vec<Option<[f32; N_SHAPE]>>>>,
 }
 
 impl<'a> FrameFeatures<'a> {
@@ -47,7 +50,34 @@ impl<'a> FrameFeatures<'a> {
             depth: frame.depth.as_ref().map(DepthIntegrals::new),
             chamfer: Mutex::new(Vec::new()),
             silhouette: OnceLock::new(),
+            shapes: OnceLock::new(),
         }
+    }
+
+    /// The shape descriptor ([`crate::scene::shape::describe`]) of each of the scene's
+    /// segments, in segment order (`None`: too few points), computed once per frame whatever
+    /// the number of shape models. One scene per frame: the first call's wins.
+    pub fn shape_descriptors(
+        &self,
+        scene: &crate::scene::SceneGeometry,
+    ) -> Arc<Vec<Option<[f32; N_SHAPE]>>> {
+        self.shapes
+            .get_or_init(|| {
+                let Some(depth) = self.frame.depth.as_ref() else {
+                    return Arc::new(vec![None; scene.segments.len()]);
+                };
+                Arc::new(
+                    scene
+                        .segments
+                        .iter()
+                        .map(|s| {
+                            let plane = scene.planes.get(s.support)?.plane;
+                            describe(depth, &self.frame.gray, &self.frame.camera, &plane, s)
+                        })
+                        .collect(),
+                )
+            })
+            .clone()
     }
 
     /// Give the frame's object segments: their exterior contours become a second edge map

@@ -52,6 +52,10 @@ pub struct SearchParams {
     /// ([`FrameFeatures::silhouette`]) instead of the image's edges; no candidates when the
     /// frame has none. Other families ignore it.
     pub silhouette: bool,
+    /// The frame's scene geometry (support planes, object segments), given by the facade in
+    /// a region search: the families that score segments themselves (`shape`) read it; the
+    /// window families read `regions` instead. `None` in a window search.
+    pub scene: Option<Arc<crate::scene::SceneGeometry>>,
 }
 
 /// The zones a region search scores: windows that overlap one of the boxes (object segments)
@@ -255,6 +259,7 @@ impl Default for SearchParams {
             regions: None,
             size_prior: None,
             silhouette: false,
+            scene: None,
         }
     }
 }

@@ -14,13 +14,13 @@ const LAYERS: &[&[&str]] = &[
     &["raster"],
     &["scene", "prior"],
     &["window"],
-    &["chamfer", "boost"],
+    &["chamfer", "boost", "shape"],
     &["model"],
     &["detect"],
 ];
 
 /// Same-layer imports that are allowed: `scene` and `prior` are both per-frame geometry.
-/// The two families never import each other.
+/// The families never import each other.
 const SAME_LAYER_OK: &[(&str, &str)] = &[("scene", "prior"), ("prior", "scene")];
 
 fn rust_files(p: &Path, out: &mut Vec<PathBuf>) {

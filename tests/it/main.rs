@@ -14,6 +14,7 @@ mod reliability;
 mod ros2;
 mod scene;
 mod server;
+mod shape;
 mod size_prior;
 mod teach;
 

@@ -1,0 +1,217 @@
+//! On-disk format of shape models (`kind: "shape"`, `format_version: 1`): one class's view
+//! of a classifier shared by every class (JointBoost), over the segment descriptor of
+//! [`crate::scene::shape`].
+//!
+//! ```json
+//! {
+//!   "format_version": 1, "kind": "shape", "name": "mug-shape", "class": "mug", "version": "…",
+//!   "layout": "shape-v1", "features": ["extent_major_m", …],
+//!   "sized": false,
+//!   "bias": -0.8,
+//!   "stumps": [{"feature": 9, "threshold": 0.6, "above": -0.3, "below": 0.2}],
+//!   "priors": {"size": {"major": {"mu": 0.1, "sigma": 0.03}, "height": {"mu": 0.1, "sigma": 0.03}}},
+//!   "training": {…free-form provenance…}
+//! }
+//! ```
+//! `layout` and `features` name the descriptor the model was trained on: a file of another
+//! layout is refused (naming both), so a model never reads values in the wrong order.
+//! `priors.size` may be `null` (no size prior). Every field is validated; errors name the
+//! file and the dotted field path (`stumps[3].feature`).
+
+use serde_json::{json, Map, Value};
+
+use super::boost_file::{gauss_json, Ctx};
+use super::{LoadedModel, ModelBody, ModelError, FORMAT_VERSION};
+use crate::prior::{SizeDimension, SizePrior};
+use crate::scene::shape::{N_SHAPE, SHAPE_FEATURES, SHAPE_LAYOUT};
+use crate::shape::joint::{ClassStumps, RegressionStump};
+use crate::shape::ShapeModel;
+
+/// Most stumps accepted.
+pub const MAX_STUMPS: usize = 10_000;
+
+/// Parse a shape model document.
+pub fn from_json(file: &str, v: Value, sha256: String) -> Result<LoadedModel, ModelError> {
+    let c = Ctx { file };
+    let name = c.string(&v, "name")?;
+    if !super::chamfer_file::valid_name(&name) {
+        return Err(c.err(
+            "name",
+            format!("must be 1-64 characters of [A-Za-z0-9_.-] (got {name:?})"),
+        ));
+    }
+    let version = match v.get("version") {
+        None | Some(Value::Null) => String::new(),
+        Some(s) => s
+            .as_str()
+            .ok_or_else(|| c.err("version", "must be a string"))?
+            .to_string(),
+    };
+    let model = model_from_json(file, &v)?;
+    let size_prior = model.size.map(|[major, _]| SizePrior {
+        dimension: SizeDimension::Width,
+        mu_m: major.mu,
+        sigma_m: major.sigma,
+    });
+    Ok(LoadedModel {
+        name,
+        class: model.class.clone(),
+        version,
+        sha256,
+        source: file.to_string(),
+        size_prior,
+        score_calibration: None,
+        score_calibration_no_depth: None,
+        body: ModelBody::Shape(model),
+    })
+}
+
+/// Parse the body of a shape model document.
+pub fn model_from_json(file: &str, v: &Value) -> Result<ShapeModel, ModelError> {
+    let c = Ctx { file };
+    let class = c.string(v, "class")?;
+    let layout = c.string(v, "layout")?;
+    if layout != SHAPE_LAYOUT {
+        return Err(c.err(
+            "layout",
+            format!("this build reads descriptor layout {SHAPE_LAYOUT:?} (got {layout:?})"),
+        ));
+    }
+    let names = c
+        .get(v, "", "features")?
+        .as_array()
+        .ok_or_else(|| c.err("features", "must be an array of names"))?;
+    let names: Vec<&str> = names.iter().map(|n| n.as_str().unwrap_or("")).collect();
+    if names != SHAPE_FEATURES {
+        return Err(c.err(
+            "features",
+            format!(
+                "must be the {N_SHAPE} names of layout {SHAPE_LAYOUT} in order ({})",
+                SHAPE_FEATURES.join(", ")
+            ),
+        ));
+    }
+    let sized = match v.get("sized") {
+        None | Some(Value::Null) => false,
+        Some(b) => b
+            .as_bool()
+            .ok_or_else(|| c.err("sized", "must be true or false"))?,
+    };
+    let bias = c.num(v, "", "bias")?;
+    let arr = c
+        .get(v, "", "stumps")?
+        .as_array()
+        .ok_or_else(|| c.err("stumps", "must be an array"))?;
+    if arr.len() > MAX_STUMPS {
+        return Err(c.err(
+            "stumps",
+            format!("at most {MAX_STUMPS} (got {})", arr.len()),
+        ));
+    }
+    let mut stumps = Vec::with_capacity(arr.len());
+    for (i, s) in arr.iter().enumerate() {
+        let path = format!("stumps[{i}]");
+        stumps.push(RegressionStump {
+            feature: c.uint(s, &path, "feature", 0, N_SHAPE as u64 - 1)? as usize,
+            threshold: c.num(s, &path, "threshold")?,
+            above: c.num(s, &path, "above")?,
+            below: c.num(s, &path, "below")?,
+        });
+    }
+    let size = match c.get(v, "", "priors")?.get("size") {
+        None | Some(Value::Null) => None,
+        Some(sz) => Some([
+            c.gaussian(c.get(sz, "priors.size", "major")?, "priors.size.major")?,
+            c.gaussian(c.get(sz, "priors.size", "height")?, "priors.size.height")?,
+        ]),
+    };
+    Ok(ShapeModel {
+        class,
+        stumps: ClassStumps { bias, stumps },
+        size,
+        sized,
+    })
+}
+
+/// The JSON document of a shape model.
+pub fn to_json(model: &ShapeModel, name: &str, version: &str, training: Value) -> Value {
+    let mut m = Map::new();
+    m.insert("format_version".into(), json!(FORMAT_VERSION));
+    m.insert("kind".into(), json!("shape"));
+    m.insert("name".into(), json!(name));
+    m.insert("class".into(), json!(model.class));
+    m.insert("version".into(), json!(version));
+    m.insert("layout".into(), json!(SHAPE_LAYOUT));
+    m.insert("features".into(), json!(SHAPE_FEATURES));
+    m.insert("sized".into(), json!(model.sized));
+    m.insert("bias".into(), json!(model.stumps.bias));
+    m.insert(
+        "stumps".into(),
+        Value::Array(
+            model
+                .stumps
+                .stumps
+                .iter()
+                .map(|s| json!({"feature": s.feature, "threshold": s.threshold, "above": s.above, "below": s.below}))
+                .collect(),
+        ),
+    );
+    m.insert(
+        "priors".into(),
+        json!({"size": model.size.as_ref().map(|[a, b]| json!({"major": gauss_json(a), "height": gauss_json(b)}))}),
+    );
+    m.insert("training".into(), training);
+    Value::Object(m)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::prior::geometric::Gaussian;
+
+    fn model() -> ShapeModel {
+        ShapeModel {
+            class: "mug".into(),
+            stumps: ClassStumps {
+                bias: -0.5,
+                stumps: vec![RegressionStump {
+                    feature: 9,
+                    threshold: 0.5,
+                    above: -0.4,
+                    below: 0.3,
+                }],
+            },
+            size: Some([
+                Gaussian { mu: 0.09, sigma: 0.03 },
+                Gaussian { mu: 0.1, sigma: 0.03 },
+            ]),
+            sized: false,
+        }
+    }
+
+    #[test]
+    fn round_trip_and_field_errors() {
+        let v = to_json(&model(), "mug-shape", "t", json!({}));
+        let m = from_json("f", v.clone(), String::new()).unwrap();
+        assert_eq!(m.body, ModelBody::Shape(model()));
+        assert_eq!(m.class, "mug");
+        let bad = |f: &dyn Fn(&mut Value), field: &str| {
+            let mut w = v.clone();
+            f(&mut w);
+            match from_json("f", w, String::new()) {
+                Err(ModelError::Invalid { field: got, .. }) => assert_eq!(got, field),
+                other => panic!("{field}: {other:?}"),
+            }
+        };
+        bad(&|w| w["layout"] = json!("shape-v0"), "layout");
+        bad(&|w| w["features"][0] = json!("other"), "features");
+        bad(&|w| w["stumps"][0]["feature"] = json!(N_SHAPE), "stumps[0].feature");
+        bad(&|w| w["stumps"][0]["above"] = json!("x"), "stumps[0].above");
+        bad(&|w| w["priors"]["size"]["height"]["sigma"] = json!(0.0), "priors.size.height.sigma");
+        bad(&|w| w["sized"] = json!(3), "sized");
+        let mut none = v.clone();
+        none["priors"]["size"] = Value::Null;
+        let m = from_json("f", none, String::new()).unwrap();
+        assert!(matches!(m.body, ModelBody::Shape(ShapeModel { size: None, .. })));
+    }
+}

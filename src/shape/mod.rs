@@ -1,0 +1,130 @@
+//! The shape family: each object segment of the depth-first stage scored by what its 3D
+//! points say (proportions, normals, curvature, openness; [`crate::scene::shape`]), with a
+//! classifier shared by every class ([`joint`], JointBoost) and a Gaussian prior
+//! on the segment's measured 3D size.
+//!
+//! A segment is the candidate: the family offers one box per segment and class, the
+//! segment's own box, so it scores only in a region search (`SearchParams::scene`); in a
+//! window search it offers nothing and the window families answer alone.
+//!
+//! # Score
+//! `score = σ(2 H_c(x)) × p(major) × p(height)`: the classifier's estimate of `P(c | x)` from
+//! the descriptor `x`, times peak-normalised Gaussians on the segment's larger horizontal
+//! extent and its height, in metres (both 1 with the priors off). The classifier reads the
+//! scale-free part of the descriptor unless the model was trained with its sizes too
+//! ([`ShapeModel::sized`]); the priors are where size enters otherwise. Each prior's σ is the
+//! spread of the training segments widened by a category spread ([`train::CATEGORY_SPREAD`]):
+//! a class seen through one or two instances must not be described by their sizes alone.
+//!
+//! Like every family it imports only the layers below it and implements [`Scorer`].
+
+pub mod joint;
+pub mod train;
+
+use joint::ClassStumps;
+use crate::prior::geometric::Gaussian;
+use crate::prior::SizeDimension;
+use crate::scene::shape::N_SHAPE;
+use crate::window::{
+    check_deadline, Candidate, DetectError, FrameFeatures, Scorer, SearchParams, SearchStats,
+};
+
+/// One class's shape model.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ShapeModel {
+    /// Class it detects.
+    pub class: String,
+    /// Its view of the shared classifier.
+    pub stumps: ClassStumps,
+    /// Gaussian priors on the segment's larger horizontal extent and its height, metres.
+    pub size: Option<[Gaussian; 2]>,
+    /// Whether the classifier was given the descriptor's sizes (else only the scale-free
+    /// values).
+    pub sized: bool,
+}
+
+impl ShapeModel {
+    /// The prior of a segment with descriptor `x`: the product of the two peak-normalised
+    /// Gaussians, each replaced by the caller's `override_prior` for its dimension (`Width`
+    /// = the larger horizontal extent, `Height` = the height).
+    pub fn prior(&self, x: &[f32; N_SHAPE], override_prior: Option<crate::prior::SizePrior>) -> f32 {
+        let Some([mut major, mut height]) = self.size else {
+            return override_prior.map_or(1.0, |o| {
+                let g = Gaussian {
+                    mu: o.mu_m,
+                    sigma: o.sigma_m,
+                };
+                let v = match o.dimension {
+                    SizeDimension::Width => x[0],
+                    SizeDimension::Height => x[2],
+                };
+                (-0.5 * g.z2(v)).exp()
+            });
+        };
+        if let Some(o) = override_prior {
+            let g = Gaussian {
+                mu: o.mu_m,
+                sigma: o.sigma_m,
+            };
+            match o.dimension {
+                SizeDimension::Width => major = g,
+                SizeDimension::Height => height = g,
+            }
+        }
+        (-0.5 * (major.z2(x[0]) + height.z2(x[2]))).exp()
+    }
+}
+
+impl Scorer for ShapeModel {
+    fn search(
+        &self,
+        feats: &FrameFeatures,
+        params: &SearchParams,
+    ) -> Result<(Vec<Candidate>, SearchStats), DetectError> {
+        let mut stats = SearchStats::default();
+        let Some(scene) = params.scene.as_ref() else {
+            return Ok((Vec::new(), stats));
+        };
+        check_deadline(params, std::time::Instant::now())?;
+        let descriptors = feats.shape_descriptors(scene);
+        let mut out = Vec::new();
+        for (seg, d) in scene.segments.iter().zip(descriptors.iter()) {
+            stats.windows += 1;
+            let Some(x) = d else {
+                stats.pruned_by_prior += 1;
+                continue;
+            };
+            let prior = if params.use_prior {
+                self.prior(x, params.size_prior)
+            } else {
+                1.0
+            };
+            if prior < params.min_score {
+                stats.unreachable += 1;
+                continue;
+            }
+            stats.evaluated += 1;
+            let p = self.stumps.probability(x);
+            let score = p * prior;
+            if score >= params.min_score {
+                out.push(Candidate {
+                    template: format!("segment{}", seg.id),
+                    bbox: seg.bbox,
+                    score,
+                    appearance: p,
+                    distance: 1.0 - p,
+                    prior,
+                    depth_m: Some(seg.mean_depth_m),
+                    size_m: Some(x[0]),
+                    depth_valid_fraction: seg.valid_fraction,
+                });
+            }
+        }
+        stats.candidates = out.len() as u64;
+        Ok((out, stats))
+    }
+
+    fn needs_support_plane(&self) -> bool {
+        false
+    }
+}

@@ -1,0 +1,222 @@
+//! Training the shape family from annotated frames: the segments of every frame are the
+//! samples (a segment overlapping an annotated box by IoU ≥ [`ShapeTrainParams::pos_iou`] is
+//! an example of its class, every other segment is background), one JointBoost classifier is
+//! trained over all classes at once, and each class gets its view of it and its size priors.
+//! Pure: the caller decodes the frames.
+
+use std::collections::BTreeMap;
+
+use super::ShapeModel;
+use super::joint::{train_joint, JointError, JointParams};
+use crate::geometry::{BBox, Plane};
+use crate::prior::geometric::Gaussian;
+use crate::raster::Frame;
+use crate::scene::shape::{describe, N_SHAPE, SIZE_FEATURES};
+use crate::scene::{SceneGeometry, SceneParams};
+
+/// The spread of sizes across the instances of a category, as a fraction of its mean size,
+/// added in quadrature to the spread of the training segments: a prior fitted on the one or
+/// two instances a class has in the data would otherwise describe those instances, not the
+/// class. 0.3: household objects of one kind (mugs, bowls, cans, cartons) differ by about a
+/// third in size around their mean (a 250 ml and a 400 ml mug: 8 and 11 cm tall).
+pub const CATEGORY_SPREAD: f32 = 0.3;
+
+/// Smallest σ of a size prior, metres.
+pub const MIN_SIGMA_M: f32 = 0.01;
+
+/// Training settings.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ShapeTrainParams {
+    /// The shared classifier's settings.
+    pub joint: JointParams,
+    /// A segment is an example of a box's class at this IoU or more.
+    pub pos_iou: f32,
+    /// Give the classifier the descriptor's sizes too (else the scale-free values only, and
+    /// size enters through the priors).
+    pub sized: bool,
+    /// Scale factors of the extra copies of every example (scale jitter of the sizes), each
+    /// with weight [`ShapeTrainParams::jitter_weight`]; only read when `sized`.
+    pub scale_jitter: Vec<f32>,
+    /// Weight of a jittered copy.
+    pub jitter_weight: f32,
+    /// Category spread of the size priors (see [`CATEGORY_SPREAD`]).
+    pub category_spread: f32,
+    /// The scene stage's settings (as the detector runs it).
+    pub scene: SceneParams,
+}
+
+impl Default for ShapeTrainParams {
+    fn default() -> Self {
+        ShapeTrainParams {
+            joint: JointParams::default(),
+            pos_iou: 0.5,
+            sized: false,
+            scale_jitter: vec![0.85, 1.15],
+            jitter_weight: 0.5,
+            category_spread: CATEGORY_SPREAD,
+            scene: SceneParams::default(),
+        }
+    }
+}
+
+/// One training frame.
+#[derive(Clone, Copy, Debug)]
+pub struct ShapeTrainFrame<'a> {
+    /// The observation.
+    pub frame: &'a Frame,
+    /// The support plane to use as given (as the detector is given it), if any.
+    pub floor: Option<Plane>,
+    /// Its annotated objects: class and box (doubtful boxes left out by the caller).
+    pub objects: &'a [(String, BBox)],
+}
+
+/// One sample: a segment's descriptor and what it is.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ShapeSample {
+    /// Descriptor.
+    pub x: [f32; N_SHAPE],
+    /// Class name, `None` for background.
+    pub class: Option<String>,
+}
+
+/// The samples of one frame: every segment with a descriptor, labelled.
+pub fn frame_samples(f: &ShapeTrainFrame, p: &ShapeTrainParams) -> Vec<ShapeSample> {
+    let Some(depth) = f.frame.depth.as_ref() else {
+        return Vec::new();
+    };
+    let scene = SceneGeometry::analyse(Some(depth), &f.frame.camera, f.floor, &p.scene);
+    scene
+        .segments
+        .iter()
+        .filter_map(|s| {
+            let plane = scene.planes.get(s.support)?.plane;
+            let x = describe(depth, &f.frame.gray, &f.frame.camera, &plane, s)?;
+            let best = f
+                .objects
+                .iter()
+                .map(|(c, b)| (c, b.iou(&s.bbox)))
+                .max_by(|a, b| a.1.total_cmp(&b.1));
+            let class = best.filter(|b| b.1 >= p.pos_iou).map(|b| b.0.clone());
+            Some(ShapeSample { x, class })
+        })
+        .collect()
+}
+
+/// What training saw.
+#[derive(Clone, Debug, PartialEq, Default)]
+pub struct ShapeReport {
+    /// Samples (segments with a descriptor), before jitter.
+    pub samples: usize,
+    /// Examples per class.
+    pub examples: BTreeMap<String, usize>,
+    /// Shared stumps.
+    pub stumps: usize,
+    /// Distinct features the stumps read.
+    pub features: usize,
+}
+
+/// Train one model per class that has at least one example among `samples`, sorted by
+/// class. Fails only when no class has an example or no sample is background.
+pub fn train_shape(
+    samples: &[ShapeSample],
+    p: &ShapeTrainParams,
+) -> Result<(Vec<ShapeModel>, ShapeReport), JointError> {
+    let mut examples: BTreeMap<String, usize> = BTreeMap::new();
+    for s in samples {
+        if let Some(c) = &s.class {
+            *examples.entry(c.clone()).or_default() += 1;
+        }
+    }
+    let classes: Vec<String> = examples.keys().cloned().collect();
+    if classes.is_empty() {
+        return Err(JointError::NoPositive(0));
+    }
+    if samples.iter().all(|s| s.class.is_some()) {
+        return Err(JointError::NoNegative);
+    }
+    let index = |c: &Option<String>| c.as_ref().and_then(|c| classes.iter().position(|k| k == c));
+    let mut xs = Vec::new();
+    let mut labels = Vec::new();
+    let mut weights = Vec::new();
+    for s in samples {
+        xs.push(s.x.to_vec());
+        labels.push(index(&s.class));
+        weights.push(1.0);
+        if p.sized && s.class.is_some() {
+            for &k in &p.scale_jitter {
+                let mut x = s.x;
+                for &f in &SIZE_FEATURES {
+                    x[f] *= k;
+                }
+                xs.push(x.to_vec());
+                labels.push(index(&s.class));
+                weights.push(p.jitter_weight);
+            }
+        }
+    }
+    let allowed: Vec<bool> = (0..N_SHAPE)
+        .map(|f| p.sized || !SIZE_FEATURES.contains(&f))
+        .collect();
+    let joint = train_joint(&xs, &labels, &weights, classes.len(), &allowed, &p.joint)?;
+    let mut features: Vec<usize> = joint.stumps.iter().map(|s| s.feature).collect();
+    features.sort_unstable();
+    features.dedup();
+    let models = classes
+        .iter()
+        .enumerate()
+        .map(|(ci, class)| {
+            let pos: Vec<&[f32; N_SHAPE]> = samples
+                .iter()
+                .filter(|s| s.class.as_deref() == Some(class))
+                .map(|s| &s.x)
+                .collect();
+            ShapeModel {
+                class: class.clone(),
+                stumps: joint.class_stumps(ci),
+                size: Some([
+                    size_prior(pos.iter().map(|x| x[0]), p.category_spread),
+                    size_prior(pos.iter().map(|x| x[2]), p.category_spread),
+                ]),
+                sized: p.sized,
+            }
+        })
+        .collect();
+    Ok((
+        models,
+        ShapeReport {
+            samples: samples.len(),
+            examples,
+            stumps: joint.stumps.len(),
+            features: features.len(),
+        },
+    ))
+}
+
+/// A Gaussian on sizes `v`: their mean, and their spread widened in quadrature by
+/// `spread × mean`, at least [`MIN_SIGMA_M`].
+pub fn size_prior(v: impl Iterator<Item = f32>, spread: f32) -> Gaussian {
+    let v: Vec<f32> = v.collect();
+    let n = v.len().max(1) as f32;
+    let mu = v.iter().sum::<f32>() / n;
+    let var = v.iter().map(|x| (x - mu) * (x - mu)).sum::<f32>() / n;
+    Gaussian {
+        mu,
+        sigma: (var + (spread * mu).powi(2)).sqrt().max(MIN_SIGMA_M),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn one_instance_gets_the_category_spread() {
+        let g = size_prior([0.10f32, 0.10, 0.10].into_iter(), 0.3);
+        assert!((g.mu - 0.10).abs() < 1e-6);
+        assert!((g.sigma - 0.03).abs() < 1e-6);
+        let g = size_prior([0.08f32, 0.12].into_iter(), 0.0);
+        assert!((g.sigma - 0.02).abs() < 1e-6);
+        assert_eq!(size_prior([0.01f32].into_iter(), 0.3).sigma, MIN_SIGMA_M);
+    }
+
+}

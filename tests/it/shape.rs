@@ -1,0 +1,150 @@
+//! The shape family on synthetic table tops: the descriptor tells cuboids from cylinders,
+//! and models trained on some frames rank the segments of others.
+
+use depthprior::geometry::BBox;
+use depthprior::raster::Depth;
+use depthprior::scene::shape::{describe, N_SHAPE, SHAPE_FEATURES, SIZE_FEATURES};
+use depthprior::scene::{SceneGeometry, SceneParams};
+use depthprior::shape::train::{frame_samples, train_shape, ShapeSample, ShapeTrainFrame, ShapeTrainParams};
+use depthprior::synth::tabletop::{generate_tabletop, Solid, TabletopConfig};
+
+/// Descriptors of every segment of the synthetic table-top frames, with whether the
+/// object it matches (IoU ≥ 0.7) is a cuboid.
+fn described() -> Vec<([f32; N_SHAPE], bool)> {
+    let cfg = TabletopConfig::default();
+    let mut out = Vec::new();
+    for index in 0..6 {
+        let tf = generate_tabletop(&cfg, index);
+        let frame = tf.to_frame();
+        let depth = frame.depth.as_ref().unwrap();
+        let g =
+            SceneGeometry::analyse(Some(depth), &frame.camera, None, &SceneParams::default());
+        for s in &g.segments {
+            let Some((obj, iou)) = tf
+                .objects
+                .iter()
+                .map(|o| (o, o.bbox.iou(&s.bbox)))
+                .max_by(|a, b| a.1.total_cmp(&b.1))
+            else {
+                continue;
+            };
+            if iou < 0.7 {
+                continue;
+            }
+            let plane = g.planes[s.support].plane;
+            let d = describe(depth, &frame.gray, &frame.camera, &plane, s).unwrap();
+            out.push((d, matches!(obj.solid, Solid::Cuboid { .. })));
+        }
+    }
+    out
+}
+
+#[test]
+fn cuboids_and_cylinders_differ_where_the_descriptor_says() {
+    let d = described();
+    let cub: Vec<_> = d.iter().filter(|x| x.1).map(|x| x.0).collect();
+    let cyl: Vec<_> = d.iter().filter(|x| !x.1).map(|x| x.0).collect();
+    assert!(cub.len() >= 3 && cyl.len() >= 3, "{} {}", cub.len(), cyl.len());
+    let mean = |v: &[[f32; N_SHAPE]], k: usize| v.iter().map(|x| x[k]).sum::<f32>() / v.len() as f32;
+    let r4 = SHAPE_FEATURES.iter().position(|&n| n == "side_azimuth_r4").unwrap();
+    let curv = SHAPE_FEATURES.iter().position(|&n| n == "curvature_side_median").unwrap();
+    assert!(mean(&cub, r4) > 0.7, "cuboid r4 {}", mean(&cub, r4));
+    assert!(mean(&cyl, r4) < 0.5, "cylinder r4 {}", mean(&cyl, r4));
+    assert!(mean(&cub, curv) < 0.3, "cuboid curvature {}", mean(&cub, curv));
+    assert!(mean(&cyl, curv) > 0.5, "cylinder curvature {}", mean(&cyl, curv));
+    for x in d.iter().map(|x| x.0) {
+        assert!(x.iter().all(|v| v.is_finite()));
+    }
+}
+
+#[test]
+fn a_tiny_or_depthless_segment_has_no_descriptor() {
+    let tf = generate_tabletop(&TabletopConfig::default(), 0);
+    let frame = tf.to_frame();
+    let depth = frame.depth.as_ref().unwrap();
+    let g = SceneGeometry::analyse(Some(depth), &frame.camera, None, &SceneParams::default());
+    let s = &g.segments[0];
+    let plane = g.planes[s.support].plane;
+    let empty = Depth {
+        width: depth.width,
+        height: depth.height,
+        data: vec![0.0; depth.data.len()],
+    };
+    assert_eq!(describe(&empty, &frame.gray, &frame.camera, &plane, s), None);
+    let mut tiny = s.clone();
+    tiny.mask = vec![true; 4];
+    tiny.mask_width = 2;
+    tiny.pixels = 4;
+    tiny.bbox = crate::geometry::BBox::new(
+        s.mask_origin.0 as f32,
+        s.mask_origin.1 as f32,
+        s.mask_origin.0 as f32 + 2.0,
+        s.mask_origin.1 as f32 + 2.0,
+    );
+    assert_eq!(describe(depth, &frame.gray, &frame.camera, &plane, &tiny), None);
+}
+
+/// Cuboids and cylinders of the synthetic table tops, as two classes: the shape models
+/// trained on frames 0–7 rank every cuboid segment of frames 8–11 above their other
+/// segments for the cuboid class, and likewise for cylinders, on the scale-free
+/// descriptor alone.
+#[test]
+fn shape_models_tell_cuboids_from_cylinders_on_new_frames() {
+    let cfg = TabletopConfig::default();
+    let p = ShapeTrainParams::default();
+    let frames: Vec<_> = (0..12).map(|i| generate_tabletop(&cfg, i)).collect();
+    let samples_of = |range: std::ops::Range<usize>| -> Vec<ShapeSample> {
+        range
+            .flat_map(|i| {
+                let tf = &frames[i];
+                let objects: Vec<(String, BBox)> = tf
+                    .objects
+                    .iter()
+                    .map(|o| {
+                        let c = if matches!(o.solid, Solid::Cuboid { .. }) { "cuboid" } else { "cylinder" };
+                        (c.to_string(), o.bbox)
+                    })
+                    .collect();
+                let frame = tf.to_frame();
+                frame_samples(
+                    &ShapeTrainFrame {
+                        frame: &frame,
+                        floor: None,
+                        objects: &objects,
+                    },
+                    &p,
+                )
+            })
+            .collect()
+    };
+    let train = samples_of(0..8);
+    let (models, rep) = train_shape(&train, &p).unwrap();
+    assert_eq!(models.len(), 2, "{rep:?}");
+    assert!(rep.examples["cuboid"] >= 3 && rep.examples["cylinder"] >= 3, "{rep:?}");
+    for m in &models {
+        for s in &m.stumps.stumps {
+            assert!(!SIZE_FEATURES.contains(&s.feature), "{} reads a size", SHAPE_FEATURES[s.feature]);
+        }
+    }
+    let test = samples_of(8..12);
+    for m in &models {
+        let mut pos: Vec<f32> = Vec::new();
+        let mut neg: Vec<f32> = Vec::new();
+        for s in &test {
+            let v = m.stumps.probability(&s.x);
+            if s.class.as_deref() == Some(m.class.as_str()) {
+                pos.push(v);
+            } else {
+                neg.push(v);
+            }
+        }
+        assert!(!pos.is_empty(), "{}: no test example", m.class);
+        // Area under the ROC curve: the fraction of (example, other) pairs ranked right.
+        let right = pos
+            .iter()
+            .map(|a| neg.iter().filter(|b| a > b).count())
+            .sum::<usize>() as f32;
+        let auc = right / (pos.len() * neg.len()).max(1) as f32;
+        assert!(auc >= 0.9, "{}: AUC {auc}", m.class);
+    }
+}
