@@ -13,10 +13,10 @@
 //!
 //! # Layout
 //! - Pure computation, no I/O, no HTTP: [`geometry`], [`raster`], [`scene`], [`prior`],
-//!   [`window`], [`chamfer`], [`boost`], [`detect`], [`eval`], [`synth`].
+//!   [`window`], [`chamfer`], [`boost`], [`shape`], [`detect`], [`eval`], [`synth`].
 //! - Layers (each imports only those before it): [`geometry`], [`raster`] → [`scene`],
 //!   [`prior`] → [`window`] (what every family's window search shares) → the families
-//!   [`chamfer`], [`boost`] (neither imports the other) → [`model`] → [`detect`] (the facade,
+//!   [`chamfer`], [`boost`], [`shape`] (none imports another) → [`model`] → [`detect`] (the facade,
 //!   calling each family through [`window::Scorer`]) → [`eval`], [`engine`] (the registry,
 //!   reload and worker pool the long-running doors share) → [`server`], `ros2` → `cli`.
 //! - Formats and files: [`model`] (versioned model files, [`model::Registry`]),

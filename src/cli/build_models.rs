@@ -1,5 +1,5 @@
-//! `depthprior build-models`: rebuild every shipped chamfer model from a dataset,
-//! deterministically.
+//! `depthprior build-models`: rebuild every shipped model from a dataset, deterministically:
+//! chamfer models, boosted cascades and shape models.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -10,19 +10,23 @@ use depthprior::detect::calibration::ScoreCalibration;
 use depthprior::model::boost_file::to_json;
 use depthprior::model::chamfer_file::{to_file, validate};
 use depthprior::model::score_calibration_json;
+use depthprior::model::shape_file::to_json as shape_to_json;
+use depthprior::shape::train::train_shape;
 use serde_json::json;
 
 use depthprior::chamfer::build::{build_models, BuildOptions};
 
 use super::common::{boost_images, support_planes, training_set};
 
-/// Build a calibrated chamfer model per class from every frame of a dataset.
+/// Build calibrated models from every frame of a dataset: a chamfer model per class, a
+/// boosted cascade per class with enough boxes, and a shape model per class.
 #[derive(clap::Args, Debug)]
 pub struct BuildModelsArgs {
     /// Dataset directory (COCO with depth, with instance masks).
     #[arg(long)]
     pub dataset: PathBuf,
-    /// Output directory; writes `<class>.chamfer.json`.
+    /// Output directory; writes `<class>.chamfer.json`, `<class>.boost.json` and
+    /// `<class>.shape.json`.
     #[arg(long, default_value = "models")]
     pub out: PathBuf,
     /// Only these classes (default: every class with a box).
@@ -38,10 +42,21 @@ pub struct BuildModelsArgs {
     /// class with at least this many boxes; 0 = none.
     #[arg(long, default_value_t = 40)]
     pub boost_min_boxes: usize,
-    /// Per-model score calibrations to embed, from
-    /// `eval --folds K --fit-score-calibration FILE` (models absent from it stay raw).
+    /// The families to build (comma-separated: chamfer, boost, shape); the others' files in
+    /// `--out` are left as they are.
+    #[arg(long, value_delimiter = ',', default_value = "chamfer,boost,shape")]
+    pub families: Vec<String>,
+    /// Give the shape classifier the segments' sizes too (see `eval --shape-sized`).
     #[arg(long)]
-    pub score_calibration: Option<PathBuf>,
+    pub shape_sized: bool,
+    /// Boosting rounds of the shape classifier.
+    #[arg(long, default_value_t = depthprior::shape::joint::JointParams::default().rounds)]
+    pub shape_rounds: usize,
+    /// Per-model score calibrations to embed, from
+    /// `eval --folds K --fit-score-calibration FILE` (models absent from them stay raw);
+    /// several files are merged, a later file's entry replacing an earlier one's.
+    #[arg(long, num_args = 1..)]
+    pub score_calibration: Vec<PathBuf>,
 }
 
 /// The `models` map of a score-calibration file, validated.
@@ -71,6 +86,14 @@ fn read_calibrations(p: &Path, key: &str) -> Result<BTreeMap<String, ScoreCalibr
 
 /// Run the subcommand.
 pub fn run(a: BuildModelsArgs) -> Result<(), String> {
+    for f in &a.families {
+        if !["chamfer", "boost", "shape"].contains(&f.as_str()) {
+            return Err(format!(
+                "--families: unknown family {f:?} (chamfer, boost, shape)"
+            ));
+        }
+    }
+    let family = |f: &str| a.families.iter().any(|x| x == f);
     let ds = Dataset::load(&a.dataset).map_err(|e| e.to_string())?;
     let data = training_set(&ds)?;
     let ids: Vec<u64> = ds.images.iter().map(|r| r.id).collect();
@@ -84,29 +107,42 @@ pub fn run(a: BuildModelsArgs) -> Result<(), String> {
         sigma_floor_frac: a.sigma_floor,
         ..BuildOptions::default()
     };
-    let built = build_models(&data, &ids, &classes, &opts);
-    for n in &built.notes {
-        eprintln!("{n}");
-    }
-    let models = built.models;
-    let (cals, cals_nd) = match &a.score_calibration {
-        Some(p) => (
-            read_calibrations(p, "models")?,
-            read_calibrations(p, "models_no_depth")?,
-        ),
-        None => (BTreeMap::new(), BTreeMap::new()),
+    let models = if family("chamfer") {
+        let built = build_models(&data, &ids, &classes, &opts);
+        for n in &built.notes {
+            eprintln!("{n}");
+        }
+        built.models
+    } else {
+        Vec::new()
     };
+    let (mut cals, mut cals_nd) = (BTreeMap::new(), BTreeMap::new());
+    for p in &a.score_calibration {
+        cals.extend(read_calibrations(p, "models")?);
+        cals_nd.extend(read_calibrations(p, "models_no_depth")?);
+    }
     let command = format!(
-        "depthprior build-models --dataset {} --out {} --views {} --sigma-floor {} --boost-min-boxes {}{}",
+        "depthprior build-models --dataset {} --out {} --families {} --views {} --sigma-floor {} --boost-min-boxes {} --shape-rounds {}{}{}",
         a.dataset.display(),
         a.out.display(),
+        a.families.join(","),
         a.views,
         a.sigma_floor,
         a.boost_min_boxes,
-        a.score_calibration
-            .as_ref()
-            .map(|p| format!(" --score-calibration {}", p.display()))
-            .unwrap_or_default()
+        a.shape_rounds,
+        if a.shape_sized { " --shape-sized" } else { "" },
+        if a.score_calibration.is_empty() {
+            String::new()
+        } else {
+            format!(
+                " --score-calibration {}",
+                a.score_calibration
+                    .iter()
+                    .map(|p| p.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(" ")
+            )
+        }
     );
     std::fs::create_dir_all(&a.out).map_err(|e| format!("{}: {e}", a.out.display()))?;
     for m in &models {
@@ -124,7 +160,10 @@ pub fn run(a: BuildModelsArgs) -> Result<(), String> {
             .map_err(|e| format!("{}: {e}", path.display()))?;
         eprintln!("wrote {}", path.display());
     }
-    if a.boost_min_boxes > 0 {
+    if family("shape") {
+        write_shapes(&a, &data, &ids, &classes, &command, &cals)?;
+    }
+    if family("boost") && a.boost_min_boxes > 0 {
         let planes = support_planes(&ds, &data, 1)?;
         for class in &classes {
             let images = boost_images(&data, &planes, class, &ids);
@@ -171,6 +210,59 @@ pub fn run(a: BuildModelsArgs) -> Result<(), String> {
                 rep.stumps,
                 rep.distinct_features
             );
+        }
+    }
+    Ok(())
+}
+
+/// Train the shape family on every frame (support planes by RANSAC, as a request without a
+/// plane gets them) and write `<class>.shape.json` for each of `classes` it has examples of.
+fn write_shapes(
+    a: &BuildModelsArgs,
+    data: &depthprior::chamfer::build::TrainingSet,
+    ids: &[u64],
+    classes: &[String],
+    command: &str,
+    cals: &BTreeMap<String, ScoreCalibration>,
+) -> Result<(), String> {
+    let p = super::eval::shape_params(a.shape_sized, a.shape_rounds);
+    let samples = super::eval::shape_samples(data, &std::collections::HashMap::new(), ids, &p);
+    let (models, rep) = train_shape(&samples, &p).map_err(|e| format!("shape: {e}"))?;
+    for m in models.iter().filter(|m| classes.contains(&m.class)) {
+        let name = format!("{}-shape", m.class);
+        let training = json!({
+            "source": a.dataset.display().to_string(),
+            "frames": ids.len(),
+            "command": command,
+            "segments": rep.samples,
+            "examples": rep.examples,
+            "shared_stumps": rep.stumps,
+            "distinct_features": rep.features,
+            "support_planes": "RANSAC (SceneGeometry::analyse without a given plane)",
+            "category_spread": p.category_spread,
+            "params": format!("{:?}", p.joint),
+        });
+        let mut doc = shape_to_json(m, &name, "1", training);
+        if let Some(c) = cals.get(&name) {
+            doc["score_calibration"] = score_calibration_json(c);
+        }
+        let path = a.out.join(format!("{}.shape.json", m.class));
+        let text = serde_json::to_string(&doc).expect("json");
+        depthprior::model::parse_model(&path.display().to_string(), text.as_bytes())
+            .map_err(|e| e.to_string())?;
+        std::fs::write(&path, text).map_err(|e| format!("{}: {e}", path.display()))?;
+        eprintln!(
+            "wrote {} ({} examples of {} segments, {} of {} shared stumps)",
+            path.display(),
+            rep.examples.get(&m.class).copied().unwrap_or(0),
+            rep.samples,
+            m.stumps.stumps.len(),
+            rep.stumps
+        );
+    }
+    for c in classes {
+        if !models.iter().any(|m| &m.class == c) {
+            eprintln!("{c}: no segment matches a box of it: no shape model");
         }
     }
     Ok(())

@@ -9,13 +9,14 @@
 //!   "sized": false,
 //!   "bias": -0.8,
 //!   "stumps": [{"feature": 9, "threshold": 0.6, "above": -0.3, "below": 0.2}],
-//!   "priors": {"size": {"major": {"mu": 0.1, "sigma": 0.03}, "height": {"mu": 0.1, "sigma": 0.03}}},
+//!   "priors": {"size": {"mu": 0.1, "sigma": 0.03}},
 //!   "training": {…free-form provenance…}
 //! }
 //! ```
 //! `layout` and `features` name the descriptor the model was trained on: a file of another
 //! layout is refused (naming both), so a model never reads values in the wrong order.
-//! `priors.size` may be `null` (no size prior). Every field is validated; errors name the
+//! `priors.size` is the Gaussian on the segment's largest dimension in metres, or `null` (no
+//! size prior). Every field is validated; errors name the
 //! file and the dotted field path (`stumps[3].feature`).
 
 use serde_json::{json, Map, Value};
@@ -48,10 +49,10 @@ pub fn from_json(file: &str, v: Value, sha256: String) -> Result<LoadedModel, Mo
             .to_string(),
     };
     let model = model_from_json(file, &v)?;
-    let size_prior = model.size.map(|[major, _]| SizePrior {
+    let size_prior = model.size.map(|g| SizePrior {
         dimension: SizeDimension::Width,
-        mu_m: major.mu,
-        sigma_m: major.sigma,
+        mu_m: g.mu,
+        sigma_m: g.sigma,
     });
     Ok(LoadedModel {
         name,
@@ -120,10 +121,7 @@ pub fn model_from_json(file: &str, v: &Value) -> Result<ShapeModel, ModelError> 
     }
     let size = match c.get(v, "", "priors")?.get("size") {
         None | Some(Value::Null) => None,
-        Some(sz) => Some([
-            c.gaussian(c.get(sz, "priors.size", "major")?, "priors.size.major")?,
-            c.gaussian(c.get(sz, "priors.size", "height")?, "priors.size.height")?,
-        ]),
+        Some(sz) => Some(c.gaussian(sz, "priors.size")?),
     };
     Ok(ShapeModel {
         class,
@@ -158,7 +156,7 @@ pub fn to_json(model: &ShapeModel, name: &str, version: &str, training: Value) -
     );
     m.insert(
         "priors".into(),
-        json!({"size": model.size.as_ref().map(|[a, b]| json!({"major": gauss_json(a), "height": gauss_json(b)}))}),
+        json!({"size": model.size.as_ref().map(gauss_json)}),
     );
     m.insert("training".into(), training);
     Value::Object(m)
@@ -181,10 +179,7 @@ mod tests {
                     below: 0.3,
                 }],
             },
-            size: Some([
-                Gaussian { mu: 0.09, sigma: 0.03 },
-                Gaussian { mu: 0.1, sigma: 0.03 },
-            ]),
+            size: Some(Gaussian { mu: 0.1, sigma: 0.03 }),
             sized: false,
         }
     }
@@ -207,7 +202,7 @@ mod tests {
         bad(&|w| w["features"][0] = json!("other"), "features");
         bad(&|w| w["stumps"][0]["feature"] = json!(N_SHAPE), "stumps[0].feature");
         bad(&|w| w["stumps"][0]["above"] = json!("x"), "stumps[0].above");
-        bad(&|w| w["priors"]["size"]["height"]["sigma"] = json!(0.0), "priors.size.height.sigma");
+        bad(&|w| w["priors"]["size"]["sigma"] = json!(0.0), "priors.size.sigma");
         bad(&|w| w["sized"] = json!(3), "sized");
         let mut none = v.clone();
         none["priors"]["size"] = Value::Null;

@@ -4,7 +4,8 @@
 //! The descriptor is a fixed vector of [`N_SHAPE`] numbers, named by [`SHAPE_FEATURES`]:
 //!
 //! - **size** (metres): the segment's extent on its support (larger, smaller horizontal
-//!   dimension, height) and the height of its top above the support;
+//!   dimension, height), the height of its top above the support, and its largest dimension
+//!   (the larger of the first and the height: the same for a tube standing or lying);
 //! - **proportions** (no unit): height over each horizontal dimension, smaller over larger;
 //! - **normals**, relative to the support's up vector: the fraction facing up and the fraction
 //!   facing sideways; for the sideways ones, the fourfold concentration of their azimuths
@@ -37,7 +38,7 @@ use crate::raster::{Depth, Gray};
 pub const SHAPE_LAYOUT: &str = "shape-v1";
 
 /// Number of descriptor values.
-pub const N_SHAPE: usize = 21;
+pub const N_SHAPE: usize = 22;
 
 /// Name of each descriptor value, in order.
 pub const SHAPE_FEATURES: [&str; N_SHAPE] = [
@@ -45,6 +46,7 @@ pub const SHAPE_FEATURES: [&str; N_SHAPE] = [
     "extent_minor_m",
     "extent_height_m",
     "top_above_support_m",
+    "extent_largest_m",
     "height_over_major",
     "minor_over_major",
     "height_over_minor",
@@ -65,7 +67,11 @@ pub const SHAPE_FEATURES: [&str; N_SHAPE] = [
 ];
 
 /// Indices of the values measured in metres (what scaling an object changes).
-pub const SIZE_FEATURES: [usize; 4] = [0, 1, 2, 3];
+pub const SIZE_FEATURES: [usize; 5] = [0, 1, 2, 3, 4];
+
+/// Index of the largest dimension, `max(larger horizontal extent, height)`: what a size
+/// prior measures, the same whether the object stands or lies.
+pub const LARGEST: usize = 4;
 
 /// Fewest points (on the half-resolution grid) a segment needs for a descriptor.
 pub const MIN_POINTS: usize = 12;
@@ -233,6 +239,7 @@ pub fn describe(
         minor,
         height,
         top,
+        major.max(height),
         ratio(height, major),
         ratio(minor, major),
         ratio(height, minor),

@@ -585,7 +585,7 @@ pub struct ModelInfo {
     pub name: String,
     /// Class detected.
     pub class: String,
-    /// `chamfer` or `boost`.
+    /// `chamfer`, `boost` or `shape`.
     pub kind: String,
     /// Version string from the file.
     pub version: String,

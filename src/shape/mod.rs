@@ -8,9 +8,11 @@
 //! window search it offers nothing and the window families answer alone.
 //!
 //! # Score
-//! `score = σ(2 H_c(x)) × p(major) × p(height)`: the classifier's estimate of `P(c | x)` from
-//! the descriptor `x`, times peak-normalised Gaussians on the segment's larger horizontal
-//! extent and its height, in metres (both 1 with the priors off). The classifier reads the
+//! `score = σ(2 H_c(x)) × p(L)`: the classifier's estimate of `P(c | x)` from the descriptor
+//! `x`, times a peak-normalised Gaussian on the segment's largest dimension `L` in metres
+//! (the larger of its horizontal extent and its height, 1 with the priors off). The largest
+//! dimension and not width and height apart: on mosd-learn the tins and the tubes are seen
+//! both standing and lying, so their heights take two values and their largest dimension one. The classifier reads the
 //! scale-free part of the descriptor unless the model was trained with its sizes too
 //! ([`ShapeModel::sized`]); the priors are where size enters otherwise. Each prior's σ is the
 //! spread of the training segments widened by a category spread ([`train::CATEGORY_SPREAD`]):
@@ -23,8 +25,7 @@ pub mod train;
 
 use joint::ClassStumps;
 use crate::prior::geometric::Gaussian;
-use crate::prior::SizeDimension;
-use crate::scene::shape::N_SHAPE;
+use crate::scene::shape::{LARGEST, N_SHAPE};
 use crate::window::{
     check_deadline, Candidate, DetectError, FrameFeatures, Scorer, SearchParams, SearchStats,
 };
@@ -36,42 +37,29 @@ pub struct ShapeModel {
     pub class: String,
     /// Its view of the shared classifier.
     pub stumps: ClassStumps,
-    /// Gaussian priors on the segment's larger horizontal extent and its height, metres.
-    pub size: Option<[Gaussian; 2]>,
+    /// Gaussian prior on the segment's largest dimension, metres.
+    pub size: Option<Gaussian>,
     /// Whether the classifier was given the descriptor's sizes (else only the scale-free
     /// values).
     pub sized: bool,
 }
 
 impl ShapeModel {
-    /// The prior of a segment with descriptor `x`: the product of the two peak-normalised
-    /// Gaussians, each replaced by the caller's `override_prior` for its dimension (`Width`
-    /// = the larger horizontal extent, `Height` = the height).
+    /// The prior of a segment with descriptor `x`: a peak-normalised Gaussian on its largest
+    /// dimension, the model's or the caller's `override_prior` (whatever its `dimension`: a
+    /// shape model has one size), 1 when there is neither.
     pub fn prior(&self, x: &[f32; N_SHAPE], override_prior: Option<crate::prior::SizePrior>) -> f32 {
-        let Some([mut major, mut height]) = self.size else {
-            return override_prior.map_or(1.0, |o| {
-                let g = Gaussian {
-                    mu: o.mu_m,
-                    sigma: o.sigma_m,
-                };
-                let v = match o.dimension {
-                    SizeDimension::Width => x[0],
-                    SizeDimension::Height => x[2],
-                };
-                (-0.5 * g.z2(v)).exp()
-            });
-        };
-        if let Some(o) = override_prior {
-            let g = Gaussian {
+        let g = match override_prior {
+            Some(o) => Gaussian {
                 mu: o.mu_m,
                 sigma: o.sigma_m,
-            };
-            match o.dimension {
-                SizeDimension::Width => major = g,
-                SizeDimension::Height => height = g,
-            }
-        }
-        (-0.5 * (major.z2(x[0]) + height.z2(x[2]))).exp()
+            },
+            None => match self.size {
+                Some(g) => g,
+                None => return 1.0,
+            },
+        };
+        (-0.5 * g.z2(x[LARGEST])).exp()
     }
 }
 
@@ -115,7 +103,7 @@ impl Scorer for ShapeModel {
                     distance: 1.0 - p,
                     prior,
                     depth_m: Some(seg.mean_depth_m),
-                    size_m: Some(x[0]),
+                    size_m: Some(x[LARGEST]),
                     depth_valid_fraction: seg.valid_fraction,
                 });
             }

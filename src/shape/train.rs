@@ -11,7 +11,7 @@ use super::joint::{train_joint, JointError, JointParams};
 use crate::geometry::{BBox, Plane};
 use crate::prior::geometric::Gaussian;
 use crate::raster::Frame;
-use crate::scene::shape::{describe, N_SHAPE, SIZE_FEATURES};
+use crate::scene::shape::{describe, LARGEST, N_SHAPE, SIZE_FEATURES};
 use crate::scene::{SceneGeometry, SceneParams};
 
 /// The spread of sizes across the instances of a category, as a fraction of its mean size,
@@ -173,10 +173,7 @@ pub fn train_shape(
             ShapeModel {
                 class: class.clone(),
                 stumps: joint.class_stumps(ci),
-                size: Some([
-                    size_prior(pos.iter().map(|x| x[0]), p.category_spread),
-                    size_prior(pos.iter().map(|x| x[2]), p.category_spread),
-                ]),
+                size: Some(size_prior(pos.iter().map(|x| x[LARGEST]), p.category_spread)),
                 sized: p.sized,
             }
         })

@@ -490,7 +490,8 @@ fn a_cancelled_detection_stops() {
 }
 
 /// What ships in `models/` is what the server loads: seven chamfer classes, box's boosted
-/// cascade, and every model carrying the calibration that `models/score_calibration.json`
+/// cascade, seven shape models, and every model carrying the calibration that
+/// `models/score_calibration.json` (chamfer, boost) or `models/shape_calibration.json` (shape)
 /// records for it.
 #[test]
 fn shipped_models_load_with_their_score_calibrations() {
@@ -501,17 +502,32 @@ fn shipped_models_load_with_their_score_calibrations() {
         &std::fs::read(dir.join("score_calibration.json")).expect("calibration file"),
     )
     .expect("json");
+    let shape_cal: serde_json::Value = serde_json::from_slice(
+        &std::fs::read(dir.join("shape_calibration.json")).expect("shape calibration file"),
+    )
+    .expect("json");
     let mut chamfer = Vec::new();
     let mut boosted = Vec::new();
+    let mut shapes = Vec::new();
     for m in &reg.models {
-        match m.body {
-            ModelBody::Chamfer(_) => chamfer.push(m.class.as_str()),
-            ModelBody::Boost(_) => boosted.push(m.class.as_str()),
-        }
+        let file = match m.body {
+            ModelBody::Chamfer(_) => {
+                chamfer.push(m.class.as_str());
+                &cal
+            }
+            ModelBody::Boost(_) => {
+                boosted.push(m.class.as_str());
+                &cal
+            }
+            ModelBody::Shape(_) => {
+                shapes.push(m.class.as_str());
+                &shape_cal
+            }
+        };
         let c = m
             .score_calibration
             .unwrap_or_else(|| panic!("{} has no calibration", m.name));
-        let rec = &cal["models"][&m.name];
+        let rec = &file["models"][&m.name];
         assert!(
             (rec["a"].as_f64().unwrap() as f32 - c.a).abs() < 1e-6,
             "{}",
@@ -524,8 +540,10 @@ fn shipped_models_load_with_their_score_calibrations() {
         );
     }
     chamfer.sort();
+    shapes.sort();
     assert_eq!(chamfer, ["bowl", "box", "can", "mug", "pot", "tin", "tube"]);
     assert_eq!(boosted, ["box"]);
+    assert_eq!(shapes, ["bowl", "box", "can", "mug", "pot", "tin", "tube"]);
 }
 
 /// The synthetic models twice: the copies named `<name>-twin`, with `edit` applied to them.
@@ -689,7 +707,13 @@ fn without_depth_the_best_score_matches_its_cross_validated_precision() {
     let bins = cal["no_depth_reliability"]
         .as_array()
         .expect("no_depth_reliability in score_calibration.json");
-    for m in &reg.models {
+    // Shape models score object segments, which need depth: they never see a window
+    // without it, and have no calibration for one.
+    for m in reg
+        .models
+        .iter()
+        .filter(|m| !matches!(m.body, depthprior::model::ModelBody::Shape(_)))
+    {
         assert!(
             m.score_calibration_no_depth.is_some(),
             "{} has no calibration for windows without depth",

@@ -75,7 +75,7 @@ fn a_tiny_or_depthless_segment_has_no_descriptor() {
     tiny.mask = vec![true; 4];
     tiny.mask_width = 2;
     tiny.pixels = 4;
-    tiny.bbox = crate::geometry::BBox::new(
+    tiny.bbox = BBox::new(
         s.mask_origin.0 as f32,
         s.mask_origin.1 as f32,
         s.mask_origin.0 as f32 + 2.0,
@@ -147,4 +147,81 @@ fn shape_models_tell_cuboids_from_cylinders_on_new_frames() {
         let auc = right / (pos.len() * neg.len()).max(1) as f32;
         assert!(auc >= 0.9, "{}: AUC {auc}", m.class);
     }
+}
+
+/// Shape models trained on synthetic frames, through the file format and the facade: in a
+/// region search each detection is a segment's box with its 3D facts; a window search gets
+/// nothing from them (they score segments only).
+#[test]
+fn shape_models_detect_segments_through_the_facade() {
+    use depthprior::detect::{detect, DetectParams, SearchMode};
+    use depthprior::model::shape_file::to_json;
+    use depthprior::model::{parse_model, Registry};
+    let cfg = TabletopConfig::default();
+    let p = ShapeTrainParams::default();
+    let mut samples = Vec::new();
+    for i in 0..8 {
+        let tf = generate_tabletop(&cfg, i);
+        let objects: Vec<(String, BBox)> = tf
+            .objects
+            .iter()
+            .map(|o| {
+                let c = if matches!(o.solid, Solid::Cuboid { .. }) { "cuboid" } else { "cylinder" };
+                (c.to_string(), o.bbox)
+            })
+            .collect();
+        let frame = tf.to_frame();
+        samples.extend(frame_samples(
+            &ShapeTrainFrame {
+                frame: &frame,
+                floor: None,
+                objects: &objects,
+            },
+            &p,
+        ));
+    }
+    let (models, _) = train_shape(&samples, &p).unwrap();
+    let loaded = models
+        .iter()
+        .map(|m| {
+            let name = format!("{}-shape", m.class);
+            let text = to_json(m, &name, "t", serde_json::json!({})).to_string();
+            let l = parse_model(&name, text.as_bytes()).expect("written shape models load");
+            assert_eq!(l.body, depthprior::model::ModelBody::Shape(m.clone()));
+            l
+        })
+        .collect();
+    let reg = Registry::from_models(loaded).unwrap();
+    let tf = generate_tabletop(&cfg, 9);
+    let frame = tf.to_frame();
+    let params = DetectParams {
+        min_score: 0.5,
+        ..DetectParams::default()
+    };
+    let out = detect(&reg, &[], &frame, &params).unwrap();
+    assert_eq!(out.search, SearchMode::Regions);
+    let scene = out.scene.as_ref().expect("scene");
+    assert!(!out.detections.is_empty());
+    for d in &out.detections {
+        let seg = &scene.segments[d.segment.expect("a segment")];
+        assert_eq!(d.bbox, seg.bbox);
+        assert!(d.position_m.is_some() && d.extent_m.is_some());
+        assert!(d.template.starts_with("segment"));
+    }
+    // The best detection of each class lies on an object of that class.
+    for class in ["cuboid", "cylinder"] {
+        let Some(best) = out.detections.iter().find(|d| d.class == class) else {
+            continue;
+        };
+        let hit = tf.objects.iter().any(|o| {
+            let c = if matches!(o.solid, Solid::Cuboid { .. }) { "cuboid" } else { "cylinder" };
+            c == class && o.bbox.iou(&best.bbox) >= 0.5
+        });
+        assert!(hit, "best {class} at {:?} is on no {class}", best.bbox);
+    }
+    let windows = DetectParams {
+        search: SearchMode::Windows,
+        ..params
+    };
+    assert!(detect(&reg, &[], &frame, &windows).unwrap().detections.is_empty());
 }
