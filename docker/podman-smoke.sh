@@ -142,7 +142,7 @@ echo "KServe v2: /v2/health/live $(curl -s -o /dev/null -w '%{http_code}' "$URL/
 step "the image's own models (/models): all load and answer a well-formed detection"
 # Shape and timing only: these models were fitted to real Kinect frames, so a synthetic frame
 # may well give no box at the default min_score.
-shipped=$(find models -maxdepth 1 \( -name '*.chamfer.json' -o -name '*.boost.json' \) | wc -l)
+shipped=$(find models -maxdepth 1 \( -name '*.chamfer.json' -o -name '*.boost.json' -o -name '*.shape.json' \) | wc -l)
 detect "$URL" "$WORK/detect-shipped.json"
 jq -e --argjson n "$shipped" '
   def num: type == "number" and . >= 0;

@@ -489,15 +489,17 @@ fn a_cancelled_detection_stops() {
     ));
 }
 
-/// What ships in `models/` is what the server loads: seven chamfer classes, box's boosted
-/// cascade, seven shape models, and every model carrying the calibration that
-/// `models/score_calibration.json` (chamfer, boost) or `models/shape_calibration.json` (shape)
-/// records for it.
+/// What ships in `models/` is what the server loads: seven chamfer classes and seven shape
+/// models (box's boosted cascade is in `models/optional/`, loaded only when asked for), and
+/// every model carrying the calibration that `models/score_calibration.json` (chamfer, boost)
+/// or `models/shape_calibration.json` (shape) records for it.
 #[test]
 fn shipped_models_load_with_their_score_calibrations() {
     use depthprior::model::ModelBody;
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models");
     let reg = Registry::load_paths(std::slice::from_ref(&dir)).expect("shipped models load");
+    assert!(reg.models.iter().all(|m| !matches!(m.body, ModelBody::Boost(_))));
+    let reg = Registry::load_paths(&[dir.clone(), dir.join("optional")]).expect("with optional");
     let cal: serde_json::Value = serde_json::from_slice(
         &std::fs::read(dir.join("score_calibration.json")).expect("calibration file"),
     )
