@@ -27,11 +27,13 @@ use std::collections::BTreeMap;
 
 use depthprior::boost::train::{train, NoProgress, TrainParams};
 use depthprior::boost::BoostModel;
-use depthprior::shape::train::{frame_samples, train_shape, ShapeSample, ShapeTrainFrame, ShapeTrainParams};
-use depthprior::shape::ShapeModel;
 use depthprior::chamfer::build::{build_models, BuildOptions, TrainingSet};
 use depthprior::geometry::Plane;
 use depthprior::prior::geometric::PriorSwitches;
+use depthprior::shape::train::{
+    frame_samples, train_shape, ShapeSample, ShapeTrainFrame, ShapeTrainParams,
+};
+use depthprior::shape::ShapeModel;
 use std::collections::HashMap;
 
 use super::common::{boost_images, support_planes, training_set};
@@ -848,7 +850,9 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
             // Every model, or every model but the shape ones; never an empty selection
             // (which `detect` reads as "all").
             let selected: Vec<usize> = (0..reg.models.len())
-                .filter(|&i| !(run.without_shape && matches!(reg.models[i].body, ModelBody::Shape(_))))
+                .filter(|&i| {
+                    !(run.without_shape && matches!(reg.models[i].body, ModelBody::Shape(_)))
+                })
                 .collect();
             if selected.is_empty() {
                 return Err("--shape: this run leaves no model (use --shape-only instead)".into());

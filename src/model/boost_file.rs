@@ -37,7 +37,12 @@ impl Ctx<'_> {
         }
     }
 
-    pub(crate) fn get<'v>(&self, v: &'v Value, path: &str, key: &str) -> Result<&'v Value, ModelError> {
+    pub(crate) fn get<'v>(
+        &self,
+        v: &'v Value,
+        path: &str,
+        key: &str,
+    ) -> Result<&'v Value, ModelError> {
         v.get(key)
             .ok_or_else(|| self.err(&join(path, key), "missing"))
     }
@@ -63,7 +68,14 @@ impl Ctx<'_> {
         Ok(f)
     }
 
-    pub(crate) fn uint(&self, v: &Value, path: &str, key: &str, lo: u64, hi: u64) -> Result<u64, ModelError> {
+    pub(crate) fn uint(
+        &self,
+        v: &Value,
+        path: &str,
+        key: &str,
+        lo: u64,
+        hi: u64,
+    ) -> Result<u64, ModelError> {
         let p = join(path, key);
         let x = self
             .get(v, path, key)?

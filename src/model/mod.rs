@@ -25,8 +25,8 @@ use sha2::{Digest, Sha256};
 
 use crate::boost::BoostModel;
 use crate::chamfer::ChamferModel;
-use crate::shape::ShapeModel;
 use crate::prior::SizePrior;
+use crate::shape::ShapeModel;
 use crate::window::Scorer;
 
 /// The only `format_version` this build reads and writes.

@@ -179,7 +179,10 @@ mod tests {
                     below: 0.3,
                 }],
             },
-            size: Some(Gaussian { mu: 0.1, sigma: 0.03 }),
+            size: Some(Gaussian {
+                mu: 0.1,
+                sigma: 0.03,
+            }),
             sized: false,
         }
     }
@@ -200,13 +203,22 @@ mod tests {
         };
         bad(&|w| w["layout"] = json!("shape-v0"), "layout");
         bad(&|w| w["features"][0] = json!("other"), "features");
-        bad(&|w| w["stumps"][0]["feature"] = json!(N_SHAPE), "stumps[0].feature");
+        bad(
+            &|w| w["stumps"][0]["feature"] = json!(N_SHAPE),
+            "stumps[0].feature",
+        );
         bad(&|w| w["stumps"][0]["above"] = json!("x"), "stumps[0].above");
-        bad(&|w| w["priors"]["size"]["sigma"] = json!(0.0), "priors.size.sigma");
+        bad(
+            &|w| w["priors"]["size"]["sigma"] = json!(0.0),
+            "priors.size.sigma",
+        );
         bad(&|w| w["sized"] = json!(3), "sized");
         let mut none = v.clone();
         none["priors"]["size"] = Value::Null;
         let m = from_json("f", none, String::new()).unwrap();
-        assert!(matches!(m.body, ModelBody::Shape(ShapeModel { size: None, .. })));
+        assert!(matches!(
+            m.body,
+            ModelBody::Shape(ShapeModel { size: None, .. })
+        ));
     }
 }

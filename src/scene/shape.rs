@@ -187,9 +187,12 @@ pub fn describe(
             let (Some(pa), Some(na)) = (cloud.points[a], ns[a]) else {
                 continue;
             };
-            for o in [(i + b < gw).then(|| a + b), (j + b < gh).then(|| a + b * gw)]
-                .into_iter()
-                .flatten()
+            for o in [
+                (i + b < gw).then(|| a + b),
+                (j + b < gh).then(|| a + b * gw),
+            ]
+            .into_iter()
+            .flatten()
             {
                 if !inside[o] {
                     continue;
@@ -220,7 +223,9 @@ pub fn describe(
     } else {
         kappa.iter().sum::<f32>() / kappa.len() as f32 * half
     };
-    let top_h = percentile(&mut heights.clone(), 0.98).unwrap_or(0.0).max(1e-3);
+    let top_h = percentile(&mut heights.clone(), 0.98)
+        .unwrap_or(0.0)
+        .max(1e-3);
     let open = frac(
         up_heights.iter().filter(|&&z| z < 0.75 * top_h).count(),
         up_heights.len(),
@@ -290,7 +295,10 @@ fn grey_texture(gray: &Gray, seg: &Segment) -> (f32, f32) {
     let mean = sum / n as f64;
     let var = (sum2 / n as f64 - mean * mean).max(0.0);
     let scale = mean.max(1e-3);
-    ((grad / n as f64 / scale) as f32, (var.sqrt() / scale) as f32)
+    (
+        (grad / n as f64 / scale) as f32,
+        (var.sqrt() / scale) as f32,
+    )
 }
 
 /// Two unit vectors spanning the plane orthogonal to `up`.
@@ -423,5 +431,4 @@ mod tests {
         assert!((ev.iter().sum::<f64>() - trace).abs() < 1e-9);
         assert!((ev.iter().product::<f64>() - det).abs() < 1e-9);
     }
-
 }

@@ -279,7 +279,9 @@ pub fn train_joint(
         )));
     }
     if let Some(&Some(c)) = labels.iter().find(|l| l.is_some_and(|c| c >= n_classes)) {
-        return Err(JointError::Shape(format!("label {c} ≥ {n_classes} classes")));
+        return Err(JointError::Shape(format!(
+            "label {c} ≥ {n_classes} classes"
+        )));
     }
     for c in 0..n_classes {
         if !labels.contains(&Some(c)) {
@@ -293,15 +295,29 @@ pub fn train_joint(
     // carry half of its weight each (the classes have 3 to 71 positives).
     let z: Vec<Vec<f64>> = labels
         .iter()
-        .map(|l| (0..n_classes).map(|c| if *l == Some(c) { 1.0 } else { -1.0 }).collect())
+        .map(|l| {
+            (0..n_classes)
+                .map(|c| if *l == Some(c) { 1.0 } else { -1.0 })
+                .collect()
+        })
         .collect();
     let mut w = vec![vec![0f64; n_classes]; n];
     for c in 0..n_classes {
-        let pos: f64 = (0..n).filter(|&i| z[i][c] > 0.0).map(|i| sample_weight[i] as f64).sum();
-        let neg: f64 = (0..n).filter(|&i| z[i][c] < 0.0).map(|i| sample_weight[i] as f64).sum();
+        let pos: f64 = (0..n)
+            .filter(|&i| z[i][c] > 0.0)
+            .map(|i| sample_weight[i] as f64)
+            .sum();
+        let neg: f64 = (0..n)
+            .filter(|&i| z[i][c] < 0.0)
+            .map(|i| sample_weight[i] as f64)
+            .sum();
         for i in 0..n {
             let s = sample_weight[i] as f64;
-            w[i][c] = if z[i][c] > 0.0 { 0.5 * s / pos } else { 0.5 * s / neg.max(1e-12) };
+            w[i][c] = if z[i][c] > 0.0 {
+                0.5 * s / pos
+            } else {
+                0.5 * s / neg.max(1e-12)
+            };
         }
     }
     // Thresholds and each sample's bin per feature: bin t = number of thresholds below x, so
@@ -372,7 +388,11 @@ pub fn train_joint(
         let theta = ths[f][t];
         let stump = fit_stump(xs, &w, &z, f, theta, &set, p.ridge, p.shrinkage);
         for i in 0..n {
-            let v = if xs[i][f] > theta { stump.above } else { stump.below };
+            let v = if xs[i][f] > theta {
+                stump.above
+            } else {
+                stump.below
+            };
             for c in 0..n_classes {
                 let hc = if set[c] { v } else { stump.constants[c] } as f64;
                 h[i][c] += hc;
@@ -482,13 +502,23 @@ mod tests {
         err
     }
 
-    fn sums(xs: &[Vec<f32>], w: &[Vec<f64>], z: &[Vec<f64>], f: usize, theta: f32) -> (Vec<Sums>, Vec<Sums>) {
+    fn sums(
+        xs: &[Vec<f32>],
+        w: &[Vec<f64>],
+        z: &[Vec<f64>],
+        f: usize,
+        theta: f32,
+    ) -> (Vec<Sums>, Vec<Sums>) {
         let nc = z[0].len();
         let mut a = vec![Sums::default(); nc];
         let mut b = vec![Sums::default(); nc];
         for i in 0..xs.len() {
             for c in 0..nc {
-                let s = if xs[i][f] > theta { &mut a[c] } else { &mut b[c] };
+                let s = if xs[i][f] > theta {
+                    &mut a[c]
+                } else {
+                    &mut b[c]
+                };
                 s.w += w[i][c];
                 s.wz += w[i][c] * z[i][c];
             }
@@ -537,12 +567,30 @@ mod tests {
 
     #[test]
     fn a_class_view_scores_as_the_shared_model() {
-        let xs: Vec<Vec<f32>> = (0..60).map(|i| vec![(i % 10) as f32, (i / 10) as f32]).collect();
+        let xs: Vec<Vec<f32>> = (0..60)
+            .map(|i| vec![(i % 10) as f32, (i / 10) as f32])
+            .collect();
         let labels: Vec<Option<usize>> = xs
             .iter()
-            .map(|x| if x[0] > 6.0 { Some(0) } else if x[1] > 3.0 { Some(1) } else { None })
+            .map(|x| {
+                if x[0] > 6.0 {
+                    Some(0)
+                } else if x[1] > 3.0 {
+                    Some(1)
+                } else {
+                    None
+                }
+            })
             .collect();
-        let m = train_joint(&xs, &labels, &vec![1.0; 60], 2, &[true, true], &JointParams::default()).unwrap();
+        let m = train_joint(
+            &xs,
+            &labels,
+            &vec![1.0; 60],
+            2,
+            &[true, true],
+            &JointParams::default(),
+        )
+        .unwrap();
         for x in &xs {
             let h = m.scores(x);
             for c in 0..2 {
@@ -561,28 +609,59 @@ mod tests {
             let obj = i % 3 != 0;
             let class = i % 3 == 2;
             let noise = ((i * 37) % 11) as f32;
-            xs.push(vec![if obj { 1.0 } else { 0.0 } + (i % 5) as f32 * 0.01, if class { 1.0 } else { 0.0 }, noise]);
+            xs.push(vec![
+                if obj { 1.0 } else { 0.0 } + (i % 5) as f32 * 0.01,
+                if class { 1.0 } else { 0.0 },
+                noise,
+            ]);
             labels.push(obj.then_some(class as usize));
         }
-        let m = train_joint(&xs, &labels, &vec![1.0; 90], 2, &[true, true, false], &JointParams::default()).unwrap();
+        let m = train_joint(
+            &xs,
+            &labels,
+            &vec![1.0; 90],
+            2,
+            &[true, true, false],
+            &JointParams::default(),
+        )
+        .unwrap();
         for (x, l) in xs.iter().zip(&labels) {
             let h = m.scores(x);
             for c in 0..2 {
-                assert_eq!(h[c] > 0.0, *l == Some(c), "x {x:?} label {l:?} scores {h:?}");
+                assert_eq!(
+                    h[c] > 0.0,
+                    *l == Some(c),
+                    "x {x:?} label {l:?} scores {h:?}"
+                );
             }
         }
         assert!(m.stumps.iter().all(|s| s.feature != 2));
         // The object-vs-background stump on feature 0 is shared by both classes.
-        assert!(m.stumps.iter().any(|s| s.feature == 0 && s.shares.iter().all(|&x| x)));
+        assert!(m
+            .stumps
+            .iter()
+            .any(|s| s.feature == 0 && s.shares.iter().all(|&x| x)));
     }
 
     #[test]
     fn bad_inputs_are_errors() {
         let xs = vec![vec![0.0], vec![1.0]];
         let p = JointParams::default();
-        assert!(matches!(train_joint(&xs, &[Some(0)], &[1.0, 1.0], 1, &[true], &p), Err(JointError::Shape(_))));
-        assert_eq!(train_joint(&xs, &[None, None], &[1.0, 1.0], 1, &[true], &p), Err(JointError::NoPositive(0)));
-        assert!(matches!(train_joint(&xs, &[Some(3), None], &[1.0, 1.0], 1, &[true], &p), Err(JointError::Shape(_))));
-        assert!(matches!(train_joint(&[vec![0.0, 1.0]], &[Some(0)], &[1.0], 1, &[true], &p), Err(JointError::Shape(_))));
+        assert!(matches!(
+            train_joint(&xs, &[Some(0)], &[1.0, 1.0], 1, &[true], &p),
+            Err(JointError::Shape(_))
+        ));
+        assert_eq!(
+            train_joint(&xs, &[None, None], &[1.0, 1.0], 1, &[true], &p),
+            Err(JointError::NoPositive(0))
+        );
+        assert!(matches!(
+            train_joint(&xs, &[Some(3), None], &[1.0, 1.0], 1, &[true], &p),
+            Err(JointError::Shape(_))
+        ));
+        assert!(matches!(
+            train_joint(&[vec![0.0, 1.0]], &[Some(0)], &[1.0], 1, &[true], &p),
+            Err(JointError::Shape(_))
+        ));
     }
 }

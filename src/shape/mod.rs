@@ -23,12 +23,12 @@
 pub mod joint;
 pub mod train;
 
-use joint::ClassStumps;
 use crate::prior::geometric::Gaussian;
 use crate::scene::shape::{LARGEST, N_SHAPE};
 use crate::window::{
     check_deadline, Candidate, DetectError, FrameFeatures, Scorer, SearchParams, SearchStats,
 };
+use joint::ClassStumps;
 
 /// One class's shape model.
 #[derive(Clone, Debug, PartialEq)]
@@ -48,7 +48,11 @@ impl ShapeModel {
     /// The prior of a segment with descriptor `x`: a peak-normalised Gaussian on its largest
     /// dimension, the model's or the caller's `override_prior` (whatever its `dimension`: a
     /// shape model has one size), 1 when there is neither.
-    pub fn prior(&self, x: &[f32; N_SHAPE], override_prior: Option<crate::prior::SizePrior>) -> f32 {
+    pub fn prior(
+        &self,
+        x: &[f32; N_SHAPE],
+        override_prior: Option<crate::prior::SizePrior>,
+    ) -> f32 {
         let g = match override_prior {
             Some(o) => Gaussian {
                 mu: o.mu_m,

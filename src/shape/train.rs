@@ -6,8 +6,8 @@
 
 use std::collections::BTreeMap;
 
-use super::ShapeModel;
 use super::joint::{train_joint, JointError, JointParams};
+use super::ShapeModel;
 use crate::geometry::{BBox, Plane};
 use crate::prior::geometric::Gaussian;
 use crate::raster::Frame;
@@ -173,7 +173,10 @@ pub fn train_shape(
             ShapeModel {
                 class: class.clone(),
                 stumps: joint.class_stumps(ci),
-                size: Some(size_prior(pos.iter().map(|x| x[LARGEST]), p.category_spread)),
+                size: Some(size_prior(
+                    pos.iter().map(|x| x[LARGEST]),
+                    p.category_spread,
+                )),
                 sized: p.sized,
             }
         })
@@ -215,5 +218,4 @@ mod tests {
         assert!((g.sigma - 0.02).abs() < 1e-6);
         assert_eq!(size_prior([0.01f32].into_iter(), 0.3).sigma, MIN_SIGMA_M);
     }
-
 }

@@ -498,7 +498,10 @@ fn shipped_models_load_with_their_score_calibrations() {
     use depthprior::model::ModelBody;
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models");
     let reg = Registry::load_paths(std::slice::from_ref(&dir)).expect("shipped models load");
-    assert!(reg.models.iter().all(|m| !matches!(m.body, ModelBody::Boost(_))));
+    assert!(reg
+        .models
+        .iter()
+        .all(|m| !matches!(m.body, ModelBody::Boost(_))));
     let reg = Registry::load_paths(&[dir.clone(), dir.join("optional")]).expect("with optional");
     let cal: serde_json::Value = serde_json::from_slice(
         &std::fs::read(dir.join("score_calibration.json")).expect("calibration file"),
@@ -701,7 +704,11 @@ fn without_depth_the_best_score_matches_its_cross_validated_precision() {
     use depthprior::detect::DetectWarning;
     let Some(ds) = mosd_learn() else { return };
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models");
-    let reg = Registry::load_paths(std::slice::from_ref(&dir)).expect("shipped models load");
+    // The models of the cross-validation that measured `no_depth_reliability`: the chamfer
+    // models and box's boosted cascade (models/optional); the shape models answer nothing
+    // without depth.
+    let reg =
+        Registry::load_paths(&[dir.clone(), dir.join("optional")]).expect("shipped models load");
     let cal: serde_json::Value = serde_json::from_slice(
         &std::fs::read(dir.join("score_calibration.json")).expect("calibration file"),
     )

@@ -5,7 +5,9 @@ use depthprior::geometry::BBox;
 use depthprior::raster::Depth;
 use depthprior::scene::shape::{describe, N_SHAPE, SHAPE_FEATURES, SIZE_FEATURES};
 use depthprior::scene::{SceneGeometry, SceneParams};
-use depthprior::shape::train::{frame_samples, train_shape, ShapeSample, ShapeTrainFrame, ShapeTrainParams};
+use depthprior::shape::train::{
+    frame_samples, train_shape, ShapeSample, ShapeTrainFrame, ShapeTrainParams,
+};
 use depthprior::synth::tabletop::{generate_tabletop, Solid, TabletopConfig};
 
 /// Descriptors of every segment of the synthetic table-top frames, with whether the
@@ -17,8 +19,7 @@ fn described() -> Vec<([f32; N_SHAPE], bool)> {
         let tf = generate_tabletop(&cfg, index);
         let frame = tf.to_frame();
         let depth = frame.depth.as_ref().unwrap();
-        let g =
-            SceneGeometry::analyse(Some(depth), &frame.camera, None, &SceneParams::default());
+        let g = SceneGeometry::analyse(Some(depth), &frame.camera, None, &SceneParams::default());
         for s in &g.segments {
             let Some((obj, iou)) = tf
                 .objects
@@ -44,14 +45,34 @@ fn cuboids_and_cylinders_differ_where_the_descriptor_says() {
     let d = described();
     let cub: Vec<_> = d.iter().filter(|x| x.1).map(|x| x.0).collect();
     let cyl: Vec<_> = d.iter().filter(|x| !x.1).map(|x| x.0).collect();
-    assert!(cub.len() >= 3 && cyl.len() >= 3, "{} {}", cub.len(), cyl.len());
-    let mean = |v: &[[f32; N_SHAPE]], k: usize| v.iter().map(|x| x[k]).sum::<f32>() / v.len() as f32;
-    let r4 = SHAPE_FEATURES.iter().position(|&n| n == "side_azimuth_r4").unwrap();
-    let curv = SHAPE_FEATURES.iter().position(|&n| n == "curvature_side_median").unwrap();
+    assert!(
+        cub.len() >= 3 && cyl.len() >= 3,
+        "{} {}",
+        cub.len(),
+        cyl.len()
+    );
+    let mean =
+        |v: &[[f32; N_SHAPE]], k: usize| v.iter().map(|x| x[k]).sum::<f32>() / v.len() as f32;
+    let r4 = SHAPE_FEATURES
+        .iter()
+        .position(|&n| n == "side_azimuth_r4")
+        .unwrap();
+    let curv = SHAPE_FEATURES
+        .iter()
+        .position(|&n| n == "curvature_side_median")
+        .unwrap();
     assert!(mean(&cub, r4) > 0.7, "cuboid r4 {}", mean(&cub, r4));
     assert!(mean(&cyl, r4) < 0.5, "cylinder r4 {}", mean(&cyl, r4));
-    assert!(mean(&cub, curv) < 0.3, "cuboid curvature {}", mean(&cub, curv));
-    assert!(mean(&cyl, curv) > 0.5, "cylinder curvature {}", mean(&cyl, curv));
+    assert!(
+        mean(&cub, curv) < 0.3,
+        "cuboid curvature {}",
+        mean(&cub, curv)
+    );
+    assert!(
+        mean(&cyl, curv) > 0.5,
+        "cylinder curvature {}",
+        mean(&cyl, curv)
+    );
     for x in d.iter().map(|x| x.0) {
         assert!(x.iter().all(|v| v.is_finite()));
     }
@@ -70,7 +91,10 @@ fn a_tiny_or_depthless_segment_has_no_descriptor() {
         height: depth.height,
         data: vec![0.0; depth.data.len()],
     };
-    assert_eq!(describe(&empty, &frame.gray, &frame.camera, &plane, s), None);
+    assert_eq!(
+        describe(&empty, &frame.gray, &frame.camera, &plane, s),
+        None
+    );
     let mut tiny = s.clone();
     tiny.mask = vec![true; 4];
     tiny.mask_width = 2;
@@ -81,7 +105,10 @@ fn a_tiny_or_depthless_segment_has_no_descriptor() {
         s.mask_origin.0 as f32 + 2.0,
         s.mask_origin.1 as f32 + 2.0,
     );
-    assert_eq!(describe(depth, &frame.gray, &frame.camera, &plane, &tiny), None);
+    assert_eq!(
+        describe(depth, &frame.gray, &frame.camera, &plane, &tiny),
+        None
+    );
 }
 
 /// Cuboids and cylinders of the synthetic table tops, as two classes: the shape models
@@ -102,7 +129,11 @@ fn shape_models_tell_cuboids_from_cylinders_on_new_frames() {
                     .objects
                     .iter()
                     .map(|o| {
-                        let c = if matches!(o.solid, Solid::Cuboid { .. }) { "cuboid" } else { "cylinder" };
+                        let c = if matches!(o.solid, Solid::Cuboid { .. }) {
+                            "cuboid"
+                        } else {
+                            "cylinder"
+                        };
                         (c.to_string(), o.bbox)
                     })
                     .collect();
@@ -121,10 +152,17 @@ fn shape_models_tell_cuboids_from_cylinders_on_new_frames() {
     let train = samples_of(0..8);
     let (models, rep) = train_shape(&train, &p).unwrap();
     assert_eq!(models.len(), 2, "{rep:?}");
-    assert!(rep.examples["cuboid"] >= 3 && rep.examples["cylinder"] >= 3, "{rep:?}");
+    assert!(
+        rep.examples["cuboid"] >= 3 && rep.examples["cylinder"] >= 3,
+        "{rep:?}"
+    );
     for m in &models {
         for s in &m.stumps.stumps {
-            assert!(!SIZE_FEATURES.contains(&s.feature), "{} reads a size", SHAPE_FEATURES[s.feature]);
+            assert!(
+                !SIZE_FEATURES.contains(&s.feature),
+                "{} reads a size",
+                SHAPE_FEATURES[s.feature]
+            );
         }
     }
     let test = samples_of(8..12);
@@ -167,7 +205,11 @@ fn shape_models_detect_segments_through_the_facade() {
             .objects
             .iter()
             .map(|o| {
-                let c = if matches!(o.solid, Solid::Cuboid { .. }) { "cuboid" } else { "cylinder" };
+                let c = if matches!(o.solid, Solid::Cuboid { .. }) {
+                    "cuboid"
+                } else {
+                    "cylinder"
+                };
                 (c.to_string(), o.bbox)
             })
             .collect();
@@ -215,7 +257,11 @@ fn shape_models_detect_segments_through_the_facade() {
             continue;
         };
         let hit = tf.objects.iter().any(|o| {
-            let c = if matches!(o.solid, Solid::Cuboid { .. }) { "cuboid" } else { "cylinder" };
+            let c = if matches!(o.solid, Solid::Cuboid { .. }) {
+                "cuboid"
+            } else {
+                "cylinder"
+            };
             c == class && o.bbox.iou(&best.bbox) >= 0.5
         });
         assert!(hit, "best {class} at {:?} is on no {class}", best.bbox);
@@ -224,5 +270,8 @@ fn shape_models_detect_segments_through_the_facade() {
         search: SearchMode::Windows,
         ..params
     };
-    assert!(detect(&reg, &[], &frame, &windows).unwrap().detections.is_empty());
+    assert!(detect(&reg, &[], &frame, &windows)
+        .unwrap()
+        .detections
+        .is_empty());
 }
