@@ -466,22 +466,28 @@ fn scan_scale(
     let mut grid: Vec<f32> = vec![-1.0; nx * ny];
     let mut hits: Vec<(usize, Hit)> = Vec::new();
     // In a region search, only the coarse corners that some region can allow are visited
-    // (`eval` still asks `allows`); the others count as windows outside the regions, as if
-    // each had been tested.
-    let mask = params
-        .regions
-        .as_ref()
-        .map(|r| r.grid_mask(sw as f32, sh as f32, step, nx, ny));
-    for gy in 0..ny {
-        for gx in 0..nx {
-            if mask.as_ref().is_some_and(|m| !m[gy * nx + gx]) {
-                stats.windows += 1;
-                stats.outside_regions += 1;
-                continue;
+    // (`eval` still asks `allows`), in raster order as in the full scan; the others count as
+    // windows outside the regions, as if each had been tested.
+    let mut visit = |cell: usize, stats: &mut SearchStats| {
+        let (gx, gy) = (cell % nx, cell / nx);
+        if let Some(hit) = ctx.eval(gx * step, gy * step, 0.0, stats) {
+            grid[cell] = hit.score;
+            hits.push((cell, hit));
+        }
+    };
+    match params.regions.as_ref() {
+        Some(r) => {
+            let cells = r.grid_cells(sw as f32, sh as f32, step, nx, ny);
+            let skipped = (nx * ny - cells.len()) as u64;
+            stats.windows += skipped;
+            stats.outside_regions += skipped;
+            for cell in cells {
+                visit(cell, &mut stats);
             }
-            if let Some(hit) = ctx.eval(gx * step, gy * step, 0.0, &mut stats) {
-                grid[gy * nx + gx] = hit.score;
-                hits.push((gy * nx + gx, hit));
+        }
+        None => {
+            for cell in 0..nx * ny {
+                visit(cell, &mut stats);
             }
         }
     }

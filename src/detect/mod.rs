@@ -364,7 +364,14 @@ pub fn detect(
         let boxes = scene
             .as_ref()
             .map_or(Vec::new(), |g| g.segments.iter().map(|s| s.bbox).collect());
-        Arc::new(Regions::around(boxes))
+        let mut r = Regions::around(boxes);
+        if params.require_segment {
+            // Only candidates that snap to a segment (IoU ≥ SNAP_IOU) are kept, so the windows
+            // that only the inside rule admits (an object within a merged segment) would be
+            // scored and then dropped: don't score them.
+            r.min_inside = f32::INFINITY;
+        }
+        Arc::new(r)
     });
     let scene_ms = ms_since(ts);
     // The support plane, once per frame for every model that needs one: the caller's, else

@@ -160,6 +160,53 @@ impl Regions {
             .collect()
     }
 
+    /// The grid cells [`Regions::grid_mask`] flags, as row-major indices in increasing order,
+    /// computed from the rectangles alone: a search visits these without walking the whole
+    /// grid (a 640×480 frame has millions of (template, scale, corner) triples, almost all
+    /// outside every region).
+    pub fn grid_cells(&self, w: f32, h: f32, step: usize, nx: usize, ny: usize) -> Vec<usize> {
+        if nx == 0 || ny == 0 {
+            return Vec::new();
+        }
+        let s = step.max(1) as f32;
+        let span = |lo: f32, hi: f32, n: usize| -> Option<(usize, usize)> {
+            let a = (lo / s).ceil().max(0.0);
+            let b = (hi / s).floor().min((n - 1) as f32);
+            (a <= b).then_some((a as usize, b as usize))
+        };
+        // (row, first column, last column) of every rectangle's row, merged per row.
+        let mut runs: Vec<(usize, usize, usize)> = Vec::new();
+        for [x_lo, x_hi, y_lo, y_hi] in self.origin_bounds(w, h) {
+            let (Some((gx0, gx1)), Some((gy0, gy1))) = (span(x_lo, x_hi, nx), span(y_lo, y_hi, ny))
+            else {
+                continue;
+            };
+            runs.extend((gy0..=gy1).map(|gy| (gy, gx0, gx1)));
+        }
+        runs.sort_unstable();
+        let mut cells = Vec::new();
+        let mut i = 0;
+        while i < runs.len() {
+            let (gy, mut a, mut b) = runs[i];
+            i += 1;
+            loop {
+                // Merge the next runs of this row while they overlap or touch.
+                while i < runs.len() && runs[i].0 == gy && runs[i].1 <= b + 1 {
+                    b = b.max(runs[i].2);
+                    i += 1;
+                }
+                cells.extend((a..=b).map(|gx| gy * nx + gx));
+                if i < runs.len() && runs[i].0 == gy {
+                    (a, b) = (runs[i].1, runs[i].2);
+                    i += 1;
+                } else {
+                    break;
+                }
+            }
+        }
+        cells
+    }
+
     /// Which corners of a window grid may be allowed: `nx × ny` flags, row-major, for
     /// `w × h` windows whose corners lie at `(gx·step, gy·step)` (see [`Regions::origin_bounds`]).
     pub fn grid_mask(&self, w: f32, h: f32, step: usize, nx: usize, ny: usize) -> Vec<bool> {
@@ -229,6 +276,10 @@ mod tests {
                     }
                 }
             }
+            // The cell list is the mask's true cells, in order.
+            let cells = r.grid_cells(wf, hf, step, nx, ny);
+            let want: Vec<usize> = (0..mask.len()).filter(|&i| mask[i]).collect();
+            prop_assert_eq!(cells, want);
         }
     }
 
