@@ -136,8 +136,8 @@ impl JointModel {
             } else {
                 s.below
             };
-            for c in 0..self.n_classes {
-                h[c] += if s.shares[c] { v } else { s.constants[c] };
+            for (c, hc) in h.iter_mut().enumerate() {
+                *hc += if s.shares[c] { v } else { s.constants[c] };
             }
         }
         h
@@ -494,8 +494,8 @@ mod tests {
         if m > 0.0 {
             err += ridge * m * ((s.above as f64).powi(2) + (s.below as f64).powi(2));
         }
-        for c in 0..set.len() {
-            if !set[c] {
+        for (c, &shared) in set.iter().enumerate() {
+            if !shared {
                 err += ridge * (s.constants[c] as f64).powi(2);
             }
         }
@@ -593,8 +593,8 @@ mod tests {
         .unwrap();
         for x in &xs {
             let h = m.scores(x);
-            for c in 0..2 {
-                assert!((m.class_stumps(c).score(x) - h[c]).abs() < 1e-4);
+            for (c, hc) in h.iter().enumerate() {
+                assert!((m.class_stumps(c).score(x) - hc).abs() < 1e-4);
             }
         }
     }
