@@ -143,7 +143,8 @@ pub struct ParamsDto {
     pub snap: Option<bool>,
     /// Size priors of your own objects, by class name, for this request: each replaces the
     /// class's models' prior on the real height of the object's box (box height × depth /
-    /// fy, metres). Either `{"mean_m": 0.10, "sd_m": 0.02}` or a range
+    /// fy, metres; for the shape models, the object's largest dimension, the larger of its
+    /// extent on the table and its height). Either `{"mean_m": 0.10, "sd_m": 0.02}` or a range
     /// `{"min_m": 0.08, "max_m": 0.12}` (read as mean = its middle, sd = a quarter of its
     /// width, so the range holds 95 %). As a form field: the same JSON object as text.
     pub size_prior: Option<std::collections::BTreeMap<String, SizePriorRequestDto>>,
