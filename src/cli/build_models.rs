@@ -225,7 +225,11 @@ fn write_shapes(
     command: &str,
     cals: &BTreeMap<String, ScoreCalibration>,
 ) -> Result<(), String> {
-    let p = super::eval::shape_params(a.shape_sized, a.shape_rounds);
+    let p = super::eval::shape_params(
+        a.shape_sized,
+        a.shape_rounds,
+        depthprior::shape::train::ShapeTrainParams::default().depth_noise_copies,
+    );
     let samples = super::eval::shape_samples(data, &std::collections::HashMap::new(), ids, &p);
     let (models, rep) = train_shape(&samples, &p).map_err(|e| format!("shape: {e}"))?;
     for m in models.iter().filter(|m| classes.contains(&m.class)) {

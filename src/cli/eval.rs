@@ -121,6 +121,9 @@ pub struct EvalArgs {
     /// Boosting rounds of the shape classifier.
     #[arg(long, default_value_t = depthprior::shape::joint::JointParams::default().rounds)]
     pub shape_rounds: usize,
+    /// Noisy copies of each training frame's depth for the shape family (augmentation).
+    #[arg(long, default_value_t = ShapeTrainParams::default().depth_noise_copies)]
+    pub shape_noise_copies: usize,
     /// Fewest training boxes of a class for it to get a boosted cascade.
     #[arg(long, default_value_t = 40)]
     pub boost_min_boxes: usize,
@@ -525,9 +528,10 @@ fn registry_of(
 }
 
 /// The shape family's settings from the command line.
-pub fn shape_params(sized: bool, rounds: usize) -> ShapeTrainParams {
+pub fn shape_params(sized: bool, rounds: usize, noise_copies: usize) -> ShapeTrainParams {
     let mut p = ShapeTrainParams {
         sized,
+        depth_noise_copies: noise_copies,
         ..ShapeTrainParams::default()
     };
     p.joint.rounds = rounds;
@@ -543,7 +547,7 @@ fn train_shapes(
     a: &EvalArgs,
 ) -> Result<Vec<ShapeModel>, String> {
     let t = Instant::now();
-    let p = shape_params(a.shape_sized, a.shape_rounds);
+    let p = shape_params(a.shape_sized, a.shape_rounds, a.shape_noise_copies);
     let samples = shape_samples(data, planes, train_ids, &p);
     let (models, rep) = train_shape(&samples, &p).map_err(|e| format!("training shapes: {e}"))?;
     eprintln!(

@@ -10,7 +10,8 @@ use super::joint::{train_joint, JointError, JointParams};
 use super::ShapeModel;
 use crate::geometry::{BBox, Plane};
 use crate::prior::geometric::Gaussian;
-use crate::raster::Frame;
+use crate::prior::plane::SplitMix;
+use crate::raster::{Depth, Frame};
 use crate::scene::shape::{describe, LARGEST, N_SHAPE, SIZE_FEATURES};
 use crate::scene::{SceneGeometry, SceneParams};
 
@@ -43,6 +44,18 @@ pub struct ShapeTrainParams {
     pub category_spread: f32,
     /// The scene stage's settings (as the detector runs it).
     pub scene: SceneParams,
+    /// Noisy copies of every training frame's depth whose segments are samples too: each
+    /// valid depth gets Gaussian noise of σ = `depth_noise_k · z²` metres (a Kinect's axial
+    /// noise grows with the square of the distance) and is dropped with probability
+    /// `hole_fraction`. The scene stage then segments each copy afresh, so the samples also
+    /// cover the segmentations that noise gives. Default 2: 5-fold mAP of the shape models
+    /// 0.624 with none, 0.697 with 2, 0.689 with 4 (`eval --shape-only --ransac-plane
+    /// --shape-noise-copies N`).
+    pub depth_noise_copies: usize,
+    /// See `depth_noise_copies`, metres⁻¹.
+    pub depth_noise_k: f32,
+    /// See `depth_noise_copies`.
+    pub hole_fraction: f32,
 }
 
 impl Default for ShapeTrainParams {
@@ -55,6 +68,9 @@ impl Default for ShapeTrainParams {
             jitter_weight: 0.5,
             category_spread: CATEGORY_SPREAD,
             scene: SceneParams::default(),
+            depth_noise_copies: 2,
+            depth_noise_k: 0.003,
+            hole_fraction: 0.03,
         }
     }
 }
@@ -79,11 +95,49 @@ pub struct ShapeSample {
     pub class: Option<String>,
 }
 
-/// The samples of one frame: every segment with a descriptor, labelled.
+/// The samples of one frame: every segment with a descriptor, labelled; then those of its
+/// noisy copies (`depth_noise_copies`).
 pub fn frame_samples(f: &ShapeTrainFrame, p: &ShapeTrainParams) -> Vec<ShapeSample> {
     let Some(depth) = f.frame.depth.as_ref() else {
         return Vec::new();
     };
+    let mut out = depth_samples(f, depth, p);
+    for copy in 0..p.depth_noise_copies {
+        let seed = (copy as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ depth.data.len() as u64;
+        let noisy = noisy_depth(depth, seed, p.depth_noise_k, p.hole_fraction);
+        out.extend(depth_samples(f, &noisy, p));
+    }
+    out
+}
+
+/// `depth` with Gaussian noise of σ = `k z²` on every valid value and holes with probability
+/// `holes`, deterministic for a seed.
+pub fn noisy_depth(depth: &Depth, seed: u64, k: f32, holes: f32) -> Depth {
+    let mut rng = SplitMix(seed);
+    let data = depth
+        .data
+        .iter()
+        .map(|&z| {
+            if z <= 0.0 {
+                return z;
+            }
+            if (rng.unit() as f32) < holes {
+                return 0.0;
+            }
+            // Box–Muller.
+            let (u1, u2) = (rng.unit().max(1e-12), rng.unit());
+            let g = ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32;
+            (z + g * k * z * z).max(1e-3)
+        })
+        .collect();
+    Depth {
+        width: depth.width,
+        height: depth.height,
+        data,
+    }
+}
+
+fn depth_samples(f: &ShapeTrainFrame, depth: &Depth, p: &ShapeTrainParams) -> Vec<ShapeSample> {
     let scene = SceneGeometry::analyse(Some(depth), &f.frame.camera, f.floor, &p.scene);
     scene
         .segments
@@ -208,6 +262,47 @@ pub fn size_prior(v: impl Iterator<Item = f32>, spread: f32) -> Gaussian {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn noisy_depth_is_deterministic_with_the_asked_noise_and_holes() {
+        let depth = Depth {
+            width: 200,
+            height: 100,
+            data: (0..20_000)
+                .map(|i| if i % 10 == 0 { 0.0 } else { 1.0 })
+                .collect(),
+        };
+        let a = noisy_depth(&depth, 7, 0.003, 0.05);
+        assert_eq!(a, noisy_depth(&depth, 7, 0.003, 0.05));
+        assert_ne!(a, noisy_depth(&depth, 8, 0.003, 0.05));
+        // Missing stays missing; about 5 % of the valid values become holes.
+        let valid: Vec<(f32, f32)> = depth
+            .data
+            .iter()
+            .zip(&a.data)
+            .filter(|p| *p.0 > 0.0)
+            .map(|(&z, &n)| (z, n))
+            .collect();
+        assert!(depth
+            .data
+            .iter()
+            .zip(&a.data)
+            .all(|(&z, &n)| z > 0.0 || n == 0.0));
+        let holes = valid.iter().filter(|p| p.1 == 0.0).count() as f32 / valid.len() as f32;
+        assert!((holes - 0.05).abs() < 0.01, "{holes}");
+        // The rest has σ ≈ k z² = 3 mm at 1 m.
+        let d: Vec<f32> = valid
+            .iter()
+            .filter(|p| p.1 > 0.0)
+            .map(|p| p.1 - p.0)
+            .collect();
+        let mean = d.iter().sum::<f32>() / d.len() as f32;
+        let sd = (d.iter().map(|x| (x - mean) * (x - mean)).sum::<f32>() / d.len() as f32).sqrt();
+        assert!(
+            mean.abs() < 2e-4 && (sd - 0.003).abs() < 2e-4,
+            "mean {mean} sd {sd}"
+        );
+    }
 
     #[test]
     fn one_instance_gets_the_category_spread() {
