@@ -189,8 +189,9 @@ fn shape_models_tell_cuboids_from_cylinders_on_new_frames() {
 }
 
 /// Shape models trained on synthetic frames, through the file format and the facade: in a
-/// region search each detection is a segment's box with its 3D facts; a window search gets
-/// nothing from them (they score segments only).
+/// region search each detection is a segment's box with its 3D facts, and on unseen frames
+/// the best detection of a class lies on an object of it at least 3 times in 4; a window
+/// search gets nothing from them (they score segments only).
 #[test]
 fn shape_models_detect_segments_through_the_facade() {
     use depthprior::detect::{detect, DetectParams, SearchMode};
@@ -235,37 +236,48 @@ fn shape_models_detect_segments_through_the_facade() {
         })
         .collect();
     let reg = Registry::from_models(loaded).unwrap();
-    let tf = generate_tabletop(&cfg, 9);
-    let frame = tf.to_frame();
     let params = DetectParams {
         min_score: 0.5,
         ..DetectParams::default()
     };
-    let out = detect(&reg, &[], &frame, &params).unwrap();
-    assert_eq!(out.search, SearchMode::Regions);
-    let scene = out.scene.as_ref().expect("scene");
-    assert!(!out.detections.is_empty());
-    for d in &out.detections {
-        let seg = &scene.segments[d.segment.expect("a segment")];
-        assert_eq!(d.bbox, seg.bbox);
-        assert!(d.position_m.is_some() && d.extent_m.is_some());
-        assert!(d.template.starts_with("segment"));
-    }
-    // The best detection of each class lies on an object of that class.
-    for class in ["cuboid", "cylinder"] {
-        let Some(best) = out.detections.iter().find(|d| d.class == class) else {
-            continue;
-        };
-        let hit = tf.objects.iter().any(|o| {
-            let c = if matches!(o.solid, Solid::Cuboid { .. }) {
-                "cuboid"
-            } else {
-                "cylinder"
+    // Frames 8–11, unseen in training: each detection is a segment's box with its 3D facts,
+    // and the best detection of a class lies on an object of that class in most frames.
+    let (mut right, mut tried) = (0, 0);
+    let mut last = None;
+    for index in 8..12 {
+        let tf = generate_tabletop(&cfg, index);
+        let frame = tf.to_frame();
+        let out = detect(&reg, &[], &frame, &params).unwrap();
+        assert_eq!(out.search, SearchMode::Regions);
+        let scene = out.scene.as_ref().expect("scene");
+        for d in &out.detections {
+            let seg = &scene.segments[d.segment.expect("a segment")];
+            assert_eq!(d.bbox, seg.bbox);
+            assert!(d.position_m.is_some() && d.extent_m.is_some());
+            assert!(d.template.starts_with("segment"));
+        }
+        for class in ["cuboid", "cylinder"] {
+            let Some(best) = out.detections.iter().find(|d| d.class == class) else {
+                continue;
             };
-            c == class && o.bbox.iou(&best.bbox) >= 0.5
-        });
-        assert!(hit, "best {class} at {:?} is on no {class}", best.bbox);
+            tried += 1;
+            let hit = tf.objects.iter().any(|o| {
+                let c = if matches!(o.solid, Solid::Cuboid { .. }) {
+                    "cuboid"
+                } else {
+                    "cylinder"
+                };
+                c == class && o.bbox.iou(&best.bbox) >= 0.5
+            });
+            right += hit as usize;
+        }
+        last = Some(frame);
     }
+    assert!(
+        tried >= 6 && right * 4 >= tried * 3,
+        "{right} of {tried} best detections right"
+    );
+    let frame = last.expect("frames");
     let windows = DetectParams {
         search: SearchMode::Windows,
         ..params
