@@ -12,11 +12,13 @@
 //! `x`, times a peak-normalised Gaussian on the segment's largest dimension `L` in metres
 //! (the larger of its horizontal extent and its height, 1 with the priors off). The largest
 //! dimension and not width and height apart: on mosd-learn the tins and the tubes are seen
-//! both standing and lying, so their heights take two values and their largest dimension one. The classifier reads the
-//! scale-free part of the descriptor unless the model was trained with its sizes too
-//! ([`ShapeModel::sized`]); the priors are where size enters otherwise. Each prior's σ is the
-//! spread of the training segments widened by a category spread ([`train::CATEGORY_SPREAD`]):
-//! a class seen through one or two instances must not be described by their sizes alone.
+//! both standing and lying, so their heights take two values and their largest dimension one.
+//!
+//! The classifier reads the scale-free part of the descriptor unless the model was trained
+//! with its sizes too ([`ShapeModel::sized`]); otherwise the prior is where size enters. Its σ
+//! is the spread of the training segments widened by a category spread
+//! ([`train::CATEGORY_SPREAD`]): a class seen through one or two instances must not be
+//! described by their sizes alone.
 //!
 //! Like every family it imports only the layers below it and implements [`Scorer`].
 

@@ -1,7 +1,7 @@
 //! Training the shape family from annotated frames: the segments of every frame are the
 //! samples (a segment overlapping an annotated box by IoU ≥ [`ShapeTrainParams::pos_iou`] is
 //! an example of its class, every other segment is background), one JointBoost classifier is
-//! trained over all classes at once, and each class gets its view of it and its size priors.
+//! trained over all classes at once, and each class gets its view of it and its size prior.
 //! Pure: the caller decodes the frames.
 
 use std::collections::BTreeMap;
