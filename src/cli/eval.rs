@@ -488,42 +488,46 @@ fn registry_of(
     boosted: Vec<BoostModel>,
     shapes: Vec<ShapeModel>,
 ) -> Result<Registry, String> {
-    let mut loaded: Vec<LoadedModel> = models
-        .into_iter()
-        .map(|m| LoadedModel {
-            name: m.class.clone(),
-            class: m.class.clone(),
-            version: "cv".into(),
-            sha256: String::new(),
-            source: "built in memory".into(),
-            size_prior: Some(m.size_prior),
-            score_calibration: None,
-            score_calibration_no_depth: None,
-            body: ModelBody::Chamfer(m),
-        })
-        .collect();
-    loaded.extend(boosted.into_iter().map(|m| LoadedModel {
-        name: format!("{}-boost", m.class),
-        class: m.class.clone(),
+    // A model built in memory for one split: no file, no calibration yet.
+    let in_memory = |name: String, class: &str, size_prior, body| LoadedModel {
+        name,
+        class: class.to_string(),
         version: "cv".into(),
         sha256: String::new(),
-        source: "trained in memory".into(),
-        size_prior: None,
+        source: "built in memory".into(),
+        size_prior,
         score_calibration: None,
         score_calibration_no_depth: None,
-        body: ModelBody::Boost(m),
-    }));
-    loaded.extend(shapes.into_iter().map(|m| LoadedModel {
-        name: format!("{}-shape", m.class),
-        class: m.class.clone(),
-        version: "cv".into(),
-        sha256: String::new(),
-        source: "trained in memory".into(),
-        size_prior: None,
-        score_calibration: None,
-        score_calibration_no_depth: None,
-        body: ModelBody::Shape(m),
-    }));
+        body,
+    };
+    let mut loaded: Vec<LoadedModel> = Vec::new();
+    for m in models {
+        let (class, size) = (m.class.clone(), Some(m.size_prior));
+        loaded.push(in_memory(
+            class.clone(),
+            &class,
+            size,
+            ModelBody::Chamfer(m),
+        ));
+    }
+    for m in boosted {
+        let class = m.class.clone();
+        loaded.push(in_memory(
+            format!("{class}-boost"),
+            &class,
+            None,
+            ModelBody::Boost(m),
+        ));
+    }
+    for m in shapes {
+        let class = m.class.clone();
+        loaded.push(in_memory(
+            format!("{class}-shape"),
+            &class,
+            None,
+            ModelBody::Shape(m),
+        ));
+    }
     Registry::from_models(loaded).map_err(|e| e.to_string())
 }
 

@@ -98,6 +98,25 @@ impl Ctx<'_> {
         Ok(s.to_string())
     }
 
+    /// The file's `name` (1–64 characters of `[A-Za-z0-9_.-]`) and optional `version`.
+    pub(crate) fn name_and_version(&self, v: &Value) -> Result<(String, String), ModelError> {
+        let name = self.string(v, "name")?;
+        if !super::chamfer_file::valid_name(&name) {
+            return Err(self.err(
+                "name",
+                format!("must be 1-64 characters of [A-Za-z0-9_.-] (got {name:?})"),
+            ));
+        }
+        let version = match v.get("version") {
+            None | Some(Value::Null) => String::new(),
+            Some(s) => s
+                .as_str()
+                .ok_or_else(|| self.err("version", "must be a string"))?
+                .to_string(),
+        };
+        Ok((name, version))
+    }
+
     pub(crate) fn gaussian(&self, v: &Value, path: &str) -> Result<Gaussian, ModelError> {
         Ok(Gaussian {
             mu: self.num(v, path, "mu")?,
@@ -290,21 +309,7 @@ pub fn from_json(
     v: serde_json::Value,
     sha256: String,
 ) -> Result<LoadedModel, ModelError> {
-    let c = Ctx { file };
-    let name = c.string(&v, "name")?;
-    if !super::chamfer_file::valid_name(&name) {
-        return Err(c.err(
-            "name",
-            format!("must be 1-64 characters of [A-Za-z0-9_.-] (got {name:?})"),
-        ));
-    }
-    let version = match v.get("version") {
-        None | Some(Value::Null) => String::new(),
-        Some(s) => s
-            .as_str()
-            .ok_or_else(|| c.err("version", "must be a string"))?
-            .to_string(),
-    };
+    let (name, version) = Ctx { file }.name_and_version(&v)?;
     let model = model_from_json(file, &v)?;
     Ok(LoadedModel {
         name,

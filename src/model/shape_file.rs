@@ -33,21 +33,7 @@ pub const MAX_STUMPS: usize = 10_000;
 
 /// Parse a shape model document.
 pub fn from_json(file: &str, v: Value, sha256: String) -> Result<LoadedModel, ModelError> {
-    let c = Ctx { file };
-    let name = c.string(&v, "name")?;
-    if !super::chamfer_file::valid_name(&name) {
-        return Err(c.err(
-            "name",
-            format!("must be 1-64 characters of [A-Za-z0-9_.-] (got {name:?})"),
-        ));
-    }
-    let version = match v.get("version") {
-        None | Some(Value::Null) => String::new(),
-        Some(s) => s
-            .as_str()
-            .ok_or_else(|| c.err("version", "must be a string"))?
-            .to_string(),
-    };
+    let (name, version) = Ctx { file }.name_and_version(&v)?;
     let model = model_from_json(file, &v)?;
     let size_prior = model.size.map(|g| SizePrior {
         dimension: SizeDimension::Width,

@@ -80,7 +80,7 @@ impl Default for RansacParams {
 
 /// Symmetric 3×3 eigen-decomposition by cyclic Jacobi rotations; returns (values, vectors as
 /// columns). Written by hand: a 3×3 solve does not justify a linear-algebra dependency.
-fn jacobi3(mut a: [[f64; 3]; 3]) -> ([f64; 3], [[f64; 3]; 3]) {
+pub(crate) fn jacobi3(mut a: [[f64; 3]; 3]) -> ([f64; 3], [[f64; 3]; 3]) {
     let mut v = [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]];
     for _ in 0..50 {
         let off = a[0][1].abs() + a[0][2].abs() + a[1][2].abs();

@@ -348,8 +348,8 @@ fn percentile(v: &mut [f32], q: f32) -> Option<f32> {
     Some(*x)
 }
 
-/// Eigenvalues of the points' 3 × 3 covariance, largest first (Jacobi rotations: a 3 × 3
-/// symmetric matrix needs no linear-algebra crate).
+/// Eigenvalues of the points' 3 × 3 covariance, largest first (the plane fit's Jacobi
+/// solver, [`crate::prior::plane::jacobi3`]).
 fn covariance_eigenvalues(pts: &[[f32; 3]]) -> (f32, f32, f32) {
     let n = pts.len() as f64;
     let mut mean = [0f64; 3];
@@ -371,41 +371,9 @@ fn covariance_eigenvalues(pts: &[[f32; 3]]) -> (f32, f32, f32) {
             }
         }
     }
-    let mut ev = symmetric_eigenvalues(a);
+    let (mut ev, _) = crate::prior::plane::jacobi3(a);
     ev.sort_by(|x, y| y.total_cmp(x));
     (ev[0] as f32, ev[1] as f32, ev[2].max(0.0) as f32)
-}
-
-/// Eigenvalues of a symmetric 3 × 3 matrix by cyclic Jacobi rotations.
-fn symmetric_eigenvalues(mut a: [[f64; 3]; 3]) -> [f64; 3] {
-    for _ in 0..50 {
-        let off = a[0][1].abs() + a[0][2].abs() + a[1][2].abs();
-        if off < 1e-15 {
-            break;
-        }
-        for (p, q) in [(0, 1), (0, 2), (1, 2)] {
-            if a[p][q].abs() < 1e-300 {
-                continue;
-            }
-            let theta = (a[q][q] - a[p][p]) / (2.0 * a[p][q]);
-            let t = theta.signum() / (theta.abs() + (theta * theta + 1.0).sqrt());
-            let t = if theta == 0.0 { 1.0 } else { t };
-            let c = 1.0 / (t * t + 1.0).sqrt();
-            let s = t * c;
-            let mut b = a;
-            for k in 0..3 {
-                b[k][p] = c * a[k][p] - s * a[k][q];
-                b[k][q] = s * a[k][p] + c * a[k][q];
-            }
-            let b2 = b;
-            for k in 0..3 {
-                b[p][k] = c * b2[p][k] - s * b2[q][k];
-                b[q][k] = s * b2[p][k] + c * b2[q][k];
-            }
-            a = b;
-        }
-    }
-    [a[0][0], a[1][1], a[2][2]]
 }
 
 #[cfg(test)]
@@ -413,22 +381,25 @@ mod tests {
     use super::*;
 
     #[test]
-    fn jacobi_eigenvalues_match_a_known_matrix() {
-        // Eigenvalues of [[2,1,0],[1,2,0],[0,0,5]] are 1, 3, 5.
-        let mut ev = symmetric_eigenvalues([[2.0, 1.0, 0.0], [1.0, 2.0, 0.0], [0.0, 0.0, 5.0]]);
-        ev.sort_by(f64::total_cmp);
-        for (e, want) in ev.iter().zip([1.0, 3.0, 5.0]) {
-            assert!((e - want).abs() < 1e-9, "{ev:?}");
-        }
-        // A general symmetric matrix: the eigenvalues' sum is the trace, their product the
-        // determinant.
-        let m = [[4.0, -2.0, 1.0], [-2.0, 3.0, 0.5], [1.0, 0.5, 2.0]];
-        let ev = symmetric_eigenvalues(m);
-        let trace = m[0][0] + m[1][1] + m[2][2];
-        let det = m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
-            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
-            + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]);
-        assert!((ev.iter().sum::<f64>() - trace).abs() < 1e-9);
-        assert!((ev.iter().product::<f64>() - det).abs() < 1e-9);
+    fn covariance_eigenvalues_of_points_on_a_segment_and_a_plane() {
+        // Points on a line: one non-zero eigenvalue, the variance along it.
+        let line: Vec<[f32; 3]> = (0..11).map(|i| [i as f32 * 0.1, 0.0, 1.0]).collect();
+        let (l1, l2, l3) = covariance_eigenvalues(&line);
+        assert!(
+            (l1 - 0.1).abs() < 1e-5 && l2.abs() < 1e-6 && l3.abs() < 1e-6,
+            "{l1} {l2} {l3}"
+        );
+        // A square grid in a tilted plane: two equal eigenvalues, the third 0.
+        let grid: Vec<[f32; 3]> = (0..121)
+            .map(|i| {
+                let (u, v) = ((i % 11) as f32 * 0.1, (i / 11) as f32 * 0.1);
+                [u, v * 0.6, v * 0.8]
+            })
+            .collect();
+        let (l1, l2, l3) = covariance_eigenvalues(&grid);
+        assert!(
+            (l1 - 0.1).abs() < 1e-4 && (l2 - 0.1).abs() < 1e-4 && l3 < 1e-6,
+            "{l1} {l2} {l3}"
+        );
     }
 }

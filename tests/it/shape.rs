@@ -8,7 +8,35 @@ use depthprior::scene::{SceneGeometry, SceneParams};
 use depthprior::shape::train::{
     frame_samples, train_shape, ShapeSample, ShapeTrainFrame, ShapeTrainParams,
 };
-use depthprior::synth::tabletop::{generate_tabletop, Solid, TabletopConfig};
+use depthprior::synth::tabletop::{generate_tabletop, Solid, TabletopConfig, TabletopObject};
+
+/// The two-class labelling of the synthetic objects these tests train on.
+fn kind(o: &TabletopObject) -> &'static str {
+    if matches!(o.solid, Solid::Cuboid { .. }) {
+        "cuboid"
+    } else {
+        "cylinder"
+    }
+}
+
+/// The labelled segments of synthetic frame `index`.
+fn synth_samples(cfg: &TabletopConfig, index: usize, p: &ShapeTrainParams) -> Vec<ShapeSample> {
+    let tf = generate_tabletop(cfg, index);
+    let objects: Vec<(String, BBox)> = tf
+        .objects
+        .iter()
+        .map(|o| (kind(o).to_string(), o.bbox))
+        .collect();
+    let frame = tf.to_frame();
+    frame_samples(
+        &ShapeTrainFrame {
+            frame: &frame,
+            floor: None,
+            objects: &objects,
+        },
+        p,
+    )
+}
 
 /// Descriptors of every segment of the synthetic table-top frames, with whether the
 /// object it matches (IoU ≥ 0.7) is a cuboid.
@@ -34,7 +62,7 @@ fn described() -> Vec<([f32; N_SHAPE], bool)> {
             }
             let plane = g.planes[s.support].plane;
             let d = describe(depth, &frame.gray, &frame.camera, &plane, s).unwrap();
-            out.push((d, matches!(obj.solid, Solid::Cuboid { .. })));
+            out.push((d, kind(obj) == "cuboid"));
         }
     }
     out
@@ -114,40 +142,15 @@ fn a_tiny_or_depthless_segment_has_no_descriptor() {
 /// Cuboids and cylinders of the synthetic table tops, as two classes: the shape models
 /// trained on frames 0–7 rank the cuboid segments of frames 8–11 above their other segments
 /// for the cuboid class (ROC area ≥ 0.85; the others include the merged segments of touching
-/// and stacked objects, which are background at IoU < 0.5 and partly cuboid; measured 0.89),
+/// and stacked objects, which are background at IoU < 0.5 and partly cuboid; measured 0.874
+/// for cuboids and 0.999 for cylinders with the default training),
 /// and likewise for cylinders, on the scale-free descriptor alone.
 #[test]
 fn shape_models_tell_cuboids_from_cylinders_on_new_frames() {
     let cfg = TabletopConfig::default();
     let p = ShapeTrainParams::default();
-    let frames: Vec<_> = (0..12).map(|i| generate_tabletop(&cfg, i)).collect();
     let samples_of = |range: std::ops::Range<usize>| -> Vec<ShapeSample> {
-        range
-            .flat_map(|i| {
-                let tf = &frames[i];
-                let objects: Vec<(String, BBox)> = tf
-                    .objects
-                    .iter()
-                    .map(|o| {
-                        let c = if matches!(o.solid, Solid::Cuboid { .. }) {
-                            "cuboid"
-                        } else {
-                            "cylinder"
-                        };
-                        (c.to_string(), o.bbox)
-                    })
-                    .collect();
-                let frame = tf.to_frame();
-                frame_samples(
-                    &ShapeTrainFrame {
-                        frame: &frame,
-                        floor: None,
-                        objects: &objects,
-                    },
-                    &p,
-                )
-            })
-            .collect()
+        range.flat_map(|i| synth_samples(&cfg, i, &p)).collect()
     };
     let train = samples_of(0..8);
     let (models, rep) = train_shape(&train, &p).unwrap();
@@ -184,6 +187,7 @@ fn shape_models_tell_cuboids_from_cylinders_on_new_frames() {
             .map(|a| neg.iter().filter(|b| a > b).count())
             .sum::<usize>() as f32;
         let auc = right / (pos.len() * neg.len()).max(1) as f32;
+        eprintln!("{}: ROC area {auc:.3}", m.class);
         assert!(auc >= 0.85, "{}: AUC {auc}", m.class);
     }
 }
@@ -199,31 +203,7 @@ fn shape_models_detect_segments_through_the_facade() {
     use depthprior::model::{parse_model, Registry};
     let cfg = TabletopConfig::default();
     let p = ShapeTrainParams::default();
-    let mut samples = Vec::new();
-    for i in 0..8 {
-        let tf = generate_tabletop(&cfg, i);
-        let objects: Vec<(String, BBox)> = tf
-            .objects
-            .iter()
-            .map(|o| {
-                let c = if matches!(o.solid, Solid::Cuboid { .. }) {
-                    "cuboid"
-                } else {
-                    "cylinder"
-                };
-                (c.to_string(), o.bbox)
-            })
-            .collect();
-        let frame = tf.to_frame();
-        samples.extend(frame_samples(
-            &ShapeTrainFrame {
-                frame: &frame,
-                floor: None,
-                objects: &objects,
-            },
-            &p,
-        ));
-    }
+    let samples: Vec<ShapeSample> = (0..8).flat_map(|i| synth_samples(&cfg, i, &p)).collect();
     let (models, _) = train_shape(&samples, &p).unwrap();
     let loaded = models
         .iter()
@@ -261,14 +241,10 @@ fn shape_models_detect_segments_through_the_facade() {
                 continue;
             };
             tried += 1;
-            let hit = tf.objects.iter().any(|o| {
-                let c = if matches!(o.solid, Solid::Cuboid { .. }) {
-                    "cuboid"
-                } else {
-                    "cylinder"
-                };
-                c == class && o.bbox.iou(&best.bbox) >= 0.5
-            });
+            let hit = tf
+                .objects
+                .iter()
+                .any(|o| kind(o) == class && o.bbox.iou(&best.bbox) >= 0.5);
             right += hit as usize;
         }
         last = Some(frame);
