@@ -124,6 +124,21 @@ pub struct EvalArgs {
     /// Noisy copies of each training frame's depth for the shape family (augmentation).
     #[arg(long, default_value_t = ShapeTrainParams::default().depth_noise_copies)]
     pub shape_noise_copies: usize,
+    /// Noise of those copies: σ = K·z² metres, K in m⁻¹.
+    #[arg(long, default_value_t = ShapeTrainParams::default().depth_noise_k)]
+    pub shape_noise_k: f32,
+    /// Add Gaussian noise of σ = K·z² metres to every test frame's depth (K in m⁻¹; a
+    /// Kinect's axial noise is about 0.003), with `--test-depth-holes` of it dropped: how the
+    /// models carry over to a noisier sensor. Training frames are left as they are.
+    #[arg(long, default_value_t = 0.0)]
+    pub test_depth_noise: f32,
+    /// With `--test-depth-noise`: the fraction of valid depth values dropped.
+    #[arg(long, default_value_t = 0.05)]
+    pub test_depth_holes: f32,
+    /// Descriptor layout the shape classifier may read: `shape-v2` (all 30 values) or
+    /// `shape-v1` (its first 22), to compare them on the same segments.
+    #[arg(long, default_value = depthprior::scene::shape::SHAPE_LAYOUT)]
+    pub shape_layout: String,
     /// Fewest training boxes of a class for it to get a boosted cascade.
     #[arg(long, default_value_t = 40)]
     pub boost_min_boxes: usize,
@@ -542,6 +557,19 @@ pub fn shape_params(sized: bool, rounds: usize, noise_copies: usize) -> ShapeTra
     p
 }
 
+/// Number of descriptor values of a layout named on the command line.
+fn layout_values(name: &str) -> Result<usize, String> {
+    use depthprior::scene::shape::SHAPE_LAYOUTS;
+    SHAPE_LAYOUTS
+        .iter()
+        .find(|l| l.0 == name)
+        .map(|l| l.1)
+        .ok_or_else(|| {
+            let known: Vec<&str> = SHAPE_LAYOUTS.iter().map(|l| l.0).collect();
+            format!("--shape-layout: one of {} (got {name:?})", known.join(", "))
+        })
+}
+
 /// Shape models from the frames `train_ids` (every class with a segment matching one of its
 /// boxes), with the planes the detector will be given.
 fn train_shapes(
@@ -551,7 +579,9 @@ fn train_shapes(
     a: &EvalArgs,
 ) -> Result<Vec<ShapeModel>, String> {
     let t = Instant::now();
-    let p = shape_params(a.shape_sized, a.shape_rounds, a.shape_noise_copies);
+    let mut p = shape_params(a.shape_sized, a.shape_rounds, a.shape_noise_copies);
+    p.features = layout_values(&a.shape_layout)?;
+    p.depth_noise_k = a.shape_noise_k;
     let samples = shape_samples(data, planes, train_ids, &p);
     let (models, rep) = train_shape(&samples, &p).map_err(|e| format!("training shapes: {e}"))?;
     eprintln!(
@@ -742,6 +772,18 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
             return Ok(());
         }
     }
+    if !(a.test_depth_noise >= 0.0 && a.test_depth_noise <= 1.0) {
+        return Err(format!(
+            "--test-depth-noise: a coefficient in [0, 1] m⁻¹ (got {})",
+            a.test_depth_noise
+        ));
+    }
+    if !(0.0..1.0).contains(&a.test_depth_holes) {
+        return Err(format!(
+            "--test-depth-holes: a fraction in [0, 1) (got {})",
+            a.test_depth_holes
+        ));
+    }
     let mut runs = runs_of(&a);
     let with_boost = a.boost || a.boost_only || a.ablate_priors;
     let mut modelled: Vec<String> = Vec::new();
@@ -866,13 +908,26 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                 return Err("--shape: this run leaves no model (use --shape-only instead)".into());
             }
             for tf in data.frames.iter().filter(|f| test.contains(&f.id)) {
-                let depthless;
+                let altered;
                 let frame = if run.no_depth {
-                    depthless = depthprior::raster::Frame {
+                    altered = depthprior::raster::Frame {
                         depth: None,
                         ..tf.frame.clone()
                     };
-                    &depthless
+                    &altered
+                } else if a.test_depth_noise > 0.0 {
+                    altered = depthprior::raster::Frame {
+                        depth: tf.frame.depth.as_ref().map(|d| {
+                            depthprior::shape::train::noisy_depth(
+                                d,
+                                tf.id ^ 0xD1CE,
+                                a.test_depth_noise,
+                                a.test_depth_holes,
+                            )
+                        }),
+                        ..tf.frame.clone()
+                    };
+                    &altered
                 } else {
                     &tf.frame
                 };

@@ -5,7 +5,7 @@
 //! ```json
 //! {
 //!   "format_version": 1, "kind": "shape", "name": "mug-shape", "class": "mug", "version": "…",
-//!   "layout": "shape-v1", "features": ["extent_major_m", …],
+//!   "layout": "shape-v2", "features": ["extent_major_m", …],
 //!   "sized": false,
 //!   "bias": -0.8,
 //!   "stumps": [{"feature": 9, "threshold": 0.6, "above": -0.3, "below": 0.2}],
@@ -13,8 +13,10 @@
 //!   "training": {…free-form provenance…}
 //! }
 //! ```
-//! `layout` and `features` name the descriptor the model was trained on: a file of another
-//! layout is refused (naming both), so a model never reads values in the wrong order.
+//! `layout` and `features` name the descriptor the model was trained on: `shape-v2` (30
+//! values) or the earlier `shape-v1` (its first 22, which still loads: its stumps may read
+//! only those). A file of any other layout, or whose names differ, is refused naming both, so
+//! a model never reads values in the wrong order.
 //! `priors.size` is the Gaussian on the segment's largest dimension in metres, or `null` (no
 //! size prior). Every field is validated; errors name the
 //! file and the dotted field path (`stumps[3].feature`).
@@ -24,7 +26,7 @@ use serde_json::{json, Map, Value};
 use super::boost_file::{gauss_json, Ctx};
 use super::{LoadedModel, ModelBody, ModelError, FORMAT_VERSION};
 use crate::prior::{SizeDimension, SizePrior};
-use crate::scene::shape::{N_SHAPE, SHAPE_FEATURES, SHAPE_LAYOUT};
+use crate::scene::shape::{SHAPE_FEATURES, SHAPE_LAYOUT, SHAPE_LAYOUTS};
 use crate::shape::joint::{ClassStumps, RegressionStump};
 use crate::shape::ShapeModel;
 
@@ -58,23 +60,29 @@ pub fn model_from_json(file: &str, v: &Value) -> Result<ShapeModel, ModelError> 
     let c = Ctx { file };
     let class = c.string(v, "class")?;
     let layout = c.string(v, "layout")?;
-    if layout != SHAPE_LAYOUT {
+    let Some(&(_, n_values)) = SHAPE_LAYOUTS.iter().find(|(name, _)| *name == layout) else {
+        let known: Vec<&str> = SHAPE_LAYOUTS.iter().map(|l| l.0).collect();
         return Err(c.err(
             "layout",
-            format!("this build reads descriptor layout {SHAPE_LAYOUT:?} (got {layout:?})"),
+            format!(
+                "this build reads descriptor layouts {} (got {layout:?})",
+                known.join(", ")
+            ),
         ));
-    }
+    };
     let names = c
         .get(v, "", "features")?
         .as_array()
         .ok_or_else(|| c.err("features", "must be an array of names"))?;
     let names: Vec<&str> = names.iter().map(|n| n.as_str().unwrap_or("")).collect();
-    if names != SHAPE_FEATURES {
+    // Every layout is a prefix of the current one: a file of an earlier layout names the
+    // first values, and its stumps read only those.
+    if names != SHAPE_FEATURES[..n_values] {
         return Err(c.err(
             "features",
             format!(
-                "must be the {N_SHAPE} names of layout {SHAPE_LAYOUT} in order ({})",
-                SHAPE_FEATURES.join(", ")
+                "must be the {n_values} names of layout {layout} in order ({})",
+                SHAPE_FEATURES[..n_values].join(", ")
             ),
         ));
     }
@@ -99,7 +107,7 @@ pub fn model_from_json(file: &str, v: &Value) -> Result<ShapeModel, ModelError> 
     for (i, s) in arr.iter().enumerate() {
         let path = format!("stumps[{i}]");
         stumps.push(RegressionStump {
-            feature: c.uint(s, &path, "feature", 0, N_SHAPE as u64 - 1)? as usize,
+            feature: c.uint(s, &path, "feature", 0, n_values as u64 - 1)? as usize,
             threshold: c.num(s, &path, "threshold")?,
             above: c.num(s, &path, "above")?,
             below: c.num(s, &path, "below")?,
@@ -152,6 +160,7 @@ pub fn to_json(model: &ShapeModel, name: &str, version: &str, training: Value) -
 mod tests {
     use super::*;
     use crate::prior::geometric::Gaussian;
+    use crate::scene::shape::{N_SHAPE, N_SHAPE_V1};
 
     fn model() -> ShapeModel {
         ShapeModel {
@@ -193,6 +202,21 @@ mod tests {
             &|w| w["stumps"][0]["feature"] = json!(N_SHAPE),
             "stumps[0].feature",
         );
+        // A file of layout shape-v1 (the first 22 names) loads, and reads only those values.
+        let mut v1 = v.clone();
+        v1["layout"] = json!("shape-v1");
+        v1["features"] = json!(SHAPE_FEATURES[..N_SHAPE_V1]);
+        let m = from_json("f", v1.clone(), String::new()).unwrap();
+        assert_eq!(m.body, ModelBody::Shape(model()));
+        let mut w = v1.clone();
+        w["features"] = json!(SHAPE_FEATURES);
+        assert!(from_json("f", w, String::new()).is_err());
+        let mut w = v1;
+        w["stumps"][0]["feature"] = json!(N_SHAPE_V1);
+        match from_json("f", w, String::new()) {
+            Err(ModelError::Invalid { field, .. }) => assert_eq!(field, "stumps[0].feature"),
+            other => panic!("{other:?}"),
+        }
         bad(&|w| w["stumps"][0]["above"] = json!("x"), "stumps[0].above");
         bad(
             &|w| w["priors"]["size"]["sigma"] = json!(0.0),

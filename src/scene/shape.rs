@@ -24,6 +24,23 @@
 //!   fraction, and the grey texture inside the mask (mean gradient magnitude over mean grey;
 //!   grey standard deviation over mean grey).
 //!
+//! Layout `shape-v2` appends eight values to the 22 of `shape-v1`, which stay first and
+//! unchanged (so a `shape-v1` model reads the same values from a `shape-v2` descriptor):
+//!
+//! - **more normals**: the fraction facing obliquely (between up and sideways: a bowl's or a
+//!   pot's shoulder, the top of a lying tube); for the normals that do not face up, their
+//!   dispersion (the trace of their covariance: 0 when they all point one way), the share of
+//!   it along the up vector (near 0 when every side faces sideways, as on an upright cylinder
+//!   or a cuboid; large on a lying cylinder, whose normals turn from the side to the top),
+//!   and their smallest covariance eigenvalue over the largest (near 0 for any surface bent
+//!   in one direction only, larger for a bowl's doubly curved wall);
+//! - **the long axis**: `|e₁ · up|`, the principal direction of the 3D points against the up
+//!   vector (1 for an upright tube, 0 for a lying one);
+//! - **the silhouette** (the handle of a mug, the flare of a bowl): the mask's solidity (its
+//!   pixels over its convex hull's area), the horizontal offset of its centroid from its box's
+//!   centre over the box's width, and its taper (the mean width of its top quarter of rows
+//!   over that of its bottom quarter).
+//!
 //! The proportions, normals, curvature, openness and spread do not change when an object is
 //! scaled: they describe the kind of object rather than one instance. The sizes are what a
 //! size prior measures. The points are taken every second pixel inside the segment's box
@@ -33,12 +50,19 @@ use super::{normals, NormalParams, PointCloud, Segment};
 use crate::geometry::{Camera, Plane};
 use crate::raster::{Depth, Gray};
 
-/// Layout version of the descriptor; model files name it, and a model built on another
-/// layout is refused at load.
-pub const SHAPE_LAYOUT: &str = "shape-v1";
+/// Layout version of the descriptor; model files name it, and a model built on a layout
+/// this build does not know is refused at load.
+pub const SHAPE_LAYOUT: &str = "shape-v2";
 
 /// Number of descriptor values.
-pub const N_SHAPE: usize = 22;
+pub const N_SHAPE: usize = 30;
+
+/// The earlier layout, the first [`N_SHAPE_V1`] values of this one; its model files still
+/// load, and their stumps read only those values.
+pub const SHAPE_LAYOUT_V1: &str = "shape-v1";
+
+/// Number of values of layout `shape-v1`.
+pub const N_SHAPE_V1: usize = 22;
 
 /// Name of each descriptor value, in order.
 pub const SHAPE_FEATURES: [&str; N_SHAPE] = [
@@ -64,7 +88,19 @@ pub const SHAPE_FEATURES: [&str; N_SHAPE] = [
     "valid_fraction",
     "grey_gradient",
     "grey_contrast",
+    "normals_oblique_fraction",
+    "normal_dispersion",
+    "normal_vertical_share",
+    "normal_spread_flat",
+    "principal_axis_up",
+    "mask_solidity",
+    "mask_asymmetry",
+    "mask_taper",
 ];
+
+/// The layouts this build reads: name and number of values (each a prefix of the current).
+pub const SHAPE_LAYOUTS: [(&str, usize); 2] =
+    [(SHAPE_LAYOUT_V1, N_SHAPE_V1), (SHAPE_LAYOUT, N_SHAPE)];
 
 /// Indices of the values measured in metres (what scaling an object changes).
 pub const SIZE_FEATURES: [usize; 5] = [0, 1, 2, 3, 4];
@@ -139,7 +175,8 @@ pub fn describe(
 
     let mut pts: Vec<[f32; 3]> = Vec::new();
     let mut heights: Vec<f32> = Vec::new();
-    let (mut n_normals, mut n_up, mut n_side) = (0usize, 0usize, 0usize);
+    let (mut n_normals, mut n_up, mut n_side, mut n_oblique) = (0usize, 0usize, 0usize, 0usize);
+    let mut not_up: Vec<[f32; 3]> = Vec::new();
     let (mut c4, mut s4) = (0f64, 0f64);
     let mut up_heights: Vec<f32> = Vec::new();
     for idx in 0..gw * gh {
@@ -157,6 +194,11 @@ pub fn describe(
             if c > 0.9 {
                 n_up += 1;
                 up_heights.push(support.height(p));
+                continue;
+            }
+            not_up.push(n);
+            if c >= 0.35 {
+                n_oblique += 1;
             } else if c.abs() < 0.35 {
                 n_side += 1;
                 let t = dot(n, e2).atan2(dot(n, e1)) as f64;
@@ -231,7 +273,21 @@ pub fn describe(
         up_heights.len(),
     );
     let mean_h = heights.iter().sum::<f32>() / heights.len() as f32;
-    let (l1, l2, l3) = covariance_eigenvalues(&pts);
+    let ([l1, l2, l3], axes) = covariance_eigen(&pts);
+    let long_axis_up = dot(axes[0], up).abs();
+    let ([m1, _, m3], _) = covariance_eigen(&not_up);
+    let dispersion = normal_dispersion(&not_up);
+    let vertical_share = {
+        let n = not_up.len().max(1) as f32;
+        let mean = not_up.iter().map(|&v| dot(v, up)).sum::<f32>() / n;
+        let var = not_up
+            .iter()
+            .map(|&v| (dot(v, up) - mean).powi(2))
+            .sum::<f32>()
+            / n;
+        ratio(var, dispersion)
+    };
+    let sil = silhouette(&seg.mask, seg.mask_width);
     let r4 = if n_side > 0 {
         ((c4 * c4 + s4 * s4).sqrt() / n_side as f64) as f32
     } else {
@@ -262,6 +318,14 @@ pub fn describe(
         seg.valid_fraction,
         grad,
         contrast,
+        frac(n_oblique, n_normals),
+        dispersion,
+        vertical_share,
+        ratio(m3, m1),
+        long_axis_up,
+        sil.solidity,
+        sil.asymmetry,
+        sil.taper,
     ];
     Some(v.map(|x| if x.is_finite() { x } else { 0.0 }))
 }
@@ -348,9 +412,25 @@ fn percentile(v: &mut [f32], q: f32) -> Option<f32> {
     Some(*x)
 }
 
-/// Eigenvalues of the points' 3 × 3 covariance, largest first (the plane fit's Jacobi
-/// solver, [`crate::prior::plane::jacobi3`]).
-fn covariance_eigenvalues(pts: &[[f32; 3]]) -> (f32, f32, f32) {
+/// Eigenvalues of the vectors' 3 × 3 covariance, largest first, with their unit
+/// eigenvectors (the plane fit's Jacobi solver, [`crate::prior::plane::jacobi3`]); zeros for
+/// no vectors.
+fn covariance_eigen(pts: &[[f32; 3]]) -> ([f32; 3], [[f32; 3]; 3]) {
+    let a = covariance(pts);
+    let (ev, vecs) = crate::prior::plane::jacobi3(a);
+    let mut order = [0usize, 1, 2];
+    order.sort_by(|&x, &y| ev[y].total_cmp(&ev[x]));
+    let vals = order.map(|k| ev[k].max(0.0) as f32);
+    let axes = order.map(|k| [vecs[0][k] as f32, vecs[1][k] as f32, vecs[2][k] as f32]);
+    (vals, axes)
+}
+
+/// The vectors' 3 × 3 covariance (divided by their number; zeros for none).
+fn covariance(pts: &[[f32; 3]]) -> [[f64; 3]; 3] {
+    let mut a = [[0f64; 3]; 3];
+    if pts.is_empty() {
+        return a;
+    }
     let n = pts.len() as f64;
     let mut mean = [0f64; 3];
     for p in pts {
@@ -358,7 +438,6 @@ fn covariance_eigenvalues(pts: &[[f32; 3]]) -> (f32, f32, f32) {
             mean[k] += p[k] as f64 / n;
         }
     }
-    let mut a = [[0f64; 3]; 3];
     for p in pts {
         let d = [
             p[0] as f64 - mean[0],
@@ -371,9 +450,111 @@ fn covariance_eigenvalues(pts: &[[f32; 3]]) -> (f32, f32, f32) {
             }
         }
     }
-    let (mut ev, _) = crate::prior::plane::jacobi3(a);
-    ev.sort_by(|x, y| y.total_cmp(x));
-    (ev[0] as f32, ev[1] as f32, ev[2].max(0.0) as f32)
+    a
+}
+
+/// The trace of the vectors' covariance: for unit normals, `1 − |mean normal|²`, 0 when they
+/// all point one way.
+fn normal_dispersion(ns: &[[f32; 3]]) -> f32 {
+    let a = covariance(ns);
+    (a[0][0] + a[1][1] + a[2][2]) as f32
+}
+
+/// What a segment's mask says of its outline.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Silhouette {
+    /// Mask pixels over the area of their convex hull (pixel squares' corners), in (0, 1].
+    solidity: f32,
+    /// |centroid column − box centre| over the box's width, in [0, 0.5].
+    asymmetry: f32,
+    /// Mean width (leftmost to rightmost mask pixel) of the top quarter of the mask's rows
+    /// over that of the bottom quarter.
+    taper: f32,
+}
+
+/// The silhouette values of a row-major mask `w` columns wide (zeros for an empty mask).
+fn silhouette(mask: &[bool], w: usize) -> Silhouette {
+    let rows: Vec<Option<(usize, usize)>> = mask
+        .chunks(w.max(1))
+        .map(|r| {
+            let first = r.iter().position(|&b| b)?;
+            let last = r.iter().rposition(|&b| b)?;
+            Some((first, last))
+        })
+        .collect();
+    let (mut n, mut sx) = (0usize, 0f64);
+    for r in mask.chunks(w.max(1)) {
+        for (x, _) in r.iter().enumerate().filter(|(_, &b)| b) {
+            n += 1;
+            sx += x as f64 + 0.5;
+        }
+    }
+    let filled: Vec<(usize, (usize, usize))> = rows
+        .iter()
+        .enumerate()
+        .filter_map(|(y, r)| r.map(|r| (y, r)))
+        .collect();
+    if n == 0 || filled.is_empty() {
+        return Silhouette {
+            solidity: 0.0,
+            asymmetry: 0.0,
+            taper: 0.0,
+        };
+    }
+    // The hull of the pixel squares: each row's extreme pixels' outer corners.
+    let mut corners: Vec<(f64, f64)> = Vec::with_capacity(4 * filled.len());
+    for &(y, (a, b)) in &filled {
+        let (y, a, b) = (y as f64, a as f64, b as f64 + 1.0);
+        corners.extend([(a, y), (b, y), (a, y + 1.0), (b, y + 1.0)]);
+    }
+    let hull = convex_hull_area(&mut corners);
+    let q = filled.len().div_ceil(4);
+    let width = |s: &[(usize, (usize, usize))]| {
+        s.iter().map(|&(_, (a, b))| (b - a + 1) as f64).sum::<f64>() / s.len() as f64
+    };
+    let top = width(&filled[..q]);
+    let bottom = width(&filled[filled.len() - q..]);
+    let cx = sx / n as f64;
+    Silhouette {
+        solidity: (n as f64 / hull.max(1.0)).min(1.0) as f32,
+        asymmetry: ((cx - 0.5 * w as f64).abs() / w.max(1) as f64) as f32,
+        taper: (top / bottom.max(1.0)) as f32,
+    }
+}
+
+/// Area of the convex hull of `pts` (Andrew's monotone chain, then the shoelace formula);
+/// sorts `pts`. Written by hand: a few hundred corners per segment need no geometry crate.
+fn convex_hull_area(pts: &mut [(f64, f64)]) -> f64 {
+    pts.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.total_cmp(&b.1)));
+    let turn = |o: (f64, f64), a: (f64, f64), b: (f64, f64)| {
+        (a.0 - o.0) * (b.1 - o.1) - (a.1 - o.1) * (b.0 - o.0)
+    };
+    let mut hull: Vec<(f64, f64)> = Vec::with_capacity(pts.len() + 1);
+    // Lower chain left to right, then upper chain right to left; each drops its last point,
+    // the first of the other.
+    for chain in [pts.to_vec(), pts.iter().rev().copied().collect()] {
+        let start = hull.len();
+        for p in chain {
+            while hull.len() >= start + 2
+                && turn(hull[hull.len() - 2], hull[hull.len() - 1], p) <= 0.0
+            {
+                hull.pop();
+            }
+            hull.push(p);
+        }
+        hull.pop();
+    }
+    let m = hull.len();
+    if m < 3 {
+        return 0.0;
+    }
+    0.5 * (0..m)
+        .map(|i| {
+            let (a, b) = (hull[i], hull[(i + 1) % m]);
+            a.0 * b.1 - b.0 * a.1
+        })
+        .sum::<f64>()
+        .abs()
 }
 
 #[cfg(test)]
@@ -384,7 +565,8 @@ mod tests {
     fn covariance_eigenvalues_of_points_on_a_segment_and_a_plane() {
         // Points on a line: one non-zero eigenvalue, the variance along it.
         let line: Vec<[f32; 3]> = (0..11).map(|i| [i as f32 * 0.1, 0.0, 1.0]).collect();
-        let (l1, l2, l3) = covariance_eigenvalues(&line);
+        let ([l1, l2, l3], axes) = covariance_eigen(&line);
+        assert!((axes[0][0].abs() - 1.0).abs() < 1e-5, "{axes:?}");
         assert!(
             (l1 - 0.1).abs() < 1e-5 && l2.abs() < 1e-6 && l3.abs() < 1e-6,
             "{l1} {l2} {l3}"
@@ -396,10 +578,125 @@ mod tests {
                 [u, v * 0.6, v * 0.8]
             })
             .collect();
-        let (l1, l2, l3) = covariance_eigenvalues(&grid);
+        let ([l1, l2, l3], axes) = covariance_eigen(&grid);
+        // The smallest spread is along the plane's normal (0, −0.8, 0.6).
+        assert!(
+            (axes[2][1] * -0.8 + axes[2][2] * 0.6).abs() > 1.0 - 1e-4,
+            "{axes:?}"
+        );
         assert!(
             (l1 - 0.1).abs() < 1e-4 && (l2 - 0.1).abs() < 1e-4 && l3 < 1e-6,
             "{l1} {l2} {l3}"
         );
+    }
+
+    fn mask_of(rows: &[&str]) -> (Vec<bool>, usize) {
+        let w = rows[0].len();
+        (
+            rows.iter()
+                .flat_map(|r| r.chars().map(|c| c == '#'))
+                .collect(),
+            w,
+        )
+    }
+
+    #[test]
+    fn silhouette_of_a_rectangle_an_l_and_a_flaring_shape() {
+        let (m, w) = mask_of(&["####", "####", "####"]);
+        let s = silhouette(&m, w);
+        assert_eq!(
+            s,
+            Silhouette {
+                solidity: 1.0,
+                asymmetry: 0.0,
+                taper: 1.0
+            }
+        );
+        // An L of 1 + 4 pixels: the hull of the squares' corners is the 4 × 2 box less the
+        // triangle (1, 0)-(4, 0)-(4, 1), of area 1.5: 6.5.
+        let (m, w) = mask_of(&["#...", "####"]);
+        let s = silhouette(&m, w);
+        assert!((s.solidity - 5.0 / 6.5).abs() < 1e-6, "{s:?}");
+        // Centroid column (0.5 + 0.5 + 1.5 + 2.5 + 3.5) / 5 = 1.7 against a centre of 2.
+        assert!((s.asymmetry - 0.3 / 4.0).abs() < 1e-6, "{s:?}");
+        // A bowl-like flare: the top quarter (1 row) is 6 wide, the bottom one 2.
+        let (m, w) = mask_of(&["######", ".####.", ".####.", "..##.."]);
+        let s = silhouette(&m, w);
+        assert!((s.taper - 3.0).abs() < 1e-6, "{s:?}");
+        let (m, w) = mask_of(&["...", "..."]);
+        assert_eq!(silhouette(&m, w).solidity, 0.0);
+    }
+
+    /// Brute-force hull area: the points that lie in no triangle of three others are the
+    /// hull's vertices; ordered by angle about their mean, the shoelace formula.
+    fn hull_area_oracle(pts: &[(f64, f64)]) -> f64 {
+        let area2 = |a: (f64, f64), b: (f64, f64), c: (f64, f64)| {
+            (b.0 - a.0) * (c.1 - a.1) - (b.1 - a.1) * (c.0 - a.0)
+        };
+        let inside = |p: (f64, f64), a, b, c| {
+            let (d1, d2, d3) = (area2(a, b, p), area2(b, c, p), area2(c, a, p));
+            let neg = d1 < 0.0 || d2 < 0.0 || d3 < 0.0;
+            let pos = d1 > 0.0 || d2 > 0.0 || d3 > 0.0;
+            !(neg && pos)
+        };
+        let mut uniq: Vec<(f64, f64)> = Vec::new();
+        for &p in pts {
+            if !uniq.contains(&p) {
+                uniq.push(p);
+            }
+        }
+        let n = uniq.len();
+        let mut verts = Vec::new();
+        'p: for i in 0..n {
+            for a in 0..n {
+                for b in 0..n {
+                    for c in 0..n {
+                        if [a, b, c].contains(&i) || a == b || b == c || a == c {
+                            continue;
+                        }
+                        if area2(uniq[a], uniq[b], uniq[c]).abs() > 0.0
+                            && inside(uniq[i], uniq[a], uniq[b], uniq[c])
+                        {
+                            continue 'p;
+                        }
+                    }
+                }
+            }
+            verts.push(uniq[i]);
+        }
+        if verts.len() < 3 {
+            return 0.0;
+        }
+        let m = verts.len() as f64;
+        let c = (
+            verts.iter().map(|p| p.0).sum::<f64>() / m,
+            verts.iter().map(|p| p.1).sum::<f64>() / m,
+        );
+        verts.sort_by(|a, b| {
+            (a.1 - c.1)
+                .atan2(a.0 - c.0)
+                .total_cmp(&(b.1 - c.1).atan2(b.0 - c.0))
+        });
+        let k = verts.len();
+        0.5 * (0..k)
+            .map(|i| {
+                let (a, b) = (verts[i], verts[(i + 1) % k]);
+                a.0 * b.1 - b.0 * a.1
+            })
+            .sum::<f64>()
+            .abs()
+    }
+
+    proptest::proptest! {
+        #[test]
+        fn hull_area_matches_the_brute_force_oracle(
+            raw in proptest::collection::vec((0u8..12, 0u8..12), 1..12)
+        ) {
+            let mut pts: Vec<(f64, f64)> =
+                raw.iter().map(|&(x, y)| (x as f64, y as f64)).collect();
+            let want = hull_area_oracle(&pts);
+            let got = convex_hull_area(&mut pts);
+            proptest::prop_assert!((got - want).abs() < 1e-9, "{got} vs {want}");
+        }
     }
 }

@@ -44,18 +44,26 @@ pub struct ShapeTrainParams {
     pub category_spread: f32,
     /// The scene stage's settings (as the detector runs it).
     pub scene: SceneParams,
-    /// Noisy copies of every training frame's depth whose segments are samples too: each
-    /// valid depth gets Gaussian noise of σ = `depth_noise_k · z²` metres (a Kinect's axial
-    /// noise grows with the square of the distance) and is dropped with probability
+    /// Noisy copies of every training frame's depth whose segments are samples too: in copy
+    /// `i` (from 1) each valid depth gets Gaussian noise of σ = `i · depth_noise_k · z²`
+    /// metres (axial noise grows with the square of the distance: about 0.003 z² for a
+    /// Kinect, several times that for a stereo camera) and is dropped with probability
     /// `hole_fraction`. The scene stage then segments each copy afresh, so the samples also
-    /// cover the segmentations that noise gives. Default 2: 5-fold mAP of the shape models
-    /// 0.624 with none, 0.697 with 2, 0.689 with 4 (`eval --shape-only --ransac-plane
-    /// --shape-noise-copies N`).
+    /// cover the segmentations that noise gives.
+    ///
+    /// Default 4 copies from k = 0.003 (σ from 0.003 z² to 0.012 z²), chosen on 5-fold mAP
+    /// of the shape models alone (`eval --shape-only --ransac-plane --shape-noise-k K
+    /// --shape-noise-copies N --test-depth-noise T`) on the frames as they are and with test
+    /// noise T = 0.006 and 0.012 added: 0.733, 0.738, 0.687, against 0.738, 0.695, 0.637 for
+    /// 2 copies at k = 0.003 each (the previous default) and 0.624 on clean frames with none.
     pub depth_noise_copies: usize,
     /// See `depth_noise_copies`, metres⁻¹.
     pub depth_noise_k: f32,
     /// See `depth_noise_copies`.
     pub hole_fraction: f32,
+    /// The classifier reads only the first this many descriptor values: [`N_SHAPE`] (layout
+    /// `shape-v2`, the default) or [`crate::scene::shape::N_SHAPE_V1`] (`shape-v1`), to compare the two.
+    pub features: usize,
 }
 
 impl Default for ShapeTrainParams {
@@ -68,9 +76,10 @@ impl Default for ShapeTrainParams {
             jitter_weight: 0.5,
             category_spread: CATEGORY_SPREAD,
             scene: SceneParams::default(),
-            depth_noise_copies: 2,
+            depth_noise_copies: 4,
             depth_noise_k: 0.003,
             hole_fraction: 0.03,
+            features: N_SHAPE,
         }
     }
 }
@@ -104,7 +113,8 @@ pub fn frame_samples(f: &ShapeTrainFrame, p: &ShapeTrainParams) -> Vec<ShapeSamp
     let mut out = depth_samples(f, depth, p);
     for copy in 0..p.depth_noise_copies {
         let seed = (copy as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ depth.data.len() as u64;
-        let noisy = noisy_depth(depth, seed, p.depth_noise_k, p.hole_fraction);
+        let k = p.depth_noise_k * (copy as f32 + 1.0);
+        let noisy = noisy_depth(depth, seed, k, p.hole_fraction);
         out.extend(depth_samples(f, &noisy, p));
     }
     out
@@ -209,7 +219,7 @@ pub fn train_shape(
         }
     }
     let allowed: Vec<bool> = (0..N_SHAPE)
-        .map(|f| p.sized || !SIZE_FEATURES.contains(&f))
+        .map(|f| f < p.features && (p.sized || !SIZE_FEATURES.contains(&f)))
         .collect();
     let joint = train_joint(&xs, &labels, &weights, classes.len(), &allowed, &p.joint)?;
     let mut features: Vec<usize> = joint.stumps.iter().map(|s| s.feature).collect();
