@@ -244,6 +244,11 @@ fn write_shapes(
             "distinct_features": rep.features,
             "support_planes": "RANSAC (SceneGeometry::analyse without a given plane)",
             "category_spread": p.category_spread,
+            "depth_noise": {
+                "copies": p.depth_noise_copies,
+                "sigma": format!("copy i of {}: {} · i · z² m", p.depth_noise_copies, p.depth_noise_k),
+                "hole_fraction": p.hole_fraction,
+            },
             "params": format!("{:?}", p.joint),
         });
         let mut doc = shape_to_json(m, &name, "1", training);
