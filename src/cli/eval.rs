@@ -135,6 +135,10 @@ pub struct EvalArgs {
     /// With `--test-depth-noise`: the fraction of valid depth values dropped.
     #[arg(long, default_value_t = 0.05)]
     pub test_depth_holes: f32,
+    /// One shape classifier per class (that class against everything else) instead of one
+    /// shared by all classes (JointBoost), to compare the two.
+    #[arg(long)]
+    pub shape_per_class: bool,
     /// Descriptor layout the shape classifier may read: `shape-v2` (all 30 values) or
     /// `shape-v1` (its first 22), to compare them on the same segments.
     #[arg(long, default_value = depthprior::scene::shape::SHAPE_LAYOUT)]
@@ -582,10 +586,11 @@ fn train_shapes(
     let mut p = shape_params(a.shape_sized, a.shape_rounds, a.shape_noise_copies);
     p.features = layout_values(&a.shape_layout)?;
     p.depth_noise_k = a.shape_noise_k;
+    p.per_class = a.shape_per_class;
     let samples = shape_samples(data, planes, train_ids, &p);
     let (models, rep) = train_shape(&samples, &p).map_err(|e| format!("training shapes: {e}"))?;
     eprintln!(
-        "  shape: {} segments, examples {:?}, {} shared stumps on {} features, {:.1} s",
+        "  shape: {} segments, examples {:?}, {} stumps on {} features, {:.1} s",
         rep.samples,
         rep.examples,
         rep.stumps,

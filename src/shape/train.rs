@@ -64,6 +64,10 @@ pub struct ShapeTrainParams {
     /// The classifier reads only the first this many descriptor values: [`N_SHAPE`] (layout
     /// `shape-v2`, the default) or [`crate::scene::shape::N_SHAPE_V1`] (`shape-v1`), to compare the two.
     pub features: usize,
+    /// Train one classifier per class (GentleBoost, that class against everything else, the
+    /// same rounds each) instead of one shared by all classes: the comparison issue 12 asks
+    /// for. Off by default: see `docs/accuracy.md` for the measurement.
+    pub per_class: bool,
 }
 
 impl Default for ShapeTrainParams {
@@ -80,6 +84,7 @@ impl Default for ShapeTrainParams {
             depth_noise_k: 0.003,
             hole_fraction: 0.03,
             features: N_SHAPE,
+            per_class: false,
         }
     }
 }
@@ -173,7 +178,7 @@ pub struct ShapeReport {
     pub samples: usize,
     /// Examples per class.
     pub examples: BTreeMap<String, usize>,
-    /// Shared stumps.
+    /// Stumps: shared ones, or with `per_class` the sum over the classes' classifiers.
     pub stumps: usize,
     /// Distinct features the stumps read.
     pub features: usize,
@@ -221,8 +226,26 @@ pub fn train_shape(
     let allowed: Vec<bool> = (0..N_SHAPE)
         .map(|f| f < p.features && (p.sized || !SIZE_FEATURES.contains(&f)))
         .collect();
-    let joint = train_joint(&xs, &labels, &weights, classes.len(), &allowed, &p.joint)?;
-    let mut features: Vec<usize> = joint.stumps.iter().map(|s| s.feature).collect();
+    // The shared classifier, or one per class (each its class against all other samples);
+    // `views[c]` is class c's view.
+    let (views, stumps, mut features) = if p.per_class {
+        let mut views = Vec::new();
+        let (mut stumps, mut features) = (0, Vec::new());
+        for ci in 0..classes.len() {
+            let own: Vec<Option<usize>> =
+                labels.iter().map(|l| (*l == Some(ci)).then_some(0)).collect();
+            let m = train_joint(&xs, &own, &weights, 1, &allowed, &p.joint)?;
+            stumps += m.stumps.len();
+            features.extend(m.stumps.iter().map(|s| s.feature));
+            views.push(m.class_stumps(0));
+        }
+        (views, stumps, features)
+    } else {
+        let joint = train_joint(&xs, &labels, &weights, classes.len(), &allowed, &p.joint)?;
+        let views = (0..classes.len()).map(|ci| joint.class_stumps(ci)).collect();
+        let features = joint.stumps.iter().map(|s| s.feature).collect();
+        (views, joint.stumps.len(), features)
+    };
     features.sort_unstable();
     features.dedup();
     let models = classes
@@ -236,7 +259,7 @@ pub fn train_shape(
                 .collect();
             ShapeModel {
                 class: class.clone(),
-                stumps: joint.class_stumps(ci),
+                stumps: views[ci].clone(),
                 size: Some(size_prior(
                     pos.iter().map(|x| x[LARGEST]),
                     p.category_spread,
@@ -250,7 +273,7 @@ pub fn train_shape(
         ShapeReport {
             samples: samples.len(),
             examples,
-            stumps: joint.stumps.len(),
+            stumps,
             features: features.len(),
         },
     ))
