@@ -260,7 +260,14 @@ pub fn fit_ransac(
         });
     }
     let stride = pts.len().div_ceil(params.score_points.max(1)).max(1);
-    let score_set: Vec<[f32; 3]> = pts.iter().step_by(stride).copied().collect();
+    // The scoring points as three coordinate arrays: the inlier count of a hypothesis, the
+    // loop run `iterations` times, then vectorises (same arithmetic as `Plane::height`).
+    let (mut sx, mut sy, mut sz) = (Vec::new(), Vec::new(), Vec::new());
+    for p in pts.iter().step_by(stride) {
+        sx.push(p[0]);
+        sy.push(p[1]);
+        sz.push(p[2]);
+    }
     let mut rng = SplitMix(params.seed);
     let mut best: Option<(usize, Plane)> = None;
     for _ in 0..params.iterations {
@@ -281,16 +288,21 @@ pub fn fit_ransac(
         if -pl.coeffs[1] < params.min_up_dot {
             continue;
         }
-        let count = score_set
+        let [pa, pb, pc, pd] = pl.coeffs;
+        let count: usize = sx
             .iter()
-            .filter(|p| pl.height(**p).abs() <= params.inlier_dist_m)
-            .count();
+            .zip(&sy)
+            .zip(&sz)
+            .map(|((&x, &y), &z)| {
+                ((pa * x + pb * y + pc * z + pd).abs() <= params.inlier_dist_m) as usize
+            })
+            .sum();
         if best.is_none_or(|(bc, _)| count > bc) {
             best = Some((count, pl));
         }
     }
     let best_count = best.map(|b| b.0).unwrap_or(0);
-    let min_inliers = (params.min_inlier_fraction * score_set.len() as f32).ceil() as usize;
+    let min_inliers = (params.min_inlier_fraction * sx.len() as f32).ceil() as usize;
     let Some((_, pl)) = best.filter(|b| b.0 >= min_inliers.max(3)) else {
         return Err(PlaneError::NoPlane {
             iterations: params.iterations,

@@ -97,16 +97,31 @@ fn upscale(s: &mut Segment, k: usize, width: usize, height: usize) {
         (mh * k).min(height - oy),
     );
     let mut mask = vec![false; fw * fh];
-    for y in 0..fh {
-        for x in 0..fw {
-            mask[y * fw + x] = s.mask[(y / k) * s.mask_width + x / k];
-        }
-    }
+    widen(&s.mask, s.mask_width, k, &mut mask, fw);
     s.pixels = mask.iter().filter(|&&m| m).count();
     s.mask = mask;
     s.mask_origin = (ox, oy);
     s.mask_width = fw;
     s.bbox = crate::geometry::BBox::new(ox as f32, oy as f32, (ox + fw) as f32, (oy + fh) as f32);
+}
+
+/// Fill `out` (`width` columns) with `small` (`sw` columns) scaled up `k` times, each value
+/// covering a `k × k` block (clipped at the right and bottom edges). Row by row, each small row
+/// widened once and copied to the rows below: a per-pixel index with a division and a modulo
+/// was a sixth of the stage's time for the label image.
+fn widen<T: Copy>(small: &[T], sw: usize, k: usize, out: &mut [T], width: usize) {
+    if width == 0 {
+        return;
+    }
+    for (band, src) in out.chunks_mut(k * width).zip(small.chunks(sw.max(1))) {
+        let (first, below) = band.split_at_mut(width);
+        for (dst, &v) in first.chunks_mut(k).zip(src) {
+            dst.fill(v);
+        }
+        for row in below.chunks_mut(width) {
+            row.copy_from_slice(first);
+        }
+    }
 }
 
 /// What depth says about a frame: its support surfaces and the object hypotheses on them.
@@ -160,9 +175,9 @@ impl SceneGeometry {
                     (f.y1 * kf).min(depth.height as f32),
                 );
             }
-            (0..depth.width * depth.height)
-                .map(|i| small_labels[(i / depth.width / k) * d.width + (i % depth.width) / k])
-                .collect()
+            let mut labels = vec![None; depth.width * depth.height];
+            widen(&small_labels, d.width, k, &mut labels, depth.width);
+            labels
         } else {
             small_labels
         };
@@ -191,17 +206,15 @@ pub struct PointCloud {
 impl PointCloud {
     /// Back-project every valid depth pixel through `camera`.
     pub fn new(depth: &Depth, camera: &Camera) -> PointCloud {
-        let points = depth
-            .data
-            .iter()
-            .enumerate()
-            .map(|(i, &z)| {
-                (z > 0.0).then(|| {
-                    let (u, v) = ((i % depth.width) as f32, (i / depth.width) as f32);
-                    camera.backproject(u, v, z)
-                })
-            })
-            .collect();
+        let mut points = Vec::with_capacity(depth.data.len());
+        // Row by row rather than `i % width`, `i / width` per pixel.
+        for (y, row) in depth.data.chunks_exact(depth.width.max(1)).enumerate() {
+            points.extend(
+                row.iter()
+                    .enumerate()
+                    .map(|(x, &z)| (z > 0.0).then(|| camera.backproject(x as f32, y as f32, z))),
+            );
+        }
         PointCloud {
             width: depth.width,
             height: depth.height,
@@ -246,35 +259,36 @@ impl PointIntegrals {
     fn new(c: &PointCloud) -> PointIntegrals {
         let w1 = c.width + 1;
         let mut sums = vec![[0.0f64; 4]; w1 * (c.height + 1)];
-        for y in 0..c.height {
+        if c.width == 0 {
+            return PointIntegrals { w1, sums };
+        }
+        // Each row is its running sum plus the row above: slices of the two rows, no index
+        // arithmetic or bounds checks per pixel.
+        for (y, pts) in c.points.chunks_exact(c.width).enumerate() {
+            let (done, rest) = sums.split_at_mut((y + 1) * w1);
+            let above = &done[y * w1 + 1..];
+            let out = &mut rest[1..w1];
             let mut row = [0.0f64; 4];
-            for x in 0..c.width {
-                if let Some(p) = c.points[y * c.width + x] {
+            for ((s, a), pt) in out.iter_mut().zip(above).zip(pts) {
+                if let Some(p) = pt {
                     row[0] += p[0] as f64;
                     row[1] += p[1] as f64;
                     row[2] += p[2] as f64;
                     row[3] += 1.0;
                 }
-                let above = sums[y * w1 + x + 1];
-                let s = &mut sums[(y + 1) * w1 + x + 1];
                 for k in 0..4 {
-                    s[k] = above[k] + row[k];
+                    s[k] = a[k] + row[k];
                 }
             }
         }
         PointIntegrals { w1, sums }
     }
 
-    /// Mean point and valid count of the box `[x0, x1) × [y0, y1)`.
-    fn mean(&self, x0: usize, y0: usize, x1: usize, y1: usize) -> ([f64; 3], u32) {
+    /// Sums of x, y, z and the valid count over the box `[x0, x1) × [y0, y1)`.
+    fn box_sum(&self, x0: usize, y0: usize, x1: usize, y1: usize) -> [f64; 4] {
         let at = |x: usize, y: usize| self.sums[y * self.w1 + x];
         let (a, b, c, d) = (at(x0, y0), at(x1, y0), at(x0, y1), at(x1, y1));
-        let s = [0, 1, 2, 3].map(|k| d[k] - b[k] - c[k] + a[k]);
-        let n = s[3];
-        if n <= 0.0 {
-            return ([0.0; 3], 0);
-        }
-        ([s[0] / n, s[1] / n, s[2] / n], n.round() as u32)
+        [0, 1, 2, 3].map(|k| d[k] - b[k] - c[k] + a[k])
     }
 
     /// The normal at `(x, y)` (see [`normals`]), `None` where [`normals`] gives none.
@@ -286,14 +300,27 @@ impl PointIntegrals {
             return None;
         }
         let pt = c.points[y * c.width + x]?;
-        let bx = |cx: usize, cy: usize| self.mean(cx - r, cy - r, cx + r + 1, cy + r + 1);
-        let (left, nl) = bx(x - off, y);
-        let (right, nr) = bx(x + off, y);
-        let (up, nu) = bx(x, y - off);
-        let (down, nd) = bx(x, y + off);
-        if nl.min(nr).min(nu).min(nd) < p.min_valid {
+        let bx = |cx: usize, cy: usize| self.box_sum(cx - r, cy - r, cx + r + 1, cy + r + 1);
+        let sums = [
+            bx(x - off, y),
+            bx(x + off, y),
+            bx(x, y - off),
+            bx(x, y + off),
+        ];
+        // The counts first: a box short of valid pixels needs no means (no divisions).
+        let count = |s: &[f64; 4]| if s[3] <= 0.0 { 0 } else { s[3].round() as u32 };
+        if sums.iter().map(count).min().unwrap_or(0) < p.min_valid {
             return None;
         }
+        let mean = |s: [f64; 4]| {
+            let n = s[3];
+            if n <= 0.0 {
+                [0.0; 3]
+            } else {
+                [s[0] / n, s[1] / n, s[2] / n]
+            }
+        };
+        let [left, right, up, down] = sums.map(mean);
         let z = pt[2] as f64;
         let jump = p.max_depth_change as f64 * z;
         if (right[2] - left[2]).abs() > jump || (down[2] - up[2]).abs() > jump {
@@ -341,15 +368,13 @@ pub fn normals(c: &PointCloud, p: &NormalParams) -> Vec<Option<[f32; 3]>> {
 /// [`normals`] there, at the cost of the integral images plus the pixels asked for.
 pub fn normals_where(c: &PointCloud, p: &NormalParams, want: &[bool]) -> Vec<Option<[f32; 3]>> {
     let ii = PointIntegrals::new(c);
-    (0..c.width * c.height)
-        .map(|i| {
-            if want[i] {
-                ii.normal_at(c, p, i % c.width, i / c.width)
-            } else {
-                None
-            }
-        })
-        .collect()
+    let mut out = vec![None; c.width * c.height];
+    for (i, (o, &w)) in out.iter_mut().zip(want).enumerate() {
+        if w {
+            *o = ii.normal_at(c, p, i % c.width, i / c.width);
+        }
+    }
+    out
 }
 
 #[cfg(test)]

@@ -191,27 +191,35 @@ fn components(
             }
         }
     }
+    // A parent's index is never above its child's (`union` hangs the larger root under the
+    // smaller, path halving only skips ahead), so one raster pass turns every parent into the
+    // root, the component's first pixel, without `find`.
+    let root = &mut uf.0;
     let mut size = vec![0u32; w * h];
-    for (i, _) in on.iter().enumerate().filter(|(_, o)| **o) {
-        let r = uf.find(i as u32);
-        size[r as usize] += 1;
+    for i in 0..w * h {
+        if on[i] {
+            let r = root[root[i] as usize];
+            root[i] = r;
+            size[r as usize] += 1;
+        }
     }
     let mut label = vec![NONE; w * h];
-    let mut root_label = vec![NONE; w * h];
     let mut n = 0usize;
     for i in 0..w * h {
         if !on[i] {
             continue;
         }
-        let r = uf.find(i as u32) as usize;
+        let r = root[i] as usize;
         if (size[r] as usize) < min {
             continue;
         }
-        if root_label[r] == NONE {
-            root_label[r] = n as u32;
+        // The root comes first in raster order: it opens the label, the others copy it.
+        label[i] = if r == i {
             n += 1;
-        }
-        label[i] = root_label[r];
+            (n - 1) as u32
+        } else {
+            label[r]
+        };
     }
     (label, n)
 }
@@ -232,15 +240,8 @@ fn quantile(v: &mut [f32], q: f32) -> f32 {
     *x
 }
 
-/// The segment of the pixels `members` (indices into the image), measured.
-fn measure(
-    members: &[u32],
-    kind: SegmentKind,
-    support: usize,
-    cloud: &PointCloud,
-    planes: &[SupportPlane],
-) -> Segment {
-    let w = cloud.width;
+/// Pixel bounds `[x0, y0, x1, y1)` of the pixels `members` of an image `w` wide.
+fn bounds(members: &[u32], w: usize) -> [usize; 4] {
     let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
     for &i in members {
         let (x, y) = (i as usize % w, i as usize / w);
@@ -249,6 +250,25 @@ fn measure(
         x1 = x1.max(x + 1);
         y1 = y1.max(y + 1);
     }
+    [x0, y0, x1, y1]
+}
+
+fn bounds_box([x0, y0, x1, y1]: [usize; 4]) -> BBox {
+    BBox::new(x0 as f32, y0 as f32, x1 as f32, y1 as f32)
+}
+
+/// The segment of the pixels `members` (indices into the image) within `bounds`
+/// ([`bounds`] of them), measured.
+fn measure(
+    members: &[u32],
+    bounds: [usize; 4],
+    kind: SegmentKind,
+    support: usize,
+    cloud: &PointCloud,
+    planes: &[SupportPlane],
+) -> Segment {
+    let w = cloud.width;
+    let [x0, y0, x1, y1] = bounds;
     let mw = x1 - x0;
     let mut mask = vec![false; mw * (y1 - y0)];
     let sp = &planes[support];
@@ -307,7 +327,7 @@ fn measure(
         id: 0,
         kind,
         support,
-        bbox: BBox::new(x0 as f32, y0 as f32, x1 as f32, y1 as f32),
+        bbox: bounds_box(bounds),
         mask_origin: (x0, y0),
         mask_width: mw,
         mask,
@@ -338,15 +358,16 @@ pub fn segment(
     let min_px = ((p.min_pixels as f32 * scale).round() as usize).max(8);
     let min_part = ((p.min_part_pixels as f32 * scale).round() as usize).max(4);
     // Object points and their support: the lowest support they stand in the band above.
+    let hulls: Vec<_> = planes.iter().map(SupportPlane::hull_test).collect();
     let mut support = vec![u8::MAX; n];
-    for (i, pt) in cloud.points.iter().enumerate() {
+    for (s, pt) in support.iter_mut().zip(&cloud.points) {
         let Some(pt) = *pt else { continue };
         let mut best = f32::INFINITY;
-        for (k, sp) in planes.iter().enumerate() {
+        for (k, (sp, hull)) in planes.iter().zip(&hulls).enumerate() {
             let hgt = sp.plane.height(pt);
-            if hgt >= p.min_height_m && hgt <= p.max_height_m && hgt < best && sp.contains(pt) {
+            if hgt >= p.min_height_m && hgt <= p.max_height_m && hgt < best && hull.contains(pt) {
                 best = hgt;
-                support[i] = k as u8;
+                *s = k as u8;
             }
         }
     }
@@ -430,10 +451,11 @@ pub fn segment(
     }
     // Members of components and parts; adjacency of parts.
     let mut comp_members: Vec<Vec<u32>> = vec![Vec::new(); n_coarse];
-    let mut part_ids: Vec<u32> = part.iter().copied().filter(|&l| l != NONE).collect();
-    part_ids.sort_unstable();
-    part_ids.dedup();
-    let n_parts = part_ids.last().map_or(0, |&l| l as usize + 1);
+    let n_parts = part
+        .iter()
+        .filter(|&&l| l != NONE)
+        .max()
+        .map_or(0, |&l| l as usize + 1);
     let mut part_members: Vec<Vec<u32>> = vec![Vec::new(); n_parts];
     let mut part_comp = vec![NONE; n_parts];
     let mut adjacent: Vec<(u32, u32)> = Vec::new();
@@ -469,7 +491,7 @@ pub fn segment(
     for &c in &comps {
         let m = &comp_members[c];
         let sup = support[m[0] as usize] as usize;
-        let seg = measure(m, SegmentKind::Component, sup, cloud, planes);
+        let seg = measure(m, bounds(m, w), SegmentKind::Component, sup, cloud, planes);
         if seg.height_above_support_m >= p.max_height_m - p.ceiling_margin_m {
             dropped[c] = true;
             continue;
@@ -527,11 +549,13 @@ pub fn segment(
             break;
         }
         let sup = support[comp_members[c][0] as usize] as usize;
-        let s = measure(&m, kind, sup, cloud, planes);
-        if out.iter().any(|o| o.bbox.iou(&s.bbox) > p.dedup_iou) {
+        // The box decides a duplicate: measure only the hypotheses kept.
+        let b = bounds(&m, w);
+        let bbox = bounds_box(b);
+        if out.iter().any(|o| o.bbox.iou(&bbox) > p.dedup_iou) {
             continue;
         }
-        out.push(s);
+        out.push(measure(&m, b, kind, sup, cloud, planes));
     }
     out.truncate(p.max_segments);
     for (k, s) in out.iter_mut().enumerate() {

@@ -78,32 +78,22 @@ pub struct SupportPlane {
 impl SupportPlane {
     /// A plane with its inliers, footprint and hull measured on `cloud`.
     pub fn measure(plane: Plane, given: bool, cloud: &PointCloud, p: &SupportParams) -> Self {
+        let (pts, footprint, _) = sampled_inliers(&plane, cloud, p);
+        Self::from_inliers(plane, given, &pts, footprint, p)
+    }
+
+    /// A plane with the inliers [`sampled_inliers`] found for it.
+    fn from_inliers(
+        plane: Plane,
+        given: bool,
+        pts: &[[f32; 3]],
+        footprint: BBox,
+        p: &SupportParams,
+    ) -> Self {
         let axes = plane_axes(&plane);
-        let step = p.step.max(1);
-        let mut pts2 = Vec::new();
-        let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0usize, 0usize);
-        for y in (0..cloud.height).step_by(step) {
-            for x in (0..cloud.width).step_by(step) {
-                let Some(pt) = cloud.points[y * cloud.width + x] else {
-                    continue;
-                };
-                if plane.height(pt).abs() <= p.inlier_dist_m {
-                    pts2.push(project(&axes, pt));
-                    x0 = x0.min(x);
-                    y0 = y0.min(y);
-                    x1 = x1.max(x + 1);
-                    y1 = y1.max(y + 1);
-                }
-            }
-        }
-        let footprint = if pts2.is_empty() {
-            BBox::default()
-        } else {
-            BBox::new(x0 as f32, y0 as f32, x1 as f32, y1 as f32)
-        };
-        let inliers = pts2.len();
+        let inliers = pts.len();
         let hull = if inliers >= 3 {
-            convex_hull(pts2)
+            convex_hull(pts.iter().map(|&q| project(&axes, q)).collect())
         } else {
             Vec::new()
         };
@@ -130,18 +120,104 @@ impl SupportPlane {
         let n = self.hull.len();
         // Inside a counter-clockwise convex polygon: left of (or within the margin right of)
         // every edge.
-        (0..n).all(|i| {
-            let a = self.hull[i];
-            let b = self.hull[(i + 1) % n];
-            let (ex, ey) = (b[0] - a[0], b[1] - a[1]);
-            let len = (ex * ex + ey * ey).sqrt();
-            if len < 1e-9 {
-                return true;
-            }
-            let cross = ex * (q[1] - a[1]) - ey * (q[0] - a[0]);
-            cross / len >= -self.margin_m
-        })
+        (0..n).all(|i| HullEdge::new(self.hull[i], self.hull[(i + 1) % n]).admits(q, self.margin_m))
     }
+
+    /// [`SupportPlane::contains`] with the hull's edges measured once, for testing many points.
+    pub(crate) fn hull_test(&self) -> HullTest<'_> {
+        let n = self.hull.len();
+        HullTest {
+            plane: self,
+            edges: (0..n)
+                .map(|i| HullEdge::new(self.hull[i], self.hull[(i + 1) % n]))
+                .collect(),
+        }
+    }
+}
+
+/// One edge of a hull: its start, direction and length.
+#[derive(Clone, Copy)]
+struct HullEdge {
+    a: [f32; 2],
+    e: [f32; 2],
+    len: f32,
+}
+
+impl HullEdge {
+    fn new(a: [f32; 2], b: [f32; 2]) -> HullEdge {
+        let (ex, ey) = (b[0] - a[0], b[1] - a[1]);
+        HullEdge {
+            a,
+            e: [ex, ey],
+            len: (ex * ex + ey * ey).sqrt(),
+        }
+    }
+
+    /// `q` is left of the edge, or within `margin` right of it (a degenerate edge admits all).
+    fn admits(&self, q: [f32; 2], margin: f32) -> bool {
+        if self.len < 1e-9 {
+            return true;
+        }
+        let cross = self.e[0] * (q[1] - self.a[1]) - self.e[1] * (q[0] - self.a[0]);
+        // A point left of the edge passes any margin ≥ 0 without the division (a non-negative
+        // quotient by a finite length): most points tested lie inside.
+        (cross >= 0.0 && margin >= 0.0 && self.len.is_finite()) || cross / self.len >= -margin
+    }
+}
+
+/// A support plane's [`SupportPlane::contains`], its hull edges measured in advance.
+pub(crate) struct HullTest<'a> {
+    plane: &'a SupportPlane,
+    edges: Vec<HullEdge>,
+}
+
+impl HullTest<'_> {
+    /// The same answer as [`SupportPlane::contains`].
+    pub(crate) fn contains(&self, p: [f32; 3]) -> bool {
+        let sp = self.plane;
+        if sp.hull.len() < 3 {
+            return sp.given;
+        }
+        let q = project(&sp.axes, p);
+        self.edges.iter().all(|e| e.admits(q, sp.margin_m))
+    }
+}
+
+/// The pixels sampled for a plane's inliers (every `step`-th in x and y) within the inlier
+/// distance of `plane`: their points in raster order, the image box of those pixels (empty
+/// when there are none), and how many sampled points have no height (NaN: a non-finite point).
+fn sampled_inliers(
+    plane: &Plane,
+    cloud: &PointCloud,
+    p: &SupportParams,
+) -> (Vec<[f32; 3]>, BBox, usize) {
+    let step = p.step.max(1);
+    let mut pts = Vec::new();
+    let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0usize, 0usize);
+    let mut nan = 0usize;
+    for y in (0..cloud.height).step_by(step) {
+        let row = &cloud.points[y * cloud.width..][..cloud.width];
+        for (x, pt) in row.iter().enumerate().step_by(step) {
+            let Some(pt) = *pt else {
+                continue;
+            };
+            let h = plane.height(pt);
+            nan += h.is_nan() as usize;
+            if h.abs() <= p.inlier_dist_m {
+                pts.push(pt);
+                x0 = x0.min(x);
+                y0 = y0.min(y);
+                x1 = x1.max(x + 1);
+                y1 = y1.max(y + 1);
+            }
+        }
+    }
+    let footprint = if pts.is_empty() {
+        BBox::default()
+    } else {
+        BBox::new(x0 as f32, y0 as f32, x1 as f32, y1 as f32)
+    };
+    (pts, footprint, nan)
 }
 
 /// Two unit axes spanning the plane.
@@ -171,9 +247,32 @@ pub(crate) fn project(axes: &[[f32; 3]; 2], p: [f32; 3]) -> [f32; 2] {
     [d(axes[0]), d(axes[1])]
 }
 
+/// `f32::total_cmp`'s order as an unsigned key (its sign-magnitude to two's-complement trick,
+/// then the sign bit flipped), and back.
+fn order_key(v: f32) -> u32 {
+    let b = v.to_bits() as i32;
+    ((b ^ (((b >> 31) as u32) >> 1) as i32) as u32) ^ 0x8000_0000
+}
+
+fn from_order_key(k: u32) -> f32 {
+    let t = (k ^ 0x8000_0000) as i32;
+    f32::from_bits((t ^ (((t >> 31) as u32) >> 1) as i32) as u32)
+}
+
 /// Andrew's monotone chain, counter-clockwise, collinear points dropped.
-fn convex_hull(mut pts: Vec<[f32; 2]>) -> Vec<[f32; 2]> {
-    pts.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+fn convex_hull(pts: Vec<[f32; 2]>) -> Vec<[f32; 2]> {
+    // Sorted by x then y in `total_cmp` order, as one `u64` key per point: an unstable sort
+    // of integers, several times faster than a stable sort with a two-float comparator, and
+    // the same order (equal keys are bit-identical points).
+    let mut keys: Vec<u64> = pts
+        .iter()
+        .map(|q| (order_key(q[0]) as u64) << 32 | order_key(q[1]) as u64)
+        .collect();
+    keys.sort_unstable();
+    let mut pts: Vec<[f32; 2]> = keys
+        .iter()
+        .map(|&k| [from_order_key((k >> 32) as u32), from_order_key(k as u32)])
+        .collect();
     pts.dedup();
     if pts.len() < 3 {
         return pts;
@@ -222,10 +321,11 @@ pub fn find_support_planes(
         let Ok(fit) = fit_ransac(&rest, camera, &p.ransac) else {
             break;
         };
-        let sp = SupportPlane::measure(fit.plane, false, cloud, p);
+        // The sampled inliers once, for the size test, the test below and the hull.
+        let (inl, footprint, nan) = sampled_inliers(&fit.plane, cloud, p);
         let step = p.step.max(1);
         let needed = p.min_frame_fraction * valid as f32 / (step * step) as f32;
-        if k > 0 && (sp.inliers as f32) < needed {
+        if k > 0 && (inl.len() as f32) < needed {
             break;
         }
         // A later plane nearly parallel to an earlier one and at most `max_raise_m` above it
@@ -238,37 +338,36 @@ pub fn find_support_planes(
         });
         // Nor is a plane most of whose inliers stand on an earlier surface (inside its hull,
         // at most `max_raise_m` above it): a tilted plane through box tops and the wall's foot.
-        let on_earlier = {
-            let (mut n, mut standing) = (0usize, 0usize);
-            for y in (0..cloud.height).step_by(step) {
-                for x in (0..cloud.width).step_by(step) {
-                    let Some(pt) = cloud.points[y * cloud.width + x] else {
-                        continue;
-                    };
-                    if fit.plane.height(pt).abs() > p.inlier_dist_m {
-                        continue;
-                    }
-                    n += 1;
-                    standing += planes.iter().any(|q| {
-                        let h = q.plane.height(pt);
+        let on_earlier = !planes.is_empty() && {
+            let tests: Vec<HullTest> = planes.iter().map(SupportPlane::hull_test).collect();
+            let standing = inl
+                .iter()
+                .filter(|&&pt| {
+                    tests.iter().any(|q| {
+                        let h = q.plane.plane.height(pt);
                         h > p.inlier_dist_m && h <= p.max_raise_m && q.contains(pt)
-                    }) as usize;
-                }
-            }
-            2 * standing > n
+                    })
+                })
+                .count();
+            // A NaN height is not an inlier, yet counted here (it is not beyond the distance).
+            2 * standing > inl.len() + nan
         };
         if raised || on_earlier {
             break;
         }
-        // Remove this plane's inliers before looking for the next.
-        for (i, z) in rest.data.iter_mut().enumerate() {
-            if let Some(pt) = cloud.points[i] {
-                if fit.plane.height(pt).abs() <= p.inlier_dist_m {
-                    *z = 0.0;
+        // Remove this plane's inliers before looking for the next (if there is a next).
+        if k + 1 < p.max_planes {
+            for (z, pt) in rest.data.iter_mut().zip(&cloud.points) {
+                if let Some(pt) = *pt {
+                    if fit.plane.height(pt).abs() <= p.inlier_dist_m {
+                        *z = 0.0;
+                    }
                 }
             }
         }
-        planes.push(sp);
+        planes.push(SupportPlane::from_inliers(
+            fit.plane, false, &inl, footprint, p,
+        ));
     }
     planes
 }
@@ -292,6 +391,82 @@ mod tests {
             .sum::<f32>()
             / 2.0;
         assert!((area - 1.0).abs() < 1e-6, "{area}");
+    }
+
+    /// The `u64` keys sort points exactly as `total_cmp` on x then y does (signed zeros,
+    /// duplicates and both signs included), and the hull is the reference one.
+    #[test]
+    fn keyed_sort_is_the_total_cmp_order() {
+        let mut rng = crate::prior::plane::SplitMix(7);
+        let vals = [0.0f32, -0.0, 1.0, -1.0, 0.5, -2.5, 1e-30, -1e-30, 3e5];
+        let mut pts: Vec<[f32; 2]> = (0..400)
+            .map(|_| [vals[rng.below(vals.len())], vals[rng.below(vals.len())]])
+            .collect();
+        pts.extend((0..400).map(|_| [rng.unit() as f32 - 0.5, rng.unit() as f32 - 0.5]));
+        let mut want = pts.clone();
+        want.sort_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
+        let mut keys: Vec<u64> = pts
+            .iter()
+            .map(|q| (order_key(q[0]) as u64) << 32 | order_key(q[1]) as u64)
+            .collect();
+        keys.sort_unstable();
+        let got: Vec<[f32; 2]> = keys
+            .iter()
+            .map(|&k| [from_order_key((k >> 32) as u32), from_order_key(k as u32)])
+            .collect();
+        let bits = |v: &[[f32; 2]]| -> Vec<[u32; 2]> {
+            v.iter().map(|q| [q[0].to_bits(), q[1].to_bits()]).collect()
+        };
+        assert_eq!(bits(&got), bits(&want));
+    }
+
+    /// The containment test as first written: every edge measured, every quotient taken.
+    fn reference_contains(sp: &SupportPlane, p: [f32; 3]) -> bool {
+        if sp.hull.len() < 3 {
+            return sp.given;
+        }
+        let q = project(&sp.axes, p);
+        let n = sp.hull.len();
+        (0..n).all(|i| {
+            let a = sp.hull[i];
+            let b = sp.hull[(i + 1) % n];
+            let (ex, ey) = (b[0] - a[0], b[1] - a[1]);
+            let len = (ex * ex + ey * ey).sqrt();
+            if len < 1e-9 {
+                return true;
+            }
+            let cross = ex * (q[1] - a[1]) - ey * (q[0] - a[0]);
+            cross / len >= -sp.margin_m
+        })
+    }
+
+    /// Many points against the hull of a table: [`SupportPlane::contains`] and the precomputed
+    /// test answer as the reference does, with a margin, without, and with a negative one.
+    #[test]
+    fn hull_test_agrees_with_contains() {
+        let (depth, cam, _) = crate::prior::plane::tests::table_scene(40.0, 0.6, true);
+        let cloud = PointCloud::new(&depth, &cam);
+        for margin in [0.0f32, 0.03, -0.01] {
+            let params = SupportParams {
+                hull_margin_m: margin,
+                ..SupportParams::default()
+            };
+            let planes = find_support_planes(&depth, &cam, &cloud, None, &params);
+            let sp = &planes[0];
+            let test = sp.hull_test();
+            let mut rng = crate::prior::plane::SplitMix(3);
+            let (mut inside, mut outside) = (0, 0);
+            for pt in cloud.points.iter().flatten() {
+                let j = [0, 1, 2].map(|_| (rng.unit() as f32 - 0.5) * 0.4);
+                let q = [pt[0] + j[0], pt[1] + j[1], pt[2] + j[2]];
+                let c = reference_contains(sp, q);
+                assert_eq!(sp.contains(q), c, "{q:?}");
+                assert_eq!(test.contains(q), c, "{q:?}");
+                inside += c as usize;
+                outside += !c as usize;
+            }
+            assert!(inside > 100 && outside > 100, "{inside} {outside}");
+        }
     }
 
     #[test]
