@@ -232,8 +232,10 @@ pub fn train_shape(
         let mut views = Vec::new();
         let (mut stumps, mut features) = (0, Vec::new());
         for ci in 0..classes.len() {
-            let own: Vec<Option<usize>> =
-                labels.iter().map(|l| (*l == Some(ci)).then_some(0)).collect();
+            let own: Vec<Option<usize>> = labels
+                .iter()
+                .map(|l| (*l == Some(ci)).then_some(0))
+                .collect();
             let m = train_joint(&xs, &own, &weights, 1, &allowed, &p.joint)?;
             stumps += m.stumps.len();
             features.extend(m.stumps.iter().map(|s| s.feature));
@@ -242,7 +244,9 @@ pub fn train_shape(
         (views, stumps, features)
     } else {
         let joint = train_joint(&xs, &labels, &weights, classes.len(), &allowed, &p.joint)?;
-        let views = (0..classes.len()).map(|ci| joint.class_stumps(ci)).collect();
+        let views = (0..classes.len())
+            .map(|ci| joint.class_stumps(ci))
+            .collect();
         let features = joint.stumps.iter().map(|s| s.feature).collect();
         (views, joint.stumps.len(), features)
     };

@@ -104,6 +104,44 @@ fn cuboids_and_cylinders_differ_where_the_descriptor_says() {
     for x in d.iter().map(|x| x.0) {
         assert!(x.iter().all(|v| v.is_finite()));
     }
+    // Layout shape-v2's silhouette values: the synthetic objects are convex, so their masks
+    // fill most of their convex hulls (less where a neighbour occludes one or depth cuts a
+    // rim off; the means measured 0.84 and above) and their centroids sit near the middle of
+    // their boxes.
+    let at = |name: &str| SHAPE_FEATURES.iter().position(|&n| n == name).unwrap();
+    let (solidity, asymmetry) = (at("mask_solidity"), at("mask_asymmetry"));
+    for (x, cuboid) in &d {
+        assert!(
+            x[solidity] > 0.0 && x[solidity] <= 1.0,
+            "solidity {} (cuboid {cuboid})",
+            x[solidity]
+        );
+        assert!(
+            (0.0..=0.5).contains(&x[asymmetry]),
+            "asymmetry {} (cuboid {cuboid})",
+            x[asymmetry]
+        );
+    }
+    for v in [&cub, &cyl] {
+        assert!(
+            mean(v, solidity) > 0.75,
+            "mean solidity {}",
+            mean(v, solidity)
+        );
+        assert!(
+            mean(v, asymmetry) < 0.1,
+            "mean asymmetry {}",
+            mean(v, asymmetry)
+        );
+    }
+    for name in &SHAPE_FEATURES[depthprior::scene::shape::N_SHAPE_V1..] {
+        let k = at(name);
+        eprintln!(
+            "{name}: cuboids {:.3}, cylinders {:.3}",
+            mean(&cub, k),
+            mean(&cyl, k)
+        );
+    }
 }
 
 #[test]
@@ -142,8 +180,8 @@ fn a_tiny_or_depthless_segment_has_no_descriptor() {
 /// Cuboids and cylinders of the synthetic table tops, as two classes: the shape models
 /// trained on frames 0–7 rank the cuboid segments of frames 8–11 above their other segments
 /// for the cuboid class (ROC area ≥ 0.85; the others include the merged segments of touching
-/// and stacked objects, which are background at IoU < 0.5 and partly cuboid; measured 0.874
-/// for cuboids and 0.999 for cylinders with the default training),
+/// and stacked objects, which are background at IoU < 0.5 and partly cuboid; measured 0.864
+/// for cuboids and 0.998 for cylinders with the default training, layout shape-v2),
 /// and likewise for cylinders, on the scale-free descriptor alone.
 #[test]
 fn shape_models_tell_cuboids_from_cylinders_on_new_frames() {
