@@ -342,11 +342,13 @@ pub fn detect(
     let ts = Instant::now();
     let mut warnings = depth_warnings(frame);
     let scene = (params.search != SearchMode::Windows).then(|| {
+        let mut sp = SceneParams::default();
+        sp.segments.split_above_m = split_above_m(registry, &selected);
         Arc::new(SceneGeometry::analyse(
             frame.depth.as_ref(),
             &frame.camera,
             params.floor_plane,
-            &SceneParams::default(),
+            &sp,
         ))
     });
     let has_segments = scene.as_ref().is_some_and(|g| !g.segments.is_empty());
@@ -581,6 +583,23 @@ fn best_segment<'s>(
 /// does for a family's search).
 pub fn check_deadline(params: &DetectParams, start: Instant) -> Result<(), DetectError> {
     crate::window::deadline_or_cancel(params.deadline, params.cancel.as_ref(), start)
+}
+
+/// How large a segment may be before it is also offered as two halves: larger than every
+/// selected model's size prior allows (μ + 3σ, metres), infinite when one has no prior
+/// (then no size is too large for it).
+fn split_above_m(registry: &Registry, selected: &[usize]) -> f32 {
+    if selected.is_empty() {
+        return f32::INFINITY;
+    }
+    selected
+        .iter()
+        .map(|&i| {
+            registry.models[i]
+                .size_prior
+                .map_or(f32::INFINITY, |p| p.mu_m + 3.0 * p.sigma_m)
+        })
+        .fold(0.0f32, f32::max)
 }
 
 #[cfg(test)]

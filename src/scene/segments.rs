@@ -44,6 +44,11 @@ pub struct SegmentParams {
     pub max_segments: usize,
     /// Two hypotheses whose boxes overlap by more than this IoU are one (the first kept).
     pub dedup_iou: f32,
+    /// A component whose larger extent on its support exceeds this, metres, is also offered
+    /// as its two halves, cut across the footprint's principal axis at the median (touching
+    /// objects that neither a depth jump nor a crease separates). Infinite by default: the
+    /// detector sets it from its models' size priors, to what is too large for any of them.
+    pub split_above_m: f32,
     /// Normals for the crease test.
     pub normals: NormalParams,
 }
@@ -66,6 +71,7 @@ impl Default for SegmentParams {
             merge_height_m: 0.03,
             merge_depth_m: 0.08,
             merge_gap_m: 0.15,
+            split_above_m: f32::INFINITY,
             normals: NormalParams::default(),
         }
     }
@@ -80,15 +86,18 @@ pub enum SegmentKind {
     Part,
     /// The union of two adjacent parts of one component.
     Merge,
+    /// One half of a component too large for any class ([`SegmentParams::split_above_m`]).
+    Split,
 }
 
 impl SegmentKind {
-    /// Stable name: `component`, `part`, `merge`.
+    /// Stable name: `component`, `part`, `merge`, `split`.
     pub fn name(self) -> &'static str {
         match self {
             SegmentKind::Component => "component",
             SegmentKind::Part => "part",
             SegmentKind::Merge => "merge",
+            SegmentKind::Split => "split",
         }
     }
 }
@@ -257,6 +266,43 @@ fn bounds_box([x0, y0, x1, y1]: [usize; 4]) -> BBox {
     BBox::new(x0 as f32, y0 as f32, x1 as f32, y1 as f32)
 }
 
+/// The mean of 2D points and the unit direction of their principal axis (of largest spread).
+fn principal_axis(uv: &[[f32; 2]]) -> ([f32; 2], [f32; 2]) {
+    let m = uv.len().max(1) as f32;
+    let mu = uv.iter().map(|q| q[0]).sum::<f32>() / m;
+    let mv = uv.iter().map(|q| q[1]).sum::<f32>() / m;
+    let (mut suu, mut suv, mut svv) = (0.0f32, 0.0f32, 0.0f32);
+    for q in uv {
+        let (a, b) = (q[0] - mu, q[1] - mv);
+        suu += a * a;
+        suv += a * b;
+        svv += b * b;
+    }
+    let theta = 0.5 * (2.0 * suv).atan2(suu - svv);
+    ([mu, mv], [theta.cos(), theta.sin()])
+}
+
+/// The pixels `members` cut in two across the principal axis of their points' footprint on
+/// `sp`, at the median along it (pixels without a point go with neither); `None` when a half
+/// would be empty.
+fn halves(members: &[u32], cloud: &PointCloud, sp: &SupportPlane) -> Option<(Vec<u32>, Vec<u32>)> {
+    let pts: Vec<(u32, [f32; 2])> = members
+        .iter()
+        .filter_map(|&i| cloud.points[i as usize].map(|p| (i, project(&sp.axes, p))))
+        .collect();
+    let uv: Vec<[f32; 2]> = pts.iter().map(|q| q.1).collect();
+    let ([mu, mv], [c, s]) = principal_axis(&uv);
+    let along: Vec<f32> = pts
+        .iter()
+        .map(|(_, q)| c * (q[0] - mu) + s * (q[1] - mv))
+        .collect();
+    let cut = quantile(&mut along.clone(), 0.5);
+    let (a, b): (Vec<_>, Vec<_>) = pts.iter().zip(&along).partition(|(_, &t)| t < cut);
+    let a: Vec<u32> = a.into_iter().map(|(q, _)| q.0).collect();
+    let b: Vec<u32> = b.into_iter().map(|(q, _)| q.0).collect();
+    (!a.is_empty() && !b.is_empty()).then_some((a, b))
+}
+
 /// The segment of the pixels `members` (indices into the image) within `bounds`
 /// ([`bounds`] of them), measured.
 fn measure(
@@ -290,20 +336,7 @@ fn measure(
     let centroid_m = sum.map(|s| (s / n) as f32);
     let height = quantile(&mut heights, 0.98).max(0.0);
     // Principal axes of the footprint on the plane.
-    let m = uv.len().max(1) as f32;
-    let (mu, mv) = (
-        uv.iter().map(|q| q[0]).sum::<f32>() / m,
-        uv.iter().map(|q| q[1]).sum::<f32>() / m,
-    );
-    let (mut suu, mut suv, mut svv) = (0.0f32, 0.0f32, 0.0f32);
-    for q in &uv {
-        let (a, b) = (q[0] - mu, q[1] - mv);
-        suu += a * a;
-        suv += a * b;
-        svv += b * b;
-    }
-    let theta = 0.5 * (2.0 * suv).atan2(suu - svv);
-    let (c, s) = (theta.cos(), theta.sin());
+    let ([mu, mv], [c, s]) = principal_axis(&uv);
     let mut along: Vec<f32> = uv
         .iter()
         .map(|q| c * (q[0] - mu) + s * (q[1] - mv))
@@ -540,6 +573,15 @@ pub fn segment(
                 let mut m = comp_members[comps[a]].clone();
                 m.extend_from_slice(&comp_members[comps[b]]);
                 extra.push((comps[a], m, SegmentKind::Merge));
+            }
+        }
+    }
+    // Components too large for any class: their two halves too.
+    for (k, &c) in comps.iter().enumerate() {
+        if out[k].extent_m[0] > p.split_above_m {
+            if let Some((a, b)) = halves(&comp_members[c], cloud, &planes[out[k].support]) {
+                extra.push((c, a, SegmentKind::Split));
+                extra.push((c, b, SegmentKind::Split));
             }
         }
     }

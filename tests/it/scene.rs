@@ -308,54 +308,99 @@ fn touching_and_stacked_objects_are_found_apart() {
         (Layout::Stacked, 3),
         (Layout::CylinderAgainstBox, 5),
     ] {
-        let (mut n, mut ok) = (0, 0);
-        for i in 0..FRAMES {
-            let f = frame(layout, i);
-            let g = analyse(&f);
-            let w = f.depth.width;
-            for r in &f.relations {
-                let (a, b) = (&f.objects[r.a], &f.objects[r.b]);
-                if a.area < MIN_AREA || b.area < MIN_AREA {
-                    continue;
-                }
-                let (ma, mb) = (object_mask(&f, r.a), object_mask(&f, r.b));
-                let own = |s: &Segment,
-                           o: &depthprior::synth::tabletop::TabletopObject,
-                           mo: &[bool],
-                           mp: &[bool]| {
-                    s.bbox.iou(&o.bbox) >= 0.5 && mask_iou(s, mo, w) > mask_iou(s, mp, w)
-                };
-                let sa: Vec<usize> = g
-                    .segments
-                    .iter()
-                    .filter(|s| own(s, a, &ma, &mb))
-                    .map(|s| s.id)
-                    .collect();
-                let sb: Vec<usize> = g
-                    .segments
-                    .iter()
-                    .filter(|s| own(s, b, &mb, &ma))
-                    .map(|s| s.id)
-                    .collect();
-                let apart = sa.iter().any(|x| sb.iter().any(|y| x != y));
-                n += 1;
-                if apart {
-                    ok += 1;
-                } else {
-                    failures +=
-                        &format!(
-                        "{layout:?} frame {i}: {:?} pair {}+{} (tops {:.3}, {:.3}) not apart: own \
-                         segments {sa:?} / {sb:?}\n{}",
-                        r.kind, r.a, r.b, a.top_height_m, b.top_height_m, describe(&f, &g)
-                    );
-                }
-            }
-        }
+        let (ok, n, why) = pairs_apart(layout, None);
+        failures += &why;
         report += &format!("{layout:?}: {ok}/{n} pairs apart; ");
         short |= ok < floor;
     }
     println!("{report}");
     assert!(!short, "{report}\n{failures}");
+}
+
+/// Issue 11's split hypotheses: with `split_above_m` just above the largest object of each
+/// frame (as the detector sets it from its models' size priors: too large for any class),
+/// a merged pair of touching boxes is also offered as its two halves, so more pairs are
+/// found apart than without (4 of 6), and none is lost.
+#[test]
+fn split_hypotheses_separate_touching_boxes() {
+    let (plain, n, _) = pairs_apart(Layout::Touching, None);
+    let (split, _, why) = pairs_apart(Layout::Touching, Some(1.15));
+    println!("Touching: {plain}/{n} pairs apart without splits, {split}/{n} with");
+    assert!(
+        split > plain,
+        "{split} of {n} with splits, {plain} without\n{why}"
+    );
+}
+
+/// Largest horizontal dimension of a synthetic object, metres.
+fn footprint_m(o: &depthprior::synth::tabletop::TabletopObject) -> f32 {
+    match o.solid {
+        Solid::Cuboid { size, .. } => size[0].max(size[1]),
+        Solid::Cylinder { radius, .. } => 2.0 * radius,
+    }
+}
+
+/// Pairs of `layout`'s frames found apart (see the test above): (apart, pairs, why not).
+/// With `split` = k, each frame is analysed with `split_above_m` = k × its largest object's
+/// footprint.
+fn pairs_apart(layout: Layout, split: Option<f32>) -> (usize, usize, String) {
+    let mut failures = String::new();
+    let (mut n, mut ok) = (0, 0);
+    for i in 0..FRAMES {
+        let f = frame(layout, i);
+        let g = match split {
+            None => analyse(&f),
+            Some(k) => {
+                let mut p = SceneParams::default();
+                p.segments.split_above_m =
+                    k * f.objects.iter().map(footprint_m).fold(0.0, f32::max);
+                SceneGeometry::analyse(Some(&f.depth), &f.camera, None, &p)
+            }
+        };
+        let w = f.depth.width;
+        for r in &f.relations {
+            let (a, b) = (&f.objects[r.a], &f.objects[r.b]);
+            if a.area < MIN_AREA || b.area < MIN_AREA {
+                continue;
+            }
+            let (ma, mb) = (object_mask(&f, r.a), object_mask(&f, r.b));
+            let own = |s: &Segment,
+                       o: &depthprior::synth::tabletop::TabletopObject,
+                       mo: &[bool],
+                       mp: &[bool]| {
+                s.bbox.iou(&o.bbox) >= 0.5 && mask_iou(s, mo, w) > mask_iou(s, mp, w)
+            };
+            let sa: Vec<usize> = g
+                .segments
+                .iter()
+                .filter(|s| own(s, a, &ma, &mb))
+                .map(|s| s.id)
+                .collect();
+            let sb: Vec<usize> = g
+                .segments
+                .iter()
+                .filter(|s| own(s, b, &mb, &ma))
+                .map(|s| s.id)
+                .collect();
+            let apart = sa.iter().any(|x| sb.iter().any(|y| x != y));
+            n += 1;
+            if apart {
+                ok += 1;
+            } else {
+                failures += &format!(
+                    "{layout:?} frame {i}: {:?} pair {}+{} (tops {:.3}, {:.3}) not apart: own \
+                     segments {sa:?} / {sb:?}\n{}",
+                    r.kind,
+                    r.a,
+                    r.b,
+                    a.top_height_m,
+                    b.top_height_m,
+                    describe(&f, &g)
+                );
+            }
+        }
+    }
+    (ok, n, failures)
 }
 
 /// Whether object `k`'s mask touches another object's mask or the image border.
