@@ -342,13 +342,11 @@ pub fn detect(
     let ts = Instant::now();
     let mut warnings = depth_warnings(frame);
     let scene = (params.search != SearchMode::Windows).then(|| {
-        let mut sp = SceneParams::default();
-        sp.segments.split_above_m = split_above_m(registry, &selected);
         Arc::new(SceneGeometry::analyse(
             frame.depth.as_ref(),
             &frame.camera,
             params.floor_plane,
-            &sp,
+            &scene_params(registry, &selected),
         ))
     });
     let has_segments = scene.as_ref().is_some_and(|g| !g.segments.is_empty());
@@ -583,6 +581,14 @@ fn best_segment<'s>(
 /// does for a family's search).
 pub fn check_deadline(params: &DetectParams, start: Instant) -> Result<(), DetectError> {
     crate::window::deadline_or_cancel(params.deadline, params.cancel.as_ref(), start)
+}
+
+/// The scene stage's settings for the selected models (indices into `registry.models`,
+/// resolved): the defaults, with the split limit [`split_above_m`] of these models.
+pub fn scene_params(registry: &Registry, selected: &[usize]) -> SceneParams {
+    let mut sp = SceneParams::default();
+    sp.segments.split_above_m = split_above_m(registry, selected);
+    sp
 }
 
 /// How large a segment may be before it is also offered as two halves: larger than every

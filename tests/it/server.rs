@@ -2012,11 +2012,14 @@ impl TabletopUpload {
             fx: Some(self.camera.fx),
         };
         let d = decode_depth(&self.depth, &spec, &Limits::default()).unwrap();
+        // The scene the detector computes with the test server's models (`state_with`'s).
+        let reg = registry();
+        let all: Vec<usize> = (0..reg.models.len()).collect();
         depthprior::scene::SceneGeometry::analyse(
             Some(&d),
             &self.camera,
             None,
-            &depthprior::scene::SceneParams::default(),
+            &depthprior::detect::scene_params(&reg, &all),
         )
     }
 }
