@@ -225,8 +225,12 @@ fn wants_png(req: &Request) -> Result<bool, ApiError> {
 }
 
 /// Query of `POST /v1/detect`.
+///
+/// Any other query parameter is refused (400 `bad_request`, naming it), as the OpenAPI
+/// document declares only this one: a misspelt `anotate=true` must not pass silently.
 #[derive(Debug, serde::Deserialize, utoipa::IntoParams)]
 #[into_params(parameter_in = Query)]
+#[serde(deny_unknown_fields)]
 pub struct AnnotateQuery {
     /// Return the overlay PNG instead of JSON (also: `Accept: image/png`).
     pub annotate: Option<bool>,

@@ -2298,3 +2298,14 @@ async fn annotated_overlay_tints_the_segments() {
     assert_ne!(regions.get_pixel(x, y), original.get_pixel(x, y));
     assert_ne!(regions, windows);
 }
+
+/// A query parameter `POST /v1/detect` does not have is refused, naming it, not ignored.
+#[tokio::test]
+async fn an_unknown_query_parameter_is_refused_by_name() {
+    let up = tabletop_upload(0);
+    let s = state_with(scene_config(), None).await;
+    let r = call(&s, up.request("/v1/detect?anotate=true", &[])).await;
+    assert_eq!(r.status, StatusCode::BAD_REQUEST);
+    let body = String::from_utf8_lossy(&r.body);
+    assert!(body.contains("anotate"), "{body}");
+}
