@@ -180,6 +180,11 @@ pub struct EvalArgs {
     /// truth in white, as `DIR/<frame>.png`.
     #[arg(long)]
     pub proposals_png: Option<PathBuf>,
+    /// With --proposals: offer a component larger than this (metres, on its support) also as
+    /// its two halves, as the detector does with the limit of its models' size priors
+    /// (0.448 m with the shipped models). Default: no splits.
+    #[arg(long)]
+    pub split_above: Option<f32>,
     /// Where the detector looks: `auto` (regions when depth finds objects on a support
     /// surface, else windows), `regions` or `windows`. Several (comma-separated) evaluate the
     /// same models once per mode, side by side.
@@ -540,10 +545,12 @@ fn registry_of(
     }
     for m in shapes {
         let class = m.class.clone();
+        // As a served shape model: its size Gaussian is the registry's prior.
+        let size = depthprior::model::shape_file::size_prior_of(&m);
         loaded.push(in_memory(
             format!("{class}-shape"),
             &class,
-            None,
+            size,
             ModelBody::Shape(m),
         ));
     }
@@ -677,16 +684,25 @@ fn proposal_report(
     ds: &Dataset,
     data: &TrainingSet,
     png: Option<&std::path::Path>,
+    split_above_m: f32,
 ) -> Result<(), String> {
     use depthprior::eval::proposals::ProposalReport;
     use depthprior::scene::{SceneGeometry, SceneParams};
     let mut rep = ProposalReport::default();
+    let mut params = SceneParams::default();
+    params.segments.split_above_m = split_above_m;
+    let mut splits = 0usize;
     let mut ms = Vec::new();
     let mut planes = 0usize;
     for tf in &data.frames {
         let f = &tf.frame;
-        let g = SceneGeometry::analyse(f.depth.as_ref(), &f.camera, None, &SceneParams::default());
+        let g = SceneGeometry::analyse(f.depth.as_ref(), &f.camera, None, &params);
         ms.push(g.ms);
+        splits += g
+            .segments
+            .iter()
+            .filter(|s| s.kind == depthprior::scene::SegmentKind::Split)
+            .count();
         planes += g.planes.len();
         let boxes: Vec<_> = g.segments.iter().map(|s| s.bbox).collect();
         let gt = gt_of(ds, tf.id);
@@ -713,9 +729,10 @@ fn proposal_report(
         }
     }
     println!(
-        "proposals: {} frames, {:.2} segments/frame, {:.2} planes/frame, scene geometry {:.1} ms/frame (median {:.1})",
+        "proposals: {} frames, {:.2} segments/frame ({} split halves), {:.2} planes/frame, scene geometry {:.1} ms/frame (median {:.1})",
         rep.frames,
         rep.per_frame(),
+        splits,
         planes as f64 / rep.frames.max(1) as f64,
         ms.iter().sum::<f64>() / ms.len().max(1) as f64,
         median(&mut ms)
@@ -772,7 +789,13 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
         support_planes(&ds, &data, a.plane_mask_value)?
     };
     if a.proposals {
-        proposal_report(&ds, &data, a.proposals_png.as_deref())?;
+        let split = a.split_above.unwrap_or(f32::INFINITY);
+        if split.is_nan() || split <= 0.0 {
+            return Err(format!(
+                "--split-above: {split} must be a positive length in metres"
+            ));
+        }
+        proposal_report(&ds, &data, a.proposals_png.as_deref(), split)?;
         if a.models.is_empty() && a.folds.is_none() && a.group_by.is_none() {
             return Ok(());
         }

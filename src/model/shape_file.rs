@@ -37,11 +37,7 @@ pub const MAX_STUMPS: usize = 10_000;
 pub fn from_json(file: &str, v: Value, sha256: String) -> Result<LoadedModel, ModelError> {
     let (name, version) = Ctx { file }.name_and_version(&v)?;
     let model = model_from_json(file, &v)?;
-    let size_prior = model.size.map(|g| SizePrior {
-        dimension: SizeDimension::Width,
-        mu_m: g.mu,
-        sigma_m: g.sigma,
-    });
+    let size_prior = size_prior_of(&model);
     Ok(LoadedModel {
         name,
         class: model.class.clone(),
@@ -52,6 +48,17 @@ pub fn from_json(file: &str, v: Value, sha256: String) -> Result<LoadedModel, Mo
         score_calibration: None,
         score_calibration_no_depth: None,
         body: ModelBody::Shape(model),
+    })
+}
+
+/// The registry's size prior of a shape model: its Gaussian on the segment's
+/// largest dimension, if it has one. The facade reads it to set the split
+/// limit (`detect::scene_params`), so a model built in memory must carry it too.
+pub fn size_prior_of(model: &ShapeModel) -> Option<SizePrior> {
+    model.size.map(|g| SizePrior {
+        dimension: SizeDimension::Width,
+        mu_m: g.mu,
+        sigma_m: g.sigma,
     })
 }
 
