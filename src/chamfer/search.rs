@@ -47,11 +47,20 @@ pub struct ScaledTemplate {
     pub thetas_q: Vec<u8>,
 }
 
-/// Scale `t` to a window of height `h` pixels, keeping at most `max_edgels` distinct pixels.
-pub fn scale_template(t: &Template, h: f32, max_edgels: usize) -> ScaledTemplate {
+/// The window `(width, height)` in pixels of template `t` scaled to height `h`, as
+/// [`scale_template`] makes it.
+pub fn scaled_size(t: &Template, h: f32) -> (usize, usize) {
     let hp = h.round().max(1.0) as usize;
     let wp = (t.aspect * h).round().max(1.0) as usize;
-    let mut seen = std::collections::HashSet::new();
+    (wp, hp)
+}
+
+/// Scale `t` to a window of height `h` pixels, keeping at most `max_edgels` distinct pixels.
+pub fn scale_template(t: &Template, h: f32, max_edgels: usize) -> ScaledTemplate {
+    let (wp, hp) = scaled_size(t, h);
+    // Which window pixels already hold an edgel: a bitset over the window (a few KB) in
+    // place of a hashed set, since this runs for every (template, scale) of every frame.
+    let mut seen = vec![0u64; (wp * hp).div_ceil(64)];
     let mut offsets = Vec::new();
     let mut thetas = Vec::new();
     let n = t.edgels.len();
@@ -67,7 +76,10 @@ pub fn scale_template(t: &Template, h: f32, max_edgels: usize) -> ScaledTemplate
         let e = &t.edgels[k as usize];
         let dx = ((e.u * h).floor() as i64).clamp(0, wp as i64 - 1) as u32;
         let dy = ((e.v * h).floor() as i64).clamp(0, hp as i64 - 1) as u32;
-        if seen.insert((dx, dy)) {
+        let bit = dy as usize * wp + dx as usize;
+        let (word, mask) = (bit / 64, 1u64 << (bit % 64));
+        if seen[word] & mask == 0 {
+            seen[word] |= mask;
             offsets.push((dx, dy));
             thetas.push(e.theta);
         }
@@ -211,13 +223,16 @@ pub fn chamfer_search(
         params.size_prior.unwrap_or(model.size_prior),
         params.prior_form,
     );
+    // The distance bounds depend on the model and the settings only: one table per call.
+    let bounds = BoundTable::new(model, params);
     let results: Vec<(Vec<Candidate>, SearchStats)> = jobs
         .par_iter()
         .map(|&(ti, h)| {
             if check_deadline(params, std::time::Instant::now()).is_err() {
                 return (Vec::new(), SearchStats::default());
             }
-            scan_scale(model, &model.templates[ti], h, feats, cf, &prior, params)
+            let t = &model.templates[ti];
+            scan_scale(model, t, h, feats, cf, &prior, &bounds, params)
         })
         .collect();
     // Jobs started after the deadline were skipped; the facade reports the deadline with the
@@ -294,7 +309,7 @@ struct ScaleCtx<'a> {
     depth: Option<&'a crate::raster::integral::DepthIntegrals>,
     prior: &'a ScalePrior,
     params: &'a SearchParams,
-    bounds: BoundTable,
+    bounds: &'a BoundTable,
     width: usize,
     s_theta: f32,
     focal: f32,
@@ -409,6 +424,7 @@ impl ScaleCtx<'_> {
 /// local maximum is refined by hill-climbing on the half-stride grid around it, as paper 000
 /// suggests ("sampling at a greater frequency in regions where the chamfer distance is
 /// small"). This evaluates about a third of the windows of the fine grid.
+#[allow(clippy::too_many_arguments)]
 fn scan_scale(
     model: &ChamferModel,
     t: &Template,
@@ -416,22 +432,40 @@ fn scan_scale(
     feats: &FrameFeatures,
     cf: &ChamferFeatures,
     prior: &ScalePrior,
+    bounds: &BoundTable,
     params: &SearchParams,
 ) -> (Vec<Candidate>, SearchStats) {
     let frame = feats.frame;
     let (width, height) = (frame.gray.width, frame.gray.height);
     let mp = &model.params;
-    let st = scale_template(t, h, mp.max_edgels);
     let mut stats = SearchStats::default();
-    if st.w > width || st.h > height {
+    let (sw, sh) = scaled_size(t, h);
+    if sw > width || sh > height {
         return (Vec::new(), stats);
     }
     let fine = ((0.5 * mp.stride_frac * h).round() as usize)
         .max(MIN_STRIDE_PX / 2)
         .max(1);
     let step = 2 * fine;
-    let nx = (width - st.w) / step + 1;
-    let ny = (height - st.h) / step + 1;
+    let nx = (width - sw) / step + 1;
+    let ny = (height - sh) / step + 1;
+    // In a region search, only the coarse corners that some region can allow are visited
+    // (`eval` still asks `allows`), in raster order as in the full scan; the others count as
+    // windows outside the regions, as if each had been tested. A scale no region allows
+    // stops here, before the template is scaled.
+    let cells = params
+        .regions
+        .as_ref()
+        .map(|r| r.grid_cells(sw as f32, sh as f32, step, nx, ny));
+    if let Some(cells) = &cells {
+        let skipped = (nx * ny - cells.len()) as u64;
+        stats.windows += skipped;
+        stats.outside_regions += skipped;
+        if cells.is_empty() {
+            return (Vec::new(), stats);
+        }
+    }
+    let st = scale_template(t, h, mp.max_edgels);
     let (s_theta, focal) =
         prior.scale_and_focal(st.w as f32, st.h as f32, frame.camera.fx, frame.camera.fy);
     // The inner γ box as offsets from the window's corner (the same rounding as
@@ -445,9 +479,7 @@ fn scan_scale(
         (None, true) => Some(prior.neutral(s_theta, focal)),
         (_, false) => Some(1.0),
     };
-    let bounds = BoundTable::new(model, params);
     let constant_bound = constant.map(|v| bounds.bound(model, params.min_score, v));
-    let (sw, sh) = (st.w, st.h);
     let ctx = ScaleCtx {
         model,
         st,
@@ -465,9 +497,6 @@ fn scan_scale(
     };
     let mut grid: Vec<f32> = vec![-1.0; nx * ny];
     let mut hits: Vec<(usize, Hit)> = Vec::new();
-    // In a region search, only the coarse corners that some region can allow are visited
-    // (`eval` still asks `allows`), in raster order as in the full scan; the others count as
-    // windows outside the regions, as if each had been tested.
     let mut visit = |cell: usize, stats: &mut SearchStats| {
         let (gx, gy) = (cell % nx, cell / nx);
         if let Some(hit) = ctx.eval(gx * step, gy * step, 0.0, stats) {
@@ -475,12 +504,8 @@ fn scan_scale(
             hits.push((cell, hit));
         }
     };
-    match params.regions.as_ref() {
-        Some(r) => {
-            let cells = r.grid_cells(sw as f32, sh as f32, step, nx, ny);
-            let skipped = (nx * ny - cells.len()) as u64;
-            stats.windows += skipped;
-            stats.outside_regions += skipped;
+    match cells {
+        Some(cells) => {
             for cell in cells {
                 visit(cell, &mut stats);
             }
@@ -770,5 +795,46 @@ mod tests {
             .offsets
             .iter()
             .all(|&(x, y)| (x as usize) < st.w && (y as usize) < st.h));
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+        /// The bitset deduplication keeps the same edgels, in the same order, as a hashed
+        /// set of the pixels seen (the oracle: the first edgel of every pixel, stored order).
+        #[test]
+        fn scaling_keeps_the_first_edgel_of_every_pixel(
+            edgels in prop::collection::vec((0f32..=1.0, 0f32..=1.0, 0f32..3.1), 1..120),
+            aspect in 0.2f32..3.0,
+            h in 1f32..90.0,
+            max_edgels in 1usize..150,
+        ) {
+            let t = Template {
+                id: "t".into(),
+                aspect,
+                model_height_px: 50.0,
+                edgels: edgels.iter().map(|&(u, v, theta)| Edgel { u: u * aspect, v, theta }).collect(),
+                mirrored: false,
+            };
+            let st = scale_template(&t, h, max_edgels);
+            let (wp, hp) = scaled_size(&t, h);
+            prop_assert_eq!((st.w, st.h), (wp, hp));
+            let n = t.edgels.len();
+            let step = if n > max_edgels { n as f32 / max_edgels as f32 } else { 1.0 };
+            let mut seen = std::collections::HashSet::new();
+            let (mut offsets, mut thetas) = (Vec::new(), Vec::new());
+            let mut k = 0.0f32;
+            while (k as usize) < n {
+                let e = &t.edgels[k as usize];
+                let dx = ((e.u * h).floor() as i64).clamp(0, wp as i64 - 1) as u32;
+                let dy = ((e.v * h).floor() as i64).clamp(0, hp as i64 - 1) as u32;
+                if seen.insert((dx, dy)) {
+                    offsets.push((dx, dy));
+                    thetas.push(e.theta);
+                }
+                k += step;
+            }
+            prop_assert_eq!(&st.offsets, &offsets);
+            prop_assert_eq!(&st.thetas, &thetas);
+        }
     }
 }

@@ -12,7 +12,7 @@ use depthprior::dataset::Dataset;
 use depthprior::detect::calibration::{self, ScoreCalibration};
 use depthprior::detect::fusion::combine;
 use depthprior::detect::Fusion;
-use depthprior::detect::{detect, DetectParams, SearchMode};
+use depthprior::detect::{detect, DetectParams, RegionModels, SearchMode};
 use depthprior::eval::plot::{plot_pr_panels, plot_reliability};
 use depthprior::eval::splits::{self, Split, SplitError};
 use depthprior::eval::{
@@ -190,6 +190,12 @@ pub struct EvalArgs {
     /// same models once per mode, side by side.
     #[arg(long, value_delimiter = ',', value_parser = parse_search, default_value = "auto")]
     pub search: Vec<SearchMode>,
+    /// Which models score a region search's segments: `segment-first` (the default, as
+    /// served: a class with a shape model is scored on segments by it alone, its chamfer and
+    /// boosted models search only in the window fallback) or `all` (every model scores the
+    /// segments, and a class's detections are fused).
+    #[arg(long, value_parser = parse_region_models, default_value = "segment-first")]
+    pub region_models: RegionModels,
     /// Keep the window's own box in a region search, rather than its segment's box.
     #[arg(long)]
     pub no_snap: bool,
@@ -212,6 +218,12 @@ pub struct EvalArgs {
 pub fn parse_search(s: &str) -> Result<SearchMode, String> {
     SearchMode::parse(s)
         .ok_or_else(|| format!("--search must be auto, regions or windows (got {s:?})"))
+}
+
+/// `--region-models` values.
+pub fn parse_region_models(s: &str) -> Result<RegionModels, String> {
+    RegionModels::parse(s)
+        .ok_or_else(|| format!("--region-models must be segment-first or all (got {s:?})"))
 }
 
 /// One evaluated configuration.
@@ -923,6 +935,7 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                 snap_to_segment: !a.no_snap,
                 silhouette_chamfer: run.silhouette,
                 require_segment: !a.keep_untied,
+                region_models: a.region_models,
                 ..DetectParams::default()
             };
             // Every model, or every model but the shape ones; never an empty selection

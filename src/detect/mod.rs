@@ -83,6 +83,72 @@ pub struct DetectParams {
     /// segments' own contours, beside the image's edges, and keep the better window of the
     /// two (their union goes through the model's NMS).
     pub silhouette_chamfer: bool,
+    /// Which of the selected models score a region search's segments.
+    pub region_models: RegionModels,
+}
+
+/// Which models score the segments of a region search.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum RegionModels {
+    /// A class that has a model scoring the segments themselves (the shape family,
+    /// [`crate::window::Scorer::scores_segments`]) is scored on segments by those models
+    /// alone; its window models (chamfer, boosted) search only when the frame falls back to
+    /// the window search. A class without such a model (a taught chamfer model, say) uses
+    /// all of its models. Measured better than fusing both families on segments, in
+    /// 5-fold and leave-one-subset-out cross-validation (`docs/accuracy.md`), and several
+    /// times faster.
+    #[default]
+    SegmentFirst,
+    /// Every selected model scores in and around the segments; a class's detections are
+    /// fused.
+    All,
+}
+
+impl RegionModels {
+    /// Stable name: `segment-first`, `all`.
+    pub fn name(self) -> &'static str {
+        match self {
+            RegionModels::SegmentFirst => "segment-first",
+            RegionModels::All => "all",
+        }
+    }
+
+    /// Parse a stable name.
+    pub fn parse(s: &str) -> Option<RegionModels> {
+        match s {
+            "segment-first" => Some(RegionModels::SegmentFirst),
+            "all" => Some(RegionModels::All),
+            _ => None,
+        }
+    }
+}
+
+/// The models of `selected` (indices into `registry.models`) that search a frame in `mode`
+/// under `rule`: all of them, except in a region search under
+/// [`RegionModels::SegmentFirst`], where a class with a segment-scoring model keeps only
+/// those.
+pub fn active_models(
+    registry: &Registry,
+    selected: &[usize],
+    mode: SearchMode,
+    rule: RegionModels,
+) -> Vec<usize> {
+    if mode != SearchMode::Regions || rule == RegionModels::All {
+        return selected.to_vec();
+    }
+    let scores_segments = |i: usize| registry.models[i].body.scorer().scores_segments();
+    let segment_classes: Vec<&str> = selected
+        .iter()
+        .filter(|&&i| scores_segments(i))
+        .map(|&i| registry.models[i].class.as_str())
+        .collect();
+    selected
+        .iter()
+        .copied()
+        .filter(|&i| {
+            scores_segments(i) || !segment_classes.contains(&registry.models[i].class.as_str())
+        })
+        .collect()
 }
 
 /// A detection is tied to the segment whose box it overlaps most, if by at least this IoU.
@@ -153,6 +219,7 @@ impl Default for DetectParams {
             require_segment: true,
             size_priors: BTreeMap::new(),
             silhouette_chamfer: false,
+            region_models: RegionModels::default(),
         }
     }
 }
@@ -331,11 +398,7 @@ pub fn detect(
     check_deadline(params, start)?;
     let t0 = Instant::now();
     let feats = FrameFeatures::new(frame);
-    // Edges once per distinct edge setting of the selected chamfer models, timed here.
-    for &i in &selected {
-        registry.models[i].body.scorer().prepare(&feats);
-    }
-    let features_ms = ms_since(t0);
+    let mut features_ms = ms_since(t0);
     check_deadline(params, start)?;
     // Scene geometry: support planes and the object segments on them, unless the caller asked
     // for the window search. `auto` falls back to windows without segments.
@@ -374,6 +437,15 @@ pub fn detect(
         Arc::new(r)
     });
     let scene_ms = ms_since(ts);
+    // The models that search in this mode; then their per-frame features (edges once per
+    // distinct edge setting of the active chamfer models), timed with the features.
+    let selected = active_models(registry, &selected, mode, params.region_models);
+    let t0 = Instant::now();
+    for &i in &selected {
+        registry.models[i].body.scorer().prepare(&feats);
+    }
+    features_ms += ms_since(t0);
+    check_deadline(params, start)?;
     // The support plane, once per frame for every model that needs one: the caller's, else
     // the scene's largest, else (window search) a RANSAC estimate from depth; reported.
     let needs_plane = params.use_prior

@@ -121,4 +121,8 @@ impl Scorer for ShapeModel {
     fn needs_support_plane(&self) -> bool {
         false
     }
+
+    fn scores_segments(&self) -> bool {
+        true
+    }
 }

@@ -476,4 +476,11 @@ pub trait Scorer: Sync {
     fn scores_edges(&self) -> bool {
         false
     }
+
+    /// Whether the model scores the scene's object segments themselves (their measured
+    /// shape), rather than windows: such a model answers for its class in a region search
+    /// (`detect::RegionModels::SegmentFirst`). Default: no.
+    fn scores_segments(&self) -> bool {
+        false
+    }
 }

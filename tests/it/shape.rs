@@ -301,3 +301,103 @@ fn shape_models_detect_segments_through_the_facade() {
         .detections
         .is_empty());
 }
+
+/// Which models search in each mode (`detect::active_models`): in a region search under the
+/// default `segment-first`, a class with a shape model is scored by it alone, and a class
+/// with only a chamfer model keeps it; `all`, and every window search, keep every model.
+/// Through the facade, no detection of a region search comes from the superseded chamfer
+/// model, and that model does search in the window fallback.
+#[test]
+fn a_class_with_a_shape_model_is_scored_on_segments_by_it_alone() {
+    use depthprior::detect::{active_models, detect, DetectParams, RegionModels, SearchMode};
+    use depthprior::model::{LoadedModel, ModelBody, Registry};
+    let cfg = TabletopConfig::default();
+    let p = ShapeTrainParams::default();
+    let samples: Vec<ShapeSample> = (0..8).flat_map(|i| synth_samples(&cfg, i, &p)).collect();
+    let (models, _) = train_shape(&samples, &p).unwrap();
+    let mut loaded: Vec<LoadedModel> = models
+        .iter()
+        .map(|m| LoadedModel {
+            name: format!("{}-shape", m.class),
+            class: m.class.clone(),
+            version: "t".into(),
+            sha256: String::new(),
+            source: "test".into(),
+            size_prior: depthprior::model::shape_file::size_prior_of(m),
+            score_calibration: None,
+            score_calibration_no_depth: None,
+            body: ModelBody::Shape(m.clone()),
+        })
+        .collect();
+    // A chamfer model for a class that has a shape model, and one for a class without.
+    for (name, class) in [("cuboid-chamfer", "cuboid"), ("square", "square")] {
+        let mut l = crate::server::loaded(name, "1");
+        l.class = class.into();
+        if let ModelBody::Chamfer(c) = &mut l.body {
+            c.class = class.into();
+        }
+        loaded.push(l);
+    }
+    let reg = Registry::from_models(loaded).unwrap();
+    let names = |idx: Vec<usize>| -> Vec<String> {
+        idx.into_iter()
+            .map(|i| reg.models[i].name.clone())
+            .collect()
+    };
+    let all: Vec<usize> = (0..reg.models.len()).collect();
+    let sf = RegionModels::SegmentFirst;
+    assert_eq!(
+        names(active_models(&reg, &all, SearchMode::Regions, sf)),
+        ["cuboid-shape", "cylinder-shape", "square"]
+    );
+    for (mode, rule) in [
+        (SearchMode::Regions, RegionModels::All),
+        (SearchMode::Windows, sf),
+        (SearchMode::Windows, RegionModels::All),
+    ] {
+        assert_eq!(
+            active_models(&reg, &all, mode, rule),
+            all,
+            "{mode:?} {rule:?}"
+        );
+    }
+    // Only the chamfer model of a shape class selected: it searches segments itself.
+    let chamfer_only = vec![reg
+        .models
+        .iter()
+        .position(|m| m.name == "cuboid-chamfer")
+        .unwrap()];
+    assert_eq!(
+        active_models(&reg, &chamfer_only, SearchMode::Regions, sf),
+        chamfer_only
+    );
+    let frame = generate_tabletop(&cfg, 9).to_frame();
+    let params = DetectParams {
+        min_score: 0.01,
+        ..DetectParams::default()
+    };
+    let first = detect(&reg, &[], &frame, &params).unwrap();
+    assert_eq!(first.search, SearchMode::Regions);
+    assert!(first.detections.iter().any(|d| d.model.ends_with("-shape")));
+    assert!(first.detections.iter().all(|d| d.model != "cuboid-chamfer"));
+    // The window fallback runs the chamfer models, and the shape models offer nothing there.
+    let windows = DetectParams {
+        search: SearchMode::Windows,
+        ..params.clone()
+    };
+    let out = detect(&reg, &chamfer_only, &frame, &windows).unwrap();
+    assert!(out.stats.evaluated > 0, "{:?}", out.stats);
+    let every = DetectParams {
+        region_models: RegionModels::All,
+        ..params
+    };
+    // Under `all` the superseded chamfer model scores the segments too.
+    let fused = detect(&reg, &[], &frame, &every).unwrap();
+    assert_eq!(fused.search, SearchMode::Regions);
+    assert!(
+        fused.stats.evaluated > first.stats.evaluated,
+        "{:?} against {:?}",
+        fused.stats,
+        first.stats
+    );
+}
