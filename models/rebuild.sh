@@ -1,26 +1,30 @@
 #!/usr/bin/env bash
 # Rebuild every shipped model in models/ from mosd-learn, deterministically (same data, same
 # files). Three steps:
-#   1. 5-fold frame-level cross-validation of the shipped settings (chamfer models for every
-#      class, a boosted cascade for classes with >= 40 boxes); each model's score calibration
-#      is fitted on its cross-validated detections -> models/score_calibration.json;
-#   2. the same for the shape family (one shared classifier over the object segments, support
-#      planes by RANSAC as a request without a plane gets them) -> models/shape_calibration.json;
+#   1. 5-fold frame-level cross-validation of the window models (chamfer models for every
+#      class, a boosted cascade for classes with >= 40 boxes) in the search where they answer
+#      for a shipped class: the full window search, the fallback for a frame where depth
+#      finds no support surface (`segment-first`, docs/accuracy.md). Each model's score
+#      calibrations, with and without depth, are fitted on its cross-validated detections
+#      -> models/score_calibration.json;
+#   2. the same for the shape family, which scores the object segments (one shared
+#      classifier; support planes by RANSAC as a request without a plane gets them), with
+#      the PR and reliability figures of docs/accuracy.md -> models/shape_calibration.json;
 #   3. build-models on all 45 frames with those settings, embedding the calibrations (the
 #      boosted cascade into models/optional/, which the server loads only when asked).
-# Took 23 min here (2 shared cores; step 2 takes seconds). Usage: models/rebuild.sh [DATASET]
+# Usage: models/rebuild.sh [DATASET]. Time on the 2 shared cores: models/README.md.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${1:-../shared/data/mosd-learn}
 cargo build --release --quiet
 BIN=${CARGO_TARGET_DIR:-target}/release/depthprior
-"$BIN" eval --dataset "$DATA" --folds 5 --boost --compare --depthless \
+"$BIN" eval --dataset "$DATA" --folds 5 --boost --search windows --depthless \
     --fit-score-calibration models/score_calibration.json \
-    --out "${CARGO_TARGET_DIR:-target}/cv_report.json" \
-    --plot docs/pr_cv5.png --reliability-plot docs/reliability_cv5.png
+    --out "${CARGO_TARGET_DIR:-target}/cv_report.json"
 "$BIN" eval --dataset "$DATA" --folds 5 --shape-only --ransac-plane --compare \
     --fit-score-calibration models/shape_calibration.json \
-    --out "${CARGO_TARGET_DIR:-target}/cv_shape_report.json"
+    --out "${CARGO_TARGET_DIR:-target}/cv_shape_report.json" \
+    --plot docs/pr_cv5.png --reliability-plot docs/reliability_cv5.png
 "$BIN" build-models --dataset "$DATA" --out models --families chamfer,shape \
     --score-calibration models/score_calibration.json models/shape_calibration.json
 # The boosted cascade is not loaded by default (docs/speed.md: it was 156 of the 192 ms per

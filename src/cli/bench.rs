@@ -104,6 +104,15 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
             threads: cores,
             params: regions.clone(),
         },
+        // The design before `segment-first`: every model scores the segments.
+        Config {
+            name: "auto (regions), every model on segments",
+            threads: 1,
+            params: DetectParams {
+                region_models: depthprior::detect::RegionModels::All,
+                ..regions.clone()
+            },
+        },
     ];
     let templates: usize = reg
         .models
@@ -153,7 +162,7 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
         let naive = *naive_ms.get_or_insert(med);
         let n = frames.len() as f64;
         println!(
-            "{:<46} threads {:>2}  median {:>8.1} ms  ({:>5.1}x vs naive)  windows/frame {:>9.0}  chamfer evals/frame {:>9.0}  pruned {:>5.1}%  early exits {:>5.1}%",
+            "{:<46} threads {:>2}  median {:>8.1} ms  ({:>5.1}x vs naive)  windows/frame {:>9.0}  evaluated/frame {:>9.0}  pruned {:>5.1}%  early exits {:>5.1}%",
             c.name,
             c.threads,
             med,
