@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use depthprior::detect::{detect, DetectParams, SearchMode};
+use depthprior::detect::{detect, DetectParams, RegionModels, SearchMode};
 use depthprior::model::Registry;
 use depthprior::prior::{PriorForm, SizeDimension, SizePrior};
 
@@ -53,6 +53,11 @@ pub struct DetectArgs {
     /// search).
     #[arg(long, default_value = DetectParams::default().search.name(), value_parser = parse_search)]
     pub search: SearchMode,
+    /// Which models score the segments of a region search: segment-first (a class with a
+    /// shape model is scored by it alone; its chamfer models search only in the window
+    /// fallback) or all (every model; a class's detections are fused).
+    #[arg(long, default_value = DetectParams::default().region_models.name(), value_parser = crate::cli::eval::parse_region_models)]
+    pub region_models: RegionModels,
     /// Keep each detection's own window box instead of snapping it to its segment's box.
     #[arg(long)]
     pub no_snap: bool,
@@ -144,6 +149,7 @@ impl DetectArgs {
                 PriorForm::PeakNormalized
             },
             search: self.search,
+            region_models: self.region_models,
             snap_to_segment: !self.no_snap,
             size_priors: self.size_prior.iter().cloned().collect(),
             ..DetectParams::default()
@@ -220,6 +226,11 @@ mod tests {
         assert!(!a.params().snap_to_segment);
         let e = parse(&["--image", "f.png", "--search", "bogus"]).unwrap_err();
         assert!(e.to_string().contains("auto, regions, windows"), "{e}");
+        assert_eq!(a.params().region_models, RegionModels::SegmentFirst);
+        let a = parse(&["--image", "f.png", "--region-models", "all"]).unwrap();
+        assert_eq!(a.params().region_models, RegionModels::All);
+        let e = parse(&["--image", "f.png", "--region-models", "bogus"]).unwrap_err();
+        assert!(e.to_string().contains("segment-first or all"), "{e}");
     }
 
     #[test]

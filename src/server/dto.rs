@@ -4,7 +4,9 @@
 use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
-use crate::detect::{DetectOutput, DetectParams, DetectWarning, Detection, SearchMode};
+use crate::detect::{
+    DetectOutput, DetectParams, DetectWarning, Detection, RegionModels, SearchMode,
+};
 use crate::geometry::BBox;
 use crate::model::LoadedModel;
 use crate::prior::SizeDimension;
@@ -50,6 +52,10 @@ fn default_search() -> SearchDto {
     DetectParams::default().search.into()
 }
 
+fn default_region_models() -> RegionModelsDto {
+    DetectParams::default().region_models.into()
+}
+
 fn default_snap() -> bool {
     DetectParams::default().snap_to_segment
 }
@@ -78,6 +84,28 @@ impl From<SearchMode> for SearchDto {
             SearchMode::Auto => SearchDto::Auto,
             SearchMode::Regions => SearchDto::Regions,
             SearchMode::Windows => SearchDto::Windows,
+        }
+    }
+}
+
+/// Which models score the object segments of a region search: `segment-first` (a class
+/// with a shape model is scored on segments by it alone; its chamfer and boosted models
+/// search only when the frame falls back to the window search) or `all` (every model scores
+/// the segments, and a class's detections are fused).
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, ToSchema, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum RegionModelsDto {
+    /// A class's segment-scoring (shape) models alone, where it has one.
+    SegmentFirst,
+    /// Every model.
+    All,
+}
+
+impl From<RegionModels> for RegionModelsDto {
+    fn from(m: RegionModels) -> Self {
+        match m {
+            RegionModels::SegmentFirst => RegionModelsDto::SegmentFirst,
+            RegionModels::All => RegionModelsDto::All,
         }
     }
 }
@@ -132,6 +160,10 @@ pub struct ParamsDto {
     /// `invalid_parameter`.
     #[schema(value_type = Option<SearchDto>, default = default_search)]
     pub search: Option<String>,
+    /// Which models score the segments of a region search: `segment-first` or `all` (see
+    /// [`RegionModelsDto`]); any other value is `invalid_parameter`.
+    #[schema(value_type = Option<RegionModelsDto>, default = default_region_models)]
+    pub region_models: Option<String>,
     /// Attach each detection's segment mask (COCO RLE) to `/v1/detect` answers. No effect on
     /// the DeepStack routes.
     #[schema(default = default_masks)]

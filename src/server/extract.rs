@@ -14,7 +14,7 @@ use futures_util::StreamExt;
 
 use super::dto::{DetectJsonRequest, ParamsDto};
 use super::error::{ApiError, ErrorCode};
-use crate::detect::{DetectParams, SearchMode};
+use crate::detect::{DetectParams, RegionModels, SearchMode};
 use crate::geometry::{Camera, PartialCamera, Plane};
 use crate::model::Registry;
 use crate::raster::decode::{decode_depth, decode_image, DecodeError, DepthSpec, Limits};
@@ -115,6 +115,7 @@ const NUMBER_KEYS: &[&str] = &[
 const INT_KEYS: &[&str] = &["max_detections", "timeout_ms"];
 const BOOL_KEYS: &[&str] = &["use_prior", "masks", "snap"];
 const SEARCH_VALUES: &str = "auto, regions, windows";
+const REGION_MODELS_VALUES: &str = "segment-first, all";
 
 fn bad_param(field: &str, msg: impl std::fmt::Display) -> ApiError {
     ApiError::new(ErrorCode::InvalidParameter, format!("{field}: {msg}"))
@@ -146,7 +147,7 @@ fn form_value(key: &str, text: &str) -> Result<Option<serde_json::Value>, ApiErr
         };
     }
     match key {
-        "search" => Ok(Some(Value::String(t.to_string()))),
+        "search" | "region_models" => Ok(Some(Value::String(t.to_string()))),
         "size_prior" => serde_json::from_str::<Value>(t).map(Some).map_err(|e| {
             bad_param(
                 key,
@@ -232,7 +233,7 @@ pub async fn parse_multipart(
             || BOOL_KEYS.contains(&name.as_str())
             || matches!(
                 name.as_str(),
-                "models" | "floor_plane" | "search" | "size_prior"
+                "models" | "floor_plane" | "search" | "region_models" | "size_prior"
             )
             || (kind == RouteKind::DeepStack
                 && matches!(name.as_str(), "min_confidence" | "api_key"));
@@ -608,6 +609,15 @@ impl Resolved {
                 )
             })?,
         };
+        let region_models = match p.region_models.as_deref() {
+            None => defaults.region_models,
+            Some(s) => RegionModels::parse(s.trim()).ok_or_else(|| {
+                bad_param(
+                    "region_models",
+                    format!("must be one of {REGION_MODELS_VALUES} (got {s:?})"),
+                )
+            })?,
+        };
         let size_priors = match &p.size_prior {
             None => std::collections::BTreeMap::new(),
             Some(m) => size_priors(m, registry)?,
@@ -641,6 +651,7 @@ impl Resolved {
                 use_prior: p.use_prior.unwrap_or(defaults.use_prior),
                 floor_plane,
                 search,
+                region_models,
                 snap_to_segment: p.snap.unwrap_or(defaults.snap_to_segment),
                 size_priors,
                 ..defaults

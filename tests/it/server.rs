@@ -507,6 +507,7 @@ pub(crate) struct Call {
     min_score: f32,
     fy: f32,
     depth0: Option<f32>,
+    region_models: depthprior::detect::RegionModels,
 }
 
 /// A detector that records each call and returns one box per model it ran.
@@ -517,6 +518,7 @@ pub(crate) fn recording_detector(calls: Arc<std::sync::Mutex<Vec<Call>>>) -> Det
             min_score: params.min_score,
             fy: frame.camera.fy,
             depth0: frame.depth.as_ref().map(|d| d.at(0, 0)),
+            region_models: params.region_models,
         });
         let ran: Vec<usize> = if models.is_empty() {
             (0..reg.models.len()).collect()
@@ -629,6 +631,35 @@ async fn detect_answer_echoes_the_camera_and_the_warnings() {
     let r = call(&s, on_wall(("search", b"windows"))).await;
     let v = ok_json(&r, "search=windows");
     assert_eq!(v["warnings"], serde_json::json!([]), "present and empty");
+}
+
+/// `region_models` reaches the detector as given, as a form field or in `params`, and its
+/// default is the detector's.
+#[tokio::test]
+async fn region_models_reaches_the_detector() {
+    use depthprior::detect::RegionModels;
+    let (s, calls) = recording_state(registry(), None).await;
+    let img = gray_png(40, 30);
+    for (parts, want) in [
+        (vec![], RegionModels::default()),
+        (
+            vec![("region_models", None, &b"all"[..])],
+            RegionModels::All,
+        ),
+        (
+            vec![(
+                "params",
+                None,
+                &br#"{"region_models": "segment-first"}"#[..],
+            )],
+            RegionModels::SegmentFirst,
+        ),
+    ] {
+        let r = call(&s, image_request("/v1/detect", &img, &parts)).await;
+        assert_eq!(r.status, StatusCode::OK, "{parts:?}");
+        assert_eq!(last_call(&calls).region_models, want);
+    }
+    assert_eq!(RegionModels::default(), RegionModels::SegmentFirst);
 }
 
 #[tokio::test]
@@ -2204,6 +2235,7 @@ async fn window_search_answers_no_planes_and_bad_values_name_the_field() {
 
     for (key, value, needle) in [
         ("search", "bogus", "auto, regions, windows"),
+        ("region_models", "chamfer", "segment-first, all"),
         ("masks", "maybe", "true or false"),
         ("snap", "2", "true or false"),
     ] {
