@@ -682,7 +682,7 @@ fn models_with_different_edge_settings_each_get_their_own_edges() {
 }
 
 /// `../shared/data/mosd-learn`, or `None` (with a message) when it is absent.
-fn mosd_learn() -> Option<depthprior::dataset::Dataset> {
+pub(crate) fn mosd_learn() -> Option<depthprior::dataset::Dataset> {
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../shared/data/mosd-learn");
     if !dir.join("annotations.json").is_file() {
         eprintln!(

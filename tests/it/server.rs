@@ -2341,3 +2341,89 @@ async fn an_unknown_query_parameter_is_refused_by_name() {
     let body = String::from_utf8_lossy(&r.body);
     assert!(body.contains("anotate"), "{body}");
 }
+
+/// A real mosd-learn frame (image, 16-bit depth) through `POST /v1/detect` with the shipped
+/// models: the answer lists the support planes and detections with 3D position, extent and
+/// height above the support, and the overlay (`?annotate=true`) tints each detection's
+/// segment. Skips when `../shared/data` is absent.
+#[tokio::test]
+async fn a_real_frame_answers_in_3d_and_its_overlay_draws_the_segments() {
+    use depthprior::raster::rle::Rle;
+    let Some(ds) = crate::detector::mosd_learn() else {
+        return;
+    };
+    let rec = ds
+        .images
+        .iter()
+        .find(|r| r.file_name.ends_with("learn13.png"))
+        .expect("learn13 in mosd-learn");
+    let dir = ds.root.clone();
+    let rgb = std::fs::read(dir.join(&rec.file_name)).expect("rgb");
+    let depth_name = rec.depth_file.as_ref().expect("a depth file");
+    let depth = std::fs::read(dir.join(depth_name)).expect("depth");
+    let models = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models");
+    let reg = Registry::load_paths(&[models]).expect("shipped models load");
+    let cfg = ServerConfig {
+        max_pixels: ServerConfig::default().max_pixels,
+        ..scene_config()
+    };
+    let s = StateBuilder::new(cfg).registry(reg).build().unwrap();
+    s.warm_up().await.unwrap();
+    let req = |path: &str, extra: &[(&str, Option<&str>, &[u8])]| {
+        let mut parts: Vec<(&str, Option<&str>, &[u8])> = vec![
+            ("image", Some("rgb.png"), &rgb),
+            ("depth", Some("depth.png"), &depth),
+        ];
+        parts.extend_from_slice(extra);
+        mp_request(path, multipart(&parts))
+    };
+    let r = call(&s, req("/v1/detect", &[("masks", None, b"true")])).await;
+    let v = ok_json(&r, "a real frame");
+    assert_eq!(v["search"], "regions", "{v}");
+    assert!(
+        !v["support_planes"].as_array().expect("planes").is_empty(),
+        "{v}"
+    );
+    let dets = v["detections"].as_array().expect("detections");
+    assert!(!dets.is_empty(), "nothing found on {}", rec.file_name);
+    let (w, h) = (rec.width as usize, rec.height as usize);
+    for d in dets {
+        let p = d["position_m"].as_array().expect("position_m");
+        assert_eq!(p.len(), 3, "{d}");
+        let z = p[2].as_f64().unwrap();
+        assert!((0.3..5.0).contains(&z), "depth {z} m: {d}");
+        let e = d["extent_m"].as_array().expect("extent_m");
+        assert!(
+            e.iter()
+                .all(|x| x.as_f64().is_some_and(|x| x > 0.0 && x < 2.0)),
+            "{d}"
+        );
+        assert!(d["height_above_support_m"].as_f64().is_some(), "{d}");
+        assert!(d["segment"].as_u64().is_some(), "{d}");
+    }
+    let r = call(&s, req("/v1/detect?annotate=true", &[])).await;
+    assert_eq!(r.status, StatusCode::OK);
+    assert_eq!(r.headers[header::CONTENT_TYPE], "image/png");
+    let overlay = image::load_from_memory(&r.body).unwrap().to_rgb8();
+    let original = image::load_from_memory(&rgb).unwrap().to_rgb8();
+    assert_eq!(overlay.dimensions(), original.dimensions());
+    // Inside the best detection's segment mask, most pixels are tinted.
+    let m = &dets[0]["mask"];
+    let mask = Rle::from_coco_string(m["counts"].as_str().unwrap(), h, w)
+        .expect("mask decodes")
+        .decode();
+    let inside: Vec<usize> = (0..w * h).filter(|&k| mask[k]).collect();
+    assert!(!inside.is_empty());
+    let changed = inside
+        .iter()
+        .filter(|&&k| {
+            let (x, y) = ((k % w) as u32, (k / w) as u32);
+            overlay.get_pixel(x, y) != original.get_pixel(x, y)
+        })
+        .count();
+    assert!(
+        changed * 2 > inside.len(),
+        "{changed} of {} mask pixels tinted",
+        inside.len()
+    );
+}
