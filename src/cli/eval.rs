@@ -132,6 +132,12 @@ pub struct EvalArgs {
     /// models carry over to a noisier sensor. Training frames are left as they are.
     #[arg(long, default_value_t = 0.0)]
     pub test_depth_noise: f32,
+    /// Drop every test frame's depth where its image has no texture, as a stereo camera does:
+    /// no grey gradient of at least G grey levels per pixel within 3 pixels (a 7×7 block;
+    /// 0 = off). With `--test-depth-noise` for a stereo camera's noise too. Training frames
+    /// are left as they are.
+    #[arg(long, default_value_t = 0.0)]
+    pub test_depth_textureless: f32,
     /// With `--test-depth-noise`: the fraction of valid depth values dropped.
     #[arg(long, default_value_t = 0.05)]
     pub test_depth_holes: f32,
@@ -824,6 +830,33 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
             a.test_depth_holes
         ));
     }
+    if !(a.test_depth_textureless >= 0.0 && a.test_depth_textureless <= 255.0) {
+        return Err(format!(
+            "--test-depth-textureless: a gradient in [0, 255] grey levels per pixel (got {})",
+            a.test_depth_textureless
+        ));
+    }
+    if a.test_depth_textureless > 0.0 {
+        // How much valid depth the stand-in removes, over every frame.
+        let (mut valid, mut kept) = (0usize, 0usize);
+        for tf in &data.frames {
+            if let Some(d) = &tf.frame.depth {
+                let t = depthprior::shape::train::textureless_holes(
+                    d,
+                    &tf.frame.gray,
+                    a.test_depth_textureless,
+                    3,
+                );
+                valid += d.data.iter().filter(|&&z| z > 0.0).count();
+                kept += t.data.iter().filter(|&&z| z > 0.0).count();
+            }
+        }
+        println!(
+            "--test-depth-textureless {}: {:.1} % of the valid depth dropped",
+            a.test_depth_textureless,
+            100.0 * (valid - kept) as f64 / valid.max(1) as f64
+        );
+    }
     let mut runs = runs_of(&a);
     let with_boost = a.boost || a.boost_only || a.ablate_priors;
     let mut modelled: Vec<String> = Vec::new();
@@ -956,15 +989,25 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                         ..tf.frame.clone()
                     };
                     &altered
-                } else if a.test_depth_noise > 0.0 {
+                } else if a.test_depth_noise > 0.0 || a.test_depth_textureless > 0.0 {
+                    use depthprior::shape::train::{noisy_depth, textureless_holes};
                     altered = depthprior::raster::Frame {
                         depth: tf.frame.depth.as_ref().map(|d| {
-                            depthprior::shape::train::noisy_depth(
-                                d,
-                                tf.id ^ 0xD1CE,
-                                a.test_depth_noise,
-                                a.test_depth_holes,
-                            )
+                            let d = if a.test_depth_textureless > 0.0 {
+                                textureless_holes(d, &tf.frame.gray, a.test_depth_textureless, 3)
+                            } else {
+                                d.clone()
+                            };
+                            if a.test_depth_noise > 0.0 {
+                                noisy_depth(
+                                    &d,
+                                    tf.id ^ 0xD1CE,
+                                    a.test_depth_noise,
+                                    a.test_depth_holes,
+                                )
+                            } else {
+                                d
+                            }
                         }),
                         ..tf.frame.clone()
                     };

@@ -11,7 +11,7 @@ use super::ShapeModel;
 use crate::geometry::{BBox, Plane};
 use crate::prior::geometric::Gaussian;
 use crate::prior::plane::SplitMix;
-use crate::raster::{Depth, Frame};
+use crate::raster::{Depth, Frame, Gray};
 use crate::scene::shape::{describe, LARGEST, N_SHAPE, SIZE_FEATURES};
 use crate::scene::{SceneGeometry, SceneParams};
 
@@ -148,6 +148,54 @@ pub fn noisy_depth(depth: &Depth, seed: u64, k: f32, holes: f32) -> Depth {
     Depth {
         width: depth.width,
         height: depth.height,
+        data,
+    }
+}
+
+/// `depth` with the holes a stereo camera leaves where the image has no texture: every
+/// pixel whose grey gradient (|∂x| + |∂y|, central differences, grey levels per pixel) stays
+/// below `min_gradient` over the whole `(2·radius + 1)²` window around it gets no depth, as
+/// block matching finds nothing to match there. A stand-in for a stereo sensor in
+/// evaluation; `gray` must have `depth`'s size (else `depth` is returned unchanged).
+pub fn textureless_holes(depth: &Depth, gray: &Gray, min_gradient: f32, radius: usize) -> Depth {
+    let (w, h) = (depth.width, depth.height);
+    if gray.width != w || gray.height != h || w == 0 || h == 0 {
+        return depth.clone();
+    }
+    let g = |x: usize, y: usize| gray.data[y * w + x];
+    let grad: Vec<f32> = (0..w * h)
+        .map(|k| {
+            let (x, y) = (k % w, k / w);
+            let gx = g((x + 1).min(w - 1), y) - g(x.saturating_sub(1), y);
+            let gy = g(x, (y + 1).min(h - 1)) - g(x, y.saturating_sub(1));
+            0.5 * (gx.abs() + gy.abs())
+        })
+        .collect();
+    // The window maximum, separably: along rows, then along columns.
+    let rows: Vec<f32> = (0..w * h)
+        .map(|k| {
+            let (x, y) = (k % w, k / w);
+            let (x0, x1) = (x.saturating_sub(radius), (x + radius).min(w - 1));
+            grad[y * w + x0..=y * w + x1]
+                .iter()
+                .fold(0.0f32, |m, &v| m.max(v))
+        })
+        .collect();
+    let data = (0..w * h)
+        .map(|k| {
+            let (x, y) = (k % w, k / w);
+            let (y0, y1) = (y.saturating_sub(radius), (y + radius).min(h - 1));
+            let m = (y0..=y1).fold(0.0f32, |m, yy| m.max(rows[yy * w + x]));
+            if m < min_gradient {
+                0.0
+            } else {
+                depth.data[k]
+            }
+        })
+        .collect();
+    Depth {
+        width: w,
+        height: h,
         data,
     }
 }
@@ -299,6 +347,56 @@ pub fn size_prior(v: impl Iterator<Item = f32>, spread: f32) -> Gaussian {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proptest::prelude::*;
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(48))]
+        /// Against the definition, pixel by pixel: a pixel keeps its depth iff some pixel of
+        /// its clipped window has a gradient of at least the threshold.
+        #[test]
+        fn textureless_holes_match_the_windowed_definition(
+            w in 1usize..14,
+            h in 1usize..11,
+            seed in any::<u64>(),
+            t in 0.0f32..40.0,
+            radius in 0usize..4,
+        ) {
+            let mut rng = SplitMix(seed);
+            // Flat patches with a few steps, so that both outcomes occur.
+            let gray = Gray {
+                width: w,
+                height: h,
+                data: (0..w * h)
+                    .map(|_| if rng.unit() < 0.15 { 100.0 * rng.unit() as f32 } else { 50.0 })
+                    .collect(),
+            };
+            let depth = Depth {
+                width: w,
+                height: h,
+                data: (0..w * h).map(|k| 1.0 + k as f32 * 0.01).collect(),
+            };
+            let out = textureless_holes(&depth, &gray, t, radius);
+            let g = |x: i64, y: i64| {
+                let (x, y) = (x.clamp(0, w as i64 - 1), y.clamp(0, h as i64 - 1));
+                gray.data[y as usize * w + x as usize]
+            };
+            for y in 0..h as i64 {
+                for x in 0..w as i64 {
+                    let mut textured = false;
+                    for yy in (y - radius as i64).max(0)..=(y + radius as i64).min(h as i64 - 1) {
+                        for xx in (x - radius as i64).max(0)..=(x + radius as i64).min(w as i64 - 1) {
+                            let gx = g(xx + 1, yy) - g(xx - 1, yy);
+                            let gy = g(xx, yy + 1) - g(xx, yy - 1);
+                            textured |= 0.5 * (gx.abs() + gy.abs()) >= t;
+                        }
+                    }
+                    let k = y as usize * w + x as usize;
+                    let want = if textured { depth.data[k] } else { 0.0 };
+                    prop_assert_eq!(out.data[k], want, "pixel ({}, {})", x, y);
+                }
+            }
+        }
+    }
 
     #[test]
     fn noisy_depth_is_deterministic_with_the_asked_noise_and_holes() {
