@@ -127,6 +127,10 @@ pub struct EvalArgs {
     /// Noise of those copies: σ = K·z² metres, K in m⁻¹.
     #[arg(long, default_value_t = ShapeTrainParams::default().depth_noise_k)]
     pub shape_noise_k: f32,
+    /// The shape models' category spread: each size prior's σ is the examples' spread widened
+    /// in quadrature by this fraction of the mean (`shape::train::CATEGORY_SPREAD`).
+    #[arg(long, default_value_t = ShapeTrainParams::default().category_spread)]
+    pub shape_category_spread: f32,
     /// Add Gaussian noise of σ = K·z² metres to every test frame's depth (K in m⁻¹; a
     /// Kinect's axial noise is about 0.003), with `--test-depth-holes` of it dropped: how the
     /// models carry over to a noisier sensor. Training frames are left as they are.
@@ -612,6 +616,13 @@ fn train_shapes(
     p.features = layout_values(&a.shape_layout)?;
     p.depth_noise_k = a.shape_noise_k;
     p.per_class = a.shape_per_class;
+    if !(a.shape_category_spread.is_finite() && a.shape_category_spread >= 0.0) {
+        return Err(format!(
+            "--shape-category-spread: a fraction ≥ 0 (got {})",
+            a.shape_category_spread
+        ));
+    }
+    p.category_spread = a.shape_category_spread;
     let samples = shape_samples(data, planes, train_ids, &p);
     let (models, rep) = train_shape(&samples, &p).map_err(|e| format!("training shapes: {e}"))?;
     eprintln!(
