@@ -274,3 +274,18 @@ pub fn boost_images(
         })
         .collect()
 }
+
+/// A progress bar on stderr for `total` steps of `phase` (drawn only on a terminal, so logs
+/// and CI output stay plain), in the style of `train`'s bars.
+pub fn progress_bar(phase: &str, total: u64) -> indicatif::ProgressBar {
+    let b = indicatif::ProgressBar::new(total);
+    b.set_style(
+        indicatif::ProgressStyle::with_template(
+            "{prefix:>10} [{bar:40}] {pos}/{len} {elapsed_precise}",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+        .progress_chars("=> "),
+    );
+    b.set_prefix(phase.to_string());
+    b
+}

@@ -893,19 +893,22 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                 ..BuildOptions::default()
             };
             let mut out = Vec::new();
+            let bar = super::common::progress_bar("train", cv.len() as u64);
             for (si, split) in cv.iter().enumerate() {
                 let train = &split.train;
                 // A class without a box in the training frames gets no model in this split,
                 // so no detection.
                 let classes = data.classes_in(train);
-                eprintln!(
-                    "split {}/{} ({}): {} train frames, {} test frames",
-                    si + 1,
-                    cv.len(),
-                    split.name,
-                    train.len(),
-                    split.test.len()
-                );
+                bar.suspend(|| {
+                    eprintln!(
+                        "split {}/{} ({}): {} train frames, {} test frames",
+                        si + 1,
+                        cv.len(),
+                        split.name,
+                        train.len(),
+                        split.test.len()
+                    )
+                });
                 let models = if a.boost_only || a.ablate_priors || a.shape_only {
                     Vec::new()
                 } else {
@@ -922,7 +925,9 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                     Vec::new()
                 };
                 out.push((split.test.clone(), registry_of(models, boosted, shapes)?));
+                bar.inc(1);
             }
+            bar.finish_and_clear();
             out
         }
         None => {
@@ -935,6 +940,9 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
             )]
         }
     };
+    // One step per (run, test frame) detection.
+    let steps: usize = splits.iter().map(|(t, _)| t.len() * runs.len()).sum();
+    let bar = super::common::progress_bar("detect", steps as u64);
     for (fold_no, (test, mut reg)) in splits.into_iter().enumerate() {
         override_models(&mut reg, &a);
         if a.ablate_priors {
@@ -1032,6 +1040,7 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                 };
                 let t = Instant::now();
                 let out = detect(&reg, &selected, frame, &params).map_err(|e| e.to_string())?;
+                bar.inc(1);
                 run.ms.push(t.elapsed().as_secs_f64() * 1e3);
                 run.frames.push(TaggedFrame {
                     fold,
@@ -1056,6 +1065,7 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
             }
         }
     }
+    bar.finish_and_clear();
     modelled.sort();
     let mut docs = Vec::new();
     let mut reports = Vec::new();
