@@ -5,7 +5,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use clap::{Args, ValueEnum};
-use depthprior::detect::{DetectParams, SearchMode};
+use depthprior::detect::{DetectParams, RegionModels, SearchMode};
 use depthprior::engine::Engine;
 use depthprior::ros2::{self, NodeConfig, Qos, Reliability, Topics};
 
@@ -125,6 +125,10 @@ pub struct Ros2Args {
     /// Where to look: auto, regions or windows (as `detect --search`).
     #[arg(long, env = "DEPTHPRIOR_SEARCH", default_value = DetectParams::default().search.name(), value_parser = parse_search)]
     pub search: SearchMode,
+    /// Which models score the segments of a region search: segment-first or all (as
+    /// `detect --region-models`).
+    #[arg(long, env = "DEPTHPRIOR_REGION_MODELS", default_value = DetectParams::default().region_models.name(), value_parser = crate::cli::eval::parse_region_models)]
+    pub region_models: RegionModels,
 }
 
 fn parse_search(s: &str) -> Result<SearchMode, String> {
@@ -184,6 +188,7 @@ impl Ros2Args {
                 min_score: self.min_score,
                 max_detections: self.max_detections,
                 search: self.search,
+                region_models: self.region_models,
                 ..DetectParams::default()
             },
         })
