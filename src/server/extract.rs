@@ -117,6 +117,22 @@ const BOOL_KEYS: &[&str] = &["use_prior", "masks", "snap"];
 const SEARCH_VALUES: &str = "auto, regions, windows";
 const REGION_MODELS_VALUES: &str = "segment-first, all";
 
+/// A parameter that takes one of a few names (`values`, listed in the error): `None` when
+/// absent, else the parsed value or `invalid_parameter` naming the field.
+fn named_choice<T>(
+    field: &str,
+    given: Option<&str>,
+    values: &str,
+    parse: fn(&str) -> Option<T>,
+) -> Result<Option<T>, ApiError> {
+    given
+        .map(|s| {
+            parse(s.trim())
+                .ok_or_else(|| bad_param(field, format!("must be one of {values} (got {s:?})")))
+        })
+        .transpose()
+}
+
 fn bad_param(field: &str, msg: impl std::fmt::Display) -> ApiError {
     ApiError::new(ErrorCode::InvalidParameter, format!("{field}: {msg}"))
 }
@@ -600,24 +616,20 @@ impl Resolved {
                 ))
             }
         };
-        let search = match p.search.as_deref() {
-            None => defaults.search,
-            Some(s) => SearchMode::parse(s.trim()).ok_or_else(|| {
-                bad_param(
-                    "search",
-                    format!("must be one of {SEARCH_VALUES} (got {s:?})"),
-                )
-            })?,
-        };
-        let region_models = match p.region_models.as_deref() {
-            None => defaults.region_models,
-            Some(s) => RegionModels::parse(s.trim()).ok_or_else(|| {
-                bad_param(
-                    "region_models",
-                    format!("must be one of {REGION_MODELS_VALUES} (got {s:?})"),
-                )
-            })?,
-        };
+        let search = named_choice(
+            "search",
+            p.search.as_deref(),
+            SEARCH_VALUES,
+            SearchMode::parse,
+        )?
+        .unwrap_or(defaults.search);
+        let region_models = named_choice(
+            "region_models",
+            p.region_models.as_deref(),
+            REGION_MODELS_VALUES,
+            RegionModels::parse,
+        )?
+        .unwrap_or(defaults.region_models);
         let size_priors = match &p.size_prior {
             None => std::collections::BTreeMap::new(),
             Some(m) => size_priors(m, registry)?,
