@@ -150,6 +150,7 @@ fn synthetic_model() -> BoostModel {
         },
         measure: MeasureParams::default(),
         switches: PriorSwitches::ALL,
+        layout: depthprior::boost::features::PoolLayout::V1,
     }
 }
 

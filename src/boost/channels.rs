@@ -38,6 +38,7 @@
 use rustfft::num_complex::Complex;
 use rustfft::FftPlanner;
 
+use super::depth_channels::{depth_maps, DepthMaps, DepthSource, DEPTH_HOG_BINS, NORMAL_BINS};
 use crate::raster::Gray;
 
 /// Number of Gabor scales.
@@ -77,6 +78,25 @@ pub enum ChannelId {
     },
     /// Total gradient magnitude (the HOG normaliser).
     GradMag,
+    /// Pixels with a surface normal (`pool-v2`; [`super::depth_channels`]): the normaliser
+    /// of the normal, height and depth channels.
+    DepthValid,
+    /// Surface normals falling into bin `bin` (0..[`NORMAL_BINS`]).
+    Normal {
+        /// 0..9.
+        bin: u8,
+    },
+    /// Depth slope falling into orientation bin `bin` (0..[`DEPTH_HOG_BINS`]).
+    DepthHog {
+        /// 0..9.
+        bin: u8,
+    },
+    /// Total depth slope (the depth HOG's normaliser).
+    DepthSlope,
+    /// Height above the support plane, metres.
+    Height,
+    /// Depth, metres.
+    DepthZ,
 }
 
 impl ChannelId {
@@ -90,7 +110,32 @@ impl ChannelId {
 
     /// Whether features of this channel need the table of squares (for a std).
     pub fn needs_squares(&self) -> bool {
-        matches!(self, ChannelId::Grey | ChannelId::Gabor { .. })
+        matches!(
+            self,
+            ChannelId::Grey | ChannelId::Gabor { .. } | ChannelId::Height
+        )
+    }
+
+    /// Whether the channel is computed from depth (`pool-v2`).
+    pub fn is_depth(&self) -> bool {
+        matches!(
+            self,
+            ChannelId::DepthValid
+                | ChannelId::Normal { .. }
+                | ChannelId::DepthHog { .. }
+                | ChannelId::DepthSlope
+                | ChannelId::Height
+                | ChannelId::DepthZ
+        )
+    }
+
+    /// Every depth channel of `pool-v2`, in a fixed order.
+    pub fn all_depth() -> Vec<ChannelId> {
+        let mut v = vec![ChannelId::DepthValid];
+        v.extend((0..NORMAL_BINS as u8).map(|bin| ChannelId::Normal { bin }));
+        v.extend((0..DEPTH_HOG_BINS as u8).map(|bin| ChannelId::DepthHog { bin }));
+        v.extend([ChannelId::DepthSlope, ChannelId::Height, ChannelId::DepthZ]);
+        v
     }
 
     /// Every channel of the pool, in a fixed order.
@@ -275,6 +320,9 @@ pub struct ChannelSet {
     /// The full-resolution windows the tables can score: the whole frame, or the part given
     /// to [`ChannelSet::compute_within`].
     pub covers: Rect,
+    /// Focal length along x of the depth channels' camera, pixels (0 without depth): the
+    /// relative-depth features measure a window's width in metres with it.
+    pub fx: f32,
 }
 
 /// A float raster used internally (one pyramid level or one channel).
@@ -530,10 +578,41 @@ impl ChannelSet {
     /// reaches beyond the margin (the FFT convolution wraps around the crop, as it wraps
     /// around the frame), and the region search uses this to skip most of the frame.
     pub fn compute_within(gray: &Gray, ids: &[ChannelId], within: Option<Rect>) -> ChannelSet {
+        ChannelSet::compute_full(gray, None, ids, within)
+    }
+
+    /// As [`ChannelSet::compute_within`], with the depth channels of `pool-v2` computed from
+    /// `depth` (on the whole frame, then cropped like the others: exact in a region search).
+    /// Without depth, every depth channel is zero: no pixel has a normal, so the depth
+    /// features of every window take their no-depth values.
+    pub fn compute_full(
+        gray: &Gray,
+        depth: Option<&DepthSource>,
+        ids: &[ChannelId],
+        within: Option<Rect>,
+    ) -> ChannelSet {
         let mut ids: Vec<ChannelId> = ids.to_vec();
         if ids.iter().any(|c| matches!(c, ChannelId::Hog { .. })) {
             ids.push(ChannelId::GradMag);
         }
+        if ids.iter().any(|c| matches!(c, ChannelId::DepthHog { .. })) {
+            ids.push(ChannelId::DepthSlope);
+        }
+        if ids.iter().any(|c| {
+            matches!(
+                c,
+                ChannelId::Normal { .. } | ChannelId::Height | ChannelId::DepthZ
+            )
+        }) {
+            ids.push(ChannelId::DepthValid);
+        }
+        let maps: Option<DepthMaps> = ids.iter().any(|c| c.is_depth()).then(|| match depth {
+            Some(src) if src.depth.width == gray.width && src.depth.height == gray.height => {
+                depth_maps(src)
+            }
+            _ => DepthMaps::empty(gray.width, gray.height),
+        });
+        let fx = depth.map_or(0.0, |d| d.camera.fx);
         ids.sort();
         ids.dedup();
         let (w, h) = (gray.width, gray.height);
@@ -615,6 +694,12 @@ impl ChannelSet {
                     let (mag, _) = grads.as_ref().expect("computed when HOG requested");
                     (local, mag.clone())
                 }
+                depth_id => {
+                    let m = maps
+                        .as_ref()
+                        .expect("computed when a depth channel is requested");
+                    (local, depth_channel(m, depth_id, local))
+                }
             };
             let (cw, ch) = (part.x1 - part.x0, part.y1 - part.y0);
             let ti = std::time::Instant::now();
@@ -637,6 +722,7 @@ impl ChannelSet {
             level_sizes,
             integrals_ms,
             covers,
+            fx,
         }
     }
 
@@ -652,6 +738,31 @@ impl ChannelSet {
     pub fn index_of(&self, id: ChannelId) -> Option<usize> {
         self.tables.binary_search_by(|t| t.id.cmp(&id)).ok()
     }
+}
+
+/// The values of depth channel `id` on the part `r` of the frame (full resolution).
+fn depth_channel(m: &DepthMaps, id: ChannelId, r: Rect) -> Vec<f32> {
+    let mut v = Vec::with_capacity(r.area());
+    for y in r.y0..r.y1 {
+        for i in y * m.width + r.x0..y * m.width + r.x1 {
+            v.push(match id {
+                ChannelId::DepthValid => m.valid[i],
+                ChannelId::Normal { bin } => (m.normal_bin[i] == bin) as u8 as f32,
+                ChannelId::DepthHog { bin } => {
+                    if m.slope_bin[i] == bin {
+                        m.slope[i]
+                    } else {
+                        0.0
+                    }
+                }
+                ChannelId::DepthSlope => m.slope[i],
+                ChannelId::Height => m.height_m[i],
+                ChannelId::DepthZ => m.z[i],
+                _ => unreachable!("not a depth channel: {id:?}"),
+            });
+        }
+    }
+    v
 }
 
 /// The Gabor magnitude image of `(k, o)` on pyramid level `k / 2` of `gray`, computed as a

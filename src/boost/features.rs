@@ -1,19 +1,87 @@
-//! The 4116-feature pool: 21 patches (1×1, 2×2 and 4×4 grids of the window) × 196 features
-//! (grey mean and std; mean and std of 64 Gabor magnitudes; 66 HOG bins).
+//! The feature pool. Layout `pool-v1` is paper 001's 4116 features: 21 patches (1×1, 2×2
+//! and 4×4 grids of the window) × 196 features (grey mean and std; mean and std of 64 Gabor
+//! magnitudes; 66 HOG bins). Layout `pool-v2` appends 21 × 22 depth-shape features
+//! ([`super::depth_channels`]), so a `pool-v1` index means the same feature in both.
 //!
-//! Feature index layout: `f = patch · 196 + slot`; patch 0 is the whole window, 1..5 the 2×2
-//! grid, 5..21 the 4×4 grid, each grid row-major. Slots: 0 grey mean, 1 grey std,
-//! `2 + 2·(8·scale + orientation) + {0 mean, 1 std}` Gabor, `130 + b` HOG bin `b` in the
-//! concatenation of the 9-, 12-, 18- and 27-bin histograms.
+//! Feature index layout: `f = patch · 196 + slot` for `f < 4116`; patch 0 is the whole
+//! window, 1..5 the 2×2 grid, 5..21 the 4×4 grid, each grid row-major. Slots: 0 grey mean,
+//! 1 grey std, `2 + 2·(8·scale + orientation) + {0 mean, 1 std}` Gabor, `130 + b` HOG bin `b`
+//! in the concatenation of the 9-, 12-, 18- and 27-bin histograms.
+//!
+//! `pool-v2`: `f = 4116 + patch · 22 + slot`. Slots: `0..9` the fraction of the patch's
+//! normals in normal bin `slot` (8 directions, then facing the camera); `9..18` depth-HOG bin
+//! `slot − 9` over the patch's total depth slope; 18 and 19 the mean and std of the height
+//! above the support plane over the pixels with a normal; 20 the patch's mean depth minus the
+//! window's, in units of the window's width in metres (negative: nearer than the window); 21
+//! the fraction of the patch's pixels with a normal. A patch without any normal reads 0 for
+//! every depth feature.
 
 use super::channels::{ChannelId, ChannelSet, Rect, HOG_BIN_COUNTS, HOG_EPS};
+use super::depth_channels::{DEPTH_HOG_BINS, NORMAL_BINS};
 
 /// Patches per window.
 pub const N_PATCHES: usize = 21;
 /// Features per patch.
 pub const PER_PATCH: usize = 196;
-/// Size of the pool.
+/// Size of the pool of layout `pool-v1` (paper 001's).
 pub const N_FEATURES: usize = N_PATCHES * PER_PATCH;
+/// Depth-shape features per patch in `pool-v2`.
+pub const DEPTH_PER_PATCH: usize = NORMAL_BINS + DEPTH_HOG_BINS + 4;
+/// Size of the pool of layout `pool-v2`.
+pub const N_FEATURES_V2: usize = N_FEATURES + N_PATCHES * DEPTH_PER_PATCH;
+/// Regulariser of the depth fractions, per pixel: a patch's normal-bin value is
+/// `S_b / (S_valid + DEPTH_EPS · n)`, its depth-HOG value `S_b / (S_slope + DEPTH_EPS · n)`.
+pub const DEPTH_EPS: f64 = 0.01;
+
+/// Which features a boosted model's indices refer to (its file's `feature_layout`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
+pub enum PoolLayout {
+    /// Paper 001's 4116 image features. Files without a `feature_layout` are this.
+    #[default]
+    V1,
+    /// `pool-v1` followed by the 462 depth-shape features.
+    V2,
+}
+
+impl PoolLayout {
+    /// Every layout, oldest first.
+    pub const ALL: [PoolLayout; 2] = [PoolLayout::V1, PoolLayout::V2];
+
+    /// The name a model file gives.
+    pub fn name(self) -> &'static str {
+        match self {
+            PoolLayout::V1 => "pool-v1",
+            PoolLayout::V2 => "pool-v2",
+        }
+    }
+
+    /// The layout of a name, if known.
+    pub fn parse(s: &str) -> Option<PoolLayout> {
+        PoolLayout::ALL.into_iter().find(|l| l.name() == s)
+    }
+
+    /// The names of every layout, for error messages.
+    pub fn names() -> String {
+        PoolLayout::ALL.map(|l| l.name()).join(", ")
+    }
+
+    /// Features in the pool.
+    pub fn n_features(self) -> usize {
+        match self {
+            PoolLayout::V1 => N_FEATURES,
+            PoolLayout::V2 => N_FEATURES_V2,
+        }
+    }
+
+    /// Every channel the pool reads.
+    pub fn channels(self) -> Vec<ChannelId> {
+        let mut v = ChannelId::all();
+        if self == PoolLayout::V2 {
+            v.extend(ChannelId::all_depth());
+        }
+        v
+    }
+}
 
 /// Which statistic of which channel a feature is.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -24,6 +92,26 @@ pub enum Stat {
     Std,
     /// HOG bin: patch sum of the bin channel over the patch sum of gradient magnitude.
     HogFraction,
+    /// Normal bin: patch sum of the bin over the patch's pixels with a normal.
+    NormalFraction,
+    /// Depth-HOG bin: patch sum of the bin over the patch's total depth slope.
+    DepthHogFraction,
+    /// Mean of the channel over the patch's pixels with a normal.
+    ValidMean,
+    /// Standard deviation of the channel over the patch's pixels with a normal.
+    ValidStd,
+    /// Patch mean depth minus the window's, over the window's width in metres.
+    RelDepth,
+    /// Fraction of the patch's pixels with a normal.
+    ValidFraction,
+}
+
+impl std::str::FromStr for PoolLayout {
+    type Err = String;
+
+    fn from_str(s: &str) -> Result<PoolLayout, String> {
+        PoolLayout::parse(s).ok_or_else(|| format!("one of {} (got {s:?})", PoolLayout::names()))
+    }
 }
 
 /// A decoded feature index.
@@ -41,9 +129,31 @@ impl FeatureSpec {
     /// Decode feature `f`.
     ///
     /// # Panics
-    /// If `f >= N_FEATURES` (programmer error: model files are validated on load).
+    /// If `f >= N_FEATURES_V2` (programmer error: model files are validated on load).
     pub fn decode(f: usize) -> FeatureSpec {
-        assert!(f < N_FEATURES, "feature index {f} out of range");
+        assert!(f < N_FEATURES_V2, "feature index {f} out of range");
+        if f >= N_FEATURES {
+            let g = f - N_FEATURES;
+            let slot = g % DEPTH_PER_PATCH;
+            let (channel, stat) = match slot {
+                s if s < NORMAL_BINS => (ChannelId::Normal { bin: s as u8 }, Stat::NormalFraction),
+                s if s < NORMAL_BINS + DEPTH_HOG_BINS => (
+                    ChannelId::DepthHog {
+                        bin: (s - NORMAL_BINS) as u8,
+                    },
+                    Stat::DepthHogFraction,
+                ),
+                18 => (ChannelId::Height, Stat::ValidMean),
+                19 => (ChannelId::Height, Stat::ValidStd),
+                20 => (ChannelId::DepthZ, Stat::RelDepth),
+                _ => (ChannelId::DepthValid, Stat::ValidFraction),
+            };
+            return FeatureSpec {
+                patch: g / DEPTH_PER_PATCH,
+                channel,
+                stat,
+            };
+        }
         let patch = f / PER_PATCH;
         let slot = f % PER_PATCH;
         let (channel, stat) = match slot {
@@ -131,10 +241,13 @@ impl BoundFeature {
     pub fn bind(f: usize, set: &ChannelSet) -> Option<BoundFeature> {
         let spec = FeatureSpec::decode(f);
         let table = set.index_of(spec.channel)?;
-        let norm = if spec.stat == Stat::HogFraction {
-            set.index_of(ChannelId::GradMag)?
-        } else {
-            0
+        let norm = match spec.stat {
+            Stat::HogFraction => set.index_of(ChannelId::GradMag)?,
+            Stat::DepthHogFraction => set.index_of(ChannelId::DepthSlope)?,
+            Stat::NormalFraction | Stat::ValidMean | Stat::ValidStd | Stat::RelDepth => {
+                set.index_of(ChannelId::DepthValid)?
+            }
+            Stat::Mean | Stat::Std | Stat::ValidFraction => 0,
         };
         Some(BoundFeature {
             patch: spec.patch,
@@ -165,6 +278,37 @@ impl BoundFeature {
                 let m = set.tables[self.norm].sum_over(r);
                 (b / (m + HOG_EPS * r.area() as f64)) as f32
             }
+            Stat::NormalFraction | Stat::DepthHogFraction => {
+                let b = t.sum_over(r);
+                let m = set.tables[self.norm].sum_over(r);
+                (b / (m + DEPTH_EPS * r.area() as f64)) as f32
+            }
+            Stat::ValidMean | Stat::ValidStd => {
+                let n = set.tables[self.norm].sum_over(r);
+                if n < 0.5 {
+                    return 0.0;
+                }
+                let m = t.sum_over(r) / n;
+                if self.stat == Stat::ValidMean {
+                    return m as f32;
+                }
+                let q = t.sq.as_ref().map_or(0.0, |q| {
+                    let l = t.local(r);
+                    q.sum(l.x0, l.y0, l.x1, l.y1)
+                });
+                (q / n - m * m).max(0.0).sqrt() as f32
+            }
+            Stat::RelDepth => {
+                let v = &set.tables[self.norm];
+                let (np, nw) = (v.sum_over(r), v.sum_over(w));
+                if np < 0.5 || nw < 0.5 || set.fx <= 0.0 {
+                    return 0.0;
+                }
+                let (zp, zw) = (t.sum_over(r) / np, t.sum_over(w) / nw);
+                let width_m = (w.x1 - w.x0) as f64 * zw / set.fx as f64;
+                ((zp - zw) / width_m) as f32
+            }
+            Stat::ValidFraction => (t.sum_over(r) / r.area() as f64) as f32,
         }
     }
 }
@@ -180,12 +324,17 @@ pub fn channels_for(features: &[usize]) -> Vec<ChannelId> {
     v
 }
 
-/// All 4116 features of window `w` from a set holding every channel.
+/// Every feature of window `w` from a set holding every channel of the layout: the first
+/// `out.len()` of the pool (4116 for `pool-v1`, 4578 for `pool-v2`).
 ///
 /// # Panics
-/// If a channel is missing from `set`.
+/// If a channel is missing from `set`, or `out` is neither layout's size.
 pub fn all_features(set: &ChannelSet, w: Rect, out: &mut [f32]) {
-    assert_eq!(out.len(), N_FEATURES);
+    assert!(
+        out.len() == N_FEATURES || out.len() == N_FEATURES_V2,
+        "all_features: {} is no layout's size",
+        out.len()
+    );
     for (f, o) in out.iter_mut().enumerate() {
         let b = BoundFeature::bind(f, set).expect("all channels computed");
         *o = b.eval(set, w);
@@ -250,6 +399,7 @@ mod tests {
                 b / (t + HOG_EPS * r.area() as f64)
             }
             ChannelId::GradMag => unreachable!("not a feature channel"),
+            _ => unreachable!("depth channels have their own oracle"),
         }
     }
 
@@ -284,6 +434,176 @@ mod tests {
             );
         }
         assert_eq!(seen.len(), 4116);
+        for f in N_FEATURES..N_FEATURES_V2 {
+            let s = FeatureSpec::decode(f);
+            assert!(s.channel.is_depth(), "{f}");
+            assert!(
+                seen.insert((s.patch, s.channel, s.stat as u8)),
+                "duplicate at {f}"
+            );
+        }
+        assert_eq!(seen.len(), N_FEATURES_V2);
+        assert_eq!(N_FEATURES_V2, 4578);
+        assert_eq!(PoolLayout::V2.n_features(), N_FEATURES_V2);
+        for l in PoolLayout::ALL {
+            assert_eq!(PoolLayout::parse(l.name()), Some(l));
+        }
+    }
+
+    /// A frame with a tilted table and a half-cylinder and a box standing on it, some depth
+    /// missing.
+    fn depth_scene(seed: u64) -> (Gray, crate::raster::Depth, crate::geometry::Camera) {
+        use crate::geometry::Camera;
+        let (w, h) = (56, 44);
+        let cam = Camera {
+            fx: 60.0,
+            fy: 60.0,
+            cx: 27.5,
+            cy: 21.5,
+        };
+        let mut s = seed | 1;
+        let mut data = vec![0.0f32; w * h];
+        for y in 0..h {
+            for x in 0..w {
+                s ^= s << 13;
+                s ^= s >> 7;
+                s ^= s << 17;
+                let mut z = 1.2 - 0.004 * y as f32 + 0.0005 * (s % 7) as f32;
+                if (10..24).contains(&x) && (8..30).contains(&y) {
+                    let u = (x as f32 - 17.0) / 7.0;
+                    z -= 0.1 * (1.0 - u * u).max(0.0).sqrt();
+                }
+                if (30..46).contains(&x) && (14..34).contains(&y) {
+                    z -= 0.15;
+                }
+                if s.is_multiple_of(23) {
+                    z = 0.0;
+                }
+                data[y * w + x] = z;
+            }
+        }
+        let depth = crate::raster::Depth {
+            width: w,
+            height: h,
+            data,
+        };
+        (gray_from(seed, w, h), depth, cam)
+    }
+
+    /// Direct computation of depth feature `f` on window `w` from the per-pixel maps.
+    fn depth_oracle(
+        m: &super::super::depth_channels::DepthMaps,
+        fx: f32,
+        w: Rect,
+        f: usize,
+    ) -> f64 {
+        let spec = FeatureSpec::decode(f);
+        let r = patch_rect(w, spec.patch);
+        let px =
+            |r: Rect| (r.y0..r.y1).flat_map(move |y| (r.x0..r.x1).map(move |x| y * m.width + x));
+        let valid: Vec<usize> = px(r).filter(|&i| m.valid[i] > 0.0).collect();
+        let n = r.area() as f64;
+        let nv = valid.len() as f64;
+        match (spec.channel, spec.stat) {
+            (ChannelId::Normal { bin }, _) => {
+                let c = px(r).filter(|&i| m.normal_bin[i] == bin).count() as f64;
+                c / (nv + DEPTH_EPS * n)
+            }
+            (ChannelId::DepthHog { bin }, _) => {
+                let b: f64 = px(r)
+                    .filter(|&i| m.slope_bin[i] == bin)
+                    .map(|i| m.slope[i] as f64)
+                    .sum();
+                let t: f64 = px(r).map(|i| m.slope[i] as f64).sum();
+                b / (t + DEPTH_EPS * n)
+            }
+            (ChannelId::Height, st) => {
+                if valid.is_empty() {
+                    return 0.0;
+                }
+                let mean = valid.iter().map(|&i| m.height_m[i] as f64).sum::<f64>() / nv;
+                if st == Stat::ValidMean {
+                    return mean;
+                }
+                let var = valid
+                    .iter()
+                    .map(|&i| (m.height_m[i] as f64 - mean).powi(2))
+                    .sum::<f64>()
+                    / nv;
+                var.sqrt()
+            }
+            (ChannelId::DepthZ, _) => {
+                let mean_z = |r: Rect| {
+                    let v: Vec<f64> = px(r)
+                        .filter(|&i| m.valid[i] > 0.0)
+                        .map(|i| m.z[i] as f64)
+                        .collect();
+                    (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+                };
+                match (mean_z(r), mean_z(w)) {
+                    (Some(zp), Some(zw)) => (zp - zw) / ((w.x1 - w.x0) as f64 * zw / fx as f64),
+                    _ => 0.0,
+                }
+            }
+            (ChannelId::DepthValid, _) => nv / n,
+            other => unreachable!("{other:?}"),
+        }
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(40))]
+        /// Every depth feature of `pool-v2`, from the tables, against the direct computation
+        /// from the per-pixel maps; with and without a support plane, and the tables computed
+        /// on a crop that holds the window (as a region search does) give the same values.
+        #[test]
+        fn depth_features_match_the_direct_oracle(
+            seed in 1u64..500, x0 in 0usize..30, y0 in 0usize..24,
+            ww in 4usize..40, hh in 4usize..30, with_plane in any::<bool>(),
+        ) {
+            use super::super::depth_channels::{depth_maps, DepthSource};
+            let (g, d, cam) = depth_scene(seed);
+            let w = Rect { x0, y0, x1: (x0 + ww).min(g.width), y1: (y0 + hh).min(g.height) };
+            prop_assume!(w.x1 - w.x0 >= 4 && w.y1 - w.y0 >= 4);
+            let plane = with_plane
+                .then(|| crate::geometry::Plane::new([0.0, -0.96, -0.28, 1.1]).unwrap());
+            let src = DepthSource { depth: &d, camera: cam, plane };
+            let maps = depth_maps(&src);
+            let ids = ChannelId::all_depth();
+            let whole = ChannelSet::compute_full(&g, Some(&src), &ids, None);
+            let crop = ChannelSet::compute_full(&g, Some(&src), &ids, Some(w));
+            for f in N_FEATURES..N_FEATURES_V2 {
+                let o = depth_oracle(&maps, cam.fx, w, f);
+                for set in [&whole, &crop] {
+                    let v = BoundFeature::bind(f, set).unwrap().eval(set, w) as f64;
+                    prop_assert!(
+                        (v - o).abs() <= 1e-4 * o.abs().max(1.0),
+                        "{f} ({:?}) on {w:?}: {v} vs oracle {o}", FeatureSpec::decode(f)
+                    );
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn without_depth_every_depth_feature_reads_zero() {
+        let g = gray_from(3, 40, 30);
+        let set = ChannelSet::compute_full(&g, None, &PoolLayout::V2.channels(), None);
+        let w = Rect {
+            x0: 2,
+            y0: 3,
+            x1: 30,
+            y1: 25,
+        };
+        let mut out = vec![1.0; N_FEATURES_V2];
+        all_features(&set, w, &mut out);
+        assert!(out[N_FEATURES..].iter().all(|&v| v == 0.0));
+        let mut v1 = vec![0.0; N_FEATURES];
+        all_features(&set, w, &mut v1);
+        assert_eq!(
+            &out[..N_FEATURES],
+            &v1[..],
+            "pool-v1 indices mean the same features"
+        );
     }
 
     #[test]

@@ -27,6 +27,7 @@
 
 pub mod adaboost;
 pub mod channels;
+pub mod depth_channels;
 pub mod features;
 pub mod train;
 
@@ -46,7 +47,8 @@ use crate::window::{
 
 pub use adaboost::Stump;
 use channels::{ChannelSet, Rect};
-use features::BoundFeature;
+use depth_channels::DepthSource;
+use features::{BoundFeature, PoolLayout};
 
 /// Where a stage ends and the partial sum it requires.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -90,6 +92,8 @@ pub struct BoostModel {
     pub measure: MeasureParams,
     /// Which priors are applied (ablation switch; not stored in the file, default all).
     pub switches: PriorSwitches,
+    /// The feature pool the stumps' indices refer to.
+    pub layout: PoolLayout,
 }
 
 impl BoostModel {
@@ -460,13 +464,20 @@ pub fn search_detailed(
     // A region search computes the channels only on the part of the frame that its windows
     // can reach (plus a margin), not on the whole frame: the Gabor filters by FFT are most
     // of a boosted model's time.
-    let set = match params.regions.as_deref() {
-        None => ChannelSet::compute(&frame.gray, &ids),
+    // The depth-shape channels (`pool-v2`) read the frame's depth and the support plane.
+    let depth = frame.depth.as_ref().map(|d| DepthSource {
+        depth: d,
+        camera: frame.camera,
+        plane: params.floor_plane,
+    });
+    let within = match params.regions.as_deref() {
+        None => None,
         Some(r) => match region_hull(model, r, w, h) {
-            Some(hull) => ChannelSet::compute_within(&frame.gray, &ids, Some(hull)),
+            Some(hull) => Some(hull),
             None => return Ok((Vec::new(), BoostStats::default())),
         },
     };
+    let set = ChannelSet::compute_full(&frame.gray, depth.as_ref(), &ids, within);
     let channels_ms = t0.elapsed().as_secs_f64() * 1e3;
     check_deadline(params, start)?;
     let switches = if params.use_prior {
@@ -519,9 +530,12 @@ impl Scorer for BoostModel {
         search(self, feats, params)
     }
 
-    /// A height prior (switched on and fitted) is measured above the support plane.
+    /// A height prior (switched on and fitted) is measured above the support plane, and so
+    /// are the height features of `pool-v2`.
     fn needs_support_plane(&self) -> bool {
-        self.switches.height && self.priors.height.is_some()
+        (self.switches.height && self.priors.height.is_some())
+            || features::channels_for(&self.distinct_features())
+                .contains(&channels::ChannelId::Height)
     }
 }
 
@@ -544,6 +558,7 @@ pub(crate) mod tests {
             priors: GeometricPriors::default(),
             measure: MeasureParams::default(),
             switches: PriorSwitches::ALL,
+            layout: PoolLayout::V1,
         }
     }
 

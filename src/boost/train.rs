@@ -18,8 +18,9 @@ use std::time::Instant;
 use rayon::prelude::*;
 
 use super::adaboost::{boost_round, Presorted, SampleMatrix, Stump};
-use super::channels::{ChannelId, ChannelSet, Rect};
-use super::features::{all_features, N_FEATURES};
+use super::channels::{ChannelSet, Rect};
+use super::depth_channels::{mirrored_source, DepthSource};
+use super::features::{all_features, PoolLayout};
 use super::{search_windows, BoostModel, ScaleRange, SearchInput, Stage};
 use crate::geometry::{BBox, Plane};
 use crate::prior::geometric::{
@@ -70,6 +71,8 @@ pub struct TrainParams {
     pub fit: FitParams,
     /// Split the stump search across rayon threads.
     pub parallel: bool,
+    /// The feature pool: paper 001's (`pool-v1`), or with the depth-shape channels.
+    pub layout: PoolLayout,
 }
 
 impl Default for TrainParams {
@@ -88,6 +91,7 @@ impl Default for TrainParams {
             stride_fraction: 0.1,
             fit: FitParams::default(),
             parallel: true,
+            layout: PoolLayout::V1,
         }
     }
 }
@@ -227,28 +231,42 @@ type Requests = Vec<(bool, Rect, bool)>;
 
 fn extract(
     images: &[TrainImage],
+    planes: &[Option<Plane>],
     reqs: &[Requests],
+    layout: PoolLayout,
     progress: &dyn Progress,
 ) -> Vec<(Vec<f32>, bool)> {
-    let all = ChannelId::all();
+    let all = layout.channels();
+    let n = layout.n_features();
     let out: Vec<Vec<(Vec<f32>, bool)>> = images
         .par_iter()
+        .zip(planes.par_iter())
         .zip(reqs.par_iter())
-        .map(|(im, rq)| {
+        .map(|((im, plane), rq)| {
             let mut v = Vec::with_capacity(rq.len());
             for mirrored in [false, true] {
                 if !rq.iter().any(|r| r.0 == mirrored) {
                     continue;
                 }
-                let g = if mirrored {
-                    mirror(&im.frame.gray)
+                let set = if mirrored {
+                    let g = mirror(&im.frame.gray);
+                    let md = im
+                        .frame
+                        .depth
+                        .as_ref()
+                        .map(|d| mirrored_source(d, im.frame.camera, *plane));
+                    let src = md.as_ref().map(|(d, c, p)| DepthSource {
+                        depth: d,
+                        camera: *c,
+                        plane: *p,
+                    });
+                    ChannelSet::compute_full(&g, src.as_ref(), &all, None)
                 } else {
-                    im.frame.gray.clone()
+                    frame_channels(im, *plane, &all)
                 };
-                let set = ChannelSet::compute(&g, &all);
                 for (m, r, y) in rq {
                     if *m == mirrored {
-                        let mut f = vec![0.0f32; N_FEATURES];
+                        let mut f = vec![0.0f32; n];
                         all_features(&set, *r, &mut f);
                         v.push((f, *y));
                     }
@@ -259,6 +277,35 @@ fn extract(
         })
         .collect();
     out.into_iter().flatten().collect()
+}
+
+/// The channels `ids` of a training frame, its depth channels read with `plane`.
+fn frame_channels(
+    im: &TrainImage,
+    plane: Option<Plane>,
+    ids: &[super::channels::ChannelId],
+) -> ChannelSet {
+    let src = im.frame.depth.as_ref().map(|d| DepthSource {
+        depth: d,
+        camera: im.frame.camera,
+        plane,
+    });
+    ChannelSet::compute_full(&im.frame.gray, src.as_ref(), ids, None)
+}
+
+/// Each training frame's support plane: the given one, or RANSAC on its depth.
+fn support_planes(images: &[TrainImage]) -> Vec<Option<Plane>> {
+    images
+        .par_iter()
+        .map(|im| {
+            im.plane.or_else(|| {
+                let depth = im.frame.depth.as_ref()?;
+                fit_ransac(depth, &im.frame.camera, &RansacParams::default())
+                    .ok()
+                    .map(|f| f.plane)
+            })
+        })
+        .collect()
 }
 
 fn score(stumps: &[Stump], f: &[f32]) -> f32 {
@@ -396,13 +443,15 @@ pub fn train(
     }
     let t_feat = Instant::now();
     progress.begin("features", images.len() as u64);
-    let samples = extract(images, &reqs, progress);
+    let planes = support_planes(images);
+    let samples = extract(images, &planes, &reqs, p.layout, progress);
     let mut features_s = t_feat.elapsed().as_secs_f64();
     let n_pos = samples.iter().filter(|s| s.1).count();
     progress.end(&format!(
-        "{} positives, {} negatives × {N_FEATURES} features in {features_s:.1} s",
+        "{} positives, {} negatives × {} features in {features_s:.1} s",
         n_pos,
-        samples.len() - n_pos
+        samples.len() - n_pos,
+        p.layout.n_features()
     ));
 
     let mut rows: Vec<Vec<f32>> = Vec::new();
@@ -430,6 +479,7 @@ pub fn train(
         priors: GeometricPriors::default(),
         measure: MeasureParams::default(),
         switches: PriorSwitches::ALL,
+        layout: p.layout,
     };
     let mut mining_left = p.mining_rounds;
     while stumps.len() < p.max_stumps && stages.len() < 64 {
@@ -439,7 +489,7 @@ pub fn train(
             let t_m = Instant::now();
             model.stumps = stumps.clone();
             model.stages = stages.clone();
-            let added = mine(images, &model, p, &mut rng, progress);
+            let added = mine(images, &planes, &model, p, &mut rng, progress);
             mining_s += t_m.elapsed().as_secs_f64();
             mined.push(added.len());
             // Drop dead negatives, add the mined ones.
@@ -477,7 +527,7 @@ pub fn train(
         }
         let act_rows: Vec<Vec<f32>> = active.iter().map(|&i| rows[i].clone()).collect();
         let act_labels: Vec<bool> = active.iter().map(|&i| labels[i]).collect();
-        let m = SampleMatrix::from_rows(&act_rows, act_labels.clone(), N_FEATURES);
+        let m = SampleMatrix::from_rows(&act_rows, act_labels.clone(), p.layout.n_features());
         drop(act_rows);
         let ps = Presorted::new(&m);
         let mut w: Vec<f64> = active
@@ -575,11 +625,7 @@ pub fn train(
             let im = &images[i];
             let depth = im.frame.depth.as_ref()?;
             let di = DepthIntegrals::new(depth);
-            let plane = im.plane.or_else(|| {
-                fit_ransac(depth, &im.frame.camera, &RansacParams::default())
-                    .ok()
-                    .map(|f| f.plane)
-            });
+            let plane = planes[i];
             Some(measure(
                 Some(&di),
                 &im.frame.camera,
@@ -612,6 +658,7 @@ pub fn train(
 /// training frame, up to `p.negatives` in all, spread over the frames; returns their features.
 fn mine(
     images: &[TrainImage],
+    planes: &[Option<Plane>],
     model: &BoostModel,
     p: &TrainParams,
     rng: &mut SplitMix,
@@ -620,12 +667,14 @@ fn mine(
     progress.begin("mining", images.len() as u64);
     let quota = p.negatives.div_ceil(images.len().max(1));
     let seeds: Vec<u64> = images.iter().map(|_| rng.next_u64()).collect();
-    let all = ChannelId::all();
+    let all = p.layout.channels();
+    let n = p.layout.n_features();
     let out: Vec<Vec<Vec<f32>>> = images
         .par_iter()
+        .zip(planes.par_iter())
         .zip(seeds.par_iter())
-        .map(|(im, &seed)| {
-            let set = ChannelSet::compute(&im.frame.gray, &all);
+        .map(|((im, plane), &seed)| {
+            let set = frame_channels(im, *plane, &all);
             let input = SearchInput {
                 gray: &im.frame.gray,
                 depth: None,
@@ -663,7 +712,7 @@ fn mine(
             let v = fps
                 .iter()
                 .map(|&rc| {
-                    let mut f = vec![0.0f32; N_FEATURES];
+                    let mut f = vec![0.0f32; n];
                     all_features(&set, rc, &mut f);
                     f
                 })
@@ -744,6 +793,33 @@ mod tests {
         }
     }
 
+    /// Every window of `model` on a test frame (its channels with the frame's depth), scored
+    /// by appearance alone.
+    fn appearance_candidates(
+        model: &BoostModel,
+        test: &TrainImage,
+    ) -> Vec<crate::window::Candidate> {
+        let ids = super::super::features::channels_for(&model.distinct_features());
+        let set = frame_channels(test, None, &ids);
+        let input = SearchInput {
+            gray: &test.frame.gray,
+            depth: None,
+            camera: test.frame.camera,
+            plane: None,
+        };
+        search_windows(
+            model,
+            &set,
+            &input,
+            0.0,
+            PriorSwitches::NONE,
+            &SearchParams::default(),
+            Instant::now(),
+        )
+        .unwrap()
+        .0
+    }
+
     #[test]
     fn trains_a_cascade_that_finds_the_objects() {
         let images: Vec<TrainImage> = (0..6).map(|s| scene(s + 10)).collect();
@@ -763,26 +839,7 @@ mod tests {
         assert!(model.priors.spread.is_some());
         // Detection on a held-out frame: the best window hits an object.
         let test = scene(99);
-        let set = ChannelSet::compute(
-            &test.frame.gray,
-            &super::super::features::channels_for(&model.distinct_features()),
-        );
-        let input = SearchInput {
-            gray: &test.frame.gray,
-            depth: None,
-            camera: test.frame.camera,
-            plane: None,
-        };
-        let (c, _) = search_windows(
-            &model,
-            &set,
-            &input,
-            0.0,
-            PriorSwitches::NONE,
-            &SearchParams::default(),
-            Instant::now(),
-        )
-        .unwrap();
+        let c = appearance_candidates(&model, &test);
         let best = c.iter().max_by(|a, b| a.score.total_cmp(&b.score)).unwrap();
         assert!(
             test.boxes.iter().any(|b| b.iou(&best.bbox) > 0.3),
@@ -793,6 +850,92 @@ mod tests {
         // Deterministic.
         let (m2, _) = train(&images, "obj", &p, &NoProgress).unwrap();
         assert_eq!(model, m2);
+    }
+
+    /// A frame with one object standing 0.1 m above the table and one "printed" copy of it
+    /// lying flat on the table: the two look the same, only depth tells them apart.
+    fn printed_scene(seed: u64) -> (TrainImage, BBox) {
+        let (w, h) = (96, 72);
+        let mut r = SplitMix(seed);
+        let mut g = Gray::filled(w, h, 90.0);
+        for v in g.data.iter_mut() {
+            *v += (r.below(10)) as f32;
+        }
+        let mut z = vec![1.0f32; w * h];
+        let s = 16 + r.below(4);
+        let (ox, oy) = (4 + r.below(24), 4 + r.below(h - s - 8));
+        let (px, py) = (52 + r.below(w - s - 56), 4 + r.below(h - s - 8));
+        let mut paint = |x0: usize, y0: usize, depth: Option<f32>| {
+            for y in y0..y0 + s {
+                for x in x0..x0 + s {
+                    g.data[y * w + x] = if (x / 3 + y / 3) % 2 == 0 {
+                        230.0
+                    } else {
+                        150.0
+                    };
+                    if let Some(d) = depth {
+                        z[y * w + x] = d;
+                    }
+                }
+            }
+        };
+        let flip = r.below(2) == 1;
+        let ((ax, ay), (bx, by)) = if flip {
+            ((px, py), (ox, oy))
+        } else {
+            ((ox, oy), (px, py))
+        };
+        paint(ax, ay, Some(0.9));
+        paint(bx, by, None);
+        let bb = |x: usize, y: usize| BBox::new(x as f32, y as f32, (x + s) as f32, (y + s) as f32);
+        let frame = Frame::new(
+            g,
+            Some(Depth::from_metres(w, h, z)),
+            Camera::kinect_default(w, h),
+        )
+        .unwrap();
+        let img = TrainImage {
+            frame,
+            boxes: vec![bb(ax, ay)],
+            plane: None,
+        };
+        (img, bb(bx, by))
+    }
+
+    #[test]
+    fn a_pool_v2_cascade_tells_an_object_from_its_flat_print_by_depth() {
+        let images: Vec<TrainImage> = (0..8).map(|s| printed_scene(s + 20).0).collect();
+        let p = TrainParams {
+            max_stumps: 12,
+            max_stage_stumps: 4,
+            negatives: 200,
+            mining_rounds: 2,
+            jitter: 1,
+            layout: PoolLayout::V2,
+            ..Default::default()
+        };
+        let (model, _) = train(&images, "obj", &p, &NoProgress).unwrap();
+        assert_eq!(model.layout, PoolLayout::V2);
+        assert!(
+            model
+                .stumps
+                .iter()
+                .any(|s| s.feature >= super::super::features::N_FEATURES),
+            "no depth-shape feature selected: {:?}",
+            model.stumps
+        );
+        for seed in [101, 102, 103, 104] {
+            let (test, print) = printed_scene(seed);
+            let c = appearance_candidates(&model, &test);
+            let best_on = |b: &BBox| {
+                c.iter()
+                    .filter(|k| k.bbox.iou(b) > 0.5)
+                    .map(|k| k.score)
+                    .fold(0.0f32, f32::max)
+            };
+            let (obj, flat) = (best_on(&test.boxes[0]), best_on(&print));
+            assert!(obj > flat, "seed {seed}: object {obj} vs its print {flat}");
+        }
     }
 
     #[test]

@@ -42,6 +42,10 @@ pub struct BuildModelsArgs {
     /// class with at least this many boxes; 0 = none.
     #[arg(long, default_value_t = 40)]
     pub boost_min_boxes: usize,
+    /// Feature pool of the boosted cascades: `pool-v1` (paper 001's) or `pool-v2` (with the
+    /// depth-shape features).
+    #[arg(long, default_value = "pool-v1")]
+    pub boost_layout: depthprior::boost::features::PoolLayout,
     /// The families to build (comma-separated: chamfer, boost, shape); the others' files in
     /// `--out` are left as they are.
     #[arg(long, value_delimiter = ',', default_value = "chamfer,boost,shape")]
@@ -175,7 +179,10 @@ pub fn run(a: BuildModelsArgs) -> Result<(), String> {
                 );
                 continue;
             }
-            let p = TrainParams::default();
+            let p = TrainParams {
+                layout: a.boost_layout,
+                ..TrainParams::default()
+            };
             let (model, rep) =
                 train(&images, class, &p, &NoProgress).map_err(|e| format!("{class}: {e}"))?;
             let name = format!("{class}-boost");
@@ -190,6 +197,7 @@ pub fn run(a: BuildModelsArgs) -> Result<(), String> {
                 "distinct_features": rep.distinct_features,
                 "final_train_tpr": rep.final_tpr,
                 "params": "depthprior train defaults (TrainParams::default), seed 1",
+                "feature_layout": a.boost_layout.name(),
             });
             let mut doc = to_json(&model, &name, "1", training);
             if let Some(c) = cals.get(&name) {

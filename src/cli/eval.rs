@@ -25,6 +25,7 @@ use depthprior::prior::PriorForm;
 use serde_json::json;
 use std::collections::BTreeMap;
 
+use depthprior::boost::features::PoolLayout;
 use depthprior::boost::train::{train, NoProgress, TrainParams};
 use depthprior::boost::BoostModel;
 use depthprior::chamfer::build::{build_models, BuildOptions, TrainingSet};
@@ -156,6 +157,11 @@ pub struct EvalArgs {
     /// Fewest training boxes of a class for it to get a boosted cascade.
     #[arg(long, default_value_t = 40)]
     pub boost_min_boxes: usize,
+    /// Feature pool of the boosted cascades: `pool-v1` (paper 001's 4116 image features) or
+    /// `pool-v2` (those and 462 depth-shape features: normal orientation, depth HOG, height
+    /// above the support, relative depth).
+    #[arg(long, default_value = "pool-v1")]
+    pub boost_layout: PoolLayout,
     /// The paper-001 table: boosted models only, AP with the image alone, + height, + size,
     /// + disparity (internal depth spread), and all priors.
     #[arg(long)]
@@ -673,7 +679,12 @@ fn train_boosted(
     train_ids: &[u64],
     classes: &[String],
     min_boxes: usize,
+    layout: PoolLayout,
 ) -> Result<Vec<BoostModel>, String> {
+    let params = TrainParams {
+        layout,
+        ..TrainParams::default()
+    };
     let mut out = Vec::new();
     for class in classes {
         let images = boost_images(data, planes, class, train_ids);
@@ -682,7 +693,7 @@ fn train_boosted(
             continue;
         }
         let t = Instant::now();
-        let (model, rep) = train(&images, class, &TrainParams::default(), &NoProgress)
+        let (model, rep) = train(&images, class, &params, &NoProgress)
             .map_err(|e| format!("training {class}: {e}"))?;
         eprintln!(
             "  boosted {class}: {n} boxes, {} stumps in {} stages, {:.0} s",
@@ -915,7 +926,14 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                     build_models(&data, train, &classes, &opts).models
                 };
                 let boosted = if with_boost {
-                    train_boosted(&data, &planes, train, &classes, a.boost_min_boxes)?
+                    train_boosted(
+                        &data,
+                        &planes,
+                        train,
+                        &classes,
+                        a.boost_min_boxes,
+                        a.boost_layout,
+                    )?
                 } else {
                     Vec::new()
                 };

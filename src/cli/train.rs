@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use std::sync::Mutex;
 use std::time::Instant;
 
+use depthprior::boost::features::PoolLayout;
 use depthprior::boost::train::{train, Progress, TrainParams};
 use depthprior::dataset::Dataset;
 use depthprior::model::boost_file::to_json;
@@ -62,6 +63,10 @@ pub struct TrainArgs {
     /// its pixels give each frame's plane. Frames without a mask use RANSAC.
     #[arg(long, default_value_t = 1)]
     plane_mask_value: u8,
+    /// Feature pool: `pool-v1` (paper 001's 4116 image features) or `pool-v2` (those and
+    /// 462 depth-shape features: normal orientation, depth HOG, height, relative depth).
+    #[arg(long, default_value = "pool-v1")]
+    feature_layout: PoolLayout,
 }
 
 struct Bars {
@@ -146,6 +151,7 @@ pub fn run(a: TrainArgs) -> Result<(), String> {
         mining_rounds: a.mining_rounds,
         jitter: a.jitter,
         seed: a.seed,
+        layout: a.feature_layout,
         ..Default::default()
     };
     let bars = Bars {
@@ -170,6 +176,7 @@ pub fn run(a: TrainArgs) -> Result<(), String> {
             "max_stumps": a.max_stumps, "max_stage_stumps": a.max_stage_stumps,
             "target_tpr": a.target_tpr, "target_fpr": a.target_fpr, "negatives": a.negatives,
             "mining_rounds": a.mining_rounds, "jitter": a.jitter, "seed": a.seed,
+            "feature_layout": a.feature_layout.name(),
             "window": [model.window.0, model.window.1], "image_ids": a.image_ids,
         },
         "stages": rep.stages.iter().map(|s| json!({"stumps": s.stumps, "tpr": s.tpr, "fpr": s.fpr, "negatives": s.negatives})).collect::<Vec<_>>(),

@@ -20,7 +20,7 @@
 use serde_json::{json, Map, Value};
 
 use super::{LoadedModel, ModelBody, ModelError, FORMAT_VERSION};
-use crate::boost::features::N_FEATURES;
+use crate::boost::features::{PoolLayout, N_FEATURES_V2};
 use crate::boost::{BoostModel, ScaleRange, Stage, Stump};
 use crate::prior::geometric::{Gaussian, GeometricPriors, MeasureParams, PriorSwitches};
 
@@ -202,10 +202,32 @@ pub fn model_from_json(file: &str, v: &Value) -> Result<BoostModel, ModelError> 
             format!("{} exceeds the limit of {MAX_STUMPS}", sv.len()),
         ));
     }
+    // The pool layout the stumps' indices refer to; files from before `pool-v2` have none
+    // and are paper 001's pool.
+    let layout = match v.get("feature_layout") {
+        None => PoolLayout::V1,
+        Some(l) => l.as_str().and_then(PoolLayout::parse).ok_or_else(|| {
+            c.err(
+                "feature_layout",
+                format!("must be one of {} (got {l})", PoolLayout::names()),
+            )
+        })?,
+    };
     let mut stumps = Vec::with_capacity(sv.len());
     for (i, s) in sv.iter().enumerate() {
         let p = format!("stumps[{i}]");
-        let feature = c.uint(s, &p, "feature", 0, N_FEATURES as u64 - 1)? as usize;
+        let feature = c.uint(s, &p, "feature", 0, N_FEATURES_V2 as u64 - 1)? as usize;
+        if feature >= layout.n_features() {
+            return Err(c.err(
+                &join(&p, "feature"),
+                format!(
+                    "{feature} is not a feature of layout \"{}\" ({} features; the depth-shape \
+                     features need \"feature_layout\": \"pool-v2\")",
+                    layout.name(),
+                    layout.n_features()
+                ),
+            ));
+        }
         let threshold = c.num(s, &p, "threshold")?;
         let pol = c
             .get(s, &p, "polarity")?
@@ -291,6 +313,7 @@ pub fn model_from_json(file: &str, v: &Value) -> Result<BoostModel, ModelError> 
         }
     };
     Ok(BoostModel {
+        layout,
         class,
         window,
         scales,
@@ -351,6 +374,7 @@ pub fn to_json(model: &BoostModel, name: &str, version: &str, training: Value) -
         json!({"min": model.scales.min, "max": model.scales.max, "step": model.scales.step}),
     );
     m.insert("stride_fraction".into(), json!(model.stride_fraction));
+    m.insert("feature_layout".into(), json!(model.layout.name()));
     m.insert(
         "stumps".into(),
         Value::Array(
@@ -438,6 +462,7 @@ mod tests {
             },
             measure: MeasureParams::default(),
             switches: PriorSwitches::ALL,
+            layout: PoolLayout::V1,
         }
     }
 
@@ -513,6 +538,37 @@ mod tests {
         expect_err(|v| v["name"] = json!("../../etc/passwd"), "name");
         expect_err(|v| v["name"] = json!(".."), "name");
         expect_err(|v| v["stride_fraction"] = json!(2.0), "stride_fraction");
+    }
+
+    #[test]
+    fn feature_layouts_round_trip_and_old_files_load_as_pool_v1() {
+        // A `pool-v2` model with a depth-shape stump reads back equal.
+        let mut m = sample();
+        m.layout = PoolLayout::V2;
+        m.stumps[1].feature = 4577;
+        let v = to_json(&m, "mug-boost", "t1", Value::Null);
+        assert_eq!(v["feature_layout"], json!("pool-v2"));
+        let lm = parse_model("x.boost.json", &serde_json::to_vec(&v).unwrap()).unwrap();
+        assert_eq!(lm.body, ModelBody::Boost(m.clone()));
+        // A file written before layouts existed has no `feature_layout`: paper 001's pool.
+        let mut old = to_json(&sample(), "mug-boost", "t1", Value::Null);
+        old.as_object_mut().unwrap().remove("feature_layout");
+        let lm = parse_model("old.boost.json", &serde_json::to_vec(&old).unwrap()).unwrap();
+        assert_eq!(lm.body, ModelBody::Boost(sample()));
+        // A pool-v1 file may not name a depth-shape feature, and no layout goes past 4578.
+        expect_err(
+            |v| v["stumps"][0]["feature"] = json!(4116),
+            "stumps[0].feature",
+        );
+        expect_err(
+            |v| {
+                v["feature_layout"] = json!("pool-v2");
+                v["stumps"][0]["feature"] = json!(4578);
+            },
+            "stumps[0].feature",
+        );
+        expect_err(|v| v["feature_layout"] = json!("pool-v9"), "feature_layout");
+        expect_err(|v| v["feature_layout"] = json!(2), "feature_layout");
     }
 
     #[test]
