@@ -533,9 +533,12 @@ impl Scorer for BoostModel {
     /// A height prior (switched on and fitted) is measured above the support plane, and so
     /// are the height features of `pool-v2`.
     fn needs_support_plane(&self) -> bool {
-        (self.switches.height && self.priors.height.is_some())
-            || features::channels_for(&self.distinct_features())
-                .contains(&channels::ChannelId::Height)
+        (self.switches.height && self.priors.height.is_some()) || self.reads_support_plane()
+    }
+
+    /// The height features of `pool-v2` read the plane whether or not the priors are on.
+    fn reads_support_plane(&self) -> bool {
+        features::channels_for(&self.distinct_features()).contains(&channels::ChannelId::Height)
     }
 }
 

@@ -128,6 +128,10 @@ pub struct EvalArgs {
     /// Noise of those copies: σ = K·z² metres, K in m⁻¹.
     #[arg(long, default_value_t = ShapeTrainParams::default().depth_noise_k)]
     pub shape_noise_k: f32,
+    /// Copies of each training frame's depth with a stereo camera's holes for the shape
+    /// family, one per gradient threshold G (comma-separated; see --test-depth-textureless).
+    #[arg(long, value_delimiter = ',')]
+    pub shape_textureless_copies: Option<Vec<f32>>,
     /// The shape models' category spread: each size prior's σ is the examples' spread widened
     /// in quadrature by this fraction of the mean (`shape::train::CATEGORY_SPREAD`).
     #[arg(long, default_value_t = ShapeTrainParams::default().category_spread)]
@@ -622,6 +626,14 @@ fn train_shapes(
     p.features = layout_values(&a.shape_layout)?;
     p.depth_noise_k = a.shape_noise_k;
     p.per_class = a.shape_per_class;
+    if let Some(g) = &a.shape_textureless_copies {
+        if let Some(bad) = g.iter().find(|g| !(g.is_finite() && **g > 0.0)) {
+            return Err(format!(
+                "--shape-textureless-copies: gradients > 0 grey levels per pixel (got {bad})"
+            ));
+        }
+        p.textureless_copies = g.clone();
+    }
     if !(a.shape_category_spread.is_finite() && a.shape_category_spread >= 0.0) {
         return Err(format!(
             "--shape-category-spread: a fraction ≥ 0 (got {})",

@@ -448,11 +448,11 @@ pub fn detect(
     check_deadline(params, start)?;
     // The support plane, once per frame for every model that needs one: the caller's, else
     // the scene's largest, else (window search) a RANSAC estimate from depth; reported.
-    let needs_plane = params.use_prior
-        && params.floor_plane.is_none()
-        && selected
-            .iter()
-            .any(|&i| registry.models[i].body.scorer().needs_support_plane());
+    let needs_plane = params.floor_plane.is_none()
+        && selected.iter().any(|&i| {
+            let s = registry.models[i].body.scorer();
+            (params.use_prior && s.needs_support_plane()) || s.reads_support_plane()
+        });
     let estimated_floor = if !needs_plane {
         None
     } else if let Some(g) = scene.as_ref().filter(|g| !g.planes.is_empty()) {
@@ -695,10 +695,12 @@ mod tests {
         use crate::raster::Gray;
         let (depth, cam, truth) = crate::prior::plane::tests::table_scene(30.0, 0.8, true);
         let frame = Frame::new(Gray::filled(160, 120, 90.0), Some(depth), cam).unwrap();
-        let registry_with = |height: bool| {
+        // `feature`: the stump's feature; 4116 + 18 is the whole window's mean height above
+        // the support (`pool-v2`).
+        let registry_of = |height: bool, feature: usize| {
             let mut m = toy_model(
                 vec![Stump {
-                    feature: 0,
+                    feature,
                     threshold: 150.0,
                     polarity: 1,
                     alpha: 1.0,
@@ -708,6 +710,9 @@ mod tests {
                     threshold: f32::NEG_INFINITY,
                 }],
             );
+            if feature >= crate::boost::features::N_FEATURES {
+                m.layout = crate::boost::features::PoolLayout::V2;
+            }
             if height {
                 m.priors.height = Some(Gaussian {
                     mu: 0.1,
@@ -727,6 +732,7 @@ mod tests {
             }])
             .unwrap()
         };
+        let registry_with = |height: bool| registry_of(height, 0);
         let run = |reg: &Registry, p: DetectParams| detect(reg, &[], &frame, &p);
         let est = run(&registry_with(true), DetectParams::default())
             .unwrap()
@@ -749,10 +755,17 @@ mod tests {
             ..DetectParams::default()
         };
         assert_eq!(
-            run(&registry_with(true), off).unwrap().estimated_floor,
+            run(&registry_with(true), off.clone())
+                .unwrap()
+                .estimated_floor,
             None
         );
         let no_height = run(&registry_with(false), DetectParams::default()).unwrap();
         assert_eq!(no_height.estimated_floor, None);
+        // A classifier that reads the height itself gets the plane with the priors off too.
+        let height_feature = registry_of(false, crate::boost::features::N_FEATURES + 18);
+        for p in [DetectParams::default(), off] {
+            assert!(run(&height_feature, p).unwrap().estimated_floor.is_some());
+        }
     }
 }

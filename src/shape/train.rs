@@ -61,6 +61,11 @@ pub struct ShapeTrainParams {
     pub depth_noise_k: f32,
     /// See `depth_noise_copies`.
     pub hole_fraction: f32,
+    /// Copies of every training frame's depth with a stereo camera's holes, one per
+    /// gradient threshold G here: no depth where the image has no texture
+    /// ([`textureless_holes`], a 7 × 7 block). Their segments are samples too, so the
+    /// classifier also learns the shapes a stereo sensor's depth gives.
+    pub textureless_copies: Vec<f32>,
     /// The classifier reads only the first this many descriptor values: [`N_SHAPE`] (layout
     /// `shape-v2`, the default) or [`crate::scene::shape::N_SHAPE_V1`] (`shape-v1`), to compare the two.
     pub features: usize,
@@ -83,6 +88,7 @@ impl Default for ShapeTrainParams {
             depth_noise_copies: 4,
             depth_noise_k: 0.003,
             hole_fraction: 0.03,
+            textureless_copies: Vec::new(),
             features: N_SHAPE,
             per_class: false,
         }
@@ -121,6 +127,10 @@ pub fn frame_samples(f: &ShapeTrainFrame, p: &ShapeTrainParams) -> Vec<ShapeSamp
         let k = p.depth_noise_k * (copy as f32 + 1.0);
         let noisy = noisy_depth(depth, seed, k, p.hole_fraction);
         out.extend(depth_samples(f, &noisy, p));
+    }
+    for &g in &p.textureless_copies {
+        let holed = textureless_holes(depth, &f.frame.gray, g, 3);
+        out.extend(depth_samples(f, &holed, p));
     }
     out
 }

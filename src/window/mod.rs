@@ -466,6 +466,13 @@ pub trait Scorer: Sync {
     /// plane): the facade then estimates one per frame when the caller gave none.
     fn needs_support_plane(&self) -> bool;
 
+    /// Whether the classifier itself reads `params.floor_plane`, priors on or off (the
+    /// height features of a `pool-v2` boosted model): the facade then estimates one even
+    /// when the priors are off. Default: no.
+    fn reads_support_plane(&self) -> bool {
+        false
+    }
+
     /// Compute, now, the per-frame features the search will read (the facade calls this in
     /// its feature stage, so the time is reported there). Default: nothing; the search
     /// computes what it needs lazily either way.
