@@ -401,3 +401,30 @@ fn a_class_with_a_shape_model_is_scored_on_segments_by_it_alone() {
         first.stats
     );
 }
+
+/// The stereo training copies: each threshold adds the segments of the frame's depth with
+/// the untextured pixels' depth removed. At G = 0 no pixel is untextured, so the copy adds the
+/// frame's own samples once more; at a threshold no gradient reaches, no depth is left and
+/// the copy adds nothing.
+#[test]
+fn textureless_copies_add_the_segments_of_the_holed_depth() {
+    let cfg = TabletopConfig::default();
+    let base = ShapeTrainParams {
+        depth_noise_copies: 0,
+        ..ShapeTrainParams::default()
+    };
+    let plain = synth_samples(&cfg, 0, &base);
+    assert!(!plain.is_empty());
+    let copies = |g: Vec<f32>| {
+        let p = ShapeTrainParams {
+            textureless_copies: g,
+            ..base.clone()
+        };
+        synth_samples(&cfg, 0, &p)
+    };
+    let doubled = copies(vec![0.0]);
+    assert_eq!(doubled.len(), 2 * plain.len());
+    assert_eq!(&doubled[..plain.len()], &plain[..]);
+    assert_eq!(&doubled[plain.len()..], &plain[..]);
+    assert_eq!(copies(vec![1e9]), plain);
+}
