@@ -814,3 +814,73 @@ fn a_higher_min_score_only_filters() {
     assert!(!want.is_empty(), "the seed-13 frame has squares above 0.8");
     assert_eq!(at(0.8), want);
 }
+
+/// A `pool-v2` cascade (stumps on the depth-shape features: a normal bin, the depth HOG, the
+/// height above the support, the relative depth, the valid fraction) loads from its file and
+/// runs on any depth: the frame's own, none, all missing, or all NaN; in the window and the
+/// region search, priors on and off. A frame without depth and one whose depth is all
+/// missing answer the same, and the answer does not depend on the run.
+#[test]
+fn a_pool_v2_cascade_runs_on_any_depth() {
+    let stumps: Vec<serde_json::Value> = [4116 + 8, 4116 + 9, 4116 + 18, 4116 + 20, 4116 + 21, 0]
+        .iter()
+        .enumerate()
+        .map(|(i, &f)| {
+            serde_json::json!({"feature": f, "threshold": 0.01 * i as f32, "polarity": 1, "alpha": 0.5})
+        })
+        .collect();
+    let doc = serde_json::json!({
+        "format_version": 1, "kind": "boost", "name": "blob-v2", "class": "blob",
+        "version": "1", "window": {"width": 24, "height": 24},
+        "scales": {"min": 1.0, "max": 4.0, "step": 1.3}, "stride_fraction": 0.2,
+        "feature_layout": "pool-v2", "stumps": stumps,
+        "stages": [{"end": 3, "threshold": -1.0}, {"end": 6, "threshold": -2.0}],
+        "priors": {"size": null, "height": null, "spread": null},
+        "measure": {"inner_gamma": 0.8, "min_valid_fraction": 0.1},
+        "training": null,
+    });
+    let m = parse_model("blob-v2.boost.json", &serde_json::to_vec(&doc).unwrap()).expect("loads");
+    let reg = Registry::from_models(vec![m]).expect("registry");
+    let cfg = test_cfg();
+    let s = &test_frames()[0];
+    let gray = Gray::from_rgb(&s.rgb);
+    let blank = |v: f32| Depth {
+        width: s.depth.width,
+        height: s.depth.height,
+        data: vec![v; s.depth.data.len()],
+    };
+    let frames = [
+        Some(s.depth.clone()),
+        None,
+        Some(blank(0.0)),
+        Some(blank(f32::NAN)),
+    ]
+    .map(|d| Frame::new(gray.clone(), d, cfg.camera).expect("frame"));
+    for search in [
+        depthprior::detect::SearchMode::Windows,
+        depthprior::detect::SearchMode::Auto,
+    ] {
+        for use_prior in [true, false] {
+            let p = DetectParams {
+                search,
+                use_prior,
+                min_score: 0.001,
+                ..DetectParams::default()
+            };
+            let outs: Vec<DetectOutput> = frames
+                .iter()
+                .map(|f| detect(&reg, &[], f, &p).expect("detect"))
+                .collect();
+            assert!(!outs[0].detections.is_empty(), "{search:?} {use_prior}");
+            assert_ne!(
+                keyed(&outs[0]),
+                keyed(&outs[1]),
+                "the depth features read depth"
+            );
+            assert_eq!(keyed(&outs[1]), keyed(&outs[2]), "no depth vs all missing");
+            assert_eq!(keyed(&outs[2]), keyed(&outs[3]), "all missing vs all NaN");
+            let again = detect(&reg, &[], &frames[0], &p).expect("detect");
+            assert_eq!(keyed(&outs[0]), keyed(&again));
+        }
+    }
+}
