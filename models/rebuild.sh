@@ -2,7 +2,8 @@
 # Rebuild every shipped model in models/ from mosd-learn, deterministically (same data, same
 # files). Three steps:
 #   1. 5-fold frame-level cross-validation of the window models (chamfer models for every
-#      class, a boosted cascade for classes with >= 40 boxes) in the search where they answer
+#      class, a boosted cascade for classes with >= 40 boxes, on the pool with the depth-shape
+#      features, `pool-v2`) in the search where they answer
 #      for a shipped class: the full window search, the fallback for a frame where depth
 #      finds no support surface (`segment-first`, docs/accuracy.md). Each model's score
 #      calibrations, with and without depth, are fitted on its cross-validated detections
@@ -18,7 +19,7 @@ cd "$(dirname "$0")/.."
 DATA=${1:-../shared/data/mosd-learn}
 cargo build --release --quiet
 BIN=${CARGO_TARGET_DIR:-target}/release/depthprior
-"$BIN" eval --dataset "$DATA" --folds 5 --boost --search windows --depthless \
+"$BIN" eval --dataset "$DATA" --folds 5 --boost --boost-layout pool-v2 --search windows --depthless \
     --fit-score-calibration models/score_calibration.json \
     --out "${CARGO_TARGET_DIR:-target}/cv_report.json"
 "$BIN" eval --dataset "$DATA" --folds 5 --shape-only --ransac-plane --compare \
@@ -29,5 +30,5 @@ BIN=${CARGO_TARGET_DIR:-target}/release/depthprior
     --score-calibration models/score_calibration.json models/shape_calibration.json
 # The boosted cascade is not loaded by default (docs/speed.md: it was 156 of the 192 ms per
 # frame for 0.002 mAP); it ships beside the others for `--models models models/optional`.
-"$BIN" build-models --dataset "$DATA" --out models/optional --families boost \
+"$BIN" build-models --dataset "$DATA" --out models/optional --families boost --boost-layout pool-v2 \
     --score-calibration models/score_calibration.json

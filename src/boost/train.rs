@@ -20,7 +20,7 @@ use rayon::prelude::*;
 use super::adaboost::{boost_round, Presorted, SampleMatrix, Stump};
 use super::channels::{ChannelSet, Rect};
 use super::depth_channels::{mirrored_source, DepthSource};
-use super::features::{all_features, PoolLayout};
+use super::features::{all_features, PoolLayout, N_FEATURES};
 use super::{search_windows, BoostModel, ScaleRange, SearchInput, Stage};
 use crate::geometry::{BBox, Plane};
 use crate::prior::geometric::{
@@ -73,6 +73,10 @@ pub struct TrainParams {
     pub parallel: bool,
     /// The feature pool: paper 001's (`pool-v1`), or with the depth-shape channels.
     pub layout: PoolLayout,
+    /// With `pool-v2`: every sample of a frame with depth also enters once more as that
+    /// frame without depth would give it (the depth features 0, the image features the
+    /// same), so that the cascade still finds the class in a frame without depth.
+    pub depthless_copies: bool,
 }
 
 impl Default for TrainParams {
@@ -92,6 +96,7 @@ impl Default for TrainParams {
             fit: FitParams::default(),
             parallel: true,
             layout: PoolLayout::V1,
+            depthless_copies: true,
         }
     }
 }
@@ -444,7 +449,28 @@ pub fn train(
     let t_feat = Instant::now();
     progress.begin("features", images.len() as u64);
     let planes = support_planes(images);
-    let samples = extract(images, &planes, &reqs, p.layout, progress);
+    let mut samples = extract(images, &planes, &reqs, p.layout, progress);
+    if p.layout == PoolLayout::V2 && p.depthless_copies {
+        // Exactly what `ChannelSet::compute_full` without depth gives: the image features
+        // unchanged, every depth feature 0 (tested in `features`). The frames without depth
+        // already gave such samples.
+        let with_depth: Vec<bool> = images
+            .iter()
+            .zip(&reqs)
+            .flat_map(|(im, rq)| std::iter::repeat_n(im.frame.depth.is_some(), rq.len()))
+            .collect();
+        let copies: Vec<(Vec<f32>, bool)> = samples
+            .iter()
+            .zip(&with_depth)
+            .filter(|(_, &d)| d)
+            .map(|((f, y), _)| {
+                let mut c = f.clone();
+                c[N_FEATURES..].iter_mut().for_each(|v| *v = 0.0);
+                (c, *y)
+            })
+            .collect();
+        samples.extend(copies);
+    }
     let mut features_s = t_feat.elapsed().as_secs_f64();
     let n_pos = samples.iter().filter(|s| s.1).count();
     progress.end(&format!(
@@ -936,6 +962,50 @@ mod tests {
             let (obj, flat) = (best_on(&test.boxes[0]), best_on(&print));
             assert!(obj > flat, "seed {seed}: object {obj} vs its print {flat}");
         }
+    }
+
+    /// A `pool-v2` cascade trains on every sample twice, as given and as the frame without
+    /// depth gives it, and finds the objects in a frame without depth from the image alone.
+    #[test]
+    fn a_pool_v2_cascade_with_depthless_copies_finds_objects_without_depth() {
+        let images: Vec<TrainImage> = (0..6).map(|s| scene(s + 10)).collect();
+        let p = TrainParams {
+            max_stumps: 12,
+            max_stage_stumps: 4,
+            negatives: 150,
+            mining_rounds: 1,
+            jitter: 1,
+            layout: PoolLayout::V2,
+            ..Default::default()
+        };
+        assert!(p.depthless_copies, "on by default");
+        let (model, rep) = train(&images, "obj", &p, &NoProgress).unwrap();
+        let (v1, rep1) = train(
+            &images,
+            "obj",
+            &TrainParams {
+                layout: PoolLayout::V1,
+                ..p.clone()
+            },
+            &NoProgress,
+        )
+        .unwrap();
+        // Every sample of these frames (all have depth) entered twice.
+        assert_eq!(rep.positives, 2 * rep1.positives);
+        assert_eq!(v1.layout, PoolLayout::V1);
+        let mut test = scene(99);
+        test.frame.depth = None;
+        let c = appearance_candidates(&model, &test);
+        let best = c
+            .iter()
+            .max_by(|a, b| a.score.total_cmp(&b.score))
+            .expect("windows pass without depth");
+        assert!(
+            test.boxes.iter().any(|b| b.iou(&best.bbox) > 0.3),
+            "best {:?} vs {:?}",
+            best.bbox,
+            test.boxes
+        );
     }
 
     #[test]
