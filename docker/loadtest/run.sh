@@ -8,7 +8,7 @@
 # hey prints a p95 from 20 answers and a p99 from 100 answers in a level: at ~1 s per
 # detection, give p99 levels 100 s or more.
 # Environment:
-#   LOADTEST_LEVELS   concurrency levels (default "1 2 4 8"; 4 x workers is added if missing)
+#   LOADTEST_LEVELS   concurrency levels (default "1 2 4 8"; the overload level is added if missing)
 #   LOADTEST_WORKERS  worker threads behind URL (default: depthprior_pool_threads of /metrics)
 #   LOADTEST_PID      PID whose RSS is sampled when URL is given (e.g. a container's PID 1)
 #   LOADTEST_PROFILE  sequential requests whose `timing_ms` stages are summarised (default 8)
@@ -17,7 +17,10 @@
 #
 # What it does, all bounded: `depthprior synth` makes 640x480 RGB + 16-bit depth PNG frames; one
 # multipart body (image, depth, params) is sent by `hey -z SECONDS` at each level; a prober
-# (curl, one extra connection) checks that every 503 of the 4x-overload level carries
+# (curl, one extra connection) checks that the overload level (16 clients per worker: with the
+# default 100 ms queue wait it sheds as long as a detection takes more than about 7 ms; at
+# 4 per worker a 20 ms detection no longer overloaded one worker) sheds with 503s, and that each
+# 503 the prober gets carries
 # Retry-After; RSS is sampled every 0.2 s (peak during each level, then after); /metrics deltas
 # give the server-side mean queue wait, decode and detect time per level; finally
 # LOADTEST_PROFILE sequential requests give the median of each `timing_ms` stage. The target
@@ -93,7 +96,7 @@ m0=$(curl -sf "$url/metrics")
 # Behind a balancer /metrics is one replica's (so are the server means printed per level):
 # set LOADTEST_WORKERS to replicas x workers.
 workers=${LOADTEST_WORKERS:-$(awk '$1 == "depthprior_pool_threads" {print $2}' <<<"$m0")}
-overload=$((4 * workers))
+overload=$((16 * workers))
 case " $levels " in *" $overload "*) ;; *) levels="$levels $overload" ;; esac
 
 echo "target: $url, pool threads (workers): $workers, ${secs} s per level, levels: $levels"
@@ -140,7 +143,10 @@ for c in $levels; do
     n503=$(awk '$1 == 503' "$work/probe" | wc -l)
     n503ra=$(awk '$1 == 503 && $2 != "-"' "$work/probe" | wc -l)
     echo "  overload prober: $(wc -l <"$work/probe") requests, statuses: $(cut -d' ' -f1 "$work/probe" | sort | uniq -c | awk '{printf "%s×%s ", $2, $1}'); 503 with Retry-After: $n503ra of $n503 (values: $(awk '$1 == 503 {print $2}' "$work/probe" | sort -u | tr '\n' ' '))"
-    { [ "$n503" -gt 0 ] && [ "$n503" = "$n503ra" ]; } || { bad=1; echo "  FAIL: the overload level must answer 503 with Retry-After"; }
+    # The level must shed (503s to hey's clients or to the prober), and every 503 the prober
+    # saw must carry Retry-After (hey does not report headers).
+    hey503=$(awk '/Status code distribution/ {f=1; next} f && /\[503\]/ {n = $2} /Error distribution/ {f=0} END {print n + 0}' <<<"$out")
+    { [ $((n503 + hey503)) -gt 0 ] && [ "$n503" = "$n503ra" ]; } || { bad=1; echo "  FAIL: the overload level must answer 503 with Retry-After"; }
   fi
   sleep 1
   echo "     RSS after c=$c: $(mb "$(rss_kb)")"
