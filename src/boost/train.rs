@@ -453,7 +453,8 @@ pub fn train(
     if p.layout == PoolLayout::V2 && p.depthless_copies {
         // Exactly what `ChannelSet::compute_full` without depth gives: the image features
         // unchanged, every depth feature 0 (tested in `features`). The frames without depth
-        // already gave such samples.
+        // already gave such samples. `extract` returns each frame's samples together, as
+        // many as its requests, so the flags line up with the samples.
         let with_depth: Vec<bool> = images
             .iter()
             .zip(&reqs)
@@ -846,17 +847,23 @@ mod tests {
         .0
     }
 
-    #[test]
-    fn trains_a_cascade_that_finds_the_objects() {
-        let images: Vec<TrainImage> = (0..6).map(|s| scene(s + 10)).collect();
-        let p = TrainParams {
+    /// A small, quick cascade on the pool `layout`.
+    fn small_params(layout: PoolLayout) -> TrainParams {
+        TrainParams {
             max_stumps: 12,
             max_stage_stumps: 4,
             negatives: 150,
             mining_rounds: 1,
             jitter: 1,
+            layout,
             ..Default::default()
-        };
+        }
+    }
+
+    #[test]
+    fn trains_a_cascade_that_finds_the_objects() {
+        let images: Vec<TrainImage> = (0..6).map(|s| scene(s + 10)).collect();
+        let p = small_params(PoolLayout::V1);
         let (model, rep) = train(&images, "obj", &p, &NoProgress).unwrap();
         assert!(rep.stumps <= 12 && rep.stumps == model.stumps.len());
         assert_eq!(model.stages.last().unwrap().end, model.stumps.len());
@@ -969,15 +976,7 @@ mod tests {
     #[test]
     fn a_pool_v2_cascade_with_depthless_copies_finds_objects_without_depth() {
         let images: Vec<TrainImage> = (0..6).map(|s| scene(s + 10)).collect();
-        let p = TrainParams {
-            max_stumps: 12,
-            max_stage_stumps: 4,
-            negatives: 150,
-            mining_rounds: 1,
-            jitter: 1,
-            layout: PoolLayout::V2,
-            ..Default::default()
-        };
+        let p = small_params(PoolLayout::V2);
         assert!(p.depthless_copies, "on by default");
         let (model, rep) = train(&images, "obj", &p, &NoProgress).unwrap();
         let (v1, rep1) = train(

@@ -126,13 +126,19 @@ pub fn run(a: BuildModelsArgs) -> Result<(), String> {
         cals_nd.extend(read_calibrations(p, "models_no_depth")?);
     }
     let command = format!(
-        "depthprior build-models --dataset {} --out {} --families {} --views {} --sigma-floor {} --boost-min-boxes {} --shape-rounds {}{}{}",
+        "depthprior build-models --dataset {} --out {} --families {} --views {} --sigma-floor {} --boost-min-boxes {}{} --shape-rounds {}{}{}",
         a.dataset.display(),
         a.out.display(),
         a.families.join(","),
         a.views,
         a.sigma_floor,
         a.boost_min_boxes,
+        // Named only when not the default, so the other families' files keep their command.
+        if a.boost_layout == depthprior::boost::features::PoolLayout::default() {
+            String::new()
+        } else {
+            format!(" --boost-layout {}", a.boost_layout.name())
+        },
         a.shape_rounds,
         if a.shape_sized { " --shape-sized" } else { "" },
         if a.score_calibration.is_empty() {
