@@ -29,7 +29,7 @@ use depthprior::boost::features::PoolLayout;
 use depthprior::boost::train::{train, NoProgress, TrainParams};
 use depthprior::boost::BoostModel;
 use depthprior::chamfer::build::{build_models, BuildOptions, TrainingSet};
-use depthprior::geometry::Plane;
+use depthprior::geometry::{BBox, Plane};
 use depthprior::prior::geometric::PriorSwitches;
 use depthprior::shape::train::{
     frame_samples, train_shape, ShapeSample, ShapeTrainFrame, ShapeTrainParams,
@@ -150,6 +150,12 @@ pub struct EvalArgs {
     /// With `--test-depth-noise`: the fraction of valid depth values dropped.
     #[arg(long, default_value_t = 0.05)]
     pub test_depth_holes: f32,
+    /// Resample every test frame (image, depth by nearest neighbour, intrinsics) to this
+    /// factor of its resolution before detection, as a camera of another resolution would see
+    /// it; the detections are mapped back to the frame's own pixels to be scored. Training
+    /// frames are left as they are. 1 = off; 0.25 to 4.
+    #[arg(long, default_value_t = 1.0)]
+    pub test_resize: f32,
     /// One shape classifier per class (that class against everything else) instead of one
     /// shared by all classes (JointBoost), to compare the two.
     #[arg(long)]
@@ -665,7 +671,7 @@ pub fn shape_samples(
         .iter()
         .filter(|f| train_ids.contains(&f.id))
         .flat_map(|f| {
-            let objects: Vec<(String, depthprior::geometry::BBox)> = f
+            let objects: Vec<(String, BBox)> = f
                 .objects
                 .iter()
                 .filter(|o| !o.suspect)
@@ -870,6 +876,12 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
             a.test_depth_textureless
         ));
     }
+    if !(0.25..=4.0).contains(&a.test_resize) {
+        return Err(format!(
+            "--test-resize: a factor in [0.25, 4] (got {})",
+            a.test_resize
+        ));
+    }
     if a.test_depth_textureless > 0.0 {
         // How much valid depth the stand-in removes, over every frame.
         let (mut valid, mut kept) = (0usize, 0usize);
@@ -1068,6 +1080,18 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                     floor_plane: planes.get(&tf.id).copied(),
                     ..params.clone()
                 };
+                let resized;
+                let (frame, back) = if a.test_resize != 1.0 {
+                    resized = frame
+                        .resampled(a.test_resize)
+                        .ok_or_else(|| format!("--test-resize {}: no pixel left", a.test_resize))?;
+                    // Back to the frame's own pixels, per axis (the sizes are rounded).
+                    let sx = frame.gray.width as f32 / resized.gray.width as f32;
+                    let sy = frame.gray.height as f32 / resized.gray.height as f32;
+                    (&resized, Some((sx, sy)))
+                } else {
+                    (frame, None)
+                };
                 let t = Instant::now();
                 let out = detect(&reg, &selected, frame, &params).map_err(|e| e.to_string())?;
                 bar.inc(1);
@@ -1084,7 +1108,15 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                                 d.model.clone(),
                                 DetBox {
                                     class: d.class.clone(),
-                                    bbox: d.bbox,
+                                    bbox: match back {
+                                        Some((sx, sy)) => BBox::new(
+                                            d.bbox.x0 * sx,
+                                            d.bbox.y0 * sy,
+                                            d.bbox.x1 * sx,
+                                            d.bbox.y1 * sy,
+                                        ),
+                                        None => d.bbox,
+                                    },
                                     score: d.score,
                                 },
                                 d.depth_m.is_some(),

@@ -173,4 +173,143 @@ impl Frame {
             camera,
         })
     }
+
+    /// The frame as a camera of `factor` times its resolution would see it: the image
+    /// resampled with a triangle (area-like when shrinking) filter, the depth by nearest
+    /// neighbour (so that no depth is invented across a jump or a hole's edge, and missing
+    /// stays missing), the intrinsics scaled about pixel centres. A stand-in for another
+    /// sensor's resolution in evaluation; `None` when `factor` is not finite and positive or
+    /// the result would have no pixel.
+    pub fn resampled(&self, factor: f32) -> Option<Frame> {
+        use image::imageops::{resize, FilterType};
+        use image::{ImageBuffer, Luma};
+        if !(factor.is_finite() && factor > 0.0) {
+            return None;
+        }
+        let (w, h) = (self.gray.width, self.gray.height);
+        let (nw, nh) = (
+            (w as f32 * factor).round() as u32,
+            (h as f32 * factor).round() as u32,
+        );
+        if nw == 0 || nh == 0 || w == 0 || h == 0 {
+            return None;
+        }
+        // `image` clamps `f32` samples to [0, 1] when it resizes, so the grey levels go
+        // through it scaled to that range.
+        let img: ImageBuffer<Luma<f32>, Vec<f32>> = ImageBuffer::from_raw(
+            w as u32,
+            h as u32,
+            self.gray.data.iter().map(|g| g / 255.0).collect(),
+        )?;
+        let gray = Gray {
+            width: nw as usize,
+            height: nh as usize,
+            data: resize(&img, nw, nh, FilterType::Triangle)
+                .into_raw()
+                .into_iter()
+                .map(|g| g * 255.0)
+                .collect(),
+        };
+        // Depth by nearest neighbour, by hand (metres are not in [0, 1]): the source pixel
+        // whose centre is nearest the new pixel's centre.
+        let (nwu, nhu) = (nw as usize, nh as usize);
+        let src = |i: usize, n: usize, m: usize| {
+            (((i as f64 + 0.5) * m as f64 / n as f64) as usize).min(m - 1)
+        };
+        let depth = self.depth.as_ref().map(|d| {
+            let cols: Vec<usize> = (0..nwu).map(|x| src(x, nwu, w)).collect();
+            let mut data = Vec::with_capacity(nwu * nhu);
+            for y in 0..nhu {
+                let row = &d.data[src(y, nhu, h) * w..][..w];
+                data.extend(cols.iter().map(|&x| row[x]));
+            }
+            Depth {
+                width: nwu,
+                height: nhu,
+                data,
+            }
+        });
+        // Pixel centres: continuous coordinate u + 0.5 scales by the actual size ratio.
+        let (sx, sy) = (nw as f32 / w as f32, nh as f32 / h as f32);
+        let c = self.camera;
+        let camera = Camera {
+            fx: c.fx * sx,
+            fy: c.fy * sy,
+            cx: (c.cx + 0.5) * sx - 0.5,
+            cy: (c.cy + 0.5) * sy - 0.5,
+        };
+        Some(Frame {
+            gray,
+            depth,
+            camera,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn frame(w: usize, h: usize) -> Frame {
+        let gray = Gray {
+            width: w,
+            height: h,
+            data: (0..w * h).map(|k| (k % w) as f32 * 10.0).collect(),
+        };
+        // Left half at 1 m, right half at 2 m, one column missing.
+        let depth = Depth {
+            width: w,
+            height: h,
+            data: (0..w * h)
+                .map(|k| match k % w {
+                    1 => 0.0,
+                    x if x < w / 2 => 1.0,
+                    _ => 2.0,
+                })
+                .collect(),
+        };
+        Frame::new(
+            gray,
+            Some(depth),
+            Camera {
+                fx: 100.0,
+                fy: 110.0,
+                cx: 7.5,
+                cy: 5.5,
+            },
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn resampling_scales_the_intrinsics_and_keeps_depth_values() {
+        let f = frame(16, 12);
+        let r = f.resampled(2.0).unwrap();
+        assert_eq!((r.gray.width, r.gray.height), (32, 24));
+        let d = r.depth.as_ref().unwrap();
+        assert_eq!((d.width, d.height), (32, 24));
+        assert_eq!(r.camera.fx, 200.0);
+        assert_eq!(r.camera.fy, 220.0);
+        // The principal point stays on the same scene ray: the centre of a 16-pixel-wide
+        // image (7.5) is the centre of the 32-pixel one (15.5).
+        assert_eq!((r.camera.cx, r.camera.cy), (15.5, 11.5));
+        // Nearest neighbour: no value that was not there, and both depths and a hole kept.
+        assert!(d.data.iter().all(|&z| z == 0.0 || z == 1.0 || z == 2.0));
+        for z in [0.0, 1.0, 2.0] {
+            assert!(d.data.contains(&z), "{z} lost");
+        }
+        // Shrinking by half: the grey ramp stays a ramp, within its range.
+        let s = f.resampled(0.5).unwrap();
+        assert_eq!((s.gray.width, s.gray.height), (8, 6));
+        let row = &s.gray.data[..8];
+        assert!(row.windows(2).all(|p| p[1] > p[0]), "{row:?}");
+        assert!(row.iter().all(|&g| (0.0..=150.0).contains(&g)));
+        // Identity at 1, and nothing for a factor that gives no pixel or is not a number.
+        let one = f.resampled(1.0).unwrap();
+        assert_eq!(one.depth, f.depth);
+        assert_eq!(one.camera, f.camera);
+        for bad in [0.0, -1.0, f32::NAN, f32::INFINITY, 0.01] {
+            assert!(f.resampled(bad).is_none(), "{bad}");
+        }
+    }
 }

@@ -33,11 +33,33 @@ pub struct SceneParams {
     pub segments: SegmentParams,
     /// Analyse every `downsample`-th pixel in x and y (1 = full resolution); masks and boxes
     /// are mapped back to full resolution, each analysed pixel covering a `downsample²` block.
+    /// 0 (the default) chooses it from the frame's width, [`grid_step`]: so that a frame is
+    /// analysed at about the same resolution whatever camera took it.
     pub downsample: usize,
 }
 
+/// Width in pixels at which the scene stage and the shape descriptor look at a frame, at
+/// least (below twice it, see [`grid_step`]).
+pub const ANALYSIS_WIDTH: usize = 320;
+
+/// The pixel step that brings a frame `width` pixels wide to between [`ANALYSIS_WIDTH`] and
+/// twice it (`⌊width / 320⌋`, at least 1): 2 for a 640-pixel frame (what the shipped models
+/// were built on), 1 for 639 or less, 2 for 848, 4 for 1280, 6 for 1920.
+///
+/// Every pixel setting of the stage (normals' boxes, the crease test's offset, RANSAC's
+/// sampling) and of the descriptor's grid is stated at the analysis resolution, so with a
+/// step that follows the width they cover about the same part of the scene at any sensor
+/// resolution. Rounded down, because analysing more finely than 320 pixels across measured
+/// no worse and coarser measured worse. With the step fixed at 2, 5-fold mAP (shape models,
+/// `eval --test-resize F`, see `docs/accuracy.md`) was 0.649 at half size (now 0.708) and
+/// the same as now at 1.33 and 2 times the size; 0.733 on the frames as they are.
+pub fn grid_step(width: usize) -> usize {
+    (width / ANALYSIS_WIDTH).max(1)
+}
+
 impl Default for SceneParams {
-    /// Half resolution: 320×240 for a VGA frame, four times less work, boxes to 2 pixels.
+    /// About 320 pixels wide ([`grid_step`]): half resolution for a VGA frame, four times less
+    /// work, boxes to 2 pixels.
     /// The normals' boxes (3 × 3) and the crease test's offset (2) are set for it, covering
     /// about what 5 × 5 boxes and ±3 pixels cover at full resolution.
     fn default() -> Self {
@@ -55,7 +77,7 @@ impl Default for SceneParams {
                 ..Default::default()
             },
             segments,
-            downsample: 2,
+            downsample: 0,
         }
     }
 }
@@ -150,7 +172,10 @@ impl SceneGeometry {
         let Some(depth) = depth else {
             return SceneGeometry::default();
         };
-        let k = p.downsample.max(1);
+        let k = match p.downsample {
+            0 => grid_step(depth.width),
+            k => k,
+        };
         let small;
         let (d, cam) = if k > 1 {
             small = subsample(depth, camera, k);

@@ -43,8 +43,10 @@
 //!
 //! The proportions, normals, curvature, openness and spread do not change when an object is
 //! scaled: they describe the kind of object rather than one instance. The sizes are what a
-//! size prior measures. The points are taken every second pixel inside the segment's box
-//! (normals from [`super::normals`] on that grid, boxes of 3 × 3), like the scene stage.
+//! size prior measures. The points are taken every [`super::grid_step`]-th pixel inside the
+//! segment's box (every second one in a 640-pixel-wide frame; normals from [`super::normals`]
+//! on that grid, boxes of 3 × 3), like the scene stage, so that the grid covers the same part
+//! of an object at any sensor resolution.
 
 use super::{normals, NormalParams, PointCloud, Segment};
 use crate::geometry::{Camera, Plane};
@@ -109,11 +111,8 @@ pub const SIZE_FEATURES: [usize; 5] = [0, 1, 2, 3, 4];
 /// prior measures, the same whether the object stands or lies.
 pub const LARGEST: usize = 4;
 
-/// Fewest points (on the half-resolution grid) a segment needs for a descriptor.
+/// Fewest points (on the descriptor's grid) a segment needs for a descriptor.
 pub const MIN_POINTS: usize = 12;
-
-/// Grid step inside the segment's box, pixels.
-const STEP: usize = 2;
 
 /// The descriptor of `seg`, a segment of this frame standing on `support`; `None` when it has
 /// fewer than [`MIN_POINTS`] points with depth.
@@ -130,8 +129,10 @@ pub fn describe(
     }
     let (ox, oy) = seg.mask_origin;
     let mh = seg.mask.len() / seg.mask_width;
+    // The grid step inside the segment's box, pixels.
+    let step = super::grid_step(w);
     // The box plus a margin of two grid cells, so the normals' boxes see past the border.
-    let m = 2 * STEP;
+    let m = 2 * step;
     let x0 = ox.saturating_sub(m);
     let y0 = oy.saturating_sub(m);
     let x1 = (ox + seg.mask_width + m).min(w);
@@ -139,17 +140,17 @@ pub fn describe(
     if x1 <= x0 || y1 <= y0 {
         return None;
     }
-    let (gw, gh) = ((x1 - x0).div_ceil(STEP), (y1 - y0).div_ceil(STEP));
+    let (gw, gh) = ((x1 - x0).div_ceil(step), (y1 - y0).div_ceil(step));
     let mut data = Vec::with_capacity(gw * gh);
     let mut inside = Vec::with_capacity(gw * gh);
     for j in 0..gh {
         for i in 0..gw {
-            let (x, y) = (x0 + i * STEP, y0 + j * STEP);
+            let (x, y) = (x0 + i * step, y0 + j * step);
             data.push(depth.at(x, y));
             inside.push(seg.contains_pixel(x, y));
         }
     }
-    let k = STEP as f32;
+    let k = step as f32;
     let cam = Camera {
         fx: camera.fx / k,
         fy: camera.fy / k,
@@ -215,7 +216,7 @@ pub fn describe(
     // quarter of the larger extent, so that depth noise (which tilts each normal a little,
     // whatever the baseline) weighs little against a real bend; pairs farther apart than a
     // depth jump allows are skipped.
-    let spacing = STEP as f32 * seg.mean_depth_m.max(0.1) / camera.fx;
+    let spacing = step as f32 * seg.mean_depth_m.max(0.1) / camera.fx;
     let b = ((0.25 * seg.extent_m[0] / spacing).round() as usize).clamp(1, 8);
     let mut kappa: Vec<f32> = Vec::new();
     let mut kappa_side: Vec<f32> = Vec::new();
@@ -293,7 +294,7 @@ pub fn describe(
     } else {
         0.0
     };
-    let (grad, contrast) = grey_texture(gray, seg);
+    let (grad, contrast) = grey_texture(gray, seg, step);
     let bw = seg.bbox.width().max(1.0);
     let v = [
         major,
@@ -331,22 +332,28 @@ pub fn describe(
 }
 
 /// Mean grey gradient magnitude and grey standard deviation inside the mask, each over the
-/// mask's mean grey (central differences on every second pixel).
-fn grey_texture(gray: &Gray, seg: &Segment) -> (f32, f32) {
+/// mask's mean grey, on the descriptor's grid (every `step`-th pixel). The gradient is a
+/// central difference over ±max(1, `step / 2`) pixels, expressed per pixel of a 640-pixel-wide
+/// frame (the resolution the shipped models were built on; one such pixel spans `step / 2`
+/// pixels here), so that a camera of another resolution reads about the same texture.
+fn grey_texture(gray: &Gray, seg: &Segment, step: usize) -> (f32, f32) {
     let (ox, oy) = seg.mask_origin;
     let mh = seg.mask.len() / seg.mask_width.max(1);
     let (mut n, mut sum, mut sum2, mut grad) = (0usize, 0f64, 0f64, 0f64);
-    for y in (oy..oy + mh).step_by(STEP) {
-        for x in (ox..ox + seg.mask_width).step_by(STEP) {
-            if x == 0 || y == 0 || x + 1 >= gray.width || y + 1 >= gray.height {
+    let o = (step / 2).max(1);
+    // The difference spans 2·o pixels here, which are 4·o / step reference pixels.
+    let per = step as f64 / (4 * o) as f64;
+    for y in (oy..oy + mh).step_by(step) {
+        for x in (ox..ox + seg.mask_width).step_by(step) {
+            if x < o || y < o || x + o >= gray.width || y + o >= gray.height {
                 continue;
             }
             if !seg.contains_pixel(x, y) {
                 continue;
             }
             let g = gray.at(x, y) as f64;
-            let gx = (gray.at(x + 1, y) - gray.at(x - 1, y)) as f64 * 0.5;
-            let gy = (gray.at(x, y + 1) - gray.at(x, y - 1)) as f64 * 0.5;
+            let gx = (gray.at(x + o, y) - gray.at(x - o, y)) as f64 * per;
+            let gy = (gray.at(x, y + o) - gray.at(x, y - o)) as f64 * per;
             n += 1;
             sum += g;
             sum2 += g * g;

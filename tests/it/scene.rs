@@ -1,8 +1,8 @@
 //! Tests of the whole scene stage ([`SceneGeometry::analyse`]) on synthetic table tops with
 //! exact ground truth ([`depthprior::synth::tabletop`]) and on hand-made bad or degenerate input.
 //!
-//! Frames are 320×240 (analysed at 160×120 with the default `downsample: 2`), so pixel
-//! thresholds stated at 640×480 are divided by 4 here.
+//! Frames are 320×240 (analysed at full resolution: the default `downsample` follows the
+//! width, [`grid_step`]), so pixel thresholds stated at 640×480 are divided by 4 here.
 
 use depthprior::geometry::{Camera, Plane};
 use depthprior::raster::Depth;
@@ -348,15 +348,17 @@ fn pairs_apart(layout: Layout, split: Option<f32>) -> (usize, usize, String) {
     let (mut n, mut ok) = (0, 0);
     for i in 0..FRAMES {
         let f = frame(layout, i);
-        let g = match split {
-            None => analyse(&f),
-            Some(k) => {
-                let mut p = SceneParams::default();
-                p.segments.split_above_m =
-                    k * f.objects.iter().map(footprint_m).fold(0.0, f32::max);
-                SceneGeometry::analyse(Some(&f.depth), &f.camera, None, &p)
-            }
+        // At 160×120 (every second pixel), as a 640×480 frame's objects twice as far away
+        // are seen: there plain segmentation merges most touching pairs, so what the splits
+        // add shows (at 320×240 it already separates 5 of the 6).
+        let mut p = SceneParams {
+            downsample: 2,
+            ..SceneParams::default()
         };
+        if let Some(k) = split {
+            p.segments.split_above_m = k * f.objects.iter().map(footprint_m).fold(0.0, f32::max);
+        }
+        let g = SceneGeometry::analyse(Some(&f.depth), &f.camera, None, &p);
         let w = f.depth.width;
         for r in &f.relations {
             let (a, b) = (&f.objects[r.a], &f.objects[r.b]);
@@ -754,12 +756,18 @@ fn invalid_depth_values_are_sanitised_and_harmless() {
         1e-9,
         f32::MAX,
     ];
+    // 5 % of the pixels, scattered (a hash of the index; every 20th pixel in raster order
+    // would be whole missing columns at this width, which cut objects into strips).
+    let spoilt = |i: usize| ((i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 32) % 20 == 7;
     let mut data = f.depth.data.clone();
+    let mut n = 0;
     for (i, z) in data.iter_mut().enumerate() {
-        if i % 20 == 7 {
-            *z = bad[(i / 20) % bad.len()];
+        if spoilt(i) {
+            *z = bad[n % bad.len()];
+            n += 1;
         }
     }
+    assert!((n as f32 / data.len() as f32 - 0.05).abs() < 0.005, "{n}");
     let depth = Depth::from_metres(w, h, data.clone());
     assert!(depth.data.iter().all(|&z| z == 0.0 || Depth::is_valid(z)));
     let p = SceneParams::default();
@@ -912,4 +920,84 @@ proptest! {
             return Err(TestCaseError::fail(e));
         }
     }
+}
+
+/// A camera of another resolution sees the same objects: one noise-free scene rendered at
+/// 320×240, 640×480 and 1280×960 gives the same segments (boxes in proportion) and about the
+/// same shape descriptors, because the scene stage and the descriptor take their pixel step
+/// from the frame's width ([`grid_step`]: 1, 2 and 4 here, so all three are analysed at about
+/// 320×240). The renderings sample slightly different rays, and a ratio over a near-zero
+/// extent can jump, so a few values may differ: at most 2 % of them.
+#[test]
+fn another_resolution_gives_the_same_segments_and_shapes() {
+    use depthprior::scene::shape::{describe, N_SHAPE, SIZE_FEATURES};
+    assert_eq!((grid_step(320), grid_step(640), grid_step(1280)), (1, 2, 4));
+    let (mut values, mut off) = (0usize, Vec::new());
+    for index in 0..4 {
+        let at = |w: u32, h: u32| {
+            generate_tabletop(
+                &TabletopConfig {
+                    width: w,
+                    height: h,
+                    seed: 11,
+                    layout: Layout::Mixed,
+                    noise: false,
+                    ..Default::default()
+                },
+                index,
+            )
+        };
+        let frames = [at(320, 240), at(640, 480), at(1280, 960)];
+        let shapes = |f: &TabletopFrame| -> Vec<(depthprior::geometry::BBox, [f32; N_SHAPE])> {
+            let g =
+                SceneGeometry::analyse(Some(&f.depth), &f.camera, None, &SceneParams::default());
+            g.segments
+                .iter()
+                .filter_map(|s| {
+                    let plane = g.planes.get(s.support)?.plane;
+                    Some((s.bbox, describe(&f.depth, &f.gray, &f.camera, &plane, s)?))
+                })
+                .collect()
+        };
+        let reference = shapes(&frames[1]);
+        assert!(
+            !reference.is_empty(),
+            "frame {index}: no segment at 640×480"
+        );
+        for f in [&frames[0], &frames[2]] {
+            let (w, s) = (f.depth.width, f.depth.width as f32 / 640.0);
+            let other = shapes(f);
+            assert_eq!(other.len(), reference.len(), "frame {index} at {w}");
+            for (b, x) in &reference {
+                let scaled =
+                    depthprior::geometry::BBox::new(b.x0 * s, b.y0 * s, b.x1 * s, b.y1 * s);
+                let (iou, y) = other
+                    .iter()
+                    .map(|(ob, y)| (ob.iou(&scaled), y))
+                    .max_by(|a, b| a.0.total_cmp(&b.0))
+                    .expect("segments");
+                assert!(iou >= 0.8, "frame {index} at {w}: best IoU {iou}");
+                for k in 0..N_SHAPE {
+                    let (a, b) = (x[k], y[k]);
+                    if SIZE_FEATURES.contains(&k) {
+                        // Metres: within 1 cm or 5 %.
+                        assert!(
+                            (a - b).abs() <= 0.01f32.max(0.05 * a),
+                            "frame {index} at {w}: size {k} is {b} m against {a} m at 640×480"
+                        );
+                    }
+                    values += 1;
+                    if (a - b).abs() > 0.05f32.max(0.05 * a.abs()) {
+                        off.push(format!("frame {index} at {w}: value {k} {b} against {a}"));
+                    }
+                }
+            }
+        }
+    }
+    assert!(
+        off.len() * 50 <= values,
+        "{} of {values} values differ:\n{}",
+        off.len(),
+        off.join("\n")
+    );
 }
