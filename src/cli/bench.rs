@@ -29,6 +29,10 @@ pub struct BenchArgs {
     /// Write the figures as JSON here.
     #[arg(long)]
     pub out: Option<PathBuf>,
+    /// Resample every frame to this factor of its resolution first (image, depth by nearest
+    /// neighbour, intrinsics), to time a camera of another resolution; 0.25 to 4.
+    #[arg(long, default_value_t = 1.0)]
+    pub resize: f32,
 }
 
 struct Config {
@@ -42,8 +46,20 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
     let reg = Registry::load_paths(&a.models).map_err(|e| e.to_string())?;
     let ds = Dataset::load(&a.dataset).map_err(|e| e.to_string())?;
     let mut frames = Vec::new();
+    if !(0.25..=4.0).contains(&a.resize) {
+        return Err(format!(
+            "--resize: a factor in [0.25, 4] (got {})",
+            a.resize
+        ));
+    }
     for rec in ds.images.iter().take(a.frames) {
-        frames.push(ds.load_frame(rec).map_err(|e| e.to_string())?);
+        let f = ds.load_frame(rec).map_err(|e| e.to_string())?;
+        frames.push(if a.resize == 1.0 {
+            f
+        } else {
+            f.resampled(a.resize)
+                .ok_or_else(|| format!("--resize {}: no pixel left", a.resize))?
+        });
     }
     if frames.is_empty() {
         return Err("the dataset has no frames".into());
