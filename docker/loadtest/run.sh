@@ -17,9 +17,8 @@
 #
 # What it does, all bounded: `depthprior synth` makes 640x480 RGB + 16-bit depth PNG frames; one
 # multipart body (image, depth, params) is sent by `hey -z SECONDS` at each level; a prober
-# (curl, one extra connection) checks that the overload level (16 clients per worker: with the
-# default 100 ms queue wait it sheds as long as a detection takes more than about 7 ms; at
-# 4 per worker a 20 ms detection no longer overloaded one worker) sheds with 503s, and that each
+# (curl, one extra connection) checks that the overload level (16 clients per worker, each
+# request asking for the full window search, `search=windows`) sheds with 503s, and that each
 # 503 the prober gets carries
 # Retry-After; RSS is sampled every 0.2 s (peak during each level, then after); /metrics deltas
 # give the server-side mean queue wait, decode and detect time per level; finally
@@ -61,16 +60,22 @@ if [ -z "$bin" ]; then
 fi
 "$bin" synth --out "$work/ds" --frames 4 --seed 7 >/dev/null
 b=depthpriorloadtestboundary
-body() { # body FRAME OUT: a multipart body like a robot's camera client sends
+body() { # body FRAME OUT [PARAMS]: a multipart body like a robot's camera client sends
+  local params=${3:-'{"fx":525,"fy":525,"cx":319.5,"cy":239.5}'}
   {
     printf -- "--%s\r\nContent-Disposition: form-data; name=\"image\"; filename=\"rgb.png\"\r\nContent-Type: image/png\r\n\r\n" $b
     cat "$work/ds/rgb/$1.png"
     printf -- "\r\n--%s\r\nContent-Disposition: form-data; name=\"depth\"; filename=\"depth.png\"\r\nContent-Type: image/png\r\n\r\n" $b
     cat "$work/ds/depth/$1.png"
-    printf -- "\r\n--%s\r\nContent-Disposition: form-data; name=\"params\"\r\n\r\n{\"fx\":525,\"fy\":525,\"cx\":319.5,\"cy\":239.5}\r\n--%s--\r\n" $b $b
+    printf -- "\r\n--%s\r\nContent-Disposition: form-data; name=\"params\"\r\n\r\n%s\r\n--%s--\r\n" $b "$params" $b
   } >"$2"
 }
 for i in 0 1 2 3; do body "synth0000$i" "$work/body$i"; done
+# The overload level's body asks for the full window search (about half a second per frame on
+# one thread, against about 15 ms for the default search): a detection that short never
+# makes the few requests admitted per worker (`max_uploads`) wait out the queue wait, so
+# with the default body a fast machine is never overloaded and nothing is shed.
+body synth00000 "$work/heavy" '{"fx":525,"fy":525,"cx":319.5,"cy":239.5,"search":"windows"}'
 ctype="multipart/form-data; boundary=$b"
 
 if [ -z "$url" ]; then
@@ -114,13 +119,15 @@ for c in $levels; do
     # Prober: one extra client, one request at a time, recording each status and Retry-After.
     : >"$work/probe"
     ( end=$((SECONDS + secs - 1)); while [ $SECONDS -lt $end ]; do
-        curl -s -o /dev/null -D - -m 30 -H "content-type: $ctype" --data-binary "@$work/body0" "$url/v1/detect" \
+        curl -s -o /dev/null -D - -m 30 -H "content-type: $ctype" --data-binary "@$work/heavy" "$url/v1/detect" \
           | awk '{sub(/\r$/, "")} NR == 1 {s = $2} tolower($1) == "retry-after:" {ra = $2} END {print s, (ra == "" ? "-" : ra)}' >>"$work/probe" || true
       done ) &
     prober=$!
   fi
   mb0=$(curl -sf "$url/metrics")
-  out=$(timeout $((secs + 60)) hey -z "${secs}s" -c "$c" -t 30 -m POST -T "$ctype" -D "$work/body0" "$url/v1/detect")
+  load=$work/body0
+  [ "$c" -ge "$overload" ] && load=$work/heavy
+  out=$(timeout $((secs + 60)) hey -z "${secs}s" -c "$c" -t 30 -m POST -T "$ctype" -D "$load" "$url/v1/detect")
   mb1=$(curl -sf "$url/metrics")
   [ -n "${prober:-}" ] && { wait "$prober" || true; prober=; }
   kill "$sampler" 2>/dev/null || true; wait "$sampler" 2>/dev/null || true; sampler=
