@@ -136,6 +136,11 @@ pub struct EvalArgs {
     /// in quadrature by this fraction of the mean (`shape::train::CATEGORY_SPREAD`).
     #[arg(long, default_value_t = ShapeTrainParams::default().category_spread)]
     pub shape_category_spread: f32,
+    /// The shape models' prior floor: each size prior is `ε + (1 − ε)·N`, so that an
+    /// instance of another size keeps at least ε of its probability
+    /// (`shape::train::PRIOR_FLOOR`).
+    #[arg(long, default_value_t = ShapeTrainParams::default().prior_floor)]
+    pub shape_prior_floor: f32,
     /// Add Gaussian noise of σ = K·z² metres to every test frame's depth (K in m⁻¹; a
     /// Kinect's axial noise is about 0.003), with `--test-depth-holes` of it dropped: how the
     /// models carry over to a noisier sensor. Training frames are left as they are.
@@ -150,6 +155,12 @@ pub struct EvalArgs {
     /// With `--test-depth-noise`: the fraction of valid depth values dropped.
     #[arg(long, default_value_t = 0.05)]
     pub test_depth_holes: f32,
+    /// Multiply every test frame's depth by this factor, image and intrinsics unchanged: the
+    /// same picture of a scene S times as large and as far away, so every object is an
+    /// instance S times the size of the one annotated (how the size priors carry over to
+    /// instances of another size). 1 = off; 0.5 to 2.
+    #[arg(long, default_value_t = 1.0)]
+    pub test_depth_scale: f32,
     /// Resample every test frame (image, depth by nearest neighbour, intrinsics) to this
     /// factor of its resolution before detection, as a camera of another resolution would see
     /// it; the detections are mapped back to the frame's own pixels to be scored. Training
@@ -647,6 +658,13 @@ fn train_shapes(
         ));
     }
     p.category_spread = a.shape_category_spread;
+    if !(0.0..1.0).contains(&a.shape_prior_floor) {
+        return Err(format!(
+            "--shape-prior-floor: a fraction in [0, 1) (got {})",
+            a.shape_prior_floor
+        ));
+    }
+    p.prior_floor = a.shape_prior_floor;
     let samples = shape_samples(data, planes, train_ids, &p);
     let (models, rep) = train_shape(&samples, &p).map_err(|e| format!("training shapes: {e}"))?;
     eprintln!(
@@ -876,6 +894,12 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
             a.test_depth_textureless
         ));
     }
+    if !(0.5..=2.0).contains(&a.test_depth_scale) {
+        return Err(format!(
+            "--test-depth-scale: a factor in [0.5, 2] (got {})",
+            a.test_depth_scale
+        ));
+    }
     if !(0.25..=4.0).contains(&a.test_resize) {
         return Err(format!(
             "--test-resize: a factor in [0.25, 4] (got {})",
@@ -1050,15 +1074,27 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                         ..tf.frame.clone()
                     };
                     &altered
-                } else if a.test_depth_noise > 0.0 || a.test_depth_textureless > 0.0 {
+                } else if a.test_depth_noise > 0.0
+                    || a.test_depth_textureless > 0.0
+                    || a.test_depth_scale != 1.0
+                {
                     use depthprior::shape::train::{noisy_depth, textureless_holes};
                     altered = depthprior::raster::Frame {
                         depth: tf.frame.depth.as_ref().map(|d| {
-                            let d = if a.test_depth_textureless > 0.0 {
+                            let mut d = if a.test_depth_textureless > 0.0 {
                                 textureless_holes(d, &tf.frame.gray, a.test_depth_textureless, 3)
                             } else {
                                 d.clone()
                             };
+                            if a.test_depth_scale != 1.0 {
+                                // Missing (0) stays missing; a value scaled past the valid
+                                // range becomes missing, as a sensor's would.
+                                d = depthprior::raster::Depth::from_metres(
+                                    d.width,
+                                    d.height,
+                                    d.data.iter().map(|&z| z * a.test_depth_scale).collect(),
+                                );
+                            }
                             if a.test_depth_noise > 0.0 {
                                 noisy_depth(
                                     &d,
@@ -1077,7 +1113,13 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                     &tf.frame
                 };
                 let params = DetectParams {
-                    floor_plane: planes.get(&tf.id).copied(),
+                    // A scene scaled by S about the camera: its planes' offsets scale by S.
+                    floor_plane: planes.get(&tf.id).map(|p| {
+                        let [a0, b0, c0, d0] = p.coeffs;
+                        Plane {
+                            coeffs: [a0, b0, c0, d0 * a.test_depth_scale],
+                        }
+                    }),
                     ..params.clone()
                 };
                 let resized;

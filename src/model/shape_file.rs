@@ -9,7 +9,7 @@
 //!   "sized": false,
 //!   "bias": -0.8,
 //!   "stumps": [{"feature": 9, "threshold": 0.6, "above": -0.3, "below": 0.2}],
-//!   "priors": {"size": {"mu": 0.1, "sigma": 0.03}},
+//!   "priors": {"size": {"mu": 0.1, "sigma": 0.03}, "size_floor": 0.25},
 //!   "training": {…free-form provenance…}
 //! }
 //! ```
@@ -18,7 +18,8 @@
 //! only those). A file of any other layout, or whose names differ, is refused naming both, so
 //! a model never reads values in the wrong order.
 //! `priors.size` is the Gaussian on the segment's largest dimension in metres, or `null` (no
-//! size prior). Every field is validated; errors name the
+//! size prior); `priors.size_floor` the least that prior can be, in [0, 1) (absent: 0, as in
+//! the files written before it). Every field is validated; errors name the
 //! file and the dotted field path (`stumps[3].feature`).
 
 use serde_json::{json, Map, Value};
@@ -120,15 +121,27 @@ pub fn model_from_json(file: &str, v: &Value) -> Result<ShapeModel, ModelError> 
             below: c.num(s, &path, "below")?,
         });
     }
-    let size = match c.get(v, "", "priors")?.get("size") {
+    let priors = c.get(v, "", "priors")?;
+    let size = match priors.get("size") {
         None | Some(Value::Null) => None,
         Some(sz) => Some(c.gaussian(sz, "priors.size")?),
+    };
+    let size_floor = match priors.get("size_floor") {
+        None | Some(Value::Null) => 0.0,
+        Some(_) => {
+            let e = c.num(priors, "priors", "size_floor")?;
+            if !(0.0..1.0).contains(&e) {
+                return Err(c.err("priors.size_floor", format!("must be in [0, 1) (got {e})")));
+            }
+            e
+        }
     };
     Ok(ShapeModel {
         class,
         stumps: ClassStumps { bias, stumps },
         size,
         sized,
+        size_floor,
     })
 }
 
@@ -157,7 +170,7 @@ pub fn to_json(model: &ShapeModel, name: &str, version: &str, training: Value) -
     );
     m.insert(
         "priors".into(),
-        json!({"size": model.size.as_ref().map(gauss_json)}),
+        json!({"size": model.size.as_ref().map(gauss_json), "size_floor": model.size_floor}),
     );
     m.insert("training".into(), training);
     Value::Object(m)
@@ -186,6 +199,7 @@ mod tests {
                 sigma: 0.03,
             }),
             sized: false,
+            size_floor: 0.25,
         }
     }
 
@@ -230,6 +244,19 @@ mod tests {
             "priors.size.sigma",
         );
         bad(&|w| w["sized"] = json!(3), "sized");
+        for e in [json!(1.0), json!(-0.1), json!("x")] {
+            bad(
+                &|w| w["priors"]["size_floor"] = e.clone(),
+                "priors.size_floor",
+            );
+        }
+        // A file from before the floor scores as it did: no floor.
+        let mut old = v.clone();
+        old["priors"].as_object_mut().unwrap().remove("size_floor");
+        match from_json("f", old, String::new()).unwrap().body {
+            ModelBody::Shape(m) => assert_eq!(m.size_floor, 0.0),
+            other => panic!("{other:?}"),
+        }
         let mut none = v.clone();
         none["priors"]["size"] = Value::Null;
         let m = from_json("f", none, String::new()).unwrap();

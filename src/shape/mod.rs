@@ -10,7 +10,8 @@
 //! # Score
 //! `score = σ(2 H_c(x)) × p(L)`: the classifier's estimate of `P(c | x)` from the descriptor
 //! `x`, times a peak-normalised Gaussian on the segment's largest dimension `L` in metres
-//! (the larger of its horizontal extent and its height, 1 with the priors off). The largest
+//! (the larger of its horizontal extent and its height, 1 with the priors off), raised to a
+//! floor ε: `ε + (1 − ε)·p(L)` ([`ShapeModel::size_floor`]). The largest
 //! dimension and not width and height apart: on mosd-learn the tins and the tubes are seen
 //! both standing and lying, so their heights take two values and their largest dimension one.
 //!
@@ -44,28 +45,37 @@ pub struct ShapeModel {
     /// Whether the classifier was given the descriptor's sizes (else only the scale-free
     /// values).
     pub sized: bool,
+    /// The least the model's own size prior can be, in [0, 1): `ε + (1 − ε)·N`. A prior
+    /// fitted on the few instances of the training frames describes them, not the class, and
+    /// one of another size (a larger mug, a smaller carton) must not lose its detection to it
+    /// ([`train::PRIOR_FLOOR`]). 0 in files written before it existed.
+    pub size_floor: f32,
 }
 
 impl ShapeModel {
     /// The prior of a segment with descriptor `x`: a peak-normalised Gaussian on its largest
-    /// dimension, the model's or the caller's `override_prior` (whatever its `dimension`: a
-    /// shape model has one size), 1 when there is neither.
+    /// dimension. The caller's `override_prior` (whatever its `dimension`: a shape model has
+    /// one size) is used as given: the caller knows their objects. The model's own prior never
+    /// falls below [`ShapeModel::size_floor`]. 1 when there is neither.
     pub fn prior(
         &self,
         x: &[f32; N_SHAPE],
         override_prior: Option<crate::prior::SizePrior>,
     ) -> f32 {
-        let g = match override_prior {
-            Some(o) => Gaussian {
-                mu: o.mu_m,
-                sigma: o.sigma_m,
-            },
-            None => match self.size {
-                Some(g) => g,
-                None => return 1.0,
-            },
-        };
-        (-0.5 * g.z2(x[LARGEST])).exp()
+        match (override_prior, self.size) {
+            (Some(o), _) => {
+                let g = Gaussian {
+                    mu: o.mu_m,
+                    sigma: o.sigma_m,
+                };
+                (-0.5 * g.z2(x[LARGEST])).exp()
+            }
+            (None, Some(g)) => {
+                let e = self.size_floor;
+                e + (1.0 - e) * (-0.5 * g.z2(x[LARGEST])).exp()
+            }
+            (None, None) => 1.0,
+        }
     }
 }
 
@@ -124,5 +134,53 @@ impl Scorer for ShapeModel {
 
     fn scores_segments(&self) -> bool {
         true
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_models_prior_has_a_floor_and_a_callers_prior_none() {
+        let m = ShapeModel {
+            class: "mug".into(),
+            stumps: ClassStumps {
+                bias: 0.0,
+                stumps: Vec::new(),
+            },
+            size: Some(Gaussian {
+                mu: 0.1,
+                sigma: 0.03,
+            }),
+            sized: false,
+            size_floor: 0.25,
+        };
+        let at = |l: f32| {
+            let mut x = [0.0f32; N_SHAPE];
+            x[LARGEST] = l;
+            x
+        };
+        assert!((m.prior(&at(0.1), None) - 1.0).abs() < 1e-6);
+        // One σ off: 0.25 + 0.75·e^(−1/2).
+        let one = 0.25 + 0.75 * (-0.5f32).exp();
+        assert!((m.prior(&at(0.13), None) - one).abs() < 1e-5);
+        // Far off: the floor, never below it.
+        assert!((m.prior(&at(1.0), None) - 0.25).abs() < 1e-6);
+        // The caller's prior is used as given, without the floor.
+        let own = crate::prior::SizePrior {
+            dimension: crate::prior::SizeDimension::Width,
+            mu_m: 0.1,
+            sigma_m: 0.03,
+        };
+        assert!(m.prior(&at(1.0), Some(own)) < 1e-6);
+        // Without a floor, the plain Gaussian; without a prior, 1.
+        let plain = ShapeModel {
+            size_floor: 0.0,
+            ..m.clone()
+        };
+        assert!(plain.prior(&at(1.0), None) < 1e-6);
+        let none = ShapeModel { size: None, ..m };
+        assert_eq!(none.prior(&at(1.0), None), 1.0);
     }
 }

@@ -25,6 +25,14 @@ pub const CATEGORY_SPREAD: f32 = 0.3;
 /// Smallest σ of a size prior, metres.
 pub const MIN_SIGMA_M: f32 = 0.01;
 
+/// The floor of the shape models' size priors ([`ShapeModel::size_floor`]): a segment of any
+/// size keeps at least a quarter of its classifier's probability. Chosen on the shape models
+/// alone, 5-fold, with the test frames as they are and with their depth scaled by 0.77 and
+/// 1.3 (`eval --test-depth-scale`: every object an instance of another size), and leaving
+/// one subset out: 0.747, 0.671, 0.636, 0.151 against 0.733, 0.639, 0.597, 0.155 without a
+/// floor and 0.746, 0.662, 0.655, 0.145 with 0.5 (`docs/accuracy.md`).
+pub const PRIOR_FLOOR: f32 = 0.25;
+
 /// Training settings.
 #[derive(Clone, Debug, PartialEq)]
 pub struct ShapeTrainParams {
@@ -42,6 +50,8 @@ pub struct ShapeTrainParams {
     pub jitter_weight: f32,
     /// Category spread of the size priors (see [`CATEGORY_SPREAD`]).
     pub category_spread: f32,
+    /// Floor of the size priors (see [`PRIOR_FLOOR`]).
+    pub prior_floor: f32,
     /// The scene stage's settings (as the detector runs it).
     pub scene: SceneParams,
     /// Noisy copies of every training frame's depth whose segments are samples too: in copy
@@ -84,6 +94,7 @@ impl Default for ShapeTrainParams {
             scale_jitter: vec![0.85, 1.15],
             jitter_weight: 0.5,
             category_spread: CATEGORY_SPREAD,
+            prior_floor: PRIOR_FLOOR,
             scene: SceneParams::default(),
             depth_noise_copies: 4,
             depth_noise_k: 0.003,
@@ -327,6 +338,7 @@ pub fn train_shape(
                     p.category_spread,
                 )),
                 sized: p.sized,
+                size_floor: p.prior_floor,
             }
         })
         .collect();
