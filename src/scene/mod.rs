@@ -50,9 +50,10 @@ pub const ANALYSIS_WIDTH: usize = 320;
 /// sampling) and of the descriptor's grid is stated at the analysis resolution, so with a
 /// step that follows the width they cover about the same part of the scene at any sensor
 /// resolution. Rounded down, because analysing more finely than 320 pixels across measured
-/// no worse and coarser measured worse. With the step fixed at 2, 5-fold mAP (shape models,
-/// `eval --test-resize F`, see `docs/accuracy.md`) was 0.649 at half size (now 0.708) and
-/// the same as now at 1.33 and 2 times the size; 0.733 on the frames as they are.
+/// no worse and coarser measured worse. Shape models, 5-fold, test frames resampled
+/// (`eval --test-resize F`, `docs/accuracy.md`): at half size 0.649 with the step fixed at 2
+/// against 0.708 with this rule; at 480 pixels 0.669 against 0.767; at 1280 pixels 0.738
+/// against 0.734; 0.733 for both on the frames as they are (before the prior floor).
 pub fn grid_step(width: usize) -> usize {
     (width / ANALYSIS_WIDTH).max(1)
 }
