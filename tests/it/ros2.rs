@@ -750,10 +750,13 @@ fn loopback_publisher_to_node_to_subscriber() {
         assert_eq!(got.header.frame_id, "camera_color_optical_frame");
         assert!(!got.detections.is_empty());
         assert_readme_box(&got.detections[0]);
-        assert!(stats.published.load(Ordering::Relaxed) >= 1);
-        assert_eq!(stats.failed.load(Ordering::Relaxed), 0);
         let _ = stop_tx.send(());
         node.await.unwrap().unwrap();
+        // The node counts a frame as published after all its topics are sent, so the
+        // subscriber can hold the 2D array before the count moves: read it once the node
+        // has stopped (a CI run once failed here with the detections already received).
+        assert!(stats.published.load(Ordering::Relaxed) >= 1);
+        assert_eq!(stats.failed.load(Ordering::Relaxed), 0);
         spin.abort();
     });
 }
