@@ -217,11 +217,16 @@ impl Frame {
             (((i as f64 + 0.5) * m as f64 / n as f64) as usize).min(m - 1)
         };
         let depth = self.depth.as_ref().map(|d| {
-            let cols: Vec<usize> = (0..nwu).map(|x| src(x, nwu, w)).collect();
+            // The map's own size (equal to the image's in a frame built by `Frame::new`).
+            let (dw, dh) = (d.width.max(1), d.height.max(1));
+            let cols: Vec<usize> = (0..nwu).map(|x| src(x, nwu, dw)).collect();
             let mut data = Vec::with_capacity(nwu * nhu);
             for y in 0..nhu {
-                let row = &d.data[src(y, nhu, h) * w..][..w];
-                data.extend(cols.iter().map(|&x| row[x]));
+                let start = src(y, nhu, dh) * d.width;
+                match d.data.get(start..start + d.width) {
+                    Some(row) => data.extend(cols.iter().map(|&x| row[x])),
+                    None => data.extend(std::iter::repeat_n(0.0, nwu)),
+                }
             }
             Depth {
                 width: nwu,
@@ -311,5 +316,19 @@ mod tests {
         for bad in [0.0, -1.0, f32::NAN, f32::INFINITY, 0.01] {
             assert!(f.resampled(bad).is_none(), "{bad}");
         }
+        // A depth map smaller than its image (the fields are public, so `Frame::new`'s check
+        // can be bypassed): no panic, the image's new size, the map's values or holes.
+        let odd = Frame {
+            depth: Some(Depth {
+                width: 4,
+                height: 3,
+                data: vec![1.5; 11],
+            }),
+            ..f.clone()
+        };
+        let r = odd.resampled(2.0).unwrap();
+        let d = r.depth.unwrap();
+        assert_eq!((d.width, d.height, d.data.len()), (32, 24, 32 * 24));
+        assert!(d.data.iter().all(|&z| z == 0.0 || z == 1.5));
     }
 }
