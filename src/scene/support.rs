@@ -34,11 +34,21 @@ pub struct SupportParams {
     /// that close above a table is then not a support of its own (its objects still rise
     /// from the table, within the height band).
     pub max_raise_m: f32,
+    /// A later plane whose normal is more than `acos(level_cos)` from the first plane's is
+    /// rejected (and the search stops): support surfaces are level with each other (a table
+    /// and the floor, a shelf), so a plane tilted against the first is a slanted face (boxes'
+    /// sides and tops, a leaning board), not a surface to stand on. Every object point goes to
+    /// the lowest support it stands on, so such a plane also cut the objects near it in two.
+    pub level_cos: f32,
 }
 
 impl Default for SupportParams {
     /// Two planes (table and floor, say); a 1.5 cm inlier band, as Kinect noise at 1.2 m is
-    /// about 4 mm; a second plane must hold 5 % of the frame.
+    /// about 4 mm; a second plane must hold 5 % of the frame and be level with the first
+    /// within 10°. On mosd-learn every second plane found was 14–37° off the table (5 of 45
+    /// frames; none a real support), and rejecting them raised the shape models' 5-fold mAP
+    /// from 0.747 to 0.787 and leave-one-subset-out from 0.151 to 0.174 (`docs/accuracy.md`);
+    /// 15° kept the one at 14° and gave 0.740.
     fn default() -> Self {
         SupportParams {
             ransac: RansacParams::default(),
@@ -49,6 +59,7 @@ impl Default for SupportParams {
             step: 4,
             parallel_cos: 10f32.to_radians().cos(),
             max_raise_m: 0.5,
+            level_cos: 10f32.to_radians().cos(),
         }
     }
 }
@@ -352,7 +363,11 @@ pub fn find_support_planes(
             // A NaN height is not an inlier, yet counted here (it is not beyond the distance).
             2 * standing > inl.len() + nan
         };
-        if raised || on_earlier {
+        let tilted = planes.first().is_some_and(|q| {
+            let (a, b) = (q.plane.coeffs, fit.plane.coeffs);
+            a[0] * b[0] + a[1] * b[1] + a[2] * b[2] < p.level_cos
+        });
+        if raised || on_earlier || tilted {
             break;
         }
         // Remove this plane's inliers before looking for the next (if there is a next).
@@ -375,6 +390,91 @@ pub fn find_support_planes(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A table on the left of the view and, beside it, a board sloping 30° (a ramp, a leaning
+    /// panel), each seen from 0.6 m above the table, pitched down 45°, 160 × 120 pixels, no
+    /// noise; the board's pixels are `a ≥ 0.1` m right of the camera, the table's the rest.
+    /// Returns the depth, the camera, the table and the board.
+    fn table_beside_a_slope() -> (Depth, Camera, Plane, Plane) {
+        let (w, h) = (160, 120);
+        let cam = Camera::kinect_default(w, h);
+        let (th, k) = (45f32.to_radians(), 30f32.to_radians().tan());
+        // World axes in the camera frame: right, horizontal forward, up.
+        let (r, f, up) = (
+            [1.0f32, 0.0, 0.0],
+            [0.0, -th.sin(), th.cos()],
+            [0.0, -th.cos(), -th.sin()],
+        );
+        let dot = |a: [f32; 3], b: [f32; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+        let height = 0.6f32;
+        // The board: height above the table h = k (b − 0.3) − 0.3 (b forward, metres).
+        let (b0, h0) = (0.3f32, -0.3f32);
+        let data = (0..w * h)
+            .map(|i| {
+                let ray = cam.backproject((i % w) as f32, (i / w) as f32, 1.0);
+                let (ru, rf, rr) = (dot(ray, up), dot(ray, f), dot(ray, r));
+                // Table: height + t ru = 0.
+                let table = (ru < 0.0).then(|| -height / ru).filter(|&t| t * rr < 0.1);
+                // Board: height + t ru = k (t rf − b0) + h0.
+                let den = ru - k * rf;
+                let board = (den.abs() > 1e-6)
+                    .then(|| (h0 - k * b0 - height) / den)
+                    .filter(|&t| t > 0.0 && t * rr >= 0.1);
+                match (table, board) {
+                    (Some(a), Some(b)) => a.min(b),
+                    (a, b) => a.or(b).unwrap_or(0.0),
+                }
+            })
+            .map(|z| if z < 4.0 { z } else { 0.0 })
+            .collect();
+        let table = Plane::new([up[0], up[1], up[2], height]).unwrap();
+        // Board normal: up tilted 30° toward the camera, n = (up − k f) / |up − k f|.
+        let n = [up[0] - k * f[0], up[1] - k * f[1], up[2] - k * f[2]];
+        let l = dot(n, n).sqrt();
+        let n = n.map(|c| c / l);
+        // It passes through b = b0, h = h0 (a = 0): the camera-frame point b0 f + (h0 − height) up.
+        let p0 = [0, 1, 2].map(|j| b0 * f[j] + (h0 - height) * up[j]);
+        let board = Plane::new([n[0], n[1], n[2], -dot(n, p0)]).unwrap();
+        (Depth::from_metres(w, h, data), cam, table, board)
+    }
+
+    fn angle_deg(a: &Plane, b: &Plane) -> f32 {
+        let (a, b) = (a.coeffs, b.coeffs);
+        (a[0] * b[0] + a[1] * b[1] + a[2] * b[2])
+            .clamp(-1.0, 1.0)
+            .acos()
+            .to_degrees()
+    }
+
+    /// A surface tilted 30° against the table is no support (it is a slanted face); without
+    /// the level test it is one, so the test below can fail.
+    #[test]
+    fn a_slope_beside_the_table_is_no_support() {
+        let (depth, cam, table, board) = table_beside_a_slope();
+        let cloud = PointCloud::new(&depth, &cam);
+        let params = SupportParams {
+            step: 2,
+            ..SupportParams::default()
+        };
+        let planes = find_support_planes(&depth, &cam, &cloud, None, &params);
+        assert_eq!(planes.len(), 1, "{planes:?}");
+        assert!(
+            angle_deg(&planes[0].plane, &table) < 1.0,
+            "{:?}",
+            planes[0].plane
+        );
+        let unlevelled = SupportParams {
+            level_cos: -1.0,
+            ..params
+        };
+        let planes = find_support_planes(&depth, &cam, &cloud, None, &unlevelled);
+        assert_eq!(planes.len(), 2, "{planes:?}");
+        assert!(
+            angle_deg(&planes[1].plane, &board) < 1.0,
+            "{:?}",
+            planes[1].plane
+        );
+    }
 
     #[test]
     fn hull_of_a_square_with_inner_points() {
