@@ -26,12 +26,14 @@ pub const CATEGORY_SPREAD: f32 = 0.3;
 pub const MIN_SIGMA_M: f32 = 0.01;
 
 /// The floor of the shape models' size priors ([`ShapeModel::size_floor`]): a segment of any
-/// size keeps at least a quarter of its classifier's probability. Chosen on the shape models
-/// alone, 5-fold, with the test frames as they are and with their depth scaled by 0.77 and
-/// 1.3 (`eval --test-depth-scale`: every object an instance of another size), and leaving
-/// one subset out: 0.747, 0.671, 0.636, 0.151 against 0.733, 0.639, 0.597, 0.155 without a
-/// floor and 0.746, 0.662, 0.655, 0.145 with 0.5 (`docs/accuracy.md`).
-pub const PRIOR_FLOOR: f32 = 0.25;
+/// size keeps at least 0.4 of its classifier's probability. Chosen on the shape models alone,
+/// 5-fold, with the test frames as they are and with their depth scaled by 0.77 and 1.3
+/// (`eval --test-depth-scale`: every object an instance of another size), and leaving one
+/// subset out: 0.789, 0.714, 0.694, 0.169 against 0.787, 0.701, 0.670, 0.174 with 0.25 and
+/// 0.789, 0.709, 0.704, 0.159 with 0.5; 0.722, 0.704, 0.730, 0.116 without the priors
+/// (`docs/accuracy.md`). The instances of other sizes decided it: they are what the models
+/// meet in other rooms.
+pub const PRIOR_FLOOR: f32 = 0.4;
 
 /// Training settings.
 #[derive(Clone, Debug, PartialEq)]
