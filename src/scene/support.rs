@@ -46,9 +46,10 @@ impl Default for SupportParams {
     /// Two planes (table and floor, say); a 1.5 cm inlier band, as Kinect noise at 1.2 m is
     /// about 4 mm; a second plane must hold 5 % of the frame and be level with the first
     /// within 10°. On mosd-learn every second plane found was 14–37° off the table (5 of 45
-    /// frames; none a real support), and rejecting them raised the shape models' 5-fold mAP
-    /// from 0.747 to 0.787 and leave-one-subset-out from 0.151 to 0.174 (`docs/accuracy.md`);
-    /// 15° kept the one at 14° and gave 0.740.
+    /// frames; none a real support). Rejecting them moved the shape models' 5-fold mAP from
+    /// 0.806 to 0.812 on the mean of fold seeds 0–3 (0.747 to 0.787 on seed 0) and
+    /// leave-one-subset-out from 0.151 to 0.174 (`docs/accuracy.md`): kept because a slanted
+    /// face is not a surface to stand on, more than for those figures.
     fn default() -> Self {
         SupportParams {
             ransac: RansacParams::default(),
