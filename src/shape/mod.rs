@@ -62,20 +62,19 @@ impl ShapeModel {
         x: &[f32; N_SHAPE],
         override_prior: Option<crate::prior::SizePrior>,
     ) -> f32 {
-        match (override_prior, self.size) {
-            (Some(o), _) => {
-                let g = Gaussian {
+        // The Gaussian and its floor: none under the caller's prior.
+        let (g, e) = match (override_prior, self.size) {
+            (Some(o), _) => (
+                Gaussian {
                     mu: o.mu_m,
                     sigma: o.sigma_m,
-                };
-                (-0.5 * g.z2(x[LARGEST])).exp()
-            }
-            (None, Some(g)) => {
-                let e = self.size_floor;
-                e + (1.0 - e) * (-0.5 * g.z2(x[LARGEST])).exp()
-            }
-            (None, None) => 1.0,
-        }
+                },
+                0.0,
+            ),
+            (None, Some(g)) => (g, self.size_floor),
+            (None, None) => return 1.0,
+        };
+        e + (1.0 - e) * (-0.5 * g.z2(x[LARGEST])).exp()
     }
 }
 
