@@ -152,6 +152,10 @@ pub struct EvalArgs {
     /// are left as they are.
     #[arg(long, default_value_t = 0.0)]
     pub test_depth_textureless: f32,
+    /// Add Gaussian noise of σ = this many grey levels to every test frame's image: a
+    /// noisier camera (how the image-texture values carry over). 0 = off; at most 64.
+    #[arg(long, default_value_t = 0.0)]
+    pub test_image_noise: f32,
     /// With `--test-depth-noise`: the fraction of valid depth values dropped.
     #[arg(long, default_value_t = 0.05)]
     pub test_depth_holes: f32,
@@ -171,6 +175,17 @@ pub struct EvalArgs {
     /// shared by all classes (JointBoost), to compare the two.
     #[arg(long)]
     pub shape_per_class: bool,
+    /// The shape classifier reads no grey texture (`scene::shape::TEXTURE_FEATURES`): only
+    /// what depth and the mask say.
+    #[arg(long)]
+    pub shape_no_texture: bool,
+    /// Rounds of the shape models' shared object-vs-background stage (0 = none): segments it
+    /// rejects never reach a class's stumps (`shape::ObjectStage`).
+    #[arg(long, default_value_t = ShapeTrainParams::default().stage_rounds)]
+    pub shape_stage_rounds: usize,
+    /// The fraction of the training examples the shared stage's threshold keeps, in (0, 1].
+    #[arg(long, default_value_t = ShapeTrainParams::default().stage_keep)]
+    pub shape_stage_keep: f32,
     /// Descriptor layout the shape classifier may read: `shape-v2` (all 30 values) or
     /// `shape-v1` (its first 22), to compare them on the same segments.
     #[arg(long, default_value = depthprior::scene::shape::SHAPE_LAYOUT)]
@@ -665,14 +680,26 @@ fn train_shapes(
         ));
     }
     p.prior_floor = a.shape_prior_floor;
+    if !(a.shape_stage_keep > 0.0 && a.shape_stage_keep <= 1.0) {
+        return Err(format!(
+            "--shape-stage-keep: a fraction in (0, 1] (got {})",
+            a.shape_stage_keep
+        ));
+    }
+    p.texture = !a.shape_no_texture;
+    p.stage_rounds = a.shape_stage_rounds;
+    p.stage_keep = a.shape_stage_keep;
     let samples = shape_samples(data, planes, train_ids, &p);
     let (models, rep) = train_shape(&samples, &p).map_err(|e| format!("training shapes: {e}"))?;
     eprintln!(
-        "  shape: {} segments, examples {:?}, {} stumps on {} features, {:.1} s",
+        "  shape: {} segments, examples {:?}, {} stumps on {} features, \
+         the shared stage rejected {} background samples and {} examples, {:.1} s",
         rep.samples,
         rep.examples,
         rep.stumps,
         rep.features,
+        rep.stage_rejected,
+        rep.stage_lost,
         t.elapsed().as_secs_f64()
     );
     Ok(models)
@@ -894,6 +921,12 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
             a.test_depth_textureless
         ));
     }
+    if !(0.0..=64.0).contains(&a.test_image_noise) {
+        return Err(format!(
+            "--test-image-noise: grey levels in [0, 64] (got {})",
+            a.test_image_noise
+        ));
+    }
     if !(0.5..=2.0).contains(&a.test_depth_scale) {
         return Err(format!(
             "--test-depth-scale: a factor in [0.5, 2] (got {})",
@@ -1077,9 +1110,15 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                 } else if a.test_depth_noise > 0.0
                     || a.test_depth_textureless > 0.0
                     || a.test_depth_scale != 1.0
+                    || a.test_image_noise > 0.0
                 {
-                    use depthprior::shape::train::{noisy_depth, textureless_holes};
+                    use depthprior::shape::train::{noisy_depth, noisy_gray, textureless_holes};
                     altered = depthprior::raster::Frame {
+                        gray: if a.test_image_noise > 0.0 {
+                            noisy_gray(&tf.frame.gray, tf.id ^ 0x6EA7, a.test_image_noise)
+                        } else {
+                            tf.frame.gray.clone()
+                        },
                         depth: tf.frame.depth.as_ref().map(|d| {
                             let mut d = if a.test_depth_textureless > 0.0 {
                                 textureless_holes(d, &tf.frame.gray, a.test_depth_textureless, 3)

@@ -10,6 +10,7 @@
 //!   "bias": -0.8,
 //!   "stumps": [{"feature": 9, "threshold": 0.6, "above": -0.3, "below": 0.2}],
 //!   "priors": {"size": {"mu": 0.1, "sigma": 0.03}, "size_floor": 0.25},
+//!   "stage": {"bias": 0.1, "stumps": [{"feature": 3, …}], "threshold": -0.2},
 //!   "training": {…free-form provenance…}
 //! }
 //! ```
@@ -19,17 +20,19 @@
 //! a model never reads values in the wrong order.
 //! `priors.size` is the Gaussian on the segment's largest dimension in metres, or `null` (no
 //! size prior); `priors.size_floor` the least that prior can be, in [0, 1) (absent: 0, as in
-//! the files written before it). Every field is validated; errors name the
+//! the files written before it). `stage`, when present, is the shared object-vs-background
+//! stage ([`ObjectStage`]): its stumps read the same layout, and a segment whose objectness
+//! is below `threshold` is rejected; absent or `null`, there is none. Every field is validated; errors name the
 //! file and the dotted field path (`stumps[3].feature`).
 
 use serde_json::{json, Map, Value};
 
-use super::boost_file::{gauss_json, Ctx};
+use super::boost_file::{gauss_json, join, Ctx};
 use super::{LoadedModel, ModelBody, ModelError, FORMAT_VERSION};
 use crate::prior::{SizeDimension, SizePrior};
 use crate::scene::shape::{SHAPE_FEATURES, SHAPE_LAYOUT, SHAPE_LAYOUTS};
 use crate::shape::joint::{ClassStumps, RegressionStump};
-use crate::shape::ShapeModel;
+use crate::shape::{ObjectStage, ShapeModel};
 
 /// Most stumps accepted.
 pub const MAX_STUMPS: usize = 10_000;
@@ -100,27 +103,14 @@ pub fn model_from_json(file: &str, v: &Value) -> Result<ShapeModel, ModelError> 
             .as_bool()
             .ok_or_else(|| c.err("sized", "must be true or false"))?,
     };
-    let bias = c.num(v, "", "bias")?;
-    let arr = c
-        .get(v, "", "stumps")?
-        .as_array()
-        .ok_or_else(|| c.err("stumps", "must be an array"))?;
-    if arr.len() > MAX_STUMPS {
-        return Err(c.err(
-            "stumps",
-            format!("at most {MAX_STUMPS} (got {})", arr.len()),
-        ));
-    }
-    let mut stumps = Vec::with_capacity(arr.len());
-    for (i, s) in arr.iter().enumerate() {
-        let path = format!("stumps[{i}]");
-        stumps.push(RegressionStump {
-            feature: c.uint(s, &path, "feature", 0, n_values as u64 - 1)? as usize,
-            threshold: c.num(s, &path, "threshold")?,
-            above: c.num(s, &path, "above")?,
-            below: c.num(s, &path, "below")?,
-        });
-    }
+    let stumps = stumps_from_json(&c, v, "", n_values)?;
+    let stage = match v.get("stage") {
+        None | Some(Value::Null) => None,
+        Some(st) => Some(ObjectStage {
+            stumps: stumps_from_json(&c, st, "stage", n_values)?,
+            threshold: c.num(st, "stage", "threshold")?,
+        }),
+    };
     let priors = c.get(v, "", "priors")?;
     let size = match priors.get("size") {
         None | Some(Value::Null) => None,
@@ -138,11 +128,55 @@ pub fn model_from_json(file: &str, v: &Value) -> Result<ShapeModel, ModelError> 
     };
     Ok(ShapeModel {
         class,
-        stumps: ClassStumps { bias, stumps },
+        stumps,
         size,
         sized,
         size_floor,
+        stage,
     })
+}
+
+/// `bias` and `stumps` of the object `v` at `path` ("" for the top level), each stump's
+/// feature one of the layout's `n_values`.
+fn stumps_from_json(
+    c: &Ctx,
+    v: &Value,
+    path: &str,
+    n_values: usize,
+) -> Result<ClassStumps, ModelError> {
+    let at = |k: &str| join(path, k);
+    let bias = c.num(v, path, "bias")?;
+    let arr = c
+        .get(v, path, "stumps")?
+        .as_array()
+        .ok_or_else(|| c.err(&at("stumps"), "must be an array"))?;
+    if arr.len() > MAX_STUMPS {
+        return Err(c.err(
+            &at("stumps"),
+            format!("at most {MAX_STUMPS} (got {})", arr.len()),
+        ));
+    }
+    let mut stumps = Vec::with_capacity(arr.len());
+    for (i, s) in arr.iter().enumerate() {
+        let path = at(&format!("stumps[{i}]"));
+        stumps.push(RegressionStump {
+            feature: c.uint(s, &path, "feature", 0, n_values as u64 - 1)? as usize,
+            threshold: c.num(s, &path, "threshold")?,
+            above: c.num(s, &path, "above")?,
+            below: c.num(s, &path, "below")?,
+        });
+    }
+    Ok(ClassStumps { bias, stumps })
+}
+
+/// The `stumps` array of `s`.
+fn stumps_json(s: &ClassStumps) -> Value {
+    Value::Array(
+        s.stumps
+            .iter()
+            .map(|s| json!({"feature": s.feature, "threshold": s.threshold, "above": s.above, "below": s.below}))
+            .collect(),
+    )
 }
 
 /// The JSON document of a shape model.
@@ -157,17 +191,13 @@ pub fn to_json(model: &ShapeModel, name: &str, version: &str, training: Value) -
     m.insert("features".into(), json!(SHAPE_FEATURES));
     m.insert("sized".into(), json!(model.sized));
     m.insert("bias".into(), json!(model.stumps.bias));
-    m.insert(
-        "stumps".into(),
-        Value::Array(
-            model
-                .stumps
-                .stumps
-                .iter()
-                .map(|s| json!({"feature": s.feature, "threshold": s.threshold, "above": s.above, "below": s.below}))
-                .collect(),
-        ),
-    );
+    m.insert("stumps".into(), stumps_json(&model.stumps));
+    if let Some(st) = &model.stage {
+        m.insert(
+            "stage".into(),
+            json!({"bias": st.stumps.bias, "stumps": stumps_json(&st.stumps), "threshold": st.threshold}),
+        );
+    }
     m.insert(
         "priors".into(),
         json!({"size": model.size.as_ref().map(gauss_json), "size_floor": model.size_floor}),
@@ -200,6 +230,7 @@ mod tests {
             }),
             sized: false,
             size_floor: 0.25,
+            stage: None,
         }
     }
 
@@ -209,14 +240,16 @@ mod tests {
         let m = from_json("f", v.clone(), String::new()).unwrap();
         assert_eq!(m.body, ModelBody::Shape(model()));
         assert_eq!(m.class, "mug");
-        let bad = |f: &dyn Fn(&mut Value), field: &str| {
-            let mut w = v.clone();
+        // `base` changed by `f` is refused, naming `field`.
+        let refused = |base: &Value, f: &dyn Fn(&mut Value), field: &str| {
+            let mut w = base.clone();
             f(&mut w);
             match from_json("f", w, String::new()) {
                 Err(ModelError::Invalid { field: got, .. }) => assert_eq!(got, field),
                 other => panic!("{field}: {other:?}"),
             }
         };
+        let bad = |f: &dyn Fn(&mut Value), field: &str| refused(&v, f, field);
         bad(&|w| w["layout"] = json!("shape-v0"), "layout");
         bad(&|w| w["features"][0] = json!("other"), "features");
         bad(
@@ -257,6 +290,34 @@ mod tests {
             ModelBody::Shape(m) => assert_eq!(m.size_floor, 0.0),
             other => panic!("{other:?}"),
         }
+        // The shared stage reads back equal, and its fields are checked like the others.
+        let staged = ShapeModel {
+            stage: Some(ObjectStage {
+                stumps: ClassStumps {
+                    bias: 0.2,
+                    stumps: vec![RegressionStump {
+                        feature: 4,
+                        threshold: 1.5,
+                        above: 0.7,
+                        below: -0.6,
+                    }],
+                },
+                threshold: -0.1,
+            }),
+            ..model()
+        };
+        let vs = to_json(&staged, "mug-shape", "t", json!({}));
+        assert_eq!(
+            from_json("f", vs.clone(), String::new()).unwrap().body,
+            ModelBody::Shape(staged)
+        );
+        let bad_staged = |f: &dyn Fn(&mut Value), field: &str| refused(&vs, f, field);
+        bad_staged(&|w| w["stage"]["threshold"] = json!("x"), "stage.threshold");
+        bad_staged(
+            &|w| w["stage"]["stumps"][0]["feature"] = json!(N_SHAPE),
+            "stage.stumps[0].feature",
+        );
+        bad_staged(&|w| w["stage"]["bias"] = Value::Null, "stage.bias");
         let mut none = v.clone();
         none["priors"]["size"] = Value::Null;
         let m = from_json("f", none, String::new()).unwrap();

@@ -107,6 +107,10 @@ pub const SHAPE_LAYOUTS: [(&str, usize); 2] =
 /// Indices of the values measured in metres (what scaling an object changes).
 pub const SIZE_FEATURES: [usize; 5] = [0, 1, 2, 3, 4];
 
+/// Indices of the values read from the image's grey texture (`grey_gradient`,
+/// `grey_contrast`): what the print and colour of one instance say, not its shape.
+pub const TEXTURE_FEATURES: [usize; 2] = [20, 21];
+
 /// Index of the largest dimension, `max(larger horizontal extent, height)`: what a size
 /// prior measures, the same whether the object stands or lies.
 pub const LARGEST: usize = 4;
@@ -567,6 +571,20 @@ fn convex_hull_area(pts: &mut [(f64, f64)]) -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_index_sets_name_the_values_they_mean() {
+        for i in SIZE_FEATURES {
+            assert!(SHAPE_FEATURES[i].ends_with("_m"), "{}", SHAPE_FEATURES[i]);
+        }
+        assert!(SHAPE_FEATURES.iter().filter(|n| n.ends_with("_m")).count() == SIZE_FEATURES.len());
+        let texture: Vec<&str> = TEXTURE_FEATURES
+            .iter()
+            .map(|&i| SHAPE_FEATURES[i])
+            .collect();
+        assert_eq!(texture, ["grey_gradient", "grey_contrast"]);
+        assert_eq!(SHAPE_FEATURES[LARGEST], "extent_largest_m");
+    }
 
     #[test]
     fn covariance_eigenvalues_of_points_on_a_segment_and_a_plane() {

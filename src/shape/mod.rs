@@ -21,6 +21,12 @@
 //! ([`train::CATEGORY_SPREAD`]): a class seen through one or two instances must not be
 //! described by their sizes alone.
 //!
+//! # The shared object-vs-background stage
+//! A model may carry a first stage ([`ObjectStage`]): a few GentleBoost stumps trained on
+//! every class's examples pooled against the background, the same in every class's file. A
+//! segment whose objectness is below the stage's threshold is rejected before the class's
+//! own stumps (the cascade's early rejection of issue 12, item 2).
+//!
 //! Like every family it imports only the layers below it and implements [`Scorer`].
 
 pub mod joint;
@@ -50,6 +56,27 @@ pub struct ShapeModel {
     /// one of another size (a larger mug, a smaller carton) must not lose its detection to it
     /// ([`train::PRIOR_FLOOR`]). 0 in files written before it existed.
     pub size_floor: f32,
+    /// The shared object-vs-background stage, if trained with one.
+    pub stage: Option<ObjectStage>,
+}
+
+/// The first stage shared by every class: objectness `H_o(x)` (GentleBoost stumps, every
+/// class's examples pooled against the background) and the threshold below which a segment
+/// is rejected, chosen to keep a given fraction of the training examples
+/// ([`train::ShapeTrainParams::stage_keep`]).
+#[derive(Clone, Debug, PartialEq)]
+pub struct ObjectStage {
+    /// `H_o`'s stumps and bias.
+    pub stumps: ClassStumps,
+    /// Segments with `H_o(x) < threshold` are rejected.
+    pub threshold: f32,
+}
+
+impl ObjectStage {
+    /// Whether a segment with descriptor `x` goes on to the class's stumps.
+    pub fn passes(&self, x: &[f32]) -> bool {
+        self.stumps.score(x) >= self.threshold
+    }
 }
 
 impl ShapeModel {
@@ -107,6 +134,10 @@ impl Scorer for ShapeModel {
                 continue;
             }
             stats.evaluated += 1;
+            if self.stage.as_ref().is_some_and(|st| !st.passes(x)) {
+                stats.early_exits += 1;
+                continue;
+            }
             let p = self.stumps.probability(x);
             let score = p * prior;
             if score >= params.min_score {
@@ -154,6 +185,7 @@ mod tests {
             }),
             sized: false,
             size_floor: 0.25,
+            stage: None,
         };
         let at = |l: f32| {
             let mut x = [0.0f32; N_SHAPE];

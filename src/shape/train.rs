@@ -7,12 +7,12 @@
 use std::collections::BTreeMap;
 
 use super::joint::{train_joint, JointError, JointParams};
-use super::ShapeModel;
+use super::{ObjectStage, ShapeModel};
 use crate::geometry::{BBox, Plane};
 use crate::prior::geometric::Gaussian;
 use crate::prior::plane::SplitMix;
 use crate::raster::{Depth, Frame, Gray};
-use crate::scene::shape::{describe, LARGEST, N_SHAPE, SIZE_FEATURES};
+use crate::scene::shape::{describe, LARGEST, N_SHAPE, SIZE_FEATURES, TEXTURE_FEATURES};
 use crate::scene::{SceneGeometry, SceneParams};
 
 /// The spread of sizes across the instances of a category, as a fraction of its mean size,
@@ -85,6 +85,14 @@ pub struct ShapeTrainParams {
     /// same rounds each) instead of one shared by all classes: the comparison issue 12 asks
     /// for. Off by default: see `docs/accuracy.md` for the measurement.
     pub per_class: bool,
+    /// Let the classifier read the grey texture inside the mask ([`TEXTURE_FEATURES`]) too.
+    pub texture: bool,
+    /// Rounds of the shared object-vs-background stage ([`super::ObjectStage`]); 0 trains
+    /// none. The class classifier is then trained on the samples the stage passes (a cascade).
+    pub stage_rounds: usize,
+    /// The fraction of the training examples (every class pooled) the stage's threshold
+    /// keeps.
+    pub stage_keep: f32,
 }
 
 impl Default for ShapeTrainParams {
@@ -104,6 +112,9 @@ impl Default for ShapeTrainParams {
             textureless_copies: Vec::new(),
             features: N_SHAPE,
             per_class: false,
+            texture: true,
+            stage_rounds: 0,
+            stage_keep: 0.99,
         }
     }
 }
@@ -148,6 +159,28 @@ pub fn frame_samples(f: &ShapeTrainFrame, p: &ShapeTrainParams) -> Vec<ShapeSamp
     out
 }
 
+/// A standard normal draw (Box–Muller).
+fn gaussian(rng: &mut SplitMix) -> f32 {
+    let (u1, u2) = (rng.unit().max(1e-12), rng.unit());
+    ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32
+}
+
+/// `gray` with Gaussian noise of σ = `sigma` grey levels on every pixel, clamped to
+/// [0, 255], deterministic for a seed: a noisier camera's image (for `eval
+/// --test-image-noise`).
+pub fn noisy_gray(gray: &Gray, seed: u64, sigma: f32) -> Gray {
+    let mut rng = SplitMix(seed);
+    Gray {
+        width: gray.width,
+        height: gray.height,
+        data: gray
+            .data
+            .iter()
+            .map(|&g| (g + sigma * gaussian(&mut rng)).clamp(0.0, 255.0))
+            .collect(),
+    }
+}
+
 /// `depth` with Gaussian noise of σ = `k z²` on every valid value and holes with probability
 /// `holes`, deterministic for a seed.
 pub fn noisy_depth(depth: &Depth, seed: u64, k: f32, holes: f32) -> Depth {
@@ -162,10 +195,7 @@ pub fn noisy_depth(depth: &Depth, seed: u64, k: f32, holes: f32) -> Depth {
             if (rng.unit() as f32) < holes {
                 return 0.0;
             }
-            // Box–Muller.
-            let (u1, u2) = (rng.unit().max(1e-12), rng.unit());
-            let g = ((-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()) as f32;
-            (z + g * k * z * z).max(1e-3)
+            (z + gaussian(&mut rng) * k * z * z).max(1e-3)
         })
         .collect();
     Depth {
@@ -253,6 +283,10 @@ pub struct ShapeReport {
     pub stumps: usize,
     /// Distinct features the stumps read.
     pub features: usize,
+    /// Background samples (jittered copies included) the shared stage rejected.
+    pub stage_rejected: usize,
+    /// Examples (jittered copies included) the shared stage rejected.
+    pub stage_lost: usize,
 }
 
 /// Train one model per class that has at least one example among `samples`, sorted by
@@ -295,8 +329,34 @@ pub fn train_shape(
         }
     }
     let allowed: Vec<bool> = (0..N_SHAPE)
-        .map(|f| f < p.features && (p.sized || !SIZE_FEATURES.contains(&f)))
+        .map(|f| {
+            f < p.features
+                && (p.sized || !SIZE_FEATURES.contains(&f))
+                && (p.texture || !TEXTURE_FEATURES.contains(&f))
+        })
         .collect();
+    // The shared first stage, then the class classifier on what it passes.
+    let stage = train_stage(&xs, &labels, &weights, &allowed, p)?;
+    let (mut stage_rejected, mut stage_lost) = (0, 0);
+    if let Some(st) = &stage {
+        let pass: Vec<bool> = xs.iter().map(|x| st.passes(x)).collect();
+        for (l, &ok) in labels.iter().zip(&pass) {
+            match (l, ok) {
+                (None, false) => stage_rejected += 1,
+                (Some(_), false) => stage_lost += 1,
+                _ => {}
+            }
+        }
+        // The classes' stumps learn from what the stage passes, as long as some background
+        // is left to learn from (a stage that rejects all of it leaves the classes only each
+        // other).
+        if labels.iter().zip(&pass).any(|(l, &ok)| l.is_none() && ok) {
+            let idx: Vec<usize> = (0..xs.len()).filter(|&i| pass[i]).collect();
+            xs = idx.iter().map(|&i| std::mem::take(&mut xs[i])).collect();
+            labels = idx.iter().map(|&i| labels[i]).collect();
+            weights = idx.iter().map(|&i| weights[i]).collect();
+        }
+    }
     // The shared classifier, or one per class (each its class against all other samples);
     // `views[c]` is class c's view.
     let (views, stumps, mut features) = if p.per_class {
@@ -341,6 +401,7 @@ pub fn train_shape(
                 )),
                 sized: p.sized,
                 size_floor: p.prior_floor,
+                stage: stage.clone(),
             }
         })
         .collect();
@@ -351,8 +412,52 @@ pub fn train_shape(
             examples,
             stumps,
             features: features.len(),
+            stage_rejected,
+            stage_lost,
         },
     ))
+}
+
+/// The shared object-vs-background stage of `p` (none when `p.stage_rounds` is 0): GentleBoost
+/// on every class's examples pooled against the background, with the threshold that keeps
+/// `p.stage_keep` of the examples ([`keep_threshold`]).
+fn train_stage(
+    xs: &[Vec<f32>],
+    labels: &[Option<usize>],
+    weights: &[f32],
+    allowed: &[bool],
+    p: &ShapeTrainParams,
+) -> Result<Option<ObjectStage>, JointError> {
+    if p.stage_rounds == 0 {
+        return Ok(None);
+    }
+    let any: Vec<Option<usize>> = labels.iter().map(|l| l.map(|_| 0)).collect();
+    let params = JointParams {
+        rounds: p.stage_rounds,
+        ..p.joint
+    };
+    let stumps = train_joint(xs, &any, weights, 1, allowed, &params)?.class_stumps(0);
+    let pos: Vec<f32> = xs
+        .iter()
+        .zip(labels)
+        .filter(|(_, l)| l.is_some())
+        .map(|(x, _)| stumps.score(x))
+        .collect();
+    let threshold = keep_threshold(pos, p.stage_keep);
+    Ok(Some(ObjectStage { stumps, threshold }))
+}
+
+/// The largest threshold `t` among `scores` such that at least `keep` of them are `≥ t`
+/// (−∞ when there are none).
+pub fn keep_threshold(mut scores: Vec<f32>, keep: f32) -> f32 {
+    if scores.is_empty() {
+        return f32::NEG_INFINITY;
+    }
+    scores.sort_by(|a, b| b.total_cmp(a));
+    let n = scores.len();
+    // The k highest scores are ≥ scores[k − 1]; the fewest k with k ≥ keep·n.
+    let k = ((keep.clamp(0.0, 1.0) as f64 * n as f64).ceil() as usize).clamp(1, n);
+    scores[k - 1]
 }
 
 /// A Gaussian on sizes `v`: their mean, and their spread widened in quadrature by
@@ -461,6 +566,95 @@ mod tests {
             mean.abs() < 2e-4 && (sd - 0.003).abs() < 2e-4,
             "mean {mean} sd {sd}"
         );
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(64))]
+        /// Against counting: at least `keep` of the scores are ≥ the threshold, and no larger
+        /// score would do.
+        #[test]
+        fn keep_threshold_keeps_the_asked_fraction(
+            scores in proptest::collection::vec(-5.0f32..5.0, 1..40),
+            keep in 0.01f32..1.0,
+        ) {
+            let t = keep_threshold(scores.clone(), keep);
+            let kept = |t: f32| scores.iter().filter(|&&s| s >= t).count() as f64;
+            let need = keep as f64 * scores.len() as f64;
+            prop_assert!(kept(t) >= need - 1e-9, "{} of {} kept at {}", kept(t), scores.len(), t);
+            for &s in scores.iter().filter(|&&s| s > t) {
+                prop_assert!(kept(s) < need - 1e-9, "{} would keep enough too", s);
+            }
+        }
+    }
+
+    /// Samples where one value separates objects of two classes from the background: the
+    /// shared stage learns it, rejects the background and keeps the examples, and the class
+    /// stumps are trained on what it passes.
+    #[test]
+    fn the_shared_stage_rejects_the_background_and_keeps_the_examples() {
+        let mut rng = SplitMix(3);
+        let mut samples = Vec::new();
+        for i in 0..200 {
+            let mut x = [0f32; N_SHAPE];
+            for v in x.iter_mut() {
+                *v = rng.unit() as f32;
+            }
+            let class = match i % 4 {
+                0 => Some("mug"),
+                1 => Some("box"),
+                _ => None,
+            };
+            // Feature 6 (scale-free) says object or not; feature 7 which class.
+            x[6] = if class.is_some() { 1.0 } else { 0.0 } + 0.3 * rng.unit() as f32;
+            x[7] = if class == Some("mug") { 1.0 } else { 0.0 } + 0.3 * rng.unit() as f32;
+            samples.push(ShapeSample {
+                x,
+                class: class.map(String::from),
+            });
+        }
+        let p = ShapeTrainParams {
+            stage_rounds: 4,
+            stage_keep: 0.99,
+            ..ShapeTrainParams::default()
+        };
+        let (models, rep) = train_shape(&samples, &p).unwrap();
+        let stage = models[0].stage.clone().unwrap();
+        assert!(models.iter().all(|m| m.stage.as_ref() == Some(&stage)));
+        let (objects, background): (Vec<&ShapeSample>, Vec<&ShapeSample>) =
+            samples.iter().partition(|s| s.class.is_some());
+        let passed = |v: &[&ShapeSample]| v.iter().filter(|s| stage.passes(&s.x)).count();
+        assert!(passed(&objects) as f32 >= 0.99 * objects.len() as f32);
+        // (Thresholds are quantile midpoints, so a few background values near the gap pass.)
+        assert!(passed(&background) <= background.len() / 10, "{stage:?}");
+        assert_eq!(rep.stage_rejected, background.len() - passed(&background));
+        assert_eq!(rep.stage_lost, objects.len() - passed(&objects));
+        // Without the stage: none, and nothing rejected.
+        let (plain, rep) = train_shape(&samples, &ShapeTrainParams::default()).unwrap();
+        assert!(plain[0].stage.is_none());
+        assert_eq!((rep.stage_rejected, rep.stage_lost), (0, 0));
+    }
+
+    #[test]
+    fn noisy_gray_has_the_asked_noise_within_the_grey_range() {
+        let gray = Gray {
+            width: 100,
+            height: 100,
+            data: (0..10_000)
+                .map(|i| if i < 100 { 0.0 } else { 128.0 })
+                .collect(),
+        };
+        let a = noisy_gray(&gray, 5, 4.0);
+        assert_eq!(a, noisy_gray(&gray, 5, 4.0));
+        assert!(a.data.iter().all(|g| (0.0..=255.0).contains(g)));
+        let d: Vec<f32> = a.data[100..].iter().map(|g| g - 128.0).collect();
+        let mean = d.iter().sum::<f32>() / d.len() as f32;
+        let sd = (d.iter().map(|x| (x - mean) * (x - mean)).sum::<f32>() / d.len() as f32).sqrt();
+        assert!(
+            mean.abs() < 0.15 && (sd - 4.0).abs() < 0.15,
+            "mean {mean} sd {sd}"
+        );
+        // Black pixels only get brighter.
+        assert!(a.data[..100].iter().all(|&g| g >= 0.0) && a.data[..100].iter().any(|&g| g > 0.0));
     }
 
     #[test]

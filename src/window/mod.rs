@@ -401,7 +401,8 @@ pub struct SearchStats {
     pub unreachable: u64,
     /// Pairs whose classifier was evaluated (chamfer sums started / cascades entered).
     pub evaluated: u64,
-    /// Chamfer sums stopped early by the bound.
+    /// Classifiers stopped early: chamfer sums by the bound, shape segments by the shared
+    /// object-vs-background stage.
     pub early_exits: u64,
     /// Candidates above `min_score` before NMS.
     pub candidates: u64,
