@@ -175,6 +175,10 @@ pub struct EvalArgs {
     /// shared by all classes (JointBoost), to compare the two.
     #[arg(long)]
     pub shape_per_class: bool,
+    /// Photometric jitter of the shape family's noise ladder: its copy i also gets grey noise
+    /// of σ = i·S grey levels (`ShapeTrainParams::image_noise`; 0 = off, at most 16).
+    #[arg(long, default_value_t = ShapeTrainParams::default().image_noise)]
+    pub shape_image_noise: f32,
     /// The shape classifier reads no grey texture (`scene::shape::TEXTURE_FEATURES`): only
     /// what depth and the mask say.
     #[arg(long)]
@@ -686,6 +690,13 @@ fn train_shapes(
             a.shape_stage_keep
         ));
     }
+    if !(0.0..=16.0).contains(&a.shape_image_noise) {
+        return Err(format!(
+            "--shape-image-noise: grey levels in [0, 16] (got {})",
+            a.shape_image_noise
+        ));
+    }
+    p.image_noise = a.shape_image_noise;
     p.texture = !a.shape_no_texture;
     p.stage_rounds = a.shape_stage_rounds;
     p.stage_keep = a.shape_stage_keep;

@@ -85,6 +85,11 @@ pub struct ShapeTrainParams {
     /// same rounds each) instead of one shared by all classes: the comparison issue 12 asks
     /// for. Off by default: see `docs/accuracy.md` for the measurement.
     pub per_class: bool,
+    /// Photometric jitter of the noise ladder: copy `i` (from 1) of `depth_noise_copies` also
+    /// gets Gaussian noise of σ = `i · image_noise` grey levels on its image
+    /// ([`noisy_gray`]), so that the texture values are learnt as a noisier camera gives
+    /// them too. 0 = off.
+    pub image_noise: f32,
     /// Let the classifier read the grey texture inside the mask ([`TEXTURE_FEATURES`]) too.
     pub texture: bool,
     /// Rounds of the shared object-vs-background stage ([`super::ObjectStage`]); 0 trains
@@ -112,6 +117,7 @@ impl Default for ShapeTrainParams {
             textureless_copies: Vec::new(),
             features: N_SHAPE,
             per_class: false,
+            image_noise: 0.0,
             texture: true,
             stage_rounds: 0,
             stage_keep: 0.99,
@@ -145,16 +151,22 @@ pub fn frame_samples(f: &ShapeTrainFrame, p: &ShapeTrainParams) -> Vec<ShapeSamp
     let Some(depth) = f.frame.depth.as_ref() else {
         return Vec::new();
     };
-    let mut out = depth_samples(f, depth, p);
+    let mut out = depth_samples(f, depth, &f.frame.gray, p);
     for copy in 0..p.depth_noise_copies {
         let seed = (copy as u64 + 1).wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ depth.data.len() as u64;
         let k = p.depth_noise_k * (copy as f32 + 1.0);
         let noisy = noisy_depth(depth, seed, k, p.hole_fraction);
-        out.extend(depth_samples(f, &noisy, p));
+        let gray = if p.image_noise > 0.0 {
+            let sigma = p.image_noise * (copy as f32 + 1.0);
+            std::borrow::Cow::Owned(noisy_gray(&f.frame.gray, seed ^ 0x6EA7, sigma))
+        } else {
+            std::borrow::Cow::Borrowed(&f.frame.gray)
+        };
+        out.extend(depth_samples(f, &noisy, &gray, p));
     }
     for &g in &p.textureless_copies {
         let holed = textureless_holes(depth, &f.frame.gray, g, 3);
-        out.extend(depth_samples(f, &holed, p));
+        out.extend(depth_samples(f, &holed, &f.frame.gray, p));
     }
     out
 }
@@ -253,14 +265,19 @@ pub fn textureless_holes(depth: &Depth, gray: &Gray, min_gradient: f32, radius: 
     }
 }
 
-fn depth_samples(f: &ShapeTrainFrame, depth: &Depth, p: &ShapeTrainParams) -> Vec<ShapeSample> {
+fn depth_samples(
+    f: &ShapeTrainFrame,
+    depth: &Depth,
+    gray: &Gray,
+    p: &ShapeTrainParams,
+) -> Vec<ShapeSample> {
     let scene = SceneGeometry::analyse(Some(depth), &f.frame.camera, f.floor, &p.scene);
     scene
         .segments
         .iter()
         .filter_map(|s| {
             let plane = scene.planes.get(s.support)?.plane;
-            let x = describe(depth, &f.frame.gray, &f.frame.camera, &plane, s)?;
+            let x = describe(depth, gray, &f.frame.camera, &plane, s)?;
             let best = f
                 .objects
                 .iter()
