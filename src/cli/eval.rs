@@ -179,10 +179,10 @@ pub struct EvalArgs {
     /// of σ = i·S grey levels (`ShapeTrainParams::image_noise`; 0 = off, at most 16).
     #[arg(long, default_value_t = ShapeTrainParams::default().image_noise)]
     pub shape_image_noise: f32,
-    /// The shape classifier reads no grey texture (`scene::shape::TEXTURE_FEATURES`): only
-    /// what depth and the mask say.
+    /// The shape classifier reads the grey texture inside the mask too
+    /// (`scene::shape::TEXTURE_FEATURES`); by default only what depth and the mask say.
     #[arg(long)]
-    pub shape_no_texture: bool,
+    pub shape_texture: bool,
     /// Rounds of the shape models' shared object-vs-background stage (0 = none): segments it
     /// rejects never reach a class's stumps (`shape::ObjectStage`).
     #[arg(long, default_value_t = ShapeTrainParams::default().stage_rounds)]
@@ -697,7 +697,7 @@ fn train_shapes(
         ));
     }
     p.image_noise = a.shape_image_noise;
-    p.texture = !a.shape_no_texture;
+    p.texture = a.shape_texture;
     p.stage_rounds = a.shape_stage_rounds;
     p.stage_keep = a.shape_stage_keep;
     let samples = shape_samples(data, planes, train_ids, &p);

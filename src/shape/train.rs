@@ -91,6 +91,13 @@ pub struct ShapeTrainParams {
     /// them too. 0 = off.
     pub image_noise: f32,
     /// Let the classifier read the grey texture inside the mask ([`TEXTURE_FEATURES`]) too.
+    ///
+    /// Off by default: texture says what the print and colour of the training instances
+    /// are, and a noisier camera changes it. Means over fold seeds 0–3 (`eval --folds 5
+    /// --shape-only --ransac-plane --compare --seed S [--shape-texture] [--test-image-noise
+    /// N]`, 2026-12-18): with texture 0.812 on the frames as they are, 0.766 with image noise
+    /// of σ = 4 grey levels and 0.750 with σ = 8; without it 0.779 in all three, and
+    /// leaving a subset out 0.172 against 0.169 (`docs/accuracy.md`).
     pub texture: bool,
     /// Rounds of the shared object-vs-background stage ([`super::ObjectStage`]); 0 trains
     /// none. The class classifier is then trained on the samples the stage passes (a cascade).
@@ -118,7 +125,7 @@ impl Default for ShapeTrainParams {
             features: N_SHAPE,
             per_class: false,
             image_noise: 0.0,
-            texture: true,
+            texture: false,
             stage_rounds: 0,
             stage_keep: 0.99,
         }
@@ -649,6 +656,37 @@ mod tests {
         let (plain, rep) = train_shape(&samples, &ShapeTrainParams::default()).unwrap();
         assert!(plain[0].stage.is_none());
         assert_eq!((rep.stage_rejected, rep.stage_lost), (0, 0));
+    }
+
+    /// Samples that only the grey texture tells apart: read with `texture`, never without.
+    #[test]
+    fn without_texture_no_stump_reads_the_grey_texture() {
+        let mut rng = SplitMix(9);
+        let samples: Vec<ShapeSample> = (0..120)
+            .map(|i| {
+                let mut x = [0f32; N_SHAPE];
+                for v in x.iter_mut() {
+                    *v = rng.unit() as f32;
+                }
+                let class = (i % 2 == 0).then(|| "tin".to_string());
+                x[TEXTURE_FEATURES[0]] = if class.is_some() { 2.0 } else { 0.0 };
+                ShapeSample { x, class }
+            })
+            .collect();
+        let reads_texture = |texture: bool| {
+            let p = ShapeTrainParams {
+                texture,
+                ..ShapeTrainParams::default()
+            };
+            let (models, _) = train_shape(&samples, &p).unwrap();
+            models[0]
+                .stumps
+                .features()
+                .iter()
+                .any(|f| TEXTURE_FEATURES.contains(f))
+        };
+        assert!(reads_texture(true));
+        assert!(!reads_texture(false));
     }
 
     #[test]
