@@ -259,6 +259,7 @@ fn write_shapes(
             "support_planes": "RANSAC (SceneGeometry::analyse without a given plane)",
             "category_spread": p.category_spread,
             "prior_floor": p.prior_floor,
+            "reads_grey_texture": p.texture,
             "depth_noise": {
                 "copies": p.depth_noise_copies,
                 "sigma": format!("copy i of {}: {} · i · z² m", p.depth_noise_copies, p.depth_noise_k),
