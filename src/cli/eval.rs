@@ -183,6 +183,10 @@ pub struct EvalArgs {
     /// (`scene::shape::TEXTURE_FEATURES`); by default only what depth and the mask say.
     #[arg(long)]
     pub shape_texture: bool,
+    /// The shape classifier reads the segment's valid-depth fraction too
+    /// (`scene::shape::VALID_FRACTION`), what one sensor returns on one surface.
+    #[arg(long)]
+    pub shape_valid_fraction: bool,
     /// Rounds of the shape models' shared object-vs-background stage (0 = none): segments it
     /// rejects never reach a class's stumps (`shape::ObjectStage`).
     #[arg(long, default_value_t = ShapeTrainParams::default().stage_rounds)]
@@ -698,6 +702,7 @@ fn train_shapes(
     }
     p.image_noise = a.shape_image_noise;
     p.texture = a.shape_texture;
+    p.valid_fraction = a.shape_valid_fraction;
     p.stage_rounds = a.shape_stage_rounds;
     p.stage_keep = a.shape_stage_keep;
     let samples = shape_samples(data, planes, train_ids, &p);

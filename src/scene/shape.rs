@@ -111,6 +111,10 @@ pub const SIZE_FEATURES: [usize; 5] = [0, 1, 2, 3, 4];
 /// `grey_contrast`): what the print and colour of one instance say, not its shape.
 pub const TEXTURE_FEATURES: [usize; 2] = [20, 21];
 
+/// Index of `valid_fraction`, the share of the segment's box with depth: what one sensor
+/// returns on one surface (a stereo camera has holes where a Kinect has none), not the shape.
+pub const VALID_FRACTION: usize = 19;
+
 /// Index of the largest dimension, `max(larger horizontal extent, height)`: what a size
 /// prior measures, the same whether the object stands or lies.
 pub const LARGEST: usize = 4;
@@ -583,6 +587,7 @@ mod tests {
             .map(|&i| SHAPE_FEATURES[i])
             .collect();
         assert_eq!(texture, ["grey_gradient", "grey_contrast"]);
+        assert_eq!(SHAPE_FEATURES[VALID_FRACTION], "valid_fraction");
         assert_eq!(SHAPE_FEATURES[LARGEST], "extent_largest_m");
     }
 

@@ -12,7 +12,9 @@ use crate::geometry::{BBox, Plane};
 use crate::prior::geometric::Gaussian;
 use crate::prior::plane::SplitMix;
 use crate::raster::{Depth, Frame, Gray};
-use crate::scene::shape::{describe, LARGEST, N_SHAPE, SIZE_FEATURES, TEXTURE_FEATURES};
+use crate::scene::shape::{
+    describe, LARGEST, N_SHAPE, SIZE_FEATURES, TEXTURE_FEATURES, VALID_FRACTION,
+};
 use crate::scene::{SceneGeometry, SceneParams};
 
 /// The spread of sizes across the instances of a category, as a fraction of its mean size,
@@ -99,6 +101,13 @@ pub struct ShapeTrainParams {
     /// of σ = 4 grey levels and 0.750 with σ = 8; without it 0.779 in all three, and
     /// leaving a subset out 0.172 against 0.169 (`docs/accuracy.md`).
     pub texture: bool,
+    /// Let the classifier read the segment's valid-depth fraction ([`VALID_FRACTION`]) too.
+    ///
+    /// Off by default: it says how much depth one sensor returns on one surface. Without it
+    /// (and without texture), means over fold seeds 0–3: 0.795 against 0.779 with it; stereo
+    /// stand-in G = 2 / G = 4 (seed 0) 0.729 / 0.503 against 0.712 / 0.493; leaving a subset
+    /// out 0.162 against 0.172 (`docs/accuracy.md`).
+    pub valid_fraction: bool,
     /// Rounds of the shared object-vs-background stage ([`super::ObjectStage`]); 0 trains
     /// none. The class classifier is then trained on the samples the stage passes (a cascade).
     pub stage_rounds: usize,
@@ -126,6 +135,7 @@ impl Default for ShapeTrainParams {
             per_class: false,
             image_noise: 0.0,
             texture: false,
+            valid_fraction: false,
             stage_rounds: 0,
             stage_keep: 0.99,
         }
@@ -357,6 +367,7 @@ pub fn train_shape(
             f < p.features
                 && (p.sized || !SIZE_FEATURES.contains(&f))
                 && (p.texture || !TEXTURE_FEATURES.contains(&f))
+                && (p.valid_fraction || f != VALID_FRACTION)
         })
         .collect();
     // The shared first stage, then the class classifier on what it passes.
@@ -658,9 +669,10 @@ mod tests {
         assert_eq!((rep.stage_rejected, rep.stage_lost), (0, 0));
     }
 
-    /// Samples that only the grey texture tells apart: read with `texture`, never without.
+    /// Samples that only the grey texture or the valid-depth fraction tells apart: each read
+    /// when allowed, never when not.
     #[test]
-    fn without_texture_no_stump_reads_the_grey_texture() {
+    fn without_texture_or_valid_fraction_no_stump_reads_them() {
         let mut rng = SplitMix(9);
         let samples: Vec<ShapeSample> = (0..120)
             .map(|i| {
@@ -669,24 +681,28 @@ mod tests {
                     *v = rng.unit() as f32;
                 }
                 let class = (i % 2 == 0).then(|| "tin".to_string());
-                x[TEXTURE_FEATURES[0]] = if class.is_some() { 2.0 } else { 0.0 };
+                let v = if class.is_some() { 2.0 } else { 0.0 };
+                x[TEXTURE_FEATURES[0]] = v;
+                x[VALID_FRACTION] = v;
                 ShapeSample { x, class }
             })
             .collect();
-        let reads_texture = |texture: bool| {
+        let reads = |texture: bool, valid_fraction: bool| {
             let p = ShapeTrainParams {
                 texture,
+                valid_fraction,
                 ..ShapeTrainParams::default()
             };
             let (models, _) = train_shape(&samples, &p).unwrap();
-            models[0]
-                .stumps
-                .features()
-                .iter()
-                .any(|f| TEXTURE_FEATURES.contains(f))
+            let f = models[0].stumps.features();
+            (
+                f.iter().any(|f| TEXTURE_FEATURES.contains(f)),
+                f.contains(&VALID_FRACTION),
+            )
         };
-        assert!(reads_texture(true));
-        assert!(!reads_texture(false));
+        assert!(reads(true, false).0 && !reads(true, false).1);
+        assert!(!reads(false, true).0 && reads(false, true).1);
+        assert_eq!(reads(false, false), (false, false));
     }
 
     #[test]

@@ -492,7 +492,8 @@ fn a_cancelled_detection_stops() {
 /// What ships in `models/` is what the server loads: seven chamfer classes and seven shape
 /// models (box's boosted cascade is in `models/optional/`, loaded only when asked for), and
 /// every model carrying the calibration that `models/score_calibration.json` (chamfer, boost)
-/// or `models/shape_calibration.json` (shape) records for it.
+/// or `models/shape_calibration.json` (shape) records for it; no shape model reads the
+/// descriptor's sizes, grey texture or valid-depth fraction.
 #[test]
 fn shipped_models_load_with_their_score_calibrations() {
     use depthprior::model::ModelBody;
@@ -524,7 +525,22 @@ fn shipped_models_load_with_their_score_calibrations() {
                 boosted.push(m.class.as_str());
                 &cal
             }
-            ModelBody::Shape(_) => {
+            ModelBody::Shape(ref sm) => {
+                // The shipped shape classifier reads neither the sizes nor the grey texture nor
+                // the valid-depth fraction (`docs/accuracy.md`: what carries over to other
+                // instances and sensors).
+                use depthprior::scene::shape::{SIZE_FEATURES, TEXTURE_FEATURES, VALID_FRACTION};
+                assert!(
+                    sm.stumps
+                        .features()
+                        .iter()
+                        .all(|f| !TEXTURE_FEATURES.contains(f)
+                            && !SIZE_FEATURES.contains(f)
+                            && *f != VALID_FRACTION),
+                    "{} reads {:?}",
+                    m.name,
+                    sm.stumps.features()
+                );
                 shapes.push(m.class.as_str());
                 &shape_cal
             }
