@@ -581,7 +581,8 @@ mod tests {
         for i in SIZE_FEATURES {
             assert!(SHAPE_FEATURES[i].ends_with("_m"), "{}", SHAPE_FEATURES[i]);
         }
-        assert!(SHAPE_FEATURES.iter().filter(|n| n.ends_with("_m")).count() == SIZE_FEATURES.len());
+        let metres = SHAPE_FEATURES.iter().filter(|n| n.ends_with("_m")).count();
+        assert_eq!(metres, SIZE_FEATURES.len());
         let texture: Vec<&str> = TEXTURE_FEATURES
             .iter()
             .map(|&i| SHAPE_FEATURES[i])
