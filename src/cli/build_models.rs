@@ -261,6 +261,7 @@ fn write_shapes(
             "prior_floor": p.prior_floor,
             "reads_grey_texture": p.texture,
             "reads_valid_fraction": p.valid_fraction,
+            "reads_box_aspect": p.box_aspect,
             "depth_noise": {
                 "copies": p.depth_noise_copies,
                 "sigma": format!("copy i of {}: {} · i · z² m", p.depth_noise_copies, p.depth_noise_k),

@@ -187,6 +187,10 @@ pub struct EvalArgs {
     /// (`scene::shape::VALID_FRACTION`), what one sensor returns on one surface.
     #[arg(long)]
     pub shape_valid_fraction: bool,
+    /// The shape classifier reads the segment's image box aspect too
+    /// (`scene::shape::BOX_ASPECT`), which depends on the camera's height and pitch.
+    #[arg(long)]
+    pub shape_box_aspect: bool,
     /// Rounds of the shape models' shared object-vs-background stage (0 = none): segments it
     /// rejects never reach a class's stumps (`shape::ObjectStage`).
     #[arg(long, default_value_t = ShapeTrainParams::default().stage_rounds)]
@@ -703,6 +707,7 @@ fn train_shapes(
     p.image_noise = a.shape_image_noise;
     p.texture = a.shape_texture;
     p.valid_fraction = a.shape_valid_fraction;
+    p.box_aspect = a.shape_box_aspect;
     p.stage_rounds = a.shape_stage_rounds;
     p.stage_keep = a.shape_stage_keep;
     let samples = shape_samples(data, planes, train_ids, &p);

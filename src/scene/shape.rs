@@ -111,6 +111,11 @@ pub const SIZE_FEATURES: [usize; 5] = [0, 1, 2, 3, 4];
 /// `grey_contrast`): what the print and colour of one instance say, not its shape.
 pub const TEXTURE_FEATURES: [usize; 2] = [20, 21];
 
+/// Index of `box_aspect`, the segment's box height over width in the image: what the
+/// camera's height and pitch make of the object's proportions, which the 3D proportions
+/// (`height_over_major`, …) give without the viewpoint.
+pub const BOX_ASPECT: usize = 18;
+
 /// Index of `valid_fraction`, the share of the segment's box with depth: what one sensor
 /// returns on one surface (a stereo camera has holes where a Kinect has none), not the shape.
 pub const VALID_FRACTION: usize = 19;
@@ -589,6 +594,7 @@ mod tests {
             .collect();
         assert_eq!(texture, ["grey_gradient", "grey_contrast"]);
         assert_eq!(SHAPE_FEATURES[VALID_FRACTION], "valid_fraction");
+        assert_eq!(SHAPE_FEATURES[BOX_ASPECT], "box_aspect");
         assert_eq!(SHAPE_FEATURES[LARGEST], "extent_largest_m");
     }
 

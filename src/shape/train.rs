@@ -13,7 +13,7 @@ use crate::prior::geometric::Gaussian;
 use crate::prior::plane::SplitMix;
 use crate::raster::{Depth, Frame, Gray};
 use crate::scene::shape::{
-    describe, LARGEST, N_SHAPE, SIZE_FEATURES, TEXTURE_FEATURES, VALID_FRACTION,
+    describe, BOX_ASPECT, LARGEST, N_SHAPE, SIZE_FEATURES, TEXTURE_FEATURES, VALID_FRACTION,
 };
 use crate::scene::{SceneGeometry, SceneParams};
 
@@ -108,6 +108,13 @@ pub struct ShapeTrainParams {
     /// stand-in G = 2 / G = 4 (seed 0) 0.729 / 0.503 against 0.712 / 0.493; leaving a subset
     /// out 0.162 against 0.172 (`docs/accuracy.md`).
     pub valid_fraction: bool,
+    /// Let the classifier read the segment's image box aspect ([`BOX_ASPECT`]) too.
+    ///
+    /// Off by default: it depends on the camera's height and pitch, and the 3D proportions
+    /// say the same without them. Without it (and without texture and valid fraction), means
+    /// over fold seeds 0–3: 0.803 against 0.795 with it; leaving a subset out 0.180 against
+    /// 0.162 (`docs/accuracy.md`).
+    pub box_aspect: bool,
     /// Rounds of the shared object-vs-background stage ([`super::ObjectStage`]); 0 trains
     /// none. The class classifier is then trained on the samples the stage passes (a cascade).
     pub stage_rounds: usize,
@@ -136,6 +143,7 @@ impl Default for ShapeTrainParams {
             image_noise: 0.0,
             texture: false,
             valid_fraction: false,
+            box_aspect: false,
             stage_rounds: 0,
             stage_keep: 0.99,
         }
@@ -368,6 +376,7 @@ pub fn train_shape(
                 && (p.sized || !SIZE_FEATURES.contains(&f))
                 && (p.texture || !TEXTURE_FEATURES.contains(&f))
                 && (p.valid_fraction || f != VALID_FRACTION)
+                && (p.box_aspect || f != BOX_ASPECT)
         })
         .collect();
     // The shared first stage, then the class classifier on what it passes.
@@ -669,10 +678,10 @@ mod tests {
         assert_eq!((rep.stage_rejected, rep.stage_lost), (0, 0));
     }
 
-    /// Samples that only the grey texture or the valid-depth fraction tells apart: each read
-    /// when allowed, never when not.
+    /// Samples that only the grey texture, the valid-depth fraction or the box aspect tells
+    /// apart: each read when allowed, never when not.
     #[test]
-    fn without_texture_or_valid_fraction_no_stump_reads_them() {
+    fn without_texture_valid_fraction_or_box_aspect_no_stump_reads_them() {
         let mut rng = SplitMix(9);
         let samples: Vec<ShapeSample> = (0..120)
             .map(|i| {
@@ -684,13 +693,15 @@ mod tests {
                 let v = if class.is_some() { 2.0 } else { 0.0 };
                 x[TEXTURE_FEATURES[0]] = v;
                 x[VALID_FRACTION] = v;
+                x[BOX_ASPECT] = v;
                 ShapeSample { x, class }
             })
             .collect();
-        let reads = |texture: bool, valid_fraction: bool| {
+        let reads = |texture: bool, valid_fraction: bool, box_aspect: bool| {
             let p = ShapeTrainParams {
                 texture,
                 valid_fraction,
+                box_aspect,
                 ..ShapeTrainParams::default()
             };
             let (models, _) = train_shape(&samples, &p).unwrap();
@@ -698,11 +709,13 @@ mod tests {
             (
                 f.iter().any(|f| TEXTURE_FEATURES.contains(f)),
                 f.contains(&VALID_FRACTION),
+                f.contains(&BOX_ASPECT),
             )
         };
-        assert!(reads(true, false).0 && !reads(true, false).1);
-        assert!(!reads(false, true).0 && reads(false, true).1);
-        assert_eq!(reads(false, false), (false, false));
+        assert_eq!(reads(true, false, false), (true, false, false));
+        assert_eq!(reads(false, true, false), (false, true, false));
+        assert_eq!(reads(false, false, true), (false, false, true));
+        assert_eq!(reads(false, false, false), (false, false, false));
     }
 
     #[test]

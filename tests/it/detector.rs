@@ -493,7 +493,7 @@ fn a_cancelled_detection_stops() {
 /// models (box's boosted cascade is in `models/optional/`, loaded only when asked for), and
 /// every model carrying the calibration that `models/score_calibration.json` (chamfer, boost)
 /// or `models/shape_calibration.json` (shape) records for it; no shape model reads the
-/// descriptor's sizes, grey texture or valid-depth fraction.
+/// descriptor's sizes, grey texture, valid-depth fraction or box aspect.
 #[test]
 fn shipped_models_load_with_their_score_calibrations() {
     use depthprior::model::ModelBody;
