@@ -1166,7 +1166,7 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                                 d
                             }
                         }),
-                        ..tf.frame.clone()
+                        camera: tf.frame.camera,
                     };
                     &altered
                 } else {

@@ -96,24 +96,26 @@ pub struct ShapeTrainParams {
     ///
     /// Off by default: texture says what the print and colour of the training instances
     /// are, and a noisier camera changes it. Means over fold seeds 0–3 (`eval --folds 5
-    /// --shape-only --ransac-plane --compare --seed S [--shape-texture] [--test-image-noise
-    /// N]`, 2026-12-18): with texture 0.812 on the frames as they are, 0.766 with image noise
-    /// of σ = 4 grey levels and 0.750 with σ = 8; without it 0.779 in all three, and
-    /// leaving a subset out 0.172 against 0.169 (`docs/accuracy.md`).
+    /// --shape-only --ransac-plane --compare --seed S --shape-valid-fraction --shape-box-aspect
+    /// [--shape-texture] [--test-image-noise N]`, 2026-12-18): with texture 0.812 on the
+    /// frames as they are, 0.766 with image noise of σ = 4 grey levels and 0.750 with σ = 8;
+    /// without it 0.779 in all three, and leaving a subset out 0.172 against 0.169
+    /// (`docs/accuracy.md`).
     pub texture: bool,
     /// Let the classifier read the segment's valid-depth fraction ([`VALID_FRACTION`]) too.
     ///
-    /// Off by default: it says how much depth one sensor returns on one surface. Without it
-    /// (and without texture), means over fold seeds 0–3: 0.795 against 0.779 with it; stereo
-    /// stand-in G = 2 / G = 4 (seed 0) 0.729 / 0.503 against 0.712 / 0.493; leaving a subset
-    /// out 0.162 against 0.172 (`docs/accuracy.md`).
+    /// Off by default: it says how much depth one sensor returns on one surface. Without
+    /// texture, with the box aspect (`--shape-box-aspect [--shape-valid-fraction]`), means
+    /// over fold seeds 0–3: 0.795 without it against 0.779 with it; stereo stand-in G = 2 /
+    /// G = 4 (seed 0) 0.729 / 0.503 against 0.712 / 0.493; leaving a subset out 0.162
+    /// against 0.172 (`docs/accuracy.md`).
     pub valid_fraction: bool,
     /// Let the classifier read the segment's image box aspect ([`BOX_ASPECT`]) too.
     ///
     /// Off by default: it depends on the camera's height and pitch, and the 3D proportions
-    /// say the same without them. Without it (and without texture and valid fraction), means
-    /// over fold seeds 0–3: 0.803 against 0.795 with it; leaving a subset out 0.180 against
-    /// 0.162 (`docs/accuracy.md`).
+    /// say the same without them. Without texture and valid fraction (`[--shape-box-aspect]`),
+    /// means over fold seeds 0–3: 0.803 without it against 0.795 with it; leaving a subset
+    /// out 0.180 against 0.162 (`docs/accuracy.md`).
     pub box_aspect: bool,
     /// Rounds of the shared object-vs-background stage ([`super::ObjectStage`]); 0 trains
     /// none. The class classifier is then trained on the samples the stage passes (a cascade).
