@@ -13,7 +13,7 @@
 #      the PR and reliability figures of docs/accuracy.md -> models/shape_calibration.json;
 #   3. build-models on all 45 frames with those settings, embedding the calibrations (the
 #      boosted cascade into models/optional/, which the server loads only when asked).
-# Usage: models/rebuild.sh [DATASET]. 11 min on 2 cores (models/README.md).
+# Usage: models/rebuild.sh [DATASET]. 9 to 12 min on 2 cores (models/README.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${1:-../shared/data/mosd-learn}
