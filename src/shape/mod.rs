@@ -19,8 +19,9 @@
 //! with its sizes too ([`ShapeModel::sized`]); otherwise the prior is where size enters. By
 //! default it reads neither the grey texture, nor the valid-depth fraction, nor the image
 //! box aspect ([`train::ShapeTrainParams::texture`], `valid_fraction`, `box_aspect`): they
-//! describe the training instances' surfaces, one sensor and one camera pose, not the class. Its σ
-//! is the spread of the training segments widened by a category spread
+//! describe the training instances' surfaces, one sensor and one camera pose, not the class.
+//!
+//! The prior's σ is the spread of the training segments widened by a category spread
 //! ([`train::CATEGORY_SPREAD`]): a class seen through one or two instances must not be
 //! described by their sizes alone.
 //!
