@@ -1,11 +1,14 @@
 #!/usr/bin/env bash
 # Contract test: schemathesis (PyPI, pinned) with all checks (enabled in .ci/schemathesis.toml;
-# `--checks all` on the command line would override its two documented per-route narrowings) against a live `depthprior serve`
+# `--checks all` on the command line would override its documented per-route narrowings; one
+# hook, .ci/schemathesis_hooks.py, drops a known multipart false positive) against a live `depthprior serve`
 # on 127.0.0.1, reading the server's own /openapi.json. Bounded in time; stops the server by
 # PID and checks that it shut down cleanly (exit 0).
 #
 #   .ci/schemathesis.sh            # from the repo root or anywhere
 #   ST_MAX_EXAMPLES=200 .ci/schemathesis.sh
+#   ST_MAX_TIME=300 .ci/schemathesis.sh    # a longer fuzzing phase (default 90 s)
+#   ST_HOOKS=/path/hooks.py .ci/schemathesis.sh   # other hooks (default .ci/schemathesis_hooks.py)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 ROOT=$(pwd)
@@ -63,7 +66,9 @@ done
 
 set +e
 # Run from the target dir so schemathesis' cache (.schemathesis/) stays out of the repo.
-(cd "$TARGET" && timeout $((MAX_TIME + 120)) "$VENV/bin/schemathesis" --config-file "$ROOT/.ci/schemathesis.toml" \
+# .ci/schemathesis_hooks.py drops one known multipart false positive (see there and the toml).
+(cd "$TARGET" && SCHEMATHESIS_HOOKS="${ST_HOOKS:-$ROOT/.ci/schemathesis_hooks.py}" \
+    timeout $((MAX_TIME + 120)) "$VENV/bin/schemathesis" --config-file "$ROOT/.ci/schemathesis.toml" \
     run "$BASE/openapi.json" \
     --max-examples "$MAX_EXAMPLES" \
     --max-time "$MAX_TIME" \
