@@ -262,6 +262,11 @@ fn write_shapes(
             "reads_grey_texture": p.texture,
             "reads_valid_fraction": p.valid_fraction,
             "reads_box_aspect": p.box_aspect,
+            "depth_gaps": {
+                "max_px": p.scene.gaps.max_px,
+                "max_step": p.scene.gaps.max_step,
+                "at": "the scene stage's analysis resolution (scene::gaps; the descriptor's grid is the same)",
+            },
             "depth_noise": {
                 "copies": p.depth_noise_copies,
                 "sigma": format!("copy i of {}: {} · i · z² m", p.depth_noise_copies, p.depth_noise_k),

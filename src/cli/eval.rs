@@ -159,6 +159,12 @@ pub struct EvalArgs {
     /// With `--test-depth-noise`: the fraction of valid depth values dropped.
     #[arg(long, default_value_t = 0.05)]
     pub test_depth_holes: f32,
+    /// Fill runs of missing depth up to this many pixels long (at the scene stage's analysis
+    /// resolution, about 320 pixels across) whose two ends agree within 5 %, before
+    /// segmenting and in the shape descriptors, in training and test frames alike
+    /// (`scene::gaps`); 0 = off, at most 64.
+    #[arg(long, default_value_t = depthprior::scene::gaps::GapFill::DEFAULT.max_px)]
+    pub depth_gaps: usize,
     /// Multiply every test frame's depth by this factor, image and intrinsics unchanged: the
     /// same picture of a scene S times as large and as far away, so every object is an
     /// instance S times the size of the one annotated (how the size priors carry over to
@@ -668,6 +674,7 @@ fn train_shapes(
     let t = Instant::now();
     let mut p = shape_params(a.shape_sized, a.shape_rounds, a.shape_noise_copies);
     p.features = layout_values(&a.shape_layout)?;
+    p.scene.gaps = gap_fill(a)?;
     p.depth_noise_k = a.shape_noise_k;
     p.per_class = a.shape_per_class;
     if let Some(g) = &a.shape_textureless_copies {
@@ -803,18 +810,33 @@ fn gt_of(ds: &Dataset, id: u64) -> Vec<GtBox> {
         .collect()
 }
 
+/// The gap filling `--depth-gaps` asks for.
+fn gap_fill(a: &EvalArgs) -> Result<depthprior::scene::gaps::GapFill, String> {
+    use depthprior::scene::gaps::GapFill;
+    match a.depth_gaps {
+        0 => Ok(GapFill::OFF),
+        px if px <= 64 => Ok(GapFill {
+            max_px: px,
+            ..GapFill::DEFAULT
+        }),
+        px => Err(format!("--depth-gaps: at most 64 pixels (got {px})")),
+    }
+}
+
 /// `--proposals`: segment recall of every frame, printed.
 fn proposal_report(
     ds: &Dataset,
     data: &TrainingSet,
     png: Option<&std::path::Path>,
     split_above_m: f32,
+    gaps: depthprior::scene::gaps::GapFill,
 ) -> Result<(), String> {
     use depthprior::eval::proposals::ProposalReport;
     use depthprior::scene::{SceneGeometry, SceneParams};
     let mut rep = ProposalReport::default();
     let mut params = SceneParams::default();
     params.segments.split_above_m = split_above_m;
+    params.gaps = gaps;
     let mut splits = 0usize;
     let mut ms = Vec::new();
     let mut planes = 0usize;
@@ -919,7 +941,7 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                 "--split-above: {split} must be a positive length in metres"
             ));
         }
-        proposal_report(&ds, &data, a.proposals_png.as_deref(), split)?;
+        proposal_report(&ds, &data, a.proposals_png.as_deref(), split, gap_fill(&a)?)?;
         if a.models.is_empty() && a.folds.is_none() && a.group_by.is_none() {
             return Ok(());
         }
@@ -1108,6 +1130,7 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                 silhouette_chamfer: run.silhouette,
                 require_segment: !a.keep_untied,
                 region_models: a.region_models,
+                depth_gaps: gap_fill(&a)?,
                 ..DetectParams::default()
             };
             // Every model, or every model but the shape ones; never an empty selection

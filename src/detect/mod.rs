@@ -18,6 +18,7 @@ use crate::geometry::{BBox, Plane};
 use crate::model::Registry;
 use crate::prior::{PriorForm, SizePrior};
 use crate::raster::Frame;
+use crate::scene::gaps::GapFill;
 use crate::scene::{SceneGeometry, SceneParams};
 use crate::window::Regions;
 
@@ -85,6 +86,9 @@ pub struct DetectParams {
     pub silhouette_chamfer: bool,
     /// Which of the selected models score a region search's segments.
     pub region_models: RegionModels,
+    /// Short gaps in the depth filled before the scene stage segments it, and in each
+    /// segment's shape descriptor ([`crate::scene::gaps`]; [`GapFill::OFF`] turns it off).
+    pub depth_gaps: GapFill,
 }
 
 /// Which models score the segments of a region search.
@@ -220,6 +224,7 @@ impl Default for DetectParams {
             size_priors: BTreeMap::new(),
             silhouette_chamfer: false,
             region_models: RegionModels::default(),
+            depth_gaps: GapFill::DEFAULT,
         }
     }
 }
@@ -409,7 +414,7 @@ pub fn detect(
             frame.depth.as_ref(),
             &frame.camera,
             params.floor_plane,
-            &scene_params(registry, &selected),
+            &scene_params(registry, &selected, params),
         ))
     });
     let has_segments = scene.as_ref().is_some_and(|g| !g.segments.is_empty());
@@ -656,10 +661,12 @@ pub fn check_deadline(params: &DetectParams, start: Instant) -> Result<(), Detec
 }
 
 /// The scene stage's settings for the selected models (indices into `registry.models`,
-/// resolved): the defaults, with the split limit [`split_above_m`] of these models.
-pub fn scene_params(registry: &Registry, selected: &[usize]) -> SceneParams {
+/// resolved): the defaults, with the split limit [`split_above_m`] of these models and the
+/// call's gap filling.
+pub fn scene_params(registry: &Registry, selected: &[usize], params: &DetectParams) -> SceneParams {
     let mut sp = SceneParams::default();
     sp.segments.split_above_m = split_above_m(registry, selected);
+    sp.gaps = params.depth_gaps;
     sp
 }
 

@@ -11,6 +11,7 @@
 //! near a silhouette (within the 11-pixel support) the means lean toward the steep side: the
 //! tests compare the inner half of a small sphere only.
 
+pub mod gaps;
 pub mod segments;
 pub mod shape;
 pub mod support;
@@ -36,6 +37,10 @@ pub struct SceneParams {
     /// 0 (the default) chooses it from the frame's width, [`grid_step`]: so that a frame is
     /// analysed at about the same resolution whatever camera took it.
     pub downsample: usize,
+    /// Short gaps in the depth filled before segmenting ([`gaps::fill_gaps`], pixels at the
+    /// analysis resolution), and in the shape descriptor's grid
+    /// ([`shape::describe`], through [`SceneGeometry::gaps`]).
+    pub gaps: gaps::GapFill,
 }
 
 /// Width in pixels at which the scene stage and the shape descriptor look at a frame, at
@@ -79,6 +84,7 @@ impl Default for SceneParams {
             },
             segments,
             downsample: 0,
+            gaps: gaps::GapFill::DEFAULT,
         }
     }
 }
@@ -158,6 +164,9 @@ pub struct SceneGeometry {
     pub labels: Vec<Option<u32>>,
     /// Time spent, milliseconds.
     pub ms: f64,
+    /// The gap filling the segments were found with ([`SceneParams::gaps`]): their shape
+    /// descriptors fill their own grid the same way.
+    pub gaps: gaps::GapFill,
 }
 
 impl SceneGeometry {
@@ -171,7 +180,10 @@ impl SceneGeometry {
     ) -> SceneGeometry {
         let t = Instant::now();
         let Some(depth) = depth else {
-            return SceneGeometry::default();
+            return SceneGeometry {
+                gaps: p.gaps,
+                ..SceneGeometry::default()
+            };
         };
         let k = match p.downsample {
             0 => grid_step(depth.width),
@@ -183,6 +195,13 @@ impl SceneGeometry {
             (&small.0, &small.1)
         } else {
             (depth, camera)
+        };
+        let filled;
+        let d = if p.gaps.max_px > 0 {
+            filled = gaps::fill_gaps(d, &p.gaps);
+            &filled
+        } else {
+            d
         };
         let cloud = PointCloud::new(d, cam);
         let mut planes = support::find_support_planes(d, cam, &cloud, given, &p.support);
@@ -212,6 +231,7 @@ impl SceneGeometry {
             segments,
             labels,
             ms: t.elapsed().as_secs_f64() * 1e3,
+            gaps: p.gaps,
         }
     }
 }

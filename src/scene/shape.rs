@@ -128,13 +128,15 @@ pub const LARGEST: usize = 4;
 pub const MIN_POINTS: usize = 12;
 
 /// The descriptor of `seg`, a segment of this frame standing on `support`; `None` when it has
-/// fewer than [`MIN_POINTS`] points with depth.
+/// fewer than [`MIN_POINTS`] points with depth. The descriptor's grid has its short gaps
+/// filled by `gaps` (the scene's [`super::SceneGeometry::gaps`], at the same resolution).
 pub fn describe(
     depth: &Depth,
     gray: &Gray,
     camera: &Camera,
     support: &Plane,
     seg: &Segment,
+    gaps: &super::gaps::GapFill,
 ) -> Option<[f32; N_SHAPE]> {
     let (w, h) = (depth.width, depth.height);
     if w == 0 || h == 0 || seg.mask_width == 0 {
@@ -175,6 +177,8 @@ pub fn describe(
         height: gh,
         data,
     };
+    // The segment was found on depth with its short gaps filled; its points are taken so too.
+    let grid = super::gaps::fill_gaps(&grid, gaps);
     let cloud = PointCloud::new(&grid, &cam);
     let ns = normals(
         &cloud,

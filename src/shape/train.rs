@@ -304,7 +304,7 @@ fn depth_samples(
         .iter()
         .filter_map(|s| {
             let plane = scene.planes.get(s.support)?.plane;
-            let x = describe(depth, gray, &f.frame.camera, &plane, s)?;
+            let x = describe(depth, gray, &f.frame.camera, &plane, s, &scene.gaps)?;
             let best = f
                 .objects
                 .iter()

@@ -72,7 +72,14 @@ impl<'a> FrameFeatures<'a> {
                         .iter()
                         .map(|s| {
                             let plane = scene.planes.get(s.support)?.plane;
-                            describe(depth, &self.frame.gray, &self.frame.camera, &plane, s)
+                            describe(
+                                depth,
+                                &self.frame.gray,
+                                &self.frame.camera,
+                                &plane,
+                                s,
+                                &scene.gaps,
+                            )
                         })
                         .collect(),
                 )

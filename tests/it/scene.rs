@@ -536,6 +536,77 @@ fn angle_deg(a: [f32; 4], b: [f32; 4]) -> f32 {
 }
 
 /// Item 3: the first support plane is the table: normal within 2°, offset within 1 cm.
+/// A stereo camera's hole (no texture to match) cut as a 3-pixel column of missing depth
+/// through the middle of every isolated object splits its connected component in two (the
+/// occlusion merges offer the halves together, but as a guess); with the default gap filling
+/// ([`gaps::GapFill::DEFAULT`]) the object is one component again, measured as before.
+#[test]
+fn a_short_hole_across_an_object_is_bridged() {
+    let (mut n, mut whole_off, mut whole_on) = (0, 0, 0);
+    let mut bad = String::new();
+    for i in 0..12 {
+        let f = frame(Layout::Isolated, i);
+        for (k, o) in f.objects.iter().enumerate() {
+            if o.support != Support::Table || o.area < 400 || !isolated_in_view(&f, k) {
+                continue;
+            }
+            let (w, h) = (f.depth.width, f.depth.height);
+            let cx = ((o.bbox.x0 + o.bbox.x1) / 2.0) as usize;
+            let mut holed = f.depth.clone();
+            for y in 0..h {
+                for x in cx.saturating_sub(1)..(cx + 2).min(w) {
+                    holed.data[y * w + x] = 0.0;
+                }
+            }
+            let run = |gaps: gaps::GapFill| {
+                let p = SceneParams {
+                    gaps,
+                    ..SceneParams::default()
+                };
+                SceneGeometry::analyse(Some(&holed), &f.camera, Some(f.table), &p)
+            };
+            n += 1;
+            let (off, on) = (run(gaps::GapFill::OFF), run(gaps::GapFill::DEFAULT));
+            assert_eq!(
+                on.gaps,
+                gaps::GapFill::DEFAULT,
+                "the scene keeps its setting"
+            );
+            // Best box IoU of a whole connected component, and its id.
+            let component = |g: &SceneGeometry| {
+                g.segments
+                    .iter()
+                    .enumerate()
+                    .filter(|(_, s)| s.kind == SegmentKind::Component)
+                    .map(|(id, s)| (s.bbox.iou(&o.bbox), Some(id)))
+                    .fold((0.0f32, None), |a, b| if b.0 > a.0 { b } else { a })
+            };
+            if component(&off).0 >= 0.7 {
+                whole_off += 1;
+            }
+            let (iou, id) = component(&on);
+            if iou < 0.7 {
+                bad += &format!("frame {i} object {k}: best IoU {iou} with the gap filled\n");
+                continue;
+            }
+            whole_on += 1;
+            let s = &on.segments[id.unwrap()];
+            let dh = (s.height_above_support_m - o.top_height_m).abs();
+            if dh > 0.015 {
+                bad += &format!("frame {i} object {k}: height error {dh} m\n");
+            }
+        }
+    }
+    assert!(n >= 5, "only {n} isolated objects");
+    assert!(bad.is_empty(), "{bad}");
+    assert_eq!(whole_on, n);
+    // The hole does cut: without filling, most objects' components fall apart.
+    assert!(
+        whole_off * 2 < n,
+        "{whole_off} of {n} objects whole without filling"
+    );
+}
+
 #[test]
 fn the_table_is_the_first_support_plane() {
     let mut worst = (0.0f32, 0.0f32);
@@ -955,7 +1026,10 @@ fn another_resolution_gives_the_same_segments_and_shapes() {
                 .iter()
                 .filter_map(|s| {
                     let plane = g.planes.get(s.support)?.plane;
-                    Some((s.bbox, describe(&f.depth, &f.gray, &f.camera, &plane, s)?))
+                    Some((
+                        s.bbox,
+                        describe(&f.depth, &f.gray, &f.camera, &plane, s, &g.gaps)?,
+                    ))
                 })
                 .collect()
         };

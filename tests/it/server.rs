@@ -2050,7 +2050,11 @@ impl TabletopUpload {
             Some(&d),
             &self.camera,
             None,
-            &depthprior::detect::scene_params(&reg, &all),
+            &depthprior::detect::scene_params(
+                &reg,
+                &all,
+                &depthprior::detect::DetectParams::default(),
+            ),
         )
     }
 }

@@ -61,7 +61,7 @@ fn described() -> Vec<([f32; N_SHAPE], bool)> {
                 continue;
             }
             let plane = g.planes[s.support].plane;
-            let d = describe(depth, &frame.gray, &frame.camera, &plane, s).unwrap();
+            let d = describe(depth, &frame.gray, &frame.camera, &plane, s, &g.gaps).unwrap();
             out.push((d, kind(obj) == "cuboid"));
         }
     }
@@ -158,7 +158,7 @@ fn a_tiny_or_depthless_segment_has_no_descriptor() {
         data: vec![0.0; depth.data.len()],
     };
     assert_eq!(
-        describe(&empty, &frame.gray, &frame.camera, &plane, s),
+        describe(&empty, &frame.gray, &frame.camera, &plane, s, &g.gaps),
         None
     );
     let mut tiny = s.clone();
@@ -172,7 +172,7 @@ fn a_tiny_or_depthless_segment_has_no_descriptor() {
         s.mask_origin.1 as f32 + 2.0,
     );
     assert_eq!(
-        describe(depth, &frame.gray, &frame.camera, &plane, &tiny),
+        describe(depth, &frame.gray, &frame.camera, &plane, &tiny, &g.gaps),
         None
     );
 }
