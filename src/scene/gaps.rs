@@ -202,38 +202,44 @@ mod tests {
 
     #[test]
     fn no_depth_is_invented_across_a_jump_a_long_gap_or_the_border() {
-        // Row 0: 1 m, a 2-pixel gap, 1.5 m (a silhouette). Row 1: a 6-pixel gap (too long).
-        // Row 2: a gap that reaches the border.
-        let w = 10;
-        let mut data = vec![1.0f32; w * 3];
-        data[3] = 0.0;
-        data[4] = 0.0;
-        for v in &mut data[5..w] {
-            *v = 1.5;
-        }
-        for v in &mut data[w + 2..w + 8] {
-            *v = 0.0;
-        }
-        for v in &mut data[2 * w + 7..3 * w] {
-            *v = 0.0;
-        }
-        let d = Depth {
-            width: w,
-            height: 3,
+        // One row each (so no column fills): 1 m, a 2-pixel gap, 1.5 m (a silhouette); a
+        // 6-pixel gap, too long; a gap that reaches the border; and a 2-pixel gap between
+        // ends 4 % apart, which is filled.
+        let row = |data: Vec<f32>| Depth {
+            width: data.len(),
+            height: 1,
             data,
         };
-        let f = fill_gaps(&d, &P);
+        let jump = row(vec![1.0, 1.0, 1.0, 0.0, 0.0, 1.5, 1.5]);
         assert_eq!(
-            &f.data[3..5],
-            &[0.0, 0.0],
+            fill_gaps(&jump, &P),
+            jump,
             "a gap across a jump stays missing"
         );
-        assert!(f.data[w + 2..w + 8].iter().all(|&z| z == 0.0), "a long gap");
-        assert!(
-            f.data[2 * w + 7..].iter().all(|&z| z == 0.0),
-            "a gap at the border"
+        let long = row(vec![1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 1.0]);
+        assert_eq!(
+            fill_gaps(&long, &P),
+            long,
+            "a gap longer than max_px stays missing"
         );
-        assert_eq!(fill_gaps(&d, &GapFill::OFF), d);
+        let border = row(vec![1.0, 1.0, 0.0, 0.0]);
+        assert_eq!(
+            fill_gaps(&border, &P),
+            border,
+            "a gap at the border stays missing"
+        );
+        let close = row(vec![1.0, 0.0, 0.0, 1.04]);
+        let wide = GapFill {
+            max_step: 0.05,
+            ..P
+        };
+        assert_eq!(fill_gaps(&close, &P), close, "4 % apart is a jump at 3 %");
+        let f = fill_gaps(&close, &wide);
+        assert!(
+            f.data[1] > 1.0 && f.data[1] < f.data[2] && f.data[2] < 1.04,
+            "{f:?}"
+        );
+        assert_eq!(fill_gaps(&close, &GapFill::OFF), close);
     }
 
     proptest! {
