@@ -165,6 +165,10 @@ pub struct EvalArgs {
     /// (`scene::gaps`); 0 = off, at most 64.
     #[arg(long, default_value_t = depthprior::scene::gaps::GapFill::DEFAULT.max_px)]
     pub depth_gaps: usize,
+    /// With `--depth-gaps`: how far apart, as a fraction of the nearer, a gap's two ends may
+    /// be in depth and still be filled across; in (0, 1].
+    #[arg(long, default_value_t = depthprior::scene::gaps::GapFill::DEFAULT.max_step)]
+    pub depth_gap_step: f32,
     /// Multiply every test frame's depth by this factor, image and intrinsics unchanged: the
     /// same picture of a scene S times as large and as far away, so every object is an
     /// instance S times the size of the one annotated (how the size priors carry over to
@@ -813,11 +817,17 @@ fn gt_of(ds: &Dataset, id: u64) -> Vec<GtBox> {
 /// The gap filling `--depth-gaps` asks for.
 fn gap_fill(a: &EvalArgs) -> Result<depthprior::scene::gaps::GapFill, String> {
     use depthprior::scene::gaps::GapFill;
+    if !(a.depth_gap_step > 0.0 && a.depth_gap_step <= 1.0) {
+        return Err(format!(
+            "--depth-gap-step: a fraction in (0, 1] (got {})",
+            a.depth_gap_step
+        ));
+    }
     match a.depth_gaps {
         0 => Ok(GapFill::OFF),
         px if px <= 64 => Ok(GapFill {
             max_px: px,
-            ..GapFill::DEFAULT
+            max_step: a.depth_gap_step,
         }),
         px => Err(format!("--depth-gaps: at most 64 pixels (got {px})")),
     }
