@@ -936,6 +936,8 @@ fn median(v: &mut [f64]) -> f64 {
 
 /// Run the subcommand.
 pub fn run(a: EvalArgs) -> Result<(), String> {
+    // Checked before any loading or training, so a bad flag fails at once.
+    let gaps = gap_fill(&a)?;
     let ds = Dataset::load(&a.dataset).map_err(|e| e.to_string())?;
     let data = training_set(&ds)?;
     let ids: Vec<u64> = ds.images.iter().map(|r| r.id).collect();
@@ -951,7 +953,7 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                 "--split-above: {split} must be a positive length in metres"
             ));
         }
-        proposal_report(&ds, &data, a.proposals_png.as_deref(), split, gap_fill(&a)?)?;
+        proposal_report(&ds, &data, a.proposals_png.as_deref(), split, gaps)?;
         if a.models.is_empty() && a.folds.is_none() && a.group_by.is_none() {
             return Ok(());
         }
@@ -1140,7 +1142,7 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                 silhouette_chamfer: run.silhouette,
                 require_segment: !a.keep_untied,
                 region_models: a.region_models,
-                depth_gaps: gap_fill(&a)?,
+                depth_gaps: gaps,
                 ..DetectParams::default()
             };
             // Every model, or every model but the shape ones; never an empty selection
