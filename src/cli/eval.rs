@@ -32,7 +32,7 @@ use depthprior::chamfer::build::{build_models, BuildOptions, TrainingSet};
 use depthprior::geometry::{BBox, Plane};
 use depthprior::prior::geometric::PriorSwitches;
 use depthprior::shape::train::{
-    frame_samples, train_shape, ShapeSample, ShapeTrainFrame, ShapeTrainParams,
+    frame_samples, split_limit, train_shape, ShapeSample, ShapeTrainFrame, ShapeTrainParams,
 };
 use depthprior::shape::ShapeModel;
 use std::collections::HashMap;
@@ -181,6 +181,13 @@ pub struct EvalArgs {
     /// frames are left as they are. 1 = off; 0.25 to 4.
     #[arg(long, default_value_t = 1.0)]
     pub test_resize: f32,
+    /// Centre every test frame in a canvas this many times as wide and high, the focal
+    /// length unchanged (no depth and the mean grey outside): a wider lens with the same
+    /// pixels per object ([`depthprior::raster::Frame::padded`]); the detections are shifted
+    /// back to the frame's own pixels to be scored. Training frames are left as they are.
+    /// 1 = off; 1 to 4. Applied after `--test-resize`.
+    #[arg(long, default_value_t = 1.0)]
+    pub test_canvas: f32,
     /// One shape classifier per class (that class against everything else) instead of one
     /// shared by all classes (JointBoost), to compare the two.
     #[arg(long)]
@@ -737,33 +744,56 @@ fn train_shapes(
     Ok(models)
 }
 
-/// Every training frame's segments, labelled by the frame's non-suspect boxes.
+/// Every training frame's segments, labelled by the frame's non-suspect boxes (segments on
+/// suspect boxes are left out), segmented as serving segments them: with the split limit
+/// that the models trained on them will give the scene stage ([`split_limit`], a second
+/// pass when the first finds examples; `p`'s own limit when it is finite).
 pub fn shape_samples(
     data: &TrainingSet,
     planes: &HashMap<u64, Plane>,
     train_ids: &[u64],
     p: &ShapeTrainParams,
 ) -> Vec<ShapeSample> {
-    data.frames
-        .iter()
-        .filter(|f| train_ids.contains(&f.id))
-        .flat_map(|f| {
-            let objects: Vec<(String, BBox)> = f
-                .objects
-                .iter()
-                .filter(|o| !o.suspect)
-                .map(|o| (o.class.clone(), o.bbox))
-                .collect();
-            frame_samples(
-                &ShapeTrainFrame {
-                    frame: &f.frame,
-                    floor: planes.get(&f.id).copied(),
-                    objects: &objects,
-                },
-                p,
-            )
-        })
-        .collect()
+    let pass = |p: &ShapeTrainParams| -> Vec<ShapeSample> {
+        data.frames
+            .iter()
+            .filter(|f| train_ids.contains(&f.id))
+            .flat_map(|f| {
+                let objects: Vec<(String, BBox)> = f
+                    .objects
+                    .iter()
+                    .filter(|o| !o.suspect)
+                    .map(|o| (o.class.clone(), o.bbox))
+                    .collect();
+                let ignore: Vec<BBox> = f
+                    .objects
+                    .iter()
+                    .filter(|o| o.suspect)
+                    .map(|o| o.bbox)
+                    .collect();
+                frame_samples(
+                    &ShapeTrainFrame {
+                        frame: &f.frame,
+                        floor: planes.get(&f.id).copied(),
+                        objects: &objects,
+                        ignore: &ignore,
+                    },
+                    p,
+                )
+            })
+            .collect()
+    };
+    let first = pass(p);
+    if p.scene.segments.split_above_m.is_finite() {
+        return first;
+    }
+    let limit = split_limit(&first, p);
+    if !limit.is_finite() {
+        return first;
+    }
+    let mut q = p.clone();
+    q.scene.segments.split_above_m = limit;
+    pass(&q)
 }
 
 /// Boosted cascades, default training settings, for every class with at least `min_boxes`
@@ -828,6 +858,7 @@ fn gap_fill(a: &EvalArgs) -> Result<depthprior::scene::gaps::GapFill, String> {
         px if px <= 64 => Ok(GapFill {
             max_px: px,
             max_step: a.depth_gap_step,
+            jump: GapFill::DEFAULT.jump,
         }),
         px => Err(format!("--depth-gaps: at most 64 pixels (got {px})")),
     }
@@ -992,6 +1023,12 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
         return Err(format!(
             "--test-resize: a factor in [0.25, 4] (got {})",
             a.test_resize
+        ));
+    }
+    if !(1.0..=4.0).contains(&a.test_canvas) {
+        return Err(format!(
+            "--test-canvas: a factor in [1, 4] (got {})",
+            a.test_canvas
         ));
     }
     if a.test_depth_textureless > 0.0 {
@@ -1229,8 +1266,26 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                 } else {
                     (frame, None)
                 };
+                let padded;
+                let (frame, shift) = if a.test_canvas != 1.0 {
+                    let (p, (dx, dy)) = frame.padded(a.test_canvas).ok_or_else(|| {
+                        format!("--test-canvas {}: canvas too large", a.test_canvas)
+                    })?;
+                    padded = p;
+                    (&padded, (dx as f32, dy as f32))
+                } else {
+                    (frame, (0.0, 0.0))
+                };
                 let t = Instant::now();
-                let out = detect(&reg, &selected, frame, &params).map_err(|e| e.to_string())?;
+                let mut out = detect(&reg, &selected, frame, &params).map_err(|e| e.to_string())?;
+                for d in &mut out.detections {
+                    d.bbox = BBox::new(
+                        d.bbox.x0 - shift.0,
+                        d.bbox.y0 - shift.1,
+                        d.bbox.x1 - shift.0,
+                        d.bbox.y1 - shift.1,
+                    );
+                }
                 bar.inc(1);
                 run.ms.push(t.elapsed().as_secs_f64() * 1e3);
                 run.frames.push(TaggedFrame {

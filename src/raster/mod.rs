@@ -174,6 +174,63 @@ impl Frame {
         })
     }
 
+    /// The frame centred in a canvas `factor` times as wide and as high, the focal length
+    /// unchanged: what a wider lens with the same pixels per object sees, every object at the
+    /// same pixels relative to the principal point. The canvas outside the frame has no depth
+    /// and the frame's mean grey level. Also returns the offset `(dx, dy)` of the frame in the
+    /// canvas, pixels, to map boxes back. A stand-in for another lens in evaluation (issue 26);
+    /// `None` when `factor` is not finite or below 1, or the canvas would exceed 2¹⁴ pixels a
+    /// side.
+    pub fn padded(&self, factor: f32) -> Option<(Frame, (usize, usize))> {
+        if !(factor.is_finite() && factor >= 1.0) {
+            return None;
+        }
+        let (w, h) = (self.gray.width, self.gray.height);
+        let (nw, nh) = (
+            (w as f32 * factor).round() as usize,
+            (h as f32 * factor).round() as usize,
+        );
+        if nw > 1 << 14 || nh > 1 << 14 || w == 0 || h == 0 {
+            return None;
+        }
+        let (dx, dy) = ((nw - w) / 2, (nh - h) / 2);
+        let mean = self.gray.data.iter().sum::<f32>() / self.gray.data.len().max(1) as f32;
+        let mut grey = vec![mean; nw * nh];
+        for (y, row) in self.gray.data.chunks_exact(w).enumerate() {
+            grey[(y + dy) * nw + dx..(y + dy) * nw + dx + w].copy_from_slice(row);
+        }
+        let depth = self.depth.as_ref().map(|d| {
+            let mut data = vec![0.0f32; nw * nh];
+            for (y, row) in d.data.chunks_exact(d.width.max(1)).enumerate().take(h) {
+                let n = row.len().min(w);
+                data[(y + dy) * nw + dx..(y + dy) * nw + dx + n].copy_from_slice(&row[..n]);
+            }
+            Depth {
+                width: nw,
+                height: nh,
+                data,
+            }
+        });
+        let c = self.camera;
+        let camera = Camera {
+            cx: c.cx + dx as f32,
+            cy: c.cy + dy as f32,
+            ..c
+        };
+        Some((
+            Frame {
+                gray: Gray {
+                    width: nw,
+                    height: nh,
+                    data: grey,
+                },
+                depth,
+                camera,
+            },
+            (dx, dy),
+        ))
+    }
+
     /// The frame as a camera of `factor` times its resolution would see it: the image
     /// resampled with a triangle (area-like when shrinking) filter, the depth by nearest
     /// neighbour (so that no depth is invented across a jump or a hole's edge, and missing
@@ -254,6 +311,37 @@ impl Frame {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn padded_centres_the_frame_with_the_same_focal_length() {
+        let f = frame(6, 4);
+        let (p, (dx, dy)) = f.padded(2.0).unwrap();
+        assert_eq!((p.gray.width, p.gray.height, dx, dy), (12, 8, 3, 2));
+        assert_eq!((p.camera.fx, p.camera.fy), (f.camera.fx, f.camera.fy));
+        assert_eq!(
+            (p.camera.cx, p.camera.cy),
+            (f.camera.cx + 3.0, f.camera.cy + 2.0)
+        );
+        let (d, pd) = (f.depth.as_ref().unwrap(), p.depth.as_ref().unwrap());
+        for y in 0..8 {
+            for x in 0..12 {
+                let inside = (3..9).contains(&x) && (2..6).contains(&y);
+                let want = if inside { d.at(x - 3, y - 2) } else { 0.0 };
+                assert_eq!(pd.at(x, y), want, "({x}, {y})");
+                if inside {
+                    assert_eq!(p.gray.at(x, y), f.gray.at(x - 3, y - 2));
+                }
+            }
+        }
+        // A pixel of the frame and its copy back-project to the same ray.
+        let (a, b) = (
+            f.camera.backproject(1.0, 2.0, 1.0),
+            p.camera.backproject(4.0, 4.0, 1.0),
+        );
+        assert_eq!(a, b);
+        assert!(f.padded(0.5).is_none() && f.padded(f32::NAN).is_none());
+        assert!(f.padded(1e6).is_none());
+    }
 
     fn frame(w: usize, h: usize) -> Frame {
         let gray = Gray {

@@ -33,9 +33,10 @@ pub struct SceneParams {
     /// Object segments (pixel sizes in them are at the analysis resolution).
     pub segments: SegmentParams,
     /// Analyse every `downsample`-th pixel in x and y (1 = full resolution); masks and boxes
-    /// are mapped back to full resolution, each analysed pixel covering a `downsample²` block.
-    /// 0 (the default) chooses it from the frame's width, [`grid_step`]: so that a frame is
-    /// analysed at about the same resolution whatever camera took it.
+    /// are mapped back to full resolution, each analysed pixel covering a `downsample²` block
+    /// (sampled at its top-left pixel, [`subsample`]).
+    /// 0 (the default) chooses it from the focal length, [`grid_step`]: so that a metre at a
+    /// metre covers about the same number of analysed pixels whatever camera took the frame.
     pub downsample: usize,
     /// Short gaps in the depth filled before segmenting ([`gaps::fill_gaps`], pixels at the
     /// analysis resolution), and in the shape descriptor's grid
@@ -43,29 +44,36 @@ pub struct SceneParams {
     pub gaps: gaps::GapFill,
 }
 
-/// Width in pixels at which the scene stage and the shape descriptor look at a frame, at
-/// least (below twice it, see [`grid_step`]).
-pub const ANALYSIS_WIDTH: usize = 320;
+/// Focal length, pixels, at which the scene stage and the shape descriptor look at a frame:
+/// half that of the Kinect frames the shipped models were built on (525 px at 640×480), so
+/// that a metre at a metre spans about 262 analysed pixels whatever the lens and resolution.
+pub const ANALYSIS_FX: f32 = 262.5;
 
-/// The pixel step that brings a frame `width` pixels wide to between [`ANALYSIS_WIDTH`] and
-/// twice it (`⌊width / 320⌋`, at least 1): 2 for a 640-pixel frame (what the shipped models
-/// were built on), 1 for 639 or less, 2 for 848, 4 for 1280, 6 for 1920.
+/// The pixel step that brings a camera's focal length nearest to [`ANALYSIS_FX`]
+/// (`round(f / 262.5)`, at least 1, with `f` the mean of fx and fy): 2 for a Kinect at
+/// 640×480 (fx 525, what the shipped models were built on), 1 at 320×240 or for a wide lens
+/// of fx 260–390, 4 for fx 1050 (a 1280-pixel Kinect frame, or a narrow lens).
 ///
 /// Every pixel setting of the stage (normals' boxes, the crease test's offset, RANSAC's
-/// sampling) and of the descriptor's grid is stated at the analysis resolution, so with a
-/// step that follows the width they cover about the same part of the scene at any sensor
-/// resolution. Rounded down, because analysing more finely than 320 pixels across measured
-/// no worse and coarser measured worse. Shape models, 5-fold, test frames resampled
-/// (`eval --test-resize F`, `docs/accuracy.md`): at half size 0.649 with the step fixed at 2
-/// against 0.708 with this rule; at 480 pixels 0.669 against 0.767; at 1280 pixels 0.738
-/// against 0.734; 0.733 for both on the frames as they are (before the prior floor).
-pub fn grid_step(width: usize) -> usize {
-    (width / ANALYSIS_WIDTH).max(1)
+/// sampling, the gap length) is stated at the analysis resolution, so with a step that
+/// follows the focal length it covers about the same metres at any sensor resolution *and*
+/// with any lens. Until session 14 the step followed the frame's width (⌊width / 320⌋): a
+/// wider lens with the same pixels per object was then analysed at a coarser step, and an
+/// object's descriptor changed with the lens (issue 26; `eval --test-canvas 2`,
+/// `docs/accuracy.md`). Resampling a frame together with its intrinsics gives the same step
+/// either way (320, 640, 1280 pixels: 1, 2, 4).
+pub fn grid_step(camera: &Camera) -> usize {
+    let f = 0.5 * (camera.fx + camera.fy);
+    if !f.is_finite() || f <= 0.0 {
+        return 1;
+    }
+    // At most 64: a 5000-pixel focal length is analysed at about 262 px, not finer.
+    ((f / ANALYSIS_FX).round() as usize).clamp(1, 64)
 }
 
 impl Default for SceneParams {
-    /// About 320 pixels wide ([`grid_step`]): half resolution for a VGA frame, four times less
-    /// work, boxes to 2 pixels.
+    /// About [`ANALYSIS_FX`] ([`grid_step`]): half resolution for a VGA Kinect frame, four
+    /// times less work, boxes to 2 pixels.
     /// The normals' boxes (3 × 3) and the crease test's offset (2) are set for it, covering
     /// about what 5 × 5 boxes and ±3 pixels cover at full resolution.
     fn default() -> Self {
@@ -90,7 +98,11 @@ impl Default for SceneParams {
 }
 
 /// Every `k`-th depth pixel in x and y (the even ones for `k = 2`), and the camera that
-/// sees them: pixel `(u, v)` of the result is pixel `(k u, k v)` of the input.
+/// sees them: pixel `(u, v)` of the result is pixel `(k u, k v)` of the input, the top-left
+/// pixel of its `k × k` block, so boxes mapped back ([`upscale`]) lean `(k − 1) / 2` pixels
+/// toward the bottom right of it (half a pixel for a Kinect frame). Sampling each block's
+/// centre pixel instead was measured in session 14 and not kept: shape models 5-fold 0.730
+/// against 0.756, leaving a subset out 0.164 against 0.202 (`docs/accuracy.md`).
 fn subsample(depth: &Depth, camera: &Camera, k: usize) -> (Depth, Camera) {
     let (w, h) = (depth.width.div_ceil(k), depth.height.div_ceil(k));
     let mut data = Vec::with_capacity(w * h);
@@ -181,12 +193,12 @@ impl SceneGeometry {
         let t = Instant::now();
         let Some(depth) = depth else {
             return SceneGeometry {
-                gaps: p.gaps,
+                gaps: p.gaps.within(p.segments.depth_jump),
                 ..SceneGeometry::default()
             };
         };
         let k = match p.downsample {
-            0 => grid_step(depth.width),
+            0 => grid_step(camera),
             k => k,
         };
         let small;
@@ -198,7 +210,7 @@ impl SceneGeometry {
         };
         let filled;
         let d = if p.gaps.max_px > 0 {
-            filled = gaps::fill_gaps(d, &p.gaps);
+            filled = gaps::fill_gaps(d, &p.gaps.within(p.segments.depth_jump));
             &filled
         } else {
             d
@@ -231,7 +243,7 @@ impl SceneGeometry {
             segments,
             labels,
             ms: t.elapsed().as_secs_f64() * 1e3,
-            gaps: p.gaps,
+            gaps: p.gaps.within(p.segments.depth_jump),
         }
     }
 }

@@ -40,7 +40,11 @@ pub struct SegmentParams {
     /// and whose boxes are at most this far apart at their depth, metres, are also offered
     /// as one object (the two pieces of a box seen either side of a nearer one).
     pub merge_gap_m: f32,
-    /// Most hypotheses per frame.
+    /// Most hypotheses per frame: a bound on the work a pathological frame can cause (a
+    /// frame of noise, hundreds of objects), not a budget that ordinary scenes reach. Every
+    /// component (a whole-object hypothesis) comes before any part, merge or half; within
+    /// each kind the larger in square metres come first ([`Segment::area_m2`]), so a far
+    /// object is not dropped before a near one for covering fewer pixels.
     pub max_segments: usize,
     /// Two hypotheses whose boxes overlap by more than this IoU are one (the first kept).
     pub dedup_iou: f32,
@@ -52,6 +56,13 @@ pub struct SegmentParams {
     /// Normals for the crease test.
     pub normals: NormalParams,
 }
+
+/// The default [`SegmentParams::max_segments`]: 400 hypotheses. Until session 14 the cap was
+/// 15, ranked by pixel count, and it hid a third of the objects of frames with about 15 of
+/// them (issue 26); mosd-learn's frames have 4–19 hypotheses, a 25-object synthetic table
+/// about 60–100 (`eval --proposals`, `docs/accuracy.md`). 400 keeps a frame of noise or of
+/// hundreds of objects bounded (tens of milliseconds of descriptors).
+pub const MAX_SEGMENTS: usize = 400;
 
 impl Default for SegmentParams {
     /// The height band 1.2–50 cm and the 3 % depth jump of the plain segmentation measured on
@@ -66,7 +77,7 @@ impl Default for SegmentParams {
             crease_step_px: 3,
             min_pixels: 150,
             min_part_pixels: 80,
-            max_segments: 15,
+            max_segments: MAX_SEGMENTS,
             dedup_iou: 0.9,
             merge_height_m: 0.03,
             merge_depth_m: 0.08,
@@ -136,6 +147,14 @@ pub struct Segment {
 }
 
 impl Segment {
+    /// The area its pixels cover at its mean depth, square metres (each pixel `z / f` metres
+    /// across for a focal length `f`): what ranks hypotheses against the bound of
+    /// [`SegmentParams::max_segments`], so that distance does not decide which are kept.
+    pub fn area_m2(&self, focal_px: f32) -> f32 {
+        let s = self.mean_depth_m / focal_px.max(1e-3);
+        self.pixels as f32 * s * s
+    }
+
     /// Whether image pixel `(x, y)` belongs to the segment.
     pub fn contains_pixel(&self, x: usize, y: usize) -> bool {
         let (ox, oy) = self.mask_origin;
@@ -515,8 +534,8 @@ pub fn segment(
     adjacent.sort_unstable();
     adjacent.dedup();
     let mut out: Vec<Segment> = Vec::new();
-    let mut comps: Vec<usize> = (0..n_coarse).collect();
-    comps.sort_by_key(|&c| std::cmp::Reverse(comp_members[c].len()));
+    let comps: Vec<usize> = (0..n_coarse).collect();
+    let focal = 0.5 * (cloud.camera.fx + cloud.camera.fy);
     // A component whose top reaches the band's ceiling continues above it: a wall, a chair
     // back, a person; not an object standing on the surface. It is dropped with its parts.
     let mut dropped = vec![false; n_coarse];
@@ -532,7 +551,18 @@ pub fn segment(
         out.push(seg);
         kept.push(c);
     }
-    let comps = kept;
+    // The larger in square metres first (ties: the first in raster order).
+    let mut order: Vec<usize> = (0..out.len()).collect();
+    order.sort_by(|&a, &b| {
+        out[b]
+            .area_m2(focal)
+            .total_cmp(&out[a].area_m2(focal))
+            .then(a.cmp(&b))
+    });
+    let comps: Vec<usize> = order.iter().map(|&k| kept[k]).collect();
+    let mut out: Vec<Segment> = order.iter().map(|&k| out[k].clone()).collect();
+    out.truncate(p.max_segments);
+    let comps: Vec<usize> = comps[..out.len()].to_vec();
     let mut extra: Vec<(usize, Vec<u32>, SegmentKind)> = Vec::new();
     for c in (0..n_coarse).filter(|&c| !dropped[c]) {
         let parts: Vec<usize> = (0..n_parts)
@@ -585,7 +615,19 @@ pub fn segment(
             }
         }
     }
-    extra.sort_by_key(|(_, m, _)| std::cmp::Reverse(m.len()));
+    // The larger in square metres first: pixels times the square of their component's depth
+    // (a hypothesis is measured only once it is kept).
+    let comp_depth: Vec<f32> = {
+        let mut d = vec![0.0f32; n_coarse];
+        for (k, &c) in comps.iter().enumerate() {
+            d[c] = out[k].mean_depth_m;
+        }
+        d
+    };
+    extra.sort_by(|a, b| {
+        let size = |e: &(usize, Vec<u32>, SegmentKind)| e.1.len() as f32 * comp_depth[e.0].powi(2);
+        size(b).total_cmp(&size(a))
+    });
     for (c, m, kind) in extra {
         if out.len() >= p.max_segments {
             break;

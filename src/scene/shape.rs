@@ -43,10 +43,13 @@
 //!
 //! The proportions, normals, curvature, openness and spread do not change when an object is
 //! scaled: they describe the kind of object rather than one instance. The sizes are what a
-//! size prior measures. The points are taken every [`super::grid_step`]-th pixel inside the
-//! segment's box (every second one in a 640-pixel-wide frame; normals from [`super::normals`]
-//! on that grid, boxes of 3 × 3), like the scene stage, so that the grid covers the same part
-//! of an object at any sensor resolution.
+//! size prior measures. The points are taken every [`descriptor_step`]-th pixel inside the
+//! segment's box, a step chosen from the focal length and the segment's depth so that the
+//! grid samples its surface about every 3 mm (every second pixel for a Kinect at 0.8 m;
+//! normals from [`super::normals`] on that grid, boxes of 3 × 3): the grid covers the same
+//! part of an object at any distance, with any lens and at any sensor resolution, down to
+//! one pixel per sample. The mask's fill and silhouette are taken on its outline with its
+//! holes closed, so missing depth inside an object does not change its shape.
 
 use super::{normals, NormalParams, PointCloud, Segment};
 use crate::geometry::{Camera, Plane};
@@ -144,8 +147,9 @@ pub fn describe(
     }
     let (ox, oy) = seg.mask_origin;
     let mh = seg.mask.len() / seg.mask_width;
-    // The grid step inside the segment's box, pixels.
-    let step = super::grid_step(w);
+    // The grid step inside the segment's box, pixels: a fixed spacing in metres at the
+    // segment's depth ([`descriptor_step`]).
+    let step = descriptor_step(camera, seg.mean_depth_m);
     // The box plus a margin of two grid cells, so the normals' boxes see past the border.
     let m = 2 * step;
     let x0 = ox.saturating_sub(m);
@@ -305,7 +309,11 @@ pub fn describe(
             / n;
         ratio(var, dispersion)
     };
-    let sil = silhouette(&seg.mask, seg.mask_width);
+    // The outline with its holes closed: a stereo camera's holes inside an object are not
+    // its shape.
+    let closed = close_holes(&seg.mask, seg.mask_width);
+    let closed_px = closed.iter().filter(|&&b| b).count();
+    let sil = silhouette(&closed, seg.mask_width);
     let r4 = if n_side > 0 {
         ((c4 * c4 + s4 * s4).sqrt() / n_side as f64) as f32
     } else {
@@ -331,7 +339,7 @@ pub fn describe(
         ratio(mean_h, top_h),
         ratio(l3, l1),
         ratio(l2, l1),
-        seg.pixels as f32 / seg.bbox.area().max(1.0),
+        closed_px as f32 / seg.bbox.area().max(1.0),
         seg.bbox.height() / bw,
         seg.valid_fraction,
         grad,
@@ -346,6 +354,70 @@ pub fn describe(
         sil.taper,
     ];
     Some(v.map(|x| if x.is_finite() { x } else { 0.0 }))
+}
+
+/// Depth, metres, at which the descriptor's grid step equals the scene stage's
+/// ([`super::grid_step`]): the middle of the 0.5–1.2 m of the Kinect frames the shipped
+/// models were built on.
+pub const DESCRIPTOR_REF_DEPTH_M: f32 = 0.8;
+
+/// The descriptor's pixel step for a segment at mean depth `depth_m`: the grid samples the
+/// surface every `0.8 / 262.5` m ≈ 3 mm ([`DESCRIPTOR_REF_DEPTH_M`] over
+/// [`super::ANALYSIS_FX`]), at least every pixel, so that its normals' 3 × 3 boxes and the
+/// curvature's baseline cover about the same part of an object at any distance and with any
+/// lens: `round(f · 0.8 / (262.5 · z))`, with `f` the mean focal length, at least 1 and at most
+/// 64. 2 at 0.8 m for a Kinect at 640×480 (what the scene stage uses for the whole frame),
+/// 3 at 0.5 m, 1 at 1.2 m and beyond. Until session 14 the step followed the frame's width
+/// alone, so a nearer object or a narrower lens gave finer-grained normals (issue 26).
+pub fn descriptor_step(camera: &Camera, depth_m: f32) -> usize {
+    let f = 0.5 * (camera.fx + camera.fy);
+    let z = if depth_m.is_finite() && depth_m > 0.0 {
+        depth_m
+    } else {
+        DESCRIPTOR_REF_DEPTH_M
+    };
+    let s = f * DESCRIPTOR_REF_DEPTH_M / (super::ANALYSIS_FX * z);
+    if !s.is_finite() {
+        return 1;
+    }
+    (s.round() as usize).clamp(1, 64)
+}
+
+/// `mask` (`w` columns) with its holes closed: every pixel outside it that no path of
+/// outside pixels (4-connected) links to the mask's border is set. What is left out is the
+/// background around the outline, and the concavities open to it.
+fn close_holes(mask: &[bool], w: usize) -> Vec<bool> {
+    if w == 0 || mask.is_empty() {
+        return mask.to_vec();
+    }
+    let h = mask.len() / w;
+    // Outside pixels reached from the border, by a stack-based flood fill.
+    let mut reached = vec![false; mask.len()];
+    let mut stack: Vec<usize> = (0..mask.len())
+        .filter(|&i| {
+            let (x, y) = (i % w, i / w);
+            !mask[i] && (x == 0 || y == 0 || x + 1 == w || y + 1 == h)
+        })
+        .collect();
+    for &i in &stack {
+        reached[i] = true;
+    }
+    while let Some(i) = stack.pop() {
+        let (x, y) = (i % w, i / w);
+        let nb = [
+            (x > 0).then(|| i - 1),
+            (x + 1 < w).then(|| i + 1),
+            (y > 0).then(|| i - w),
+            (y + 1 < h).then(|| i + w),
+        ];
+        for j in nb.into_iter().flatten() {
+            if !mask[j] && !reached[j] {
+                reached[j] = true;
+                stack.push(j);
+            }
+        }
+    }
+    reached.iter().map(|&r| !r).collect()
 }
 
 /// Mean grey gradient magnitude and grey standard deviation inside the mask, each over the
@@ -639,6 +711,74 @@ mod tests {
                 .collect(),
             w,
         )
+    }
+
+    /// Slow oracle of [`close_holes`]: a pixel outside the mask is background when some
+    /// path of outside pixels joins it to the border, found by growing the set to a fixpoint.
+    fn closed_by_fixpoint(mask: &[bool], w: usize) -> Vec<bool> {
+        let h = mask.len() / w;
+        let mut bg: Vec<bool> = (0..mask.len())
+            .map(|i| !mask[i] && (i % w == 0 || i / w == 0 || i % w + 1 == w || i / w + 1 == h))
+            .collect();
+        loop {
+            let mut changed = false;
+            for i in 0..mask.len() {
+                if mask[i] || bg[i] {
+                    continue;
+                }
+                let (x, y) = (i % w, i / w);
+                let touch = (x > 0 && bg[i - 1])
+                    || (x + 1 < w && bg[i + 1])
+                    || (y > 0 && bg[i - w])
+                    || (y + 1 < h && bg[i + w]);
+                if touch {
+                    bg[i] = true;
+                    changed = true;
+                }
+            }
+            if !changed {
+                return bg.iter().map(|&b| !b).collect();
+            }
+        }
+    }
+
+    #[test]
+    fn holes_close_and_open_concavities_stay() {
+        // A ring closes to its disc; a C (open to the border) keeps its opening.
+        let (m, w) = mask_of(&["#####", "#...#", "#...#", "#####"]);
+        assert!(close_holes(&m, w).iter().all(|&b| b));
+        let (m, w) = mask_of(&["#####", "#....", "#...#", "#####"]);
+        assert_eq!(close_holes(&m, w), m);
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(64))]
+        #[test]
+        fn close_holes_matches_the_fixpoint_oracle(
+            w in 1usize..12, cells in proptest::collection::vec(proptest::bool::ANY, 1..144),
+        ) {
+            let h = (cells.len() / w).max(1);
+            let mask: Vec<bool> = cells.iter().copied().chain(std::iter::repeat(false)).take(w * h).collect();
+            proptest::prop_assert_eq!(close_holes(&mask, w), closed_by_fixpoint(&mask, w));
+        }
+    }
+
+    #[test]
+    fn the_descriptor_step_follows_focal_length_and_depth() {
+        let cam = |f: f32| Camera::new(f, f, 320.0, 240.0).unwrap();
+        // A Kinect at 640×480 (fx 525): 2 at 0.8 m, 3 at 0.5 m, 1 at 1.2 m and 2 m.
+        let k = cam(525.0);
+        assert_eq!(
+            [0.5, 0.8, 1.2, 2.0].map(|z| descriptor_step(&k, z)),
+            [3, 2, 1, 1]
+        );
+        // The same spacing with a lens twice as long at twice the distance.
+        assert_eq!(descriptor_step(&cam(1050.0), 1.6), descriptor_step(&k, 0.8));
+        // Bounded for extreme lenses and missing depth.
+        assert_eq!(descriptor_step(&cam(50.0), 0.5), 1);
+        assert_eq!(descriptor_step(&cam(5000.0), 0.3), 51);
+        assert_eq!(descriptor_step(&k, 0.0), 2);
+        assert_eq!(descriptor_step(&k, f32::NAN), 2);
     }
 
     #[test]

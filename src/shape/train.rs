@@ -161,6 +161,11 @@ pub struct ShapeTrainFrame<'a> {
     pub floor: Option<Plane>,
     /// Its annotated objects: class and box (doubtful boxes left out by the caller).
     pub objects: &'a [(String, BBox)],
+    /// Its doubtful (`suspect`) boxes: a segment that matches one (IoU ≥
+    /// [`ShapeTrainParams::pos_iou`]) and no object is no sample at all, neither an example
+    /// nor background, as evaluation ignores detections on them. Until session 14 such a
+    /// segment was background.
+    pub ignore: &'a [BBox],
 }
 
 /// One sample: a segment's descriptor and what it is.
@@ -311,6 +316,9 @@ fn depth_samples(
                 .map(|(c, b)| (c, b.iou(&s.bbox)))
                 .max_by(|a, b| a.1.total_cmp(&b.1));
             let class = best.filter(|b| b.1 >= p.pos_iou).map(|b| b.0.clone());
+            if class.is_none() && f.ignore.iter().any(|b| b.iou(&s.bbox) >= p.pos_iou) {
+                return None;
+            }
             Some(ShapeSample { x, class })
         })
         .collect()
@@ -504,6 +512,30 @@ pub fn keep_threshold(mut scores: Vec<f32>, keep: f32) -> f32 {
     // The k highest scores are ≥ scores[k − 1]; the fewest k with k ≥ keep·n.
     let k = ((keep.clamp(0.0, 1.0) as f64 * n as f64).ceil() as usize).clamp(1, n);
     scores[k - 1]
+}
+
+/// The split limit that serving derives from a set of shape models
+/// (`detect::scene_params`: the largest μ + 3σ of their size priors, metres), for the models
+/// that `samples` would train: the same [`size_prior`] of every class's examples. Infinite
+/// without examples. Training segments its frames again with this limit, so that the split
+/// halves serving offers are samples too.
+pub fn split_limit(samples: &[ShapeSample], p: &ShapeTrainParams) -> f32 {
+    let mut by_class: BTreeMap<&str, Vec<f32>> = BTreeMap::new();
+    for s in samples {
+        if let Some(c) = s.class.as_deref() {
+            by_class.entry(c).or_default().push(s.x[LARGEST]);
+        }
+    }
+    if by_class.is_empty() {
+        return f32::INFINITY;
+    }
+    by_class
+        .values()
+        .map(|v| {
+            let g = size_prior(v.iter().copied(), p.category_spread);
+            g.mu + 3.0 * g.sigma
+        })
+        .fold(0.0f32, f32::max)
 }
 
 /// A Gaussian on sizes `v`: their mean, and their spread widened in quadrature by

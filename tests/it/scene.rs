@@ -996,13 +996,21 @@ proptest! {
 /// A camera of another resolution sees the same objects: one noise-free scene rendered at
 /// 320×240, 640×480 and 1280×960 gives the same segments (boxes in proportion) and about the
 /// same shape descriptors, because the scene stage and the descriptor take their pixel step
-/// from the frame's width ([`grid_step`]: 1, 2 and 4 here, so all three are analysed at about
-/// 320×240). The renderings sample slightly different rays, and a ratio over a near-zero
+/// from the focal length ([`grid_step`]: 1, 2 and 4 here, so all three are analysed at about
+/// 320×240), and the descriptor's step from the focal length and the depth. The renderings sample slightly different rays, and a ratio over a near-zero
 /// extent can jump, so a few values may differ: at most 2 % of them.
 #[test]
 fn another_resolution_gives_the_same_segments_and_shapes() {
     use depthprior::scene::shape::{describe, N_SHAPE, SIZE_FEATURES};
-    assert_eq!((grid_step(320), grid_step(640), grid_step(1280)), (1, 2, 4));
+    let cam = |f: f32| depthprior::geometry::Camera::new(f, f, 0.0, 0.0).unwrap();
+    assert_eq!(
+        (
+            grid_step(&cam(262.5)),
+            grid_step(&cam(525.0)),
+            grid_step(&cam(1050.0))
+        ),
+        (1, 2, 4)
+    );
     let (mut values, mut off) = (0usize, Vec::new());
     for index in 0..4 {
         let at = |w: u32, h: u32| {
@@ -1074,4 +1082,116 @@ fn another_resolution_gives_the_same_segments_and_shapes() {
         off.len(),
         off.join("\n")
     );
+}
+
+/// The table of [`table_only`] with a `n × n` grid of small blocks standing on it: every
+/// pixel whose table point falls in a block's square footprint (side `side` metres, centres
+/// `pitch` metres apart, around the point 0.9 m ahead on the table) is raised toward the
+/// camera by the block's height, 4 cm (a fronto-parallel stand-in for a block's top and
+/// front, enough for the scene stage to see an object).
+fn table_with_blocks(n: usize, side: f32, pitch: f32) -> (Depth, Camera) {
+    let (w, h) = (640, 480);
+    let (depth, cam, plane) = table_only(w, h, 0.6, 45.0);
+    let up = [plane.coeffs[0], plane.coeffs[1], plane.coeffs[2]];
+    // Table axes: `fwd` along the table away from the camera, `right` across it.
+    let right = [1.0f32, 0.0, 0.0];
+    let fwd = [
+        up[1] * right[2] - up[2] * right[1],
+        up[2] * right[0] - up[0] * right[2],
+        up[0] * right[1] - up[1] * right[0],
+    ];
+    let fwd = if fwd[2] < 0.0 { fwd.map(|v| -v) } else { fwd };
+    let (u0, v0) = (w / 2, h * 11 / 20);
+    let c = cam.backproject(u0 as f32, v0 as f32, depth.data[v0 * w + u0]);
+    let data: Vec<f32> = (0..w * h)
+        .map(|i| {
+            let z = depth.data[i];
+            if z <= 0.0 {
+                return z;
+            }
+            let p = cam.backproject((i % w) as f32, (i / w) as f32, z);
+            let d = [p[0] - c[0], p[1] - c[1], p[2] - c[2]];
+            let (a, b) = (
+                d[0] * right[0] + d[1] * right[1] + d[2] * right[2],
+                d[0] * fwd[0] + d[1] * fwd[1] + d[2] * fwd[2],
+            );
+            let half = n as f32 * pitch / 2.0;
+            let (ga, gb) = ((a + half) / pitch, (b + half) / pitch);
+            let inside = (0.0..n as f32).contains(&ga)
+                && (0.0..n as f32).contains(&gb)
+                && ga.fract() * pitch < side
+                && gb.fract() * pitch < side;
+            if inside {
+                // 4 cm nearer along the ray: points 1.2–50 cm above the table.
+                z * (1.0 - 0.04 / z.max(0.1)).max(0.5)
+            } else {
+                z
+            }
+        })
+        .collect();
+    (Depth::from_metres(w, h, data), cam)
+}
+
+/// Issue 26, bad input: 200 objects in a frame. No fixed cap hides them any more (15 until
+/// session 14), and the answer stays bounded by [`MAX_SEGMENTS`].
+#[test]
+fn two_hundred_objects_are_all_offered_and_bounded() {
+    let (depth, cam) = table_with_blocks(15, 0.03, 0.045);
+    let p = SceneParams::default();
+    let g = SceneGeometry::analyse(Some(&depth), &cam, None, &p);
+    assert_invariants(&g, 640, 480, &p);
+    let comps = g
+        .segments
+        .iter()
+        .filter(|s| s.kind == SegmentKind::Component)
+        .count();
+    assert!(comps > 100, "only {comps} components of 225 blocks");
+    assert!(g.segments.len() <= segments::MAX_SEGMENTS);
+}
+
+/// Issue 26, bad input: a frame that is all small pieces (every pixel of the table raised
+/// or not at random) and a wall of boxes filling the view: bounded, no panic.
+#[test]
+fn noise_and_a_wall_of_boxes_are_bounded() {
+    let (w, h) = (640, 480);
+    let (depth, cam, _) = table_only(w, h, 0.6, 45.0);
+    let mut noise = Noise(11);
+    let data: Vec<f32> = depth
+        .data
+        .iter()
+        .map(|&z| {
+            if z > 0.0 && noise.gauss() > 0.0 {
+                z * 0.95
+            } else {
+                z
+            }
+        })
+        .collect();
+    let p = SceneParams::default();
+    let noisy = Depth::from_metres(w, h, data);
+    let g = SceneGeometry::analyse(Some(&noisy), &cam, None, &p);
+    assert_invariants(&g, w, h, &p);
+    assert!(g.segments.len() <= segments::MAX_SEGMENTS);
+    // A wall of boxes: blocks 10 cm wide, 1 cm apart, across the whole view.
+    let (wall, cam) = table_with_blocks(40, 0.1, 0.11);
+    let g = SceneGeometry::analyse(Some(&wall), &cam, None, &p);
+    assert_invariants(&g, w, h, &p);
+    assert!(g.segments.len() <= segments::MAX_SEGMENTS);
+}
+
+/// Issue 26, bad input: focal lengths of 50 and 5000 pixels. The analysis step follows the
+/// focal length (1 and 19 here), and the stage answers without panicking.
+#[test]
+fn extreme_focal_lengths_are_analysed() {
+    let (w, h) = (320, 240);
+    let (depth, _, _) = table_only(w, h, 0.6, 45.0);
+    for f in [50.0f32, 5000.0] {
+        let cam = Camera::new(f, f, 159.5, 119.5).unwrap();
+        let p = SceneParams::default();
+        let g = SceneGeometry::analyse(Some(&depth), &cam, None, &p);
+        assert_invariants(&g, w, h, &p);
+        assert!(g.segments.len() <= segments::MAX_SEGMENTS);
+    }
+    let cam = |f: f32| Camera::new(f, f, 0.0, 0.0).unwrap();
+    assert_eq!((grid_step(&cam(50.0)), grid_step(&cam(5000.0))), (1, 19));
 }

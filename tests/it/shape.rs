@@ -33,6 +33,7 @@ fn synth_samples(cfg: &TabletopConfig, index: usize, p: &ShapeTrainParams) -> Ve
             frame: &frame,
             floor: None,
             objects: &objects,
+            ignore: &[],
         },
         p,
     )
