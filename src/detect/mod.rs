@@ -14,12 +14,12 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::Instant;
 
-use crate::geometry::{BBox, Plane};
+use crate::geometry::{BBox, Camera, Plane};
 use crate::model::Registry;
 use crate::prior::{PriorForm, SizePrior};
 use crate::raster::Frame;
 use crate::scene::gaps::GapFill;
-use crate::scene::{SceneGeometry, SceneParams};
+use crate::scene::{SceneGeometry, SceneParams, Segment};
 use crate::window::Regions;
 
 pub use crate::model::calibration;
@@ -383,6 +383,21 @@ fn ms_since(t: Instant) -> f64 {
 }
 
 /// Run the selected models (indices into `registry.models`; all if empty) on one frame.
+///
+/// The stages, in order, each a function of its own with its own test:
+///
+/// 1. `resolve_models`: the selection, checked;
+/// 2. features ([`FrameFeatures::new`]) and `scene_stage`: the scene geometry, the search
+///    mode it allows and the regions a region search may score (a `SearchStage`);
+/// 3. [`active_models`] in that mode, and their per-frame features (`prepare_stage`);
+/// 4. `support_plane_stage`: the support plane, once per frame, for the models that need it;
+/// 5. `candidates`: per model, its floor (`search_floor`, `Calibrations::raw_threshold`),
+///    its scorer (`score_stage`), `calibrate_stage` and `snap_stage`;
+/// 6. `nms_stage` (per model) and `fuse_stage` (the models of a class, [`fusion`]);
+/// 7. `filter_stage` (`min_score` and the cap), then `facts_stage` (the 3D facts).
+///
+/// A new detector family joins at step 5 through its [`Scorer`]; a new way of combining a
+/// class's models joins at step 6.
 pub fn detect(
     registry: &Registry,
     models: &[usize],
@@ -390,34 +405,111 @@ pub fn detect(
     params: &DetectParams,
 ) -> Result<DetectOutput, DetectError> {
     let start = Instant::now();
-    let selected: Vec<usize> = if models.is_empty() {
-        (0..registry.models.len()).collect()
-    } else {
-        models.to_vec()
-    };
-    for &i in &selected {
-        if i >= registry.models.len() {
-            return Err(DetectError::NoSuchModel(i));
-        }
-    }
+    let selected = resolve_models(registry, models)?;
     check_deadline(params, start)?;
     let t0 = Instant::now();
     let feats = FrameFeatures::new(frame);
     let mut features_ms = ms_since(t0);
     check_deadline(params, start)?;
-    // Scene geometry: support planes and the object segments on them, unless the caller asked
-    // for the window search. `auto` falls back to windows without segments.
     let ts = Instant::now();
+    let search = scene_stage(registry, &selected, frame, params);
+    let scene_ms = ms_since(ts);
+    let selected = active_models(registry, &selected, search.mode, params.region_models);
+    let t0 = Instant::now();
+    prepare_stage(registry, &selected, &feats);
+    features_ms += ms_since(t0);
+    check_deadline(params, start)?;
+    let geometry = search.geometry.as_deref();
+    let estimated_floor = support_plane_stage(registry, &selected, frame, geometry, params);
+    let params = &DetectParams {
+        floor_plane: params.floor_plane.or(estimated_floor),
+        ..params.clone()
+    };
+    check_deadline(params, start)?;
+    let t1 = Instant::now();
+    let (per_model, stats) = candidates(registry, &selected, &feats, &search, params, start)?;
+    let search_ms = ms_since(t1);
+    let t2 = Instant::now();
+    let fused = fuse_stage(registry, nms_stage(per_model, params.nms_iou), params);
+    let kept = filter_stage(fused, params.min_score, params.max_detections);
+    let detections = facts_stage(registry, kept, search.segments(), &frame.camera);
+    let nms_ms = ms_since(t2);
+    Ok(DetectOutput {
+        detections,
+        timing: StageTiming {
+            features_ms,
+            scene_ms,
+            search_ms,
+            nms_ms,
+        },
+        stats,
+        estimated_floor,
+        warnings: search.warnings,
+        search: search.mode,
+        scene: search.geometry,
+    })
+}
+
+/// A candidate with the index (into `registry.models`) of the model that found it.
+type ModelCandidate = (usize, Candidate);
+
+/// A model's candidates with its index (into `registry.models`).
+type ModelCandidates = (usize, Vec<Candidate>);
+
+/// The selected models: `models` (indices into `registry.models`), or all of them if empty;
+/// [`DetectError::NoSuchModel`] for an index out of range.
+fn resolve_models(registry: &Registry, models: &[usize]) -> Result<Vec<usize>, DetectError> {
+    let selected: Vec<usize> = if models.is_empty() {
+        (0..registry.models.len()).collect()
+    } else {
+        models.to_vec()
+    };
+    match selected.iter().find(|&&i| i >= registry.models.len()) {
+        Some(&i) => Err(DetectError::NoSuchModel(i)),
+        None => Ok(selected),
+    }
+}
+
+/// What the scene stage hands on to the search.
+#[derive(Clone, Debug)]
+struct SearchStage {
+    /// Support planes and object segments, unless the caller asked for the window search.
+    geometry: Option<Arc<SceneGeometry>>,
+    /// The search that runs: [`SearchMode::Regions`] or [`SearchMode::Windows`].
+    mode: SearchMode,
+    /// In a region search, the windows it may score (around the segments' boxes).
+    regions: Option<Arc<Regions>>,
+    /// The warnings so far (the depth's, and `auto`'s fallback to windows).
+    warnings: Vec<DetectWarning>,
+}
+
+impl SearchStage {
+    /// The object segments (none without a scene).
+    fn segments(&self) -> &[Segment] {
+        self.geometry.as_ref().map_or(&[][..], |g| &g.segments[..])
+    }
+}
+
+/// Scene geometry (support planes and the object segments on them) unless the caller asked
+/// for the window search; the search mode (`auto` falls back to windows without segments,
+/// with a [`DetectWarning::NoSupportSurface`] when the depth was otherwise fine); and the
+/// regions of a region search.
+fn scene_stage(
+    registry: &Registry,
+    selected: &[usize],
+    frame: &Frame,
+    params: &DetectParams,
+) -> SearchStage {
     let mut warnings = depth_warnings(frame);
-    let scene = (params.search != SearchMode::Windows).then(|| {
+    let geometry = (params.search != SearchMode::Windows).then(|| {
         Arc::new(SceneGeometry::analyse(
             frame.depth.as_ref(),
             &frame.camera,
             params.floor_plane,
-            &scene_params(registry, &selected, params),
+            &scene_params(registry, selected, params),
         ))
     });
-    let has_segments = scene.as_ref().is_some_and(|g| !g.segments.is_empty());
+    let has_segments = geometry.as_ref().is_some_and(|g| !g.segments.is_empty());
     let mode = match params.search {
         SearchMode::Auto if has_segments => SearchMode::Regions,
         SearchMode::Auto => {
@@ -428,180 +520,288 @@ pub fn detect(
         }
         m => m,
     };
-    let regions = (mode == SearchMode::Regions).then(|| {
-        let boxes = scene
-            .as_ref()
-            .map_or(Vec::new(), |g| g.segments.iter().map(|s| s.bbox).collect());
-        let mut r = Regions::around(boxes);
-        if params.require_segment {
-            // Only candidates that snap to a segment (IoU ≥ SNAP_IOU) are kept, so the windows
-            // that only the inside rule admits (an object within a merged segment) would be
-            // scored and then dropped: don't score them.
-            r.min_inside = f32::INFINITY;
-        }
-        Arc::new(r)
-    });
-    let scene_ms = ms_since(ts);
-    // The models that search in this mode; then their per-frame features (edges once per
-    // distinct edge setting of the active chamfer models), timed with the features.
-    let selected = active_models(registry, &selected, mode, params.region_models);
-    let t0 = Instant::now();
-    for &i in &selected {
-        registry.models[i].body.scorer().prepare(&feats);
+    let mut stage = SearchStage {
+        geometry,
+        mode,
+        regions: None,
+        warnings,
+    };
+    if mode == SearchMode::Regions {
+        let regions = search_regions(stage.segments(), params.require_segment);
+        stage.regions = Some(Arc::new(regions));
     }
-    features_ms += ms_since(t0);
-    check_deadline(params, start)?;
-    // The support plane, once per frame for every model that needs one: the caller's, else
-    // the scene's largest, else (window search) a RANSAC estimate from depth; reported.
+    stage
+}
+
+/// The windows a region search may score: around the segments' boxes, and (unless every
+/// detection must snap to a segment) inside them.
+fn search_regions(segments: &[Segment], require_segment: bool) -> Regions {
+    let mut r = Regions::around(segments.iter().map(|s| s.bbox).collect());
+    if require_segment {
+        // Only candidates that snap to a segment (IoU ≥ SNAP_IOU) are kept, so the windows
+        // that only the inside rule admits (an object within a merged segment) would be
+        // scored and then dropped: don't score them.
+        r.min_inside = f32::INFINITY;
+    }
+    r
+}
+
+/// The per-frame features of the models that search (edges once per distinct edge setting
+/// of the active chamfer models).
+fn prepare_stage(registry: &Registry, selected: &[usize], feats: &FrameFeatures) {
+    for &i in selected {
+        registry.models[i].body.scorer().prepare(feats);
+    }
+}
+
+/// The support plane, once per frame, when a selected model needs one (for its height prior
+/// or its classifier) and the caller gave none: the scene's largest, else (window search) a
+/// RANSAC estimate from depth. `None` when none was needed or the estimate failed.
+fn support_plane_stage(
+    registry: &Registry,
+    selected: &[usize],
+    frame: &Frame,
+    scene: Option<&SceneGeometry>,
+    params: &DetectParams,
+) -> Option<Plane> {
     let needs_plane = params.floor_plane.is_none()
         && selected.iter().any(|&i| {
             let s = registry.models[i].body.scorer();
             (params.use_prior && s.needs_support_plane()) || s.reads_support_plane()
         });
-    let estimated_floor = if !needs_plane {
+    if !needs_plane {
         None
-    } else if let Some(g) = scene.as_ref().filter(|g| !g.planes.is_empty()) {
+    } else if let Some(g) = scene.filter(|g| !g.planes.is_empty()) {
         Some(g.planes[0].plane)
     } else {
         crate::prior::plane::estimate_support_plane(frame.depth.as_ref(), &frame.camera)
-    };
-    let search_params = DetectParams {
-        floor_plane: params.floor_plane.or(estimated_floor),
-        ..params.clone()
-    };
-    let params = &search_params;
-    check_deadline(params, start)?;
+    }
+}
 
-    let t1 = Instant::now();
-    let segments = scene.as_ref().map_or(&[][..], |g| &g.segments[..]);
-    let silhouettes = params.silhouette_chamfer && mode == SearchMode::Regions;
+/// Every selected model's candidates (in `selected` order): each searched by its scorer
+/// ([`score_stage`]) down to its floor ([`search_floor`]), calibrated ([`calibrate_stage`])
+/// and snapped to its segment ([`snap_stage`]); and the search counters, summed.
+fn candidates(
+    registry: &Registry,
+    selected: &[usize],
+    feats: &FrameFeatures,
+    search: &SearchStage,
+    params: &DetectParams,
+    start: Instant,
+) -> Result<(Vec<ModelCandidates>, SearchStats), DetectError> {
+    let segments = search.segments();
+    let regions = search.mode == SearchMode::Regions;
+    let silhouettes = params.silhouette_chamfer && regions;
     if silhouettes {
         feats.set_silhouettes(segments);
     }
+    let fused = fused_classes(registry, selected, params.fusion);
     let mut all = Vec::new();
     let mut stats = SearchStats::default();
-    // With noisy-or, a class with several models fuses every model's evidence down to
-    // [`FUSION_FLOOR`], so a detection's score does not depend on the `min_score` that then
-    // filters it. Other models search down to [`SEARCH_FLOOR`] (or `min_score` if lower).
-    let fused_classes: Vec<&str> = if params.fusion == Fusion::NoisyOr {
-        let mut classes: Vec<&str> = selected
-            .iter()
-            .map(|&i| registry.models[i].class.as_str())
-            .collect();
-        classes.sort_unstable();
-        let dup: Vec<&str> = classes
-            .windows(2)
-            .filter(|w| w[0] == w[1])
-            .map(|w| w[0])
-            .collect();
-        dup
-    } else {
-        Vec::new()
-    };
-    for &i in &selected {
+    for &i in selected {
         let m = &registry.models[i];
-        let floor = if fused_classes.contains(&m.class.as_str()) {
-            params.min_score.min(FUSION_FLOOR)
-        } else {
-            params.min_score.min(SEARCH_FLOOR)
-        };
-        // A calibrated model searches with the raw threshold that its maps send to `floor`
-        // (the lower of the two maps', windows with and without depth), so pruning stays
-        // exact; its scores are then mapped by the map that matches each window.
-        let (cal, cal_nd) = (m.score_calibration, m.score_calibration_no_depth);
-        let raw_floor = match (cal, cal_nd) {
-            (None, None) => floor,
-            _ => {
-                let t = |c: Option<ScoreCalibration>| c.map_or(floor, |c| c.raw_threshold(floor));
-                let with_depth = t(cal);
-                let without = t(cal_nd.or(cal));
-                with_depth.min(without)
-            }
-        };
+        let floor = search_floor(&m.class, &fused, params.min_score);
+        let cal = Calibrations::of(m);
         let model_params = SearchParams {
-            min_score: raw_floor,
-            regions: regions.clone(),
-            scene: regions.as_ref().and(scene.clone()),
+            min_score: cal.raw_threshold(floor),
+            regions: search.regions.clone(),
+            scene: search.regions.as_ref().and(search.geometry.clone()),
             size_prior: params.size_priors.get(&m.class).copied(),
             ..params.search()
         };
-        let (mut cands, s) = if model_params.min_score > 1.0 {
-            (Vec::new(), SearchStats::default())
-        } else {
-            m.body.scorer().search(&feats, &model_params)?
-        };
+        let (cands, s) = score_stage(m.body.scorer(), feats, &model_params, silhouettes)?;
         stats.add(&s);
-        if silhouettes && model_params.min_score <= 1.0 && m.body.scorer().scores_edges() {
-            let sil = SearchParams {
-                silhouette: true,
-                ..model_params.clone()
-            };
-            let (c, s) = m.body.scorer().search(&feats, &sil)?;
-            stats.add(&s);
-            cands.extend(c);
-        }
-        let cands: Vec<Candidate> = cands
-            .into_iter()
-            .filter_map(|mut c| {
-                let map = if c.depth_m.is_some() {
-                    cal
-                } else {
-                    cal_nd.or(cal)
-                };
-                if let Some(map) = map {
-                    c.score = map.apply(c.score);
-                }
-                let seg = best_segment(segments, &c.bbox);
-                if let (true, Some(seg)) = (params.snap_to_segment, seg) {
-                    c.bbox = seg.bbox;
-                }
-                let tied =
-                    seg.is_some() || !(params.require_segment && mode == SearchMode::Regions);
-                (c.score >= floor && tied).then_some(c)
-            })
-            .collect();
-        all.push((i, cands));
+        let cands = calibrate_stage(cands, cal, floor);
+        let require = params.require_segment && regions;
+        all.push((
+            i,
+            snap_stage(cands, segments, params.snap_to_segment, require),
+        ));
         check_deadline(params, start)?;
     }
-    let search_ms = ms_since(t1);
+    Ok((all, stats))
+}
 
-    // Each model's own NMS (uncapped: the cap applies to the final answer), then the models
-    // of a class are combined (see `fusion`), then `min_score` and the cap. Greedy NMS visits
-    // boxes in score order, so boxes below `min_score` never suppress boxes above it.
-    let t2 = Instant::now();
-    let per_model: Vec<(usize, Candidate)> = all
+/// The classes of which several selected models are fused by noisy-or (none under another
+/// fusion): each of their models contributes down to [`FUSION_FLOOR`].
+fn fused_classes<'r>(registry: &'r Registry, selected: &[usize], fusion: Fusion) -> Vec<&'r str> {
+    if fusion != Fusion::NoisyOr {
+        return Vec::new();
+    }
+    let mut classes: Vec<&str> = selected
+        .iter()
+        .map(|&i| registry.models[i].class.as_str())
+        .collect();
+    classes.sort_unstable();
+    classes
+        .windows(2)
+        .filter(|w| w[0] == w[1])
+        .map(|w| w[0])
+        .collect()
+}
+
+/// The calibrated score a model of `class` searches down to: [`FUSION_FLOOR`] for a class in
+/// `fused` ([`fused_classes`]), else [`SEARCH_FLOOR`]; `min_score` if lower. So a detection's
+/// score does not depend on the `min_score` that then filters it.
+fn search_floor(class: &str, fused: &[&str], min_score: f32) -> f32 {
+    if fused.contains(&class) {
+        min_score.min(FUSION_FLOOR)
+    } else {
+        min_score.min(SEARCH_FLOOR)
+    }
+}
+
+/// A model's score calibrations: for windows with depth, and for windows without.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct Calibrations {
+    with_depth: Option<ScoreCalibration>,
+    no_depth: Option<ScoreCalibration>,
+}
+
+impl Calibrations {
+    fn of(m: &crate::model::LoadedModel) -> Calibrations {
+        Calibrations {
+            with_depth: m.score_calibration,
+            no_depth: m.score_calibration_no_depth,
+        }
+    }
+
+    /// The map of a window with or without depth (without: the no-depth map, else the other).
+    fn map(self, has_depth: bool) -> Option<ScoreCalibration> {
+        if has_depth {
+            self.with_depth
+        } else {
+            self.no_depth.or(self.with_depth)
+        }
+    }
+
+    /// The raw threshold that the maps send to `floor` (the lower of the two maps', windows
+    /// with and without depth), so that pruning at it stays exact; `floor` uncalibrated.
+    fn raw_threshold(self, floor: f32) -> f32 {
+        if self.with_depth.is_none() && self.no_depth.is_none() {
+            return floor;
+        }
+        let t = |c: Option<ScoreCalibration>| c.map_or(floor, |c| c.raw_threshold(floor));
+        t(self.map(true)).min(t(self.map(false)))
+    }
+}
+
+/// One model's scorer on the frame: its search with `params` and, with `silhouettes` (a
+/// region search's option) for an edge-based model, the search on the segments' own contours
+/// too (their union goes through the model's NMS). Nothing when no raw score can reach
+/// `params.min_score` (above 1: a calibration that never reaches the floor).
+fn score_stage(
+    scorer: &dyn Scorer,
+    feats: &FrameFeatures,
+    params: &SearchParams,
+    silhouettes: bool,
+) -> Result<(Vec<Candidate>, SearchStats), DetectError> {
+    if params.min_score > 1.0 {
+        return Ok((Vec::new(), SearchStats::default()));
+    }
+    let (mut cands, mut stats) = scorer.search(feats, params)?;
+    if silhouettes && scorer.scores_edges() {
+        let sil = SearchParams {
+            silhouette: true,
+            ..params.clone()
+        };
+        let (c, s) = scorer.search(feats, &sil)?;
+        stats.add(&s);
+        cands.extend(c);
+    }
+    Ok((cands, stats))
+}
+
+/// Each candidate's score mapped by the calibration matching its window (with or without
+/// depth); those that reach `floor` kept, in order.
+fn calibrate_stage(cands: Vec<Candidate>, cal: Calibrations, floor: f32) -> Vec<Candidate> {
+    cands
+        .into_iter()
+        .filter_map(|mut c| {
+            if let Some(map) = cal.map(c.depth_m.is_some()) {
+                c.score = map.apply(c.score);
+            }
+            (c.score >= floor).then_some(c)
+        })
+        .collect()
+}
+
+/// Each candidate given the box of its segment ([`best_segment`]) when `snap`; with
+/// `require_segment`, those without a segment dropped.
+fn snap_stage(
+    cands: Vec<Candidate>,
+    segments: &[Segment],
+    snap: bool,
+    require_segment: bool,
+) -> Vec<Candidate> {
+    cands
+        .into_iter()
+        .filter_map(|mut c| {
+            let seg = best_segment(segments, &c.bbox);
+            if let (true, Some(seg)) = (snap, seg) {
+                c.bbox = seg.bbox;
+            }
+            (seg.is_some() || !require_segment).then_some(c)
+        })
+        .collect()
+}
+
+/// Each model's own NMS, uncapped (the cap applies to the final answer). Greedy NMS visits
+/// boxes in score order, so boxes below `min_score` never suppress boxes above it.
+fn nms_stage(per_model: Vec<ModelCandidates>, iou: f32) -> Vec<ModelCandidate> {
+    per_model
         .into_iter()
         .flat_map(|(i, cands)| {
-            nms::per_class_nms(
-                cands,
-                |_| (),
-                |c| (c.bbox, c.score),
-                params.nms_iou,
-                usize::MAX,
-            )
-            .into_iter()
-            .map(move |c| (i, c))
+            nms::per_class_nms(cands, |_| (), |c| (c.bbox, c.score), iou, usize::MAX)
+                .into_iter()
+                .map(move |c| (i, c))
         })
-        .collect();
-    let mut kept = fusion::combine(
+        .collect()
+}
+
+/// The models of a class combined by `params.fusion` (see [`fusion`]), uncapped, score
+/// descending.
+fn fuse_stage(
+    registry: &Registry,
+    per_model: Vec<ModelCandidate>,
+    params: &DetectParams,
+) -> Vec<ModelCandidate> {
+    fusion::combine(
         per_model,
         |(i, c)| (*i, registry.models[*i].class.as_str(), c.bbox, c.score),
         |(_, c), s| c.score = s,
         params.fusion,
         params.nms_iou,
         usize::MAX,
-    );
-    kept.retain(|(_, c)| c.score >= params.min_score);
-    kept.truncate(params.max_detections);
-    let detections = kept
-        .into_iter()
+    )
+}
+
+/// The answer's detections: those reaching `min_score`, at most `max_detections`, in order.
+fn filter_stage(
+    mut kept: Vec<ModelCandidate>,
+    min_score: f32,
+    max_detections: usize,
+) -> Vec<ModelCandidate> {
+    kept.retain(|(_, c)| c.score >= min_score);
+    kept.truncate(max_detections);
+    kept
+}
+
+/// The detections, with the 3D facts of each one's segment ([`best_segment`]): its centroid,
+/// height and extent; without a segment, the box centre back-projected at the window's depth.
+fn facts_stage(
+    registry: &Registry,
+    kept: Vec<ModelCandidate>,
+    segments: &[Segment],
+    camera: &Camera,
+) -> Vec<Detection> {
+    kept.into_iter()
         .map(|(i, c)| {
             let m = &registry.models[i];
-            // The segment this detection is, if any: the best box overlap above SNAP_IOU.
             let seg = best_segment(segments, &c.bbox);
             let position_m = seg.map(|s| s.centroid_m).or_else(|| {
                 let (u, v) = c.bbox.center();
-                c.depth_m.map(|z| frame.camera.backproject(u, v, z))
+                c.depth_m.map(|z| camera.backproject(u, v, z))
             });
             Detection {
                 class: m.class.clone(),
@@ -620,30 +820,12 @@ pub fn detect(
                 extent_m: seg.map(|s| s.extent_m),
             }
         })
-        .collect();
-    let nms_ms = ms_since(t2);
-    Ok(DetectOutput {
-        detections,
-        timing: StageTiming {
-            features_ms,
-            scene_ms,
-            search_ms,
-            nms_ms,
-        },
-        stats,
-        estimated_floor,
-        warnings,
-        search: mode,
-        scene,
-    })
+        .collect()
 }
 
 /// The segment whose box overlaps `b` most, if by at least [`SNAP_IOU`] (ties: the first).
-fn best_segment<'s>(
-    segments: &'s [crate::scene::Segment],
-    b: &BBox,
-) -> Option<&'s crate::scene::Segment> {
-    let mut best: Option<(&crate::scene::Segment, f32)> = None;
+fn best_segment<'s>(segments: &'s [Segment], b: &BBox) -> Option<&'s Segment> {
+    let mut best: Option<(&Segment, f32)> = None;
     for s in segments {
         let iou = s.bbox.iou(b);
         if iou >= SNAP_IOU && best.is_none_or(|(_, v)| iou > v) {
@@ -690,54 +872,471 @@ fn split_above_m(registry: &Registry, selected: &[usize]) -> f32 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::boost::tests::toy_model;
+    use crate::boost::{BoostModel, Stage, Stump};
+    use crate::model::{LoadedModel, ModelBody};
+    use crate::prior::geometric::Gaussian;
+    use crate::raster::{Depth, Gray};
+    use crate::scene::SegmentKind;
+
+    /// A toy boosted model of `class`: one stump on `feature` (0: the window's grey mean;
+    /// 4116 + 18: its mean height above the support, `pool-v2`), a cascade that passes every
+    /// window, and a height prior if `height`.
+    fn toy(class: &str, height: bool, feature: usize) -> BoostModel {
+        let mut m = toy_model(
+            vec![Stump {
+                feature,
+                threshold: 150.0,
+                polarity: 1,
+                alpha: 1.0,
+            }],
+            vec![Stage {
+                end: 1,
+                threshold: f32::NEG_INFINITY,
+            }],
+        );
+        m.class = class.into();
+        if feature >= crate::boost::features::N_FEATURES {
+            m.layout = crate::boost::features::PoolLayout::V2;
+        }
+        if height {
+            m.priors.height = Some(Gaussian {
+                mu: 0.1,
+                sigma: 0.05,
+            });
+        }
+        m
+    }
+
+    /// A loaded model named `name` of `class` around `body`, without calibration.
+    fn loaded(name: &str, class: &str, body: ModelBody) -> LoadedModel {
+        LoadedModel {
+            name: name.into(),
+            class: class.into(),
+            version: "1".into(),
+            sha256: String::new(),
+            source: "test".into(),
+            size_prior: None,
+            score_calibration: None,
+            score_calibration_no_depth: None,
+            body,
+        }
+    }
+
+    /// A registry of toy boosted models, one per class name (`toy0`, `toy1`, …).
+    fn toys(classes: &[&str]) -> Registry {
+        let models = classes
+            .iter()
+            .enumerate()
+            .map(|(k, c)| loaded(&format!("toy{k}"), c, ModelBody::Boost(toy(c, false, 0))))
+            .collect();
+        Registry::from_models(models).unwrap()
+    }
+
+    /// A candidate with box `b`, score `score` and depth `depth_m`.
+    fn cand(b: BBox, score: f32, depth_m: Option<f32>) -> Candidate {
+        Candidate {
+            template: "t".into(),
+            bbox: b,
+            score,
+            appearance: score,
+            distance: 0.0,
+            prior: 1.0,
+            depth_m,
+            size_m: None,
+            depth_valid_fraction: depth_m.map_or(0.0, |_| 1.0),
+        }
+    }
+
+    /// A segment `id` with box `b` and made-up 3D facts.
+    fn segment(id: usize, b: BBox) -> Segment {
+        Segment {
+            id,
+            kind: SegmentKind::Component,
+            support: 0,
+            bbox: b,
+            mask_origin: (b.x0 as usize, b.y0 as usize),
+            mask_width: b.width() as usize,
+            mask: vec![true; (b.width() * b.height()) as usize],
+            pixels: (b.width() * b.height()) as usize,
+            centroid_m: [0.1, -0.05, 0.9 + id as f32],
+            height_above_support_m: 0.12,
+            extent_m: [0.08, 0.06, 0.12],
+            mean_depth_m: 0.9,
+            valid_fraction: 1.0,
+        }
+    }
+
+    /// A table seen from 0.8 m above it, with something standing on it (`synth` is above
+    /// the facade, so the plane fit's own test scene).
+    fn tabletop() -> Frame {
+        let (depth, cam, _) = crate::prior::plane::tests::table_scene(30.0, 0.8, true);
+        Frame::new(Gray::filled(160, 120, 90.0), Some(depth), cam).unwrap()
+    }
+
+    /// A bright square on a dark background, no depth: the toy model's windows.
+    fn bright_square() -> Frame {
+        let mut g = Gray::filled(64, 48, 40.0);
+        for y in 16..32 {
+            for x in 24..40 {
+                g.data[y * 64 + x] = 220.0;
+            }
+        }
+        Frame::new(g, None, Camera::kinect_default(64, 48)).unwrap()
+    }
+
+    #[test]
+    fn resolve_models_takes_all_or_the_given_ones_and_checks_them() {
+        let reg = toys(&["a", "b"]);
+        assert_eq!(resolve_models(&reg, &[]).unwrap(), vec![0, 1]);
+        assert_eq!(resolve_models(&reg, &[1]).unwrap(), vec![1]);
+        assert!(matches!(
+            resolve_models(&reg, &[0, 2, 3]),
+            Err(DetectError::NoSuchModel(2))
+        ));
+    }
+
+    #[test]
+    fn scene_stage_chooses_regions_on_segments_and_windows_without() {
+        let reg = toys(&["a"]);
+        let frame = tabletop();
+        let auto = DetectParams::default();
+        let s = scene_stage(&reg, &[0], &frame, &auto);
+        assert_eq!(s.mode, SearchMode::Regions);
+        assert!(s.warnings.is_empty(), "{:?}", s.warnings);
+        assert!(!s.segments().is_empty());
+        let r = s.regions.as_ref().expect("a region search has regions");
+        let boxes: Vec<BBox> = s.segments().iter().map(|g| g.bbox).collect();
+        assert_eq!(r.boxes, boxes);
+        assert_eq!(
+            r.min_inside,
+            f32::INFINITY,
+            "require_segment: no inside rule"
+        );
+        let loose = DetectParams {
+            require_segment: false,
+            ..auto.clone()
+        };
+        let r = scene_stage(&reg, &[0], &frame, &loose).regions.unwrap();
+        assert_eq!(r.min_inside, Regions::around(Vec::new()).min_inside);
+        // Asked for windows: no scene at all.
+        let windows = DetectParams {
+            search: SearchMode::Windows,
+            ..auto.clone()
+        };
+        let s = scene_stage(&reg, &[0], &frame, &windows);
+        assert_eq!(s.mode, SearchMode::Windows);
+        assert!(s.geometry.is_none() && s.regions.is_none() && s.segments().is_empty());
+        // A wall facing the camera: no support surface, windows, and a warning.
+        let wall = Frame::new(
+            Gray::filled(80, 60, 90.0),
+            Some(Depth::from_metres(80, 60, vec![1.5; 80 * 60])),
+            Camera::kinect_default(80, 60),
+        )
+        .unwrap();
+        let s = scene_stage(&reg, &[0], &wall, &auto);
+        assert_eq!(s.mode, SearchMode::Windows);
+        assert_eq!(s.warnings, vec![DetectWarning::NoSupportSurface]);
+        assert!(s.geometry.is_some() && s.regions.is_none());
+        // No depth: the depth warning only.
+        let s = scene_stage(&reg, &[0], &bright_square(), &auto);
+        assert_eq!(s.mode, SearchMode::Windows);
+        assert_eq!(s.warnings, vec![DetectWarning::DepthMissing]);
+    }
+
+    #[test]
+    fn prepare_stage_computes_the_edges_of_the_edge_models_only() {
+        let chamfer = crate::chamfer::ChamferModel {
+            class: "c".into(),
+            templates: Vec::new(),
+            size_prior: SizePrior {
+                dimension: crate::prior::SizeDimension::Height,
+                mu_m: 0.2,
+                sigma_m: 0.05,
+            },
+            logistic: crate::chamfer::Logistic::default(),
+            params: crate::chamfer::ChamferParams::default(),
+        };
+        let reg = Registry::from_models(vec![
+            loaded("b", "b", ModelBody::Boost(toy("b", false, 0))),
+            loaded("c", "c", ModelBody::Chamfer(chamfer)),
+        ])
+        .unwrap();
+        let frame = bright_square();
+        let feats = FrameFeatures::new(&frame);
+        prepare_stage(&reg, &[0], &feats);
+        assert_eq!(feats.edge_settings_computed(), 0);
+        prepare_stage(&reg, &[0, 1], &feats);
+        assert_eq!(feats.edge_settings_computed(), 1);
+    }
+
+    #[test]
+    fn support_plane_stage_uses_the_given_then_the_scene_then_ransac() {
+        let (depth, cam, truth) = crate::prior::plane::tests::table_scene(30.0, 0.8, true);
+        let frame = Frame::new(Gray::filled(160, 120, 90.0), Some(depth), cam).unwrap();
+        let reg = Registry::from_models(vec![
+            loaded("h", "h", ModelBody::Boost(toy("h", true, 0))),
+            loaded("n", "n", ModelBody::Boost(toy("n", false, 0))),
+        ])
+        .unwrap();
+        let p = DetectParams::default();
+        let stage = |sel: &[usize], scene: Option<&SceneGeometry>, p: &DetectParams| {
+            support_plane_stage(&reg, sel, &frame, scene, p)
+        };
+        // No model needs one, or the caller gave one, or the priors are off: none.
+        assert_eq!(stage(&[1], None, &p), None);
+        let given = DetectParams {
+            floor_plane: Some(truth),
+            ..p.clone()
+        };
+        assert_eq!(stage(&[0, 1], None, &given), None);
+        let off = DetectParams {
+            use_prior: false,
+            ..p.clone()
+        };
+        assert_eq!(stage(&[0], None, &off), None);
+        // The scene's largest plane when it has one.
+        let scene = SceneGeometry::analyse(
+            frame.depth.as_ref(),
+            &frame.camera,
+            None,
+            &SceneParams::default(),
+        );
+        let first = scene.planes.first().expect("the table").plane;
+        assert_eq!(stage(&[0], Some(&scene), &p), Some(first));
+        // Else RANSAC on the depth.
+        let est = stage(&[0], Some(&SceneGeometry::default()), &p).unwrap();
+        assert_eq!(
+            Some(est),
+            crate::prior::plane::estimate_support_plane(frame.depth.as_ref(), &frame.camera)
+        );
+        let dot: f32 = (0..3).map(|i| est.coeffs[i] * truth.coeffs[i]).sum();
+        assert!(dot > 0.99, "normal {:?} vs {:?}", est.coeffs, truth.coeffs);
+    }
+
+    #[test]
+    fn fused_classes_and_search_floors() {
+        let reg = toys(&["a", "b", "a"]);
+        assert_eq!(fused_classes(&reg, &[0, 1, 2], Fusion::NoisyOr), vec!["a"]);
+        assert!(fused_classes(&reg, &[0, 1], Fusion::NoisyOr).is_empty());
+        assert!(fused_classes(&reg, &[0, 1, 2], Fusion::Nms).is_empty());
+        let fused = ["a"];
+        assert_eq!(search_floor("a", &fused, 0.5), FUSION_FLOOR);
+        assert_eq!(search_floor("b", &fused, 0.5), SEARCH_FLOOR);
+        assert_eq!(search_floor("b", &fused, 0.01), 0.01);
+    }
+
+    #[test]
+    fn calibrations_pick_the_window_s_map_and_prune_exactly() {
+        let depth = ScoreCalibration { a: -1.0, b: 2.0 };
+        let no_depth = ScoreCalibration { a: -2.0, b: 1.0 };
+        let none = Calibrations {
+            with_depth: None,
+            no_depth: None,
+        };
+        assert_eq!(none.raw_threshold(0.3), 0.3);
+        assert_eq!(none.map(true), None);
+        let one = Calibrations {
+            with_depth: Some(depth),
+            no_depth: None,
+        };
+        assert_eq!((one.map(true), one.map(false)), (Some(depth), Some(depth)));
+        assert_eq!(one.raw_threshold(0.3), depth.raw_threshold(0.3));
+        let both = Calibrations {
+            with_depth: Some(depth),
+            no_depth: Some(no_depth),
+        };
+        assert_eq!(both.map(false), Some(no_depth));
+        let t = both.raw_threshold(0.3);
+        assert_eq!(t, depth.raw_threshold(0.3).min(no_depth.raw_threshold(0.3)));
+        // Every window at the threshold reaches the floor under one of the maps.
+        assert!(depth.apply(t).max(no_depth.apply(t)) >= 0.3 - 1e-5);
+        // Calibrated scores, then the floor.
+        let b = BBox::new(0.0, 0.0, 10.0, 10.0);
+        let cands = vec![
+            cand(b, 0.6, Some(1.0)),
+            cand(b, 0.6, None),
+            cand(b, 0.1, None),
+        ];
+        let out = calibrate_stage(cands, both, 0.05);
+        let scores: Vec<f32> = out.iter().map(|c| c.score).collect();
+        assert_eq!(scores, vec![depth.apply(0.6), no_depth.apply(0.6)]);
+        assert_eq!(calibrate_stage(vec![cand(b, 0.2, None)], none, 0.3), vec![]);
+    }
+
+    #[test]
+    fn score_stage_searches_down_to_the_raw_floor_and_skips_unreachable_ones() {
+        let reg = toys(&["toy"]);
+        let frame = bright_square();
+        let feats = FrameFeatures::new(&frame);
+        let scorer = reg.models[0].body.scorer();
+        let p = SearchParams {
+            min_score: 0.3,
+            ..SearchParams::default()
+        };
+        let (cands, stats) = score_stage(scorer, &feats, &p, false).unwrap();
+        assert!(!cands.is_empty() && stats.windows > 0);
+        assert!(cands.iter().all(|c| c.score >= 0.3));
+        // Silhouettes are for edge models: the same for a boosted one.
+        assert_eq!(
+            score_stage(scorer, &feats, &p, true).unwrap(),
+            (cands, stats)
+        );
+        let never = SearchParams {
+            min_score: f32::INFINITY,
+            ..p
+        };
+        let (none, stats) = score_stage(scorer, &feats, &never, false).unwrap();
+        assert!(none.is_empty());
+        assert_eq!(stats, SearchStats::default());
+    }
+
+    #[test]
+    fn snap_stage_takes_the_segment_s_box_and_drops_the_untied() {
+        let segs = [segment(0, BBox::new(10.0, 10.0, 30.0, 30.0))];
+        let near = cand(BBox::new(11.0, 11.0, 31.0, 31.0), 0.9, Some(1.0));
+        let far = cand(BBox::new(50.0, 50.0, 60.0, 60.0), 0.8, Some(1.0));
+        let both = || vec![near.clone(), far.clone()];
+        let out = snap_stage(both(), &segs, true, true);
+        assert_eq!(out.len(), 1);
+        assert_eq!(out[0].bbox, segs[0].bbox);
+        let out = snap_stage(both(), &segs, false, false);
+        assert_eq!(out, both(), "no snapping, nothing required: as they were");
+        let out = snap_stage(both(), &segs, true, false);
+        assert_eq!(
+            out.iter().map(|c| c.bbox).collect::<Vec<_>>(),
+            vec![segs[0].bbox, far.bbox]
+        );
+    }
+
+    #[test]
+    fn nms_stage_suppresses_within_a_model_only() {
+        let b = BBox::new(0.0, 0.0, 10.0, 10.0);
+        let b2 = BBox::new(1.0, 0.0, 11.0, 10.0);
+        let per_model = vec![
+            (0, vec![cand(b, 0.5, None), cand(b2, 0.9, None)]),
+            (1, vec![cand(b, 0.4, None)]),
+        ];
+        let out = nms_stage(per_model, 0.5);
+        let got: Vec<(usize, f32)> = out.iter().map(|(i, c)| (*i, c.score)).collect();
+        assert_eq!(got, vec![(0, 0.9), (1, 0.4)]);
+    }
+
+    #[test]
+    fn fuse_stage_combines_a_class_s_models() {
+        let reg = toys(&["a", "a", "b"]);
+        let b = BBox::new(0.0, 0.0, 10.0, 10.0);
+        let items = || {
+            vec![
+                (0, cand(b, 0.5, None)),
+                (1, cand(b, 0.5, None)),
+                (2, cand(b, 0.5, None)),
+            ]
+        };
+        let noisy_or = fuse_stage(&reg, items(), &DetectParams::default());
+        let got: Vec<(usize, f32)> = noisy_or.iter().map(|(i, c)| (*i, c.score)).collect();
+        assert_eq!(got, vec![(0, 0.75), (2, 0.5)]);
+        let separate = DetectParams {
+            fusion: Fusion::Separate,
+            ..DetectParams::default()
+        };
+        assert_eq!(fuse_stage(&reg, items(), &separate).len(), 3);
+    }
+
+    #[test]
+    fn filter_stage_applies_min_score_then_the_cap() {
+        let b = BBox::new(0.0, 0.0, 10.0, 10.0);
+        let kept: Vec<ModelCandidate> = [0.9, 0.8, 0.2, 0.7]
+            .iter()
+            .map(|&s| (0, cand(b, s, None)))
+            .collect();
+        let scores = |v: Vec<ModelCandidate>| v.iter().map(|(_, c)| c.score).collect::<Vec<_>>();
+        assert_eq!(
+            scores(filter_stage(kept.clone(), 0.5, 10)),
+            vec![0.9, 0.8, 0.7]
+        );
+        assert_eq!(scores(filter_stage(kept, 0.5, 2)), vec![0.9, 0.8]);
+    }
+
+    #[test]
+    fn facts_stage_gives_a_segment_s_3d_facts_else_the_back_projected_centre() {
+        let reg = toys(&["a"]);
+        let cam = Camera::kinect_default(64, 48);
+        let segs = [segment(0, BBox::new(10.0, 10.0, 30.0, 30.0))];
+        let on = cand(segs[0].bbox, 0.9, Some(2.0));
+        let off = cand(BBox::new(40.0, 20.0, 50.0, 30.0), 0.8, Some(2.0));
+        let blind = cand(BBox::new(40.0, 20.0, 50.0, 30.0), 0.7, None);
+        let d = facts_stage(&reg, vec![(0, on), (0, off), (0, blind)], &segs, &cam);
+        assert_eq!((d[0].class.as_str(), d[0].model.as_str()), ("a", "toy0"));
+        assert_eq!(d[0].segment, Some(0));
+        assert_eq!(d[0].position_m, Some(segs[0].centroid_m));
+        assert_eq!(d[0].extent_m, Some(segs[0].extent_m));
+        assert_eq!(d[0].height_above_support_m, Some(0.12));
+        assert_eq!(d[1].segment, None);
+        assert_eq!(d[1].position_m, Some(cam.backproject(45.0, 25.0, 2.0)));
+        assert_eq!((d[1].extent_m, d[1].height_above_support_m), (None, None));
+        assert_eq!(d[2].position_m, None);
+        assert_eq!(d[2].score, 0.7);
+    }
+
+    #[test]
+    fn candidates_run_every_model_to_its_floor_and_tie_them_in_a_region_search() {
+        let reg = toys(&["toy", "toy"]);
+        let frame = bright_square();
+        let feats = FrameFeatures::new(&frame);
+        let p = DetectParams::default();
+        let windows = SearchStage {
+            geometry: None,
+            mode: SearchMode::Windows,
+            regions: None,
+            warnings: Vec::new(),
+        };
+        let start = Instant::now();
+        let (all, stats) = candidates(&reg, &[1, 0], &feats, &windows, &p, start).unwrap();
+        assert_eq!(all.iter().map(|(i, _)| *i).collect::<Vec<_>>(), vec![1, 0]);
+        assert!(stats.windows > 0);
+        // Two models of one class under noisy-or: both down to the fusion floor.
+        for (_, cands) in &all {
+            assert!(!cands.is_empty());
+            assert!(cands.iter().all(|c| c.score >= FUSION_FLOOR));
+        }
+        // A region search around a segment far from the square, every detection tied to it:
+        // only windows snapped to the segment's box survive.
+        let seg = segment(0, BBox::new(0.0, 0.0, 16.0, 16.0));
+        let geometry = SceneGeometry {
+            segments: vec![seg.clone()],
+            ..SceneGeometry::default()
+        };
+        let regions = SearchStage {
+            regions: Some(Arc::new(search_regions(&geometry.segments, true))),
+            geometry: Some(Arc::new(geometry)),
+            mode: SearchMode::Regions,
+            warnings: Vec::new(),
+        };
+        let (all, _) = candidates(&reg, &[0], &feats, &regions, &p, start).unwrap();
+        assert!(all[0].1.iter().all(|c| c.bbox == seg.bbox));
+        // A deadline that has passed stops the search.
+        let late = DetectParams {
+            deadline: Some(start),
+            ..p
+        };
+        assert!(matches!(
+            candidates(&reg, &[0], &feats, &windows, &late, start),
+            Err(DetectError::DeadlineExceeded { .. })
+        ));
+    }
 
     /// The facade estimates the support plane once, only when a boosted model's height prior
     /// needs one and the caller gave none, and reports it.
     #[test]
     fn facade_reports_the_estimated_floor_only_when_it_estimated_one() {
-        use crate::boost::tests::toy_model;
-        use crate::boost::{Stage, Stump};
-        use crate::model::{LoadedModel, ModelBody, Registry};
-        use crate::prior::geometric::Gaussian;
-        use crate::raster::Gray;
         let (depth, cam, truth) = crate::prior::plane::tests::table_scene(30.0, 0.8, true);
         let frame = Frame::new(Gray::filled(160, 120, 90.0), Some(depth), cam).unwrap();
         // `feature`: the stump's feature; 4116 + 18 is the whole window's mean height above
         // the support (`pool-v2`).
         let registry_of = |height: bool, feature: usize| {
-            let mut m = toy_model(
-                vec![Stump {
-                    feature,
-                    threshold: 150.0,
-                    polarity: 1,
-                    alpha: 1.0,
-                }],
-                vec![Stage {
-                    end: 1,
-                    threshold: f32::NEG_INFINITY,
-                }],
-            );
-            if feature >= crate::boost::features::N_FEATURES {
-                m.layout = crate::boost::features::PoolLayout::V2;
-            }
-            if height {
-                m.priors.height = Some(Gaussian {
-                    mu: 0.1,
-                    sigma: 0.05,
-                });
-            }
-            Registry::from_models(vec![LoadedModel {
-                name: "toy".into(),
-                class: "toy".into(),
-                version: "1".into(),
-                sha256: String::new(),
-                source: "test".into(),
-                size_prior: None,
-                score_calibration: None,
-                score_calibration_no_depth: None,
-                body: ModelBody::Boost(m),
-            }])
-            .unwrap()
+            let body = ModelBody::Boost(toy("toy", height, feature));
+            Registry::from_models(vec![loaded("toy", "toy", body)]).unwrap()
         };
         let registry_with = |height: bool| registry_of(height, 0);
         let run = |reg: &Registry, p: DetectParams| detect(reg, &[], &frame, &p);
