@@ -178,7 +178,7 @@ fn report(model: &BoostModel, frame: &Frame) {
         let tp = std::time::Instant::now();
         let params = DetectParams {
             floor_plane: if use_prior {
-                depthprior::prior::plane::estimate_support_plane(
+                depthprior::scene::plane::estimate_support_plane(
                     frame.depth.as_ref(),
                     &frame.camera,
                 )

@@ -7,7 +7,7 @@
 //! - [`train`]: samples, cascade stages, hard-negative mining and prior fitting.
 //!
 //! The `kind: "boost"` JSON format is `model::boost_file`; the support plane the height prior
-//! needs is estimated once per frame by the facade ([`crate::prior::plane`]). Like every
+//! needs is estimated once per frame by the facade ([`crate::scene::plane`]). Like every
 //! family, this module imports only the layers below it ([`crate::window`], [`crate::prior`],
 //! [`crate::raster`], [`crate::geometry`]) and implements [`Scorer`] for [`BoostModel`].
 //!
@@ -440,7 +440,7 @@ pub fn region_hull(model: &BoostModel, regions: &Regions, w: usize, h: usize) ->
 
 /// Run the cascade over the frame's windows, with detailed statistics. The height prior uses
 /// `params.floor_plane` (neutral when `None`); estimating one is the caller's job, done once
-/// per frame by the facade ([`crate::prior::plane::estimate_support_plane`]).
+/// per frame by the facade ([`crate::scene::plane::estimate_support_plane`]).
 pub fn search_detailed(
     model: &BoostModel,
     feats: &FrameFeatures,

@@ -26,9 +26,9 @@ use crate::geometry::{BBox, Plane};
 use crate::prior::geometric::{
     fit, measure, FitParams, GeometricPriors, MeasureParams, PriorSwitches,
 };
-use crate::prior::plane::{fit_ransac, RansacParams, SplitMix};
 use crate::raster::integral::DepthIntegrals;
 use crate::raster::{Frame, Gray};
+use crate::scene::plane::{fit_ransac, RansacParams, SplitMix};
 use crate::window::SearchParams;
 
 /// One training frame.

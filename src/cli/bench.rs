@@ -224,7 +224,7 @@ fn bench_boosted(
     use depthprior::boost::search_detailed;
     use depthprior::detect::FrameFeatures;
     use depthprior::model::ModelBody;
-    use depthprior::prior::plane::estimate_support_plane;
+    use depthprior::scene::plane::estimate_support_plane;
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(1)
         .build()

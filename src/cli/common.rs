@@ -242,7 +242,7 @@ pub fn support_planes(
                 .enumerate_pixels()
                 .filter(|(_, _, p)| p[0] == mask_value)
                 .map(|(x, y, _)| (x as usize, y as usize));
-            if let Ok(f) = depthprior::prior::plane::fit_pixels(depth, &tf.frame.camera, px) {
+            if let Ok(f) = depthprior::scene::plane::fit_pixels(depth, &tf.frame.camera, px) {
                 out.insert(tf.id, f.plane);
             }
         }

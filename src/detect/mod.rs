@@ -574,7 +574,7 @@ fn support_plane_stage(
     } else if let Some(g) = scene.filter(|g| !g.planes.is_empty()) {
         Some(g.planes[0].plane)
     } else {
-        crate::prior::plane::estimate_support_plane(frame.depth.as_ref(), &frame.camera)
+        crate::scene::plane::estimate_support_plane(frame.depth.as_ref(), &frame.camera)
     }
 }
 
@@ -970,7 +970,7 @@ mod tests {
     /// A table seen from 0.8 m above it, with something standing on it (`synth` is above
     /// the facade, so the plane fit's own test scene).
     fn tabletop() -> Frame {
-        let (depth, cam, _) = crate::prior::plane::tests::table_scene(30.0, 0.8, true);
+        let (depth, cam, _) = crate::scene::plane::tests::table_scene(30.0, 0.8, true);
         Frame::new(Gray::filled(160, 120, 90.0), Some(depth), cam).unwrap()
     }
 
@@ -1072,7 +1072,7 @@ mod tests {
 
     #[test]
     fn support_plane_stage_uses_the_given_then_the_scene_then_ransac() {
-        let (depth, cam, truth) = crate::prior::plane::tests::table_scene(30.0, 0.8, true);
+        let (depth, cam, truth) = crate::scene::plane::tests::table_scene(30.0, 0.8, true);
         let frame = Frame::new(Gray::filled(160, 120, 90.0), Some(depth), cam).unwrap();
         let reg = Registry::from_models(vec![
             loaded("h", "h", ModelBody::Boost(toy("h", true, 0))),
@@ -1108,7 +1108,7 @@ mod tests {
         let est = stage(&[0], Some(&SceneGeometry::default()), &p).unwrap();
         assert_eq!(
             Some(est),
-            crate::prior::plane::estimate_support_plane(frame.depth.as_ref(), &frame.camera)
+            crate::scene::plane::estimate_support_plane(frame.depth.as_ref(), &frame.camera)
         );
         let dot: f32 = (0..3).map(|i| est.coeffs[i] * truth.coeffs[i]).sum();
         assert!(dot > 0.99, "normal {:?} vs {:?}", est.coeffs, truth.coeffs);
@@ -1330,7 +1330,7 @@ mod tests {
     /// needs one and the caller gave none, and reports it.
     #[test]
     fn facade_reports_the_estimated_floor_only_when_it_estimated_one() {
-        let (depth, cam, truth) = crate::prior::plane::tests::table_scene(30.0, 0.8, true);
+        let (depth, cam, truth) = crate::scene::plane::tests::table_scene(30.0, 0.8, true);
         let frame = Frame::new(Gray::filled(160, 120, 90.0), Some(depth), cam).unwrap();
         // `feature`: the stump's feature; 4116 + 18 is the whole window's mean height above
         // the support (`pool-v2`).

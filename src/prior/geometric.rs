@@ -288,7 +288,7 @@ pub fn fit(samples: &[WindowGeometry], p: &FitParams) -> GeometricPriors {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::prior::plane::SplitMix;
+    use crate::scene::plane::SplitMix;
 
     fn normal(r: &mut SplitMix) -> f32 {
         // Box–Muller.

@@ -2,7 +2,6 @@
 //! paper 001. Pure arithmetic on statistics that `raster::integral` provides in O(1).
 
 pub mod geometric;
-pub mod plane;
 pub mod scale;
 
 pub use scale::{PriorForm, ScalePrior};

@@ -12,6 +12,7 @@
 //! tests compare the inner half of a small sphere only.
 
 pub mod gaps;
+pub mod plane;
 pub mod segments;
 pub mod shape;
 pub mod support;
@@ -76,7 +77,7 @@ impl Default for SceneParams {
         SceneParams {
             support: SupportParams {
                 step: 2,
-                ransac: crate::prior::plane::RansacParams {
+                ransac: plane::RansacParams {
                     step: 2,
                     ..Default::default()
                 },

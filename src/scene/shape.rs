@@ -437,11 +437,11 @@ fn percentile(v: &mut [f32], q: f32) -> Option<f32> {
 }
 
 /// Eigenvalues of the vectors' 3 × 3 covariance, largest first, with their unit
-/// eigenvectors (the plane fit's Jacobi solver, [`crate::prior::plane::jacobi3`]); zeros for
+/// eigenvectors (the plane fit's Jacobi solver, [`crate::scene::plane::jacobi3`]); zeros for
 /// no vectors.
 fn covariance_eigen(pts: &[[f32; 3]]) -> ([f32; 3], [[f32; 3]; 3]) {
     let a = covariance(pts);
-    let (ev, vecs) = crate::prior::plane::jacobi3(a);
+    let (ev, vecs) = crate::scene::plane::jacobi3(a);
     let mut order = [0usize, 1, 2];
     order.sort_by(|&x, &y| ev[y].total_cmp(&ev[x]));
     let vals = order.map(|k| ev[k].max(0.0) as f32);

@@ -2,11 +2,11 @@
 //! floor, shelf), each with the image footprint of its inliers and their convex hull on the
 //! plane, so that "above this surface" can mean "inside its hull" (PCL's polygonal prism).
 //!
-//! Planes come from sequential RANSAC ([`crate::prior::plane::fit_ransac`] on the depth map,
+//! Planes come from sequential RANSAC ([`crate::scene::plane::fit_ransac`] on the depth map,
 //! the previous planes' inliers removed), or are the caller's plane, used as given.
 
+use super::plane::{fit_ransac, RansacParams};
 use crate::geometry::{BBox, Camera, Plane};
-use crate::prior::plane::{fit_ransac, RansacParams};
 use crate::raster::Depth;
 
 use super::PointCloud;
@@ -498,7 +498,7 @@ mod tests {
     /// duplicates and both signs included), and the hull is the reference one.
     #[test]
     fn keyed_sort_is_the_total_cmp_order() {
-        let mut rng = crate::prior::plane::SplitMix(7);
+        let mut rng = crate::scene::plane::SplitMix(7);
         let vals = [0.0f32, -0.0, 1.0, -1.0, 0.5, -2.5, 1e-30, -1e-30, 3e5];
         let mut pts: Vec<[f32; 2]> = (0..400)
             .map(|_| [vals[rng.below(vals.len())], vals[rng.below(vals.len())]])
@@ -545,7 +545,7 @@ mod tests {
     /// test answer as the reference does, with a margin, without, and with a negative one.
     #[test]
     fn hull_test_agrees_with_contains() {
-        let (depth, cam, _) = crate::prior::plane::tests::table_scene(40.0, 0.6, true);
+        let (depth, cam, _) = crate::scene::plane::tests::table_scene(40.0, 0.6, true);
         let cloud = PointCloud::new(&depth, &cam);
         for margin in [0.0f32, 0.03, -0.01] {
             let params = SupportParams {
@@ -555,7 +555,7 @@ mod tests {
             let planes = find_support_planes(&depth, &cam, &cloud, None, &params);
             let sp = &planes[0];
             let test = sp.hull_test();
-            let mut rng = crate::prior::plane::SplitMix(3);
+            let mut rng = crate::scene::plane::SplitMix(3);
             let (mut inside, mut outside) = (0, 0);
             for pt in cloud.points.iter().flatten() {
                 let j = [0, 1, 2].map(|_| (rng.unit() as f32 - 0.5) * 0.4);
@@ -572,7 +572,7 @@ mod tests {
 
     #[test]
     fn the_table_is_found_and_contains_its_points_but_not_the_wall_beyond() {
-        let (depth, cam, truth) = crate::prior::plane::tests::table_scene(40.0, 0.6, true);
+        let (depth, cam, truth) = crate::scene::plane::tests::table_scene(40.0, 0.6, true);
         let cloud = PointCloud::new(&depth, &cam);
         let planes = find_support_planes(&depth, &cam, &cloud, None, &SupportParams::default());
         assert!(!planes.is_empty());
@@ -605,7 +605,7 @@ mod tests {
 
     #[test]
     fn a_given_plane_is_used_as_given() {
-        let (depth, cam, truth) = crate::prior::plane::tests::table_scene(40.0, 0.6, false);
+        let (depth, cam, truth) = crate::scene::plane::tests::table_scene(40.0, 0.6, false);
         let cloud = PointCloud::new(&depth, &cam);
         let given = Plane::new([0.0, -1.0, 0.0, 0.3]).unwrap();
         let planes =

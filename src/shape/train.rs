@@ -10,8 +10,8 @@ use super::joint::{train_joint, JointError, JointParams};
 use super::{ObjectStage, ShapeModel};
 use crate::geometry::{BBox, Plane};
 use crate::prior::geometric::Gaussian;
-use crate::prior::plane::SplitMix;
 use crate::raster::{Depth, Frame, Gray};
+use crate::scene::plane::SplitMix;
 use crate::scene::shape::{
     describe, BOX_ASPECT, LARGEST, N_SHAPE, SIZE_FEATURES, TEXTURE_FEATURES, VALID_FRACTION,
 };

@@ -12,16 +12,18 @@ use std::path::{Path, PathBuf};
 const LAYERS: &[&[&str]] = &[
     &["geometry"],
     &["raster"],
-    &["scene", "prior"],
+    &["scene"],
+    &["prior"],
     &["window"],
     &["chamfer", "boost", "shape"],
     &["model"],
     &["detect"],
 ];
 
-/// Same-layer imports that are allowed: `scene` and `prior` are both per-frame geometry.
-/// The families never import each other.
-const SAME_LAYER_OK: &[(&str, &str)] = &[("scene", "prior"), ("prior", "scene")];
+/// Same-layer imports that are allowed: none. `scene` sits below `prior` (the priors may read
+/// the scene's planes; the scene never names a prior), and the families never import each
+/// other.
+const SAME_LAYER_OK: &[(&str, &str)] = &[];
 
 fn rust_files(p: &Path, out: &mut Vec<PathBuf>) {
     if p.is_dir() {

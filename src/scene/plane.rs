@@ -1,5 +1,9 @@
 //! Support-plane estimation from a depth map: least squares on given pixels (for example a
-//! dataset's table mask) and RANSAC on the whole map, both deterministic.
+//! dataset's table mask) and RANSAC on the whole map, both deterministic; with the 3×3
+//! symmetric eigen solver they use ([`jacobi3`]) and the small generator that samples the
+//! hypotheses ([`SplitMix`]). It sits in the scene layer, below the priors: the
+//! support planes ([`super::support`]) and the facade's once-per-frame estimate
+//! ([`estimate_support_plane`]) use it, and `prior` may read the scene, never the reverse.
 //!
 //! The returned [`Plane`]'s normal points *up*, toward the camera side: the camera centre has
 //! positive height, so object points above the table have positive [`Plane::height`].
