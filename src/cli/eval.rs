@@ -862,7 +862,7 @@ fn proposal_report(
         planes += g.planes.len();
         let boxes: Vec<_> = g.segments.iter().map(|s| s.bbox).collect();
         let gt = gt_of(ds, tf.id);
-        rep.add_frame(tf.id, &gt, &boxes);
+        rep.add_frame(tf.id, &gt, &boxes, g.ms);
         if let Some(dir) = png {
             let rec = ds
                 .images
@@ -912,6 +912,7 @@ fn proposal_report(
             c.iou_sum / c.boxes.max(1) as f64
         );
     }
+    print_clutter_levels(&rep);
     for m in &rep.misses {
         let name = ds
             .images
@@ -924,6 +925,29 @@ fn proposal_report(
         );
     }
     Ok(())
+}
+
+/// The recall by clutter level: frames grouped by their number of ground-truth objects.
+fn print_clutter_levels(rep: &depthprior::eval::proposals::ProposalReport) {
+    let groups = depthprior::eval::proposals::by_clutter(&rep.per_frame_counts);
+    println!("by clutter (ground-truth objects per frame):");
+    println!(
+        "{:<8} {:>6} {:>9} {:>7} {:>7} {:>10} {:>9} {:>9}",
+        "objects", "frames", "obj/frame", "R@0.5", "R@0.7", "seg/frame", "cand/obj", "ms/frame"
+    );
+    for g in &groups {
+        println!(
+            "{:<8} {:>6} {:>9.1} {:>7.3} {:>7.3} {:>10.1} {:>9.2} {:>9.1}",
+            g.label(),
+            g.frames,
+            g.objects_per_frame(),
+            g.recall_50(),
+            g.recall_70(),
+            g.proposals_per_frame(),
+            g.proposals_per_object(),
+            g.ms_per_frame()
+        );
+    }
 }
 
 fn median(v: &mut [f64]) -> f64 {

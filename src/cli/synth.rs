@@ -1,11 +1,38 @@
-//! `depthprior synth`: write a deterministic synthetic COCO-with-depth dataset.
+//! `depthprior synth`: write a deterministic synthetic COCO-with-depth dataset: the flat
+//! generator's frames, or with `--tabletop LAYOUT` ray-cast table-top scenes (`dense`: the
+//! clutter of [`depthprior::synth::tabletop::Layout::Dense`]).
 
 use std::path::{Path, PathBuf};
 
 use clap::Args;
 use depthprior::dataset::{Category, DatasetWriter, NewAnnotation, NewFrame};
+use depthprior::synth::tabletop::{self, Layout, Solid, Support, TabletopConfig};
 use depthprior::synth::{self, SynthConfig, SynthFrame};
 use serde_json::{json, Value};
+
+/// A table-top layout by its name ([`Layout::name`]).
+fn parse_layout(s: &str) -> Result<Layout, String> {
+    Layout::ALL
+        .into_iter()
+        .find(|l| l.name() == s)
+        .ok_or_else(|| {
+            let names: Vec<&str> = Layout::ALL.iter().map(|l| l.name()).collect();
+            format!("{s}: not a layout ({})", names.join(", "))
+        })
+}
+
+/// `MIN,MAX` of a positive range.
+fn parse_range(s: &str) -> Result<(f32, f32), String> {
+    let (a, b) = s
+        .split_once(',')
+        .ok_or_else(|| format!("{s}: expected MIN,MAX"))?;
+    let p = |v: &str| v.trim().parse::<f32>().map_err(|e| format!("{v}: {e}"));
+    let (a, b) = (p(a)?, p(b)?);
+    if !(a.is_finite() && b.is_finite() && a > 0.0 && a <= b) {
+        return Err(format!("{s}: need 0 < MIN <= MAX"));
+    }
+    Ok((a, b))
+}
 
 /// Arguments of `depthprior synth`.
 #[derive(Args, Debug)]
@@ -14,7 +41,7 @@ pub struct SynthArgs {
     #[arg(long)]
     pub out: PathBuf,
     /// Number of frames.
-    #[arg(long, default_value_t = 50)]
+    #[arg(long, visible_alias = "count", default_value_t = 50)]
     pub frames: usize,
     /// Master seed: the same seed gives byte-identical files.
     #[arg(long, default_value_t = 0)]
@@ -25,6 +52,30 @@ pub struct SynthArgs {
     /// Overwrite an existing dataset in --out.
     #[arg(long)]
     pub force: bool,
+    /// Write ray-cast table-top frames of this layout (`mixed`, `isolated`, `touching`,
+    /// `stacked`, `cylinder-against-box`, or `dense`: 10–25 objects of every shipped class,
+    /// touching, stacked and leaning), with exact masks and 3D ground truth in each
+    /// annotation, instead of the flat generator's frames; --distractor-rate does not apply.
+    #[arg(long, value_parser = parse_layout)]
+    pub tabletop: Option<Layout>,
+    /// With --tabletop: image columns.
+    #[arg(long, default_value_t = 640)]
+    pub width: u32,
+    /// With --tabletop: image rows.
+    #[arg(long, default_value_t = 480)]
+    pub height: u32,
+    /// With --tabletop: focal length range `MIN,MAX`, pixels at 640 px width (default: the
+    /// layout's, 525 fixed, or 260,1050 for dense).
+    #[arg(long, value_parser = parse_range)]
+    pub fx_range: Option<(f32, f32)>,
+    /// With --tabletop: camera distance range `MIN,MAX` to the table along the optical axis,
+    /// metres (default: the layout's; 0.4,2 for dense).
+    #[arg(long, value_parser = parse_range)]
+    pub distance_range: Option<(f32, f32)>,
+    /// With --tabletop: camera pitch range `MIN,MAX`, degrees below the horizontal (default:
+    /// 30,60; 20,80 for dense).
+    #[arg(long, value_parser = parse_range)]
+    pub pitch_range: Option<(f32, f32)>,
 }
 
 /// Run the subcommand.
@@ -41,18 +92,82 @@ pub fn run(a: SynthArgs) -> Result<(), String> {
             a.out.display()
         ));
     }
-    let cfg = SynthConfig {
-        seed: a.seed,
-        distractor_rate: a.distractor_rate,
-        ..Default::default()
-    };
-    let (n_img, n_ann) = write_dataset(&a.out, &cfg, a.frames).map_err(|e| e.to_string())?;
+    let (n_img, n_ann) = if let Some(layout) = a.tabletop {
+        if a.width < 64 || a.height < 64 {
+            return Err(format!(
+                "--width and --height: at least 64 pixels (got {}x{})",
+                a.width, a.height
+            ));
+        }
+        if a.pitch_range.is_some_and(|p| p.1 >= 90.0) {
+            return Err("--pitch-range: below 90 degrees".into());
+        }
+        let cfg = TabletopConfig {
+            width: a.width,
+            height: a.height,
+            seed: a.seed,
+            layout,
+            fx_range: a.fx_range,
+            distance_range: a.distance_range,
+            pitch_range: a.pitch_range,
+            ..Default::default()
+        };
+        write_tabletop_dataset(&a.out, &cfg, a.frames)
+    } else {
+        let cfg = SynthConfig {
+            seed: a.seed,
+            distractor_rate: a.distractor_rate,
+            ..Default::default()
+        };
+        write_dataset(&a.out, &cfg, a.frames)
+    }
+    .map_err(|e| e.to_string())?;
     eprintln!("wrote {n_img} frames, {n_ann} boxes to {}", a.out.display());
     Ok(())
 }
 
 fn coco_bbox(b: &depthprior::geometry::BBox) -> Value {
     json!([b.x0, b.y0, b.width(), b.height()])
+}
+
+/// A writer into `out` with the shared taxonomy's categories and `info`, to which the fields
+/// every generated dataset states are added.
+fn create_writer(
+    out: &Path,
+    mut info: Value,
+    seed: u64,
+    frames: usize,
+) -> Result<DatasetWriter, depthprior::dataset::DatasetError> {
+    info["generator_version"] = json!(env!("CARGO_PKG_VERSION"));
+    info["seed"] = json!(seed);
+    info["frames"] = json!(frames);
+    info["license_note"] = json!("generated data, free to use");
+    info["bbox_convention"] =
+        json!("COCO [x, y, width, height] in pixels; the box is the tight box of the visible mask");
+    let cats = synth::CATEGORIES
+        .iter()
+        .map(|(id, name)| Category::new(*id, name))
+        .collect();
+    DatasetWriter::create(out, info, cats)
+}
+
+/// A generated object's annotation: never suspect, with its mask value and visible area.
+fn object_annotation(
+    class: synth::SynthClass,
+    bbox: depthprior::geometry::BBox,
+    mask_value: u8,
+    area: f32,
+    extra: serde_json::Map<String, Value>,
+) -> NewAnnotation {
+    NewAnnotation {
+        category_id: class.category_id(),
+        bbox,
+        suspect: false,
+        mask_value: Some(mask_value as u32),
+        n_parts: None,
+        area: Some(area),
+        extra,
+    }
 }
 
 /// Generate `frames` frames with `cfg` and write them into `out`. Returns (frames, boxes).
@@ -65,20 +180,11 @@ pub fn write_dataset(
         "description": "depthprior synthetic table-top RGB-D scenes: mug, box, tin objects at 0.6-2.0 m \
                         before a cluttered wall/table at 2-4 m; unannotated wrong-scale poster distractors",
         "generator": "depthprior synth",
-        "generator_version": env!("CARGO_PKG_VERSION"),
-        "seed": cfg.seed,
-        "frames": frames,
         "distractor_rate": cfg.distractor_rate,
         "depth_noise": format!("sigma = {} * z^2 m; no depth where 5x5 grey variance < {}", synth::DEPTH_NOISE_K, synth::TEXTURELESS_VAR),
         "mask": "uint8 instance map: 0 background (posters included), k >= 2 object with mask_value k",
-        "license_note": "generated data, free to use",
-        "bbox_convention": "COCO [x, y, width, height] in pixels; the box is the tight box of the visible mask",
     });
-    let cats = synth::CATEGORIES
-        .iter()
-        .map(|(id, name)| Category::new(*id, name))
-        .collect();
-    let mut w = DatasetWriter::create(out, info, cats)?;
+    let mut w = create_writer(out, info, cfg.seed, frames)?;
     let mut boxes = 0;
     for i in 0..frames {
         let f: SynthFrame = synth::generate_frame(cfg, i);
@@ -113,13 +219,8 @@ pub fn write_dataset(
                     );
                 }
                 NewAnnotation {
-                    category_id: o.class.category_id(),
-                    bbox: o.bbox,
-                    suspect: false,
-                    mask_value: Some(o.mask_value as u32),
                     n_parts: Some(o.n_parts),
-                    area: Some(o.area as f32),
-                    extra,
+                    ..object_annotation(o.class, o.bbox, o.mask_value, o.area as f32, extra)
                 }
             })
             .collect();
@@ -130,6 +231,106 @@ pub fn write_dataset(
             depth: Some(&f.depth),
             depth_scale: synth::DEPTH_SCALE,
             camera: Some(cfg.camera),
+            mask: Some(&f.mask),
+            annotations,
+            extra,
+        })?;
+    }
+    w.finish()?;
+    Ok((frames, boxes))
+}
+
+/// Metres per depth unit of the table-top datasets written (millimetres).
+const TABLETOP_DEPTH_SCALE: f32 = 0.001;
+
+fn solid_kind(s: &Solid) -> &'static str {
+    match s {
+        Solid::Cuboid { .. } => "cuboid",
+        Solid::Cylinder { .. } => "cylinder",
+        Solid::Posed { shape, axes, .. } => {
+            let upright = axes[2][2] > 1.0 - 1e-6;
+            match (shape, upright) {
+                (tabletop::Shape::Cup { .. }, _) => "cup",
+                (tabletop::Shape::Bowl { .. }, _) => "bowl",
+                (tabletop::Shape::Cuboid { .. }, true) => "cuboid",
+                (tabletop::Shape::Cylinder { .. }, true) => "cylinder",
+                (tabletop::Shape::Cuboid { .. }, false) => "tilted cuboid",
+                (tabletop::Shape::Cylinder { .. }, false) => "tilted cylinder",
+            }
+        }
+    }
+}
+
+/// Generate `frames` table-top frames with `cfg` and write them into `out`, each with its
+/// intrinsics, its annotations' 3D ground truth (camera-frame centroid, top height above the
+/// table, extent, support) and its frame's contacts. Returns (frames, boxes).
+pub fn write_tabletop_dataset(
+    out: &Path,
+    cfg: &TabletopConfig,
+    frames: usize,
+) -> Result<(usize, usize), depthprior::dataset::DatasetError> {
+    let info = json!({
+        "description": format!("depthprior ray-cast table-top RGB-D scenes, layout {}: exact instance masks and 3D ground truth", cfg.layout.name()),
+        "generator": "depthprior synth --tabletop",
+        "layout": cfg.layout.name(),
+        "fx_range": cfg.fx_range,
+        "distance_range": cfg.distance_range,
+        "pitch_range": cfg.pitch_range,
+        "depth_noise": format!("sigma = {} * z^2 m, a few small holes, sparse dropouts", tabletop::TABLETOP_DEPTH_NOISE_K),
+        "mask": "uint8 instance map: 0 background, k >= 2 object with mask_value k",
+        "ground_truth": "per annotation: centroid_m (camera frame), top_height_m (above the table), extent_m, support (null: the table, else the mask_value of the object below), solid; per image: table plane, relations (mask values a, b and kind)",
+    });
+    let mut w = create_writer(out, info, cfg.seed, frames)?;
+    let mut boxes = 0;
+    for i in 0..frames {
+        let f = tabletop::generate_tabletop(cfg, i);
+        let mut extra = serde_json::Map::new();
+        extra.insert(
+            "subset".into(),
+            json!(format!("tabletop-{}", cfg.layout.name())),
+        );
+        extra.insert("n_objects".into(), json!(f.objects.len()));
+        extra.insert("camera_height_m".into(), json!(f.coords.camera_height));
+        extra.insert("pitch_deg".into(), json!(f.coords.pitch_deg));
+        extra.insert("table_plane".into(), json!(f.table.coeffs));
+        extra.insert(
+            "relations".into(),
+            Value::Array(
+                f.relations
+                    .iter()
+                    .map(|r| {
+                        json!({"a": f.objects[r.a].mask_value, "b": f.objects[r.b].mask_value,
+                               "kind": format!("{:?}", r.kind)})
+                    })
+                    .collect(),
+            ),
+        );
+        let annotations: Vec<NewAnnotation> = f
+            .objects
+            .iter()
+            .map(|o| {
+                let mut extra = serde_json::Map::new();
+                extra.insert("centroid_m".into(), json!(o.centroid_m));
+                extra.insert("top_height_m".into(), json!(o.top_height_m));
+                extra.insert("extent_m".into(), json!(o.extent_m));
+                extra.insert(
+                    "support".into(),
+                    match o.support {
+                        Support::Table => Value::Null,
+                        Support::Object(k) => json!(f.objects[k].mask_value),
+                    },
+                );
+                extra.insert("solid".into(), json!(solid_kind(&o.solid)));
+                object_annotation(o.class, o.bbox, o.mask_value, o.area as f32, extra)
+            })
+            .collect();
+        boxes += annotations.len();
+        w.add_frame(NewFrame {
+            name: &f.name,
+            rgb: &f.rgb,
+            depth: Some(&f.depth),
+            depth_scale: TABLETOP_DEPTH_SCALE,
+            camera: Some(f.camera),
             mask: Some(&f.mask),
             annotations,
             extra,

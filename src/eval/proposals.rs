@@ -1,6 +1,7 @@
 //! Recall of object proposals (the depth-first stage's segments): for each ground-truth box,
 //! the best IoU of any proposal box of the frame, whatever its class. Suspect boxes are left
-//! out. Pure: the caller runs the segmentation.
+//! out. Pure: the caller runs the segmentation. [`by_clutter`] groups the frames by their
+//! number of ground-truth objects.
 
 use std::collections::BTreeMap;
 
@@ -61,19 +62,123 @@ pub struct ProposalReport {
     pub proposals: usize,
     /// Boxes whose best IoU is below 0.5.
     pub misses: Vec<Miss>,
+    /// Each frame's counts, in the order added.
+    pub per_frame_counts: Vec<FrameCounts>,
+}
+
+/// One frame's proposal counts.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct FrameCounts {
+    /// Ground-truth boxes (not suspect).
+    pub objects: usize,
+    /// Of those, boxes whose best proposal has IoU ≥ 0.5.
+    pub at_50: usize,
+    /// Of those, boxes whose best proposal has IoU ≥ 0.7.
+    pub at_70: usize,
+    /// Proposals.
+    pub proposals: usize,
+    /// Time of the stage that made the proposals, milliseconds.
+    pub ms: f64,
+}
+
+/// The clutter levels of [`by_clutter`]: inclusive ranges of ground-truth objects per frame.
+pub const CLUTTER_LEVELS: [(usize, usize); 5] =
+    [(1, 5), (6, 10), (11, 15), (16, 25), (26, usize::MAX)];
+
+/// The frames of one clutter level, pooled.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ClutterGroup {
+    /// Fewest ground-truth objects of a frame of the level.
+    pub min_objects: usize,
+    /// Most (`usize::MAX`: no bound).
+    pub max_objects: usize,
+    /// The level's frames, their counts summed (`ms` too).
+    pub sum: FrameCounts,
+    /// Frames.
+    pub frames: usize,
+}
+
+impl ClutterGroup {
+    /// `"1-5"`, `">25"`.
+    pub fn label(&self) -> String {
+        if self.max_objects == usize::MAX {
+            format!(">{}", self.min_objects - 1)
+        } else {
+            format!("{}-{}", self.min_objects, self.max_objects)
+        }
+    }
+    fn per_frame(&self, v: f64) -> f64 {
+        v / self.frames.max(1) as f64
+    }
+    /// Ground-truth objects per frame.
+    pub fn objects_per_frame(&self) -> f64 {
+        self.per_frame(self.sum.objects as f64)
+    }
+    /// Proposals per frame.
+    pub fn proposals_per_frame(&self) -> f64 {
+        self.per_frame(self.sum.proposals as f64)
+    }
+    /// Milliseconds of the proposal stage per frame.
+    pub fn ms_per_frame(&self) -> f64 {
+        self.per_frame(self.sum.ms)
+    }
+    /// Proposals per ground-truth object.
+    pub fn proposals_per_object(&self) -> f64 {
+        self.sum.proposals as f64 / self.sum.objects.max(1) as f64
+    }
+    /// Recall at IoU 0.5.
+    pub fn recall_50(&self) -> f64 {
+        self.sum.at_50 as f64 / self.sum.objects.max(1) as f64
+    }
+    /// Recall at IoU 0.7.
+    pub fn recall_70(&self) -> f64 {
+        self.sum.at_70 as f64 / self.sum.objects.max(1) as f64
+    }
+}
+
+/// Frames grouped by their number of ground-truth objects ([`CLUTTER_LEVELS`]), the levels
+/// with frames only, in level order. Frames without objects belong to no level.
+pub fn by_clutter(frames: &[FrameCounts]) -> Vec<ClutterGroup> {
+    CLUTTER_LEVELS
+        .iter()
+        .filter_map(|&(lo, hi)| {
+            let mut g = ClutterGroup {
+                min_objects: lo,
+                max_objects: hi,
+                ..Default::default()
+            };
+            for f in frames.iter().filter(|f| (lo..=hi).contains(&f.objects)) {
+                g.frames += 1;
+                g.sum.objects += f.objects;
+                g.sum.at_50 += f.at_50;
+                g.sum.at_70 += f.at_70;
+                g.sum.proposals += f.proposals;
+                g.sum.ms += f.ms;
+            }
+            (g.frames > 0).then_some(g)
+        })
+        .collect()
 }
 
 impl ProposalReport {
-    /// Add one frame's ground truth and proposal boxes.
-    pub fn add_frame(&mut self, frame: u64, gt: &[GtBox], proposals: &[BBox]) {
+    /// Add one frame's ground truth and proposal boxes, made in `ms` milliseconds.
+    pub fn add_frame(&mut self, frame: u64, gt: &[GtBox], proposals: &[BBox], ms: f64) {
         self.frames += 1;
         self.proposals += proposals.len();
+        let mut counts = FrameCounts {
+            proposals: proposals.len(),
+            ms,
+            ..Default::default()
+        };
         for g in gt.iter().filter(|g| !g.suspect) {
             let best = proposals
                 .iter()
                 .map(|p| p.iou(&g.bbox))
                 .fold(0.0f32, f32::max);
             self.classes.entry(g.class.clone()).or_default().add(best);
+            counts.objects += 1;
+            counts.at_50 += (best >= 0.5) as usize;
+            counts.at_70 += (best >= 0.7) as usize;
             if best < 0.5 {
                 self.misses.push(Miss {
                     frame,
@@ -83,6 +188,7 @@ impl ProposalReport {
                 });
             }
         }
+        self.per_frame_counts.push(counts);
     }
 
     /// All classes pooled.
@@ -126,6 +232,7 @@ mod tests {
             1,
             &[gt("mug", a, false), gt("box", b, false), gt("box", a, true)],
             &p,
+            2.0,
         );
         assert_eq!(r.frames, 1);
         assert_eq!(r.proposals, 2);
@@ -138,10 +245,55 @@ mod tests {
             "suspect left out"
         );
         assert!((bx.iou_sum - 0.6).abs() < 1e-6);
-        r.add_frame(2, &[gt("box", b, false)], &[]);
+        r.add_frame(2, &[gt("box", b, false)], &[], 4.0);
         assert_eq!(r.misses.len(), 1);
         assert_eq!(r.total().boxes, 3);
         assert!((r.total().recall_50() - 2.0 / 3.0).abs() < 1e-9);
         assert!((r.per_frame() - 1.0).abs() < 1e-9);
+        let counts = &r.per_frame_counts;
+        assert_eq!(counts.len(), 2);
+        assert_eq!(
+            (counts[0].objects, counts[0].at_50, counts[0].at_70),
+            (2, 2, 1)
+        );
+        assert_eq!((counts[1].proposals, counts[1].ms), (0, 4.0));
+    }
+
+    #[test]
+    fn frames_group_by_their_number_of_objects() {
+        let f = |objects, at_50, at_70, proposals, ms| FrameCounts {
+            objects,
+            at_50,
+            at_70,
+            proposals,
+            ms,
+        };
+        let frames = [
+            f(3, 3, 2, 6, 10.0),
+            f(0, 0, 0, 2, 1.0), // no level
+            f(5, 4, 1, 4, 20.0),
+            f(12, 6, 3, 30, 40.0),
+            f(16, 8, 8, 8, 50.0),
+            f(25, 20, 10, 12, 70.0),
+            f(40, 10, 0, 10, 90.0),
+        ];
+        let g = by_clutter(&frames);
+        let labels: Vec<String> = g.iter().map(|g| g.label()).collect();
+        assert_eq!(
+            labels,
+            ["1-5", "11-15", "16-25", ">25"],
+            "6-10 has no frame"
+        );
+        assert_eq!(g[0].frames, 2);
+        assert!((g[0].objects_per_frame() - 4.0).abs() < 1e-12);
+        assert!((g[0].recall_50() - 7.0 / 8.0).abs() < 1e-12);
+        assert!((g[0].recall_70() - 3.0 / 8.0).abs() < 1e-12);
+        assert!((g[0].proposals_per_frame() - 5.0).abs() < 1e-12);
+        assert!((g[0].proposals_per_object() - 10.0 / 8.0).abs() < 1e-12);
+        assert!((g[0].ms_per_frame() - 15.0).abs() < 1e-12);
+        // 16 and 25 are both in 16-25.
+        assert_eq!((g[2].frames, g[2].sum.objects, g[2].sum.at_50), (2, 41, 28));
+        assert_eq!((g[3].min_objects, g[3].sum.objects), (26, 40));
+        assert!(by_clutter(&[]).is_empty());
     }
 }

@@ -60,11 +60,31 @@ pub enum SynthClass {
     Box,
     /// A flat round cookie tin seen from the side.
     Tin,
+    /// An open bowl (table-top dense scenes only).
+    Bowl,
+    /// A closed drink or food can (table-top dense scenes only).
+    Can,
+    /// An open cooking pot (table-top dense scenes only).
+    Pot,
+    /// A long thin tube (table-top dense scenes only).
+    Tube,
 }
 
 impl SynthClass {
-    /// All classes drawn.
+    /// The classes the flat generator ([`generate_frame`]) and the sparse table-top layouts
+    /// draw.
     pub const ALL: [SynthClass; 3] = [SynthClass::Mug, SynthClass::Box, SynthClass::Tin];
+
+    /// Every shipped class: what the dense table-top layout draws.
+    pub const SHIPPED: [SynthClass; 7] = [
+        SynthClass::Box,
+        SynthClass::Bowl,
+        SynthClass::Can,
+        SynthClass::Mug,
+        SynthClass::Pot,
+        SynthClass::Tin,
+        SynthClass::Tube,
+    ];
 
     /// Class name in the shared taxonomy.
     pub fn name(self) -> &'static str {
@@ -72,15 +92,23 @@ impl SynthClass {
             SynthClass::Mug => "mug",
             SynthClass::Box => "box",
             SynthClass::Tin => "tin",
+            SynthClass::Bowl => "bowl",
+            SynthClass::Can => "can",
+            SynthClass::Pot => "pot",
+            SynthClass::Tube => "tube",
         }
     }
 
-    /// Category id in the shared taxonomy.
+    /// Category id in the shared taxonomy ([`CATEGORIES`]).
     pub fn category_id(self) -> u32 {
         match self {
             SynthClass::Mug => 4,
             SynthClass::Box => 1,
             SynthClass::Tin => 6,
+            SynthClass::Bowl => 3,
+            SynthClass::Can => 5,
+            SynthClass::Pot => 7,
+            SynthClass::Tube => 8,
         }
     }
 
@@ -90,6 +118,10 @@ impl SynthClass {
             SynthClass::Mug => (0.10, 0.12),
             SynthClass::Box => (0.20, 0.14),
             SynthClass::Tin => (0.08, 0.20),
+            SynthClass::Bowl => (0.07, 0.18),
+            SynthClass::Can => (0.13, 0.075),
+            SynthClass::Pot => (0.15, 0.22),
+            SynthClass::Tube => (0.20, 0.04),
         }
     }
 }
@@ -330,7 +362,12 @@ fn silhouette(class: SynthClass, w: i32, h: i32, handle_left: bool) -> Vec<bool>
             let (px, py) = (u as f32 + 0.5, v as f32 + 0.5);
             let inside = match class {
                 SynthClass::Box => true,
-                SynthClass::Tin => rounded_rect(px, py, wf, hf, 0.3 * hf),
+                // The flat generator draws only `SynthClass::ALL`; the others look like tins.
+                SynthClass::Tin
+                | SynthClass::Bowl
+                | SynthClass::Can
+                | SynthClass::Pot
+                | SynthClass::Tube => rounded_rect(px, py, wf, hf, 0.3 * hf),
                 SynthClass::Mug => {
                     let bw = wf * MUG_BODY_FRACTION;
                     let (b0, b1) = if handle_left {
@@ -441,6 +478,7 @@ fn make_patch(
                 ));
             }
         }
+        SynthClass::Bowl | SynthClass::Can | SynthClass::Pot | SynthClass::Tube => {}
     }
     for v in 0..h {
         for u in 0..w {

@@ -23,6 +23,10 @@
 
 use image::{GrayImage, RgbImage};
 
+pub mod dense;
+
+pub use dense::Shape;
+
 use super::{frame_seed, Rng, SynthClass};
 use crate::geometry::{BBox, Camera, Plane};
 use crate::raster::{Depth, Frame, Gray};
@@ -47,6 +51,37 @@ pub enum Layout {
     Stacked,
     /// A cylinder touching a box, plus isolated objects.
     CylinderAgainstBox,
+    /// Clutter: 10–25 objects of every shipped class ([`SynthClass::SHIPPED`]) on a table
+    /// patch around the point the camera looks at, touching, stacked (a box or a small object
+    /// on a box) and leaning (a box or a tube against another object, 10–30° from the
+    /// vertical); camera distance, pitch and focal length drawn per frame (see
+    /// [`TabletopConfig::fx_range`]). See the [`dense`] module.
+    Dense,
+}
+
+impl Layout {
+    /// Every layout, in the order of [`Layout::name`]'s list.
+    pub const ALL: [Layout; 6] = [
+        Layout::Mixed,
+        Layout::Isolated,
+        Layout::Touching,
+        Layout::Stacked,
+        Layout::CylinderAgainstBox,
+        Layout::Dense,
+    ];
+
+    /// Its name on the command line: `mixed`, `isolated`, `touching`, `stacked`,
+    /// `cylinder-against-box`, `dense`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Layout::Mixed => "mixed",
+            Layout::Isolated => "isolated",
+            Layout::Touching => "touching",
+            Layout::Stacked => "stacked",
+            Layout::CylinderAgainstBox => "cylinder-against-box",
+            Layout::Dense => "dense",
+        }
+    }
 }
 
 /// Generator parameters.
@@ -65,6 +100,18 @@ pub struct TabletopConfig {
     pub noise: bool,
     /// Probability that the table's left and right edges are in view (floor at the sides).
     pub side_floor_rate: f32,
+    /// Focal length range `(min, max)`, pixels at 640 px width (scaled with the image size as
+    /// [`TabletopConfig::camera`] is), drawn per frame (fx = fy). `None`: the layout's
+    /// default, 525 for the sparse layouts, 260–1050 for [`Layout::Dense`].
+    pub fx_range: Option<(f32, f32)>,
+    /// Camera distance range along the optical axis to the table, metres. The distance is
+    /// drawn within the part of the range where the image is 0.45–3 m wide at that distance
+    /// (the whole range if no part is). `None`: the sparse layouts draw the camera height
+    /// (0.4–0.7 m) instead; [`Layout::Dense`] draws the distance from 0.4–2 m.
+    pub distance_range: Option<(f32, f32)>,
+    /// Camera pitch below the horizontal, degrees. `None`: 30–60°, 20–80° for
+    /// [`Layout::Dense`].
+    pub pitch_range: Option<(f32, f32)>,
 }
 
 impl Default for TabletopConfig {
@@ -76,6 +123,9 @@ impl Default for TabletopConfig {
             layout: Layout::Mixed,
             noise: true,
             side_floor_rate: 0.4,
+            fx_range: None,
+            distance_range: None,
+            pitch_range: None,
         }
     }
 }
@@ -83,12 +133,56 @@ impl Default for TabletopConfig {
 impl TabletopConfig {
     /// The intrinsics: 525 px focal length and centred principal point at 640×480, scaled.
     pub fn camera(&self) -> Camera {
+        self.camera_with_focal(525.0)
+    }
+
+    /// The intrinsics with focal length `f` at 640×480 (centred principal point), scaled.
+    pub fn camera_with_focal(&self, f: f32) -> Camera {
         let (sx, sy) = (self.width as f32 / 640.0, self.height as f32 / 480.0);
         Camera {
-            fx: 525.0 * sx,
-            fy: 525.0 * sy,
+            fx: f * sx,
+            fy: f * sy,
             cx: 320.0 * sx - 0.5,
             cy: 240.0 * sy - 0.5,
+        }
+    }
+
+    /// The ranges a frame's camera is drawn from: `(fx, distance, pitch)`, `None` for what
+    /// the layout leaves at its fixed default (fx 525; the camera height instead of the
+    /// distance).
+    #[allow(clippy::type_complexity)]
+    fn camera_ranges(&self) -> (Option<(f32, f32)>, Option<(f32, f32)>, (f32, f32)) {
+        let dense = self.layout == Layout::Dense;
+        let or_dense = |r: Option<(f32, f32)>, d: (f32, f32)| r.or(dense.then_some(d));
+        (
+            or_dense(self.fx_range, dense::FX_RANGE),
+            or_dense(self.distance_range, dense::DISTANCE_RANGE),
+            or_dense(self.pitch_range, dense::PITCH_RANGE).unwrap_or((30.0, 60.0)),
+        )
+    }
+}
+
+/// A frame's camera: intrinsics, height above the table and pitch, drawn from `cfg`'s ranges.
+/// With the defaults of a sparse layout the draws are those the generator always made.
+fn draw_camera(rng: &mut Rng, cfg: &TabletopConfig) -> (Camera, f32, f32) {
+    let (fx, distance, pitch) = cfg.camera_ranges();
+    let cam = match fx {
+        Some((lo, hi)) => cfg.camera_with_focal(rng.range(lo, hi)),
+        None => cfg.camera(),
+    };
+    match distance {
+        None => {
+            let cam_h = rng.range(0.4, 0.7);
+            (cam, cam_h, rng.range(pitch.0, pitch.1))
+        }
+        Some((lo, hi)) => {
+            let p = rng.range(pitch.0, pitch.1);
+            // Metres of view width per metre of distance.
+            let per_m = cfg.width as f32 / cam.fx;
+            let (a, b) = (lo.max(0.45 / per_m), hi.min(3.0 / per_m));
+            let (a, b) = if a < b { (a, b) } else { (lo, hi) };
+            let d = rng.range(a, b);
+            (cam, d * p.to_radians().sin(), p)
         }
     }
 }
@@ -170,21 +264,37 @@ pub enum Solid {
         /// Height of its bottom face above the table, metres.
         base: f32,
     },
+    /// Any other solid (open-top, tilted or lying): a [`Shape`] in its own frame, placed by
+    /// the table-coordinate unit vectors of its local axes and its centre.
+    Posed {
+        /// The shape, centred on its local origin, its axis along local z.
+        shape: Shape,
+        /// Centre of the shape's bounding box, table coordinates, metres.
+        center: [f32; 3],
+        /// Local x, y and z axes in table coordinates (orthonormal, right-handed).
+        axes: [[f32; 3]; 3],
+    },
 }
 
 impl Solid {
     /// `[width, length, height]`, metres (a cylinder's footprint is `2r × 2r`).
+    ///
+    /// A [`Solid::Posed`] gives its bounding box in the frame of its heading (the horizontal
+    /// direction of its axis, or of local x when the axis is vertical): length along the
+    /// heading, width across it, height.
     pub fn extent(&self) -> [f32; 3] {
         match *self {
             Solid::Cuboid { size, .. } => size,
             Solid::Cylinder { radius, height, .. } => [2.0 * radius, 2.0 * radius, height],
+            Solid::Posed { shape, axes, .. } => dense::posed_extent(&shape, &axes),
         }
     }
 
-    /// Height of the bottom face above the table, metres.
+    /// Height of the bottom face (the lowest point) above the table, metres.
     pub fn base(&self) -> f32 {
         match *self {
             Solid::Cuboid { base, .. } | Solid::Cylinder { base, .. } => base,
+            Solid::Posed { center, .. } => center[2] - 0.5 * self.extent()[2],
         }
     }
 
@@ -196,6 +306,7 @@ impl Solid {
     fn center(&self) -> [f32; 2] {
         match *self {
             Solid::Cuboid { center, .. } | Solid::Cylinder { center, .. } => center,
+            Solid::Posed { center, .. } => [center[0], center[1]],
         }
     }
 
@@ -204,6 +315,10 @@ impl Solid {
         match *self {
             Solid::Cuboid { size, .. } => 0.5 * (size[0] * size[0] + size[1] * size[1]).sqrt(),
             Solid::Cylinder { radius, .. } => radius,
+            Solid::Posed { .. } => {
+                let e = self.extent();
+                0.5 * (e[0] * e[0] + e[1] * e[1]).sqrt()
+            }
         }
     }
 
@@ -219,6 +334,19 @@ impl Solid {
                 center[0] += da;
                 center[1] += db;
             }
+            Solid::Posed { center, .. } => {
+                center[0] += da;
+                center[1] += db;
+            }
+        }
+        self
+    }
+
+    /// Raise by `dh` metres.
+    fn lifted(mut self, dh: f32) -> Solid {
+        match &mut self {
+            Solid::Cuboid { base, .. } | Solid::Cylinder { base, .. } => *base += dh,
+            Solid::Posed { center, .. } => center[2] += dh,
         }
         self
     }
@@ -232,12 +360,36 @@ impl Solid {
                 *yaw += s.atan2(c);
             }
             Solid::Cylinder { center, .. } => *center = rot(*center),
+            Solid::Posed { center, axes, .. } => {
+                let [a, b] = rot([center[0], center[1]]);
+                *center = [a, b, center[2]];
+                for ax in axes.iter_mut() {
+                    let [x, y] = rot([ax[0], ax[1]]);
+                    *ax = [x, y, ax[2]];
+                }
+            }
         }
         self
     }
 
     /// Distance of table point `p` from the solid's surface (0 on it), metres.
     pub fn surface_distance(&self, p: [f32; 3]) -> f32 {
+        self.signed_distance(p).abs()
+    }
+
+    /// Signed distance of table point `p` from the solid's surface (negative inside; exact
+    /// on the surface, a lower bound on the distance elsewhere for a [`Solid::Posed`] open
+    /// shape), metres.
+    pub fn signed_distance(&self, p: [f32; 3]) -> f32 {
+        if let Solid::Posed {
+            shape,
+            center,
+            axes,
+        } = *self
+        {
+            let q = [0, 1, 2].map(|k| p[k] - center[k]);
+            return shape.signed_distance(axes.map(|a| dot(a, q)));
+        }
         let c = self.centroid();
         let q = [p[0] - c[0], p[1] - c[1], p[2] - c[2]];
         let hz = 0.5 * self.extent()[2];
@@ -246,20 +398,15 @@ impl Solid {
                 let (s, co) = yaw.sin_cos();
                 let lx = co * q[0] + s * q[1];
                 let ly = -s * q[0] + co * q[1];
-                let e = [
-                    lx.abs() - 0.5 * size[0],
-                    ly.abs() - 0.5 * size[1],
-                    q[2].abs() - hz,
-                ];
-                let out = e.iter().map(|v| v.max(0.0).powi(2)).sum::<f32>().sqrt();
-                return (out + e[0].max(e[1]).max(e[2]).min(0.0)).abs();
+                return box_sdf([lx, ly, q[2]], [0.5 * size[0], 0.5 * size[1], hz]);
             }
             Solid::Cylinder { radius, .. } => {
                 ((q[0] * q[0] + q[1] * q[1]).sqrt() - radius, q[2].abs() - hz)
             }
+            Solid::Posed { .. } => unreachable!("handled above"),
         };
         let out = (d0.max(0.0).powi(2) + d1.max(0.0).powi(2)).sqrt();
-        (out + d0.max(d1).min(0.0)).abs()
+        out + d0.max(d1).min(0.0)
     }
 
     /// Nearest entry of the ray `o + t·d` (table coordinates), with the outward normal and
@@ -280,37 +427,20 @@ impl Solid {
                 ];
                 let lo = [c * p[0] + s * p[1], -s * p[0] + c * p[1], p[2]];
                 let ld = [c * d[0] + s * d[1], -s * d[0] + c * d[1], d[2]];
-                let (mut t0, mut t1, mut axis) = (f32::NEG_INFINITY, f32::INFINITY, 0usize);
-                for k in 0..3 {
-                    let half = 0.5 * size[k];
-                    if ld[k].abs() < 1e-12 {
-                        if lo[k].abs() > half {
-                            return None;
-                        }
-                        continue;
-                    }
-                    let (ta, tb) = ((-half - lo[k]) / ld[k], (half - lo[k]) / ld[k]);
-                    let (ta, tb) = (ta.min(tb), ta.max(tb));
-                    if ta > t0 {
-                        t0 = ta;
-                        axis = k;
-                    }
-                    t1 = t1.min(tb);
-                }
-                if t0 > t1 || t0 <= 1e-6 {
-                    return None;
-                }
-                let sign = -ld[axis].signum();
-                let mut ln = [0.0; 3];
-                ln[axis] = sign;
+                let (t0, ln, uv) = box_entry(lo, ld, size)?;
                 let n = [c * ln[0] - s * ln[1], s * ln[0] + c * ln[1], ln[2]];
-                let hit = [0, 1, 2].map(|k| lo[k] + t0 * ld[k]);
-                let uv = match axis {
-                    0 => [hit[1], hit[2]],
-                    1 => [hit[0], hit[2]],
-                    _ => [hit[0], hit[1]],
-                };
                 Some((t0, n, uv))
+            }
+            Solid::Posed {
+                shape,
+                center,
+                axes,
+            } => {
+                let q = [0, 1, 2].map(|k| o[k] - center[k]);
+                let (t, ln, uv) =
+                    shape.intersect(axes.map(|a| dot(a, q)), axes.map(|a| dot(a, d)))?;
+                let n = [0, 1, 2].map(|k| (0..3).map(|j| ln[j] * axes[j][k]).sum::<f32>());
+                Some((t, n, uv))
             }
             Solid::Cylinder {
                 center,
@@ -354,6 +484,47 @@ impl Solid {
     }
 }
 
+/// Signed distance of local point `l` from the surface of the box `[-half, half]`.
+fn box_sdf(l: [f32; 3], half: [f32; 3]) -> f32 {
+    let e = [0, 1, 2].map(|k| l[k].abs() - half[k]);
+    let out = e.iter().map(|v| v.max(0.0).powi(2)).sum::<f32>().sqrt();
+    out + e[0].max(e[1]).max(e[2]).min(0.0)
+}
+
+/// Entry of the ray `lo + t·ld` into the box of sides `size` centred on the origin, with
+/// the outward normal and the face coordinates for texturing.
+fn box_entry(lo: [f32; 3], ld: [f32; 3], size: [f32; 3]) -> Option<(f32, [f32; 3], [f32; 2])> {
+    let (mut t0, mut t1, mut axis) = (f32::NEG_INFINITY, f32::INFINITY, 0usize);
+    for k in 0..3 {
+        let half = 0.5 * size[k];
+        if ld[k].abs() < 1e-12 {
+            if lo[k].abs() > half {
+                return None;
+            }
+            continue;
+        }
+        let (ta, tb) = ((-half - lo[k]) / ld[k], (half - lo[k]) / ld[k]);
+        let (ta, tb) = (ta.min(tb), ta.max(tb));
+        if ta > t0 {
+            t0 = ta;
+            axis = k;
+        }
+        t1 = t1.min(tb);
+    }
+    if t0 > t1 || t0 <= 1e-6 {
+        return None;
+    }
+    let mut ln = [0.0; 3];
+    ln[axis] = -ld[axis].signum();
+    let hit = [0, 1, 2].map(|k| lo[k] + t0 * ld[k]);
+    let uv = match axis {
+        0 => [hit[1], hit[2]],
+        1 => [hit[0], hit[2]],
+        _ => [hit[0], hit[1]],
+    };
+    Some((t0, ln, uv))
+}
+
 /// What an object stands on.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Support {
@@ -372,6 +543,11 @@ pub enum RelationKind {
     Stacked,
     /// Cylinder `b` touches a side face of box `a` along a vertical line.
     CylinderAgainstBox,
+    /// Other side surfaces in contact: `b` placed against `a` (two round objects, or a box
+    /// face against a round object).
+    Touching,
+    /// `b` (a box or a tube) stands on the table tilted 10–30° and rests against `a`.
+    Leaning,
 }
 
 /// A contact between objects `a` and `b` (indices in [`TabletopFrame::objects`]).
@@ -485,7 +661,9 @@ struct Hit {
 }
 
 impl Scene {
-    fn cast(&self, d_cam: [f32; 3]) -> Hit {
+    /// The first surface the ray of camera direction `d_cam` hits. `bounds` are the solids'
+    /// bounding spheres (centre, radius): a ray that misses one skips its solid.
+    fn cast(&self, d_cam: [f32; 3], bounds: &[([f32; 3], f32)]) -> Hit {
         let o = [0.0, 0.0, self.coords.camera_height];
         let d = self.coords.dir(d_cam);
         let mut best = Hit {
@@ -523,7 +701,13 @@ impl Scene {
                 offer(t, Surface::Wall, 0, [0.0, -1.0, 0.0], [t * d[0], h]);
             }
         }
-        for (k, s) in self.solids.iter().enumerate() {
+        let dd = dot(d, d);
+        for (k, (s, (c, r))) in self.solids.iter().zip(bounds).enumerate() {
+            let oc = [c[0] - o[0], c[1] - o[1], c[2] - o[2]];
+            let along = dot(oc, d);
+            if dot(oc, oc) - along * along / dd > r * r {
+                continue;
+            }
             if let Some((t, n, uv)) = s.intersect(o, d) {
                 offer(t, Surface::Object, k, n, uv);
             }
@@ -533,6 +717,14 @@ impl Scene {
 
     fn render(&self, cam: &Camera, w: usize, h: usize) -> Vec<Hit> {
         let mut out = Vec::with_capacity(w * h);
+        let bounds: Vec<([f32; 3], f32)> = self
+            .solids
+            .iter()
+            .map(|s| {
+                let e = s.extent();
+                (s.centroid(), 0.5 * dot(e, e).sqrt() * 1.001 + 1e-3)
+            })
+            .collect();
         for y in 0..h {
             for x in 0..w {
                 let d = [
@@ -540,7 +732,7 @@ impl Scene {
                     (y as f32 - cam.cy) / cam.fy,
                     1.0,
                 ];
-                out.push(self.cast(d));
+                out.push(self.cast(d, &bounds));
             }
         }
         out
@@ -700,6 +892,7 @@ fn group_kinds(rng: &mut Rng, layout: Layout, index: usize) -> Vec<GroupKind> {
         Layout::Touching => GroupKind::Touching,
         Layout::Stacked => GroupKind::Stacked,
         Layout::CylinderAgainstBox => GroupKind::CylinderBox,
+        Layout::Dense => unreachable!("the dense layout places no groups"),
     };
     let n_main = if main == GroupKind::Isolated { 1 } else { 2 };
     let extra = rng.int(0, if n_main == 1 { 4 } else { 2 }) as usize;
@@ -793,20 +986,26 @@ pub fn generate_tabletop(cfg: &TabletopConfig, index: usize) -> TabletopFrame {
     let seed = frame_seed(cfg.seed ^ SEED_SALT, index);
     let mut rng = Rng::new(seed);
     let (w, h) = (cfg.width as usize, cfg.height as usize);
-    let cam = cfg.camera();
 
     // ---- camera and planes
-    let cam_h = rng.range(0.4, 0.7);
-    let pitch = rng.range(30.0, 60.0);
+    let (cam, cam_h, pitch) = draw_camera(&mut rng, cfg);
     let coords = TableCoords::new(cam_h, pitch);
     let edge_row = rng.range(0.12, 0.4) * h as f32;
     let below = (pitch.to_radians() + ((edge_row - cam.cy) / cam.fy).atan()).max(4f32.to_radians());
-    let b_far = (cam_h / below.tan()).min(3.0);
-    let (a0, a1) = if rng.chance(cfg.side_floor_rate) {
+    let mut b_far = (cam_h / below.tan()).min(3.0);
+    let (mut a0, mut a1) = if rng.chance(cfg.side_floor_rate) {
         (-rng.range(0.3, 0.55), rng.range(0.3, 0.55))
     } else {
         (-3.0, 3.0)
     };
+    // The dense layout's patch, with table around it.
+    let patch =
+        (cfg.layout == Layout::Dense).then(|| dense::Patch::new(&cam, cfg.width, cam_h, pitch));
+    if let Some(p) = patch {
+        let margin = p.radius + 0.15;
+        b_far = b_far.max(p.center[1] + margin);
+        (a0, a1) = (a0.min(-margin), a1.max(margin));
+    }
     let floor_h = -rng.range(0.6, 0.8);
     let wall_b = b_far
         + if rng.chance(0.6) {
@@ -825,91 +1024,95 @@ pub fn generate_tabletop(cfg: &TabletopConfig, index: usize) -> TabletopFrame {
     // ---- objects: place groups on the table; redraw until every object shows and every
     // contact shows as touching masks
     let min_area = (80 * w * h / (640 * 480)).max(12);
-    let kinds = group_kinds(&mut rng, cfg.layout, index);
-    let mut placed: Option<(Vec<Entry>, Vec<Relation>, Vec<Hit>)> = None;
-    for _attempt in 0..40 {
-        let mut entries: Vec<Entry> = Vec::new();
-        let mut relations = Vec::new();
-        let mut circles: Vec<([f32; 2], f32)> = Vec::new();
-        for (gi, kind) in kinds.iter().enumerate() {
-            let g = make_group(&mut rng, *kind);
-            let r = group_radius(&g);
-            for _try in 0..30 {
-                let x = rng.range(0.12, 0.88) * w as f32;
-                let y = rng.range(0.35, 0.92) * h as f32;
-                let d = coords.dir([(x - cam.cx) / cam.fx, (y - cam.cy) / cam.fy, 1.0]);
-                if d[2] >= 0.0 {
-                    continue;
+    let (entries, relations, hits) = if let Some(p) = patch {
+        dense::populate(&mut rng, &mut scene, &cam, (w, h), p, min_area)
+    } else {
+        let kinds = group_kinds(&mut rng, cfg.layout, index);
+        let mut placed: Option<(Vec<Entry>, Vec<Relation>, Vec<Hit>)> = None;
+        for _attempt in 0..40 {
+            let mut entries: Vec<Entry> = Vec::new();
+            let mut relations = Vec::new();
+            let mut circles: Vec<([f32; 2], f32)> = Vec::new();
+            for (gi, kind) in kinds.iter().enumerate() {
+                let g = make_group(&mut rng, *kind);
+                let r = group_radius(&g);
+                for _try in 0..30 {
+                    let x = rng.range(0.12, 0.88) * w as f32;
+                    let y = rng.range(0.35, 0.92) * h as f32;
+                    let d = coords.dir([(x - cam.cx) / cam.fx, (y - cam.cy) / cam.fy, 1.0]);
+                    if d[2] >= 0.0 {
+                        continue;
+                    }
+                    let t = -cam_h / d[2];
+                    let (a, b) = (t * d[0], t * d[1]);
+                    let fits = a - r > a0 + 0.02
+                        && a + r < a1 - 0.02
+                        && b - r > 0.1
+                        && b + r < b_far - 0.02
+                        && circles.iter().all(|(c, rc)| {
+                            ((c[0] - a).powi(2) + (c[1] - b).powi(2)).sqrt() > r + rc + 0.02
+                        });
+                    if !fits {
+                        continue;
+                    }
+                    circles.push(([a, b], r));
+                    let first = entries.len();
+                    for (class, s, sup) in &g.solids {
+                        let sup = match sup {
+                            Support::Object(k) => Support::Object(first + k),
+                            Support::Table => Support::Table,
+                        };
+                        entries.push((*class, s.translated(a, b), sup));
+                    }
+                    for (ra, rb, kind) in &g.relations {
+                        relations.push(Relation {
+                            a: first + ra,
+                            b: first + rb,
+                            kind: *kind,
+                        });
+                    }
+                    break;
                 }
-                let t = -cam_h / d[2];
-                let (a, b) = (t * d[0], t * d[1]);
-                let fits = a - r > a0 + 0.02
-                    && a + r < a1 - 0.02
-                    && b - r > 0.1
-                    && b + r < b_far - 0.02
-                    && circles.iter().all(|(c, rc)| {
-                        ((c[0] - a).powi(2) + (c[1] - b).powi(2)).sqrt() > r + rc + 0.02
-                    });
-                if !fits {
-                    continue;
+                if gi == 0 && entries.is_empty() {
+                    break;
                 }
-                circles.push(([a, b], r));
-                let first = entries.len();
-                for (class, s, sup) in &g.solids {
-                    let sup = match sup {
-                        Support::Object(k) => Support::Object(first + k),
-                        Support::Table => Support::Table,
-                    };
-                    entries.push((*class, s.translated(a, b), sup));
+            }
+            if entries.is_empty() {
+                continue;
+            }
+            scene.solids = entries.iter().map(|e| e.1).collect();
+            let hits = scene.render(&cam, w, h);
+            let mask: Vec<u8> = hits.iter().map(instance_value).collect();
+            let mut area = vec![0usize; entries.len()];
+            for v in &mask {
+                if *v >= 2 {
+                    area[(*v - 2) as usize] += 1;
                 }
-                for (ra, rb, kind) in &g.relations {
-                    relations.push(Relation {
-                        a: first + ra,
-                        b: first + rb,
-                        kind: *kind,
-                    });
-                }
+            }
+            let ok = area.iter().all(|a| *a >= min_area)
+                && relations
+                    .iter()
+                    .all(|r| four_adjacent(&mask, w, h, (r.a + 2) as u8, (r.b + 2) as u8));
+            if ok {
+                placed = Some((entries, relations, hits));
                 break;
             }
-            if gi == 0 && entries.is_empty() {
-                break;
-            }
         }
-        if entries.is_empty() {
-            continue;
-        }
-        scene.solids = entries.iter().map(|e| e.1).collect();
-        let hits = scene.render(&cam, w, h);
-        let mask: Vec<u8> = hits.iter().map(instance_value).collect();
-        let mut area = vec![0usize; entries.len()];
-        for v in &mask {
-            if *v >= 2 {
-                area[(*v - 2) as usize] += 1;
-            }
-        }
-        let ok = area.iter().all(|a| *a >= min_area)
-            && relations
-                .iter()
-                .all(|r| four_adjacent(&mask, w, h, (r.a + 2) as u8, (r.b + 2) as u8));
-        if ok {
-            placed = Some((entries, relations, hits));
-            break;
-        }
-    }
-    let (entries, relations, hits) = placed.unwrap_or_else(|| {
-        // Fallback: one small box where the image centre column meets the table low down.
-        let d = coords.dir([0.0, (0.8 * h as f32 - cam.cy) / cam.fy, 1.0]);
-        let t = -cam_h / d[2];
-        let s = Solid::Cuboid {
-            center: [t * d[0], t * d[1]],
-            yaw: 0.3,
-            size: [0.1, 0.1, 0.08],
-            base: 0.0,
-        };
-        scene.solids = vec![s];
-        let hits = scene.render(&cam, w, h);
-        (vec![(SynthClass::Box, s, Support::Table)], Vec::new(), hits)
-    });
+        placed.unwrap_or_else(|| {
+            // Fallback: one small box where the image centre column meets the table low down.
+            let d = coords.dir([0.0, (0.8 * h as f32 - cam.cy) / cam.fy, 1.0]);
+            let t = -cam_h / d[2];
+            let s = Solid::Cuboid {
+                center: [t * d[0], t * d[1]],
+                yaw: 0.3,
+                size: [0.1, 0.1, 0.08],
+                base: 0.0,
+            };
+            scene.solids = vec![s];
+            let hits = scene.render(&cam, w, h);
+            (vec![(SynthClass::Box, s, Support::Table)], Vec::new(), hits)
+        })
+    };
 
     // ---- appearance
     let table_c = rng.color(80.0, 190.0);
@@ -1018,7 +1221,11 @@ pub fn generate_tabletop(cfg: &TabletopConfig, index: usize) -> TabletopFrame {
     let up = coords.up;
     TabletopFrame {
         index,
-        name: format!("table{index:05}"),
+        name: if patch.is_some() {
+            format!("dense{index:05}")
+        } else {
+            format!("table{index:05}")
+        },
         gray: Gray::from_rgb(&rgb),
         rgb,
         depth: Depth::from_metres(w, h, depth),
@@ -1302,6 +1509,202 @@ mod tests {
                 }
             }
         }
+    }
+
+    fn dense(seed: u64) -> TabletopConfig {
+        TabletopConfig {
+            width: 320,
+            height: 240,
+            seed,
+            layout: Layout::Dense,
+            noise: false,
+            ..Default::default()
+        }
+    }
+
+    /// Dense frames of a few seeds (small images: the ray casting is the test's cost).
+    fn dense_frames() -> Vec<TabletopFrame> {
+        (0..3)
+            .flat_map(|seed| (0..2).map(move |i| generate_tabletop(&dense(seed), i)))
+            .collect()
+    }
+
+    #[test]
+    fn dense_frames_are_deterministic_with_10_to_25_objects_and_drawn_cameras() {
+        let frames = dense_frames();
+        assert_eq!(frames[1], generate_tabletop(&dense(0), 1));
+        assert_ne!(frames[0].mask, frames[1].mask);
+        assert_ne!(frames[0].mask, frames[2].mask, "another seed");
+        let mut classes = std::collections::BTreeSet::new();
+        let mut kinds = std::collections::BTreeSet::new();
+        for f in &frames {
+            let n = f.objects.len();
+            assert!((10..=25).contains(&n), "{}: {n} objects", f.name);
+            // fx = fy drawn in 260–1050 px at 640 px (here scaled by 1/2).
+            let fx = 2.0 * f.camera.fx;
+            assert!((260.0..=1050.0).contains(&fx), "fx {fx}");
+            assert!((f.camera.fx - f.camera.fy).abs() < 1e-4);
+            let pitch = f.coords.pitch_deg;
+            assert!((20.0..=80.0).contains(&pitch), "pitch {pitch}");
+            let distance = f.coords.camera_height / pitch.to_radians().sin();
+            assert!((0.4..=2.0).contains(&distance), "distance {distance}");
+            classes.extend(f.objects.iter().map(|o| o.class.name()));
+            kinds.extend(f.relations.iter().map(|r| format!("{:?}", r.kind)));
+            for r in &f.relations {
+                assert!(r.a < n && r.b < n && r.a != r.b);
+            }
+        }
+        assert_eq!(classes.len(), 7, "every shipped class: {classes:?}");
+        for k in ["Stacked", "Leaning", "CylinderAgainstBox", "Touching"] {
+            assert!(kinds.contains(k), "{k} in {kinds:?}");
+        }
+    }
+
+    #[test]
+    fn dense_masks_are_disjoint_match_the_annotations_and_lie_on_their_solids() {
+        for f in dense_frames() {
+            let w = f.depth.width;
+            let min_area = (80 * w * f.depth.height / (640 * 480)).max(12) as u32;
+            let m = f.mask.as_raw();
+            for (k, o) in f.objects.iter().enumerate() {
+                assert_eq!(o.mask_value as usize, k + 2);
+                let px: Vec<usize> = (0..m.len()).filter(|i| m[*i] == o.mask_value).collect();
+                assert_eq!(px.len() as u32, o.area);
+                assert!(o.area >= min_area, "{} object {k}: {}", f.name, o.area);
+                let xs = px.iter().map(|i| (i % w) as f32);
+                let ys = px.iter().map(|i| (i / w) as f32);
+                let bb = BBox::new(
+                    xs.clone().fold(f32::MAX, f32::min),
+                    ys.clone().fold(f32::MAX, f32::min),
+                    xs.fold(0.0, f32::max) + 1.0,
+                    ys.fold(0.0, f32::max) + 1.0,
+                );
+                assert_eq!(o.bbox, bb);
+                // The 3D ground truth: centroid in the camera frame, height of the top.
+                assert_eq!(o.centroid_m, f.coords.to_camera(o.solid.centroid()));
+                assert!((o.top_height_m - o.solid.top()).abs() < 1e-6);
+                assert!(o.solid.base() > -1e-5);
+                if let Support::Object(s) = o.support {
+                    let lower = &f.objects[s];
+                    assert!((o.solid.base() - lower.top_height_m).abs() < 1e-5);
+                }
+                for i in px {
+                    let q = f.coords.to_table(point(&f, i));
+                    let d = o.solid.surface_distance(q);
+                    let z = f.depth.data[i];
+                    assert!(d < 1e-5 + 2e-5 * z, "{} px {i}: {d} off its solid", f.name);
+                }
+            }
+            let total: u32 = f.objects.iter().map(|o| o.area).sum();
+            assert_eq!(total as usize, m.iter().filter(|v| **v != 0).count());
+        }
+    }
+
+    #[test]
+    fn dense_solids_do_not_interpenetrate_and_leaners_tilt_10_to_30_degrees() {
+        let mut rng = Rng::new(7);
+        for f in dense_frames() {
+            for (k, o) in f.objects.iter().enumerate() {
+                // Points inside its material (at least 0.5 mm deep) are outside every other.
+                let c = o.solid.centroid();
+                let e = o.solid.extent();
+                let r = 0.5 * dot(e, e).sqrt();
+                let mut inside = 0;
+                for _ in 0..4000 {
+                    let p = [0, 1, 2].map(|j| c[j] + rng.range(-r, r));
+                    if o.solid.signed_distance(p) > -5e-4 {
+                        continue;
+                    }
+                    inside += 1;
+                    for (j, other) in f.objects.iter().enumerate() {
+                        let d = other.solid.signed_distance(p);
+                        assert!(j == k || d > 0.0, "{}: {k} inside {j} ({d})", f.name);
+                    }
+                    assert!(p[2] > 0.0, "below the table");
+                }
+                assert!(inside > 0, "{}: no point inside {k}", f.name);
+            }
+            for rel in f
+                .relations
+                .iter()
+                .filter(|r| r.kind == RelationKind::Leaning)
+            {
+                let Solid::Posed { axes, .. } = f.objects[rel.b].solid else {
+                    panic!("a leaner is posed");
+                };
+                let tilt = axes[2][2].acos().to_degrees();
+                assert!((10.0 - 1e-3..=30.0 + 1e-3).contains(&tilt), "tilt {tilt}");
+                assert_eq!(f.objects[rel.b].support, Support::Table);
+                assert!(f.objects[rel.b].solid.base().abs() < 1e-5);
+            }
+        }
+    }
+
+    #[test]
+    fn open_shapes_are_hollow_and_exact() {
+        // A cup seen from straight above: the ray through the opening reaches the inner
+        // bottom, one through the rim stops at the rim.
+        let cup = Shape::Cup {
+            radius: 0.05,
+            height: 0.1,
+            wall: 0.004,
+        };
+        let down = [0.0, 0.0, -1.0];
+        let (t, n, _) = cup.intersect([0.0, 0.0, 1.0], down).unwrap();
+        assert!((t - (1.0 - (-0.05 + 0.004))).abs() < 1e-6 && n[2] > 0.99);
+        let (t, _, _) = cup.intersect([0.048, 0.0, 1.0], down).unwrap();
+        assert!((t - 0.95).abs() < 1e-6);
+        // From the side: the outer wall, then (through the opening at a grazing angle) not
+        // the cavity.
+        let (t, n, _) = cup.intersect([-1.0, 0.0, 0.0], [1.0, 0.0, 0.0]).unwrap();
+        assert!((t - 0.95).abs() < 1e-6 && n[0] < -0.99);
+        assert!(cup.intersect([-1.0, 0.0, 0.06], [1.0, 0.0, 0.0]).is_none());
+        // A bowl: the hit points lie on its surface, whatever the ray.
+        let bowl = Shape::Bowl {
+            bottom: 0.04,
+            top: 0.09,
+            height: 0.07,
+            wall: 0.004,
+        };
+        let mut rng = Rng::new(3);
+        let mut hits = 0;
+        for _ in 0..2000 {
+            let o = [rng.range(-0.5, 0.5), rng.range(-0.5, 0.5), 0.6];
+            let tgt = [
+                rng.range(-0.1, 0.1),
+                rng.range(-0.1, 0.1),
+                rng.range(-0.04, 0.04),
+            ];
+            let d = [0, 1, 2].map(|k| tgt[k] - o[k]);
+            if let Some((t, _, _)) = bowl.intersect(o, d) {
+                let p = [0, 1, 2].map(|k| o[k] + t * d[k]);
+                assert!(bowl.signed_distance(p).abs() < 2e-6, "{p:?}");
+                hits += 1;
+            }
+        }
+        assert!(hits > 500);
+    }
+
+    #[test]
+    fn sparse_layouts_draw_the_camera_as_before_unless_told() {
+        let cfg = TabletopConfig::default();
+        let f = generate_tabletop(&cfg, 3);
+        assert_eq!(f.camera, cfg.camera());
+        assert!((0.4..=0.7).contains(&f.coords.camera_height));
+        let wide = TabletopConfig {
+            width: 160,
+            height: 120,
+            fx_range: Some((300.0, 310.0)),
+            distance_range: Some((1.0, 1.2)),
+            pitch_range: Some((40.0, 41.0)),
+            ..cfg
+        };
+        let f = generate_tabletop(&wide, 3);
+        assert!((75.0..=77.5).contains(&f.camera.fx), "{}", f.camera.fx);
+        let pitch = f.coords.pitch_deg;
+        assert!((40.0..=41.0).contains(&pitch));
+        let distance = f.coords.camera_height / pitch.to_radians().sin();
+        assert!((1.0..=1.2).contains(&distance));
     }
 
     #[test]

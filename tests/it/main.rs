@@ -16,6 +16,7 @@ mod scene;
 mod server;
 mod shape;
 mod size_prior;
+mod synth_dense;
 mod teach;
 
 #[global_allocator]

@@ -337,6 +337,7 @@ fn footprint_m(o: &depthprior::synth::tabletop::TabletopObject) -> f32 {
     match o.solid {
         Solid::Cuboid { size, .. } => size[0].max(size[1]),
         Solid::Cylinder { radius, .. } => 2.0 * radius,
+        Solid::Posed { .. } => o.extent_m[0].max(o.extent_m[1]),
     }
 }
 

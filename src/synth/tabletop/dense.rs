@@ -1,0 +1,1068 @@
+//! The dense clutter layout ([`super::Layout::Dense`]) and the solids it needs beyond the
+//! upright cuboids and cylinders: open-top cylinders (mug, pot), open truncated cones (bowl)
+//! and tilted or lying solids, each a [`Shape`] posed by a rotation ([`super::Solid::Posed`]).
+//!
+//! # Ray intersection
+//! Every shape is a convex solid `A`, or a convex solid minus a convex cavity `A − B` (`B`
+//! open through `A`'s top). The convex pieces are boxes and frusta of the local z axis (a
+//! cylinder is a frustum with equal radii); a ray meets each in one interval, found in closed
+//! form (slabs; the quadratic of the cone), so the entry into `A − B` is exact: `A`'s entry if
+//! it is not inside `B`, else `B`'s exit if that comes before `A`'s exit.
+//!
+//! # Placement
+//! A frame draws 10–25 objects ([`MIN_OBJECTS`], [`MAX_OBJECTS`]) on a round table patch
+//! around the point where the optical axis meets the table (radius half the view width there,
+//! 0.2–0.6 m). Each object is placed free on the patch, against an object standing on the
+//! table (faces, or a round side, in contact), on a box's top face, or leaning on an object
+//! standing on the table. A placement is kept only if it stays on the table and the patch, in
+//! front of the camera with its centre in the image, and apart from every placed object (the
+//! object it leans on excepted, which its construction keeps it apart from: the leaner's near
+//! face passes through the supporter's top edge, or its top edge touches the supporter's
+//! side); the test is exact for upright pairs (vertical intervals, then circle / rectangle
+//! footprints) and conservative with a tilted or lying solid (oriented boxes, separating
+//! axes). Objects whose visible area ends below the minimum, and what stands or leans on
+//! them, are removed; a frame with fewer than 10 left is redrawn (a bounded number of times,
+//! then the fullest is kept).
+
+use super::{dot, instance_value, Entry, Hit, Relation, RelationKind, Scene, Solid, Support};
+use crate::geometry::Camera;
+use crate::synth::{Rng, SynthClass};
+
+/// The dense layout's default focal length range, pixels at 640 px width.
+pub const FX_RANGE: (f32, f32) = (260.0, 1050.0);
+/// The dense layout's default camera distance range (optical axis to the table), metres.
+pub const DISTANCE_RANGE: (f32, f32) = (0.4, 2.0);
+/// The dense layout's default pitch range, degrees below the horizontal.
+pub const PITCH_RANGE: (f32, f32) = (20.0, 80.0);
+/// Fewest objects of a dense frame (unless every redraw fell short).
+pub const MIN_OBJECTS: usize = 10;
+/// Most objects of a dense frame.
+pub const MAX_OBJECTS: usize = 25;
+
+/// Contact tolerance of the placement tests, metres: solids may touch, not interpenetrate.
+const EPS: f32 = 1e-4;
+
+/// A shape in its own frame: centred on the origin, its axis along local z. Sizes in metres.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Shape {
+    /// A cuboid: sides along local x, y, z.
+    Cuboid {
+        /// `[x, y, z]` sides.
+        size: [f32; 3],
+    },
+    /// A closed cylinder.
+    Cylinder {
+        /// Radius.
+        radius: f32,
+        /// Length along the axis.
+        height: f32,
+    },
+    /// An open-top cylinder (mug, pot): a side wall and a bottom `wall` thick.
+    Cup {
+        /// Outer radius.
+        radius: f32,
+        /// Outer height.
+        height: f32,
+        /// Wall and bottom thickness.
+        wall: f32,
+    },
+    /// An open-top truncated cone widening upwards (bowl): a side wall `wall` thick
+    /// (horizontally) and a bottom `wall` thick.
+    Bowl {
+        /// Outer radius at the bottom.
+        bottom: f32,
+        /// Outer radius at the rim.
+        top: f32,
+        /// Outer height.
+        height: f32,
+        /// Wall and bottom thickness.
+        wall: f32,
+    },
+}
+
+/// A solid frustum of the local z axis: radius `r0` at `z0`, `r1` at `z1`, linear between.
+#[derive(Clone, Copy, Debug)]
+struct Frustum {
+    z0: f64,
+    z1: f64,
+    r0: f64,
+    r1: f64,
+}
+
+/// Where a ray is inside a convex piece: entry and exit parameters with outward normals.
+#[derive(Clone, Copy, Debug)]
+struct Span {
+    t0: f64,
+    n0: [f64; 3],
+    t1: f64,
+    n1: [f64; 3],
+}
+
+impl Frustum {
+    fn slope(&self) -> f64 {
+        (self.r1 - self.r0) / (self.z1 - self.z0)
+    }
+
+    fn radius_at(&self, z: f64) -> f64 {
+        self.r0 + self.slope() * (z - self.z0)
+    }
+
+    /// Outward normal of the lateral surface at `p`.
+    fn side_normal(&self, p: [f64; 3]) -> [f64; 3] {
+        let rho = (p[0] * p[0] + p[1] * p[1]).sqrt().max(1e-12);
+        let n = [p[0] / rho, p[1] / rho, -self.slope()];
+        let l = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]).sqrt();
+        n.map(|c| c / l)
+    }
+
+    /// The ray `o + t·d` inside the frustum, if it meets it.
+    fn span(&self, o: [f64; 3], d: [f64; 3]) -> Option<Span> {
+        let inf = f64::INFINITY;
+        let (s0, n0, s1, n1) = if d[2].abs() < 1e-15 {
+            if o[2] < self.z0 || o[2] > self.z1 {
+                return None;
+            }
+            (-inf, [0.0; 3], inf, [0.0; 3])
+        } else {
+            let (ta, tb) = ((self.z0 - o[2]) / d[2], (self.z1 - o[2]) / d[2]);
+            if ta < tb {
+                (ta, [0.0, 0.0, -1.0], tb, [0.0, 0.0, 1.0])
+            } else {
+                (tb, [0.0, 0.0, 1.0], ta, [0.0, 0.0, -1.0])
+            }
+        };
+        // x² + y² ≤ (c0 + c1·t)² along the ray: a t² + 2 b t + c ≤ 0.
+        let k = self.slope();
+        let (c0, c1) = (self.r0 + k * (o[2] - self.z0), k * d[2]);
+        let a = d[0] * d[0] + d[1] * d[1] - c1 * c1;
+        let b = o[0] * d[0] + o[1] * d[1] - c0 * c1;
+        let c = o[0] * o[0] + o[1] * o[1] - c0 * c0;
+        let mut pieces = [(inf, -inf); 2];
+        if a.abs() < 1e-15 {
+            if b.abs() < 1e-15 {
+                if c <= 0.0 {
+                    pieces[0] = (-inf, inf);
+                }
+            } else {
+                let t = -c / (2.0 * b);
+                pieces[0] = if b > 0.0 { (-inf, t) } else { (t, inf) };
+            }
+        } else {
+            let disc = b * b - a * c;
+            if a > 0.0 {
+                if disc >= 0.0 {
+                    let q = disc.sqrt();
+                    pieces[0] = ((-b - q) / a, (-b + q) / a);
+                }
+            } else if disc < 0.0 {
+                pieces[0] = (-inf, inf);
+            } else {
+                let q = disc.sqrt();
+                pieces = [(-inf, (-b + q) / a), ((-b - q) / a, inf)];
+            }
+        }
+        // Within the slab the radius is positive: the piece on the frustum's nappe.
+        pieces.iter().find_map(|&(l0, l1)| {
+            let (t0, t1) = (l0.max(s0), l1.min(s1));
+            if t0 >= t1 || c0 + c1 * 0.5 * (t0 + t1) < 0.0 {
+                return None;
+            }
+            let at = |t: f64| [0, 1, 2].map(|j| o[j] + t * d[j]);
+            Some(Span {
+                t0,
+                n0: if l0 > s0 {
+                    self.side_normal(at(t0))
+                } else {
+                    n0
+                },
+                t1,
+                n1: if l1 < s1 {
+                    self.side_normal(at(t1))
+                } else {
+                    n1
+                },
+            })
+        })
+    }
+
+    /// Signed distance of local point `p` from the frustum's surface (exact: the distance to
+    /// the nearest of its bottom, side and top edges in the `(ρ, z)` half-plane).
+    fn signed_distance(&self, p: [f64; 3]) -> f64 {
+        let rho = (p[0] * p[0] + p[1] * p[1]).sqrt();
+        let z = p[2];
+        let seg = |a: [f64; 2], b: [f64; 2]| {
+            let (dx, dz) = (b[0] - a[0], b[1] - a[1]);
+            let t = (((rho - a[0]) * dx + (z - a[1]) * dz) / (dx * dx + dz * dz)).clamp(0.0, 1.0);
+            ((rho - a[0] - t * dx).powi(2) + (z - a[1] - t * dz).powi(2)).sqrt()
+        };
+        let (p0, p1) = ([self.r0, self.z0], [self.r1, self.z1]);
+        let dist = seg([0.0, self.z0], p0)
+            .min(seg(p0, p1))
+            .min(seg(p1, [0.0, self.z1]));
+        let inside = z >= self.z0 && z <= self.z1 && rho <= self.radius_at(z);
+        if inside {
+            -dist
+        } else {
+            dist
+        }
+    }
+}
+
+impl Shape {
+    /// Half sizes of its bounding box along local x, y, z.
+    pub fn half(&self) -> [f32; 3] {
+        match *self {
+            Shape::Cuboid { size } => size.map(|s| 0.5 * s),
+            Shape::Cylinder { radius, height } | Shape::Cup { radius, height, .. } => {
+                [radius, radius, 0.5 * height]
+            }
+            Shape::Bowl {
+                bottom,
+                top,
+                height,
+                ..
+            } => {
+                let r = bottom.max(top);
+                [r, r, 0.5 * height]
+            }
+        }
+    }
+
+    /// Whether its footprint, standing upright, is a disc.
+    fn round(&self) -> bool {
+        !matches!(self, Shape::Cuboid { .. })
+    }
+
+    /// The convex solid and the convex cavity taken out of it (round shapes only).
+    fn pieces(&self) -> Option<(Frustum, Option<Frustum>)> {
+        let frustum = |z0: f32, z1: f32, r0: f32, r1: f32| Frustum {
+            z0: z0 as f64,
+            z1: z1 as f64,
+            r0: r0 as f64,
+            r1: r1 as f64,
+        };
+        match *self {
+            Shape::Cuboid { .. } => None,
+            Shape::Cylinder { radius, height } => {
+                let h = 0.5 * height;
+                Some((frustum(-h, h, radius, radius), None))
+            }
+            Shape::Cup {
+                radius,
+                height,
+                wall,
+            } => {
+                let h = 0.5 * height;
+                let inner = radius - wall;
+                Some((
+                    frustum(-h, h, radius, radius),
+                    Some(frustum(-h + wall, h + height, inner, inner)),
+                ))
+            }
+            Shape::Bowl {
+                bottom,
+                top,
+                height,
+                wall,
+            } => {
+                let h = 0.5 * height;
+                let k = (top - bottom) / height;
+                Some((
+                    frustum(-h, h, bottom, top),
+                    // The inner cone, `wall` in from the outer one, carried on above the rim.
+                    Some(frustum(
+                        -h + wall,
+                        h + height,
+                        bottom - wall + k * wall,
+                        top - wall + k * height,
+                    )),
+                ))
+            }
+        }
+    }
+
+    /// Signed distance of local point `l` from the surface (negative inside the material).
+    pub fn signed_distance(&self, l: [f32; 3]) -> f32 {
+        let Some((a, b)) = self.pieces() else {
+            return super::box_sdf(l, self.half());
+        };
+        let p = l.map(|v| v as f64);
+        let sa = a.signed_distance(p);
+        let s = match b {
+            Some(b) => sa.max(-b.signed_distance(p)),
+            None => sa,
+        };
+        s as f32
+    }
+
+    /// Nearest entry of the local ray `o + t·d` into the material: parameter, outward local
+    /// normal and surface coordinates for texturing.
+    pub(super) fn intersect(&self, o: [f32; 3], d: [f32; 3]) -> Option<(f32, [f32; 3], [f32; 2])> {
+        let Some((a, b)) = self.pieces() else {
+            let Shape::Cuboid { size } = *self else {
+                unreachable!("only a cuboid has no frustum")
+            };
+            return super::box_entry(o, d, size);
+        };
+        let (o64, d64) = (o.map(|v| v as f64), d.map(|v| v as f64));
+        let sa = a.span(o64, d64)?;
+        let (t, n) = match b.and_then(|b| b.span(o64, d64)) {
+            Some(sb) if sa.t0 >= sb.t0 && sa.t0 < sb.t1 => {
+                if sb.t1 >= sa.t1 {
+                    return None;
+                }
+                (sb.t1, sb.n1.map(|c| -c))
+            }
+            _ => (sa.t0, sa.n0),
+        };
+        if t <= 1e-6 {
+            return None;
+        }
+        let p = [0, 1, 2].map(|j| o64[j] + t * d64[j]);
+        let uv = if n[2].abs() > 0.99 {
+            [p[0], p[1]]
+        } else {
+            let rho = (p[0] * p[0] + p[1] * p[1]).sqrt();
+            [rho * p[1].atan2(p[0]), p[2] - a.z0]
+        };
+        Some((t as f32, n.map(|c| c as f32), uv.map(|c| c as f32)))
+    }
+}
+
+fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
+    [
+        a[1] * b[2] - a[2] * b[1],
+        a[2] * b[0] - a[0] * b[2],
+        a[0] * b[1] - a[1] * b[0],
+    ]
+}
+
+fn normalised(v: [f32; 3]) -> [f32; 3] {
+    let l = dot(v, v).sqrt();
+    v.map(|c| c / l)
+}
+
+/// The horizontal unit direction a posed solid faces: its axis's, or local x's when the axis
+/// is vertical.
+fn heading(axes: &[[f32; 3]; 3]) -> [f32; 2] {
+    let [x, _, z] = axes;
+    let h = if z[0].hypot(z[1]) > 1e-3 { z } else { x };
+    let l = h[0].hypot(h[1]);
+    [h[0] / l, h[1] / l]
+}
+
+/// Bounding box of a posed shape along its heading, across it and vertically (see
+/// [`Solid::extent`]).
+pub(super) fn posed_extent(shape: &Shape, axes: &[[f32; 3]; 3]) -> [f32; 3] {
+    let half = shape.half();
+    let [hx, hy] = heading(axes);
+    let frame = [[hx, hy, 0.0], [-hy, hx, 0.0], [0.0, 0.0, 1.0]];
+    frame.map(|f| 2.0 * (0..3).map(|j| dot(axes[j], f).abs() * half[j]).sum::<f32>())
+}
+
+/// Local axes of a shape upright and turned by `yaw` about the vertical.
+fn upright_axes(yaw: f32) -> [[f32; 3]; 3] {
+    let (s, c) = yaw.sin_cos();
+    [[c, s, 0.0], [-s, c, 0.0], [0.0, 0.0, 1.0]]
+}
+
+/// A footprint on the table plane.
+#[derive(Clone, Copy, Debug)]
+enum Foot {
+    Circle {
+        c: [f32; 2],
+        r: f32,
+    },
+    /// A rectangle: centre, unit local x, half sides along local x and y.
+    Rect {
+        c: [f32; 2],
+        ex: [f32; 2],
+        half: [f32; 2],
+    },
+}
+
+/// The footprint of an upright solid (`None`: tilted or lying).
+fn foot(s: &Solid) -> Option<Foot> {
+    match *s {
+        Solid::Cuboid {
+            center, yaw, size, ..
+        } => Some(Foot::Rect {
+            c: center,
+            ex: [yaw.cos(), yaw.sin()],
+            half: [0.5 * size[0], 0.5 * size[1]],
+        }),
+        Solid::Cylinder { center, radius, .. } => Some(Foot::Circle {
+            c: center,
+            r: radius,
+        }),
+        Solid::Posed {
+            shape,
+            center,
+            axes,
+        } => (axes[2][2] > 1.0 - 1e-6 && shape.round()).then(|| Foot::Circle {
+            c: [center[0], center[1]],
+            r: shape.half()[0],
+        }),
+    }
+}
+
+/// An oriented box: centre, unit axes, half sides.
+#[derive(Clone, Copy, Debug)]
+struct Obb {
+    c: [f32; 3],
+    axes: [[f32; 3]; 3],
+    half: [f32; 3],
+}
+
+/// The oriented box around a solid; a round footprint's square is turned to `toward`.
+fn obb(s: &Solid, toward: [f32; 2]) -> Obb {
+    if let Solid::Posed {
+        shape,
+        center,
+        axes,
+    } = *s
+    {
+        if foot(s).is_none() {
+            return Obb {
+                c: center,
+                axes,
+                half: shape.half(),
+            };
+        }
+    }
+    let (ex, half) = match foot(s).expect("an upright solid") {
+        Foot::Rect { ex, half, .. } => (ex, half),
+        Foot::Circle { r, .. } => (toward, [r, r]),
+    };
+    let c = s.centroid();
+    Obb {
+        c,
+        axes: upright_axes(ex[1].atan2(ex[0])),
+        half: [half[0], half[1], c[2] - s.base()],
+    }
+}
+
+/// Whether two oriented boxes are apart (at most `EPS` into each other), by separating axes.
+fn obbs_apart(a: &Obb, b: &Obb) -> bool {
+    let t = [0, 1, 2].map(|k| b.c[k] - a.c[k]);
+    let mut axes: Vec<[f32; 3]> = a.axes.iter().chain(&b.axes).copied().collect();
+    for u in &a.axes {
+        for v in &b.axes {
+            axes.push(cross(*u, *v));
+        }
+    }
+    axes.iter().any(|l| {
+        let n = dot(*l, *l);
+        if n < 1e-8 {
+            return false;
+        }
+        let l = l.map(|c| c / n.sqrt());
+        let r = |o: &Obb| {
+            (0..3)
+                .map(|j| o.half[j] * dot(o.axes[j], l).abs())
+                .sum::<f32>()
+        };
+        dot(t, l).abs() - r(a) - r(b) >= -EPS
+    })
+}
+
+fn rect_frame(ex: [f32; 2]) -> [[f32; 2]; 2] {
+    [ex, [-ex[1], ex[0]]]
+}
+
+/// A side of a rectangle footprint of unit local x `ex`, drawn: the local axis it faces along
+/// (0: x, 1: y), its outward unit normal and the unit direction along it.
+fn draw_side(rng: &mut Rng, ex: [f32; 2]) -> (usize, [f32; 2], [f32; 2]) {
+    let side = rng.int(0, 3) as usize;
+    let f = rect_frame(ex);
+    let sign = if side.is_multiple_of(2) { 1.0 } else { -1.0 };
+    (side / 2, f[side / 2].map(|v| sign * v), f[1 - side / 2])
+}
+
+/// Whether two footprints are apart (at most `EPS` into each other).
+fn feet_apart(a: &Foot, b: &Foot) -> bool {
+    let d2 = |p: [f32; 2], q: [f32; 2]| [p[0] - q[0], p[1] - q[1]];
+    let dot2 = |p: [f32; 2], q: [f32; 2]| p[0] * q[0] + p[1] * q[1];
+    match (*a, *b) {
+        (Foot::Circle { c: ca, r: ra }, Foot::Circle { c: cb, r: rb }) => {
+            dot2(d2(ca, cb), d2(ca, cb)).sqrt() >= ra + rb - EPS
+        }
+        (Foot::Circle { c, r }, Foot::Rect { c: rc, ex, half })
+        | (Foot::Rect { c: rc, ex, half }, Foot::Circle { c, r }) => {
+            let q = d2(c, rc);
+            let f = rect_frame(ex);
+            let out = [0, 1].map(|k| (dot2(q, f[k]).abs() - half[k]).max(0.0));
+            out[0].hypot(out[1]) >= r - EPS
+        }
+        (
+            Foot::Rect {
+                c: ca,
+                ex: ea,
+                half: ha,
+            },
+            Foot::Rect {
+                c: cb,
+                ex: eb,
+                half: hb,
+            },
+        ) => {
+            let (fa, fb) = (rect_frame(ea), rect_frame(eb));
+            let t = d2(cb, ca);
+            fa.iter().chain(&fb).any(|l| {
+                let r = |f: &[[f32; 2]; 2], h: [f32; 2]| {
+                    h[0] * dot2(f[0], *l).abs() + h[1] * dot2(f[1], *l).abs()
+                };
+                dot2(t, *l).abs() - r(&fa, ha) - r(&fb, hb) >= -EPS
+            })
+        }
+    }
+}
+
+/// Whether solids `a` and `b` are apart: exact for upright pairs, conservative otherwise.
+pub(super) fn apart(a: &Solid, b: &Solid) -> bool {
+    if a.top().min(b.top()) - a.base().max(b.base()) <= EPS {
+        return true;
+    }
+    match (foot(a), foot(b)) {
+        (Some(fa), Some(fb)) => feet_apart(&fa, &fb),
+        _ => {
+            let toward = |s: &Solid| match *s {
+                Solid::Posed { axes, .. } => {
+                    let [x, y] = heading(&axes);
+                    [-y, x]
+                }
+                _ => [1.0, 0.0],
+            };
+            obbs_apart(&obb(a, toward(b)), &obb(b, toward(a)))
+        }
+    }
+}
+
+/// The corners of a solid's footprint rectangle (a round footprint's bounding square).
+fn foot_corners(s: &Solid) -> [[f32; 2]; 4] {
+    let (c, ex, half) = match foot(s) {
+        Some(Foot::Rect { c, ex, half }) => (c, ex, half),
+        Some(Foot::Circle { c, r }) => (c, [1.0, 0.0], [r, r]),
+        None => {
+            let Solid::Posed { axes, .. } = *s else {
+                unreachable!("cuboids and cylinders have a footprint")
+            };
+            let e = s.extent();
+            (s.center(), heading(&axes), [0.5 * e[0], 0.5 * e[1]])
+        }
+    };
+    let f = rect_frame(ex);
+    [(1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)].map(|(u, v): (f32, f32)| {
+        [0, 1].map(|k| c[k] + u * half[0] * f[0][k] + v * half[1] * f[1][k])
+    })
+}
+
+/// The table patch a dense frame's objects stand on.
+#[derive(Clone, Copy, Debug)]
+pub(super) struct Patch {
+    /// Centre `[a, b]`: where the optical axis meets the table.
+    pub center: [f32; 2],
+    /// Radius, metres.
+    pub radius: f32,
+}
+
+impl Patch {
+    /// The patch of a camera `cam_h` above the table, pitched by `pitch_deg`, `width` pixels wide.
+    pub fn new(cam: &Camera, width: u32, cam_h: f32, pitch_deg: f32) -> Patch {
+        let p = pitch_deg.to_radians();
+        let distance = cam_h / p.sin();
+        Patch {
+            center: [0.0, cam_h / p.tan()],
+            radius: (0.5 * distance * width as f32 / cam.fx).clamp(0.2, 0.6),
+        }
+    }
+}
+
+/// A shipped class's solid, drawn from the class's real size ranges, standing at the table
+/// origin (`upright`: a tube stands rather than lies).
+fn draw_solid(rng: &mut Rng, class: SynthClass, upright: bool) -> Solid {
+    let yaw = rng.range(0.0, std::f32::consts::PI);
+    let posed = |shape: Shape, axes: [[f32; 3]; 3], h: f32| Solid::Posed {
+        shape,
+        center: [0.0, 0.0, h],
+        axes,
+    };
+    let cylinder = |r: f32, h: f32| Solid::Cylinder {
+        center: [0.0, 0.0],
+        radius: r,
+        height: h,
+        base: 0.0,
+    };
+    match class {
+        SynthClass::Box => {
+            let mut s = [0; 3].map(|_| rng.range(0.04, 0.30));
+            s.sort_by(f32::total_cmp);
+            // Standing on its smallest face, or lying on its largest.
+            let size = if rng.chance(0.5) {
+                s
+            } else {
+                [s[2], s[1], s[0]]
+            };
+            Solid::Cuboid {
+                center: [0.0, 0.0],
+                yaw,
+                size,
+                base: 0.0,
+            }
+        }
+        SynthClass::Can => cylinder(0.5 * rng.range(0.055, 0.10), rng.range(0.09, 0.17)),
+        SynthClass::Tin => cylinder(0.5 * rng.range(0.08, 0.20), rng.range(0.03, 0.10)),
+        SynthClass::Tube => {
+            let (r, l) = (0.5 * rng.range(0.025, 0.05), rng.range(0.15, 0.25));
+            if upright || rng.chance(0.4) {
+                cylinder(r, l)
+            } else {
+                // Lying: the axis horizontal along `yaw`.
+                let (s, c) = yaw.sin_cos();
+                let axes = [[0.0, 0.0, 1.0], [s, -c, 0.0], [c, s, 0.0]];
+                posed(
+                    Shape::Cylinder {
+                        radius: r,
+                        height: l,
+                    },
+                    axes,
+                    r,
+                )
+            }
+        }
+        SynthClass::Mug | SynthClass::Pot => {
+            let (d, h, wall) = if class == SynthClass::Mug {
+                (rng.range(0.07, 0.10), rng.range(0.08, 0.12), 0.004)
+            } else {
+                (rng.range(0.14, 0.30), rng.range(0.10, 0.20), 0.003)
+            };
+            let shape = Shape::Cup {
+                radius: 0.5 * d,
+                height: h,
+                wall,
+            };
+            posed(shape, upright_axes(0.0), 0.5 * h)
+        }
+        SynthClass::Bowl => {
+            let d = rng.range(0.11, 0.25);
+            let h = d * rng.range(0.3, 0.6);
+            let shape = Shape::Bowl {
+                bottom: 0.5 * d * rng.range(0.5, 0.7),
+                top: 0.5 * d,
+                height: h,
+                wall: 0.004,
+            };
+            posed(shape, upright_axes(0.0), 0.5 * h)
+        }
+    }
+}
+
+/// The same solid turned to `yaw` about its own vertical axis (a cuboid's yaw is set).
+fn with_yaw(s: Solid, yaw: f32) -> Solid {
+    match s {
+        Solid::Cuboid {
+            center, size, base, ..
+        } => Solid::Cuboid {
+            center,
+            yaw,
+            size,
+            base,
+        },
+        other => other,
+    }
+}
+
+/// A placement: the entry and its relation to a placed object: that object's index, the
+/// kind, and whether the new object is the relation's `a`.
+type Candidate = (Entry, Option<(usize, RelationKind, bool)>);
+
+/// Where the objects of one frame are placed.
+struct Placer<'a> {
+    scene: &'a Scene,
+    cam: &'a Camera,
+    w: f32,
+    h: f32,
+    patch: Patch,
+    entries: Vec<Entry>,
+    relations: Vec<Relation>,
+}
+
+impl Placer<'_> {
+    /// Whether `s` stays on the table and the patch, in front of the camera with its centre
+    /// in the image, below the camera.
+    fn in_view(&self, s: &Solid) -> bool {
+        let coords = &self.scene.coords;
+        let c = s.centroid();
+        let e = s.extent();
+        let pc = coords.to_camera(c);
+        if pc[2] - 0.5 * dot(e, e).sqrt() < 0.1 || s.top() > coords.camera_height - 0.05 {
+            return false;
+        }
+        let u = self.cam.fx * pc[0] / pc[2] + self.cam.cx;
+        let v = self.cam.fy * pc[1] / pc[2] + self.cam.cy;
+        if !(u >= 0.0 && v >= 0.0 && u < self.w && v < self.h) {
+            return false;
+        }
+        let [a0, a1, _, b1] = self.scene.table;
+        let p = self.patch;
+        foot_corners(s)
+            .iter()
+            .all(|q| q[0] > a0 + 0.02 && q[0] < a1 - 0.02 && q[1] < b1 - 0.02)
+            && (c[0] - p.center[0]).hypot(c[1] - p.center[1]) <= p.radius
+    }
+
+    /// Indices of placed objects standing on the table upright, with `pick` true.
+    fn pick(&self, rng: &mut Rng, pick: impl Fn(&Solid) -> bool) -> Option<usize> {
+        let ks: Vec<usize> = (0..self.entries.len())
+            .filter(|k| {
+                let (_, s, sup) = &self.entries[*k];
+                *sup == Support::Table && foot(s).is_some() && pick(s)
+            })
+            .collect();
+        (!ks.is_empty()).then(|| ks[rng.int(0, ks.len() as i32 - 1) as usize])
+    }
+
+    fn random_class(rng: &mut Rng, of: &[SynthClass]) -> SynthClass {
+        of[rng.int(0, of.len() as i32 - 1) as usize]
+    }
+
+    /// Anywhere on the patch.
+    fn free(&self, rng: &mut Rng) -> Candidate {
+        let class = Self::random_class(rng, &SynthClass::SHIPPED);
+        let s = draw_solid(rng, class, false);
+        let r = self.patch.radius * rng.unit().sqrt();
+        let (sn, cs) = rng.range(0.0, std::f32::consts::TAU).sin_cos();
+        let c = self.patch.center;
+        (
+            (
+                class,
+                s.translated(c[0] + r * cs, c[1] + r * sn),
+                Support::Table,
+            ),
+            None,
+        )
+    }
+
+    /// Standing on the table against the side of an object standing there.
+    fn touch(&self, rng: &mut Rng) -> Option<Candidate> {
+        let x = self.pick(rng, |_| true)?;
+        let (x_class, xs, _) = self.entries[x];
+        let class = Self::random_class(rng, &SynthClass::SHIPPED);
+        let n = draw_solid(rng, class, true);
+        let phi = rng.range(0.0, std::f32::consts::TAU);
+        let dir = [phi.cos(), phi.sin()];
+        let (nf, xf) = (foot(&n)?, foot(&xs)?);
+        let box_round = if x_class == SynthClass::Bowl || class == SynthClass::Bowl {
+            RelationKind::Touching
+        } else {
+            RelationKind::CylinderAgainstBox
+        };
+        let (pos, n, kind) = match (xf, nf) {
+            (Foot::Circle { c, r: rx }, Foot::Circle { r, .. }) => (
+                [c[0] + (rx + r) * dir[0], c[1] + (rx + r) * dir[1]],
+                n,
+                RelationKind::Touching,
+            ),
+            (Foot::Circle { c, r: rx }, Foot::Rect { half, .. }) => (
+                [
+                    c[0] + (rx + half[0]) * dir[0],
+                    c[1] + (rx + half[0]) * dir[1],
+                ],
+                with_yaw(n, phi),
+                box_round,
+            ),
+            (Foot::Rect { c, ex, half: hx }, nf) => {
+                // Against one of its faces: local ±x or ±y.
+                let (k, along, across) = draw_side(rng, ex);
+                let (h_along, h_across) = (hx[k], hx[1 - k]);
+                let (n, n_along, n_across, kind) = match nf {
+                    Foot::Circle { r, .. } => (n, r, 0.0, box_round),
+                    Foot::Rect { half, .. } => (
+                        with_yaw(n, ex[1].atan2(ex[0])),
+                        half[k],
+                        half[1 - k],
+                        RelationKind::SideBySide,
+                    ),
+                };
+                let slide = rng.range(-0.6, 0.6) * (h_across + n_across);
+                let off = h_along + n_along;
+                (
+                    [0, 1].map(|k| c[k] + off * along[k] + slide * across[k]),
+                    n,
+                    kind,
+                )
+            }
+        };
+        let c0 = n.centroid();
+        let n = n.translated(pos[0] - c0[0], pos[1] - c0[1]);
+        // The relation's `a` is the box of a box-and-round pair.
+        let new_is_a =
+            kind == RelationKind::CylinderAgainstBox && matches!(foot(&n), Some(Foot::Rect { .. }));
+        Some(((class, n, Support::Table), Some((x, kind, new_is_a))))
+    }
+
+    /// On the top face of a box.
+    fn stack(&self, rng: &mut Rng) -> Option<Candidate> {
+        let boxes: Vec<usize> = (0..self.entries.len())
+            .filter(|k| matches!(self.entries[*k].1, Solid::Cuboid { .. }))
+            .collect();
+        if boxes.is_empty() {
+            return None;
+        }
+        let x = boxes[rng.int(0, boxes.len() as i32 - 1) as usize];
+        let Solid::Cuboid {
+            center, yaw, size, ..
+        } = self.entries[x].1
+        else {
+            unreachable!("picked a cuboid")
+        };
+        let small = [
+            SynthClass::Box,
+            SynthClass::Box,
+            SynthClass::Mug,
+            SynthClass::Can,
+            SynthClass::Tin,
+            SynthClass::Tube,
+        ];
+        let class = Self::random_class(rng, &small);
+        let n = draw_solid(rng, class, false);
+        let n = with_yaw(n, yaw + rng.range(-0.4, 0.4));
+        let f = rect_frame([yaw.cos(), yaw.sin()]);
+        let (u, v) = (
+            rng.range(-0.5, 0.5) * size[0],
+            rng.range(-0.5, 0.5) * size[1],
+        );
+        let c0 = n.centroid();
+        let n = n
+            .translated(
+                center[0] + u * f[0][0] + v * f[1][0] - c0[0],
+                center[1] + u * f[0][1] + v * f[1][1] - c0[1],
+            )
+            .lifted(self.entries[x].1.top());
+        let inside = foot_corners(&n).iter().all(|q| {
+            let d = [q[0] - center[0], q[1] - center[1]];
+            (0..2).all(|k| (d[0] * f[k][0] + d[1] * f[k][1]).abs() <= 0.5 * size[k] + EPS)
+        });
+        inside.then_some((
+            (class, n, Support::Object(x)),
+            Some((x, RelationKind::Stacked, false)),
+        ))
+    }
+
+    /// Tilted 10–30° against an object standing on the table (a box, a cylinder or a cup).
+    fn lean(&self, rng: &mut Rng) -> Option<Candidate> {
+        let s = self.pick(rng, |s| match s {
+            Solid::Posed { shape, .. } => !matches!(shape, Shape::Bowl { .. }),
+            _ => true,
+        })?;
+        let ss = self.entries[s].1;
+        let h_s = ss.top();
+        // `e`: outward horizontal normal of the supporter where the leaner rests; `f0`: that
+        // point of its side at table height.
+        let (e, f0) = match foot(&ss)? {
+            Foot::Circle { c, r } => {
+                let phi = rng.range(0.0, std::f32::consts::TAU);
+                let e = [phi.cos(), phi.sin()];
+                (e, [c[0] + r * e[0], c[1] + r * e[1]])
+            }
+            Foot::Rect { c, ex, half } => {
+                let (k, e, across) = draw_side(rng, ex);
+                let slide = rng.range(-0.4, 0.4) * half[1 - k];
+                let off = half[k];
+                (e, [0, 1].map(|k| c[k] + off * e[k] + slide * across[k]))
+            }
+        };
+        let class = if rng.chance(0.5) {
+            SynthClass::Box
+        } else {
+            SynthClass::Tube
+        };
+        let theta = rng.range(10.0f32, 30.0).to_radians();
+        // Thickness (towards the supporter), width and length along the axis.
+        let (shape, thick, length) = if class == SynthClass::Box {
+            let size = [
+                rng.range(0.04, 0.10),
+                rng.range(0.04, 0.30),
+                rng.range(0.10, 0.30),
+            ];
+            (Shape::Cuboid { size }, size[0], size[2])
+        } else {
+            let (r, l) = (0.5 * rng.range(0.025, 0.05), rng.range(0.15, 0.25));
+            (
+                Shape::Cylinder {
+                    radius: r,
+                    height: l,
+                },
+                2.0 * r,
+                l,
+            )
+        };
+        let (st, ct) = theta.sin_cos();
+        // The near bottom edge (a box's; a tube's lowest rim point) is `back` from the side:
+        // the near face then passes through the supporter's top edge, or, for a short
+        // leaner, its top edge touches the supporter's side.
+        let back = (h_s * st / ct).min(length * st);
+        let toward = [-e[0], -e[1], 0.0];
+        let x_ax = [ct * toward[0], ct * toward[1], -st];
+        let z_ax = [st * toward[0], st * toward[1], ct];
+        let y_ax = cross(z_ax, x_ax);
+        let corner = [f0[0] + back * e[0], f0[1] + back * e[1], 0.0];
+        let center = [0, 1, 2].map(|k| corner[k] - 0.5 * thick * x_ax[k] + 0.5 * length * z_ax[k]);
+        let leaner = Solid::Posed {
+            shape,
+            center,
+            axes: [x_ax, y_ax, normalised(z_ax)],
+        };
+        Some((
+            (class, leaner, Support::Table),
+            Some((s, RelationKind::Leaning, false)),
+        ))
+    }
+
+    /// Try to place one more object; whether it was placed.
+    fn step(&mut self, rng: &mut Rng) -> bool {
+        let action = rng.unit();
+        let cand = if action < 0.3 || self.entries.is_empty() {
+            Some(self.free(rng))
+        } else if action < 0.6 {
+            self.touch(rng)
+        } else if action < 0.8 {
+            self.stack(rng)
+        } else {
+            self.lean(rng)
+        };
+        let Some(((class, solid, support), rel)) = cand else {
+            return false;
+        };
+        let new = self.entries.len();
+        let rel = rel.map(|(x, kind, new_is_a)| {
+            if new_is_a {
+                (new, x, kind)
+            } else {
+                (x, new, kind)
+            }
+        });
+        // A leaner is kept apart from its supporter by construction.
+        let exempt = rel.and_then(|(a, _, kind)| (kind == RelationKind::Leaning).then_some(a));
+        let ok = self.in_view(&solid)
+            && self
+                .entries
+                .iter()
+                .enumerate()
+                .all(|(k, e)| Some(k) == exempt || apart(&e.1, &solid));
+        if ok {
+            self.entries.push((class, solid, support));
+            if let Some((a, b, kind)) = rel {
+                self.relations.push(Relation { a, b, kind });
+            }
+        }
+        ok
+    }
+}
+
+/// Placed objects, their contacts and the rendered hits.
+type Placed = (Vec<Entry>, Vec<Relation>, Vec<Hit>);
+
+/// Remove the objects whose visible area is below `min_area`, with what stands or leans on
+/// them, and re-render if any went. Returns the kept entries, relations and hits.
+fn keep_visible(
+    scene: &mut Scene,
+    cam: &Camera,
+    (w, h): (usize, usize),
+    placed: Placed,
+    min_area: usize,
+) -> Placed {
+    let (entries, relations, hits) = placed;
+    let mut area = vec![0usize; entries.len()];
+    for v in hits.iter().map(instance_value) {
+        if v >= 2 {
+            area[(v - 2) as usize] += 1;
+        }
+    }
+    let mut gone: Vec<bool> = area.iter().map(|a| *a < min_area).collect();
+    loop {
+        let mut changed = false;
+        for (k, e) in entries.iter().enumerate() {
+            let on_dropped = matches!(e.2, Support::Object(s) if gone[s]);
+            let leans_on_dropped = relations
+                .iter()
+                .any(|r| r.b == k && r.kind == RelationKind::Leaning && gone[r.a]);
+            if !gone[k] && (on_dropped || leans_on_dropped) {
+                gone[k] = true;
+                changed = true;
+            }
+        }
+        if !changed {
+            break;
+        }
+    }
+    if !gone.iter().any(|d| *d) {
+        return (entries, relations, hits);
+    }
+    let mut new_index = vec![usize::MAX; entries.len()];
+    let mut kept = Vec::new();
+    for (k, e) in entries.iter().enumerate() {
+        if !gone[k] {
+            new_index[k] = kept.len();
+            let sup = match e.2 {
+                Support::Object(s) => Support::Object(new_index[s]),
+                Support::Table => Support::Table,
+            };
+            kept.push((e.0, e.1, sup));
+        }
+    }
+    let relations = relations
+        .iter()
+        .filter(|r| !gone[r.a] && !gone[r.b])
+        .map(|r| Relation {
+            a: new_index[r.a],
+            b: new_index[r.b],
+            kind: r.kind,
+        })
+        .collect();
+    scene.solids = kept.iter().map(|e| e.1).collect();
+    let hits = scene.render(cam, w, h);
+    (kept, relations, hits)
+}
+
+/// Place a dense frame's objects on `patch`, render them, and keep those visible enough.
+pub(super) fn populate(
+    rng: &mut Rng,
+    scene: &mut Scene,
+    cam: &Camera,
+    (w, h): (usize, usize),
+    patch: Patch,
+    min_area: usize,
+) -> Placed {
+    let mut best: Option<Placed> = None;
+    for _attempt in 0..6 {
+        let n = rng.int(MIN_OBJECTS as i32, MAX_OBJECTS as i32) as usize;
+        let mut p = Placer {
+            scene,
+            cam,
+            w: w as f32,
+            h: h as f32,
+            patch,
+            entries: Vec::new(),
+            relations: Vec::new(),
+        };
+        let mut tries = 0;
+        while p.entries.len() < n && tries < 40 * n {
+            p.step(rng);
+            tries += 1;
+        }
+        let (entries, relations) = (p.entries, p.relations);
+        scene.solids = entries.iter().map(|e| e.1).collect();
+        let hits = scene.render(cam, w, h);
+        let kept = keep_visible(scene, cam, (w, h), (entries, relations, hits), min_area);
+        if kept.0.len() >= MIN_OBJECTS {
+            return kept;
+        }
+        if best.as_ref().is_none_or(|b| kept.0.len() > b.0.len()) {
+            best = Some(kept);
+        }
+    }
+    let best = best.expect("at least one attempt");
+    scene.solids = best.0.iter().map(|e| e.1).collect();
+    best
+}

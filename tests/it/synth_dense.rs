@@ -1,0 +1,103 @@
+//! `depthprior synth --tabletop dense` through the real binary: the dataset it writes reads
+//! back with `Dataset::load` (shipped category ids, intrinsics, masks matching the areas,
+//! 16-bit depth), and `eval --proposals` reports its recall by clutter level.
+
+use std::process::Command;
+
+use depthprior::dataset::Dataset;
+
+#[test]
+fn dense_tabletop_dataset_round_trips_and_reports_clutter_levels() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = |args: &[&str]| {
+        let out = Command::new(env!("CARGO_BIN_EXE_depthprior"))
+            .args(args)
+            .current_dir(tmp.path())
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{args:?}: {}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        String::from_utf8(out.stdout).unwrap()
+    };
+    run(&[
+        "synth",
+        "--tabletop",
+        "dense",
+        "--count",
+        "2",
+        "--seed",
+        "3",
+        "--width",
+        "320",
+        "--height",
+        "240",
+        "--out",
+        "ds",
+    ]);
+    let ds = Dataset::load(tmp.path().join("ds")).unwrap();
+    assert_eq!(ds.images.len(), 2);
+    // The shared taxonomy's ids, as in the shipped data's annotations.json.
+    let ids = "box=1 bowl=3 mug=4 can=5 tin=6 pot=7 tube=8";
+    for (name, id) in ids.split(' ').filter_map(|p| p.split_once('=')) {
+        assert_eq!(ds.category_id(name), Some(id.parse().unwrap()), "{name}");
+    }
+    for rec in &ds.images {
+        let anns = ds.annotations_of(rec.id);
+        assert!((10..=25).contains(&anns.len()), "{} objects", anns.len());
+        let fr = ds.load_frame(rec).unwrap();
+        // fx drawn in 260–1050 px at 640 px width: here half that.
+        assert!(
+            (130.0..=525.0).contains(&fr.camera.fx),
+            "fx {}",
+            fr.camera.fx
+        );
+        assert_eq!((fr.gray.width, fr.gray.height), (320, 240));
+        let depth = fr.depth.expect("depth");
+        let mask = ds.load_mask(rec).unwrap().expect("mask");
+        for an in anns {
+            let v = an.mask_value.unwrap() as u8;
+            let px: Vec<(u32, u32)> = mask
+                .enumerate_pixels()
+                .filter(|p| p.2[0] == v)
+                .map(|p| (p.0, p.1))
+                .collect();
+            assert_eq!(px.len() as f32, an.area);
+            // The depth read back (mm) is near the object's centroid depth: within its size.
+            let c = an.extra["centroid_m"][2].as_f64().unwrap() as f32;
+            let e: f32 = (0..3)
+                .map(|k| an.extra["extent_m"][k].as_f64().unwrap() as f32)
+                .fold(0.0, f32::max);
+            let zs: Vec<f32> = px
+                .iter()
+                .map(|(x, y)| depth.at(*x as usize, *y as usize))
+                .filter(|z| *z > 0.0)
+                .collect();
+            assert!(zs.iter().all(|z| (z - c).abs() <= e + 0.05), "depth vs {c}");
+        }
+    }
+    let out = run(&["eval", "--dataset", "ds", "--proposals"]);
+    assert!(out.contains("by clutter"), "{out}");
+    let rows: Vec<&str> = out
+        .lines()
+        .skip_while(|l| !l.starts_with("by clutter"))
+        .skip(2)
+        .take_while(|l| !l.starts_with("  missed"))
+        .collect();
+    let frames: usize = rows
+        .iter()
+        .map(|l| {
+            l.split_whitespace()
+                .nth(1)
+                .unwrap()
+                .parse::<usize>()
+                .unwrap()
+        })
+        .sum();
+    assert_eq!(frames, 2, "{out}");
+    assert!(rows
+        .iter()
+        .all(|l| ["6-10", "11-15", "16-25"].contains(&l.split_whitespace().next().unwrap())));
+}
