@@ -246,8 +246,9 @@ pub struct EvalArgs {
     pub depthless: bool,
     /// Report the recall of the depth-first stage's segments (best segment box IoU ≥ 0.5 and
     /// ≥ 0.7 per ground-truth box, per class), segments per frame and the stage's time, with
-    /// support planes from RANSAC (never from the dataset's masks). Alone (without --models
-    /// or --folds) it runs only this.
+    /// support planes from RANSAC (never from the dataset's masks), and the same by clutter
+    /// level (frames grouped by their number of ground-truth objects: 1-5, 6-10, 11-15,
+    /// 16-25, >25). Alone (without --models or --folds) it runs only this.
     #[arg(long)]
     pub proposals: bool,
     /// With --proposals: write each frame's segments drawn over its image, and its ground
