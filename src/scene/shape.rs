@@ -43,13 +43,15 @@
 //!
 //! The proportions, normals, curvature, openness and spread do not change when an object is
 //! scaled: they describe the kind of object rather than one instance. The sizes are what a
-//! size prior measures. The points are taken every [`descriptor_step`]-th pixel inside the
-//! segment's box, a step chosen from the focal length and the segment's depth so that the
-//! grid samples its surface about every 3 mm (every second pixel for a Kinect at 0.8 m;
-//! normals from [`super::normals`] on that grid, boxes of 3 × 3): the grid covers the same
-//! part of an object at any distance, with any lens and at any sensor resolution, down to
-//! one pixel per sample. The mask's fill and silhouette are taken on its outline with its
-//! holes closed, so missing depth inside an object does not change its shape.
+//! size prior measures. The points are taken every [`super::grid_step`]-th pixel inside the
+//! segment's box, the scene stage's step, from the focal length (every second one for a
+//! Kinect at 640×480; normals from [`super::normals`] on that grid, boxes of 3 × 3), so that
+//! the grid covers the same part of an object at any sensor resolution and with any lens.
+//! A step that also followed the segment's depth (a fixed spacing in metres) was measured in
+//! session 14 and not kept: no better on mosd-learn, and a coarser camera then reaches its
+//! one-pixel floor where a finer one does not, so resampling a frame changed its
+//! descriptors. The mask's fill and silhouette are taken on its outline with its holes
+//! closed, so missing depth inside an object does not change its shape.
 
 use super::{normals, NormalParams, PointCloud, Segment};
 use crate::geometry::{Camera, Plane};
@@ -147,9 +149,9 @@ pub fn describe(
     }
     let (ox, oy) = seg.mask_origin;
     let mh = seg.mask.len() / seg.mask_width;
-    // The grid step inside the segment's box, pixels: a fixed spacing in metres at the
-    // segment's depth ([`descriptor_step`]).
-    let step = descriptor_step(camera, seg.mean_depth_m);
+    // The grid step inside the segment's box, pixels: the scene stage's, from the focal
+    // length ([`super::grid_step`]).
+    let step = super::grid_step(camera);
     // The box plus a margin of two grid cells, so the normals' boxes see past the border.
     let m = 2 * step;
     let x0 = ox.saturating_sub(m);
@@ -354,33 +356,6 @@ pub fn describe(
         sil.taper,
     ];
     Some(v.map(|x| if x.is_finite() { x } else { 0.0 }))
-}
-
-/// Depth, metres, at which the descriptor's grid step equals the scene stage's
-/// ([`super::grid_step`]): the middle of the 0.5–1.2 m of the Kinect frames the shipped
-/// models were built on.
-pub const DESCRIPTOR_REF_DEPTH_M: f32 = 0.8;
-
-/// The descriptor's pixel step for a segment at mean depth `depth_m`: the grid samples the
-/// surface every `0.8 / 262.5` m ≈ 3 mm ([`DESCRIPTOR_REF_DEPTH_M`] over
-/// [`super::ANALYSIS_FX`]), at least every pixel, so that its normals' 3 × 3 boxes and the
-/// curvature's baseline cover about the same part of an object at any distance and with any
-/// lens: `round(f · 0.8 / (262.5 · z))`, with `f` the mean focal length, at least 1 and at most
-/// 64. 2 at 0.8 m for a Kinect at 640×480 (what the scene stage uses for the whole frame),
-/// 3 at 0.5 m, 1 at 1.2 m and beyond. Until session 14 the step followed the frame's width
-/// alone, so a nearer object or a narrower lens gave finer-grained normals (issue 26).
-pub fn descriptor_step(camera: &Camera, depth_m: f32) -> usize {
-    let f = 0.5 * (camera.fx + camera.fy);
-    let z = if depth_m.is_finite() && depth_m > 0.0 {
-        depth_m
-    } else {
-        DESCRIPTOR_REF_DEPTH_M
-    };
-    let s = f * DESCRIPTOR_REF_DEPTH_M / (super::ANALYSIS_FX * z);
-    if !s.is_finite() {
-        return 1;
-    }
-    (s.round() as usize).clamp(1, 64)
 }
 
 /// `mask` (`w` columns) with its holes closed: every pixel outside it that no path of
@@ -761,24 +736,6 @@ mod tests {
             let mask: Vec<bool> = cells.iter().copied().chain(std::iter::repeat(false)).take(w * h).collect();
             proptest::prop_assert_eq!(close_holes(&mask, w), closed_by_fixpoint(&mask, w));
         }
-    }
-
-    #[test]
-    fn the_descriptor_step_follows_focal_length_and_depth() {
-        let cam = |f: f32| Camera::new(f, f, 320.0, 240.0).unwrap();
-        // A Kinect at 640×480 (fx 525): 2 at 0.8 m, 3 at 0.5 m, 1 at 1.2 m and 2 m.
-        let k = cam(525.0);
-        assert_eq!(
-            [0.5, 0.8, 1.2, 2.0].map(|z| descriptor_step(&k, z)),
-            [3, 2, 1, 1]
-        );
-        // The same spacing with a lens twice as long at twice the distance.
-        assert_eq!(descriptor_step(&cam(1050.0), 1.6), descriptor_step(&k, 0.8));
-        // Bounded for extreme lenses and missing depth.
-        assert_eq!(descriptor_step(&cam(50.0), 0.5), 1);
-        assert_eq!(descriptor_step(&cam(5000.0), 0.3), 51);
-        assert_eq!(descriptor_step(&k, 0.0), 2);
-        assert_eq!(descriptor_step(&k, f32::NAN), 2);
     }
 
     #[test]
