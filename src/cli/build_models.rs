@@ -265,8 +265,12 @@ fn write_shapes(
             "depth_gaps": {
                 "max_px": p.scene.gaps.max_px,
                 "max_step": p.scene.gaps.max_step,
+                "slope_test_beyond": p.scene.gaps.within(p.scene.segments.depth_jump).jump,
                 "at": "the scene stage's analysis resolution (scene::gaps; the descriptor's grid is the same)",
             },
+            "analysis_step": "round(f / 262.5) from the focal length (scene::grid_step), for the scene stage and the descriptor",
+            "max_segments": p.scene.segments.max_segments,
+            "suspect_boxes": "segments on them are no sample",
             "depth_noise": {
                 "copies": p.depth_noise_copies,
                 "sigma": format!("copy i of {}: {} · i · z² m", p.depth_noise_copies, p.depth_noise_k),

@@ -59,9 +59,11 @@ pub struct SegmentParams {
 
 /// The default [`SegmentParams::max_segments`]: 400 hypotheses. Until session 14 the cap was
 /// 15, ranked by pixel count, and it hid a third of the objects of frames with about 15 of
-/// them (issue 26); mosd-learn's frames have 4–19 hypotheses, a 25-object synthetic table
-/// about 60–100 (`eval --proposals`, `docs/accuracy.md`). 400 keeps a frame of noise or of
-/// hundreds of objects bounded (tens of milliseconds of descriptors).
+/// them (issue 26). mosd-learn's frames have 9.2 hypotheses on average and the dense
+/// synthetic table tops of 10–25 objects 38.8, 2.3 per object (`eval --proposals`,
+/// `docs/accuracy.md`), far below it;
+/// `tests/it/scene.rs` checks that 225 blocks on a table are offered and a frame of noise
+/// stays bounded.
 pub const MAX_SEGMENTS: usize = 400;
 
 impl Default for SegmentParams {
