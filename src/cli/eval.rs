@@ -945,6 +945,12 @@ fn proposal_report(
         );
     }
     print_clutter_levels(&rep);
+    let kinds: Vec<String> = rep
+        .misses_by_kind()
+        .iter()
+        .map(|(k, n)| format!("{} {n}", k.name()))
+        .collect();
+    println!("misses by kind: {}", kinds.join(", "));
     for m in &rep.misses {
         let name = ds
             .images
@@ -952,8 +958,15 @@ fn proposal_report(
             .find(|r| r.id == m.frame)
             .map_or("?", |r| r.file_name.as_str());
         println!(
-            "  missed {} {} [{:.0},{:.0},{:.0},{:.0}] best IoU {:.2}",
-            name, m.class, m.bbox.x0, m.bbox.y0, m.bbox.x1, m.bbox.y1, m.best_iou
+            "  missed {} {} [{:.0},{:.0},{:.0},{:.0}] best IoU {:.2} ({})",
+            name,
+            m.class,
+            m.bbox.x0,
+            m.bbox.y0,
+            m.bbox.x1,
+            m.bbox.y1,
+            m.best_iou,
+            m.kind.name()
         );
     }
     Ok(())

@@ -38,6 +38,49 @@ impl ClassRecall {
     }
 }
 
+/// Why a box was missed, from the proposals' boxes alone.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, PartialOrd, Ord)]
+pub enum MissKind {
+    /// A proposal at least twice its size covers at least 80 % of it: the object was merged
+    /// with others (undersegmentation).
+    Merged,
+    /// Its best proposal lies at least 80 % inside it: only pieces of it were offered
+    /// (oversegmentation).
+    Pieces,
+    /// Neither: no proposal covers it (its depth missing, outside the band or the hull, too
+    /// small), or it is both cut and merged.
+    Lost,
+}
+
+impl MissKind {
+    /// Stable name: `merged`, `pieces`, `lost`.
+    pub fn name(self) -> &'static str {
+        match self {
+            MissKind::Merged => "merged",
+            MissKind::Pieces => "pieces",
+            MissKind::Lost => "lost",
+        }
+    }
+
+    /// The kind of a missed box `g`, from every proposal of its frame.
+    pub fn of(g: &BBox, proposals: &[BBox]) -> MissKind {
+        let covers = |p: &BBox| g.intersection(p) / g.area().max(1e-6);
+        if proposals
+            .iter()
+            .any(|p| p.area() >= 2.0 * g.area() && covers(p) >= 0.8)
+        {
+            return MissKind::Merged;
+        }
+        let best = proposals
+            .iter()
+            .max_by(|a, b| a.iou(g).total_cmp(&b.iou(g)));
+        match best {
+            Some(p) if p.intersection(g) >= 0.8 * p.area() && p.area() > 0.0 => MissKind::Pieces,
+            _ => MissKind::Lost,
+        }
+    }
+}
+
 /// A missed box: its frame, class, box and the best IoU any proposal reached.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Miss {
@@ -49,6 +92,8 @@ pub struct Miss {
     pub bbox: BBox,
     /// Best IoU of a proposal.
     pub best_iou: f32,
+    /// Why.
+    pub kind: MissKind,
 }
 
 /// Proposal recall over frames.
@@ -185,6 +230,7 @@ impl ProposalReport {
                     class: g.class.clone(),
                     bbox: g.bbox,
                     best_iou: best,
+                    kind: MissKind::of(&g.bbox, proposals),
                 });
             }
         }
@@ -201,6 +247,15 @@ impl ProposalReport {
             t.iou_sum += c.iou_sum;
         }
         t
+    }
+
+    /// The misses counted by kind, in [`MissKind`] order.
+    pub fn misses_by_kind(&self) -> BTreeMap<MissKind, usize> {
+        let mut m = BTreeMap::new();
+        for x in &self.misses {
+            *m.entry(x.kind).or_insert(0) += 1;
+        }
+        m
     }
 
     /// Mean proposals per frame.
@@ -257,6 +312,36 @@ mod tests {
             (2, 2, 1)
         );
         assert_eq!((counts[1].proposals, counts[1].ms), (0, 4.0));
+    }
+
+    #[test]
+    fn a_miss_is_merged_cut_into_pieces_or_lost() {
+        let g = BBox::new(10.0, 10.0, 20.0, 20.0);
+        // A box four times its size around it.
+        let big = BBox::new(5.0, 5.0, 25.0, 25.0);
+        assert_eq!(MissKind::of(&g, &[big]), MissKind::Merged);
+        // Its left third only.
+        let piece = BBox::new(10.0, 10.0, 13.0, 20.0);
+        assert_eq!(MissKind::of(&g, &[piece]), MissKind::Pieces);
+        // The piece and the merge: merged wins (a better grouping would find it).
+        assert_eq!(MissKind::of(&g, &[piece, big]), MissKind::Merged);
+        // Nothing, or a box elsewhere, or one that covers it half.
+        assert_eq!(MissKind::of(&g, &[]), MissKind::Lost);
+        assert_eq!(
+            MissKind::of(&g, &[BBox::new(40.0, 40.0, 50.0, 50.0)]),
+            MissKind::Lost
+        );
+        assert_eq!(
+            MissKind::of(&g, &[BBox::new(15.0, 0.0, 35.0, 40.0)]),
+            MissKind::Lost
+        );
+        let mut r = ProposalReport::default();
+        r.add_frame(1, &[gt("mug", g, false)], &[big], 1.0);
+        r.add_frame(2, &[gt("mug", g, false)], &[piece], 1.0);
+        r.add_frame(3, &[gt("mug", g, false)], &[big], 1.0);
+        let k = r.misses_by_kind();
+        assert_eq!((k[&MissKind::Merged], k[&MissKind::Pieces]), (2, 1));
+        assert!(!k.contains_key(&MissKind::Lost));
     }
 
     #[test]

@@ -29,6 +29,11 @@ pub struct SegmentParams {
     pub crease_deg: f32,
     /// Offset of the crease test, pixels.
     pub crease_step_px: usize,
+    /// A pixel whose normals one pixel to either side (horizontally or vertically) turn
+    /// *inward* (a valley, where one object meets another or the surface it leans on) by
+    /// more than this angle lies on a concave crease, degrees. The components cut at concave creases only are the
+    /// convex pieces ([`SegmentKind::Convex`]), as LCCP groups patches (Stein et al., 2014).
+    pub concave_deg: f32,
     /// Fewest pixels of a component at 640×480 (scaled with the image area).
     pub min_pixels: usize,
     /// Fewest pixels of a part (a piece between creases) at 640×480.
@@ -77,6 +82,7 @@ impl Default for SegmentParams {
             depth_jump: 0.03,
             crease_deg: 35.0,
             crease_step_px: 3,
+            concave_deg: 20.0,
             min_pixels: 150,
             min_part_pixels: 80,
             max_segments: MAX_SEGMENTS,
@@ -99,17 +105,22 @@ pub enum SegmentKind {
     Part,
     /// The union of two adjacent parts of one component.
     Merge,
+    /// A piece of a component between concave creases only: the pieces are convex, as a
+    /// box with its faces or a cylinder with its top, and meet where one object touches,
+    /// leans on or stands on another.
+    Convex,
     /// One half of a component too large for any class ([`SegmentParams::split_above_m`]).
     Split,
 }
 
 impl SegmentKind {
-    /// Stable name: `component`, `part`, `merge`, `split`.
+    /// Stable name: `component`, `part`, `merge`, `convex`, `split`.
     pub fn name(self) -> &'static str {
         match self {
             SegmentKind::Component => "component",
             SegmentKind::Part => "part",
             SegmentKind::Merge => "merge",
+            SegmentKind::Convex => "convex",
             SegmentKind::Split => "split",
         }
     }
@@ -252,6 +263,38 @@ fn components(
         };
     }
     (label, n)
+}
+
+/// Grow the labels of `label` (`w × h`, [`NONE`] = unlabelled) into the unlabelled pixels
+/// `j` next to a labelled `i` where `may(i, j)`, breadth first.
+fn grow(label: &mut [u32], w: usize, h: usize, may: impl Fn(usize, usize) -> bool) {
+    let mut frontier: Vec<usize> = (0..w * h).filter(|&i| label[i] != NONE).collect();
+    while !frontier.is_empty() {
+        let mut next = Vec::new();
+        for &i in &frontier {
+            let (x, y) = (i % w, i / w);
+            let mut nb = [usize::MAX; 4];
+            if x > 0 {
+                nb[0] = i - 1;
+            }
+            if x + 1 < w {
+                nb[1] = i + 1;
+            }
+            if y > 0 {
+                nb[2] = i - w;
+            }
+            if y + 1 < h {
+                nb[3] = i + w;
+            }
+            for j in nb.into_iter().filter(|&j| j != usize::MAX) {
+                if label[j] == NONE && may(i, j) {
+                    label[j] = label[i];
+                    next.push(j);
+                }
+            }
+        }
+        frontier = next;
+    }
 }
 
 fn angle_deg(a: [f32; 3], b: [f32; 3]) -> f32 {
@@ -449,20 +492,25 @@ pub fn segment(
             ] {
                 near[yy * w + xx] = true;
             }
+            near[i] = true;
         }
         near
     };
     let nrm = normals_where(cloud, &p.normals, &near);
     let s = p.crease_step_px;
-    let crease = |i: usize| -> bool {
+    // The pairs of pixels `s` to either side of pixel `i`, horizontally and vertically.
+    let pairs_of = |i: usize| -> [Option<(usize, usize)>; 2] {
         let (x, y) = (i % w, i / w);
-        let pairs = [
+        [
             (x >= s && x + s < w).then(|| (i - s, i + s)),
             (y >= s && y + s < h).then(|| (i - s * w, i + s * w)),
-        ];
-        // Where a normal is missing (near a silhouette or a hole) the test cannot say: the
-        // pixel is left out of the parts and rejoins them by growth, so that a crease line
-        // that fades out near the silhouette does not leak one face into the next.
+        ]
+    };
+    // Where a normal is missing (near a silhouette or a hole) neither test can say: the
+    // pixel is left out of the parts and rejoins them by growth, so that a crease line that
+    // fades out near the silhouette does not leak one face into the next.
+    let crease = |i: usize| -> bool {
+        let pairs = pairs_of(i);
         pairs.iter().any(Option::is_none)
             || pairs
                 .into_iter()
@@ -472,37 +520,42 @@ pub fn segment(
                     _ => true,
                 })
     };
-    let flat: Vec<bool> = (0..n).map(|i| coarse[i] != NONE && !crease(i)).collect();
-    let same_comp = |a: usize, b: usize| coarse[a] == coarse[b] && jump_ok(a, b);
-    let (mut part, _) = components(w, h, &flat, same_comp, min_part);
-    // Grow the parts into the crease pixels of their component, breadth first.
-    let mut frontier: Vec<usize> = (0..n).filter(|&i| part[i] != NONE).collect();
-    while !frontier.is_empty() {
-        let mut next = Vec::new();
-        for &i in &frontier {
-            let (x, y) = (i % w, i / w);
-            let mut nb = [usize::MAX; 4];
-            if x > 0 {
-                nb[0] = i - 1;
-            }
-            if x + 1 < w {
-                nb[1] = i + 1;
-            }
-            if y > 0 {
-                nb[2] = i - w;
-            }
-            if y + 1 < h {
-                nb[3] = i + w;
-            }
-            for j in nb.into_iter().filter(|&j| j != usize::MAX) {
-                if part[j] == NONE && coarse[j] != NONE && same_comp(i, j) {
-                    part[j] = part[i];
-                    next.push(j);
-                }
-            }
+    // A concave crease: the normals either side turn toward each other, (n_a − n_b)·(p_a −
+    // p_b) < 0 with normals toward the camera (LCCP's convexity criterion, on pixels 2
+    // apart rather than between patch centroids, so that it holds on curved surfaces too;
+    // the nearest pairs, since a valley between two touching objects is narrow, and at
+    // the crease test's ±2 pixels 21 % more of the dense synthetic objects were merged).
+    // `Some(true)` where a pair turns inward, `Some(false)` where neither does, `None`
+    // where a normal or a point is missing (or at the image border).
+    let concave = |i: usize| -> Option<bool> {
+        let (x, y) = (i % w, i / w);
+        let pairs = [
+            (x >= 1 && x + 1 < w).then(|| (i - 1, i + 1)),
+            (y >= 1 && y + 1 < h).then(|| (i - w, i + w)),
+        ];
+        let mut any = false;
+        for pair in pairs {
+            let (a, b) = pair?;
+            let (na, nb, pa, pb) = (nrm[a]?, nrm[b]?, cloud.points[a]?, cloud.points[b]?);
+            let turn: f32 = (0..3).map(|k| (na[k] - nb[k]) * (pa[k] - pb[k])).sum();
+            any |= turn < 0.0 && angle_deg(na, nb) > p.concave_deg;
         }
-        frontier = next;
-    }
+        Some(any)
+    };
+    let same_comp = |a: usize, b: usize| coarse[a] == coarse[b] && jump_ok(a, b);
+    let flat: Vec<bool> = (0..n).map(|i| coarse[i] != NONE && !crease(i)).collect();
+    let (mut part, _) = components(w, h, &flat, same_comp, min_part);
+    grow(&mut part, w, h, |i, j| coarse[j] != NONE && same_comp(i, j));
+    let turn: Vec<Option<bool>> = (0..n)
+        .map(|i| if coarse[i] != NONE { concave(i) } else { None })
+        .collect();
+    // Where the test cannot say (a normal missing), the pixel is left out and rejoins by
+    // growth, as for the crease parts.
+    let convex_on: Vec<bool> = turn.iter().map(|&t| t == Some(false)).collect();
+    let (mut convex, n_convex) = components(w, h, &convex_on, same_comp, min_part);
+    grow(&mut convex, w, h, |i, j| {
+        coarse[j] != NONE && same_comp(i, j)
+    });
     // Members of components and parts; adjacency of parts.
     let mut comp_members: Vec<Vec<u32>> = vec![Vec::new(); n_coarse];
     let n_parts = part
@@ -535,6 +588,15 @@ pub fn segment(
     }
     adjacent.sort_unstable();
     adjacent.dedup();
+    let mut convex_members: Vec<Vec<u32>> = vec![Vec::new(); n_convex];
+    let mut convex_comp = vec![NONE; n_convex];
+    for i in 0..n {
+        let l = convex[i];
+        if l != NONE && coarse[i] != NONE {
+            convex_members[l as usize].push(i as u32);
+            convex_comp[l as usize] = coarse[i];
+        }
+    }
     let mut out: Vec<Segment> = Vec::new();
     let comps: Vec<usize> = (0..n_coarse).collect();
     let focal = 0.5 * (cloud.camera.fx + cloud.camera.fy);
@@ -567,6 +629,14 @@ pub fn segment(
     let comps: Vec<usize> = comps[..out.len()].to_vec();
     let mut extra: Vec<(usize, Vec<u32>, SegmentKind)> = Vec::new();
     for c in (0..n_coarse).filter(|&c| !dropped[c]) {
+        let pieces: Vec<usize> = (0..n_convex)
+            .filter(|&l| convex_comp[l] == c as u32 && convex_members[l].len() >= min_px)
+            .collect();
+        if pieces.len() >= 2 {
+            for &l in &pieces {
+                extra.push((c, convex_members[l].clone(), SegmentKind::Convex));
+            }
+        }
         let parts: Vec<usize> = (0..n_parts)
             .filter(|&l| part_comp[l] == c as u32 && !part_members[l].is_empty())
             .collect();

@@ -1196,3 +1196,42 @@ fn extreme_focal_lengths_are_analysed() {
     let cam = |f: f32| Camera::new(f, f, 0.0, 0.0).unwrap();
     assert_eq!((grid_step(&cam(50.0)), grid_step(&cam(5000.0))), (1, 19));
 }
+
+/// Recall at box IoU 0.5 over the objects of `frames` dense synthetic table tops at 320×240
+/// (noise on), with `p`: (found, objects).
+fn dense_recall(frames: usize, p: &SceneParams) -> (usize, usize) {
+    let cfg = config(Layout::Dense, 7);
+    let (mut found, mut n) = (0, 0);
+    for i in 0..frames {
+        let f = generate_tabletop(&cfg, i);
+        let g = SceneGeometry::analyse(Some(&f.depth), &f.camera, None, p);
+        assert_invariants(&g, f.depth.width, f.depth.height, p);
+        for o in f.objects.iter().filter(|o| o.area >= MIN_AREA) {
+            n += 1;
+            found += (best_iou(&g, &o.bbox).0 >= 0.5) as usize;
+        }
+    }
+    (found, n)
+}
+
+/// Issue 26 item 2: touching, leaning and stacked objects are one component, since depth is
+/// continuous where they meet, but they meet in a valley: the convex pieces, cut at concave
+/// creases only (LCCP's criterion on pixels 2 apart), separate them, where the crease parts
+/// (cut at every crease, so faces) and their pairwise merges did not. On 16 dense frames at
+/// 320×240 the convex pieces must find more objects than the same segmentation without them
+/// (the concave threshold at 180°, never reached), and at least 75 % of all.
+///
+/// Measured (2026-12-23): 220 of 253 objects with the pieces, 209 without. The gain is
+/// larger at 640×480 (`eval --proposals` on `synth --tabletop dense --count 40`: recall
+/// 0.741 without, 0.843 with, `docs/accuracy.md`), where the objects span more pixels.
+#[test]
+fn convex_pieces_separate_objects_that_touch() {
+    let on = SceneParams::default();
+    let mut off = SceneParams::default();
+    off.segments.concave_deg = 180.0;
+    let (with, n) = dense_recall(16, &on);
+    let (without, _) = dense_recall(16, &off);
+    println!("dense recall@0.5: {with}/{n} with convex pieces, {without}/{n} without");
+    assert!(with > without, "{with} with, {without} without, of {n}");
+    assert!(4 * with >= 3 * n, "{with} of {n}");
+}

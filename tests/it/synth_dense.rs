@@ -84,7 +84,7 @@ fn dense_tabletop_dataset_round_trips_and_reports_clutter_levels() {
         .lines()
         .skip_while(|l| !l.starts_with("by clutter"))
         .skip(2)
-        .take_while(|l| !l.starts_with("  missed"))
+        .take_while(|l| l.starts_with(|c: char| c.is_ascii_digit()))
         .collect();
     let frames: usize = rows
         .iter()
