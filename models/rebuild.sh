@@ -13,20 +13,27 @@
 #      the PR and reliability figures of docs/accuracy.md -> models/shape_calibration.json;
 #   3. build-models on all 45 frames with those settings, embedding the calibrations (the
 #      boosted cascade into models/optional/, which the server loads only when asked).
+# The shape family also learns from procedural table tops (issue 27): 40 dense frames that
+# `synth --tabletop dense` renders deterministically (seed 0) from the category ranges of
+# src/synth/tabletop/dense.rs, of which 2000 samples join the real ones in steps 2 and 3.
 # Usage: models/rebuild.sh [DATASET]. 9 to 12 min on 2 cores (models/README.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${1:-../shared/data/mosd-learn}
 cargo build --release --quiet
 BIN=${CARGO_TARGET_DIR:-target}/release/depthprior
+PROC=${CARGO_TARGET_DIR:-target}/procedural-dense40
+rm -rf "$PROC"
+"$BIN" synth --tabletop dense --count 40 --seed 0 --out "$PROC"
+EXTRA=(--shape-train-extra "$PROC" --shape-train-extra-max 2000)
 "$BIN" eval --dataset "$DATA" --folds 5 --boost --boost-layout pool-v2 --search windows --depthless \
     --fit-score-calibration models/score_calibration.json \
     --out "${CARGO_TARGET_DIR:-target}/cv_report.json"
-"$BIN" eval --dataset "$DATA" --folds 5 --shape-only --ransac-plane --compare \
+"$BIN" eval --dataset "$DATA" --folds 5 --shape-only --ransac-plane --compare "${EXTRA[@]}" \
     --fit-score-calibration models/shape_calibration.json \
     --out "${CARGO_TARGET_DIR:-target}/cv_shape_report.json" \
     --plot docs/pr_cv5.png --reliability-plot docs/reliability_cv5.png
-"$BIN" build-models --dataset "$DATA" --out models --families chamfer,shape \
+"$BIN" build-models --dataset "$DATA" --out models --families chamfer,shape "${EXTRA[@]}" \
     --score-calibration models/score_calibration.json models/shape_calibration.json
 # The boosted cascade is not loaded by default (docs/speed.md: it was 156 of the 192 ms per
 # frame for 0.002 mAP); it ships beside the others for `--models models models/optional`.

@@ -56,6 +56,15 @@ pub struct BuildModelsArgs {
     /// Boosting rounds of the shape classifier.
     #[arg(long, default_value_t = depthprior::shape::joint::JointParams::default().rounds)]
     pub shape_rounds: usize,
+    /// Also train the shape classifier on every frame of this dataset: the procedural
+    /// table tops that `models/rebuild.sh` renders with `synth --tabletop dense`, so that
+    /// a class is learned from its category's range of sizes and proportions, not only from
+    /// the one or two instances the real frames show (issue 27).
+    #[arg(long)]
+    pub shape_train_extra: Option<PathBuf>,
+    /// With --shape-train-extra: at most this many of its samples, drawn evenly over them.
+    #[arg(long, requires = "shape_train_extra")]
+    pub shape_train_extra_max: Option<usize>,
     /// Per-model score calibrations to embed, from
     /// `eval --folds K --fit-score-calibration FILE` (models absent from them stay raw);
     /// several files are merged, a later file's entry replacing an earlier one's.
@@ -126,7 +135,7 @@ pub fn run(a: BuildModelsArgs) -> Result<(), String> {
         cals_nd.extend(read_calibrations(p, "models_no_depth")?);
     }
     let command = format!(
-        "depthprior build-models --dataset {} --out {} --families {} --views {} --sigma-floor {} --boost-min-boxes {}{} --shape-rounds {}{}{}",
+        "depthprior build-models --dataset {} --out {} --families {} --views {} --sigma-floor {} --boost-min-boxes {}{} --shape-rounds {}{}{}{}",
         a.dataset.display(),
         a.out.display(),
         a.families.join(","),
@@ -141,6 +150,14 @@ pub fn run(a: BuildModelsArgs) -> Result<(), String> {
         },
         a.shape_rounds,
         if a.shape_sized { " --shape-sized" } else { "" },
+        match (&a.shape_train_extra, a.shape_train_extra_max) {
+            (None, _) => String::new(),
+            (Some(d), None) => format!(" --shape-train-extra {}", d.display()),
+            (Some(d), Some(m)) => format!(
+                " --shape-train-extra {} --shape-train-extra-max {m}",
+                d.display()
+            ),
+        },
         if a.score_calibration.is_empty() {
             String::new()
         } else {
@@ -244,7 +261,16 @@ fn write_shapes(
         a.shape_rounds,
         depthprior::shape::train::ShapeTrainParams::default().depth_noise_copies,
     );
-    let samples = super::eval::shape_samples(data, &std::collections::HashMap::new(), ids, &p);
+    let mut samples = super::eval::shape_samples(data, &std::collections::HashMap::new(), ids, &p);
+    let real = samples.len();
+    if let Some(dir) = &a.shape_train_extra {
+        samples.extend(super::eval::extra_shape_samples(
+            dir,
+            a.shape_train_extra_max,
+            &p,
+        )?);
+    }
+    let procedural = samples.len() - real;
     let (models, rep) = train_shape(&samples, &p).map_err(|e| format!("shape: {e}"))?;
     for m in models.iter().filter(|m| classes.contains(&m.class)) {
         let name = format!("{}-shape", m.class);
@@ -253,6 +279,12 @@ fn write_shapes(
             "frames": ids.len(),
             "command": command,
             "segments": rep.samples,
+            "real_segments": real,
+            "procedural": a.shape_train_extra.as_ref().map(|d| json!({
+                "source": d.display().to_string(),
+                "segments": procedural,
+                "max": a.shape_train_extra_max,
+            })),
             "examples": rep.examples,
             "shared_stumps": rep.stumps,
             "distinct_features": rep.features,

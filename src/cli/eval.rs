@@ -141,6 +141,19 @@ pub struct EvalArgs {
     /// (`shape::train::PRIOR_FLOOR`).
     #[arg(long, default_value_t = ShapeTrainParams::default().prior_floor)]
     pub shape_prior_floor: f32,
+    /// Also train the shape classifier of every split on all the frames of this dataset
+    /// (procedural table tops written by `synth --tabletop dense`, say), beside the split's
+    /// own training frames. The test frames are the evaluated dataset's only.
+    #[arg(long)]
+    pub shape_train_extra: Option<PathBuf>,
+    /// With --shape-train-extra: train on that dataset alone, none of the evaluated
+    /// dataset's frames (the "procedural only" protocol of issue 27).
+    #[arg(long, requires = "shape_train_extra")]
+    pub shape_train_extra_only: bool,
+    /// With --shape-train-extra: keep at most this many of its samples per split, drawn
+    /// evenly over them (the real frames' samples all kept), so the real frames still count.
+    #[arg(long, requires = "shape_train_extra")]
+    pub shape_train_extra_max: Option<usize>,
     /// Add Gaussian noise of σ = K·z² metres to every test frame's depth (K in m⁻¹; a
     /// Kinect's axial noise is about 0.003), with `--test-depth-holes` of it dropped: how the
     /// models carry over to a noisier sensor. Training frames are left as they are.
@@ -729,7 +742,14 @@ fn train_shapes(
     p.box_aspect = a.shape_box_aspect;
     p.stage_rounds = a.shape_stage_rounds;
     p.stage_keep = a.shape_stage_keep;
-    let samples = shape_samples(data, planes, train_ids, &p);
+    let mut samples = if a.shape_train_extra_only {
+        Vec::new()
+    } else {
+        shape_samples(data, planes, train_ids, &p)
+    };
+    if let Some(dir) = &a.shape_train_extra {
+        samples.extend(extra_shape_samples(dir, a.shape_train_extra_max, &p)?);
+    }
     let (models, rep) = train_shape(&samples, &p).map_err(|e| format!("training shapes: {e}"))?;
     eprintln!(
         "  shape: {} segments, examples {:?}, {} stumps on {} features, \
@@ -743,6 +763,30 @@ fn train_shapes(
         t.elapsed().as_secs_f64()
     );
     Ok(models)
+}
+
+/// The shape samples of every frame of the dataset in `dir` (`--shape-train-extra`: the
+/// procedural table tops of `synth --tabletop dense`), at most `max` of them drawn evenly
+/// over the list when given, so that the real frames' samples still count.
+pub fn extra_shape_samples(
+    dir: &std::path::Path,
+    max: Option<usize>,
+    p: &ShapeTrainParams,
+) -> Result<Vec<ShapeSample>, String> {
+    let ds = Dataset::load(dir).map_err(|e| format!("--shape-train-extra: {e}"))?;
+    let extra = training_set(&ds).map_err(|e| format!("--shape-train-extra: {e}"))?;
+    let ids: Vec<u64> = extra.frames.iter().map(|f| f.id).collect();
+    let mut more = shape_samples(&extra, &HashMap::new(), &ids, p);
+    if let Some(max) = max {
+        if more.len() > max {
+            let step = more.len() as f64 / max as f64;
+            more = (0..max)
+                .map(|k| more[(k as f64 * step) as usize].clone())
+                .collect();
+        }
+    }
+    eprintln!("  shape: {} samples from {}", more.len(), dir.display());
+    Ok(more)
 }
 
 /// Every training frame's segments, labelled by the frame's non-suspect boxes (segments on

@@ -101,3 +101,72 @@ fn dense_tabletop_dataset_round_trips_and_reports_clutter_levels() {
         .iter()
         .all(|l| ["6-10", "11-15", "16-25"].contains(&l.split_whitespace().next().unwrap())));
 }
+
+/// Issue 27: `eval --shape-train-extra` trains the shape classifier on a procedural dataset
+/// too, and `--shape-train-extra-only` on it alone; `--shape-train-extra-max` caps its
+/// samples; a missing folder is an error that names the flag. Two small dense frames, the
+/// same folder as the evaluated set, so this checks the plumbing, not accuracy.
+#[test]
+fn shape_training_takes_a_procedural_dataset() {
+    let tmp = tempfile::tempdir().unwrap();
+    let bin = env!("CARGO_BIN_EXE_depthprior");
+    let run = |args: &[&str]| {
+        Command::new(bin)
+            .args(args)
+            .current_dir(tmp.path())
+            .output()
+            .unwrap()
+    };
+    let synth = run(&[
+        "synth",
+        "--tabletop",
+        "dense",
+        "--count",
+        "2",
+        "--seed",
+        "5",
+        "--width",
+        "320",
+        "--height",
+        "240",
+        "--out",
+        "ds",
+    ]);
+    assert!(synth.status.success());
+    let eval = |extra: &[&str]| {
+        let mut args = vec![
+            "eval",
+            "--dataset",
+            "ds",
+            "--folds",
+            "2",
+            "--shape-only",
+            "--shape-noise-copies",
+            "0",
+        ];
+        args.extend_from_slice(extra);
+        run(&args)
+    };
+    let only = eval(&[
+        "--shape-train-extra",
+        "ds",
+        "--shape-train-extra-only",
+        "--shape-train-extra-max",
+        "7",
+    ]);
+    let err = String::from_utf8_lossy(&only.stderr);
+    assert!(only.status.success(), "{err}");
+    // Every split: the procedural samples alone, capped at 7.
+    assert_eq!(
+        err.matches("  shape: 7 samples from ds").count(),
+        2,
+        "{err}"
+    );
+    assert!(String::from_utf8_lossy(&only.stdout).contains("mean"));
+    let missing = eval(&["--shape-train-extra", "nowhere"]);
+    let err = String::from_utf8_lossy(&missing.stderr);
+    assert!(!missing.status.success());
+    assert!(err.contains("--shape-train-extra"), "{err}");
+    // `--shape-train-extra-only` alone is refused by the argument parser.
+    assert!(!eval(&["--shape-train-extra-only"]).status.success());
+}
