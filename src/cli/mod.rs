@@ -37,7 +37,8 @@ enum Command {
     /// Rebuild calibrated chamfer models for every class of a dataset.
     BuildModels(build_models::BuildModelsArgs),
     /// Average precision per class on a dataset, optionally cross-validated.
-    Eval(eval::EvalArgs),
+    // Boxed: its many flags make it several times larger than the other variants.
+    Eval(Box<eval::EvalArgs>),
     /// Time the detector on dataset frames, with and without the prior, beside a naive search.
     Bench(bench::BenchArgs),
     /// Write a deterministic synthetic COCO-with-depth dataset.
@@ -62,7 +63,7 @@ pub fn main() -> ExitCode {
         Command::BuildModels(a) => build_models::run(a),
         Command::Calibrate(a) => calibrate::run(a),
         Command::Bench(a) => bench::run(a),
-        Command::Eval(a) => eval::run(a),
+        Command::Eval(a) => eval::run(*a),
         Command::Synth(a) => synth::run(a),
         Command::Serve(a) => serve::run(a),
         Command::Train(a) => train::run(a),

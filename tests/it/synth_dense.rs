@@ -2,19 +2,52 @@
 //! back with `Dataset::load` (shipped category ids, intrinsics, masks matching the areas,
 //! 16-bit depth), and `eval --proposals` reports its recall by clutter level.
 
-use std::process::Command;
+use std::path::Path;
+use std::process::{Command, Output};
 
 use depthprior::dataset::Dataset;
+
+/// The binary run with `args` in `dir`.
+fn depthprior(dir: &Path, args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_depthprior"))
+        .args(args)
+        .current_dir(dir)
+        .output()
+        .unwrap()
+}
+
+/// `synth --tabletop dense --count 2 --seed SEED` at 320×240 into `dir/ds`.
+fn two_dense_frames(dir: &Path, seed: &str) {
+    let out = depthprior(
+        dir,
+        &[
+            "synth",
+            "--tabletop",
+            "dense",
+            "--count",
+            "2",
+            "--seed",
+            seed,
+            "--width",
+            "320",
+            "--height",
+            "240",
+            "--out",
+            "ds",
+        ],
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
 
 #[test]
 fn dense_tabletop_dataset_round_trips_and_reports_clutter_levels() {
     let tmp = tempfile::tempdir().unwrap();
     let run = |args: &[&str]| {
-        let out = Command::new(env!("CARGO_BIN_EXE_depthprior"))
-            .args(args)
-            .current_dir(tmp.path())
-            .output()
-            .unwrap();
+        let out = depthprior(tmp.path(), args);
         assert!(
             out.status.success(),
             "{args:?}: {}",
@@ -22,21 +55,7 @@ fn dense_tabletop_dataset_round_trips_and_reports_clutter_levels() {
         );
         String::from_utf8(out.stdout).unwrap()
     };
-    run(&[
-        "synth",
-        "--tabletop",
-        "dense",
-        "--count",
-        "2",
-        "--seed",
-        "3",
-        "--width",
-        "320",
-        "--height",
-        "240",
-        "--out",
-        "ds",
-    ]);
+    two_dense_frames(tmp.path(), "3");
     let ds = Dataset::load(tmp.path().join("ds")).unwrap();
     assert_eq!(ds.images.len(), 2);
     // The shared taxonomy's ids, as in the shipped data's annotations.json.
@@ -109,30 +128,8 @@ fn dense_tabletop_dataset_round_trips_and_reports_clutter_levels() {
 #[test]
 fn shape_training_takes_a_procedural_dataset() {
     let tmp = tempfile::tempdir().unwrap();
-    let bin = env!("CARGO_BIN_EXE_depthprior");
-    let run = |args: &[&str]| {
-        Command::new(bin)
-            .args(args)
-            .current_dir(tmp.path())
-            .output()
-            .unwrap()
-    };
-    let synth = run(&[
-        "synth",
-        "--tabletop",
-        "dense",
-        "--count",
-        "2",
-        "--seed",
-        "5",
-        "--width",
-        "320",
-        "--height",
-        "240",
-        "--out",
-        "ds",
-    ]);
-    assert!(synth.status.success());
+    two_dense_frames(tmp.path(), "5");
+    let run = |args: &[&str]| depthprior(tmp.path(), args);
     let eval = |extra: &[&str]| {
         let mut args = vec![
             "eval",
