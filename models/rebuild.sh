@@ -15,7 +15,7 @@
 #      boosted cascade into models/optional/, which the server loads only when asked).
 # The shape family also learns from procedural table tops (issue 27): 40 dense frames that
 # `synth --tabletop dense` renders deterministically (seed 0) from the category ranges of
-# src/synth/tabletop/dense.rs, of which 2000 samples join the real ones in steps 2 and 3.
+# src/synth/tabletop/dense.rs, of which 1000 samples join the real ones in steps 2 and 3.
 # Usage: models/rebuild.sh [DATASET]. 9 to 12 min on 2 cores (models/README.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -25,7 +25,7 @@ BIN=${CARGO_TARGET_DIR:-target}/release/depthprior
 PROC=${CARGO_TARGET_DIR:-target}/procedural-dense40
 rm -rf "$PROC"
 "$BIN" synth --tabletop dense --count 40 --seed 0 --out "$PROC"
-EXTRA=(--shape-train-extra "$PROC" --shape-train-extra-max 2000)
+EXTRA=(--shape-train-extra "$PROC" --shape-train-extra-max 1000)
 "$BIN" eval --dataset "$DATA" --folds 5 --boost --boost-layout pool-v2 --search windows --depthless \
     --fit-score-calibration models/score_calibration.json \
     --out "${CARGO_TARGET_DIR:-target}/cv_report.json"

@@ -207,6 +207,23 @@ mod tests {
         }
     }
 
+    /// Issue 27's bad input on the command line: a size prior of 0 or of 100 m, an inverted
+    /// range; each message names the argument and the limit.
+    #[test]
+    fn size_priors_of_zero_or_a_hundred_metres_are_refused() {
+        let (class, p) = parse_size_prior("mug=0.08..0.14").unwrap();
+        assert_eq!(class, "mug");
+        assert!((p.mu_m - 0.11).abs() < 1e-6 && (p.sigma_m - 0.015).abs() < 1e-6);
+        for bad in ["mug=0,0.02", "mug=100,1", "mug=0.1..100", "mug=0.2..0.1"] {
+            let e = parse_size_prior(bad).unwrap_err();
+            assert!(e.contains(bad), "{bad}: {e}");
+            assert!(
+                e.contains("(0, 10] metres") || e.contains("MIN must be below MAX"),
+                "{e}"
+            );
+        }
+    }
+
     #[test]
     fn no_options_are_the_detector_defaults() {
         let a = parse(&["--image", "frame.png"]).unwrap();

@@ -177,6 +177,15 @@ async fn the_server_takes_size_prior_as_json_or_form_text_and_names_bad_fields()
             format!("{{\"{class}\": {{\"mean_m\": 1e9, \"sd_m\": 1}}}}"),
             format!("size_prior.{class}.mean_m"),
         ),
+        // Issue 27's bad input: a size prior of 0 and one of 100 m.
+        (
+            format!("{{\"{class}\": {{\"mean_m\": 0, \"sd_m\": 0.02}}}}"),
+            format!("size_prior.{class}.mean_m"),
+        ),
+        (
+            format!("{{\"{class}\": {{\"min_m\": 0.1, \"max_m\": 100}}}}"),
+            format!("size_prior.{class}.max_m"),
+        ),
         (
             "{\"no-such-class\": {\"mean_m\": 0.1, \"sd_m\": 0.02}}".to_string(),
             "size_prior.no-such-class".to_string(),

@@ -167,3 +167,42 @@ fn shape_training_takes_a_procedural_dataset() {
     // `--shape-train-extra-only` alone is refused by the argument parser.
     assert!(!eval(&["--shape-train-extra-only"]).status.success());
 }
+
+/// Issue 27's bad input: an inverted, zero or non-numeric synthetic range is refused before
+/// anything is rendered, with the flag and the rule named; a one-point range is a fixed value.
+#[test]
+fn synthetic_ranges_are_checked() {
+    let tmp = tempfile::tempdir().unwrap();
+    for (flag, bad) in [
+        ("--fx-range", "500,400"),
+        ("--fx-range", "0,100"),
+        ("--distance-range", "2,1"),
+        ("--pitch-range", "80,20"),
+        ("--pitch-range", "x,20"),
+    ] {
+        let out = depthprior(
+            tmp.path(),
+            &[
+                "synth",
+                "--tabletop",
+                "dense",
+                "--frames",
+                "1",
+                "--out",
+                "ds",
+                flag,
+                bad,
+            ],
+        );
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success(), "{flag} {bad}");
+        assert!(
+            err.contains(flag) && err.contains(bad),
+            "{flag} {bad}: {err}"
+        );
+        assert!(
+            !tmp.path().join("ds").exists(),
+            "{flag} {bad}: wrote a dataset"
+        );
+    }
+}
