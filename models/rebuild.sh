@@ -16,7 +16,9 @@
 # The shape family also learns from procedural table tops (issue 27): 40 dense frames that
 # `synth --tabletop dense` renders deterministically (seed 0) from the category ranges of
 # src/synth/tabletop/dense.rs, of which 1000 samples join the real ones in steps 2 and 3.
-# Usage: models/rebuild.sh [DATASET]. 9 to 12 min on 2 cores (models/README.md).
+# Usage: models/rebuild.sh [DATASET]. 9 to 12 min on 2 cores until session 14; since
+# session 15 steps 2 and 3, with the procedural rendering, take about 3 min where they took
+# 1.5 (models/README.md; the whole script not re-timed).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${1:-../shared/data/mosd-learn}

@@ -690,11 +690,14 @@ fn layout_values(name: &str) -> Result<usize, String> {
 
 /// Shape models from the frames `train_ids` (every class with a segment matching one of its
 /// boxes), with the planes the detector will be given.
+/// The shape models of one split. `extra` keeps the `--shape-train-extra` samples between
+/// splits: every split's settings are the same, so they are computed for the first only.
 fn train_shapes(
     data: &TrainingSet,
     planes: &HashMap<u64, Plane>,
     train_ids: &[u64],
     a: &EvalArgs,
+    extra: &mut Option<Vec<ShapeSample>>,
 ) -> Result<Vec<ShapeModel>, String> {
     let t = Instant::now();
     let mut p = shape_params(a.shape_sized, a.shape_rounds, a.shape_noise_copies);
@@ -748,7 +751,10 @@ fn train_shapes(
         shape_samples(data, planes, train_ids, &p)
     };
     if let Some(dir) = &a.shape_train_extra {
-        samples.extend(extra_shape_samples(dir, a.shape_train_extra_max, &p)?);
+        if extra.is_none() {
+            *extra = Some(extra_shape_samples(dir, a.shape_train_extra_max, &p)?);
+        }
+        samples.extend(extra.iter().flatten().cloned());
     }
     let (models, rep) = train_shape(&samples, &p).map_err(|e| format!("training shapes: {e}"))?;
     eprintln!(
@@ -1159,6 +1165,7 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                 ..BuildOptions::default()
             };
             let mut out = Vec::new();
+            let mut extra_shapes = None;
             let bar = super::common::progress_bar("train", cv.len() as u64);
             for (si, split) in cv.iter().enumerate() {
                 let train = &split.train;
@@ -1193,7 +1200,7 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                     Vec::new()
                 };
                 let shapes = if a.shape || a.shape_only {
-                    train_shapes(&data, &planes, train, &a)?
+                    train_shapes(&data, &planes, train, &a, &mut extra_shapes)?
                 } else {
                     Vec::new()
                 };

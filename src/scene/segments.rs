@@ -31,8 +31,11 @@ pub struct SegmentParams {
     pub crease_step_px: usize,
     /// A pixel whose normals one pixel to either side (horizontally or vertically) turn
     /// *inward* (a valley, where one object meets another or the surface it leans on) by
-    /// more than this angle lies on a concave crease, degrees. The components cut at concave creases only are the
-    /// convex pieces ([`SegmentKind::Convex`]), as LCCP groups patches (Stein et al., 2014).
+    /// more than this angle lies on a concave crease, degrees. The components cut at
+    /// concave creases only are the convex pieces ([`SegmentKind::Convex`]), as LCCP groups
+    /// patches (Stein et al., 2014). The pixel is an analysis pixel ([`super::grid_step`]),
+    /// so the test covers about the same millimetres with any lens at a given distance; at
+    /// other distances it does not (issue 26, item 4, open).
     pub concave_deg: f32,
     /// Fewest pixels of a component at 640×480 (scaled with the image area).
     pub min_pixels: usize,
@@ -523,8 +526,9 @@ pub fn segment(
     // A concave crease: the normals either side turn toward each other, (n_a − n_b)·(p_a −
     // p_b) < 0 with normals toward the camera (LCCP's convexity criterion, on pixels 2
     // apart rather than between patch centroids, so that it holds on curved surfaces too;
-    // the nearest pairs, since a valley between two touching objects is narrow, and at
-    // the crease test's ±2 pixels 21 % more of the dense synthetic objects were merged).
+    // the nearest pairs, since a valley between two touching objects is narrow: at the
+    // crease test's ±2 pixels 112–117 of the 675 dense synthetic objects were missed as
+    // merged, at ±1 93, `docs/accuracy.md`, "Convex pieces").
     // `Some(true)` where a pair turns inward, `Some(false)` where neither does, `None`
     // where a normal or a point is missing (or at the image border).
     let concave = |i: usize| -> Option<bool> {
@@ -546,12 +550,11 @@ pub fn segment(
     let flat: Vec<bool> = (0..n).map(|i| coarse[i] != NONE && !crease(i)).collect();
     let (mut part, _) = components(w, h, &flat, same_comp, min_part);
     grow(&mut part, w, h, |i, j| coarse[j] != NONE && same_comp(i, j));
-    let turn: Vec<Option<bool>> = (0..n)
-        .map(|i| if coarse[i] != NONE { concave(i) } else { None })
-        .collect();
     // Where the test cannot say (a normal missing), the pixel is left out and rejoins by
     // growth, as for the crease parts.
-    let convex_on: Vec<bool> = turn.iter().map(|&t| t == Some(false)).collect();
+    let convex_on: Vec<bool> = (0..n)
+        .map(|i| coarse[i] != NONE && concave(i) == Some(false))
+        .collect();
     let (mut convex, n_convex) = components(w, h, &convex_on, same_comp, min_part);
     grow(&mut convex, w, h, |i, j| {
         coarse[j] != NONE && same_comp(i, j)
