@@ -153,10 +153,12 @@ fn shape_training_takes_a_procedural_dataset() {
     ]);
     let err = String::from_utf8_lossy(&only.stderr);
     assert!(only.status.success(), "{err}");
-    // Every split: the procedural samples alone, capped at 7.
+    // The procedural samples alone, capped at 7, computed for the first split and kept for
+    // the second: both splits train on those 7.
+    assert_eq!(err.matches("  shape: 7 segments").count(), 2, "{err}");
     assert_eq!(
         err.matches("  shape: 7 samples from ds").count(),
-        2,
+        1,
         "{err}"
     );
     assert!(String::from_utf8_lossy(&only.stdout).contains("mean"));
