@@ -16,6 +16,9 @@
 # The shape family also learns from procedural table tops (issue 27): 40 dense frames that
 # `synth --tabletop dense` renders deterministically (seed 0) from the category ranges of
 # src/synth/tabletop/dense.rs, of which 1000 samples join the real ones in steps 2 and 3.
+# Before them, the scene stage's learned grouping of patches (issue 26) is fitted on 40 more
+# dense frames (seed 1, so not the frames the dense proposal figures are measured on) and
+# the real frames' masks -> models/grouping.json; steps 2 and 3 segment with it.
 # Usage: models/rebuild.sh [DATASET]. 9 to 12 min on 2 cores until session 14; since
 # session 15 steps 2 and 3, with the procedural rendering, take about 3 min where they took
 # 1.5 (models/README.md; the whole script not re-timed).
@@ -27,7 +30,11 @@ BIN=${CARGO_TARGET_DIR:-target}/release/depthprior
 PROC=${CARGO_TARGET_DIR:-target}/procedural-dense40
 rm -rf "$PROC"
 "$BIN" synth --tabletop dense --count 40 --seed 0 --out "$PROC"
-EXTRA=(--shape-train-extra "$PROC" --shape-train-extra-max 1000)
+GROUP_DATA=${CARGO_TARGET_DIR:-target}/procedural-dense40-seed1
+rm -rf "$GROUP_DATA"
+"$BIN" synth --tabletop dense --count 40 --seed 1 --out "$GROUP_DATA"
+"$BIN" train-grouping --dataset "$GROUP_DATA" "$DATA" --out models/grouping.json
+EXTRA=(--shape-train-extra "$PROC" --shape-train-extra-max 1000 --grouping models/grouping.json)
 "$BIN" eval --dataset "$DATA" --folds 5 --boost --boost-layout pool-v2 --search windows --depthless \
     --fit-score-calibration models/score_calibration.json \
     --out "${CARGO_TARGET_DIR:-target}/cv_report.json"

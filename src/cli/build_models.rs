@@ -65,6 +65,11 @@ pub struct BuildModelsArgs {
     /// With --shape-train-extra: at most this many of its samples, drawn evenly over them.
     #[arg(long, requires = "shape_train_extra")]
     pub shape_train_extra_max: Option<usize>,
+    /// The scene stage's learned grouping (a `grouping.json`, from `train-grouping`) that the
+    /// shape family's training segments are found with: the one the models will be served
+    /// with, so that they learn from the hypotheses serving offers.
+    #[arg(long)]
+    pub grouping: Option<PathBuf>,
     /// Per-model score calibrations to embed, from
     /// `eval --folds K --fit-score-calibration FILE` (models absent from them stay raw);
     /// several files are merged, a later file's entry replacing an earlier one's.
@@ -256,11 +261,15 @@ fn write_shapes(
     command: &str,
     cals: &BTreeMap<String, ScoreCalibration>,
 ) -> Result<(), String> {
-    let p = super::eval::shape_params(
+    let mut p = super::eval::shape_params(
         a.shape_sized,
         a.shape_rounds,
         depthprior::shape::train::ShapeTrainParams::default().depth_noise_copies,
     );
+    if let Some(g) = &a.grouping {
+        p.scene.segments.grouping =
+            Some(depthprior::model::load_grouping(g).map_err(|e| format!("--grouping: {e}"))?);
+    }
     let mut samples = super::eval::shape_samples(data, &std::collections::HashMap::new(), ids, &p);
     let real = samples.len();
     if let Some(dir) = &a.shape_train_extra {
@@ -289,6 +298,7 @@ fn write_shapes(
             "shared_stumps": rep.stumps,
             "distinct_features": rep.features,
             "support_planes": "RANSAC (SceneGeometry::analyse without a given plane)",
+            "grouping": a.grouping.as_ref().map(|g| g.display().to_string()),
             "category_spread": p.category_spread,
             "prior_floor": p.prior_floor,
             "reads_grey_texture": p.texture,

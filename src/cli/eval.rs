@@ -22,6 +22,7 @@ use depthprior::eval::{
 use depthprior::model::score_calibration_json;
 use depthprior::model::{LoadedModel, ModelBody, Registry};
 use depthprior::prior::PriorForm;
+use depthprior::scene::grouping::GroupingModel;
 use serde_json::json;
 use std::collections::BTreeMap;
 
@@ -154,6 +155,15 @@ pub struct EvalArgs {
     /// evenly over them (the real frames' samples all kept), so the real frames still count.
     #[arg(long, requires = "shape_train_extra")]
     pub shape_train_extra_max: Option<usize>,
+    /// The scene stage's learned grouping (a `grouping.json`), for the shape family's
+    /// training segments, for detection and for --proposals; a --models directory's own
+    /// `grouping.json` is used without it.
+    #[arg(long)]
+    pub grouping: Option<PathBuf>,
+    /// With --proposals: also offer the groups that the ground truth's masks would join
+    /// (the grouping's ceiling on these patches).
+    #[arg(long, requires = "proposals")]
+    pub grouping_oracle: bool,
     /// Add Gaussian noise of σ = K·z² metres to every test frame's depth (K in m⁻¹; a
     /// Kinect's axial noise is about 0.003), with `--test-depth-holes` of it dropped: how the
     /// models carry over to a noisier sensor. Training frames are left as they are.
@@ -703,6 +713,7 @@ fn train_shapes(
     let mut p = shape_params(a.shape_sized, a.shape_rounds, a.shape_noise_copies);
     p.features = layout_values(&a.shape_layout)?;
     p.scene.gaps = gap_fill(a)?;
+    p.scene.segments.grouping = grouping_of(a)?;
     p.depth_noise_k = a.shape_noise_k;
     p.per_class = a.shape_per_class;
     if let Some(g) = &a.shape_textureless_copies {
@@ -915,6 +926,24 @@ fn gap_fill(a: &EvalArgs) -> Result<depthprior::scene::gaps::GapFill, String> {
     }
 }
 
+/// `--grouping FILE`, loaded; or, without it, a `grouping.json` in a `--models` directory.
+fn grouping_of(a: &EvalArgs) -> Result<Option<GroupingModel>, String> {
+    if let Some(f) = &a.grouping {
+        return depthprior::model::load_grouping(f)
+            .map(Some)
+            .map_err(|e| format!("--grouping: {e}"));
+    }
+    for m in &a.models {
+        let g = m.join(depthprior::model::grouping_file::GROUPING_FILE);
+        if m.is_dir() && g.is_file() {
+            return depthprior::model::load_grouping(&g)
+                .map(Some)
+                .map_err(|e| e.to_string());
+        }
+    }
+    Ok(None)
+}
+
 /// `--proposals`: segment recall of every frame, printed.
 fn proposal_report(
     ds: &Dataset,
@@ -922,19 +951,24 @@ fn proposal_report(
     png: Option<&std::path::Path>,
     split_above_m: f32,
     gaps: depthprior::scene::gaps::GapFill,
+    grouping: Option<GroupingModel>,
+    oracle: bool,
 ) -> Result<(), String> {
     use depthprior::eval::proposals::ProposalReport;
+    use depthprior::scene::grouping::{group_boxes, pair_truth, partition, patch_truth};
     use depthprior::scene::{SceneGeometry, SceneParams};
     let mut rep = ProposalReport::default();
     let mut params = SceneParams::default();
     params.segments.split_above_m = split_above_m;
+    params.segments.grouping = grouping;
     params.gaps = gaps;
     let mut splits = 0usize;
     let mut ms = Vec::new();
     let mut planes = 0usize;
     for tf in &data.frames {
         let f = &tf.frame;
-        let g = SceneGeometry::analyse(f.depth.as_ref(), &f.camera, None, &params);
+        let g =
+            SceneGeometry::analyse_rgbd(f.depth.as_ref(), Some(&f.gray), &f.camera, None, &params);
         ms.push(g.ms);
         splits += g
             .segments
@@ -942,7 +976,28 @@ fn proposal_report(
             .filter(|s| s.kind == depthprior::scene::SegmentKind::Split)
             .count();
         planes += g.planes.len();
-        let boxes: Vec<_> = g.segments.iter().map(|s| s.bbox).collect();
+        let mut boxes: Vec<_> = g.segments.iter().map(|s| s.bbox).collect();
+        if oracle {
+            let inst = super::grouping::instance_map(tf)
+                .ok_or_else(|| format!("--grouping-oracle: frame {} has no masks", tf.id))?;
+            let truth = patch_truth(&g.patches, &inst, f.gray.width);
+            let same: Vec<f32> = pair_truth(&g.patches, &truth, 0.5)
+                .into_iter()
+                .map(|t| if t == Some(true) { 1.0 } else { 0.0 })
+                .collect();
+            let w: Vec<f32> = g.patches.pairs.iter().map(|q| q.boundary).collect();
+            let group = partition(g.patches.pixels.len(), &g.patches.pairs, &same, &w, 0.5);
+            let min_px = (150.0 * (g.patches.labels.len() as f32 / (640.0 * 480.0)).min(1.0))
+                .round()
+                .max(8.0) as usize;
+            boxes.extend(group_boxes(
+                &g.patches,
+                &group,
+                min_px,
+                f.gray.width,
+                f.gray.height,
+            ));
+        }
         let gt = gt_of(ds, tf.id);
         rep.add_frame(tf.id, &gt, &boxes, g.ms);
         if let Some(dir) = png {
@@ -1072,7 +1127,16 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                 "--split-above: {split} must be a positive length in metres"
             ));
         }
-        proposal_report(&ds, &data, a.proposals_png.as_deref(), split, gaps)?;
+        let grouping = grouping_of(&a)?;
+        proposal_report(
+            &ds,
+            &data,
+            a.proposals_png.as_deref(),
+            split,
+            gaps,
+            grouping,
+            a.grouping_oracle,
+        )?;
         if a.models.is_empty() && a.folds.is_none() && a.group_by.is_none() {
             return Ok(());
         }

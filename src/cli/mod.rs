@@ -6,6 +6,7 @@ mod calibrate;
 mod common;
 mod detect;
 mod eval;
+mod grouping;
 #[cfg(feature = "ros2")]
 mod ros2;
 pub mod serve;
@@ -49,6 +50,8 @@ enum Command {
     Train(train::TrainArgs),
     /// Teach a new object from a few RGB-D frames (rough boxes, or none): writes its model.
     Teach(teach::TeachArgs),
+    /// Fit the scene stage's learned grouping of patches on datasets with instance masks.
+    TrainGrouping(grouping::TrainGroupingArgs),
     /// Run the ROS 2 node: RGB-D images in, vision_msgs detections out (feature `ros2`).
     #[cfg(feature = "ros2")]
     Ros2(ros2::Ros2Args),
@@ -68,6 +71,7 @@ pub fn main() -> ExitCode {
         Command::Serve(a) => serve::run(a),
         Command::Train(a) => train::run(a),
         Command::Teach(a) => teach::run(a),
+        Command::TrainGrouping(a) => grouping::run(a),
         #[cfg(feature = "ros2")]
         Command::Ros2(a) => ros2::run(a),
     };

@@ -502,8 +502,9 @@ fn scene_stage(
 ) -> SearchStage {
     let mut warnings = depth_warnings(frame);
     let geometry = (params.search != SearchMode::Windows).then(|| {
-        Arc::new(SceneGeometry::analyse(
+        Arc::new(SceneGeometry::analyse_rgbd(
             frame.depth.as_ref(),
+            Some(&frame.gray),
             &frame.camera,
             params.floor_plane,
             &scene_params(registry, selected, params),
@@ -848,6 +849,7 @@ pub fn check_deadline(params: &DetectParams, start: Instant) -> Result<(), Detec
 pub fn scene_params(registry: &Registry, selected: &[usize], params: &DetectParams) -> SceneParams {
     let mut sp = SceneParams::default();
     sp.segments.split_above_m = split_above_m(registry, selected);
+    sp.segments.grouping = registry.grouping;
     sp.gaps = params.depth_gaps;
     sp
 }

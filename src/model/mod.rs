@@ -14,6 +14,7 @@
 pub mod boost_file;
 pub mod calibration;
 pub mod chamfer_file;
+pub mod grouping_file;
 pub mod shape_file;
 
 use std::path::{Path, PathBuf};
@@ -144,6 +145,9 @@ pub struct Registry {
     pub models: Vec<LoadedModel>,
     /// Unix time of loading, milliseconds.
     pub loaded_at_unix_ms: u64,
+    /// The learned grouping of the scene stage (`grouping.json` in a model directory), if
+    /// one was loaded: the detector passes it to the segmentation.
+    pub grouping: Option<crate::scene::grouping::GroupingModel>,
 }
 
 /// Hex SHA-256 of `bytes`.
@@ -253,6 +257,7 @@ impl Registry {
         Ok(Registry {
             models,
             loaded_at_unix_ms,
+            grouping: None,
         })
     }
 
@@ -261,8 +266,13 @@ impl Registry {
     /// directory). Any bad file fails the whole load.
     pub fn load_paths(paths: &[PathBuf]) -> Result<Registry, ModelError> {
         let mut files = Vec::new();
+        let mut grouping = None;
         for p in paths {
             if p.is_dir() {
+                let g = p.join(grouping_file::GROUPING_FILE);
+                if g.is_file() {
+                    grouping = Some(load_grouping(&g)?);
+                }
                 let rd = std::fs::read_dir(p).map_err(|e| ModelError::Io {
                     file: p.display().to_string(),
                     source: e,
@@ -286,7 +296,9 @@ impl Registry {
         for f in files {
             models.push(load_file(&f)?);
         }
-        Registry::from_models(models)
+        let mut r = Registry::from_models(models)?;
+        r.grouping = grouping;
+        Ok(r)
     }
 
     /// Index of the model called `name`.
@@ -300,8 +312,22 @@ impl Registry {
     }
 }
 
+/// Read and parse a `grouping.json`, refusing files over [`MAX_MODEL_BYTES`].
+pub fn load_grouping(path: &Path) -> Result<crate::scene::grouping::GroupingModel, ModelError> {
+    let file = path.display().to_string();
+    let bytes = read_bounded(path)?;
+    grouping_file::parse_grouping(&file, &bytes)
+}
+
 /// Read and parse one model file, refusing files over [`MAX_MODEL_BYTES`].
 pub fn load_file(path: &Path) -> Result<LoadedModel, ModelError> {
+    let file = path.display().to_string();
+    let bytes = read_bounded(path)?;
+    parse_model(&file, &bytes)
+}
+
+/// A file's bytes, refusing files over [`MAX_MODEL_BYTES`] before reading them.
+fn read_bounded(path: &Path) -> Result<Vec<u8>, ModelError> {
     let file = path.display().to_string();
     let meta = std::fs::metadata(path).map_err(|e| ModelError::Io {
         file: file.clone(),
@@ -317,11 +343,7 @@ pub fn load_file(path: &Path) -> Result<LoadedModel, ModelError> {
             ),
         });
     }
-    let bytes = std::fs::read(path).map_err(|e| ModelError::Io {
-        file: file.clone(),
-        source: e,
-    })?;
-    parse_model(&file, &bytes)
+    std::fs::read(path).map_err(|e| ModelError::Io { file, source: e })
 }
 
 /// Shared handle to a registry, for the server's atomic swap.
@@ -437,5 +459,33 @@ mod tests {
             b.truncate(1 + cut % b.len());
             check(&b)?;
         }
+    }
+
+    #[test]
+    fn a_model_directory_loads_its_grouping_and_refuses_a_bad_one_by_field() {
+        let dir = std::env::temp_dir().join(format!("dp-grouping-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join("square.chamfer.json"), SQUARE).unwrap();
+        let reg = Registry::load_paths(std::slice::from_ref(&dir)).unwrap();
+        assert!(reg.grouping.is_none());
+        let m = crate::scene::grouping::GroupingModel {
+            weights: [0.5; crate::scene::grouping::N_REL + 1],
+            threshold: 0.9,
+        };
+        let doc = grouping_file::grouping_json(&m, serde_json::Value::Null);
+        std::fs::write(dir.join("grouping.json"), doc.to_string()).unwrap();
+        let reg = Registry::load_paths(std::slice::from_ref(&dir)).unwrap();
+        assert_eq!(reg.grouping, Some(m));
+        let mut bad = doc.clone();
+        bad["threshold"] = serde_json::json!(-1);
+        std::fs::write(dir.join("grouping.json"), bad.to_string()).unwrap();
+        let e = Registry::load_paths(std::slice::from_ref(&dir))
+            .unwrap_err()
+            .to_string();
+        assert!(
+            e.contains("grouping.json") && e.contains("threshold"),
+            "{e}"
+        );
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

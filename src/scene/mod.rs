@@ -12,6 +12,7 @@
 //! tests compare the inner half of a small sphere only.
 
 pub mod gaps;
+pub mod grouping;
 pub mod plane;
 pub mod segments;
 pub mod shape;
@@ -24,7 +25,7 @@ pub use support::{SupportParams, SupportPlane};
 
 use crate::geometry::Camera;
 use crate::geometry::Plane;
-use crate::raster::Depth;
+use crate::raster::{Depth, Gray};
 
 /// Settings of the whole stage.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -180,6 +181,9 @@ pub struct SceneGeometry {
     /// The gap filling the segments were found with ([`SceneParams::gaps`]): their shape
     /// descriptors fill their own grid the same way.
     pub gaps: gaps::GapFill,
+    /// The components' patches and their relations, at the analysis resolution
+    /// ([`grouping`]): what the learned grouping reads, and what `train-grouping` learns from.
+    pub patches: grouping::PatchGraph,
 }
 
 impl SceneGeometry {
@@ -187,6 +191,19 @@ impl SceneGeometry {
     /// Without depth, or with no support surface, the result has no segments.
     pub fn analyse(
         depth: Option<&Depth>,
+        camera: &Camera,
+        given: Option<Plane>,
+        p: &SceneParams,
+    ) -> SceneGeometry {
+        Self::analyse_rgbd(depth, None, camera, given, p)
+    }
+
+    /// [`SceneGeometry::analyse`] with the frame's grey image too, which the learned
+    /// grouping's grey relations read (without it they are 0). `gray` must be the depth's
+    /// size; one of another size is ignored.
+    pub fn analyse_rgbd(
+        depth: Option<&Depth>,
+        gray: Option<&Gray>,
         camera: &Camera,
         given: Option<Plane>,
         p: &SceneParams,
@@ -218,7 +235,12 @@ impl SceneGeometry {
         };
         let cloud = PointCloud::new(d, cam);
         let mut planes = support::find_support_planes(d, cam, &cloud, given, &p.support);
-        let (mut segments, small_labels) = segments::segment(&cloud, &planes, &p.segments);
+        let grey = gray
+            .filter(|g| g.width == depth.width && g.height == depth.height)
+            .map(|g| block_means(g, k));
+        let (mut segments, small_labels, mut patches) =
+            segments::segment(&cloud, grey.as_deref(), &planes, &p.segments);
+        patches.step = k;
         let labels = if k > 1 {
             for s in &mut segments {
                 upscale(s, k, depth.width, depth.height);
@@ -245,8 +267,31 @@ impl SceneGeometry {
             labels,
             ms: t.elapsed().as_secs_f64() * 1e3,
             gaps: p.gaps.within(p.segments.depth_jump),
+            patches,
         }
     }
+}
+
+/// The mean grey of each `k × k` block (clipped at the border), row-major at `1/k`
+/// resolution: the analysis grid's grey, averaged so that texture finer than a block does
+/// not alias.
+fn block_means(g: &Gray, k: usize) -> Vec<f32> {
+    let k = k.max(1);
+    let (w, h) = (g.width.div_ceil(k), g.height.div_ceil(k));
+    let mut out = Vec::with_capacity(w * h);
+    for y in 0..h {
+        for x in 0..w {
+            let (mut s, mut c) = (0.0f32, 0u32);
+            for yy in y * k..((y + 1) * k).min(g.height) {
+                for xx in x * k..((x + 1) * k).min(g.width) {
+                    s += g.data[yy * g.width + xx];
+                    c += 1;
+                }
+            }
+            out.push(s / c.max(1) as f32);
+        }
+    }
+    out
 }
 
 /// The organised point cloud: one camera-frame point per pixel, metres.
@@ -440,6 +485,29 @@ pub fn normals_where(c: &PointCloud, p: &NormalParams, want: &[bool]) -> Vec<Opt
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    proptest! {
+        /// Each block's mean equals the mean of the pixels `x / k = bx`, `y / k = by`,
+        /// summed directly, with the border blocks clipped.
+        #[test]
+        fn block_means_average_each_clipped_block(w in 1usize..13, h in 1usize..11, k in 1usize..5, seed in 0u32..1000) {
+            let data: Vec<f32> = (0..w * h).map(|i| ((i as u32 * 2654435761u32) ^ seed) as f32 % 256.0).collect();
+            let g = Gray { width: w, height: h, data };
+            let m = block_means(&g, k);
+            let (bw, bh) = (w.div_ceil(k), h.div_ceil(k));
+            prop_assert_eq!(m.len(), bw * bh);
+            for by in 0..bh {
+                for bx in 0..bw {
+                    let px: Vec<f32> = (0..w * h)
+                        .filter(|i| i % w / k == bx && i / w / k == by)
+                        .map(|i| g.data[i])
+                        .collect();
+                    let mean = px.iter().sum::<f32>() / px.len() as f32;
+                    prop_assert!((m[by * bw + bx] - mean).abs() < 1e-3);
+                }
+            }
+        }
+    }
 
     /// Brute-force oracle: the normal of the least-squares plane through every valid point of
     /// the `(2k + 1)²` neighbourhood, i.e. the eigenvector of their covariance with the

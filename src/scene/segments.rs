@@ -8,6 +8,7 @@
 
 use crate::geometry::BBox;
 
+use super::grouping::{partition, GroupingModel, PatchGraph, PatchPair, N_REL};
 use super::support::{project, SupportPlane};
 use super::{normals_where, NormalParams, PointCloud};
 
@@ -63,6 +64,19 @@ pub struct SegmentParams {
     pub split_above_m: f32,
     /// Normals for the crease test.
     pub normals: NormalParams,
+    /// The learned grouping of patches into objects ([`super::grouping`]): with a model, each
+    /// component that it divides is also offered as its groups ([`SegmentKind::Group`]).
+    /// `None` by default; the detector sets the shipped `models/grouping.json`.
+    pub grouping: Option<GroupingModel>,
+    /// Neighbouring pixels whose grey (the analysis block's mean, 0–255) differs by more
+    /// than this are in different patches; without an image only the geometry cuts. At 10
+    /// the groups that the masks' truth would form reach recall@0.5 0.941 on the 40 dense
+    /// synthetic frames, at 20 0.921, without this cut 0.852 (`eval --proposals
+    /// --grouping-oracle`).
+    pub patch_grey_step: f32,
+    /// Neighbouring pixels whose depths differ by more than this fraction of the nearer are
+    /// in different patches (half the segmentation's jump: 0.941 against 0.938 at 3 %).
+    pub patch_depth_jump: f32,
 }
 
 /// The default [`SegmentParams::max_segments`]: 400 hypotheses. Until session 14 the cap was
@@ -95,6 +109,9 @@ impl Default for SegmentParams {
             merge_gap_m: 0.15,
             split_above_m: f32::INFINITY,
             normals: NormalParams::default(),
+            grouping: None,
+            patch_grey_step: 10.0,
+            patch_depth_jump: 0.015,
         }
     }
 }
@@ -114,10 +131,13 @@ pub enum SegmentKind {
     Convex,
     /// One half of a component too large for any class ([`SegmentParams::split_above_m`]).
     Split,
+    /// A group of a component's patches that the learned grouping joins
+    /// ([`SegmentParams::grouping`]).
+    Group,
 }
 
 impl SegmentKind {
-    /// Stable name: `component`, `part`, `merge`, `convex`, `split`.
+    /// Stable name: `component`, `part`, `merge`, `convex`, `split`, `group`.
     pub fn name(self) -> &'static str {
         match self {
             SegmentKind::Component => "component",
@@ -125,6 +145,7 @@ impl SegmentKind {
             SegmentKind::Merge => "merge",
             SegmentKind::Convex => "convex",
             SegmentKind::Split => "split",
+            SegmentKind::Group => "group",
         }
     }
 }
@@ -446,14 +467,16 @@ fn measure(
 /// label (`None` outside every component), for drawing.
 pub fn segment(
     cloud: &PointCloud,
+    gray: Option<&[f32]>,
     planes: &[SupportPlane],
     p: &SegmentParams,
-) -> (Vec<Segment>, Vec<Option<u32>>) {
+) -> (Vec<Segment>, Vec<Option<u32>>, PatchGraph) {
     let (w, h) = (cloud.width, cloud.height);
     let n = w * h;
     if planes.is_empty() || n == 0 {
-        return (Vec::new(), vec![None; n]);
+        return (Vec::new(), vec![None; n], PatchGraph::default());
     }
+    let gray = gray.filter(|g| g.len() == n);
     let scale = (n as f32 / (640.0 * 480.0)).min(1.0);
     let min_px = ((p.min_pixels as f32 * scale).round() as usize).max(8);
     let min_part = ((p.min_part_pixels as f32 * scale).round() as usize).max(4);
@@ -559,6 +582,50 @@ pub fn segment(
     grow(&mut convex, w, h, |i, j| {
         coarse[j] != NONE && same_comp(i, j)
     });
+    // Patches: the pieces that neither a crease nor a concave valley crosses, and the
+    // relations of adjacent ones, for the learned grouping.
+    let comp_on: Vec<bool> = coarse.iter().map(|&l| l != NONE).collect();
+    let (mut patch, n_patch) = components(
+        w,
+        h,
+        &comp_on,
+        |a, b| {
+            same_comp(a, b)
+                && part[a] == part[b]
+                && convex[a] == convex[b]
+                && gray.is_none_or(|g| (g[a] - g[b]).abs() <= p.patch_grey_step)
+                && {
+                    let (za, zb) = (z(a), z(b));
+                    (za - zb).abs() <= p.patch_depth_jump * za.min(zb)
+                }
+        },
+        (min_part / 2).max(4),
+    );
+    grow(&mut patch, w, h, |i, j| {
+        coarse[j] != NONE && same_comp(i, j)
+    });
+    let height_of = |i: usize| {
+        cloud.points[i].map_or(0.0, |q| {
+            planes
+                .get(support[i] as usize)
+                .map_or(0.0, |sp| sp.plane.height(q))
+        })
+    };
+    let graph = patch_graph(PatchInputs {
+        w,
+        h,
+        patch: &patch,
+        n_patch,
+        coarse: &coarse,
+        same: &same_comp,
+        concave: &concave,
+        flat: &flat,
+        normals: &nrm,
+        cloud,
+        height: &height_of,
+        gray,
+        depth_jump: p.depth_jump,
+    });
     // Members of components and parts; adjacency of parts.
     let mut comp_members: Vec<Vec<u32>> = vec![Vec::new(); n_coarse];
     let n_parts = part
@@ -631,6 +698,36 @@ pub fn segment(
     out.truncate(p.max_segments);
     let comps: Vec<usize> = comps[..out.len()].to_vec();
     let mut extra: Vec<(usize, Vec<u32>, SegmentKind)> = Vec::new();
+    // The learned grouping's groups of each component that it divides into two or more
+    // groups of at least `min_px` pixels (`grouped`).
+    let mut grouped = vec![false; n_coarse];
+    if let Some(model) = &p.grouping {
+        let probs: Vec<f32> = graph
+            .pairs
+            .iter()
+            .map(|q| model.probability(&q.rel))
+            .collect();
+        let weights: Vec<f32> = graph.pairs.iter().map(|q| q.boundary).collect();
+        let group = partition(n_patch, &graph.pairs, &probs, &weights, model.threshold);
+        let mut members: std::collections::BTreeMap<(u32, u32), Vec<u32>> = Default::default();
+        for (k, px) in graph.pixels.iter().enumerate() {
+            members
+                .entry((graph.component[k], group[k]))
+                .or_default()
+                .extend_from_slice(px);
+        }
+        let mut per_comp = vec![0usize; n_coarse];
+        for (&(c, _), m) in &members {
+            per_comp[c as usize] += (m.len() >= min_px) as usize;
+        }
+        for ((c, _), m) in members {
+            let c = c as usize;
+            if !dropped[c] && per_comp[c] >= 2 && m.len() >= min_px {
+                grouped[c] = true;
+                extra.push((c, m, SegmentKind::Group));
+            }
+        }
+    }
     for c in (0..n_coarse).filter(|&c| !dropped[c]) {
         let pieces: Vec<usize> = (0..n_convex)
             .filter(|&l| convex_comp[l] == c as u32 && convex_members[l].len() >= min_px)
@@ -643,7 +740,11 @@ pub fn segment(
         let parts: Vec<usize> = (0..n_parts)
             .filter(|&l| part_comp[l] == c as u32 && !part_members[l].is_empty())
             .collect();
-        if parts.len() < 2 {
+        // With the learned grouping, its groups take the place of the crease parts and their
+        // merges: on the 40 dense synthetic frames recall@0.5 was 0.907 with both and 0.898
+        // with the groups alone, at 56.4 and 40.9 hypotheses per frame; on mosd-learn 1.000
+        // either way, at 9.8 and 4.3 (`docs/accuracy.md`, "Learned grouping").
+        if parts.len() < 2 || grouped[c] {
             continue;
         }
         for &l in &parts {
@@ -729,5 +830,158 @@ pub fn segment(
         .iter()
         .map(|&l| if l == NONE { None } else { seg_of[l as usize] })
         .collect();
-    (out, labels)
+    (out, labels, graph)
+}
+
+/// What [`patch_graph`] reads, at the analysis resolution.
+struct PatchInputs<'a> {
+    w: usize,
+    h: usize,
+    /// Per pixel its patch ([`NONE`] outside).
+    patch: &'a [u32],
+    n_patch: usize,
+    /// Per pixel its component ([`NONE`] outside).
+    coarse: &'a [u32],
+    /// Whether two neighbouring pixels are connected (same component, no depth jump).
+    same: &'a dyn Fn(usize, usize) -> bool,
+    /// Whether the surface turns inward at a pixel (`None`: cannot say).
+    concave: &'a dyn Fn(usize) -> Option<bool>,
+    /// Whether a pixel is off every crease.
+    flat: &'a [bool],
+    normals: &'a [Option<[f32; 3]>],
+    cloud: &'a PointCloud,
+    /// A pixel's height above its support, metres.
+    height: &'a dyn Fn(usize) -> f32,
+    gray: Option<&'a [f32]>,
+    depth_jump: f32,
+}
+
+/// The patches' adjacency and the relations of each adjacent pair ([`super::grouping`]).
+fn patch_graph(q: PatchInputs<'_>) -> PatchGraph {
+    let (w, n) = (q.w, q.w * q.h);
+    let np = q.n_patch;
+    let mut pixels: Vec<Vec<u32>> = vec![Vec::new(); np];
+    let mut component = vec![NONE; np];
+    let mut nsum = vec![[0.0f32; 3]; np];
+    let mut csum = vec![[0.0f64; 3]; np];
+    let mut cnt = vec![0u32; np];
+    let mut top = vec![f32::NEG_INFINITY; np];
+    let mut g1 = vec![0.0f64; np];
+    let mut g2 = vec![0.0f64; np];
+    // Per pair: boundary pairs, concave, crease, depth-step sum, grey-step sum.
+    let mut acc: std::collections::HashMap<(u32, u32), [f64; 5]> = Default::default();
+    for i in 0..n {
+        let l = q.patch[i];
+        if l == NONE {
+            continue;
+        }
+        let k = l as usize;
+        pixels[k].push(i as u32);
+        component[k] = q.coarse[i];
+        if let Some(nv) = q.normals[i] {
+            for d in 0..3 {
+                nsum[k][d] += nv[d];
+            }
+        }
+        if let Some(pt) = q.cloud.points[i] {
+            for d in 0..3 {
+                csum[k][d] += pt[d] as f64;
+            }
+            cnt[k] += 1;
+            top[k] = top[k].max((q.height)(i));
+        }
+        if let Some(g) = q.gray {
+            g1[k] += g[i] as f64;
+            g2[k] += (g[i] as f64).powi(2);
+        }
+        let x = i % w;
+        for j in [i + 1, i + w] {
+            if j >= n || (j == i + 1 && x + 1 == w) {
+                continue;
+            }
+            let m = q.patch[j];
+            if m == NONE || m == l || !(q.same)(i, j) {
+                continue;
+            }
+            let e = acc.entry((l.min(m), l.max(m))).or_default();
+            e[0] += 1.0;
+            e[1] += ((q.concave)(i) == Some(true) || (q.concave)(j) == Some(true)) as u8 as f64;
+            e[2] += (!q.flat[i] || !q.flat[j]) as u8 as f64;
+            if let (Some(a), Some(b)) = (q.cloud.points[i], q.cloud.points[j]) {
+                e[3] += ((a[2] - b[2]).abs() / a[2].min(b[2]).max(1e-3)) as f64;
+            }
+            if let Some(g) = q.gray {
+                e[4] += (g[i] - g[j]).abs() as f64;
+            }
+        }
+    }
+    let unit = |v: [f32; 3]| {
+        let l = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        (l > 0.0).then(|| v.map(|c| c / l))
+    };
+    let mean_n: Vec<Option<[f32; 3]>> = nsum.iter().map(|&v| unit(v)).collect();
+    let cen: Vec<[f32; 3]> = csum
+        .iter()
+        .zip(&cnt)
+        .map(|(s, &c)| s.map(|v| (v / c.max(1) as f64) as f32))
+        .collect();
+    let grey = |k: usize| {
+        let m = pixels[k].len().max(1) as f64;
+        let mu = g1[k] / m;
+        (mu, (g2[k] / m - mu * mu).max(0.0).sqrt())
+    };
+    let mut pairs: Vec<PatchPair> = acc
+        .into_iter()
+        .map(|((a, b), e)| {
+            let (ka, kb) = (a as usize, b as usize);
+            let c = e[0].max(1.0);
+            let (na, nb) = (pixels[ka].len() as f64, pixels[kb].len() as f64);
+            let (angle, convexity) = match (mean_n[ka], mean_n[kb]) {
+                (Some(u), Some(v)) => {
+                    let ang = angle_deg(u, v) / 90.0;
+                    let t: f32 = (0..3)
+                        .map(|d| (u[d] - v[d]) * (cen[ka][d] - cen[kb][d]))
+                        .sum();
+                    (ang, if t < 0.0 { -ang } else { ang })
+                }
+                _ => (0.0, 0.0),
+            };
+            let ((ga, sa), (gb, sb)) = (grey(ka), grey(kb));
+            let has_grey = q.gray.is_some() as u8 as f64;
+            let tops = if top[ka].is_finite() && top[kb].is_finite() {
+                (top[ka] - top[kb]).abs() / 0.1
+            } else {
+                0.0
+            };
+            let rel: [f32; N_REL] = [
+                (e[1] / c) as f32,
+                (e[2] / c) as f32,
+                angle,
+                convexity,
+                (has_grey * (ga - gb).abs() / 64.0) as f32,
+                (e[4] / c / 64.0) as f32,
+                (e[3] / c / q.depth_jump.max(1e-3) as f64) as f32,
+                (e[0] / na.min(nb).max(1.0).sqrt()) as f32,
+                tops,
+                (na.max(nb) / na.min(nb).max(1.0)).ln() as f32,
+                (has_grey * (sa - sb).abs() / 32.0) as f32,
+            ];
+            PatchPair {
+                a,
+                b,
+                rel,
+                boundary: e[0] as f32,
+            }
+        })
+        .collect();
+    pairs.sort_by_key(|p| (p.a, p.b));
+    PatchGraph {
+        width: q.w,
+        height: q.h,
+        step: 1,
+        labels: q.patch.to_vec(),
+        component,
+        pixels,
+        pairs,
+    }
 }

@@ -503,6 +503,20 @@ fn shipped_models_load_with_their_score_calibrations() {
         .models
         .iter()
         .all(|m| !matches!(m.body, ModelBody::Boost(_))));
+    // The learned grouping of the scene stage (issue 26) comes with them, and the shape
+    // models were trained on segments found with it.
+    assert!(reg.grouping.is_some(), "models/grouping.json loads");
+    for m in &reg.models {
+        if m.source.ends_with(".shape.json") {
+            let v: serde_json::Value =
+                serde_json::from_slice(&std::fs::read(&m.source).unwrap()).unwrap();
+            assert!(
+                v["training"]["grouping"].is_string(),
+                "{}: trained with the grouping",
+                m.source
+            );
+        }
+    }
     let reg = Registry::load_paths(&[dir.clone(), dir.join("optional")]).expect("with optional");
     let cal: serde_json::Value = serde_json::from_slice(
         &std::fs::read(dir.join("score_calibration.json")).expect("calibration file"),

@@ -1235,3 +1235,96 @@ fn convex_pieces_separate_objects_that_touch() {
     assert!(with > without, "{with} with, {without} without, of {n}");
     assert!(4 * with >= 3 * n, "{with} of {n}");
 }
+
+/// The instance map of a synthetic frame in the grouping's convention: 0 = none, else the
+/// mask value (object `k` is `k + 2`, never [`grouping::IGNORE`]).
+fn instances(f: &TabletopFrame) -> Vec<u32> {
+    f.mask.pixels().map(|p| p[0] as u32).collect()
+}
+
+/// Issue 26 item 2: the learned grouping, fitted on the masks of 12 dense table tops (seed
+/// 11), separates touching objects of 16 others (seed 7) that the same segmentation
+/// without it merges: more objects found with it, and no more than 3.5 hypotheses per
+/// object. Measured (2026-12-23, at 320×240): printed by the test.
+#[test]
+fn learned_grouping_separates_objects_that_touch() {
+    use depthprior::scene::grouping::{fit_logistic, pair_truth, patch_truth, GroupingModel};
+    let train_cfg = config(Layout::Dense, 11);
+    let p = SceneParams::default();
+    let (mut x, mut y) = (Vec::new(), Vec::new());
+    for i in 0..12 {
+        let f = generate_tabletop(&train_cfg, i);
+        let g = SceneGeometry::analyse_rgbd(Some(&f.depth), Some(&f.gray), &f.camera, None, &p);
+        let truth = patch_truth(&g.patches, &instances(&f), f.depth.width);
+        for (q, t) in g
+            .patches
+            .pairs
+            .iter()
+            .zip(pair_truth(&g.patches, &truth, 0.7))
+        {
+            if let Some(t) = t {
+                x.push(q.rel);
+                y.push(t);
+            }
+        }
+    }
+    assert!(
+        y.iter().any(|&t| t) && y.iter().any(|&t| !t),
+        "both kinds of pair"
+    );
+    let model = GroupingModel {
+        weights: fit_logistic(&x, &y, 1.0),
+        threshold: 0.9,
+    };
+    let mut on = SceneParams::default();
+    on.segments.grouping = Some(model);
+    let cfg = config(Layout::Dense, 7);
+    let (mut with, mut without, mut n, mut hyps) = (0, 0, 0, 0);
+    for i in 0..16 {
+        let f = generate_tabletop(&cfg, i);
+        let a = SceneGeometry::analyse_rgbd(Some(&f.depth), Some(&f.gray), &f.camera, None, &on);
+        let b = SceneGeometry::analyse_rgbd(Some(&f.depth), Some(&f.gray), &f.camera, None, &p);
+        assert_invariants(&a, f.depth.width, f.depth.height, &on);
+        hyps += a.segments.len();
+        for o in f.objects.iter().filter(|o| o.area >= MIN_AREA) {
+            n += 1;
+            with += (best_iou(&a, &o.bbox).0 >= 0.5) as usize;
+            without += (best_iou(&b, &o.bbox).0 >= 0.5) as usize;
+        }
+    }
+    println!(
+        "dense recall@0.5: {with}/{n} with the learned grouping, {without}/{n} without; {:.2} hypotheses per object",
+        hyps as f64 / n as f64
+    );
+    assert!(with > without, "{with} with, {without} without, of {n}");
+    assert!(2 * hyps <= 7 * n, "{hyps} hypotheses for {n} objects");
+}
+
+/// Without an image the grouping still runs, on the geometric relations alone (the grey
+/// ones are 0), and an image of another size than the depth is ignored, not read out of
+/// bounds.
+#[test]
+fn grouping_without_or_with_a_mismatched_image_is_safe() {
+    use depthprior::raster::Gray;
+    use depthprior::scene::grouping::{GroupingModel, N_REL};
+    let f = generate_tabletop(&config(Layout::Dense, 7), 0);
+    let mut p = SceneParams::default();
+    // Joined unless the boundary is concave.
+    let mut weights = [0.0; N_REL + 1];
+    weights[0] = -10.0;
+    weights[N_REL] = 3.0;
+    p.segments.grouping = Some(GroupingModel {
+        weights,
+        threshold: 0.5,
+    });
+    let none = SceneGeometry::analyse_rgbd(Some(&f.depth), None, &f.camera, None, &p);
+    let small = Gray::filled(10, 10, 0.0);
+    let odd = SceneGeometry::analyse_rgbd(Some(&f.depth), Some(&small), &f.camera, None, &p);
+    assert_eq!(none.segments, odd.segments);
+    assert!(none
+        .patches
+        .pairs
+        .iter()
+        .all(|q| q.rel[4] == 0.0 && q.rel[5] == 0.0));
+    assert_invariants(&none, f.depth.width, f.depth.height, &p);
+}
