@@ -11,6 +11,7 @@
 //! near a silhouette (within the 11-pixel support) the means lean toward the steep side: the
 //! tests compare the inner half of a small sphere only.
 
+pub mod box3d;
 pub mod gaps;
 pub mod plane;
 pub mod segments;
