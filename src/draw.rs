@@ -8,7 +8,8 @@
 
 use image::{Rgb, RgbImage};
 
-use crate::geometry::BBox;
+use crate::geometry::{BBox, Camera};
+use crate::scene::box3d::Box3d;
 
 /// Glyph width in font pixels.
 pub const GLYPH_W: u32 = 5;
@@ -204,9 +205,14 @@ pub fn draw_label(
     (bw, bh)
 }
 
-/// A copy of `rgb` with every detection's box and a `class score` label drawn on it: the
+/// A copy of `rgb` with every detection's box, its 3D box as a wireframe projected through
+/// `camera` ([`draw_box3d`]) when it has one, and a `class score` label drawn on it: the
 /// overlay of `detect --annotate` and of the server's `?annotate=true`.
-pub fn overlay_detections(rgb: &RgbImage, dets: &[crate::detect::Detection]) -> RgbImage {
+pub fn overlay_detections(
+    rgb: &RgbImage,
+    dets: &[crate::detect::Detection],
+    camera: &Camera,
+) -> RgbImage {
     const PALETTE: [[u8; 3]; 6] = [
         [0, 220, 0],
         [255, 64, 64],
@@ -223,6 +229,9 @@ pub fn overlay_detections(rgb: &RgbImage, dets: &[crate::detect::Detection]) -> 
             .fold(0usize, |a, b| a.wrapping_mul(31).wrapping_add(b as usize));
         let c = Rgb(PALETTE[h % PALETTE.len()]);
         draw_bbox(&mut img, &d.bbox, 2, c);
+        if let Some(b) = &d.box3d {
+            draw_box3d(&mut img, b, camera, c);
+        }
         let label = format!("{} {:.2}", d.class, d.score);
         let (_, th) = text_size(&label, 2);
         let y = (d.bbox.y0 as i64 - th as i64 - 4).max(0);
@@ -238,13 +247,89 @@ pub fn overlay_scene(
     rgb: &RgbImage,
     segments: &[crate::scene::Segment],
     dets: &[crate::detect::Detection],
+    camera: &Camera,
 ) -> RgbImage {
     if segments.is_empty() {
-        return overlay_detections(rgb, dets);
+        return overlay_detections(rgb, dets, camera);
     }
     let mut base = rgb.clone();
     draw_segments(&mut base, segments);
-    overlay_detections(&base, dets)
+    overlay_detections(&base, dets, camera)
+}
+
+/// Nearest depth at which an edge is drawn, metres: the part of an edge nearer the camera
+/// (or behind it) is cut off before projecting.
+const NEAR_M: f32 = 0.01;
+
+/// The 12 edges of `b` projected through `camera`, one pixel wide: each edge clipped to
+/// `z ≥ NEAR_M` in 3D, then to the image in 2D, so a box partly behind the camera or far
+/// outside the frame draws what is in view and never panics.
+pub fn draw_box3d(img: &mut RgbImage, b: &Box3d, camera: &Camera, color: Rgb<u8>) {
+    let c = b.corners();
+    for (i, j) in Box3d::EDGES {
+        let (mut p, mut q) = (c[i], c[j]);
+        if !(p.iter().chain(&q).all(|v| v.is_finite())) || (p[2] < NEAR_M && q[2] < NEAR_M) {
+            continue;
+        }
+        // Cut at the near plane.
+        for (a, o) in [(&mut p, q), (&mut q, c[i])] {
+            if a[2] < NEAR_M {
+                let t = (NEAR_M - a[2]) / (o[2] - a[2]);
+                *a = [0, 1, 2].map(|k| a[k] + t * (o[k] - a[k]));
+            }
+        }
+        let proj = |v: [f32; 3]| {
+            [
+                camera.fx * v[0] / v[2] + camera.cx,
+                camera.fy * v[1] / v[2] + camera.cy,
+            ]
+        };
+        draw_line(img, proj(p), proj(q), color);
+    }
+}
+
+/// A one-pixel line from `a` to `b` (pixel coordinates), clipped to the image first
+/// (Liang–Barsky), so its length and the work are bounded by the image's diagonal.
+pub fn draw_line(img: &mut RgbImage, a: [f32; 2], b: [f32; 2], color: Rgb<u8>) {
+    let (w, h) = (img.width() as f32, img.height() as f32);
+    if w == 0.0 || h == 0.0 || !(a.iter().chain(&b).all(|v| v.is_finite())) {
+        return;
+    }
+    let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
+    let (mut t0, mut t1) = (0.0f32, 1.0f32);
+    // p · t ≤ q for each of the four sides of [0, w − 1] × [0, h − 1].
+    for (p, q) in [
+        (-dx, a[0]),
+        (dx, w - 1.0 - a[0]),
+        (-dy, a[1]),
+        (dy, h - 1.0 - a[1]),
+    ] {
+        if p == 0.0 {
+            if q < 0.0 {
+                return;
+            }
+        } else {
+            let r = q / p;
+            if p < 0.0 {
+                t0 = t0.max(r);
+            } else {
+                t1 = t1.min(r);
+            }
+        }
+    }
+    if t0 > t1 {
+        return;
+    }
+    let (x0, y0) = (a[0] + t0 * dx, a[1] + t0 * dy);
+    let (x1, y1) = (a[0] + t1 * dx, a[1] + t1 * dy);
+    let n = (x1 - x0).abs().max((y1 - y0).abs()).ceil() as usize;
+    for k in 0..=n {
+        let t = if n == 0 { 0.0 } else { k as f32 / n as f32 };
+        let (x, y) = ((x0 + t * (x1 - x0)).round(), (y0 + t * (y1 - y0)).round());
+        if x >= 0.0 && y >= 0.0 && x < w && y < h {
+            img.put_pixel(x as u32, y as u32, color);
+        }
+    }
 }
 
 /// Tint `img` where `segments` have masks (each segment in its own colour, half blended) and
@@ -345,6 +430,63 @@ mod tests {
         let mut img = RgbImage::new(20, 20);
         draw_bbox(&mut img, &BBox::new(1.0, 1.0, 5.0, 5.0), 1, RED);
         assert_eq!(changed(&img).len(), 12);
+    }
+
+    #[test]
+    fn lines_land_where_asked() {
+        let mut img = RgbImage::new(20, 10);
+        draw_line(&mut img, [2.0, 3.0], [12.0, 3.0], RED);
+        assert_eq!(changed(&img), (2..=12).map(|x| (x, 3)).collect::<Vec<_>>());
+        // Far outside on both ends: only the part across the image, one pixel per column.
+        let mut img = RgbImage::new(20, 10);
+        draw_line(&mut img, [-1e9, 5.0], [1e9, 5.0], RED);
+        assert_eq!(changed(&img).len(), 20);
+        let mut img = RgbImage::new(20, 10);
+        draw_line(&mut img, [-5.0, -5.0], [-1.0, 30.0], RED);
+        draw_line(&mut img, [f32::NAN, 0.0], [3.0, 3.0], RED);
+        assert!(changed(&img).is_empty());
+    }
+
+    /// A box in front of the camera draws its wireframe around its projected centre; one
+    /// straddling or behind the camera draws only what is in front, without panicking.
+    #[test]
+    fn box_wireframes_project_and_clip() {
+        use crate::scene::box3d::Footprint;
+        let cam = Camera::new(50.0, 50.0, 31.5, 23.5).unwrap();
+        let mut b = Box3d {
+            center_m: [0.0, 0.0, 1.0],
+            size_m: [0.4, 0.2, 0.3],
+            orientation_xyzw: [0.0, 0.0, 0.0, 1.0],
+            footprint: Footprint::Rectangle,
+            caveat: None,
+        };
+        let mut img = RgbImage::new(64, 48);
+        draw_box3d(&mut img, &b, &cam, RED);
+        let px = changed(&img);
+        assert!(px.len() > 40, "{}", px.len());
+        // The nearest face's corners project at ±0.2 / 0.85 · 50 px from the centre.
+        let reach = (0.2f32 / 0.85 * 50.0).ceil() as u32 + 1;
+        for (x, y) in &px {
+            assert!(
+                x.abs_diff(32) <= reach && y.abs_diff(24) <= reach,
+                "{x},{y}"
+            );
+        }
+        assert_eq!(
+            img.get_pixel(32, 24),
+            &BLACK,
+            "the centre is inside, not on an edge"
+        );
+        for z in [0.0, -1.0, 0.05, 1e9] {
+            b.center_m = [0.0, 0.0, z];
+            let mut img = RgbImage::new(64, 48);
+            draw_box3d(&mut img, &b, &cam, RED);
+            if z < -0.5 {
+                assert!(changed(&img).is_empty(), "behind the camera");
+            }
+        }
+        b.size_m = [f32::NAN, 0.1, 0.1];
+        draw_box3d(&mut RgbImage::new(8, 8), &b, &cam, RED);
     }
 
     proptest! {

@@ -181,7 +181,12 @@ pub fn run(a: DetectArgs) -> Result<(), String> {
     let out = detect(&registry, &[], &loaded.frame, &a.params()).map_err(|e| e.to_string())?;
     if let Some(path) = &a.annotate {
         let segments = out.scene.as_ref().map_or(&[][..], |g| &g.segments[..]);
-        let img = depthprior::draw::overlay_scene(&loaded.rgb, segments, &out.detections);
+        let img = depthprior::draw::overlay_scene(
+            &loaded.rgb,
+            segments,
+            &out.detections,
+            &loaded.frame.camera,
+        );
         img.save(path)
             .map_err(|e| format!("{}: {e}", path.display()))?;
     }

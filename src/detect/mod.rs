@@ -14,10 +14,12 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::Instant;
 
-use crate::geometry::{BBox, Camera, Plane};
+use crate::geometry::{BBox, Plane};
 use crate::model::Registry;
 use crate::prior::{PriorForm, SizePrior};
 use crate::raster::Frame;
+use crate::scene::box3d;
+pub use crate::scene::box3d::Box3d;
 use crate::scene::gaps::GapFill;
 use crate::scene::{SceneGeometry, SceneParams, Segment};
 use crate::window::Regions;
@@ -274,14 +276,21 @@ pub struct Detection {
     pub depth_valid_fraction: f32,
     /// Index of its segment in [`DetectOutput::scene`], if it overlaps one by [`SNAP_IOU`].
     pub segment: Option<usize>,
-    /// 3D position, camera frame (x right, y down, z forward), metres: the segment's centroid,
-    /// else the box centre back-projected at `depth_m`; `None` without depth.
+    /// 3D position, camera frame (x right, y down, z forward), metres: the centroid of the
+    /// segment's *visible* points (nearer the camera than the object's centre by up to half
+    /// its depth: see `box3d` for the centre), else the box centre back-projected at
+    /// `depth_m`; `None` without depth.
     pub position_m: Option<[f32; 3]>,
     /// Height of its top above its support surface, metres (from its segment).
     pub height_above_support_m: Option<f32>,
     /// Width, length and height on its support surface, metres (from its segment; the
     /// length is a lower bound, as the camera sees the near side only).
     pub extent_m: Option<[f32; 3]>,
+    /// The object's oriented 3D box on its support, completed beyond the visible surface
+    /// ([`crate::scene::box3d`]): from its segment's points and support plane; `None` without
+    /// a segment, or when the fit failed (fewer than [`crate::scene::box3d::MIN_POINTS`]
+    /// points with depth, or no footprint).
+    pub box3d: Option<Box3d>,
 }
 
 /// Wall-clock time per stage, milliseconds.
@@ -432,7 +441,7 @@ pub fn detect(
     let t2 = Instant::now();
     let fused = fuse_stage(registry, nms_stage(per_model, params.nms_iou), params);
     let kept = filter_stage(fused, params.min_score, params.max_detections);
-    let detections = facts_stage(registry, kept, search.segments(), &frame.camera);
+    let detections = facts_stage(registry, kept, search.geometry.as_deref(), frame);
     let nms_ms = ms_since(t2);
     Ok(DetectOutput {
         detections,
@@ -788,13 +797,19 @@ fn filter_stage(
 }
 
 /// The detections, with the 3D facts of each one's segment ([`best_segment`]): its centroid,
-/// height and extent; without a segment, the box centre back-projected at the window's depth.
+/// height and extent, and its 3D box ([`box3d::of_segment`], on the frame's depth at the scene
+/// stage's grid step, on the segment's support plane); without a segment, the box centre
+/// back-projected at the window's depth.
 fn facts_stage(
     registry: &Registry,
     kept: Vec<ModelCandidate>,
-    segments: &[Segment],
-    camera: &Camera,
+    geometry: Option<&SceneGeometry>,
+    frame: &Frame,
 ) -> Vec<Detection> {
+    let camera = &frame.camera;
+    let (segments, planes) =
+        geometry.map_or((&[][..], &[][..]), |g| (&g.segments[..], &g.planes[..]));
+    let step = crate::scene::grid_step(camera);
     kept.into_iter()
         .map(|(i, c)| {
             let m = &registry.models[i];
@@ -802,6 +817,10 @@ fn facts_stage(
             let position_m = seg.map(|s| s.centroid_m).or_else(|| {
                 let (u, v) = c.bbox.center();
                 c.depth_m.map(|z| camera.backproject(u, v, z))
+            });
+            let box3d = seg.and_then(|s| {
+                let plane = &planes.get(s.support)?.plane;
+                box3d::of_segment(s, frame.depth.as_ref()?, camera, step, plane).ok()
             });
             Detection {
                 class: m.class.clone(),
@@ -818,6 +837,7 @@ fn facts_stage(
                 position_m,
                 height_above_support_m: seg.map(|s| s.height_above_support_m),
                 extent_m: seg.map(|s| s.extent_m),
+                box3d,
             }
         })
         .collect()
@@ -874,6 +894,7 @@ mod tests {
     use super::*;
     use crate::boost::tests::toy_model;
     use crate::boost::{BoostModel, Stage, Stump};
+    use crate::geometry::Camera;
     use crate::model::{LoadedModel, ModelBody};
     use crate::prior::geometric::Gaussian;
     use crate::raster::{Depth, Gray};
@@ -1263,20 +1284,67 @@ mod tests {
         let reg = toys(&["a"]);
         let cam = Camera::kinect_default(64, 48);
         let segs = [segment(0, BBox::new(10.0, 10.0, 30.0, 30.0))];
+        // A table seen from 0.6 m at 45°, and a slab 5 cm above it where the segment is.
+        let table = Plane::from_camera_height(0.6, 45.0).unwrap();
+        let [a, b, c, d] = table.coeffs;
+        let depth = crate::raster::Depth {
+            width: 64,
+            height: 48,
+            data: (0..64 * 48)
+                .map(|i| {
+                    let r = cam.backproject((i % 64) as f32, (i / 64) as f32, 1.0);
+                    let lift = if segs[0].contains_pixel(i % 64, i / 64) {
+                        0.05
+                    } else {
+                        0.0
+                    };
+                    -(d - lift) / (a * r[0] + b * r[1] + c * r[2])
+                })
+                .collect(),
+        };
+        let frame = Frame::new(Gray::filled(64, 48, 90.0), Some(depth), cam).unwrap();
+        let geometry = SceneGeometry {
+            planes: vec![crate::scene::SupportPlane {
+                plane: table,
+                given: true,
+                inliers: 0,
+                footprint: BBox::new(0.0, 0.0, 0.0, 0.0),
+                hull: Vec::new(),
+                axes: [[1.0, 0.0, 0.0], [0.0, 0.0, 1.0]],
+                margin_m: 0.0,
+            }],
+            segments: segs.to_vec(),
+            ..SceneGeometry::default()
+        };
         let on = cand(segs[0].bbox, 0.9, Some(2.0));
         let off = cand(BBox::new(40.0, 20.0, 50.0, 30.0), 0.8, Some(2.0));
         let blind = cand(BBox::new(40.0, 20.0, 50.0, 30.0), 0.7, None);
-        let d = facts_stage(&reg, vec![(0, on), (0, off), (0, blind)], &segs, &cam);
+        let d = facts_stage(
+            &reg,
+            vec![(0, on), (0, off), (0, blind)],
+            Some(&geometry),
+            &frame,
+        );
         assert_eq!((d[0].class.as_str(), d[0].model.as_str()), ("a", "toy0"));
         assert_eq!(d[0].segment, Some(0));
         assert_eq!(d[0].position_m, Some(segs[0].centroid_m));
         assert_eq!(d[0].extent_m, Some(segs[0].extent_m));
         assert_eq!(d[0].height_above_support_m, Some(0.12));
+        // The box from the frame's depth: 5 cm high, standing on the table.
+        let b3 = d[0].box3d.expect("a box on the segment");
+        assert!((b3.size_m[2] - 0.05).abs() < 1e-3, "{b3:?}");
+        assert!((table.height(b3.center_m) - 0.025).abs() < 1e-3, "{b3:?}");
         assert_eq!(d[1].segment, None);
         assert_eq!(d[1].position_m, Some(cam.backproject(45.0, 25.0, 2.0)));
         assert_eq!((d[1].extent_m, d[1].height_above_support_m), (None, None));
+        assert_eq!(d[1].box3d, None);
         assert_eq!(d[2].position_m, None);
         assert_eq!(d[2].score, 0.7);
+        // No depth under the segment: no box, and no panic.
+        let blank = Frame::new(Gray::filled(64, 48, 90.0), None, cam).unwrap();
+        let on = cand(segs[0].bbox, 0.9, Some(2.0));
+        let d = facts_stage(&reg, vec![(0, on)], Some(&geometry), &blank);
+        assert_eq!((d[0].segment, d[0].box3d), (Some(0), None));
     }
 
     #[test]

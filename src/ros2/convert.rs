@@ -380,45 +380,73 @@ pub fn detection_2d_array(header: &Header, dets: &[Detection]) -> Detection2DArr
 }
 
 /// The detections that have a 3D position, as a `Detection3DArray` in the camera optical
-/// frame of the colour image's header: the box centre is `position_m` (identity
-/// orientation), its size `extent_m` (width, height, length) along the camera's (x, y, z) —
-/// exact for a level camera, an axis-aligned approximation otherwise. A detection without
-/// `extent_m` (a window search) gets the box's size back-projected at its depth and 0 along z.
+/// frame of the colour image's header. A detection with a 3D box (`box3d`, from its segment)
+/// publishes it: the box's centre and orientation as the pose, its `size_m` (length along
+/// the box's x, the footprint's major axis; width; height along its z, the support's normal,
+/// up) as the size. One without (a window search, or a segment whose box could not be
+/// fitted) keeps the older approximation: the centre at `position_m` with the identity
+/// orientation, its size `extent_m` (width, height, length) along the camera's (x, y, z), or
+/// without `extent_m` the 2D box's size back-projected at its depth and 0 along z.
 /// `id` is the index of the detection in the `Detection2DArray`.
 pub fn detection_3d_array(header: &Header, dets: &[Detection], cam: &Camera) -> Detection3DArray {
+    let point = |[x, y, z]: [f32; 3]| Point {
+        x: x as f64,
+        y: y as f64,
+        z: z as f64,
+    };
+    let vector = |[x, y, z]: [f32; 3]| Vector3 {
+        x: x as f64,
+        y: y as f64,
+        z: z as f64,
+    };
     Detection3DArray {
         header: header.clone(),
         detections: dets
             .iter()
             .enumerate()
             .filter_map(|(i, d)| {
-                let [x, y, z] = d.position_m?;
-                let size = match d.extent_m {
-                    Some([w, l, h]) => Vector3 {
-                        x: w as f64,
-                        y: h as f64,
-                        z: l as f64,
-                    },
-                    None => Vector3 {
-                        x: (d.bbox.width() * z / cam.fx) as f64,
-                        y: (d.bbox.height() * z / cam.fy) as f64,
-                        z: 0.0,
-                    },
+                let finite = d.box3d.filter(|b| {
+                    b.center_m
+                        .iter()
+                        .chain(&b.size_m)
+                        .chain(&b.orientation_xyzw)
+                        .all(|v| v.is_finite())
+                });
+                let (center, size) = match finite {
+                    Some(b) => {
+                        let [qx, qy, qz, qw] = b.orientation_xyzw.map(|v| v as f64);
+                        let pose = Pose {
+                            position: point(b.center_m),
+                            orientation: Quaternion {
+                                x: qx,
+                                y: qy,
+                                z: qz,
+                                w: qw,
+                            },
+                        };
+                        (pose, vector(b.size_m))
+                    }
+                    None => {
+                        let [x, y, z] = d.position_m?;
+                        let size = match d.extent_m {
+                            Some([w, l, h]) => vector([w, h, l]),
+                            None => vector([
+                                d.bbox.width() * z / cam.fx,
+                                d.bbox.height() * z / cam.fy,
+                                0.0,
+                            ]),
+                        };
+                        let pose = Pose {
+                            position: point([x, y, z]),
+                            orientation: Quaternion::default(),
+                        };
+                        (pose, size)
+                    }
                 };
                 Some(Detection3D {
                     header: header.clone(),
                     results: vec![hypothesis(d)],
-                    bbox: BoundingBox3D {
-                        center: Pose {
-                            position: Point {
-                                x: x as f64,
-                                y: y as f64,
-                                z: z as f64,
-                            },
-                            orientation: Quaternion::default(),
-                        },
-                        size,
-                    },
+                    bbox: BoundingBox3D { center, size },
                     id: i.to_string(),
                 })
             })
@@ -446,8 +474,12 @@ pub fn overlay_message(
     rgb: &RgbImage,
     segments: &[crate::scene::Segment],
     dets: &[Detection],
+    camera: &Camera,
 ) -> Image {
-    rgb_message(header, &crate::draw::overlay_scene(rgb, segments, dets))
+    rgb_message(
+        header,
+        &crate::draw::overlay_scene(rgb, segments, dets, camera),
+    )
 }
 
 /// A depth map as a `16UC1` `Image` in millimetres (little-endian, no padding; missing and

@@ -207,8 +207,15 @@ pub fn process_frame(
     Ok(FrameOutput {
         detections_2d: convert::detection_2d_array(header, &out.detections),
         detections_3d: convert::detection_3d_array(header, &out.detections, &conv.frame.camera),
-        overlay: overlay
-            .then(|| convert::overlay_message(header, &conv.rgb, segments, &out.detections)),
+        overlay: overlay.then(|| {
+            convert::overlay_message(
+                header,
+                &conv.rgb,
+                segments,
+                &out.detections,
+                &conv.frame.camera,
+            )
+        }),
         timing: out.timing,
         convert_ms,
     })

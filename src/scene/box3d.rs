@@ -27,6 +27,8 @@ use crate::geometry::{BBox, Camera, Plane};
 use crate::raster::Depth;
 
 use super::segments::Segment;
+use super::shape::{cross, dot};
+use super::support::convex_hull;
 
 /// Fewest valid points [`fit`] fits a box to.
 pub const MIN_POINTS: usize = 8;
@@ -134,13 +136,7 @@ pub fn fit(points: &[[f32; 3]], plane: &Plane) -> Result<Box3d, Box3dError> {
     // (u, v, h): on the plane, and the height above it, in f64.
     let pts: Vec<[f64; 3]> = finite
         .step_by(stride)
-        .map(|&p| {
-            [
-                dot(e1, p) as f64,
-                dot(e2, p) as f64,
-                plane.height(p) as f64,
-            ]
-        })
+        .map(|&p| [dot(e1, p) as f64, dot(e2, p) as f64, plane.height(p) as f64])
         .collect();
     let mut hs: Vec<f64> = pts.iter().map(|q| q[2]).collect();
     let height = quantile(&mut hs, 0.98).max(0.0);
@@ -167,7 +163,9 @@ pub fn fit(points: &[[f32; 3]], plane: &Plane) -> Result<Box3d, Box3dError> {
             2.0 * c.1 <= 1.25 * span + 0.005 && far * 10 <= uv.len()
         });
     let round = circle.filter(|c| {
-        let rms_c = rms(side.iter().map(|p| (p[0] - c.0[0]).hypot(p[1] - c.0[1]) - c.1));
+        let rms_c = rms(side
+            .iter()
+            .map(|p| (p[0] - c.0[0]).hypot(p[1] - c.0[1]) - c.1));
         let rms_r = rms(side.iter().map(|p| rect.boundary_distance(*p)));
         rms_c < rms_r
     });
@@ -377,34 +375,14 @@ fn min_area_rect(pts: &[[f64; 2]]) -> Option<Rect> {
     best.filter(|r| r.size[1] > 1e-9)
 }
 
-/// Convex hull (Andrew's monotone chain), counter-clockwise, collinear points dropped.
+/// The convex hull of `pts` ([`super::support`]'s, in `f32`: sub-micrometre at table
+/// distances), counter-clockwise.
 fn hull(pts: &[[f64; 2]]) -> Vec<[f64; 2]> {
-    let mut p: Vec<[f64; 2]> = pts.to_vec();
-    p.sort_unstable_by(|a, b| a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])));
-    p.dedup();
-    if p.len() < 3 {
-        return p;
-    }
-    let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
-        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
-    };
-    let mut h: Vec<[f64; 2]> = Vec::with_capacity(2 * p.len());
-    for pass in 0..2 {
-        let start = h.len();
-        let push = |q: [f64; 2], h: &mut Vec<[f64; 2]>| {
-            while h.len() >= start + 2 && cross(h[h.len() - 2], h[h.len() - 1], q) <= 0.0 {
-                h.pop();
-            }
-            h.push(q);
-        };
-        if pass == 0 {
-            p.iter().for_each(|&q| push(q, &mut h));
-        } else {
-            p.iter().rev().for_each(|&q| push(q, &mut h));
-        }
-        h.pop();
-    }
-    h
+    let p: Vec<[f32; 2]> = pts.iter().map(|q| [q[0] as f32, q[1] as f32]).collect();
+    convex_hull(p)
+        .into_iter()
+        .map(|q| [q[0] as f64, q[1] as f64])
+        .collect()
 }
 
 /// The circle through `pts`: Kåsa's algebraic fit (least squares on
@@ -476,8 +454,9 @@ fn solve3(mut a: [[f64; 3]; 3], mut b: [f64; 3]) -> Option<[f64; 3]> {
         b.swap(col, piv);
         for row in col + 1..3 {
             let f = a[row][col] / a[col][col];
-            for k in col..3 {
-                a[row][k] -= f * a[col][k];
+            let pivot_row = a[col];
+            for (v, p) in a[row].iter_mut().zip(pivot_row).skip(col) {
+                *v -= f * p;
             }
             b[row] -= f * b[col];
         }
@@ -574,18 +553,6 @@ fn rotation(q: [f32; 4]) -> [[f32; 3]; 3] {
     ]
 }
 
-fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
-    a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-}
-
-fn cross(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
-    [
-        a[1] * b[2] - a[2] * b[1],
-        a[2] * b[0] - a[0] * b[2],
-        a[0] * b[1] - a[1] * b[0],
-    ]
-}
-
 fn add(a: [f32; 3], b: [f32; 3]) -> [f32; 3] {
     [a[0] + b[0], a[1] + b[1], a[2] + b[2]]
 }
@@ -608,7 +575,10 @@ mod tests {
     struct Lcg(u64);
     impl Lcg {
         fn unit(&mut self) -> f64 {
-            self.0 = self.0.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            self.0 = self
+                .0
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             (self.0 >> 11) as f64 / (1u64 << 53) as f64
         }
         fn gauss(&mut self) -> f64 {
@@ -632,9 +602,7 @@ mod tests {
     /// Camera-frame point of table coordinates `(a, b, h)` (camera at `(0, 0, cam_h)`).
     fn at(axes: &[[f32; 3]; 3], cam_h: f32, t: [f64; 3]) -> [f32; 3] {
         let hh = t[2] as f32 - cam_h;
-        [0, 1, 2].map(|k| {
-            t[0] as f32 * axes[0][k] + t[1] as f32 * axes[1][k] + hh * axes[2][k]
-        })
+        [0, 1, 2].map(|k| t[0] as f32 * axes[0][k] + t[1] as f32 * axes[1][k] + hh * axes[2][k])
     }
 
     /// Points on the camera-facing surface of an upright box (`size` = along its yaw, across,
@@ -751,7 +719,7 @@ mod tests {
         /// axis recovered from its visible faces only.
         #[test]
         fn a_box_is_completed_from_its_visible_faces(
-            pitch in 20.0f32..75.0, cam_h in 0.4f32..0.9, yaw in 0.0f64..3.14159,
+            pitch in 20.0f32..75.0, cam_h in 0.4f32..0.9, yaw in 0.0f64..std::f64::consts::PI,
             l in 0.08f64..0.25, ratio in 0.3f64..0.8, h in 0.05f64..0.25,
             a in -0.1f64..0.1, db in 0.2f64..0.5, seed in 0u64..1000,
         ) {
@@ -807,13 +775,14 @@ mod tests {
                     Rect::bounding(&pts, [t.cos(), t.sin()]).area()
                 })
                 .fold(f64::MAX, f64::min);
-            prop_assert!(r.area() <= brute + 1e-9, "{} > {brute}", r.area());
+            prop_assert!(r.area() <= brute + 1e-6, "{} > {brute}", r.area());
             prop_assert!(r.area() >= brute * (1.0 - 1e-3) - 1e-9, "{} < {brute}", r.area());
             for p in &pts {
                 let d = [p[0] - r.centre[0], p[1] - r.centre[1]];
                 let along = (d[0] * r.axis[0] + d[1] * r.axis[1]).abs();
                 let across = (-d[0] * r.axis[1] + d[1] * r.axis[0]).abs();
-                prop_assert!(along <= 0.5 * r.size[0] + 1e-9 && across <= 0.5 * r.size[1] + 1e-9);
+                // The hull is taken in f32: within its rounding (about 1e-7 m here).
+                prop_assert!(along <= 0.5 * r.size[0] + 1e-6 && across <= 0.5 * r.size[1] + 1e-6);
             }
         }
 
@@ -856,15 +825,17 @@ mod tests {
         let pts = [[0.0, 0.0, 0.8], [0.01, 0.0, 0.8], [0.0, 0.01, 0.8]];
         assert_eq!(
             fit(&pts, &plane),
-            Err(Box3dError::TooFewPoints { found: 3, need: MIN_POINTS })
+            Err(Box3dError::TooFewPoints {
+                found: 3,
+                need: MIN_POINTS
+            })
         );
         assert!(fit(&[], &plane).is_err());
     }
 
     #[test]
     fn missing_and_nan_depth_are_skipped() {
-        let (pts, plane, _) =
-            visible(0.6, 45.0, [0.0, 0.6], 0.3, [0.12, 0.08, 0.1], None, 0.0, 1);
+        let (pts, plane, _) = visible(0.6, 45.0, [0.0, 0.6], 0.3, [0.12, 0.08, 0.1], None, 0.0, 1);
         let clean = fit(&pts, &plane).unwrap();
         let mut dirty = pts.clone();
         for k in (0..dirty.len()).step_by(7) {
@@ -874,12 +845,22 @@ mod tests {
         let nan = vec![[f32::NAN; 3]; 100];
         assert_eq!(
             fit(&nan, &plane),
-            Err(Box3dError::TooFewPoints { found: 0, need: MIN_POINTS })
+            Err(Box3dError::TooFewPoints {
+                found: 0,
+                need: MIN_POINTS
+            })
         );
-        let bad = Plane { coeffs: [0.0, f32::NAN, -1.0, 0.5] };
+        let bad = Plane {
+            coeffs: [0.0, f32::NAN, -1.0, 0.5],
+        };
         assert!(matches!(fit(&pts, &bad), Err(Box3dError::BadPlane(_))));
-        let unnormalised = Plane { coeffs: [0.0, -2.0, 0.0, 0.5] };
-        assert!(matches!(fit(&pts, &unnormalised), Err(Box3dError::BadPlane(_))));
+        let unnormalised = Plane {
+            coeffs: [0.0, -2.0, 0.0, 0.5],
+        };
+        assert!(matches!(
+            fit(&pts, &unnormalised),
+            Err(Box3dError::BadPlane(_))
+        ));
     }
 
     /// A perfectly flat object (a sheet on the table): a valid box of height 0 with its
@@ -898,11 +879,18 @@ mod tests {
         assert_eq!(got.caveat, Some(Caveat::Flat));
         assert!(got.size_m[2] < 1e-4, "{got:?}");
         assert!((got.size_m[0] - 0.2).abs() < 1e-3 && (got.size_m[1] - 0.15).abs() < 1e-3);
-        assert!(got.center_m.iter().chain(&got.orientation_xyzw).all(|v| v.is_finite()));
+        assert!(got
+            .center_m
+            .iter()
+            .chain(&got.orientation_xyzw)
+            .all(|v| v.is_finite()));
         let truth = at(&axes, 0.6, [0.0, 0.575, 0.0]);
         assert!(dist(got.center_m, truth) < 1e-3, "{got:?}");
         // Points below the plane (noise under a flat sheet) are flat too, never negative.
-        let below: Vec<[f32; 3]> = pts.iter().map(|p| add(*p, scale(axes[2], -0.002))).collect();
+        let below: Vec<[f32; 3]> = pts
+            .iter()
+            .map(|p| add(*p, scale(axes[2], -0.002)))
+            .collect();
         let got = fit(&below, &plane).unwrap();
         assert_eq!((got.caveat, got.size_m[2]), (Some(Caveat::Flat), 0.0));
     }
@@ -925,14 +913,24 @@ mod tests {
         let (plane, axes) = table(0.6, 45.0);
         let (w, h) = (64usize, 48usize);
         // Depth of a raised slab 5 cm above the table, wider than the view.
-        let lifted = Plane::new([plane.coeffs[0], plane.coeffs[1], plane.coeffs[2], plane.coeffs[3] - 0.05]).unwrap();
+        let lifted = Plane::new([
+            plane.coeffs[0],
+            plane.coeffs[1],
+            plane.coeffs[2],
+            plane.coeffs[3] - 0.05,
+        ])
+        .unwrap();
         let n = [lifted.coeffs[0], lifted.coeffs[1], lifted.coeffs[2]];
         let mut data = vec![0.0f32; w * h];
         for (i, z) in data.iter_mut().enumerate() {
             let ray = cam.backproject((i % w) as f32, (i / w) as f32, 1.0);
             *z = -lifted.coeffs[3] / dot(n, ray);
         }
-        let depth = Depth { width: w, height: h, data };
+        let depth = Depth {
+            width: w,
+            height: h,
+            data,
+        };
         let seg = Segment {
             id: 0,
             kind: SegmentKind::Component,
@@ -962,9 +960,16 @@ mod tests {
             ..seg
         };
         assert_eq!(segment_points(&inner, &depth, &cam, 2).len(), 20 * 15);
-        assert_eq!(of_segment(&inner, &depth, &cam, 2, &plane).unwrap().caveat, None);
+        assert_eq!(
+            of_segment(&inner, &depth, &cam, 2, &plane).unwrap().caveat,
+            None
+        );
         // Missing depth everywhere: an error, not a panic.
-        let empty = Depth { width: w, height: h, data: vec![0.0; w * h] };
+        let empty = Depth {
+            width: w,
+            height: h,
+            data: vec![0.0; w * h],
+        };
         assert!(matches!(
             of_segment(&inner, &empty, &cam, 1, &plane),
             Err(Box3dError::TooFewPoints { found: 0, .. })
@@ -973,17 +978,23 @@ mod tests {
 
     #[test]
     fn corners_are_on_the_plane_and_at_the_top() {
-        let (pts, plane, _) =
-            visible(0.6, 40.0, [0.02, 0.7], 0.5, [0.2, 0.1, 0.12], None, 0.0, 3);
+        let (pts, plane, _) = visible(0.6, 40.0, [0.02, 0.7], 0.5, [0.2, 0.1, 0.12], None, 0.0, 3);
         let b = fit(&pts, &plane).unwrap();
         let c = b.corners();
         for (k, p) in c.iter().enumerate() {
             let want = if k < 4 { 0.0 } else { b.size_m[2] };
-            assert!((plane.height(*p) - want).abs() < 1e-4, "{k}: {}", plane.height(*p));
+            assert!(
+                (plane.height(*p) - want).abs() < 1e-4,
+                "{k}: {}",
+                plane.height(*p)
+            );
         }
         for (i, j) in Box3d::EDGES {
             let l = dist(c[i], c[j]);
-            assert!(b.size_m.iter().any(|s| (s - l).abs() < 1e-4), "edge {i}-{j}: {l}");
+            assert!(
+                b.size_m.iter().any(|s| (s - l).abs() < 1e-4),
+                "edge {i}-{j}: {l}"
+            );
         }
     }
 }

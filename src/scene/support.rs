@@ -272,7 +272,7 @@ fn from_order_key(k: u32) -> f32 {
 }
 
 /// Andrew's monotone chain, counter-clockwise, collinear points dropped.
-fn convex_hull(pts: Vec<[f32; 2]>) -> Vec<[f32; 2]> {
+pub(super) fn convex_hull(pts: Vec<[f32; 2]>) -> Vec<[f32; 2]> {
     // Sorted by x then y in `total_cmp` order, as one `u64` key per point: an unstable sort
     // of integers, several times faster than a stable sort with a two-float comparator, and
     // the same order (equal keys are bit-identical points).

@@ -11,6 +11,7 @@ use crate::geometry::BBox;
 use crate::model::LoadedModel;
 use crate::prior::SizeDimension;
 use crate::raster::rle;
+use crate::scene::box3d::Box3d;
 use crate::scene::{SceneGeometry, Segment, SupportPlane};
 use crate::server::extract::DEEPSTACK_MIN_CONFIDENCE;
 
@@ -340,6 +341,11 @@ pub struct DetectionDto {
     /// segment.
     #[schema(example = json!([0.08, 0.06, 0.11]))]
     pub extent_m: Option<[f32; 3]>,
+    /// The object's oriented 3D box on its support surface, camera frame, completed beyond the
+    /// visible surface (a circle fitted to a round object's visible arc, a minimum-area
+    /// rectangle for the rest); `null` without a segment or when too few of its points have
+    /// depth.
+    pub box3d: Option<Box3dDto>,
     /// Id of its object segment (an index into the frame's segments: `segments_found`), when
     /// its box overlaps that segment's box by IoU ≥ 0.5; `null` otherwise.
     pub segment: Option<usize>,
@@ -365,9 +371,53 @@ impl From<&Detection> for DetectionDto {
             position_m: finite3(d.position_m),
             height_above_support_m: d.height_above_support_m.filter(|v| v.is_finite()),
             extent_m: finite3(d.extent_m),
+            box3d: d.box3d.as_ref().and_then(Box3dDto::of),
             segment: d.segment,
             mask: None,
         }
+    }
+}
+
+/// An oriented 3D box, camera frame (x right, y down, z forward), metres.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct Box3dDto {
+    /// Centre: the footprint's centre, half the height above the support.
+    #[schema(example = json!([0.04, 0.09, 0.93]))]
+    pub center_m: [f32; 3],
+    /// `[length, width, height]` along the box's x (the footprint's major axis), y and z (the
+    /// support's normal, up).
+    #[schema(example = json!([0.16, 0.06, 0.22]))]
+    pub size_m: [f32; 3],
+    /// Rotation from the box's axes to the camera's, unit quaternion `[x, y, z, w]`.
+    #[schema(example = json!([0.35, 0.61, -0.61, 0.35]))]
+    pub orientation_xyzw: [f32; 4],
+    /// The footprint fitted: `circle` (round object: length = width = diameter) or
+    /// `rectangle`.
+    #[schema(example = "rectangle")]
+    pub footprint: String,
+    /// Why the box may be less than the object: `flat` (top within 3 mm of the support) or
+    /// `cut_by_border` (its segment touches the image border, the footprint may be a lower
+    /// bound); absent otherwise.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub caveat: Option<String>,
+}
+
+impl Box3dDto {
+    /// The wire form of `b`; `None` if any value is not finite.
+    pub fn of(b: &Box3d) -> Option<Box3dDto> {
+        let finite = b
+            .center_m
+            .iter()
+            .chain(&b.size_m)
+            .chain(&b.orientation_xyzw)
+            .all(|v| v.is_finite());
+        finite.then(|| Box3dDto {
+            center_m: b.center_m,
+            size_m: b.size_m,
+            orientation_xyzw: b.orientation_xyzw,
+            footprint: b.footprint.name().to_string(),
+            caveat: b.caveat.map(|c| c.name().to_string()),
+        })
     }
 }
 

@@ -67,8 +67,9 @@ fn overlay_png(
     rgb: &image::RgbImage,
     segments: &[crate::scene::Segment],
     dets: &[Detection],
+    camera: &crate::geometry::Camera,
 ) -> Result<Vec<u8>, String> {
-    let img = crate::draw::overlay_scene(rgb, segments, dets);
+    let img = crate::draw::overlay_scene(rgb, segments, dets, camera);
     let mut out = Vec::new();
     image::DynamicImage::ImageRgb8(img)
         .write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)
@@ -175,7 +176,10 @@ fn run_job(input: JobInput) -> Result<JobOutput, ApiError> {
         .collect();
     let segments = out.scene.as_ref().map_or(&[][..], |g| &g.segments[..]);
     let png = if input.annotate {
-        Some(overlay_png(&dec.rgb, segments, &detections).map_err(ApiError::internal)?)
+        Some(
+            overlay_png(&dec.rgb, segments, &detections, &dec.frame.camera)
+                .map_err(ApiError::internal)?,
+        )
     } else {
         None
     };

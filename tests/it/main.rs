@@ -3,6 +3,7 @@
 //! examples against live servers.
 
 mod alloc;
+mod box3d;
 mod detector;
 mod eval_cli;
 mod fuzz;

@@ -138,6 +138,7 @@ pub(crate) fn fixed_detector() -> DetectFn {
             position_m: None,
             height_above_support_m: None,
             extent_m: None,
+            box3d: None,
         };
         Ok(DetectOutput {
             detections: vec![mk(0.3, 1.0), mk(0.9, 5.0), mk(0.6, 9.0)],
@@ -542,6 +543,7 @@ pub(crate) fn recording_detector(calls: Arc<std::sync::Mutex<Vec<Call>>>) -> Det
                 position_m: None,
                 height_above_support_m: None,
                 extent_m: None,
+                box3d: None,
             })
             .collect();
         Ok(DetectOutput {
@@ -2078,7 +2080,13 @@ fn real_detector_plus_segments() -> DetectFn {
             .scene
             .as_ref()
             .map_or(Vec::new(), |g| g.segments.clone());
+        let planes = out.scene.as_ref().map_or(Vec::new(), |g| g.planes.clone());
+        let step = depthprior::scene::grid_step(&frame.camera);
         for s in segs.iter().take(3) {
+            let box3d = frame.depth.as_ref().and_then(|d| {
+                let plane = &planes[s.support].plane;
+                depthprior::scene::box3d::of_segment(s, d, &frame.camera, step, plane).ok()
+            });
             out.detections.push(Detection {
                 class: reg.models[0].class.clone(),
                 model: reg.models[0].name.clone(),
@@ -2094,6 +2102,7 @@ fn real_detector_plus_segments() -> DetectFn {
                 position_m: Some(s.centroid_m),
                 height_above_support_m: Some(s.height_above_support_m),
                 extent_m: Some(s.extent_m),
+                box3d,
             });
         }
         Ok(out)
@@ -2115,9 +2124,31 @@ fn check_detection_scene_fields(
             "position_m",
             "height_above_support_m",
             "extent_m",
+            "box3d",
             "segment",
         ] {
             assert!(d.get(k).is_some(), "detection.{k} missing: {d}");
+        }
+        if let Some(b) = d["box3d"].as_object() {
+            let floats = |k: &str| -> Vec<f64> {
+                b[k].as_array()
+                    .unwrap()
+                    .iter()
+                    .map(|v| v.as_f64().unwrap())
+                    .collect()
+            };
+            assert_eq!(
+                (floats("center_m").len(), floats("size_m").len()),
+                (3, 3),
+                "{d}"
+            );
+            let q = floats("orientation_xyzw");
+            let norm = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+            assert!(q.len() == 4 && (norm - 1.0).abs() < 1e-4, "{d}");
+            assert!(
+                ["circle", "rectangle"].contains(&b["footprint"].as_str().unwrap()),
+                "{d}"
+            );
         }
         let Some(id) = d["segment"].as_u64() else {
             assert!(d.get("mask").is_none(), "a mask without a segment: {d}");
