@@ -157,6 +157,7 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
         let mut stats = SearchStats::default();
         let mut dets = 0usize;
         let mut scene_ms = Vec::new();
+        let mut facts_ms = Vec::new();
         let mut ran_regions = 0usize;
         for f in &frames {
             let t = Instant::now();
@@ -168,6 +169,7 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
             dets += out.detections.len();
             if out.scene.is_some() {
                 scene_ms.push(out.timing.scene_ms);
+                facts_ms.push(out.timing.facts_ms);
             }
             ran_regions += (out.search == SearchMode::Regions) as usize;
         }
@@ -175,6 +177,9 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
         let med = ms[ms.len() / 2];
         scene_ms.sort_by(f64::total_cmp);
         let scene_med = scene_ms.get(scene_ms.len() / 2).copied();
+        facts_ms.sort_by(f64::total_cmp);
+        let facts_med = facts_ms.get(facts_ms.len() / 2).copied();
+        let facts_max = facts_ms.last().copied();
         let naive = *naive_ms.get_or_insert(med);
         let n = frames.len() as f64;
         println!(
@@ -198,11 +203,20 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
                 100.0 * stats.outside_regions as f64 / stats.windows.max(1) as f64
             );
         }
+        if let (Some(fm), Some(fx)) = (facts_med, facts_max) {
+            println!(
+                "{:<46}   3D facts with box3d median {:>6.3} ms, max {:>6.3} ms per frame ({:.1}% of the frame's median)",
+                "",
+                fm,
+                fx,
+                100.0 * fm / med
+            );
+        }
         rows.push(json!({
             "config": c.name, "threads": c.threads, "median_ms": med, "speedup_vs_naive": naive / med,
             "windows_per_frame": stats.windows as f64 / n, "evaluated_per_frame": stats.evaluated as f64 / n,
             "pruned_by_prior": stats.pruned_by_prior, "early_exits": stats.early_exits, "detections": dets,
-            "scene_median_ms": scene_med, "frames_searched_by_regions": ran_regions, "outside_regions": stats.outside_regions,
+            "scene_median_ms": scene_med, "facts_median_ms": facts_med, "facts_max_ms": facts_max, "frames_searched_by_regions": ran_regions, "outside_regions": stats.outside_regions,
         }));
     }
     let boost_rows = bench_boosted(&reg, &frames, &base)?;

@@ -302,8 +302,11 @@ pub struct StageTiming {
     pub scene_ms: f64,
     /// Window search and scoring.
     pub search_ms: f64,
-    /// Non-maximum suppression.
+    /// Non-maximum suppression, fusion and the 3D facts (`facts_ms` included).
     pub nms_ms: f64,
+    /// The detections' 3D facts, their 3D boxes ([`crate::scene::box3d`]) nearly all of it:
+    /// part of `nms_ms`.
+    pub facts_ms: f64,
 }
 
 /// The result of one call.
@@ -441,7 +444,9 @@ pub fn detect(
     let t2 = Instant::now();
     let fused = fuse_stage(registry, nms_stage(per_model, params.nms_iou), params);
     let kept = filter_stage(fused, params.min_score, params.max_detections);
+    let t3 = Instant::now();
     let detections = facts_stage(registry, kept, search.geometry.as_deref(), frame);
+    let facts_ms = ms_since(t3);
     let nms_ms = ms_since(t2);
     Ok(DetectOutput {
         detections,
@@ -450,6 +455,7 @@ pub fn detect(
             scene_ms,
             search_ms,
             nms_ms,
+            facts_ms,
         },
         stats,
         estimated_floor,

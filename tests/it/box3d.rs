@@ -268,3 +268,76 @@ fn the_box_stands_upright_on_the_table() {
     }
     assert!(seen > 0, "no lone object in {}", f.name);
 }
+
+/// A quaternion `[x, y, z, w]` applied to the box's z axis `(0, 0, 1)`.
+#[cfg(feature = "ros2")]
+fn rotate_z(q: [f64; 4]) -> [f64; 3] {
+    let [x, y, z, w] = q;
+    [
+        2.0 * (x * z + y * w),
+        2.0 * (y * z - x * w),
+        1.0 - 2.0 * (x * x + y * y),
+    ]
+}
+
+/// Issue 28: with a camera pitched 45°, the ROS `Detection3D` used to put the extent along
+/// the camera's axes (the height on camera y) with an identity orientation. It now publishes
+/// the box: centre, the orientation whose z is the table's normal, size = (length, width,
+/// height) along the box's own axes.
+#[cfg(feature = "ros2")]
+#[test]
+fn ros2_detection3d_publishes_the_upright_box_at_45_degrees() {
+    use depthprior::detect::Detection;
+    use depthprior::ros2::convert::detection_3d_array;
+    use depthprior::ros2::msg::{Header, Time};
+    let f = generate_tabletop(&config(45.0, 7), 0);
+    let g = SceneGeometry::analyse(Some(&f.depth), &f.camera, None, &SceneParams::default());
+    let mut dets = Vec::new();
+    for k in 0..f.objects.len() {
+        let Some((_, b)) = measure(&f, &g, k) else {
+            continue;
+        };
+        let o = &f.objects[k];
+        dets.push(Detection {
+            class: o.class.name().into(),
+            model: "m".into(),
+            template: "t".into(),
+            bbox: o.bbox,
+            score: 0.9,
+            appearance: 0.9,
+            prior: 1.0,
+            depth_m: Some(b.center_m[2]),
+            size_m: None,
+            depth_valid_fraction: 1.0,
+            segment: Some(0),
+            position_m: Some(o.centroid_m),
+            height_above_support_m: Some(o.top_height_m),
+            extent_m: Some(o.extent_m),
+            box3d: Some(b),
+        });
+    }
+    assert!(!dets.is_empty(), "no lone object in {}", f.name);
+    let header = Header {
+        stamp: Time { sec: 1, nanosec: 0 },
+        frame_id: "camera_color_optical_frame".into(),
+    };
+    let msg = detection_3d_array(&header, &dets, &f.camera);
+    assert_eq!(msg.detections.len(), dets.len());
+    for (m, d) in msg.detections.iter().zip(&dets) {
+        let b = d.box3d.unwrap();
+        let q = &m.bbox.center.orientation;
+        let up = rotate_z([q.x, q.y, q.z, q.w]);
+        let t = f.coords.up;
+        let cos = up[0] * t[0] as f64 + up[1] * t[1] as f64 + up[2] * t[2] as f64;
+        assert!(cos > 0.999, "published z {up:?} vs the table's up {t:?}");
+        let s = &m.bbox.size;
+        assert_eq!([s.x, s.y, s.z], b.size_m.map(|v| v as f64));
+        // The height is the object's, along the box's z (not the camera's y).
+        assert!(
+            (s.z - d.height_above_support_m.unwrap() as f64).abs() < 0.015,
+            "{s:?}"
+        );
+        let c = &m.bbox.center.position;
+        assert_eq!([c.x, c.y, c.z], b.center_m.map(|v| v as f64));
+    }
+}

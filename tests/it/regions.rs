@@ -132,6 +132,10 @@ fn golden_region_detections_on_table_scenes() {
                     "box": [d.bbox.x0, d.bbox.y0, d.bbox.x1, d.bbox.y1],
                     "score": d.score, "segment": d.segment,
                     "position_m": d.position_m, "extent_m": d.extent_m,
+                    "box3d": d.box3d.map(|b| serde_json::json!({
+                        "center_m": b.center_m, "size_m": b.size_m,
+                        "orientation_xyzw": b.orientation_xyzw, "footprint": b.footprint.name(),
+                    })),
                 })
             })
             .collect();
