@@ -816,6 +816,8 @@ fn facts_stage(
     let (segments, planes) =
         geometry.map_or((&[][..], &[][..]), |g| (&g.segments[..], &g.planes[..]));
     let step = crate::scene::grid_step(camera);
+    // One fit per segment, however many detections (classes) share it.
+    let mut boxes: BTreeMap<usize, Option<Box3d>> = BTreeMap::new();
     kept.into_iter()
         .map(|(i, c)| {
             let m = &registry.models[i];
@@ -825,8 +827,10 @@ fn facts_stage(
                 c.depth_m.map(|z| camera.backproject(u, v, z))
             });
             let box3d = seg.and_then(|s| {
-                let plane = &planes.get(s.support)?.plane;
-                box3d::of_segment(s, frame.depth.as_ref()?, camera, step, plane).ok()
+                *boxes.entry(s.id).or_insert_with(|| {
+                    let plane = &planes.get(s.support)?.plane;
+                    box3d::of_segment(s, frame.depth.as_ref()?, camera, step, plane).ok()
+                })
             });
             Detection {
                 class: m.class.clone(),

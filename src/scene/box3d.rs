@@ -37,8 +37,9 @@ pub const MIN_POINTS: usize = 8;
 pub const FLAT_M: f32 = 0.003;
 
 /// At most this many points enter the footprint fits (a fixed stride through the rest):
-/// bounds the time a large segment takes.
-pub const MAX_FIT_POINTS: usize = 6000;
+/// bounds the time a large segment takes (6000 took 0.97 ms per mosd-learn frame, `depthprior
+/// bench`; 2000 keeps the synthetic errors of `tests/it/box3d.rs` within their targets).
+pub const MAX_FIT_POINTS: usize = 2000;
 
 /// An oriented box in the camera frame (x right, y down, z forward), metres.
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -203,14 +204,16 @@ pub fn segment_points(seg: &Segment, depth: &Depth, camera: &Camera, step: usize
     let (ox, oy) = seg.mask_origin;
     let mw = seg.mask_width.max(1);
     let mut out = Vec::with_capacity(seg.pixels / (step * step) + 1);
-    for (r, row) in seg.mask.chunks(mw).enumerate() {
+    // The first row and column of the mask on the grid.
+    let (r0, c0) = ((step - oy % step) % step, (step - ox % step) % step);
+    for (r, row) in seg.mask.chunks(mw).enumerate().skip(r0).step_by(step) {
         let y = oy + r;
-        if y % step != 0 || y >= depth.height {
-            continue;
+        if y >= depth.height {
+            break;
         }
-        for (cx, &m) in row.iter().enumerate() {
+        for (cx, &m) in row.iter().enumerate().skip(c0).step_by(step) {
             let x = ox + cx;
-            if !m || x % step != 0 || x >= depth.width {
+            if !m || x >= depth.width {
                 continue;
             }
             let z = depth.at(x, y);
