@@ -291,12 +291,15 @@ pub fn draw_box3d(img: &mut RgbImage, b: &Box3d, camera: &Camera, color: Rgb<u8>
 /// A one-pixel line from `a` to `b` (pixel coordinates), clipped to the image first
 /// (Liang–Barsky), so its length and the work are bounded by the image's diagonal.
 pub fn draw_line(img: &mut RgbImage, a: [f32; 2], b: [f32; 2], color: Rgb<u8>) {
-    let (w, h) = (img.width() as f32, img.height() as f32);
+    // In f64: an end a billion pixels away (a corner just in front of the camera) leaves
+    // f32 no bits for the pixels inside the image.
+    let (w, h) = (img.width() as f64, img.height() as f64);
+    let (a, b) = (a.map(|v| v as f64), b.map(|v| v as f64));
     if w == 0.0 || h == 0.0 || !(a.iter().chain(&b).all(|v| v.is_finite())) {
         return;
     }
     let (dx, dy) = (b[0] - a[0], b[1] - a[1]);
-    let (mut t0, mut t1) = (0.0f32, 1.0f32);
+    let (mut t0, mut t1) = (0.0f64, 1.0f64);
     // p · t ≤ q for each of the four sides of [0, w − 1] × [0, h − 1].
     for (p, q) in [
         (-dx, a[0]),
@@ -324,7 +327,7 @@ pub fn draw_line(img: &mut RgbImage, a: [f32; 2], b: [f32; 2], color: Rgb<u8>) {
     let (x1, y1) = (a[0] + t1 * dx, a[1] + t1 * dy);
     let n = (x1 - x0).abs().max((y1 - y0).abs()).ceil() as usize;
     for k in 0..=n {
-        let t = if n == 0 { 0.0 } else { k as f32 / n as f32 };
+        let t = if n == 0 { 0.0 } else { k as f64 / n as f64 };
         let (x, y) = ((x0 + t * (x1 - x0)).round(), (y0 + t * (y1 - y0)).round());
         if x >= 0.0 && y >= 0.0 && x < w && y < h {
             img.put_pixel(x as u32, y as u32, color);
