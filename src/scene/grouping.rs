@@ -124,20 +124,43 @@ pub fn partition(
             e.1 += w;
         }
     }
-    let mut owner: Vec<usize> = (0..n).collect();
-    loop {
-        // The best edge (ties: the lowest pair of group indices).
-        let mut best: Option<(f64, usize, usize)> = None;
-        for (a, m) in nb.iter().enumerate() {
-            for (&b, &(s, w)) in m.range(a + 1..) {
-                let mean = s / w;
-                if mean >= threshold as f64 && best.is_none_or(|(v, _, _)| mean > v) {
-                    best = Some((mean, a, b));
-                }
+    // A max-heap of candidate joins with lazy invalidation: an entry is stale when either
+    // group is gone or its mean is no longer the edge's current mean. O(E log E) over the
+    // joins, so a frame of thousands of patches (grey noise) stays fast.
+    #[derive(PartialEq)]
+    struct Join(f64, std::cmp::Reverse<(usize, usize)>);
+    impl Eq for Join {}
+    impl PartialOrd for Join {
+        fn partial_cmp(&self, o: &Self) -> Option<std::cmp::Ordering> {
+            Some(self.cmp(o))
+        }
+    }
+    impl Ord for Join {
+        fn cmp(&self, o: &Self) -> std::cmp::Ordering {
+            self.0.total_cmp(&o.0).then(self.1.cmp(&o.1))
+        }
+    }
+    let mut heap = std::collections::BinaryHeap::new();
+    for (a, m) in nb.iter().enumerate() {
+        for (&b, &(s, w)) in m.range(a + 1..) {
+            if s / w >= threshold as f64 {
+                heap.push(Join(s / w, std::cmp::Reverse((a, b))));
             }
         }
-        let Some((_, a, b)) = best else { break };
+    }
+    let mut alive = vec![true; n];
+    let mut owner: Vec<usize> = (0..n).collect();
+    while let Some(Join(mean, std::cmp::Reverse((a, b)))) = heap.pop() {
+        if !alive[a] || !alive[b] {
+            continue;
+        }
+        match nb[a].get(&b) {
+            Some(&(s, w)) if s / w == mean => {}
+            _ => continue,
+        }
         // Join b into a.
+        alive[b] = false;
+        owner[b] = a;
         let mb = std::mem::take(&mut nb[b]);
         for (c, (s, w)) in mb {
             nb[c].remove(&b);
@@ -149,10 +172,21 @@ pub fn partition(
             e.1 += w;
             let joined = *e;
             nb[c].insert(a, joined);
+            if joined.0 / joined.1 >= threshold as f64 {
+                heap.push(Join(
+                    joined.0 / joined.1,
+                    std::cmp::Reverse((a.min(c), a.max(c))),
+                ));
+            }
         }
-        for o in owner.iter_mut().filter(|o| **o == b) {
-            *o = a;
+    }
+    // Follow each patch to its group's surviving patch.
+    for i in 0..n {
+        let mut r = owner[i];
+        while owner[r] != r {
+            r = owner[r];
         }
+        owner[i] = r;
     }
     let mut label = vec![u32::MAX; n];
     let mut first: BTreeMap<usize, u32> = BTreeMap::new();

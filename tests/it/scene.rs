@@ -1328,3 +1328,53 @@ fn grouping_without_or_with_a_mismatched_image_is_safe() {
         .all(|q| q.rel[4] == 0.0 && q.rel[5] == 0.0));
     assert_invariants(&none, f.depth.width, f.depth.height, &p);
 }
+
+/// Bad input for the grouping: grey noise over a table of objects cuts every component into
+/// hundreds of small patches (noise of 0–33 grey levels: about half the neighbours differ
+/// by more than the patch step; noise over the full range leaves no patch at all, and then
+/// nothing is grouped). The stage stays bounded (average linkage over a heap,
+/// `MAX_SEGMENTS`) and keeps its invariants.
+#[test]
+fn a_noise_image_over_dense_objects_is_bounded() {
+    use depthprior::raster::Gray;
+    use depthprior::scene::grouping::{GroupingModel, N_REL};
+    let f = generate_tabletop(&config(Layout::Dense, 7), 1);
+    let (w, h) = (f.depth.width, f.depth.height);
+    let mut s = 0x9e3779b97f4a7c15u64;
+    let noise: Vec<f32> = (0..w * h)
+        .map(|_| {
+            s ^= s << 13;
+            s ^= s >> 7;
+            s ^= s << 17;
+            (s % 34) as f32
+        })
+        .collect();
+    let gray = Gray {
+        width: w,
+        height: h,
+        data: noise,
+    };
+    let mut weights = [0.0; N_REL + 1];
+    weights[0] = -10.0;
+    weights[5] = -2.0;
+    weights[N_REL] = 4.0;
+    let mut p = SceneParams::default();
+    p.downsample = 1;
+    p.segments.grouping = Some(GroupingModel {
+        weights,
+        threshold: 0.9,
+    });
+    let g = SceneGeometry::analyse_rgbd(Some(&f.depth), Some(&gray), &f.camera, None, &p);
+    println!(
+        "{} patches, {} pairs",
+        g.patches.pixels.len(),
+        g.patches.pairs.len()
+    );
+    assert!(
+        g.patches.pixels.len() > 100,
+        "{} patches",
+        g.patches.pixels.len()
+    );
+    assert_invariants(&g, w, h, &p);
+    assert!(g.segments.len() <= segments::MAX_SEGMENTS);
+}
