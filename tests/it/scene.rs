@@ -1358,8 +1358,10 @@ fn a_noise_image_over_dense_objects_is_bounded() {
     weights[0] = -10.0;
     weights[5] = -2.0;
     weights[N_REL] = 4.0;
-    let mut p = SceneParams::default();
-    p.downsample = 1;
+    let mut p = SceneParams {
+        downsample: 1,
+        ..SceneParams::default()
+    };
     p.segments.grouping = Some(GroupingModel {
         weights,
         threshold: 0.9,
