@@ -492,7 +492,7 @@ mod tests {
         /// summed directly, with the border blocks clipped.
         #[test]
         fn block_means_average_each_clipped_block(w in 1usize..13, h in 1usize..11, k in 1usize..5, seed in 0u32..1000) {
-            let data: Vec<f32> = (0..w * h).map(|i| ((i as u32 * 2654435761u32) ^ seed) as f32 % 256.0).collect();
+            let data: Vec<f32> = (0..w * h).map(|i| ((i as u32).wrapping_mul(2654435761u32) ^ seed) as f32 % 256.0).collect();
             let g = Gray { width: w, height: h, data };
             let m = block_means(&g, k);
             let (bw, bh) = (w.div_ceil(k), h.div_ceil(k));
