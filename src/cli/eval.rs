@@ -707,13 +707,14 @@ fn train_shapes(
     planes: &HashMap<u64, Plane>,
     train_ids: &[u64],
     a: &EvalArgs,
+    grouping: Option<GroupingModel>,
     extra: &mut Option<Vec<ShapeSample>>,
 ) -> Result<Vec<ShapeModel>, String> {
     let t = Instant::now();
     let mut p = shape_params(a.shape_sized, a.shape_rounds, a.shape_noise_copies);
     p.features = layout_values(&a.shape_layout)?;
     p.scene.gaps = gap_fill(a)?;
-    p.scene.segments.grouping = grouping_of(a)?;
+    p.scene.segments.grouping = grouping;
     p.depth_noise_k = a.shape_noise_k;
     p.per_class = a.shape_per_class;
     if let Some(g) = &a.shape_textureless_copies {
@@ -987,9 +988,9 @@ fn proposal_report(
                 .collect();
             let w: Vec<f32> = g.patches.pairs.iter().map(|q| q.boundary).collect();
             let group = partition(g.patches.pixels.len(), &g.patches.pairs, &same, &w, 0.5);
-            let min_px = (150.0 * (g.patches.labels.len() as f32 / (640.0 * 480.0)).min(1.0))
-                .round()
-                .max(8.0) as usize;
+            let min_px = params
+                .segments
+                .min_component_pixels(g.patches.width * g.patches.height);
             boxes.extend(group_boxes(
                 &g.patches,
                 &group,
@@ -1112,6 +1113,8 @@ fn median(v: &mut [f64]) -> f64 {
 pub fn run(a: EvalArgs) -> Result<(), String> {
     // Checked before any loading or training, so a bad flag fails at once.
     let gaps = gap_fill(&a)?;
+    // Read once: every split trains and detects with the same grouping.
+    let grouping = grouping_of(&a)?;
     let ds = Dataset::load(&a.dataset).map_err(|e| e.to_string())?;
     let data = training_set(&ds)?;
     let ids: Vec<u64> = ds.images.iter().map(|r| r.id).collect();
@@ -1127,7 +1130,6 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                 "--split-above: {split} must be a positive length in metres"
             ));
         }
-        let grouping = grouping_of(&a)?;
         proposal_report(
             &ds,
             &data,
@@ -1264,7 +1266,7 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                     Vec::new()
                 };
                 let shapes = if a.shape || a.shape_only {
-                    train_shapes(&data, &planes, train, &a, &mut extra_shapes)?
+                    train_shapes(&data, &planes, train, &a, grouping, &mut extra_shapes)?
                 } else {
                     Vec::new()
                 };
@@ -1300,6 +1302,11 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
             if reg.models.is_empty() {
                 return Err("--ablate-priors needs boosted models (none loaded or trained)".into());
             }
+        }
+        // Models built per split come without the grouping: detect with the one they were
+        // trained with. A `--models` directory's own `grouping.json` is already loaded.
+        if reg.grouping.is_none() {
+            reg.grouping = grouping;
         }
         for m in &reg.models {
             if !modelled.contains(&m.class) {

@@ -63,8 +63,6 @@ pub struct PatchGraph {
     /// The analysis step ([`super::grid_step`]): analysis pixel `(x, y)` is image pixel
     /// `(x·step, y·step)`'s block.
     pub step: usize,
-    /// Per analysis pixel, its patch, or `u32::MAX` outside every kept component.
-    pub labels: Vec<u32>,
     /// Per patch, its component's index in the frame's list of components.
     pub component: Vec<u32>,
     /// Per patch, its pixels (analysis-resolution indices).
@@ -274,9 +272,30 @@ fn solve<const D: usize>(mut a: [[f64; D]; D], mut b: [f64; D]) -> Option<[f64; 
     Some(x)
 }
 
-/// The image boxes (pixels, xyxy, `image_w × image_h`) of the groups of each component
-/// that `group` (per patch, from [`partition`]) divides into two or more, each of at least
-/// `min_px` analysis pixels: the hypotheses a partition offers, by their boxes alone.
+/// The groups of each component that `group` (per patch, from [`partition`]) divides into
+/// two or more groups of at least `min_px` analysis pixels, each with its component and its
+/// pixels: the hypotheses a partition offers. A component it leaves whole offers none.
+pub fn divided_groups(graph: &PatchGraph, group: &[u32], min_px: usize) -> Vec<(u32, Vec<u32>)> {
+    let mut members: std::collections::BTreeMap<(u32, u32), Vec<u32>> = Default::default();
+    for (k, px) in graph.pixels.iter().enumerate() {
+        members
+            .entry((graph.component[k], group[k]))
+            .or_default()
+            .extend_from_slice(px);
+    }
+    let big = |m: &Vec<u32>| m.len() >= min_px.max(1);
+    let mut per_comp: std::collections::BTreeMap<u32, usize> = Default::default();
+    for (&(c, _), m) in &members {
+        *per_comp.entry(c).or_default() += big(m) as usize;
+    }
+    members
+        .into_iter()
+        .filter(|((c, _), m)| per_comp[c] >= 2 && big(m))
+        .map(|((c, _), m)| (c, m))
+        .collect()
+}
+
+/// The image boxes (pixels, xyxy, clipped to `image_w × image_h`) of [`divided_groups`].
 pub fn group_boxes(
     graph: &PatchGraph,
     group: &[u32],
@@ -284,32 +303,15 @@ pub fn group_boxes(
     image_w: usize,
     image_h: usize,
 ) -> Vec<crate::geometry::BBox> {
-    let mut members: std::collections::BTreeMap<(u32, u32), (usize, [usize; 4])> =
-        Default::default();
-    for (k, px) in graph.pixels.iter().enumerate() {
-        let e = members
-            .entry((graph.component[k], group[k]))
-            .or_insert((0, [usize::MAX, usize::MAX, 0, 0]));
-        for &i in px {
-            let (x, y) = (i as usize % graph.width, i as usize / graph.width);
-            e.0 += 1;
-            e.1 = [
-                e.1[0].min(x),
-                e.1[1].min(y),
-                e.1[2].max(x + 1),
-                e.1[3].max(y + 1),
-            ];
-        }
-    }
-    let mut per_comp: std::collections::BTreeMap<u32, usize> = Default::default();
-    for (&(c, _), (n, _)) in &members {
-        *per_comp.entry(c).or_default() += (*n >= min_px && *n > 0) as usize;
-    }
     let s = graph.step.max(1);
-    members
+    divided_groups(graph, group, min_px)
         .into_iter()
-        .filter(|((c, _), (n, _))| per_comp[c] >= 2 && *n >= min_px && *n > 0)
-        .map(|(_, (_, [x0, y0, x1, y1]))| {
+        .map(|(_, m)| {
+            let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
+            for &i in &m {
+                let (x, y) = (i as usize % graph.width, i as usize / graph.width);
+                (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x + 1), y1.max(y + 1));
+            }
             crate::geometry::BBox::new(
                 (x0 * s) as f32,
                 (y0 * s) as f32,
@@ -489,7 +491,6 @@ mod tests {
             width: 4,
             height: 1,
             step: 2,
-            labels: vec![0, 0, 1, 2],
             component: vec![0, 0, 0],
             pixels: vec![vec![0, 1], vec![2], vec![3]],
             pairs: vec![
@@ -526,7 +527,6 @@ mod tests {
             width: 4,
             height: 2,
             step: 2,
-            labels: vec![0, 0, 1, 1, 2, 2, 2, 2],
             component: vec![0, 0, 1],
             pixels: vec![vec![0, 1], vec![2, 3], vec![4, 5, 6, 7]],
             pairs: vec![],

@@ -8,7 +8,7 @@
 
 use crate::geometry::BBox;
 
-use super::grouping::{partition, GroupingModel, PatchGraph, PatchPair, N_REL};
+use super::grouping::{divided_groups, partition, GroupingModel, PatchGraph, PatchPair, N_REL};
 use super::support::{project, SupportPlane};
 use super::{normals_where, NormalParams, PointCloud};
 
@@ -87,6 +87,15 @@ pub struct SegmentParams {
 /// `tests/it/scene.rs` checks that 225 blocks on a table are offered and a frame of noise
 /// stays bounded.
 pub const MAX_SEGMENTS: usize = 400;
+
+impl SegmentParams {
+    /// Fewest pixels of a component (or a group) in an image of `n` analysed pixels:
+    /// [`SegmentParams::min_pixels`] scaled with the image area, at least 8.
+    pub fn min_component_pixels(&self, n: usize) -> usize {
+        let scale = (n as f32 / (640.0 * 480.0)).min(1.0);
+        ((self.min_pixels as f32 * scale).round() as usize).max(8)
+    }
+}
 
 impl Default for SegmentParams {
     /// The height band 1.2–50 cm and the 3 % depth jump of the plain segmentation measured on
@@ -478,7 +487,7 @@ pub fn segment(
     }
     let gray = gray.filter(|g| g.len() == n);
     let scale = (n as f32 / (640.0 * 480.0)).min(1.0);
-    let min_px = ((p.min_pixels as f32 * scale).round() as usize).max(8);
+    let min_px = p.min_component_pixels(n);
     let min_part = ((p.min_part_pixels as f32 * scale).round() as usize).max(4);
     // Object points and their support: the lowest support they stand in the band above.
     let hulls: Vec<_> = planes.iter().map(SupportPlane::hull_test).collect();
@@ -709,20 +718,9 @@ pub fn segment(
             .collect();
         let weights: Vec<f32> = graph.pairs.iter().map(|q| q.boundary).collect();
         let group = partition(n_patch, &graph.pairs, &probs, &weights, model.threshold);
-        let mut members: std::collections::BTreeMap<(u32, u32), Vec<u32>> = Default::default();
-        for (k, px) in graph.pixels.iter().enumerate() {
-            members
-                .entry((graph.component[k], group[k]))
-                .or_default()
-                .extend_from_slice(px);
-        }
-        let mut per_comp = vec![0usize; n_coarse];
-        for (&(c, _), m) in &members {
-            per_comp[c as usize] += (m.len() >= min_px) as usize;
-        }
-        for ((c, _), m) in members {
+        for (c, m) in divided_groups(&graph, &group, min_px) {
             let c = c as usize;
-            if !dropped[c] && per_comp[c] >= 2 && m.len() >= min_px {
+            if !dropped[c] {
                 grouped[c] = true;
                 extra.push((c, m, SegmentKind::Group));
             }
@@ -740,10 +738,11 @@ pub fn segment(
         let parts: Vec<usize> = (0..n_parts)
             .filter(|&l| part_comp[l] == c as u32 && !part_members[l].is_empty())
             .collect();
-        // With the learned grouping, its groups take the place of the crease parts and their
-        // merges: on the 40 dense synthetic frames recall@0.5 was 0.907 with both and 0.898
-        // with the groups alone, at 56.4 and 40.9 hypotheses per frame; on mosd-learn 1.000
-        // either way, at 9.8 and 4.3 (`docs/accuracy.md`, "Learned grouping").
+        // A component that the learned grouping divides offers its groups in place of its
+        // crease parts and their merges; one it leaves whole keeps them. On the 40 dense
+        // synthetic frames recall@0.5 was 0.893 at 43.9 hypotheses per frame this way, 0.901
+        // at 55.5 with the parts kept everywhere (`docs/accuracy.md`, "Learned grouping",
+        // which also gives the shape family's mAP with each).
         if parts.len() < 2 || grouped[c] {
             continue;
         }
@@ -979,7 +978,6 @@ fn patch_graph(q: PatchInputs<'_>) -> PatchGraph {
         width: q.w,
         height: q.h,
         step: 1,
-        labels: q.patch.to_vec(),
         component,
         pixels,
         pairs,
