@@ -116,6 +116,11 @@ pub struct Ros2Args {
     /// Largest accepted image, pixels.
     #[arg(long, env = "DEPTHPRIOR_MAX_PIXELS", default_value_t = 4 * 1024 * 1024)]
     pub max_pixels: u64,
+    /// Metres per step of a 16UC1 depth stream: 0.001 (millimetres, ROS's convention and
+    /// every common driver's) unless the sensor says otherwise, e.g. 0.0001 for tenths of a
+    /// millimetre. 32FC1 depth is always metres.
+    #[arg(long, env = "DEPTHPRIOR_DEPTH_UNIT", default_value_t = ros2::convert::MILLIMETRE)]
+    pub depth_unit: f32,
     /// Drop detections scoring below this, in [0, 1].
     #[arg(long, env = "DEPTHPRIOR_MIN_SCORE", default_value_t = DetectParams::default().min_score)]
     pub min_score: f32,
@@ -156,6 +161,12 @@ impl Ros2Args {
                 self.slop_ms
             ));
         }
+        if !(self.depth_unit.is_finite() && self.depth_unit > 0.0 && self.depth_unit <= 1.0) {
+            return Err(format!(
+                "--depth-unit must be metres per 16UC1 step, in (0, 1] (got {})",
+                self.depth_unit
+            ));
+        }
         if self.input_depth == 0 || self.output_depth == 0 {
             return Err("--input-depth and --output-depth must be at least 1".into());
         }
@@ -184,6 +195,7 @@ impl Ros2Args {
             slop: Duration::from_secs_f64(self.slop_ms / 1e3),
             overlay: self.overlay,
             max_pixels: self.max_pixels,
+            depth_unit_m: self.depth_unit,
             params: DetectParams {
                 min_score: self.min_score,
                 max_detections: self.max_detections,
@@ -198,7 +210,10 @@ impl Ros2Args {
 /// Run the node until SIGTERM or Ctrl-C; SIGHUP reloads the models.
 pub fn run(args: Ros2Args) -> Result<(), String> {
     let cfg = args.config()?;
-    super::serve::init_logging(depthprior::server::LogFormat::Text);
+    super::serve::init_logging_with(
+        depthprior::server::LogFormat::Text,
+        ros2::DEFAULT_LOG_FILTER,
+    );
     let workers = args
         .workers
         .unwrap_or_else(|| depthprior::server::ServerConfig::default().workers);

@@ -121,8 +121,13 @@ impl ServeArgs {
 
 /// Logging for a long-running door: `DEPTHPRIOR_LOG` filter (default `info`), text or JSON.
 pub(crate) fn init_logging(format: LogFormat) {
+    init_logging_with(format, "info");
+}
+
+/// [`init_logging`] with another default filter (used when `DEPTHPRIOR_LOG` is unset).
+pub(crate) fn init_logging_with(format: LogFormat, default_filter: &str) {
     let filter = tracing_subscriber::EnvFilter::try_from_env("DEPTHPRIOR_LOG")
-        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default_filter));
     let b = tracing_subscriber::fmt().with_env_filter(filter);
     let _ = match format {
         LogFormat::Json => b.json().try_init(),

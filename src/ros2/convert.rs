@@ -18,8 +18,33 @@ use crate::raster::{Depth, Frame, Gray};
 
 /// Colour encodings the node reads.
 pub const COLOR_ENCODINGS: &[&str] = &["rgb8", "bgr8", "mono8", "rgba8", "bgra8"];
-/// Depth encodings the node reads: `16UC1` in millimetres, `32FC1` in metres.
+/// Depth encodings the node reads: `16UC1` in millimetres (or [`ReadOptions::depth_unit_m`]),
+/// `32FC1` in metres.
 pub const DEPTH_ENCODINGS: &[&str] = &["16UC1", "32FC1"];
+
+/// The metres of one `16UC1` step that ROS's convention (REP 118) and every common driver
+/// (RealSense, Azure Kinect, OAK, Orbbec) use: millimetres.
+pub const MILLIMETRE: f32 = 1e-3;
+
+/// How the node reads its input messages.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ReadOptions {
+    /// Largest accepted image, pixels (checked before anything is allocated).
+    pub max_pixels: u64,
+    /// Metres per step of a `16UC1` depth image: [`MILLIMETRE`] by default; 1e-4 for a
+    /// sensor that streams tenths of a millimetre, say. `32FC1` is always metres.
+    pub depth_unit_m: f32,
+}
+
+impl ReadOptions {
+    /// `max_pixels`, with `16UC1` in millimetres.
+    pub fn new(max_pixels: u64) -> ReadOptions {
+        ReadOptions {
+            max_pixels,
+            depth_unit_m: MILLIMETRE,
+        }
+    }
+}
 
 /// Why a message could not become a frame.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -110,6 +135,9 @@ pub enum ConvertError {
     /// Intrinsics that are not a camera (an uncalibrated all-zero `k`, NaN, …).
     #[error("camera info: {0}")]
     BadIntrinsics(String),
+    /// A `16UC1` depth unit that is not a positive number of metres.
+    #[error("depth unit must be a positive number of metres per 16UC1 step (got {0})")]
+    BadDepthUnit(f32),
 }
 
 /// A converted frame: the detector's input and the RGB image the overlay is drawn on.
@@ -203,6 +231,15 @@ pub fn color_image(img: &Image, max_pixels: u64) -> Result<RgbImage, ConvertErro
 /// A depth `Image` in metres: `16UC1` is millimetres (0 = missing), `32FC1` metres (NaN, 0
 /// and out-of-range values = missing), either byte order per `is_bigendian`.
 pub fn depth_image(img: &Image, max_pixels: u64) -> Result<Depth, ConvertError> {
+    depth_image_in(img, &ReadOptions::new(max_pixels))
+}
+
+/// [`depth_image`] with `16UC1` steps of `opts.depth_unit_m` metres.
+pub fn depth_image_in(img: &Image, opts: &ReadOptions) -> Result<Depth, ConvertError> {
+    let (max_pixels, unit) = (opts.max_pixels, opts.depth_unit_m);
+    if !(unit.is_finite() && unit > 0.0) {
+        return Err(ConvertError::BadDepthUnit(unit));
+    }
     let be = img.is_bigendian != 0;
     let bpp = match img.encoding.as_str() {
         "16UC1" => 2,
@@ -227,7 +264,7 @@ pub fn depth_image(img: &Image, max_pixels: u64) -> Result<Depth, ConvertError> 
                     } else {
                         u16::from_le_bytes([b[0], b[1]])
                     };
-                    v as f32 / 1000.0
+                    v as f32 * unit
                 }));
             }
         }
@@ -252,7 +289,11 @@ pub fn depth_image(img: &Image, max_pixels: u64) -> Result<Depth, ConvertError> 
 }
 
 /// The pinhole intrinsics of a `width × height` image from its `CameraInfo`, as
-/// image_geometry reads them: `k` = `[fx 0 cx; 0 fy cy; 0 0 1]`; a region of interest shifts
+/// image_geometry's `PinholeCameraModel` reads them: from the projection matrix `p` =
+/// `[fx' 0 cx' Tx; 0 fy' cy' Ty; 0 0 1 0]` when it is set (`p[0]` and `p[5]` non-zero: the
+/// intrinsics of the *rectified* image, which is what `image_rect*` topics and aligned depth
+/// carry), else from `k` = `[fx 0 cx; 0 fy cy; 0 0 1]` (a driver that fills only `k`). The
+/// translation `Tx` of a stereo pair's second camera is not used. A region of interest shifts
 /// the principal point by its offset, binning divides focal lengths and principal point. The
 /// info's size (its ROI's when set, divided by the binning) must be the image's, unless the
 /// info leaves its size at 0. Distortion is not applied: the detector expects rectified (or
@@ -283,11 +324,16 @@ pub fn camera(info: &CameraInfo, width: u32, height: u32) -> Result<Camera, Conv
             });
         }
     }
-    let k = &info.k;
-    let fx = k[0] / bx;
-    let fy = k[4] / by;
-    let cx = (k[2] - ox) / bx;
-    let cy = (k[5] - oy) / by;
+    let (p, k) = (&info.p, &info.k);
+    let (fx, fy, cx, cy) = if p[0] != 0.0 && p[5] != 0.0 {
+        (p[0], p[5], p[2], p[6])
+    } else {
+        (k[0], k[4], k[2], k[5])
+    };
+    let fx = fx / bx;
+    let fy = fy / by;
+    let cx = (cx - ox) / bx;
+    let cy = (cy - oy) / by;
     Camera::new(fx as f32, fy as f32, cx as f32, cy as f32)
         .map_err(|e| ConvertError::BadIntrinsics(e.to_string()))
 }
@@ -300,6 +346,17 @@ pub fn frame(
     info: Option<&CameraInfo>,
     max_pixels: u64,
 ) -> Result<Converted, ConvertError> {
+    frame_in(color, depth, info, &ReadOptions::new(max_pixels))
+}
+
+/// [`frame`] with the node's [`ReadOptions`] (its `16UC1` depth unit).
+pub fn frame_in(
+    color: &Image,
+    depth: Option<&Image>,
+    info: Option<&CameraInfo>,
+    opts: &ReadOptions,
+) -> Result<Converted, ConvertError> {
+    let max_pixels = opts.max_pixels;
     let info = info.ok_or(ConvertError::MissingCameraInfo)?;
     if let Some(d) = depth {
         if (d.width, d.height) != (color.width, color.height) {
@@ -313,7 +370,7 @@ pub fn frame(
     }
     let cam = camera(info, color.width, color.height)?;
     let rgb = color_image(color, max_pixels)?;
-    let metres = depth.map(|d| depth_image(d, max_pixels)).transpose()?;
+    let metres = depth.map(|d| depth_image_in(d, opts)).transpose()?;
     let gray = Gray::from_rgb(&rgb);
     // Sizes were checked above, so this cannot fail; mapped all the same, never unwrapped.
     let frame = Frame::new(gray, metres, cam).map_err(|_| ConvertError::SizeMismatch {

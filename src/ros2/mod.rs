@@ -30,3 +30,9 @@ pub mod msg;
 pub mod node;
 
 pub use node::{run, NodeConfig, Qos, Reliability, Topics};
+
+/// The node's log filter when `DEPTHPRIOR_LOG` is unset: the node's own lines at `info`, and
+/// RustDDS and ros2-client only from `warn` up. At `info` RustDDS logs every discovery and
+/// match event, about 115 lines per frame in a graph with a few peers (issue 28), which
+/// buried the node's one `frame detected` line. `DEPTHPRIOR_LOG=info` brings them back.
+pub const DEFAULT_LOG_FILTER: &str = "info,rustdds=warn,ros2_client=warn";

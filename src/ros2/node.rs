@@ -19,7 +19,7 @@ use ros2_client::dds::{Context, ContextOptions, Publisher, Subscription};
 use ros2_client::qos::{Durability, History, QosProfile, WhenFull};
 use ros2_client::{MessageTypeName, Name, NodeName, NodeOptions};
 
-use super::convert::{self, ConvertError};
+use super::convert::{self, ConvertError, ReadOptions};
 use super::matcher::{FrameMatcher, LatestSlot, MatchedFrame};
 use super::msg::{CameraInfo, Detection2DArray, Detection3DArray, Image, RosMessage};
 use crate::detect::{DetectError, DetectParams, StageTiming};
@@ -135,6 +135,8 @@ pub struct NodeConfig {
     pub overlay: bool,
     /// Largest accepted image, pixels.
     pub max_pixels: u64,
+    /// Metres per step of a `16UC1` depth image ([`convert::MILLIMETRE`] by default).
+    pub depth_unit_m: f32,
     /// Detection settings (the defaults are [`DetectParams::default`]).
     pub params: DetectParams,
 }
@@ -151,6 +153,7 @@ impl Default for NodeConfig {
             slop: Duration::from_millis(20),
             overlay: false,
             max_pixels: 4 * 1024 * 1024,
+            depth_unit_m: convert::MILLIMETRE,
             params: DetectParams::default(),
         }
     }
@@ -189,16 +192,11 @@ pub fn process_frame(
     detector: &DetectFn,
     frame: &MatchedFrame,
     params: &DetectParams,
-    max_pixels: u64,
+    read: &ReadOptions,
     overlay: bool,
 ) -> Result<FrameOutput, FrameError> {
     let t = Instant::now();
-    let conv = convert::frame(
-        &frame.color,
-        Some(&frame.depth),
-        Some(&frame.info),
-        max_pixels,
-    )?;
+    let conv = convert::frame_in(&frame.color, Some(&frame.depth), Some(&frame.info), read)?;
     let convert_ms = t.elapsed().as_secs_f64() * 1e3;
     let mut out = detector(registry, &[], &conv.frame, params)?;
     out.detections.sort_by(|a, b| b.score.total_cmp(&a.score));
@@ -304,7 +302,16 @@ where
     let node_name = NodeName::new(&cfg.namespace, &cfg.name)
         .map_err(|e| format!("bad node name {:?} / {:?}: {e:?}", cfg.namespace, cfg.name))?;
     let mut node = ctx
-        .new_node(node_name, NodeOptions::new().enable_rosout(false))
+        .new_node(
+            node_name,
+            // No parameter services: ros2-client serves them only in the "enhanced" request
+            // mapping (Fast DDS's), so a Cyclone DDS client's `ListParameters` request failed
+            // to deserialise and `ros2 param list` waited forever (issue 28). Without them,
+            // `ros2 param` finds no service and says so. The node is configured by flags.
+            NodeOptions::new()
+                .enable_rosout(false)
+                .start_parameter_services(false),
+        )
         .map_err(|e| format!("cannot create the node: {e:?}"))?;
     let ns = cfg.namespace.as_str();
     let t = &cfg.topics;
@@ -347,7 +354,7 @@ where
     let spinner = node
         .spinner()
         .map_err(|e| format!("cannot start the node's spinner: {e:?}"))?;
-    let spin = tokio::spawn(spinner.spin());
+    let mut spin = tokio::spawn(spinner.spin());
 
     let stats = Arc::new(NodeStats::default());
     let matcher = Arc::new(Mutex::new(FrameMatcher::new(cfg.slop)));
@@ -414,12 +421,16 @@ where
         let registry = engine.registry();
         let detector = engine.detector();
         let params = cfg.params.clone();
-        let (max_pixels, overlay) = (cfg.max_pixels, cfg.overlay);
+        let overlay = cfg.overlay;
+        let read = ReadOptions {
+            max_pixels: cfg.max_pixels,
+            depth_unit_m: cfg.depth_unit_m,
+        };
         let t0 = Instant::now();
         let r = engine
             .pool()
             .run(None, move |_| {
-                process_frame(&registry, &detector, &frame, &params, max_pixels, overlay)
+                process_frame(&registry, &detector, &frame, &params, &read, overlay)
             })
             .await;
         let out = match r {
@@ -475,10 +486,25 @@ where
             "frame detected"
         );
     }
+    // Tear down in order, entities before their participant: the aborted tasks own the
+    // subscriptions and the spinner, and are dropped only when awaited. Left to the
+    // runtime's shutdown, they were dropped after the DDS participant, and RustDDS logged an
+    // ERROR line for every reader and writer ("Cannot remove Reader ...: Disconnected").
     for f in feeds {
         f.abort();
+        let _ = f.await;
     }
-    spin.abort();
+    drop((d2_p, d3_p, overlay_p));
+    // Dropping the node tells its spinner to stop; wait for it (bounded) before the
+    // participant goes.
+    drop(node);
+    if tokio::time::timeout(Duration::from_secs(2), &mut spin)
+        .await
+        .is_err()
+    {
+        spin.abort();
+    }
+    drop(ctx);
     tracing::info!(
         published = stats.published.load(Ordering::Relaxed),
         dropped = stats.dropped.load(Ordering::Relaxed),

@@ -13,7 +13,7 @@ use depthprior::engine::Engine;
 use depthprior::geometry::{BBox, Camera};
 use depthprior::model::Registry;
 use depthprior::raster::{Depth, Frame, Gray};
-use depthprior::ros2::convert::{self, ConvertError};
+use depthprior::ros2::convert::{self, ConvertError, ReadOptions};
 use depthprior::ros2::matcher::{FrameMatcher, LatestSlot, MatchedFrame};
 use depthprior::ros2::msg::*;
 use depthprior::ros2::node::{process_frame, NodeConfig, Qos, Topics};
@@ -358,8 +358,12 @@ fn bad_messages_are_error_values() {
         convert::frame(&color, Some(&depth), Some(&info(4, 4)), MAX_PX),
         Err(ConvertError::CameraInfoSize { .. })
     ));
+    // k all zero: the intrinsics come from p while p is set; with both zero (an
+    // uncalibrated camera) the frame is refused.
     let mut zero = cam.clone();
     zero.k = [0.0; 9];
+    assert!(convert::frame(&color, Some(&depth), Some(&zero), MAX_PX).is_ok());
+    zero.p = [0.0; 12];
     assert!(matches!(
         convert::frame(&color, Some(&depth), Some(&zero), MAX_PX),
         Err(ConvertError::BadIntrinsics(_))
@@ -394,6 +398,66 @@ fn bad_messages_are_error_values() {
     // A lying header (huge width, little data) is refused before any allocation.
     let liar = image(u32::MAX, u32::MAX, "16UC1", u32::MAX, vec![0; 4]);
     assert!(convert::depth_image(&liar, u64::MAX).is_err());
+}
+
+#[test]
+fn intrinsics_come_from_p_when_it_is_set() {
+    // A rectified stream: k is the raw camera's (fx 100, cx 3.5), p the rectified image's
+    // (fx 90, fy 92, cx 3.0, cy 1.25, and a stereo baseline term that is not used).
+    let mut ci = convert::camera_info_message(
+        &Header::default(),
+        &Camera::new(100.0, 100.0, 3.5, 1.5).unwrap(),
+        8,
+        4,
+    );
+    ci.p = [
+        90.0, 0.0, 3.0, -4.5, 0.0, 92.0, 1.25, 0.0, 0.0, 0.0, 1.0, 0.0,
+    ];
+    let cam = convert::camera(&ci, 8, 4).unwrap();
+    assert_eq!((cam.fx, cam.fy, cam.cx, cam.cy), (90.0, 92.0, 3.0, 1.25));
+    // Binning applies to p as to k.
+    ci.binning_x = 2;
+    ci.binning_y = 2;
+    let cam = convert::camera(&ci, 4, 2).unwrap();
+    assert_eq!((cam.fx, cam.fy, cam.cx, cam.cy), (45.0, 46.0, 1.5, 0.625));
+    // A driver that fills only k (p all zero): k.
+    ci.binning_x = 0;
+    ci.binning_y = 0;
+    ci.p = [0.0; 12];
+    let cam = convert::camera(&ci, 8, 4).unwrap();
+    assert_eq!((cam.fx, cam.fy, cam.cx, cam.cy), (100.0, 100.0, 3.5, 1.5));
+}
+
+#[test]
+fn depth_unit_scales_16uc1_only() {
+    // 10000 steps of 0.1 mm = 1 m; 25000 = 2.5 m.
+    let d = image(2, 1, "16UC1", 4, vec![0x10, 0x27, 0xA8, 0x61]);
+    let tenth_mm = ReadOptions {
+        max_pixels: MAX_PX,
+        depth_unit_m: 1e-4,
+    };
+    let m = convert::depth_image_in(&d, &tenth_mm).unwrap();
+    assert!((m.data[0] - 1.0).abs() < 1e-6 && (m.data[1] - 2.5).abs() < 1e-6);
+    // The default is millimetres: 10 m and 25 m.
+    let mm = convert::depth_image(&d, MAX_PX).unwrap();
+    assert!((mm.data[0] - 10.0).abs() < 1e-4 && (mm.data[1] - 25.0).abs() < 1e-4);
+    // 32FC1 is metres whatever the unit.
+    let f = image(1, 1, "32FC1", 4, 1.5f32.to_le_bytes().to_vec());
+    assert_eq!(
+        convert::depth_image_in(&f, &tenth_mm).unwrap().data,
+        vec![1.5]
+    );
+    // A unit that is not a positive number is an error value, not NaN depth.
+    for bad in [0.0, -1e-3, f32::NAN, f32::INFINITY] {
+        let opts = ReadOptions {
+            max_pixels: MAX_PX,
+            depth_unit_m: bad,
+        };
+        assert!(matches!(
+            convert::depth_image_in(&d, &opts),
+            Err(ConvertError::BadDepthUnit(_))
+        ));
+    }
 }
 
 #[test]
@@ -576,7 +640,8 @@ fn a_synthetic_frame_gives_the_readme_detection() {
         nanosec: 7,
     };
     let m = synth_messages(stamp);
-    let out = process_frame(&reg, &det, &m, &windows(), MAX_PX, true).expect("frame");
+    let out =
+        process_frame(&reg, &det, &m, &windows(), &ReadOptions::new(MAX_PX), true).expect("frame");
     let d2 = &out.detections_2d;
     assert_eq!(d2.header.stamp, stamp);
     assert_eq!(d2.header.frame_id, "camera_color_optical_frame");
@@ -621,7 +686,15 @@ fn a_synthetic_frame_gives_the_readme_detection() {
     // A broken frame is an error value.
     let mut bad = m.clone();
     bad.depth.encoding = "mono16".into();
-    assert!(process_frame(&reg, &det, &bad, &windows(), MAX_PX, false).is_err());
+    assert!(process_frame(
+        &reg,
+        &det,
+        &bad,
+        &windows(),
+        &ReadOptions::new(MAX_PX),
+        false
+    )
+    .is_err());
 }
 
 // ---------------------------------------------------------------------------------------
@@ -750,6 +823,30 @@ fn loopback_publisher_to_node_to_subscriber() {
         assert_eq!(got.header.frame_id, "camera_color_optical_frame");
         assert!(!got.detections.is_empty());
         assert_readme_box(&got.detections[0]);
+        // The node offers no parameter services (ros2-client serves them only in Fast DDS's
+        // request mapping, which a Cyclone DDS client's requests fail to deserialise in):
+        // the peer discovers the node's writers, and no `rq/.../*_parametersRequest` or
+        // `rr/.../*_parametersReply` topic.
+        let wanted = format!("rt{}", topics.detections_3d);
+        let t1 = Instant::now();
+        let names = loop {
+            let names: Vec<String> = ctx.discovered_topics().into_iter().map(|t| t.name).collect();
+            if names.contains(&wanted) || t1.elapsed() > Duration::from_secs(10) {
+                break names;
+            }
+            tokio::time::sleep(Duration::from_millis(100)).await;
+        };
+        assert!(names.contains(&wanted), "{wanted} not discovered among {names:?}");
+        // The control: the peer node keeps ros2-client's default, and its services are seen.
+        assert!(
+            names.iter().any(|n| n == "rq/synth_camera/list_parametersRequest"),
+            "the peer's own parameter services were not discovered: {names:?}"
+        );
+        let services: Vec<&String> = names
+            .iter()
+            .filter(|n| n.contains("/depthprior/") && n.contains("parameters"))
+            .collect();
+        assert!(services.is_empty(), "the node offers parameter services: {services:?}");
         let _ = stop_tx.send(());
         node.await.unwrap().unwrap();
         // The node counts a frame as published after all its topics are sent, so the
@@ -759,4 +856,71 @@ fn loopback_publisher_to_node_to_subscriber() {
         assert_eq!(stats.failed.load(Ordering::Relaxed), 0);
         spin.abort();
     });
+}
+
+// ---------------------------------------------------------------------------------------
+// The binary: quiet by default, and a clean stop
+// ---------------------------------------------------------------------------------------
+
+/// `depthprior ros2` started and stopped with SIGTERM logs only its own lines at the default
+/// filter: no RustDDS chatter, and no ERROR lines on the way down (issue 28: about 115 lines
+/// per frame, and a dozen "Cannot remove Reader/Writer" errors at SIGTERM, before).
+#[test]
+fn the_node_is_quiet_by_default_and_stops_cleanly() {
+    use std::io::{BufRead, BufReader};
+    use std::process::{Command, Stdio};
+    let domain = 200 + (std::process::id() % 30) as u16;
+    let models = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/data/models");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_depthprior"))
+        .args(["ros2", "--workers", "1", "--models"])
+        .arg(&models)
+        .env("ROS_DOMAIN_ID", domain.to_string())
+        .env_remove("DEPTHPRIOR_LOG")
+        .env("NO_COLOR", "1")
+        // The log goes to stdout (tracing-subscriber's default), as the server's does.
+        .stdout(Stdio::piped())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("start depthprior ros2");
+    let out = child.stdout.take().unwrap();
+    let (tx, rx) = std::sync::mpsc::channel::<String>();
+    let reader = std::thread::spawn(move || {
+        for line in BufReader::new(out).lines().map_while(Result::ok) {
+            let _ = tx.send(line);
+        }
+    });
+    let mut lines = Vec::new();
+    let t0 = Instant::now();
+    while !lines.iter().any(|l: &String| l.contains("ros2 node up")) {
+        match rx.recv_timeout(Duration::from_secs(1)) {
+            Ok(l) => lines.push(l),
+            Err(_) if t0.elapsed() > Duration::from_secs(60) => {
+                let _ = child.kill();
+                panic!("the node did not come up within 60 s: {lines:#?}");
+            }
+            Err(_) => {}
+        }
+    }
+    // Let discovery run a little (its events were the chatter), then SIGTERM.
+    std::thread::sleep(Duration::from_secs(2));
+    let status = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .expect("kill");
+    assert!(status.success());
+    let exit = child.wait().expect("wait");
+    reader.join().unwrap();
+    lines.extend(rx.try_iter());
+    assert!(exit.success(), "exit {exit:?}: {lines:#?}");
+    assert!(
+        lines.iter().any(|l| l.contains("ros2 node stopped")),
+        "{lines:#?}"
+    );
+    let noisy: Vec<&String> = lines
+        .iter()
+        .filter(|l| l.contains("ERROR") || l.contains("rustdds"))
+        .collect();
+    assert!(noisy.is_empty(), "unexpected lines: {noisy:#?}");
+    // models loaded, (ROS_DISTRO warning), node up, SIGTERM received, node stopped.
+    assert!(lines.len() <= 6, "{} lines: {lines:#?}", lines.len());
 }
