@@ -5,6 +5,7 @@ use std::sync::Arc;
 use std::time::Duration;
 
 use clap::{Args, ValueEnum};
+use depthprior::detect::track::TrackParams;
 use depthprior::detect::{DetectParams, RegionModels, SearchMode};
 use depthprior::engine::Engine;
 use depthprior::ros2::{self, NodeConfig, Qos, Reliability, Topics};
@@ -71,6 +72,24 @@ pub struct Ros2Args {
     /// Overlay output topic (with --overlay).
     #[arg(long, env = "DEPTHPRIOR_OVERLAY_TOPIC", default_value_t = Topics::default().overlay)]
     pub overlay_topic: String,
+    /// Publish the 3D boxes as a visualization_msgs/MarkerArray (wireframes and labels, for
+    /// RViz).
+    #[arg(long, env = "DEPTHPRIOR_MARKERS")]
+    pub markers: bool,
+    /// Marker output topic (with --markers).
+    #[arg(long, env = "DEPTHPRIOR_MARKERS_TOPIC", default_value_t = Topics::default().markers)]
+    pub markers_topic: String,
+    /// Do not track objects across frames: detection ids are then their index in the array,
+    /// not an id that stays with the object.
+    #[arg(long, env = "DEPTHPRIOR_NO_TRACKING")]
+    pub no_tracking: bool,
+    /// Tracking gate: the farthest, metres, an object's 3D centre may move between frames
+    /// and keep its id.
+    #[arg(long, env = "DEPTHPRIOR_TRACK_GATE_M", default_value_t = TrackParams::default().gate_m)]
+    pub track_gate_m: f32,
+    /// Frames an object may go unseen and still keep its id when it comes back.
+    #[arg(long, env = "DEPTHPRIOR_TRACK_MAX_MISSED", default_value_t = TrackParams::default().max_missed)]
+    pub track_max_missed: u32,
     /// Colour, depth and camera info match when their stamps lie within this, ms.
     #[arg(long, env = "DEPTHPRIOR_SLOP_MS", default_value_t = 20.0)]
     pub slop_ms: f64,
@@ -167,6 +186,12 @@ impl Ros2Args {
                 self.depth_unit
             ));
         }
+        if !(self.track_gate_m.is_finite() && self.track_gate_m > 0.0) {
+            return Err(format!(
+                "--track-gate-m must be a positive number of metres (got {})",
+                self.track_gate_m
+            ));
+        }
         if self.input_depth == 0 || self.output_depth == 0 {
             return Err("--input-depth and --output-depth must be at least 1".into());
         }
@@ -181,6 +206,7 @@ impl Ros2Args {
                 detections_2d: self.detections_2d_topic.clone(),
                 detections_3d: self.detections_3d_topic.clone(),
                 overlay: self.overlay_topic.clone(),
+                markers: self.markers_topic.clone(),
             },
             input_qos: qos(
                 self.input_reliability,
@@ -194,6 +220,12 @@ impl Ros2Args {
             ),
             slop: Duration::from_secs_f64(self.slop_ms / 1e3),
             overlay: self.overlay,
+            markers: self.markers,
+            track: (!self.no_tracking).then_some(TrackParams {
+                gate_m: self.track_gate_m,
+                max_missed: self.track_max_missed,
+                ..TrackParams::default()
+            }),
             max_pixels: self.max_pixels,
             depth_unit_m: self.depth_unit,
             params: DetectParams {

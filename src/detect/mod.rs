@@ -9,6 +9,7 @@
 //! are re-exported here for the doors (`cli`, `server`) and the tests.
 
 pub mod fusion;
+pub mod track;
 
 use std::collections::BTreeMap;
 use std::sync::Arc;

@@ -8,13 +8,15 @@
 use image::RgbImage;
 
 use super::msg::{
-    BoundingBox2D, BoundingBox3D, CameraInfo, Detection2D, Detection2DArray, Detection3D,
-    Detection3DArray, Header, Image, ObjectHypothesis, ObjectHypothesisWithPose, Point, Point2D,
-    Pose, Pose2D, PoseWithCovariance, Quaternion, Vector3,
+    BoundingBox2D, BoundingBox3D, CameraInfo, ColorRGBA, Detection2D, Detection2DArray,
+    Detection3D, Detection3DArray, Header, Image, Marker, MarkerArray, ObjectHypothesis,
+    ObjectHypothesisWithPose, Point, Point2D, Pose, Pose2D, PoseWithCovariance, Quaternion,
+    Vector3,
 };
 use crate::detect::Detection;
 use crate::geometry::Camera;
 use crate::raster::{Depth, Frame, Gray};
+use crate::scene::box3d::Box3d;
 
 /// Colour encodings the node reads.
 pub const COLOR_ENCODINGS: &[&str] = &["rgb8", "bgr8", "mono8", "rgba8", "bgra8"];
@@ -408,6 +410,25 @@ fn hypothesis(d: &Detection) -> ObjectHypothesisWithPose {
 /// `Detection3D`), one hypothesis (class, score, 3D position as the pose when known), the
 /// box centre and size in pixels.
 pub fn detection_2d_array(header: &Header, dets: &[Detection]) -> Detection2DArray {
+    detection_2d_array_with_ids(header, dets, &index_ids(dets.len()))
+}
+
+/// `"0"`, `"1"`, …: the ids of detections that are not tracked.
+pub fn index_ids(n: usize) -> Vec<String> {
+    (0..n).map(|i| i.to_string()).collect()
+}
+
+/// [`detection_2d_array`] with the detections' ids given (the node's track ids,
+/// [`crate::detect::track`]); `ids[i]` is detection `i`'s.
+///
+/// # Panics
+/// If `ids` is shorter than `dets` (a programmer's error).
+pub fn detection_2d_array_with_ids(
+    header: &Header,
+    dets: &[Detection],
+    ids: &[String],
+) -> Detection2DArray {
+    assert!(ids.len() >= dets.len(), "one id per detection");
     Detection2DArray {
         header: header.clone(),
         detections: dets
@@ -429,7 +450,7 @@ pub fn detection_2d_array(header: &Header, dets: &[Detection]) -> Detection2DArr
                         size_x: d.bbox.width() as f64,
                         size_y: d.bbox.height() as f64,
                     },
-                    id: i.to_string(),
+                    id: ids[i].clone(),
                 }
             })
             .collect(),
@@ -446,6 +467,21 @@ pub fn detection_2d_array(header: &Header, dets: &[Detection]) -> Detection2DArr
 /// without `extent_m` the 2D box's size back-projected at its depth and 0 along z.
 /// `id` is the index of the detection in the `Detection2DArray`.
 pub fn detection_3d_array(header: &Header, dets: &[Detection], cam: &Camera) -> Detection3DArray {
+    detection_3d_array_with_ids(header, dets, cam, &index_ids(dets.len()))
+}
+
+/// [`detection_3d_array`] with the detections' ids given (as
+/// [`detection_2d_array_with_ids`]).
+///
+/// # Panics
+/// If `ids` is shorter than `dets` (a programmer's error).
+pub fn detection_3d_array_with_ids(
+    header: &Header,
+    dets: &[Detection],
+    cam: &Camera,
+    ids: &[String],
+) -> Detection3DArray {
+    assert!(ids.len() >= dets.len(), "one id per detection");
     let point = |[x, y, z]: [f32; 3]| Point {
         x: x as f64,
         y: y as f64,
@@ -504,11 +540,106 @@ pub fn detection_3d_array(header: &Header, dets: &[Detection], cam: &Camera) -> 
                     header: header.clone(),
                     results: vec![hypothesis(d)],
                     bbox: BoundingBox3D { center, size },
-                    id: i.to_string(),
+                    id: ids[i].clone(),
                 })
             })
             .collect(),
     }
+}
+
+/// A class's marker colour: a hue from the class name's FNV-1a hash, so that a class keeps
+/// its colour across frames and runs.
+fn class_color(class: &str, a: f32) -> ColorRGBA {
+    let mut h: u32 = 0x811c_9dc5;
+    for b in class.bytes() {
+        h = (h ^ b as u32).wrapping_mul(0x0100_0193);
+    }
+    let hue = (h % 360) as f32 / 60.0;
+    let x = 1.0 - (hue % 2.0 - 1.0).abs();
+    let (r, g, b) = match hue as u32 {
+        0 => (1.0, x, 0.0),
+        1 => (x, 1.0, 0.0),
+        2 => (0.0, 1.0, x),
+        3 => (0.0, x, 1.0),
+        4 => (x, 0.0, 1.0),
+        _ => (1.0, 0.0, x),
+    };
+    ColorRGBA { r, g, b, a }
+}
+
+/// The detections' 3D boxes as RViz markers, in the camera optical frame of `header`: first
+/// a `DELETEALL` (so the last frame's boxes go), then for each detection with a finite
+/// `box3d` a `LINE_LIST` wireframe of its 12 edges (namespace `boxes`) and a
+/// `TEXT_VIEW_FACING` label `class score #id` just above its top (namespace `labels`), both
+/// with marker id `i` (the detection's index) and its class's colour.
+pub fn marker_array(header: &Header, dets: &[Detection], ids: &[String]) -> MarkerArray {
+    let point = |[x, y, z]: [f32; 3]| Point {
+        x: x as f64,
+        y: y as f64,
+        z: z as f64,
+    };
+    let identity = Pose {
+        position: Point::default(),
+        orientation: Quaternion::default(),
+    };
+    let mut markers = vec![Marker {
+        header: header.clone(),
+        action: Marker::DELETEALL,
+        pose: identity,
+        ..Marker::default()
+    }];
+    for (i, d) in dets.iter().enumerate() {
+        let Some(b) = d.box3d.filter(|b| {
+            b.center_m
+                .iter()
+                .chain(&b.size_m)
+                .chain(&b.orientation_xyzw)
+                .all(|v| v.is_finite())
+        }) else {
+            continue;
+        };
+        let c = b.corners();
+        let id = i32::try_from(i).unwrap_or(i32::MAX);
+        markers.push(Marker {
+            header: header.clone(),
+            ns: "boxes".into(),
+            id,
+            kind: Marker::LINE_LIST,
+            action: Marker::ADD,
+            pose: identity,
+            scale: Vector3 {
+                x: 0.004,
+                ..Vector3::default()
+            },
+            color: class_color(&d.class, 1.0),
+            points: Box3d::EDGES
+                .iter()
+                .flat_map(|&(a, e)| [point(c[a]), point(c[e])])
+                .collect(),
+            ..Marker::default()
+        });
+        // Above the top face: the camera's "up" is −y; the box's top is the highest corner.
+        let top = c.iter().map(|p| p[1]).fold(f32::INFINITY, f32::min);
+        markers.push(Marker {
+            header: header.clone(),
+            ns: "labels".into(),
+            id,
+            kind: Marker::TEXT_VIEW_FACING,
+            action: Marker::ADD,
+            pose: Pose {
+                position: point([b.center_m[0], top - 0.03, b.center_m[2]]),
+                orientation: Quaternion::default(),
+            },
+            scale: Vector3 {
+                z: 0.03,
+                ..Vector3::default()
+            },
+            color: class_color(&d.class, 1.0),
+            text: format!("{} {:.2} #{}", d.class, d.score, ids[i]),
+            ..Marker::default()
+        });
+    }
+    MarkerArray { markers }
 }
 
 /// An RGB image as an `rgb8` `Image` with the given header (no row padding).

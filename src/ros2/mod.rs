@@ -29,7 +29,7 @@ pub mod matcher;
 pub mod msg;
 pub mod node;
 
-pub use node::{run, NodeConfig, Qos, Reliability, Topics};
+pub use node::{run, FrameOptions, NodeConfig, Qos, Reliability, Topics};
 
 /// The node's log filter when `DEPTHPRIOR_LOG` is unset: the node's own lines at `info`, and
 /// RustDDS and ros2-client only from `warn` up. At `info` RustDDS logs every discovery and

@@ -299,6 +299,126 @@ pub struct Detection3DArray {
     pub detections: Vec<Detection3D>,
 }
 
+/// `builtin_interfaces/Duration`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+pub struct Duration {
+    /// Seconds.
+    pub sec: i32,
+    /// Nanoseconds, `[0, 1e9)`.
+    pub nanosec: u32,
+}
+
+/// `std_msgs/ColorRGBA`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ColorRGBA {
+    /// Red, `[0, 1]`.
+    pub r: f32,
+    /// Green.
+    pub g: f32,
+    /// Blue.
+    pub b: f32,
+    /// Opacity.
+    pub a: f32,
+}
+
+/// `sensor_msgs/CompressedImage` (a marker's texture; the node leaves it empty).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct CompressedImage {
+    /// Stamp and frame.
+    pub header: Header,
+    /// `jpeg`, `png`, ….
+    pub format: String,
+    /// The compressed bytes.
+    #[serde(with = "octets")]
+    pub data: Vec<u8>,
+}
+
+/// `visualization_msgs/UVCoordinate`.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct UVCoordinate {
+    /// u, `[0, 1]`.
+    pub u: f32,
+    /// v, `[0, 1]`.
+    pub v: f32,
+}
+
+/// `visualization_msgs/MeshFile` (an embedded mesh; the node leaves it empty).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct MeshFile {
+    /// File name (its extension names the format).
+    pub filename: String,
+    /// The file's bytes.
+    #[serde(with = "octets")]
+    pub data: Vec<u8>,
+}
+
+/// `visualization_msgs/Marker`, with the fields of ROS 2 Humble and later (textures and
+/// embedded meshes, which the node leaves empty).
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct Marker {
+    /// Stamp and frame.
+    pub header: Header,
+    /// Namespace; with `id`, the marker's key.
+    pub ns: String,
+    /// Id within the namespace.
+    pub id: i32,
+    /// [`Marker::CUBE`], [`Marker::LINE_LIST`], [`Marker::TEXT_VIEW_FACING`], ….
+    #[serde(rename = "type")]
+    pub kind: i32,
+    /// [`Marker::ADD`], [`Marker::DELETE`], [`Marker::DELETEALL`].
+    pub action: i32,
+    /// Pose in `header.frame_id`.
+    pub pose: Pose,
+    /// Size, metres (a line list's width in x; a text's height in z).
+    pub scale: Vector3,
+    /// Colour.
+    pub color: ColorRGBA,
+    /// How long the marker stays (0 = until replaced or deleted).
+    pub lifetime: Duration,
+    /// Re-transform every frame.
+    pub frame_locked: bool,
+    /// Vertices (line lists: two per segment), in the marker's pose.
+    pub points: Vec<Point>,
+    /// Per-vertex colours (empty = `color`).
+    pub colors: Vec<ColorRGBA>,
+    /// Texture URI (empty).
+    pub texture_resource: String,
+    /// Embedded texture (empty).
+    pub texture: CompressedImage,
+    /// Texture coordinates per vertex (empty).
+    pub uv_coordinates: Vec<UVCoordinate>,
+    /// Text of a text marker.
+    pub text: String,
+    /// Mesh URI (empty).
+    pub mesh_resource: String,
+    /// Embedded mesh (empty).
+    pub mesh_file: MeshFile,
+    /// Use the mesh's own materials.
+    pub mesh_use_embedded_materials: bool,
+}
+
+impl Marker {
+    /// A box with the marker's pose and scale.
+    pub const CUBE: i32 = 1;
+    /// Line segments: `points` in pairs.
+    pub const LINE_LIST: i32 = 5;
+    /// Text that faces the viewer.
+    pub const TEXT_VIEW_FACING: i32 = 9;
+    /// Add or replace.
+    pub const ADD: i32 = 0;
+    /// Delete `(ns, id)`.
+    pub const DELETE: i32 = 2;
+    /// Delete every marker of the topic (as a first marker: clears the last frame's).
+    pub const DELETEALL: i32 = 3;
+}
+
+/// `visualization_msgs/MarkerArray`.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct MarkerArray {
+    /// Markers, applied in order.
+    pub markers: Vec<Marker>,
+}
+
 /// A ROS 2 message type: its package and name, as DDS type names are built from them
 /// (`vision_msgs::msg::dds_::Detection2DArray_`).
 pub trait RosMessage {
@@ -320,6 +440,7 @@ ros_message!(Image, "sensor_msgs", "Image");
 ros_message!(CameraInfo, "sensor_msgs", "CameraInfo");
 ros_message!(Detection2DArray, "vision_msgs", "Detection2DArray");
 ros_message!(Detection3DArray, "vision_msgs", "Detection3DArray");
+ros_message!(MarkerArray, "visualization_msgs", "MarkerArray");
 
 /// Why a CDR sample could not be encoded or decoded.
 #[derive(Debug, thiserror::Error)]

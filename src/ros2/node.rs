@@ -21,7 +21,8 @@ use ros2_client::{MessageTypeName, Name, NodeName, NodeOptions};
 
 use super::convert::{self, ConvertError, ReadOptions};
 use super::matcher::{FrameMatcher, LatestSlot, MatchedFrame};
-use super::msg::{CameraInfo, Detection2DArray, Detection3DArray, Image, RosMessage};
+use super::msg::{CameraInfo, Detection2DArray, Detection3DArray, Image, MarkerArray, RosMessage};
+use crate::detect::track::{TrackParams, Tracker};
 use crate::detect::{DetectError, DetectParams, StageTiming};
 use crate::engine::{DetectFn, Engine};
 use crate::model::Registry;
@@ -98,6 +99,8 @@ pub struct Topics {
     pub detections_3d: String,
     /// `sensor_msgs/Image` out: the overlay (when enabled).
     pub overlay: String,
+    /// `visualization_msgs/MarkerArray` out: the 3D boxes as RViz markers (when enabled).
+    pub markers: String,
 }
 
 impl Default for Topics {
@@ -110,6 +113,7 @@ impl Default for Topics {
             detections_2d: "/depthprior/detections_2d".into(),
             detections_3d: "/depthprior/detections_3d".into(),
             overlay: "/depthprior/overlay".into(),
+            markers: "/depthprior/markers".into(),
         }
     }
 }
@@ -133,6 +137,11 @@ pub struct NodeConfig {
     pub slop: Duration,
     /// Publish the overlay image.
     pub overlay: bool,
+    /// Publish the 3D boxes as a `MarkerArray`.
+    pub markers: bool,
+    /// Track the objects across frames, and give each detection its track's id
+    /// (`Detection2D.id`, `Detection3D.id`); `None` = ids are indices in the array.
+    pub track: Option<TrackParams>,
     /// Largest accepted image, pixels.
     pub max_pixels: u64,
     /// Metres per step of a `16UC1` depth image ([`convert::MILLIMETRE`] by default).
@@ -152,6 +161,8 @@ impl Default for NodeConfig {
             output_qos: Qos::RELIABLE,
             slop: Duration::from_millis(20),
             overlay: false,
+            markers: false,
+            track: Some(TrackParams::default()),
             max_pixels: 4 * 1024 * 1024,
             depth_unit_m: convert::MILLIMETRE,
             params: DetectParams::default(),
@@ -179,22 +190,37 @@ pub struct FrameOutput {
     pub detections_3d: Detection3DArray,
     /// The overlay, when asked for.
     pub overlay: Option<Image>,
+    /// The 3D boxes as markers, when asked for.
+    pub markers: Option<MarkerArray>,
     /// Stage times of the detection.
     pub timing: StageTiming,
     /// Conversion time, milliseconds.
     pub convert_ms: f64,
 }
 
+/// What [`process_frame`] makes of a frame besides the detections.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FrameOptions {
+    /// How the input messages are read.
+    pub read: ReadOptions,
+    /// Draw the overlay image.
+    pub overlay: bool,
+    /// Make the marker array.
+    pub markers: bool,
+}
+
 /// One matched frame through conversion and detection into the output messages: the pure
-/// part of the node (no network), run on the pool.
+/// part of the node (no network), run on the pool. With a `tracker`, each detection's id is
+/// its track's (the tracker moves on to this frame); without, its index in the array.
 pub fn process_frame(
     registry: &Registry,
     detector: &DetectFn,
     frame: &MatchedFrame,
     params: &DetectParams,
-    read: &ReadOptions,
-    overlay: bool,
+    opts: &FrameOptions,
+    tracker: Option<&mut Tracker>,
 ) -> Result<FrameOutput, FrameError> {
+    let (read, overlay) = (&opts.read, opts.overlay);
     let t = Instant::now();
     let conv = convert::frame_in(&frame.color, Some(&frame.depth), Some(&frame.info), read)?;
     let convert_ms = t.elapsed().as_secs_f64() * 1e3;
@@ -202,9 +228,21 @@ pub fn process_frame(
     out.detections.sort_by(|a, b| b.score.total_cmp(&a.score));
     let header = &frame.color.header;
     let segments = out.scene.as_ref().map_or(&[][..], |g| &g.segments[..]);
+    let ids: Vec<String> = match tracker {
+        Some(t) => t
+            .update(&out.detections)
+            .iter()
+            .map(u64::to_string)
+            .collect(),
+        None => convert::index_ids(out.detections.len()),
+    };
+    let cam = &conv.frame.camera;
     Ok(FrameOutput {
-        detections_2d: convert::detection_2d_array(header, &out.detections),
-        detections_3d: convert::detection_3d_array(header, &out.detections, &conv.frame.camera),
+        detections_2d: convert::detection_2d_array_with_ids(header, &out.detections, &ids),
+        detections_3d: convert::detection_3d_array_with_ids(header, &out.detections, cam, &ids),
+        markers: opts
+            .markers
+            .then(|| convert::marker_array(header, &out.detections, &ids)),
         overlay: overlay.then(|| {
             convert::overlay_message(
                 header,
@@ -351,6 +389,18 @@ where
     } else {
         None
     };
+    let markers_p: Option<Publisher<MarkerArray>> = if cfg.markers {
+        let mk_t = topic!(&t.markers, MarkerArray, oq);
+        Some(
+            node.create_publisher(&mk_t, Some(oq.clone()))
+                .map_err(|e| format!("cannot publish {}: {e:?}", t.markers))?,
+        )
+    } else {
+        None
+    };
+    // The tracker moves on frame by frame; one detection runs at a time, so the lock is
+    // never contended (it is a Mutex only to cross into the pool's closure).
+    let tracker = cfg.track.map(|p| Arc::new(Mutex::new(Tracker::new(p))));
     let spinner = node
         .spinner()
         .map_err(|e| format!("cannot start the node's spinner: {e:?}"))?;
@@ -403,6 +453,8 @@ where
         color = %t.color, depth = %t.depth, camera_info = %t.camera_info,
         detections_2d = %t.detections_2d, detections_3d = %t.detections_3d,
         overlay = %if cfg.overlay { t.overlay.as_str() } else { "(off)" },
+        markers = %if cfg.markers { t.markers.as_str() } else { "(off)" },
+        tracking = cfg.track.is_some(),
         input_qos = ?cfg.input_qos, output_qos = ?cfg.output_qos,
         slop_ms = cfg.slop.as_secs_f64() * 1e3,
         "ros2 node up"
@@ -421,16 +473,30 @@ where
         let registry = engine.registry();
         let detector = engine.detector();
         let params = cfg.params.clone();
-        let overlay = cfg.overlay;
-        let read = ReadOptions {
-            max_pixels: cfg.max_pixels,
-            depth_unit_m: cfg.depth_unit_m,
+        let opts = FrameOptions {
+            read: ReadOptions {
+                max_pixels: cfg.max_pixels,
+                depth_unit_m: cfg.depth_unit_m,
+            },
+            overlay: cfg.overlay,
+            markers: cfg.markers,
         };
+        let tracker = tracker.clone();
         let t0 = Instant::now();
         let r = engine
             .pool()
             .run(None, move |_| {
-                process_frame(&registry, &detector, &frame, &params, &read, overlay)
+                let mut guard = tracker
+                    .as_ref()
+                    .map(|t| t.lock().unwrap_or_else(|e| e.into_inner()));
+                process_frame(
+                    &registry,
+                    &detector,
+                    &frame,
+                    &params,
+                    &opts,
+                    guard.as_deref_mut(),
+                )
             })
             .await;
         let out = match r {
@@ -468,6 +534,11 @@ where
                 tracing::warn!(error = ?e, topic = %t.overlay, "publish failed");
             }
         }
+        if let (Some(p), Some(m)) = (&markers_p, out.markers) {
+            if let Err(e) = p.async_publish(m).await {
+                tracing::warn!(error = ?e, topic = %t.markers, "publish failed");
+            }
+        }
         let published = stats.published.fetch_add(1, Ordering::Relaxed) + 1;
         let tm = out.timing;
         tracing::info!(
@@ -494,7 +565,7 @@ where
         f.abort();
         let _ = f.await;
     }
-    drop((d2_p, d3_p, overlay_p));
+    drop((d2_p, d3_p, overlay_p, markers_p));
     // Dropping the node tells its spinner to stop; wait for it (bounded) before the
     // participant goes.
     drop(node);

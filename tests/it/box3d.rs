@@ -285,11 +285,8 @@ fn rotate_z(q: [f64; 4]) -> [f64; 3] {
 /// the box: centre, the orientation whose z is the table's normal, size = (length, width,
 /// height) along the box's own axes.
 #[cfg(feature = "ros2")]
-#[test]
-fn ros2_detection3d_publishes_the_upright_box_at_45_degrees() {
+fn detections_at_45_degrees() -> (TabletopFrame, Vec<depthprior::detect::Detection>) {
     use depthprior::detect::Detection;
-    use depthprior::ros2::convert::detection_3d_array;
-    use depthprior::ros2::msg::{Header, Time};
     let f = generate_tabletop(&config(45.0, 7), 0);
     let g = SceneGeometry::analyse(Some(&f.depth), &f.camera, None, &SceneParams::default());
     let mut dets = Vec::new();
@@ -317,6 +314,15 @@ fn ros2_detection3d_publishes_the_upright_box_at_45_degrees() {
         });
     }
     assert!(!dets.is_empty(), "no lone object in {}", f.name);
+    (f, dets)
+}
+
+#[cfg(feature = "ros2")]
+#[test]
+fn ros2_detection3d_publishes_the_upright_box_at_45_degrees() {
+    use depthprior::ros2::convert::detection_3d_array;
+    use depthprior::ros2::msg::{Header, Time};
+    let (f, dets) = detections_at_45_degrees();
     let header = Header {
         stamp: Time { sec: 1, nanosec: 0 },
         frame_id: "camera_color_optical_frame".into(),
@@ -340,4 +346,44 @@ fn ros2_detection3d_publishes_the_upright_box_at_45_degrees() {
         let c = &m.bbox.center.position;
         assert_eq!([c.x, c.y, c.z], b.center_m.map(|v| v as f64));
     }
+}
+
+/// Issue 28: the RViz markers. A `DELETEALL` first, then per detection with a box its 12 edges
+/// as a `LINE_LIST` (24 points: the box's corners) and a label; the CDR survives a round trip.
+#[cfg(feature = "ros2")]
+#[test]
+fn ros2_markers_draw_each_box_as_its_twelve_edges() {
+    use depthprior::ros2::convert::{index_ids, marker_array};
+    use depthprior::ros2::msg::{from_cdr, to_cdr, Header, Marker, MarkerArray, Time};
+    let (_, dets) = detections_at_45_degrees();
+    let header = Header {
+        stamp: Time { sec: 1, nanosec: 0 },
+        frame_id: "camera_color_optical_frame".into(),
+    };
+    let ids = index_ids(dets.len());
+    let m = marker_array(&header, &dets, &ids);
+    assert_eq!(m.markers.len(), 1 + 2 * dets.len());
+    assert_eq!(m.markers[0].action, Marker::DELETEALL);
+    for (i, d) in dets.iter().enumerate() {
+        let (wire, label) = (&m.markers[1 + 2 * i], &m.markers[2 + 2 * i]);
+        assert_eq!(
+            (wire.kind, wire.ns.as_str(), wire.id),
+            (Marker::LINE_LIST, "boxes", i as i32)
+        );
+        let c = d.box3d.unwrap().corners();
+        assert_eq!(wire.points.len(), 24);
+        for (k, &(a, b)) in Box3d::EDGES.iter().enumerate() {
+            for (p, q) in [(&wire.points[2 * k], c[a]), (&wire.points[2 * k + 1], c[b])] {
+                assert_eq!([p.x, p.y, p.z], q.map(|v| v as f64));
+            }
+        }
+        assert!(wire.color.a > 0.0 && wire.scale.x > 0.0);
+        assert_eq!(label.kind, Marker::TEXT_VIEW_FACING);
+        assert!(label.text.starts_with(&d.class), "{}", label.text);
+        // The label stands above the box's top (camera y points down).
+        let top = c.iter().map(|p| p[1]).fold(f32::INFINITY, f32::min) as f64;
+        assert!(label.pose.position.y < top);
+    }
+    let back: MarkerArray = from_cdr(&to_cdr(&m).unwrap()).unwrap();
+    assert_eq!(back, m);
 }

@@ -615,6 +615,14 @@ fn windows() -> DetectParams {
     }
 }
 
+fn opts(overlay: bool) -> depthprior::ros2::FrameOptions {
+    depthprior::ros2::FrameOptions {
+        read: ReadOptions::new(MAX_PX),
+        overlay,
+        markers: overlay,
+    }
+}
+
 /// The README's answer for this frame: `box` 0.874 at x 44–125, y 70–151.
 fn assert_readme_box(d: &Detection2D) {
     let h = &d.results[0].hypothesis;
@@ -640,8 +648,7 @@ fn a_synthetic_frame_gives_the_readme_detection() {
         nanosec: 7,
     };
     let m = synth_messages(stamp);
-    let out =
-        process_frame(&reg, &det, &m, &windows(), &ReadOptions::new(MAX_PX), true).expect("frame");
+    let out = process_frame(&reg, &det, &m, &windows(), &opts(true), None).expect("frame");
     let d2 = &out.detections_2d;
     assert_eq!(d2.header.stamp, stamp);
     assert_eq!(d2.header.frame_id, "camera_color_optical_frame");
@@ -686,15 +693,53 @@ fn a_synthetic_frame_gives_the_readme_detection() {
     // A broken frame is an error value.
     let mut bad = m.clone();
     bad.depth.encoding = "mono16".into();
-    assert!(process_frame(
-        &reg,
-        &det,
-        &bad,
-        &windows(),
-        &ReadOptions::new(MAX_PX),
-        false
-    )
-    .is_err());
+    assert!(process_frame(&reg, &det, &bad, &windows(), &opts(false), None).is_err());
+}
+
+/// With a tracker, each detection's id is its track's: the same objects in the next frames
+/// keep their ids (in 2D and 3D alike), whatever the array order.
+#[test]
+fn tracked_ids_stay_with_the_objects_across_frames() {
+    use depthprior::detect::track::{TrackParams, Tracker};
+    let reg = fixture_registry();
+    let det: depthprior::engine::DetectFn = Arc::new(detect);
+    let mut tracker = Tracker::new(TrackParams::default());
+    let mut first: Option<Vec<(String, String)>> = None;
+    for k in 0..3 {
+        let m = synth_messages(Time {
+            sec: 50 + k,
+            nanosec: 0,
+        });
+        let out = process_frame(&reg, &det, &m, &windows(), &opts(false), Some(&mut tracker))
+            .expect("frame");
+        let ids: Vec<(String, String)> = out
+            .detections_2d
+            .detections
+            .iter()
+            .map(|d| (d.id.clone(), format!("{:.1}", d.bbox.center.position.x)))
+            .collect();
+        assert!(!ids.is_empty());
+        let mut unique: Vec<&String> = ids.iter().map(|(i, _)| i).collect();
+        unique.sort();
+        unique.dedup();
+        assert_eq!(unique.len(), ids.len(), "{ids:?}");
+        for d in &out.detections_3d.detections {
+            assert!(
+                ids.iter().any(|(i, _)| i == &d.id),
+                "3D id {} not in 2D",
+                d.id
+            );
+        }
+        match &first {
+            None => {
+                // Fresh tracks: 1, 2, 3, … in score order.
+                let want: Vec<String> = (1..=ids.len()).map(|i| i.to_string()).collect();
+                assert_eq!(ids.iter().map(|(i, _)| i.clone()).collect::<Vec<_>>(), want);
+                first = Some(ids);
+            }
+            Some(f) => assert_eq!(&ids, f, "frame {k}"),
+        }
+    }
 }
 
 // ---------------------------------------------------------------------------------------
@@ -723,6 +768,7 @@ fn loopback_publisher_to_node_to_subscriber() {
         detections_2d: "/loopback/detections_2d".into(),
         detections_3d: "/loopback/detections_3d".into(),
         overlay: "/loopback/overlay".into(),
+        markers: "/loopback/markers".into(),
     };
     let cfg = NodeConfig {
         domain_id: domain,
