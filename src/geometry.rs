@@ -252,6 +252,25 @@ impl Plane {
         Plane::new([up[0], up[1], up[2], height_m])
     }
 
+    /// The same plane oriented as estimated planes are: the camera centre above it (`d > 0`),
+    /// or, for a plane through the camera, the normal toward camera −y. A plane given with its
+    /// normal pointing down (every height negative) comes back pointing up.
+    pub fn facing_camera(self) -> Plane {
+        let c = self.coeffs;
+        let flip = if c[3].abs() > 1e-6 {
+            c[3] < 0.0
+        } else {
+            c[1] > 0.0
+        };
+        if flip {
+            Plane {
+                coeffs: c.map(|v| -v),
+            }
+        } else {
+            self
+        }
+    }
+
     /// Signed distance of a camera-frame point from the plane, metres (positive above).
     pub fn height(&self, p: [f32; 3]) -> f32 {
         let [a, b, c, d] = self.coeffs;
@@ -262,6 +281,20 @@ impl Plane {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn facing_camera_turns_a_plane_pointing_down_up() {
+        let up = Plane::from_camera_height(0.8, 40.0).unwrap();
+        assert_eq!(up.facing_camera(), up);
+        let down = Plane {
+            coeffs: up.coeffs.map(|c| -c),
+        };
+        assert_eq!(down.facing_camera(), up);
+        assert!(down.height([0.0; 3]) < 0.0 && up.height([0.0; 3]) > 0.0);
+        // Through the camera: the normal toward camera −y.
+        let through = Plane::new([0.0, 1.0, 0.0, 0.0]).unwrap().facing_camera();
+        assert_eq!(through.coeffs, [0.0, -1.0, 0.0, 0.0]);
+    }
 
     #[test]
     fn iou_of_identical_and_disjoint() {

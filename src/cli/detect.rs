@@ -69,6 +69,14 @@ pub struct DetectArgs {
     /// mean = its middle, sd = a quarter of its width). Repeatable.
     #[arg(long, value_parser = parse_size_prior)]
     pub size_prior: Vec<(String, SizePrior)>,
+    /// Do not answer the object segments that no classed detection claims as class
+    /// `object` (unknown objects are on by default).
+    #[arg(long)]
+    pub no_unknown_objects: bool,
+    /// Keep only these classes (comma-separated; `object` for the unknown objects). A name
+    /// that no loaded model detects, other than `object`, is refused.
+    #[arg(long, value_delimiter = ',')]
+    pub classes: Vec<String>,
     /// Also write the image with the object segments tinted and the boxes, labels and scores
     /// drawn on it.
     #[arg(long)]
@@ -152,6 +160,8 @@ impl DetectArgs {
             region_models: self.region_models,
             snap_to_segment: !self.no_snap,
             size_priors: self.size_prior.iter().cloned().collect(),
+            unknown_objects: !self.no_unknown_objects,
+            classes: (!self.classes.is_empty()).then(|| self.classes.clone()),
             ..DetectParams::default()
         }
     }
@@ -168,6 +178,8 @@ pub fn run(a: DetectArgs) -> Result<(), String> {
             ));
         }
     }
+    depthprior::detect::unknown::check_classes(&registry, &a.classes)
+        .map_err(|e| format!("--classes: {e}"))?;
     let t0 = Instant::now();
     let loaded = load_frame(
         &a.image,
@@ -253,6 +265,20 @@ mod tests {
         assert_eq!(a.params().region_models, RegionModels::All);
         let e = parse(&["--image", "f.png", "--region-models", "bogus"]).unwrap_err();
         assert!(e.to_string().contains("segment-first or all"), "{e}");
+        assert!(a.params().unknown_objects && a.params().classes.is_none());
+        let a = parse(&[
+            "--image",
+            "f.png",
+            "--no-unknown-objects",
+            "--classes",
+            "mug,object",
+        ])
+        .unwrap();
+        assert!(!a.params().unknown_objects);
+        assert_eq!(
+            a.params().classes,
+            Some(vec!["mug".to_string(), "object".to_string()])
+        );
     }
 
     #[test]

@@ -307,6 +307,12 @@ pub struct EvalArgs {
     /// In a region search, also answer with windows not tied to a segment.
     #[arg(long)]
     pub keep_untied: bool,
+    /// Also detect every test frame as `detect` and `/v1/detect` answer it (the default
+    /// `min_score`, `max_detections` and NMS, unknown objects on) and report its unknown
+    /// objects (class `object`): per frame, and how many lie on a ground-truth box (IoU ≥
+    /// `--iou`). The AP tables never see them: their runs keep unknown objects off.
+    #[arg(long)]
+    pub unknown_objects: bool,
     /// Beside every run, a twin whose chamfer models are also scored against the object
     /// segments' own contours (in region searches), on the same models.
     #[arg(long)]
@@ -345,6 +351,9 @@ struct Run {
     silhouette: bool,
     /// Leave the shape models out of this run.
     without_shape: bool,
+    /// With `--unknown-objects`: per test frame, its ground truth and the answer at the
+    /// serving defaults, unknown objects on.
+    unknown: Vec<FrameEval>,
     /// Per test frame: its fold, its ground truth, and every model's own detections (raw
     /// scores, each model's NMS only) tagged with the model's name and whether the window
     /// had usable depth.
@@ -373,6 +382,7 @@ impl Run {
             switches,
             silhouette: false,
             without_shape: false,
+            unknown: Vec::new(),
             frames: Vec::new(),
             ms: Vec::new(),
         }
@@ -601,6 +611,7 @@ fn per_mode(runs: Vec<Run>, modes: &[SearchMode]) -> Vec<Run> {
                 switches: r.switches,
                 silhouette: r.silhouette,
                 without_shape: r.without_shape,
+                unknown: Vec::new(),
                 frames: Vec::new(),
                 ms: Vec::new(),
             })
@@ -1340,6 +1351,9 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                 require_segment: !a.keep_untied,
                 region_models: a.region_models,
                 depth_gaps: gaps,
+                // Unknown objects are no class of the dataset's: they never enter the AP
+                // (`--unknown-objects` measures them apart).
+                unknown_objects: false,
                 ..DetectParams::default()
             };
             // Every model, or every model but the shape ones; never an empty selection
@@ -1448,6 +1462,22 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                 }
                 bar.inc(1);
                 run.ms.push(t.elapsed().as_secs_f64() * 1e3);
+                if a.unknown_objects {
+                    let serving = DetectParams {
+                        unknown_objects: true,
+                        min_score: DetectParams::default().min_score,
+                        max_detections: DetectParams::default().max_detections,
+                        fusion: DetectParams::default().fusion,
+                        floor_plane: None,
+                        ..params.clone()
+                    };
+                    let out =
+                        detect(&reg, &selected, frame, &serving).map_err(|e| e.to_string())?;
+                    run.unknown.push(FrameEval {
+                        gt: gt_of(&ds, tf.id),
+                        dets: out.detections.iter().map(DetBox::from).collect(),
+                    });
+                }
                 run.frames.push(TaggedFrame {
                     fold,
                     id: tf.id,
@@ -1510,6 +1540,9 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
         ms.sort_by(f64::total_cmp);
         let med = ms.get(ms.len() / 2).copied().unwrap_or(0.0);
         print_table(&rep, &run.label, med, run.frames.len());
+        if a.unknown_objects {
+            print_unknown(&run.unknown, a.iou);
+        }
         for c in &rep.evaluated {
             let e = &rep.classes[c];
             curves.push((
@@ -1680,6 +1713,25 @@ fn write_calibrations(
         .map_err(|e| format!("{}: {e}", p.display()))?;
     eprintln!("score calibrations → {}", p.display());
     Ok(())
+}
+
+/// The unknown objects of `--unknown-objects`, against the ground truth at IoU `iou`.
+fn print_unknown(frames: &[FrameEval], iou: f32) {
+    use depthprior::detect::unknown::UNKNOWN_CLASS;
+    let r = depthprior::eval::unknown_report(frames, iou, UNKNOWN_CLASS);
+    let per = |n: usize, of: usize| n as f64 / of.max(1) as f64;
+    println!(
+        "unknown objects (class {UNKNOWN_CLASS}, serving defaults): {} in {} frames ({:.2}/frame); on a ground-truth box (IoU >= {iou}): {} ({:.1} %), on background: {} ({:.1} %); on a box no classed detection found: {} of the {} such boxes",
+        r.objects,
+        r.frames,
+        per(r.objects, r.frames),
+        r.on_truth,
+        100.0 * per(r.on_truth, r.objects),
+        r.objects - r.on_truth,
+        100.0 * per(r.objects - r.on_truth, r.objects),
+        r.on_missed_truth,
+        r.missed_truth,
+    );
 }
 
 fn print_table(rep: &EvalReport, label: &str, ms: f64, frames: usize) {

@@ -223,7 +223,12 @@ pub fn leave_one_out_ap(data: &TrainingSet, class: &str, o: &TeachOptions) -> Re
         let dets = match built.models.into_iter().next() {
             Some(m) => {
                 let reg = Registry::from_models(vec![loaded(m)]).map_err(|e| e.to_string())?;
-                detect(&reg, &[], &held.frame, &DetectParams::default())
+                // The taught class alone: no unknown objects in its AP.
+                let params = DetectParams {
+                    unknown_objects: false,
+                    ..DetectParams::default()
+                };
+                detect(&reg, &[], &held.frame, &params)
                     .map_err(|e| e.to_string())?
                     .detections
                     .into_iter()

@@ -9,6 +9,7 @@
 //! are re-exported here for the doors (`cli`, `server`) and the tests.
 
 pub mod fusion;
+pub mod unknown;
 
 use std::collections::BTreeMap;
 use std::sync::Arc;
@@ -61,6 +62,11 @@ pub struct DetectParams {
     /// Windows whose depth puts them beyond this many σ of the scale prior are not scored.
     pub prune_sigma: f32,
     /// Support plane for the height prior, camera coordinates; estimated from depth if `None`.
+    /// Oriented as estimated planes are ([`Plane::facing_camera`]: a normal given pointing
+    /// down is turned up). In a region search it is a hint beside the estimated planes
+    /// ([`crate::scene::support::find_support_planes`]: the estimated planes parallel to it
+    /// and above it are supports too); one that no depth point lies on is ignored, with
+    /// [`DetectWarning::FloorPlaneUnsupported`].
     pub floor_plane: Option<Plane>,
     /// Give up (with [`DetectError::DeadlineExceeded`]) once this instant has passed.
     pub deadline: Option<Instant>,
@@ -91,6 +97,17 @@ pub struct DetectParams {
     /// Short gaps in the depth filled before the scene stage segments it, and in each
     /// segment's shape descriptor ([`crate::scene::gaps`]; [`GapFill::OFF`] turns it off).
     pub depth_gaps: GapFill,
+    /// In a region search, also answer each object segment that no classed detection claims
+    /// as class [`unknown::UNKNOWN_CLASS`] (`object`), scored by its objectness
+    /// ([`unknown`]), filtered by `min_score` like every detection. On by default (the HTTP
+    /// API's `/v1/detect`, the CLI and ROS 2 get it from here; the DeepStack routes and
+    /// `eval` turn it off).
+    pub unknown_objects: bool,
+    /// Keep only the detections of these classes (`object` among them for the unknown
+    /// objects); `None` keeps every class. It filters the answer only: every selected model
+    /// still runs, and a segment claimed by a class left out is not answered as `object`. A
+    /// name no model detects simply matches nothing here (the doors refuse it).
+    pub classes: Option<Vec<String>>,
 }
 
 /// Which models score the segments of a region search.
@@ -227,6 +244,8 @@ impl Default for DetectParams {
             silhouette_chamfer: false,
             region_models: RegionModels::default(),
             depth_gaps: GapFill::DEFAULT,
+            unknown_objects: true,
+            classes: None,
         }
     }
 }
@@ -346,6 +365,10 @@ pub enum DetectWarning {
     DepthUnusable,
     /// `auto` found no support surface with objects on it, and ran the full window search.
     NoSupportSurface,
+    /// The caller's `floor_plane` has (almost) no depth point on it
+    /// ([`crate::scene::support::SupportParams::min_given_fraction`]): it was ignored, and the
+    /// support planes were estimated from depth.
+    FloorPlaneUnsupported,
 }
 
 impl DetectWarning {
@@ -355,6 +378,7 @@ impl DetectWarning {
             DetectWarning::DepthMissing => "depth_missing",
             DetectWarning::DepthUnusable => "depth_unusable",
             DetectWarning::NoSupportSurface => "no_support_surface",
+            DetectWarning::FloorPlaneUnsupported => "floor_plane_unsupported",
         }
     }
 
@@ -369,6 +393,9 @@ impl DetectWarning {
             }
             DetectWarning::NoSupportSurface => {
                 "depth shows no support surface with objects on it: the full window search ran"
+            }
+            DetectWarning::FloorPlaneUnsupported => {
+                "no depth point lies on the given floor_plane (fewer than 1% of the points within 1.5 cm): it was ignored and the support planes were estimated"
             }
         }
     }
@@ -406,7 +433,9 @@ fn ms_since(t: Instant) -> f64 {
 /// 5. `candidates`: per model, its floor (`search_floor`, `Calibrations::raw_threshold`),
 ///    its scorer (`score_stage`), `calibrate_stage` and `snap_stage`;
 /// 6. `nms_stage` (per model) and `fuse_stage` (the models of a class, [`fusion`]);
-/// 7. `filter_stage` (`min_score` and the cap), then `facts_stage` (the 3D facts).
+/// 7. `filter_stage` (`min_score`), `with_unknown_objects` (the segments no classed
+///    detection claims, as `object`: [`unknown`]), `classes_stage` (the `classes` kept, and
+///    the cap), then `facts_stage` (the 3D facts).
 ///
 /// A new detector family joins at step 5 through its [`Scorer`]; a new way of combining a
 /// class's models joins at step 6.
@@ -417,6 +446,10 @@ pub fn detect(
     params: &DetectParams,
 ) -> Result<DetectOutput, DetectError> {
     let start = Instant::now();
+    let params = &DetectParams {
+        floor_plane: params.floor_plane.map(Plane::facing_camera),
+        ..params.clone()
+    };
     let selected = resolve_models(registry, models)?;
     check_deadline(params, start)?;
     let t0 = Instant::now();
@@ -432,6 +465,16 @@ pub fn detect(
     features_ms += ms_since(t0);
     check_deadline(params, start)?;
     let geometry = search.geometry.as_deref();
+    // A given plane that no point lies on is ignored by the priors too.
+    let given = params.floor_plane.filter(|_| {
+        !search
+            .warnings
+            .contains(&DetectWarning::FloorPlaneUnsupported)
+    });
+    let params = &DetectParams {
+        floor_plane: given,
+        ..params.clone()
+    };
     let estimated_floor = support_plane_stage(registry, &selected, frame, geometry, params);
     let params = &DetectParams {
         floor_plane: params.floor_plane.or(estimated_floor),
@@ -443,9 +486,14 @@ pub fn detect(
     let search_ms = ms_since(t1);
     let t2 = Instant::now();
     let fused = fuse_stage(registry, nms_stage(per_model, params.nms_iou), params);
-    let kept = filter_stage(fused, params.min_score, params.max_detections);
+    let kept = filter_stage(fused, params.min_score, usize::MAX);
+    let mut answers = named(registry, kept);
+    if params.unknown_objects {
+        answers = with_unknown_objects(registry, &selected, &feats, &search, answers, params);
+    }
+    let answers = classes_stage(answers, params.classes.as_deref(), params.max_detections);
     let t3 = Instant::now();
-    let detections = facts_stage(registry, kept, search.geometry.as_deref(), frame);
+    let detections = facts_stage(answers, search.geometry.as_deref(), frame);
     let facts_ms = ms_since(t3);
     let nms_ms = ms_since(t2);
     Ok(DetectOutput {
@@ -525,11 +573,18 @@ fn scene_stage(
             &scene_params(registry, selected, params),
         ))
     });
+    let depth_fine = frame.depth.is_some() && warnings.is_empty();
+    let given_ignored = geometry
+        .as_ref()
+        .is_some_and(|g| params.floor_plane.is_some() && !g.planes.iter().any(|p| p.given));
+    if frame.depth.is_some() && given_ignored {
+        warnings.push(DetectWarning::FloorPlaneUnsupported);
+    }
     let has_segments = geometry.as_ref().is_some_and(|g| !g.segments.is_empty());
     let mode = match params.search {
         SearchMode::Auto if has_segments => SearchMode::Regions,
         SearchMode::Auto => {
-            if frame.depth.is_some() && warnings.is_empty() {
+            if depth_fine {
                 warnings.push(DetectWarning::NoSupportSurface);
             }
             SearchMode::Windows
@@ -808,8 +863,7 @@ fn filter_stage(
 /// stage's grid step, on the segment's support plane); without a segment, the box centre
 /// back-projected at the window's depth.
 fn facts_stage(
-    registry: &Registry,
-    kept: Vec<ModelCandidate>,
+    kept: Vec<Answer>,
     geometry: Option<&SceneGeometry>,
     frame: &Frame,
 ) -> Vec<Detection> {
@@ -820,38 +874,116 @@ fn facts_stage(
     // One fit per segment, however many detections (classes) share it.
     let mut boxes: BTreeMap<usize, Option<Box3d>> = BTreeMap::new();
     kept.into_iter()
-        .map(|(i, c)| {
+        .map(
+            |Answer {
+                 class,
+                 model,
+                 cand: c,
+             }| {
+                let seg = best_segment(segments, &c.bbox);
+                let position_m = seg.map(|s| s.centroid_m).or_else(|| {
+                    let (u, v) = c.bbox.center();
+                    c.depth_m.map(|z| camera.backproject(u, v, z))
+                });
+                let box3d = seg.and_then(|s| {
+                    *boxes.entry(s.id).or_insert_with(|| {
+                        let plane = &planes.get(s.support)?.plane;
+                        box3d::of_segment(s, frame.depth.as_ref()?, camera, step, plane).ok()
+                    })
+                });
+                Detection {
+                    class,
+                    model,
+                    template: c.template,
+                    bbox: c.bbox,
+                    score: c.score,
+                    appearance: c.appearance,
+                    prior: c.prior,
+                    depth_m: c.depth_m,
+                    size_m: c.size_m,
+                    depth_valid_fraction: c.depth_valid_fraction,
+                    segment: seg.map(|s| s.id),
+                    position_m,
+                    height_above_support_m: seg.map(|s| s.height_above_support_m),
+                    extent_m: seg.map(|s| s.extent_m),
+                    box3d,
+                }
+            },
+        )
+        .collect()
+}
+
+/// A detection before its 3D facts: its class, the model that found it, its candidate.
+#[derive(Clone, Debug, PartialEq)]
+struct Answer {
+    class: String,
+    model: String,
+    cand: Candidate,
+}
+
+/// The candidates with their models' class and name.
+fn named(registry: &Registry, kept: Vec<ModelCandidate>) -> Vec<Answer> {
+    kept.into_iter()
+        .map(|(i, cand)| {
             let m = &registry.models[i];
-            let seg = best_segment(segments, &c.bbox);
-            let position_m = seg.map(|s| s.centroid_m).or_else(|| {
-                let (u, v) = c.bbox.center();
-                c.depth_m.map(|z| camera.backproject(u, v, z))
-            });
-            let box3d = seg.and_then(|s| {
-                *boxes.entry(s.id).or_insert_with(|| {
-                    let plane = &planes.get(s.support)?.plane;
-                    box3d::of_segment(s, frame.depth.as_ref()?, camera, step, plane).ok()
-                })
-            });
-            Detection {
+            Answer {
                 class: m.class.clone(),
                 model: m.name.clone(),
-                template: c.template,
-                bbox: c.bbox,
-                score: c.score,
-                appearance: c.appearance,
-                prior: c.prior,
-                depth_m: c.depth_m,
-                size_m: c.size_m,
-                depth_valid_fraction: c.depth_valid_fraction,
-                segment: seg.map(|s| s.id),
-                position_m,
-                height_above_support_m: seg.map(|s| s.height_above_support_m),
-                extent_m: seg.map(|s| s.extent_m),
-                box3d,
+                cand,
             }
         })
         .collect()
+}
+
+/// The answers with, in a region search, the object segments no answer claims
+/// ([`unknown::unknown_candidates`], by the selected models' objectness) as class
+/// [`unknown::UNKNOWN_CLASS`], merged by score, descending (ties: the classed first).
+fn with_unknown_objects(
+    registry: &Registry,
+    selected: &[usize],
+    feats: &FrameFeatures,
+    search: &SearchStage,
+    mut answers: Vec<Answer>,
+    params: &DetectParams,
+) -> Vec<Answer> {
+    let Some(scene) = search.geometry.as_deref() else {
+        return answers;
+    };
+    if search.mode != SearchMode::Regions || scene.segments.is_empty() {
+        return answers;
+    }
+    let Some(objectness) = unknown::objectness(registry, selected, feats, scene) else {
+        return answers;
+    };
+    let claimed: Vec<(BBox, Option<usize>)> = answers
+        .iter()
+        .map(|a| {
+            let b = a.cand.bbox;
+            (b, best_segment(&scene.segments, &b).map(|s| s.id))
+        })
+        .collect();
+    let found =
+        unknown::unknown_candidates(&scene.segments, &objectness, &claimed, params.min_score);
+    answers.extend(found.into_iter().map(|cand| Answer {
+        class: unknown::UNKNOWN_CLASS.to_string(),
+        model: unknown::OBJECTNESS_MODEL.to_string(),
+        cand,
+    }));
+    answers.sort_by(|a, b| b.cand.score.total_cmp(&a.cand.score));
+    answers
+}
+
+/// The answers of the classes in `classes` (all when `None`), at most `max_detections`.
+fn classes_stage(
+    mut answers: Vec<Answer>,
+    classes: Option<&[String]>,
+    max_detections: usize,
+) -> Vec<Answer> {
+    if let Some(keep) = classes {
+        answers.retain(|a| keep.contains(&a.class));
+    }
+    answers.truncate(max_detections);
+    answers
 }
 
 /// The segment whose box overlaps `b` most, if by at least [`SNAP_IOU`] (ties: the first).
@@ -982,7 +1114,7 @@ mod tests {
     }
 
     /// A segment `id` with box `b` and made-up 3D facts.
-    fn segment(id: usize, b: BBox) -> Segment {
+    pub(super) fn segment(id: usize, b: BBox) -> Segment {
         Segment {
             id,
             kind: SegmentKind::Component,
@@ -1332,8 +1464,7 @@ mod tests {
         let off = cand(BBox::new(40.0, 20.0, 50.0, 30.0), 0.8, Some(2.0));
         let blind = cand(BBox::new(40.0, 20.0, 50.0, 30.0), 0.7, None);
         let d = facts_stage(
-            &reg,
-            vec![(0, on), (0, off), (0, blind)],
+            named(&reg, vec![(0, on), (0, off), (0, blind)]),
             Some(&geometry),
             &frame,
         );
@@ -1355,7 +1486,7 @@ mod tests {
         // No depth under the segment: no box, and no panic.
         let blank = Frame::new(Gray::filled(64, 48, 90.0), None, cam).unwrap();
         let on = cand(segs[0].bbox, 0.9, Some(2.0));
-        let d = facts_stage(&reg, vec![(0, on)], Some(&geometry), &blank);
+        let d = facts_stage(named(&reg, vec![(0, on)]), Some(&geometry), &blank);
         assert_eq!((d[0].segment, d[0].box3d), (Some(0), None));
     }
 
@@ -1453,5 +1584,162 @@ mod tests {
         for p in [DetectParams::default(), off] {
             assert!(run(&height_feature, p).unwrap().estimated_floor.is_some());
         }
+    }
+
+    /// A shape model of `class` whose classifier gives every segment probability `p` (no
+    /// stumps: `σ(2·bias)`), without size prior or calibration.
+    fn flat_shape(class: &str, p: f32) -> LoadedModel {
+        let bias = 0.5 * (p / (1.0 - p)).ln();
+        let body = ModelBody::Shape(crate::shape::ShapeModel {
+            class: class.into(),
+            stumps: crate::shape::joint::ClassStumps {
+                bias,
+                stumps: Vec::new(),
+            },
+            size: None,
+            sized: false,
+            size_floor: 0.0,
+            stage: None,
+        });
+        loaded(&format!("{class}-shape"), class, body)
+    }
+
+    /// Issue 28 item 2: segments no class claims come back as `object`, scored by the
+    /// noisy-or of the classes' probabilities, never twice, and `classes` filters them.
+    #[test]
+    fn unclaimed_segments_are_unknown_objects() {
+        let frame = tabletop();
+        let weak = Registry::from_models(vec![flat_shape("a", 0.2), flat_shape("b", 0.2)]).unwrap();
+        let p = DetectParams::default();
+        let out = detect(&weak, &[], &frame, &p).unwrap();
+        assert_eq!(out.search, SearchMode::Regions);
+        assert!(!out.detections.is_empty());
+        let objectness = unknown::noisy_or(&[0.2, 0.2]);
+        for (k, d) in out.detections.iter().enumerate() {
+            assert_eq!(
+                (d.class.as_str(), d.model.as_str()),
+                ("object", "objectness")
+            );
+            assert!((d.score - objectness).abs() < 1e-5, "{}", d.score);
+            assert!(d.segment.is_some());
+            for e in &out.detections[..k] {
+                assert!(d.bbox.iou(&e.bbox) < unknown::CLAIM_IOU, "{d:?} {e:?}");
+            }
+        }
+        // Off, or below min_score: none.
+        let off = DetectParams {
+            unknown_objects: false,
+            ..p.clone()
+        };
+        assert!(detect(&weak, &[], &frame, &off)
+            .unwrap()
+            .detections
+            .is_empty());
+        let strict = DetectParams {
+            min_score: 0.5,
+            ..p.clone()
+        };
+        assert!(detect(&weak, &[], &frame, &strict)
+            .unwrap()
+            .detections
+            .is_empty());
+        // `classes`: the objects alone, or a class that has none.
+        let only = |c: &str| DetectParams {
+            classes: Some(vec![c.to_string()]),
+            ..p.clone()
+        };
+        assert_eq!(
+            detect(&weak, &[], &frame, &only("object"))
+                .unwrap()
+                .detections,
+            out.detections
+        );
+        assert!(detect(&weak, &[], &frame, &only("a"))
+            .unwrap()
+            .detections
+            .is_empty());
+        // A class that reaches min_score claims its segments: no object duplicates it, even
+        // when `classes` leaves the class out.
+        let strong =
+            Registry::from_models(vec![flat_shape("a", 0.6), flat_shape("b", 0.2)]).unwrap();
+        let out = detect(&strong, &[], &frame, &p).unwrap();
+        assert!(
+            out.detections.iter().all(|d| d.class == "a"),
+            "{:?}",
+            out.detections
+        );
+        assert!(detect(&strong, &[], &frame, &only("object"))
+            .unwrap()
+            .detections
+            .is_empty());
+        // No segment-scoring model: no objectness, no object.
+        assert!(detect(&toys(&["t"]), &[], &frame, &p)
+            .unwrap()
+            .detections
+            .iter()
+            .all(|d| d.class != "object"));
+    }
+
+    #[test]
+    fn classes_stage_filters_then_caps() {
+        let b = BBox::new(0.0, 0.0, 10.0, 10.0);
+        let answers: Vec<Answer> = ["a", "object", "b", "a"]
+            .iter()
+            .map(|c| Answer {
+                class: c.to_string(),
+                model: "m".into(),
+                cand: cand(b, 0.5, None),
+            })
+            .collect();
+        let classes = |v: &[Answer]| v.iter().map(|a| a.class.clone()).collect::<Vec<_>>();
+        assert_eq!(
+            classes(&classes_stage(answers.clone(), None, 3)),
+            ["a", "object", "b"]
+        );
+        let keep = ["a".to_string(), "object".to_string()];
+        assert_eq!(
+            classes(&classes_stage(answers, Some(&keep), 10)),
+            ["a", "object", "a"]
+        );
+    }
+
+    /// Issue 28 item 4: a given plane is oriented up; one that no point lies on is ignored
+    /// with a warning.
+    #[test]
+    fn a_given_plane_is_turned_up_and_one_without_points_is_ignored() {
+        let (depth, cam, truth) = crate::scene::plane::tests::table_scene(30.0, 0.8, true);
+        let frame = Frame::new(Gray::filled(160, 120, 90.0), Some(depth), cam).unwrap();
+        let reg = Registry::from_models(vec![flat_shape("a", 0.6)]).unwrap();
+        let with = |plane: Option<Plane>| {
+            let p = DetectParams {
+                floor_plane: plane,
+                ..DetectParams::default()
+            };
+            detect(&reg, &[], &frame, &p).unwrap()
+        };
+        let up = with(Some(truth));
+        assert!(
+            !up.detections.is_empty() && up.warnings.is_empty(),
+            "{:?}",
+            up.warnings
+        );
+        let down = with(Plane::new(truth.coeffs.map(|c| -c)));
+        assert_eq!(down.detections, up.detections);
+        assert_eq!(down.warnings, up.warnings);
+        let g = down.scene.as_ref().unwrap();
+        assert!(g.planes[0].given);
+        assert_eq!(g.planes[0].plane.coeffs, truth.coeffs);
+        // 20 m below the camera: no point on it.
+        let nowhere = with(Plane::new([0.0, -1.0, 0.0, 20.0]));
+        assert_eq!(nowhere.warnings, vec![DetectWarning::FloorPlaneUnsupported]);
+        assert!(nowhere
+            .scene
+            .as_ref()
+            .unwrap()
+            .planes
+            .iter()
+            .all(|p| !p.given));
+        let estimated = with(None);
+        assert_eq!(nowhere.detections, estimated.detections);
     }
 }

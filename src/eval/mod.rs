@@ -54,6 +54,16 @@ pub struct DetBox {
     pub score: f32,
 }
 
+impl From<&crate::detect::Detection> for DetBox {
+    fn from(d: &crate::detect::Detection) -> Self {
+        DetBox {
+            class: d.class.clone(),
+            bbox: d.bbox,
+            score: d.score,
+        }
+    }
+}
+
 /// The ground truth and the detections of one frame.
 #[derive(Clone, Debug, PartialEq, Default)]
 pub struct FrameEval {
@@ -270,6 +280,45 @@ pub fn evaluate(
         mean_ap,
         evaluated,
     })
+}
+
+/// Where a detector's unknown objects (class `unknown_class`) fall against the ground truth:
+/// each frame's ground truth and its answer (classed detections and unknown objects).
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct UnknownReport {
+    /// Frames measured.
+    pub frames: usize,
+    /// Unknown objects answered.
+    pub objects: usize,
+    /// Of those, overlapping a ground-truth box (any class, suspect ones too) by IoU ≥ `iou`.
+    pub on_truth: usize,
+    /// Of those, on a ground-truth box that no classed detection of the answer overlaps by
+    /// IoU ≥ `iou` (an object the classes missed, now found).
+    pub on_missed_truth: usize,
+    /// Non-suspect ground-truth boxes that no classed detection overlaps by IoU ≥ `iou`.
+    pub missed_truth: usize,
+}
+
+/// [`UnknownReport`] of `frames` at IoU `iou`, the unknown objects being those of class
+/// `unknown_class`.
+pub fn unknown_report(frames: &[FrameEval], iou: f32, unknown_class: &str) -> UnknownReport {
+    let mut r = UnknownReport {
+        frames: frames.len(),
+        ..UnknownReport::default()
+    };
+    for f in frames {
+        let (unknown, classed): (Vec<&DetBox>, Vec<&DetBox>) =
+            f.dets.iter().partition(|d| d.class == unknown_class);
+        let missed = |g: &GtBox| !classed.iter().any(|d| d.bbox.iou(&g.bbox) >= iou);
+        r.missed_truth += f.gt.iter().filter(|g| !g.suspect && missed(g)).count();
+        for d in unknown {
+            r.objects += 1;
+            let on: Vec<&GtBox> = f.gt.iter().filter(|g| d.bbox.iou(&g.bbox) >= iou).collect();
+            r.on_truth += usize::from(!on.is_empty());
+            r.on_missed_truth += usize::from(on.iter().any(|g| missed(g)));
+        }
+    }
+    r
 }
 
 #[cfg(test)]
@@ -524,5 +573,40 @@ mod tests {
                 }
             }
         }
+    }
+
+    #[test]
+    fn unknown_report_counts_objects_on_truth_and_on_missed_truth() {
+        let b = |x: f32| BBox::new(x, 0.0, x + 10.0, 10.0);
+        let gt = |x: f32| GtBox {
+            class: "mug".into(),
+            bbox: b(x),
+            suspect: false,
+        };
+        let det = |c: &str, x: f32| DetBox {
+            class: c.into(),
+            bbox: b(x),
+            score: 0.5,
+        };
+        let frames = [FrameEval {
+            gt: vec![gt(0.0), gt(20.0), gt(40.0)],
+            dets: vec![
+                det("mug", 0.0),
+                det("object", 20.0),
+                det("object", 1.0),
+                det("object", 100.0),
+            ],
+        }];
+        let r = unknown_report(&frames, 0.5, "object");
+        assert_eq!(
+            r,
+            UnknownReport {
+                frames: 1,
+                objects: 3,
+                on_truth: 2,
+                on_missed_truth: 1,
+                missed_truth: 2,
+            }
+        );
     }
 }

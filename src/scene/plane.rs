@@ -125,16 +125,8 @@ pub(crate) fn jacobi3(mut a: [[f64; 3]; 3]) -> ([f64; 3], [[f64; 3]; 3]) {
 
 /// Orient a plane so the camera centre is above it (`d > 0`), or, for a plane through the
 /// camera, so the normal points to camera −y.
-fn orient_up(mut c: [f32; 4]) -> Option<Plane> {
-    let flip = if c[3].abs() > 1e-6 {
-        c[3] < 0.0
-    } else {
-        c[1] > 0.0
-    };
-    if flip {
-        c = c.map(|v| -v);
-    }
-    Plane::new(c)
+fn orient_up(c: [f32; 4]) -> Option<Plane> {
+    Plane::new(c).map(Plane::facing_camera)
 }
 
 /// Total-least-squares plane through `points` (camera coordinates, metres), normal pointing up.

@@ -201,6 +201,23 @@ impl Segment {
         self.pixels as f32 * s * s
     }
 
+    /// How many image pixels belong to both `self` and `other` (their masks' overlap).
+    pub fn shared_pixels(&self, other: &Segment) -> usize {
+        let (ax, ay) = self.mask_origin;
+        let (bx, by) = other.mask_origin;
+        let rows = |s: &Segment| s.mask.len() / s.mask_width.max(1);
+        let (x0, y0) = (ax.max(bx), ay.max(by));
+        let x1 = (ax + self.mask_width).min(bx + other.mask_width);
+        let y1 = (ay + rows(self)).min(by + rows(other));
+        let mut n = 0;
+        for y in y0..y1 {
+            for x in x0..x1 {
+                n += usize::from(self.contains_pixel(x, y) && other.contains_pixel(x, y));
+            }
+        }
+        n
+    }
+
     /// Whether image pixel `(x, y)` belongs to the segment.
     pub fn contains_pixel(&self, x: usize, y: usize) -> bool {
         let (ox, oy) = self.mask_origin;
@@ -495,12 +512,19 @@ pub fn segment(
     for (s, pt) in support.iter_mut().zip(&cloud.points) {
         let Some(pt) = *pt else { continue };
         let mut best = f32::INFINITY;
+        let mut on_a_surface = false;
         for (k, (sp, hull)) in planes.iter().zip(&hulls).enumerate() {
             let hgt = sp.plane.height(pt);
             if hgt >= p.min_height_m && hgt <= p.max_height_m && hgt < best && hull.contains(pt) {
                 best = hgt;
                 *s = k as u8;
             }
+            // A point of one support's own surface (a table 40 cm above the floor) is no
+            // object standing on another.
+            on_a_surface |= hgt.abs() < p.min_height_m && (planes.len() > 1) && hull.contains(pt);
+        }
+        if on_a_surface {
+            *s = u8::MAX;
         }
     }
     let on: Vec<bool> = support.iter().map(|&s| s != u8::MAX).collect();

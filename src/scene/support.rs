@@ -3,7 +3,9 @@
 //! plane, so that "above this surface" can mean "inside its hull" (PCL's polygonal prism).
 //!
 //! Planes come from sequential RANSAC ([`crate::scene::plane::fit_ransac`] on the depth map,
-//! the previous planes' inliers removed), or are the caller's plane, used as given.
+//! the previous planes' inliers removed). A plane the caller gives is a hint beside them
+//! ([`find_support_planes`]): oriented as they are, kept first when depth points lie on it,
+//! with the estimated planes parallel to it and above it (a table above a given floor).
 
 use super::plane::{fit_ransac, RansacParams};
 use crate::geometry::{BBox, Camera, Plane};
@@ -40,6 +42,10 @@ pub struct SupportParams {
     /// sides and tops, a leaning board), not a surface to stand on. Every object point goes to
     /// the lowest support it stands on, so such a plane also cut the objects near it in two.
     pub level_cos: f32,
+    /// A given plane with fewer sampled inliers than this fraction of the sampled valid
+    /// points has no point on it (a wrong plane, or one out of view): it is ignored and the
+    /// planes are estimated as if none were given.
+    pub min_given_fraction: f32,
 }
 
 impl Default for SupportParams {
@@ -61,6 +67,7 @@ impl Default for SupportParams {
             parallel_cos: 10f32.to_radians().cos(),
             max_raise_m: 0.5,
             level_cos: 10f32.to_radians().cos(),
+            min_given_fraction: 0.01,
         }
     }
 }
@@ -313,9 +320,18 @@ pub(super) fn convex_hull(pts: Vec<[f32; 2]>) -> Vec<[f32; 2]> {
     hull
 }
 
-/// The support planes of a frame: the caller's plane alone when given (measured on the
-/// cloud for its footprint), else up to `max_planes` RANSAC planes, largest first. Empty when
-/// no roughly horizontal plane holds enough of the frame.
+/// The support planes of a frame: up to `max_planes` RANSAC planes, largest first
+/// ([`estimate_support_planes`]); empty when no roughly horizontal plane holds enough of the
+/// frame. A `given` plane is oriented as the estimated ones are ([`Plane::facing_camera`]: a
+/// normal given pointing down is turned up) and measured on the cloud:
+///
+/// - with fewer inliers than [`SupportParams::min_given_fraction`] of the sampled valid
+///   points, no point lies on it: it is ignored (the planes are the estimated ones, none of
+///   them `given`; the facade warns);
+/// - else it comes first, followed by the estimated planes within `acos(parallel_cos)` of
+///   it and more than twice the inlier distance above it (a table above a given floor, a
+///   shelf): the others (the given surface itself found again, planes below it or tilted
+///   against it) are dropped.
 pub fn find_support_planes(
     depth: &Depth,
     camera: &Camera,
@@ -323,9 +339,45 @@ pub fn find_support_planes(
     given: Option<Plane>,
     p: &SupportParams,
 ) -> Vec<SupportPlane> {
-    if let Some(plane) = given {
-        return vec![SupportPlane::measure(plane, true, cloud, p)];
+    let estimated = estimate_support_planes(depth, camera, cloud, p);
+    let Some(plane) = given.map(Plane::facing_camera) else {
+        return estimated;
+    };
+    let measured = SupportPlane::measure(plane, true, cloud, p);
+    let step = p.step.max(1);
+    let sampled = (0..cloud.height)
+        .step_by(step)
+        .map(|y| {
+            cloud.points[y * cloud.width..][..cloud.width]
+                .iter()
+                .step_by(step)
+                .filter(|q| q.is_some())
+                .count()
+        })
+        .sum::<usize>();
+    if sampled == 0 || (measured.inliers as f32) < p.min_given_fraction * sampled as f32 {
+        return estimated;
     }
+    let g = plane.coeffs;
+    let above_given = |e: &SupportPlane| {
+        let c = e.plane.coeffs;
+        let cos = g[0] * c[0] + g[1] * c[1] + g[2] * c[2];
+        // Both normals up: a plane above the given one is nearer the camera (smaller d).
+        cos >= p.parallel_cos && g[3] - c[3] > 2.0 * p.inlier_dist_m
+    };
+    let mut planes = vec![measured];
+    planes.extend(estimated.into_iter().filter(above_given));
+    planes
+}
+
+/// Up to `max_planes` RANSAC planes, largest first, each level with the first, none of them
+/// the tops of an earlier one's objects (see [`SupportParams`]).
+pub fn estimate_support_planes(
+    depth: &Depth,
+    camera: &Camera,
+    cloud: &PointCloud,
+    p: &SupportParams,
+) -> Vec<SupportPlane> {
     let valid = depth.data.iter().filter(|&&z| z > 0.0).count();
     let mut rest = depth.clone();
     let mut planes: Vec<SupportPlane> = Vec::new();
@@ -603,17 +655,27 @@ mod tests {
         assert!(!t.contains(far));
     }
 
+    /// Issue 28 item 4: a given plane is turned up and, with points on it, comes first (the
+    /// estimate of the same surface dropped); one that no point lies on is ignored.
     #[test]
-    fn a_given_plane_is_used_as_given() {
+    fn a_given_plane_is_a_hint_beside_estimation() {
         let (depth, cam, truth) = crate::scene::plane::tests::table_scene(40.0, 0.6, false);
         let cloud = PointCloud::new(&depth, &cam);
-        let given = Plane::new([0.0, -1.0, 0.0, 0.3]).unwrap();
-        let planes =
-            find_support_planes(&depth, &cam, &cloud, Some(given), &SupportParams::default());
-        assert_eq!(planes.len(), 1);
-        assert!(planes[0].given);
-        assert_eq!(planes[0].plane, given);
-        assert_ne!(planes[0].plane, truth);
+        let p = SupportParams::default();
+        let find = |given: Option<Plane>| find_support_planes(&depth, &cam, &cloud, given, &p);
+        let down = Plane {
+            coeffs: truth.coeffs.map(|c| -c),
+        };
+        let planes = find(Some(down));
+        assert_eq!(planes.len(), 1, "the estimate of the same table is dropped");
+        assert!(planes[0].given && planes[0].inliers > 0);
+        assert_eq!(planes[0].plane, truth);
+        // 30 cm below the camera, level: no point of the table (60 cm below) on it.
+        let nowhere = Plane::new([0.0, -1.0, 0.0, 0.3]).unwrap();
+        let planes = find(Some(nowhere));
+        assert!(planes.iter().all(|q| !q.given));
+        assert_eq!(planes, find(None));
+        assert!(!planes.is_empty());
     }
 
     #[test]

@@ -61,6 +61,10 @@ fn default_snap() -> bool {
     DetectParams::default().snap_to_segment
 }
 
+fn default_unknown_objects() -> bool {
+    DetectParams::default().unknown_objects
+}
+
 fn default_masks() -> bool {
     false
 }
@@ -149,7 +153,11 @@ pub struct ParamsDto {
     /// Use the depth priors.
     #[schema(default = default_use_prior)]
     pub use_prior: Option<bool>,
-    /// Support plane `[a, b, c, d]`, camera coordinates, normal pointing up.
+    /// Support plane `[a, b, c, d]`, camera coordinates, metres. Oriented as the estimated
+    /// planes are (a normal given pointing down is turned up), and a hint beside them: the
+    /// estimated planes parallel to it (within 10°) and above it are supports too (a table
+    /// above a given floor). One that no depth point lies on (fewer than 1 % of the sampled
+    /// points within 1.5 cm) is ignored, with the warning `floor_plane_unsupported`.
     pub floor_plane: Option<Vec<f64>>,
     /// Camera height above the floor, metres (with `camera_pitch_deg`, instead of `floor_plane`).
     pub camera_height_m: Option<f64>,
@@ -181,6 +189,18 @@ pub struct ParamsDto {
     /// `{"min_m": 0.08, "max_m": 0.12}` (read as mean = its middle, sd = a quarter of its
     /// width, so the range holds 95 %). As a form field: the same JSON object as text.
     pub size_prior: Option<std::collections::BTreeMap<String, SizePriorRequestDto>>,
+    /// In a region search, also answer each object segment that no classed detection claims
+    /// (box IoU ≥ 0.5 with it, or half the smaller segment's pixels shared) as class
+    /// `object`, scored by its objectness (the noisy-or of the shape classifier's class
+    /// probabilities, filtered by `min_score`), with its `box3d` and mask. Default `true` on
+    /// `/v1/detect`, `false` on the DeepStack routes.
+    #[schema(default = default_unknown_objects)]
+    pub unknown_objects: Option<bool>,
+    /// Keep only the detections of these classes (`object` for the unknown objects); absent
+    /// or empty = every class. A name that is neither a loaded model's class nor `object` is
+    /// `invalid_parameter`. Every model still runs: a segment claimed by a class left out is
+    /// not answered as `object`. As a form field: a comma-separated list.
+    pub classes: Option<Vec<String>>,
 }
 
 /// One class's size prior in a request: mean and sd, or a range, in metres (0 < v ≤ 10).
@@ -248,6 +268,10 @@ pub struct DeepStackMultipart {
     /// Optional depth.
     #[schema(value_type = Option<String>, format = Binary)]
     pub depth: Option<Vec<u8>>,
+    /// Also answer the object segments no class claims, as `object` (a `/v1/detect`
+    /// parameter, off here by default: DeepStack clients expect the classes they know).
+    #[schema(value_type = Option<bool>, default = false)]
+    pub unknown_objects: Option<String>,
 }
 
 /// A box in pixels, `xyxy`.
@@ -565,8 +589,10 @@ impl CameraDto {
 #[derive(Clone, Debug, Serialize, Deserialize, ToSchema, PartialEq)]
 pub struct WarningDto {
     /// Stable `snake_case` code: `depth_missing` (no depth was sent), `depth_unusable`
-    /// (fewer than 5 % of the depth pixels are valid) or `no_support_surface` (`auto` search:
-    /// depth shows no support surface with objects on it, so the full window search ran).
+    /// (fewer than 5 % of the depth pixels are valid), `no_support_surface` (`auto` search:
+    /// depth shows no support surface with objects on it, so the full window search ran) or
+    /// `floor_plane_unsupported` (no depth point lies on the given `floor_plane`: it was
+    /// ignored and the support planes were estimated).
     #[schema(example = "depth_missing")]
     pub code: String,
     /// One sentence for people.

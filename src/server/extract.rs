@@ -113,7 +113,7 @@ const NUMBER_KEYS: &[&str] = &[
     "camera_pitch_deg",
 ];
 const INT_KEYS: &[&str] = &["max_detections", "timeout_ms"];
-const BOOL_KEYS: &[&str] = &["use_prior", "masks", "snap"];
+const BOOL_KEYS: &[&str] = &["use_prior", "masks", "snap", "unknown_objects"];
 const SEARCH_VALUES: &str = "auto, regions, windows";
 const REGION_MODELS_VALUES: &str = "segment-first, all";
 
@@ -170,7 +170,7 @@ fn form_value(key: &str, text: &str) -> Result<Option<serde_json::Value>, ApiErr
                 format!("must be a JSON object by class, e.g. {{\"mug\": {{\"mean_m\": 0.1, \"sd_m\": 0.02}}}} ({e})"),
             )
         }),
-        "models" => Ok(Some(Value::Array(
+        "models" | "classes" => Ok(Some(Value::Array(
             t.split(',')
                 .map(str::trim)
                 .filter(|s| !s.is_empty())
@@ -249,7 +249,7 @@ pub async fn parse_multipart(
             || BOOL_KEYS.contains(&name.as_str())
             || matches!(
                 name.as_str(),
-                "models" | "floor_plane" | "search" | "region_models" | "size_prior"
+                "models" | "classes" | "floor_plane" | "search" | "region_models" | "size_prior"
             )
             || (kind == RouteKind::DeepStack
                 && matches!(name.as_str(), "min_confidence" | "api_key"));
@@ -634,6 +634,15 @@ impl Resolved {
             None => std::collections::BTreeMap::new(),
             Some(m) => size_priors(m, registry)?,
         };
+        let classes = match &p.classes {
+            None => None,
+            Some(c) if c.is_empty() => None,
+            Some(c) => {
+                crate::detect::unknown::check_classes(registry, c)
+                    .map_err(|e| bad_param("classes", e))?;
+                Some(c.clone())
+            }
+        };
         let mut models = Vec::new();
         if let Some(names) = &p.models {
             if !(names.is_empty() || (names.len() == 1 && names[0] == "all")) {
@@ -666,6 +675,8 @@ impl Resolved {
                 region_models,
                 snap_to_segment: p.snap.unwrap_or(defaults.snap_to_segment),
                 size_priors,
+                unknown_objects: p.unknown_objects.unwrap_or(defaults.unknown_objects),
+                classes,
                 ..defaults
             },
             models,
@@ -708,6 +719,8 @@ impl Resolved {
         if up.params.min_score.is_none() {
             r.detect.min_score = up.min_confidence.unwrap_or(DEEPSTACK_MIN_CONFIDENCE) as f32;
         }
+        // DeepStack clients expect the classes they know: no unknown objects unless asked.
+        r.detect.unknown_objects = up.params.unknown_objects.unwrap_or(false);
         if let Some(name) = custom {
             r.models = custom_models(registry, name)?;
         }
@@ -1051,6 +1064,59 @@ mod tests {
 
     fn deepstack(up: &Upload, custom: Option<&str>) -> Result<Resolved, ApiError> {
         Resolved::deepstack(up, custom, &two_classes(), Duration::from_secs(60))
+    }
+
+    /// Issue 28 item 2: `unknown_objects` on for `/v1/detect`, off for DeepStack unless
+    /// asked; `classes` names loaded classes or `object`, else a 400 naming the field.
+    #[test]
+    fn unknown_objects_and_classes_resolve_and_fail_with_the_field() {
+        let reg = two_classes();
+        let new = |p: ParamsDto| Resolved::new(&p, &reg, Duration::from_secs(60));
+        let r = new(ParamsDto::default()).unwrap();
+        assert!(r.detect.unknown_objects && r.detect.classes.is_none());
+        let p = ParamsDto {
+            unknown_objects: Some(false),
+            classes: Some(vec!["mug".into(), "object".into()]),
+            ..Default::default()
+        };
+        let r = new(p).unwrap();
+        assert!(!r.detect.unknown_objects);
+        assert_eq!(r.detect.classes, Some(vec!["mug".into(), "object".into()]));
+        let empty = ParamsDto {
+            classes: Some(Vec::new()),
+            ..Default::default()
+        };
+        assert_eq!(new(empty).unwrap().detect.classes, None);
+        let ghost = ParamsDto {
+            classes: Some(vec!["mug".into(), "ghost".into()]),
+            ..Default::default()
+        };
+        let e = new(ghost).unwrap_err();
+        assert_eq!(e.code, ErrorCode::InvalidParameter);
+        assert!(
+            e.message.starts_with("classes:")
+                && e.message.contains("\"ghost\"")
+                && e.message.contains("box, mug, object"),
+            "{e}"
+        );
+        assert_eq!(
+            form_value("classes", "mug, object").unwrap(),
+            Some(serde_json::json!(["mug", "object"]))
+        );
+        assert_eq!(
+            form_value("unknown_objects", "off").unwrap(),
+            Some(serde_json::json!(false))
+        );
+        let up = Upload::default();
+        assert!(!deepstack(&up, None).unwrap().detect.unknown_objects);
+        let asked = Upload {
+            params: ParamsDto {
+                unknown_objects: Some(true),
+                ..Default::default()
+            },
+            ..Default::default()
+        };
+        assert!(deepstack(&asked, None).unwrap().detect.unknown_objects);
     }
 
     #[test]

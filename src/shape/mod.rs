@@ -169,6 +169,30 @@ impl Scorer for ShapeModel {
     fn scores_segments(&self) -> bool {
         true
     }
+
+    /// `σ(2 H_c(x))` of each segment's descriptor, the size prior left out (an object of no
+    /// shipped class has no size of ours); 0 where the shared first stage rejects it.
+    fn segment_probabilities(
+        &self,
+        feats: &FrameFeatures,
+        scene: &crate::scene::SceneGeometry,
+    ) -> Option<Vec<Option<f32>>> {
+        let descriptors = feats.shape_descriptors(scene);
+        Some(
+            descriptors
+                .iter()
+                .map(|d| {
+                    d.as_ref().map(|x| {
+                        if self.stage.as_ref().is_some_and(|st| !st.passes(x)) {
+                            0.0
+                        } else {
+                            self.stumps.probability(x)
+                        }
+                    })
+                })
+                .collect(),
+        )
+    }
 }
 
 #[cfg(test)]

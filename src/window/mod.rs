@@ -491,4 +491,16 @@ pub trait Scorer: Sync {
     fn scores_segments(&self) -> bool {
         false
     }
+
+    /// For a model that scores segments: the probability its classifier gives each of
+    /// `scene`'s segments of being of its class, in `[0, 1]`, without any prior (`None` for a
+    /// segment it cannot describe); the facade's objectness of a segment no model claims
+    /// (`detect::unknown`) combines them. Default: `None` (the model does not score segments).
+    fn segment_probabilities(
+        &self,
+        _feats: &FrameFeatures,
+        _scene: &crate::scene::SceneGeometry,
+    ) -> Option<Vec<Option<f32>>> {
+        None
+    }
 }

@@ -132,15 +132,7 @@ fn mean_ap(use_prior: bool) -> (f32, Vec<DetectOutput>) {
                     suspect: false,
                 })
                 .collect(),
-            dets: out
-                .detections
-                .iter()
-                .map(|d| DetBox {
-                    class: d.class.clone(),
-                    bbox: d.bbox,
-                    score: d.score,
-                })
-                .collect(),
+            dets: out.detections.iter().map(DetBox::from).collect(),
         });
         outs.push(out);
     }

@@ -7,6 +7,7 @@ mod box3d;
 mod detector;
 mod eval_cli;
 mod fuzz;
+mod given_plane;
 mod layering;
 mod readme;
 mod regions;

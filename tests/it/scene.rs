@@ -810,7 +810,8 @@ fn an_edge_on_table_does_not_break_anything() {
     let edge_on = Plane::new([0.0, -1.0, 0.0, 0.0]).unwrap();
     let g = SceneGeometry::analyse(Some(&depth), &cam, Some(edge_on), &p);
     assert_invariants(&g, w, h, &p);
-    assert!(g.planes[0].given);
+    // One row of 241 lies on it, fewer than `min_given_fraction`: ignored (issue 28 item 4).
+    assert!(g.planes.iter().all(|q| !q.given));
 }
 
 /// Item 4: `Depth::from_metres` turns NaN, ±inf, negative, tiny and huge values into missing
@@ -883,9 +884,9 @@ fn wall_support() -> Plane {
 }
 
 /// Item 4: tiny and one-pixel-wide images, with estimated planes and with a given support
-/// that puts every pixel 10 cm above it: no panic, consistent results; where the analysed
-/// image (half size, rounded up) holds at least the 8-pixel minimum component, the whole
-/// image is one segment with its box clipped to the image.
+/// that puts every pixel 10 cm above it: no panic, consistent results. No point lies on that
+/// support, so it is ignored (issue 28 item 4): a flat wall of depth has no segment.
+/// (`odd_sizes_map_back_to_the_image` checks a segment's box clipped to the image.)
 #[test]
 fn tiny_and_thin_images() {
     let p = SceneParams::default();
@@ -906,19 +907,10 @@ fn tiny_and_thin_images() {
             assert_invariants(&g, w, h, &p);
             let g = SceneGeometry::analyse(Some(&depth), &cam, Some(wall_support()), &p);
             assert_invariants(&g, w, h, &p);
-            let analysed = w.div_ceil(2) * h.div_ceil(2);
-            if z == 0.9 && analysed >= 8 {
-                assert_eq!(g.segments.len(), 1, "{w}×{h}: {:#?}", g.segments);
-                let b = g.segments[0].bbox;
-                assert_eq!(
-                    (b.x0, b.y0, b.x1, b.y1),
-                    (0.0, 0.0, w as f32, h as f32),
-                    "{w}×{h}"
-                );
-                assert_eq!(g.segments[0].pixels, w * h);
-            } else {
-                assert!(g.segments.is_empty(), "{w}×{h} at {z}: {:#?}", g.segments);
-            }
+            // Every pixel 10 cm above the given plane: no point lies on it, so it is ignored
+            // (issue 28 item 4) and the segments are the estimated planes' (none).
+            assert!(g.planes.iter().all(|q| !q.given));
+            assert!(g.segments.is_empty(), "{w}×{h} at {z}: {:#?}", g.segments);
         }
     }
 }
