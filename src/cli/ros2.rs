@@ -79,6 +79,14 @@ pub struct Ros2Args {
     /// Marker output topic (with --markers).
     #[arg(long, env = "DEPTHPRIOR_MARKERS_TOPIC", default_value_t = Topics::default().markers)]
     pub markers_topic: String,
+    /// Do not answer the object segments that no classed detection claims as class `object`
+    /// (unknown objects are on by default).
+    #[arg(long, env = "DEPTHPRIOR_NO_UNKNOWN_OBJECTS")]
+    pub no_unknown_objects: bool,
+    /// Publish only these classes (comma-separated; `object` for the unknown objects). A
+    /// name that no loaded model detects, other than `object`, is refused at start-up.
+    #[arg(long, env = "DEPTHPRIOR_CLASSES", value_delimiter = ',')]
+    pub classes: Vec<String>,
     /// Do not track objects across frames: detection ids are then their index in the array,
     /// not an id that stays with the object.
     #[arg(long, env = "DEPTHPRIOR_NO_TRACKING")]
@@ -233,6 +241,8 @@ impl Ros2Args {
                 max_detections: self.max_detections,
                 search: self.search,
                 region_models: self.region_models,
+                unknown_objects: !self.no_unknown_objects,
+                classes: (!self.classes.is_empty()).then(|| self.classes.clone()),
                 ..DetectParams::default()
             },
         })
@@ -261,6 +271,8 @@ pub fn run(args: Ros2Args) -> Result<(), String> {
                 .map_err(|e| format!("start-up failed: {e}"))?,
         );
         let reg = engine.registry();
+        depthprior::detect::unknown::check_classes(&reg, &args.classes)
+            .map_err(|e| format!("--classes: {e}"))?;
         tracing::info!(
             models = reg.models.len(),
             names = ?reg.models.iter().map(|m| m.name.as_str()).collect::<Vec<_>>(),

@@ -548,8 +548,16 @@ pub fn detection_3d_array_with_ids(
 }
 
 /// A class's marker colour: a hue from the class name's FNV-1a hash, so that a class keeps
-/// its colour across frames and runs.
+/// its colour across frames and runs; light grey for the unknown objects (`object`).
 fn class_color(class: &str, a: f32) -> ColorRGBA {
+    if class == crate::detect::unknown::UNKNOWN_CLASS {
+        return ColorRGBA {
+            r: 0.75,
+            g: 0.75,
+            b: 0.75,
+            a,
+        };
+    }
     let mut h: u32 = 0x811c_9dc5;
     for b in class.bytes() {
         h = (h ^ b as u32).wrapping_mul(0x0100_0193);
