@@ -629,10 +629,12 @@ impl Dataset {
         let rgb = self.load_rgb(rec)?;
         let depth = self.load_depth(rec)?;
         let camera = rec.camera()?;
-        Frame::new(Gray::from_rgb(&rgb), depth, camera).map_err(|source| DatasetError::Frame {
-            image_id: rec.id,
-            source,
-        })
+        Frame::new(Gray::from_rgb(&rgb), depth, camera)
+            .map(|f| f.with_color(rgb))
+            .map_err(|source| DatasetError::Frame {
+                image_id: rec.id,
+                source,
+            })
     }
 
     /// The 8-bit instance mask of a frame, if it has one. An annotation's pixels are those equal

@@ -34,6 +34,7 @@ pub mod engine;
 pub mod eval;
 pub mod geometry;
 pub mod model;
+pub mod onnx;
 pub mod prior;
 pub mod raster;
 #[cfg(feature = "ros2")]

@@ -158,6 +158,7 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
         let mut dets = 0usize;
         let mut scene_ms = Vec::new();
         let mut facts_ms = Vec::new();
+        let mut image_ms = Vec::new();
         let mut ran_regions = 0usize;
         for f in &frames {
             let t = Instant::now();
@@ -172,6 +173,9 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
                 facts_ms.push(out.timing.facts_ms);
             }
             ran_regions += (out.search == SearchMode::Regions) as usize;
+            if out.timing.image_ms > 0.0 {
+                image_ms.push(out.timing.image_ms);
+            }
         }
         ms.sort_by(f64::total_cmp);
         let med = ms[ms.len() / 2];
@@ -180,6 +184,8 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
         facts_ms.sort_by(f64::total_cmp);
         let facts_med = facts_ms.get(facts_ms.len() / 2).copied();
         let facts_max = facts_ms.last().copied();
+        image_ms.sort_by(f64::total_cmp);
+        let image_med = image_ms.get(image_ms.len() / 2).copied();
         let naive = *naive_ms.get_or_insert(med);
         let n = frames.len() as f64;
         println!(
@@ -212,11 +218,20 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
                 100.0 * fm / med
             );
         }
+        if let Some(im) = image_med {
+            println!(
+                "{:<46}   image model (onnx: letterbox, inference, decode) median {:>6.1} ms per frame ({:.1}% of the frame's median)",
+                "",
+                im,
+                100.0 * im / med
+            );
+        }
         rows.push(json!({
             "config": c.name, "threads": c.threads, "median_ms": med, "speedup_vs_naive": naive / med,
             "windows_per_frame": stats.windows as f64 / n, "evaluated_per_frame": stats.evaluated as f64 / n,
             "pruned_by_prior": stats.pruned_by_prior, "early_exits": stats.early_exits, "detections": dets,
             "scene_median_ms": scene_med, "facts_median_ms": facts_med, "facts_max_ms": facts_max, "frames_searched_by_regions": ran_regions, "outside_regions": stats.outside_regions,
+            "image_model_median_ms": image_med,
         }));
     }
     let boost_rows = bench_boosted(&reg, &frames, &base)?;

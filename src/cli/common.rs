@@ -129,7 +129,9 @@ pub fn load_frame(
         ),
         None => None,
     };
-    let frame = Frame::new(gray, depth, camera).map_err(|e| e.to_string())?;
+    let frame = Frame::new(gray, depth, camera)
+        .map_err(|e| e.to_string())?
+        .with_color(rgb.clone());
     Ok(LoadedFrame {
         frame,
         rgb,

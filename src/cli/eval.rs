@@ -47,6 +47,11 @@ pub struct EvalArgs {
     /// split).
     #[arg(long, num_args = 1..)]
     pub models: Vec<PathBuf>,
+    /// Image-model files (`*.onnx.json`, the `onnx` family) added to every split's models
+    /// as they are: their weights stay fixed, only the per-fold calibration and the fusion
+    /// are fitted (with --folds or --group-by).
+    #[arg(long, num_args = 1..)]
+    pub image_models: Vec<PathBuf>,
     /// Dataset directory (COCO with depth).
     #[arg(long)]
     pub dataset: PathBuf,
@@ -1230,6 +1235,13 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                 sigma_floor_frac: a.sigma_floor,
                 ..BuildOptions::default()
             };
+            let image_models = if a.image_models.is_empty() {
+                Vec::new()
+            } else {
+                Registry::load_paths(&a.image_models)
+                    .map_err(|e| e.to_string())?
+                    .models
+            };
             let mut out = Vec::new();
             let mut extra_shapes = None;
             let bar = super::common::progress_bar("train", cv.len() as u64);
@@ -1270,7 +1282,13 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                 } else {
                     Vec::new()
                 };
-                out.push((split.test.clone(), registry_of(models, boosted, shapes)?));
+                let mut reg = registry_of(models, boosted, shapes)?;
+                if !image_models.is_empty() {
+                    let mut all = std::mem::take(&mut reg.models);
+                    all.extend(image_models.iter().cloned());
+                    reg = Registry::from_models(all).map_err(|e| e.to_string())?;
+                }
+                out.push((split.test.clone(), reg));
                 bar.inc(1);
             }
             bar.finish_and_clear();
@@ -1399,6 +1417,10 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                             }
                         }),
                         camera: tf.frame.camera,
+                        // Image noise is added to the grey image: image models see that one.
+                        color: (a.test_image_noise <= 0.0)
+                            .then(|| tf.frame.color.clone())
+                            .flatten(),
                     };
                     &altered
                 } else {

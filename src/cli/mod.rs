@@ -7,6 +7,7 @@ mod common;
 mod detect;
 mod eval;
 mod grouping;
+mod onnx_model;
 #[cfg(feature = "ros2")]
 mod ros2;
 pub mod serve;
@@ -50,6 +51,8 @@ enum Command {
     Train(train::TrainArgs),
     /// Teach a new object from a few RGB-D frames (rough boxes, or none): writes its model.
     Teach(teach::TeachArgs),
+    /// Write the model file of an ONNX image detector (YOLOX or YOLOv8/11), with its sha256.
+    OnnxModel(onnx_model::OnnxModelArgs),
     /// Fit the scene stage's learned grouping of patches on datasets with instance masks.
     TrainGrouping(grouping::TrainGroupingArgs),
     /// Run the ROS 2 node: RGB-D images in, vision_msgs detections out (feature `ros2`).
@@ -72,6 +75,7 @@ pub fn main() -> ExitCode {
         Command::Train(a) => train::run(a),
         Command::Teach(a) => teach::run(a),
         Command::TrainGrouping(a) => grouping::run(a),
+        Command::OnnxModel(a) => onnx_model::run(a),
         #[cfg(feature = "ros2")]
         Command::Ros2(a) => ros2::run(a),
     };

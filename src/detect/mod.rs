@@ -143,6 +143,7 @@ pub fn active_models(
         return selected.to_vec();
     }
     let scores_segments = |i: usize| registry.models[i].body.scorer().scores_segments();
+    let sees_image = |i: usize| registry.models[i].body.scorer().sees_image();
     let segment_classes: Vec<&str> = selected
         .iter()
         .filter(|&&i| scores_segments(i))
@@ -152,7 +153,9 @@ pub fn active_models(
         .iter()
         .copied()
         .filter(|&i| {
-            scores_segments(i) || !segment_classes.contains(&registry.models[i].class.as_str())
+            scores_segments(i)
+                || sees_image(i)
+                || !segment_classes.contains(&registry.models[i].class.as_str())
         })
         .collect()
 }
@@ -307,6 +310,9 @@ pub struct StageTiming {
     /// The detections' 3D facts, their 3D boxes ([`crate::scene::box3d`]) nearly all of it:
     /// part of `nms_ms`.
     pub facts_ms: f64,
+    /// The image models' own time (the `onnx` family: letterbox, inference, decode): part
+    /// of `search_ms`; 0 without one.
+    pub image_ms: f64,
 }
 
 /// The result of one call.
@@ -456,6 +462,7 @@ pub fn detect(
             search_ms,
             nms_ms,
             facts_ms,
+            image_ms: feats.image_ms(),
         },
         stats,
         estimated_floor,

@@ -15,6 +15,7 @@ pub mod boost_file;
 pub mod calibration;
 pub mod chamfer_file;
 pub mod grouping_file;
+pub mod onnx_file;
 pub mod shape_file;
 
 use std::path::{Path, PathBuf};
@@ -26,6 +27,7 @@ use sha2::{Digest, Sha256};
 
 use crate::boost::BoostModel;
 use crate::chamfer::ChamferModel;
+use crate::onnx::OnnxModel;
 use crate::prior::SizePrior;
 use crate::shape::ShapeModel;
 use crate::window::Scorer;
@@ -75,7 +77,7 @@ pub enum ModelError {
         other: String,
     },
     /// The directory holds no model.
-    #[error("{dir}: no model files (*.chamfer.json, *.boost.json, *.shape.json)")]
+    #[error("{dir}: no model files (*.chamfer.json, *.boost.json, *.shape.json, *.onnx.json)")]
     Empty {
         /// Directory.
         dir: String,
@@ -91,6 +93,8 @@ pub enum ModelBody {
     Boost(BoostModel),
     /// Object segments scored by their 3D shape and size (a shared JointBoost classifier).
     Shape(ShapeModel),
+    /// One class of a user's ONNX image detector (`*.onnx.json`).
+    Onnx(OnnxModel),
 }
 
 impl ModelBody {
@@ -100,15 +104,17 @@ impl ModelBody {
             ModelBody::Chamfer(m) => m,
             ModelBody::Boost(m) => m,
             ModelBody::Shape(m) => m,
+            ModelBody::Onnx(m) => m,
         }
     }
 
-    /// `chamfer`, `boost` or `shape`.
+    /// `chamfer`, `boost`, `shape` or `onnx`.
     pub fn kind(&self) -> &'static str {
         match self {
             ModelBody::Chamfer(_) => "chamfer",
             ModelBody::Boost(_) => "boost",
             ModelBody::Shape(_) => "shape",
+            ModelBody::Onnx(_) => "onnx",
         }
     }
 }
@@ -184,10 +190,17 @@ pub fn parse_model(file: &str, bytes: &[u8]) -> Result<LoadedModel, ModelError> 
         "chamfer" => chamfer_file::from_json(file, v, sha),
         "boost" => boost_file::from_json(file, v, sha),
         "shape" => shape_file::from_json(file, v, sha),
+        "onnx" => Err(ModelError::Invalid {
+            file: file.to_string(),
+            field: "kind".into(),
+            message: "an onnx model file names an ONNX file beside it and maps several classes: load it from its path (Registry::load_paths)".into(),
+        }),
         other => Err(ModelError::Invalid {
             file: file.to_string(),
             field: "kind".into(),
-            message: format!("must be \"chamfer\", \"boost\" or \"shape\" (got {other:?})"),
+            message: format!(
+                "must be \"chamfer\", \"boost\", \"shape\" or \"onnx\" (got {other:?})"
+            ),
         }),
     }?;
     m.score_calibration = score_calibration;
@@ -196,7 +209,7 @@ pub fn parse_model(file: &str, bytes: &[u8]) -> Result<LoadedModel, ModelError> 
 }
 
 /// The optional `field: {"a": .., "b": ..}` of a model file (either kind).
-fn parse_score_calibration(
+pub(crate) fn parse_score_calibration(
     file: &str,
     v: &serde_json::Value,
     field: &str,
@@ -234,7 +247,10 @@ pub fn score_calibration_json(c: &ScoreCalibration) -> serde_json::Value {
 /// Whether a path looks like a model file.
 pub fn is_model_file(p: &Path) -> bool {
     let n = p.file_name().and_then(|s| s.to_str()).unwrap_or("");
-    n.ends_with(".chamfer.json") || n.ends_with(".boost.json") || n.ends_with(".shape.json")
+    n.ends_with(".chamfer.json")
+        || n.ends_with(".boost.json")
+        || n.ends_with(".shape.json")
+        || n.ends_with(onnx_file::SUFFIX)
 }
 
 impl Registry {
@@ -294,7 +310,7 @@ impl Registry {
         }
         let mut models = Vec::with_capacity(files.len());
         for f in files {
-            models.push(load_file(&f)?);
+            models.extend(load_models(&f)?);
         }
         let mut r = Registry::from_models(models)?;
         r.grouping = grouping;
@@ -324,6 +340,21 @@ pub fn load_file(path: &Path) -> Result<LoadedModel, ModelError> {
     let file = path.display().to_string();
     let bytes = read_bounded(path)?;
     parse_model(&file, &bytes)
+}
+
+/// Read and parse one model file, refusing files over [`MAX_MODEL_BYTES`]: its model, or
+/// for an `*.onnx.json` file one model per mapped class ([`onnx_file::load`]).
+pub fn load_models(path: &Path) -> Result<Vec<LoadedModel>, ModelError> {
+    let is_onnx = path
+        .file_name()
+        .and_then(|s| s.to_str())
+        .is_some_and(|n| n.ends_with(onnx_file::SUFFIX));
+    if is_onnx {
+        let bytes = read_bounded(path)?;
+        onnx_file::load(path, &bytes)
+    } else {
+        load_file(path).map(|m| vec![m])
+    }
 }
 
 /// A file's bytes, refusing files over [`MAX_MODEL_BYTES`] before reading them.

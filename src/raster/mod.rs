@@ -135,6 +135,9 @@ pub struct Frame {
     pub depth: Option<Depth>,
     /// Pinhole intrinsics.
     pub camera: Camera,
+    /// The colour image the grey one came from, if the door kept it (image detectors of the
+    /// `onnx` family read it; without it they see the grey image in three channels).
+    pub color: Option<std::sync::Arc<image::RgbImage>>,
 }
 
 /// Why a frame could not be assembled.
@@ -171,7 +174,16 @@ impl Frame {
             gray,
             depth,
             camera,
+            color: None,
         })
+    }
+
+    /// The frame with its colour image (ignored unless its size is the grey image's).
+    pub fn with_color(mut self, rgb: image::RgbImage) -> Frame {
+        if rgb.width() as usize == self.gray.width && rgb.height() as usize == self.gray.height {
+            self.color = Some(std::sync::Arc::new(rgb));
+        }
+        self
     }
 
     /// The frame centred in a canvas `factor` times as wide and as high, the focal length
@@ -226,6 +238,7 @@ impl Frame {
                 },
                 depth,
                 camera,
+                color: None,
             },
             (dx, dy),
         ))
@@ -304,6 +317,7 @@ impl Frame {
             gray,
             depth,
             camera,
+            color: None,
         })
     }
 }

@@ -316,12 +316,14 @@ pub fn frame(
     let metres = depth.map(|d| depth_image(d, max_pixels)).transpose()?;
     let gray = Gray::from_rgb(&rgb);
     // Sizes were checked above, so this cannot fail; mapped all the same, never unwrapped.
-    let frame = Frame::new(gray, metres, cam).map_err(|_| ConvertError::SizeMismatch {
-        color_w: color.width,
-        color_h: color.height,
-        depth_w: depth.map_or(0, |d| d.width),
-        depth_h: depth.map_or(0, |d| d.height),
-    })?;
+    let frame = Frame::new(gray, metres, cam)
+        .map_err(|_| ConvertError::SizeMismatch {
+            color_w: color.width,
+            color_h: color.height,
+            depth_w: depth.map_or(0, |d| d.width),
+            depth_h: depth.map_or(0, |d| d.height),
+        })?
+        .with_color(rgb.clone());
     Ok(Converted { frame, rgb })
 }
 

@@ -801,7 +801,8 @@ pub fn decode_frame(up: &Upload, r: &Resolved, limits: &Limits) -> Result<Decode
     };
     let gray = Gray::from_rgb(&rgb);
     let frame = Frame::new(gray, depth, camera)
-        .map_err(|e| ApiError::new(ErrorCode::InvalidDepth, e.to_string()))?;
+        .map_err(|e| ApiError::new(ErrorCode::InvalidDepth, e.to_string()))?
+        .with_color(rgb.clone());
     Ok(Decoded {
         frame,
         rgb,

@@ -152,6 +152,9 @@ fn run_job(input: JobInput) -> Result<JobOutput, ApiError> {
         |e| match e {
             DetectError::DeadlineExceeded { .. } => deadline_err(),
             DetectError::Cancelled { .. } => cancelled_err(),
+            e @ DetectError::ImageTooSmall { .. } => {
+                ApiError::new(ErrorCode::InvalidImage, e.to_string())
+            }
             other => ApiError::internal(other),
         },
     )?;

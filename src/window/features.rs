@@ -40,6 +40,30 @@ pub struct FrameFeatures<'a> {
     silhouette: OnceLock<Arc<ChamferFeatures>>,
     /// The object segments' shape descriptors (see [`FrameFeatures::shape_descriptors`]).
     shapes: OnceLock<Arc<Vec<Option<[f32; N_SHAPE]>>>>,
+    /// Each image network's boxes on this frame, by the network's key (see
+    /// [`FrameFeatures::image_boxes`]).
+    images: Mutex<Vec<(String, Arc<ImageBoxes>)>>,
+}
+
+/// One box of an image detector (the `onnx` family) on the frame, before any class map.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ImageBox {
+    /// The image model's class index, 0-based.
+    pub class: usize,
+    /// Box, frame pixels.
+    pub bbox: crate::geometry::BBox,
+    /// The image model's probability, in `[0, 1]`.
+    pub score: f32,
+}
+
+/// An image network's answer on one frame, computed once whatever the number of classes
+/// (models) read it.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ImageBoxes {
+    /// Boxes, after the network's own NMS.
+    pub boxes: Vec<ImageBox>,
+    /// The network's own time on the frame (letterbox, inference, decode), milliseconds.
+    pub ms: f64,
 }
 
 impl<'a> FrameFeatures<'a> {
@@ -51,7 +75,31 @@ impl<'a> FrameFeatures<'a> {
             chamfer: Mutex::new(Vec::new()),
             silhouette: OnceLock::new(),
             shapes: OnceLock::new(),
+            images: Mutex::new(Vec::new()),
         }
+    }
+
+    /// The boxes of the image network called `key` on this frame: `run` computes them on the
+    /// first call (under a lock, so two models of one network never run it twice), later
+    /// calls share them. An error is not cached.
+    pub fn image_boxes<E>(
+        &self,
+        key: &str,
+        run: impl FnOnce() -> Result<ImageBoxes, E>,
+    ) -> Result<Arc<ImageBoxes>, E> {
+        let mut cache = self.images.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some((_, b)) = cache.iter().find(|(k, _)| k == key) {
+            return Ok(Arc::clone(b));
+        }
+        let b = Arc::new(run()?);
+        cache.push((key.to_string(), Arc::clone(&b)));
+        Ok(b)
+    }
+
+    /// The time the image networks took on this frame, milliseconds (0 without one).
+    pub fn image_ms(&self) -> f64 {
+        let cache = self.images.lock().unwrap_or_else(|e| e.into_inner());
+        cache.iter().map(|(_, b)| b.ms).sum()
     }
 
     /// The shape descriptor ([`crate::scene::shape::describe`]) of each of the scene's

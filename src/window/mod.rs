@@ -362,6 +362,22 @@ pub enum DetectError {
     /// A model index out of the registry's range (programmer error at the caller).
     #[error("no model at index {0}")]
     NoSuchModel(usize),
+    /// The image is too small for an image model (the `onnx` family): bad input, found
+    /// only once such a model runs.
+    #[error(
+        "image: {width}x{height} is too small for the image model (at least {min}x{min} pixels)"
+    )]
+    ImageTooSmall {
+        /// Columns.
+        width: usize,
+        /// Rows.
+        height: usize,
+        /// Smallest side accepted.
+        min: usize,
+    },
+    /// An image model's inference failed (tract's message).
+    #[error("image model: {0}")]
+    Inference(String),
 }
 
 /// Fail with [`DetectError::DeadlineExceeded`] if the search's deadline has passed, or with
@@ -489,6 +505,13 @@ pub trait Scorer: Sync {
     /// shape), rather than windows: such a model answers for its class in a region search
     /// (`detect::RegionModels::SegmentFirst`). Default: no.
     fn scores_segments(&self) -> bool {
+        false
+    }
+
+    /// Whether the model is an image detector that sees the whole image whatever the search
+    /// mode (the `onnx` family): the segment-first rule keeps it beside a class's segment
+    /// models, and the facade ties its boxes to segments afterwards. Default: no.
+    fn sees_image(&self) -> bool {
         false
     }
 }

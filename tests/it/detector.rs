@@ -558,6 +558,7 @@ fn shipped_models_load_with_their_score_calibrations() {
                 shapes.push(m.class.as_str());
                 &shape_cal
             }
+            ModelBody::Onnx(_) => panic!("models/ ships no image model: {}", m.name),
         };
         let c = m
             .score_calibration

@@ -15,7 +15,7 @@ const LAYERS: &[&[&str]] = &[
     &["scene"],
     &["prior"],
     &["window"],
-    &["chamfer", "boost", "shape"],
+    &["chamfer", "boost", "shape", "onnx"],
     &["model"],
     &["detect"],
 ];

@@ -8,6 +8,7 @@ mod detector;
 mod eval_cli;
 mod fuzz;
 mod layering;
+mod onnx;
 mod readme;
 mod regions;
 mod reliability;
