@@ -26,7 +26,10 @@ if ! "$VENV/bin/schemathesis" --version 2>/dev/null | grep -q "$ST_VERSION"; the
     timeout 600 "$VENV/bin/pip" install --quiet --disable-pip-version-check "schemathesis==$ST_VERSION"
 fi
 
-cargo build --quiet --features ros2 --bin depthprior
+# The binary the integration tests use: `cargo test --features ros2` has built it already,
+# with the same features, so nothing recompiles (a plain `cargo build` would: without the
+# dev-dependencies, tract-onnx's features differ and it is rebuilt, 10 min in CI).
+cargo test --quiet --features ros2 --no-run --test it
 BIN=$TARGET/debug/depthprior
 
 # The contract check is about the API, not the models: the small fixture model keeps every

@@ -21,7 +21,9 @@ MODELS=${SOAK_MODELS:-models}
 MAX_GROWTH=${SOAK_MAX_RSS_GROWTH_PCT:-5}
 TARGET=$(cd "${CARGO_TARGET_DIR:-target}" 2>/dev/null && pwd || { mkdir -p target && cd target && pwd; })
 if [ -z "${DEPTHPRIOR_BIN:-}" ]; then
-    cargo build --quiet --features ros2 --bin depthprior
+    # The binary `cargo test --features ros2` built (same features: no recompile; see
+    # .ci/schemathesis.sh).
+    cargo test --quiet --features ros2 --no-run --test it
     BIN=$TARGET/debug/depthprior
 else
     BIN=$DEPTHPRIOR_BIN

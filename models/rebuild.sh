@@ -19,6 +19,9 @@
 # Before them, the scene stage's learned grouping of patches (issue 26) is fitted on 40 more
 # dense frames (seed 1, so not the frames the dense proposal figures are measured on) and
 # the real frames' masks -> models/grouping.json; steps 2 and 3 segment with it.
+# The shape family's calibrations read the classifier's probability and the size prior
+# multiplies after them (`--calibrate-before-prior`, issue 27 item 5: session 18 measured
+# leave-a-subset-out 0.536 -> 0.549 and 5-fold 0.710 -> 0.733, docs/accuracy.md).
 # Usage: models/rebuild.sh [DATASET]. 9 to 12 min on 2 cores until session 14; since
 # session 15 steps 2 and 3, with the procedural rendering, take about 3 min where they took
 # 1.5 (models/README.md; the whole script not re-timed).
@@ -39,7 +42,7 @@ EXTRA=(--shape-train-extra "$PROC" --shape-train-extra-max 1000 --grouping model
     --fit-score-calibration models/score_calibration.json \
     --out "${CARGO_TARGET_DIR:-target}/cv_report.json"
 "$BIN" eval --dataset "$DATA" --folds 5 --shape-only --ransac-plane --compare "${EXTRA[@]}" \
-    --fit-score-calibration models/shape_calibration.json \
+    --calibrate-before-prior --fit-score-calibration models/shape_calibration.json \
     --out "${CARGO_TARGET_DIR:-target}/cv_shape_report.json" \
     --plot docs/pr_cv5.png --reliability-plot docs/reliability_cv5.png
 "$BIN" build-models --dataset "$DATA" --out models --families chamfer,shape "${EXTRA[@]}" \

@@ -6,7 +6,7 @@ use std::path::{Path, PathBuf};
 
 use depthprior::boost::train::{train, NoProgress, TrainParams};
 use depthprior::dataset::Dataset;
-use depthprior::detect::calibration::ScoreCalibration;
+use depthprior::detect::calibration::{CalibrationInput, ScoreCalibration};
 use depthprior::model::boost_file::to_json;
 use depthprior::model::chamfer_file::{to_file, validate};
 use depthprior::model::score_calibration_json;
@@ -65,6 +65,12 @@ pub struct BuildModelsArgs {
     /// With --shape-train-extra: at most this many of its samples, drawn evenly over them.
     #[arg(long, requires = "shape_train_extra")]
     pub shape_train_extra_max: Option<usize>,
+    /// With --shape-train-extra: fit each class's size prior on that dataset's segments
+    /// alone (the procedural table tops: the category's range of sizes), not on the real
+    /// instances; a class it has no example of keeps the prior of its own examples
+    /// (issue 27, item 3).
+    #[arg(long, requires = "shape_train_extra")]
+    pub shape_priors_from_extra: bool,
     /// The scene stage's learned grouping (a `grouping.json`, from `train-grouping`) that the
     /// shape family's training segments are found with: the one the models will be served
     /// with, so that they learn from the hypotheses serving offers.
@@ -93,10 +99,19 @@ fn read_calibrations(p: &Path, key: &str) -> Result<BTreeMap<String, ScoreCalibr
         .iter()
         .map(|(name, c)| {
             let num = |k: &str| c.get(k).and_then(|x| x.as_f64()).map(|x| x as f32);
+            let input = match c.get("input").and_then(|x| x.as_str()) {
+                None => CalibrationInput::Score,
+                Some(i) => CalibrationInput::parse(i).ok_or_else(|| {
+                    format!(
+                        "{}: {key}.{name}.input must be \"score\" or \"appearance\" (got {i:?})",
+                        p.display()
+                    )
+                })?,
+            };
             num("a")
                 .zip(num("b"))
                 .and_then(|(a, b)| ScoreCalibration::new(a, b))
-                .map(|c| (name.clone(), c))
+                .map(|c| (name.clone(), c.with_input(input)))
                 .ok_or_else(|| format!("{}: {key}.{name} needs finite a and b ≥ 0.05", p.display()))
         })
         .collect()
@@ -140,7 +155,7 @@ pub fn run(a: BuildModelsArgs) -> Result<(), String> {
         cals_nd.extend(read_calibrations(p, "models_no_depth")?);
     }
     let command = format!(
-        "depthprior build-models --dataset {} --out {} --families {} --views {} --sigma-floor {} --boost-min-boxes {}{} --shape-rounds {}{}{}{}",
+        "depthprior build-models --dataset {} --out {} --families {} --views {} --sigma-floor {} --boost-min-boxes {}{} --shape-rounds {}{}{}{}{}",
         a.dataset.display(),
         a.out.display(),
         a.families.join(","),
@@ -162,6 +177,11 @@ pub fn run(a: BuildModelsArgs) -> Result<(), String> {
                 " --shape-train-extra {} --shape-train-extra-max {m}",
                 d.display()
             ),
+        },
+        if a.shape_priors_from_extra {
+            " --shape-priors-from-extra"
+        } else {
+            ""
         },
         if a.score_calibration.is_empty() {
             String::new()
@@ -273,11 +293,19 @@ fn write_shapes(
     let mut samples = super::eval::shape_samples(data, &std::collections::HashMap::new(), ids, &p);
     let real = samples.len();
     if let Some(dir) = &a.shape_train_extra {
-        samples.extend(super::eval::extra_shape_samples(
-            dir,
-            a.shape_train_extra_max,
-            &p,
-        )?);
+        let extra = super::eval::extra_shape_samples(dir, a.shape_train_extra_max, &p)?;
+        if a.shape_priors_from_extra {
+            p.given_size_priors = depthprior::shape::train::category_size_priors(&extra);
+            for c in classes
+                .iter()
+                .filter(|c| !p.given_size_priors.contains_key(*c))
+            {
+                eprintln!(
+                    "  shape: {c} has no procedural example: its size prior is its instances'"
+                );
+            }
+        }
+        samples.extend(extra);
     }
     let procedural = samples.len() - real;
     let (models, rep) = train_shape(&samples, &p).map_err(|e| format!("shape: {e}"))?;
@@ -300,6 +328,7 @@ fn write_shapes(
             "support_planes": "RANSAC (SceneGeometry::analyse without a given plane)",
             "grouping": a.grouping.as_ref().map(|g| g.display().to_string()),
             "category_spread": p.category_spread,
+            "size_priors_from": if p.given_size_priors.contains_key(&m.class) { "procedural segments" } else { "training segments" },
             "prior_floor": p.prior_floor,
             "reads_grey_texture": p.texture,
             "reads_valid_fraction": p.valid_fraction,

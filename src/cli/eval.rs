@@ -9,15 +9,15 @@ use std::path::PathBuf;
 use std::time::Instant;
 
 use depthprior::dataset::Dataset;
-use depthprior::detect::calibration::{self, ScoreCalibration};
+use depthprior::detect::calibration::{self, CalibrationInput, ScoreCalibration};
 use depthprior::detect::fusion::combine;
 use depthprior::detect::Fusion;
 use depthprior::detect::{detect, DetectParams, RegionModels, SearchMode};
 use depthprior::eval::plot::{plot_pr_panels, plot_reliability};
 use depthprior::eval::splits::{self, Split, SplitError};
 use depthprior::eval::{
-    evaluate, expected_calibration_error, match_frame, reliability, DetBox, EvalReport, FrameEval,
-    GtBox, Outcome, DEFAULT_IOU,
+    confusion, evaluate, expected_calibration_error, match_frame, reliability, DetBox, EvalReport,
+    FrameEval, GtBox, Outcome, DEFAULT_IOU,
 };
 use depthprior::model::score_calibration_json;
 use depthprior::model::{LoadedModel, ModelBody, Registry};
@@ -33,7 +33,8 @@ use depthprior::chamfer::build::{build_models, BuildOptions, TrainingSet};
 use depthprior::geometry::{BBox, Plane};
 use depthprior::prior::geometric::PriorSwitches;
 use depthprior::shape::train::{
-    frame_samples, split_limit, train_shape, ShapeSample, ShapeTrainFrame, ShapeTrainParams,
+    category_size_priors, frame_samples, split_limit, train_shape, ShapeSample, ShapeTrainFrame,
+    ShapeTrainParams,
 };
 use depthprior::shape::ShapeModel;
 use std::collections::HashMap;
@@ -160,6 +161,12 @@ pub struct EvalArgs {
     /// evenly over them (the real frames' samples all kept), so the real frames still count.
     #[arg(long, requires = "shape_train_extra")]
     pub shape_train_extra_max: Option<usize>,
+    /// With --shape-train-extra: fit each class's size prior on that dataset's segments
+    /// alone (the procedural table tops: the category's range of sizes), not on the real
+    /// instances; a class it has no example of keeps the prior of its own examples
+    /// (issue 27, item 3).
+    #[arg(long, requires = "shape_train_extra")]
+    pub shape_priors_from_extra: bool,
     /// The scene stage's learned grouping (a `grouping.json`), for the shape family's
     /// training segments, for detection and for --proposals; a --models directory's own
     /// `grouping.json` is used without it.
@@ -270,6 +277,11 @@ pub struct EvalArgs {
     /// (prior on) and write them here, for `build-models --score-calibration`.
     #[arg(long)]
     pub fit_score_calibration: Option<PathBuf>,
+    /// Fit every cross-fitted and written score calibration on the classifier's probability
+    /// alone and multiply the prior after it, `cal(p) × prior`, instead of on the raw score
+    /// `p × prior` (issue 27, item 5; `docs/accuracy.md`).
+    #[arg(long)]
+    pub calibrate_before_prior: bool,
     /// With --folds or --group-by: draw the reliability diagram (x: mean score of a bin, y: observed
     /// precision) of raw and cross-fitted calibrated scores to this PNG.
     #[arg(long)]
@@ -371,7 +383,21 @@ struct TaggedFrame {
     fold: usize,
     id: u64,
     gt: Vec<GtBox>,
-    dets: Vec<(String, DetBox, bool)>,
+    dets: Vec<ModelDet>,
+}
+
+/// One model's own detection in a test frame.
+struct ModelDet {
+    /// The model's name.
+    model: String,
+    /// Its class, box and raw score.
+    det: DetBox,
+    /// Whether its window had usable depth.
+    has_depth: bool,
+    /// The classifier's probability (the raw score is it times `prior`).
+    appearance: f32,
+    /// The product of its priors.
+    prior: f32,
 }
 
 /// A score calibration's key: the model's name, and whether it is for windows with depth.
@@ -400,24 +426,31 @@ const CALIBRATION_SHRINK: f64 = 20.0;
 /// `(raw score, is true positive)` of each model's own detections on the frames whose fold is
 /// not `exclude` (detections matching suspect boxes left out), keyed by model and by whether
 /// the window had depth.
-fn calibration_samples(run: &Run, exclude: Option<usize>) -> BTreeMap<CalKey, Vec<(f32, bool)>> {
+fn calibration_samples(
+    run: &Run,
+    exclude: Option<usize>,
+    input: CalibrationInput,
+) -> BTreeMap<CalKey, Vec<(f32, bool)>> {
     let mut out: BTreeMap<CalKey, Vec<(f32, bool)>> = BTreeMap::new();
     for f in run.frames.iter().filter(|f| Some(f.fold) != exclude) {
-        let mut names: Vec<&String> = f.dets.iter().map(|(m, _, _)| m).collect();
+        let mut names: Vec<&String> = f.dets.iter().map(|d| &d.model).collect();
         names.sort();
         names.dedup();
         for name in names {
-            let mine: Vec<&(String, DetBox, bool)> =
-                f.dets.iter().filter(|(m, _, _)| m == name).collect();
+            let mine: Vec<&ModelDet> = f.dets.iter().filter(|d| &d.model == name).collect();
             let fe = FrameEval {
                 gt: f.gt.clone(),
-                dets: mine.iter().map(|(_, d, _)| d.clone()).collect(),
+                dets: mine.iter().map(|d| d.det.clone()).collect(),
             };
-            for ((_, d, has_depth), o) in mine.iter().zip(match_frame(&fe, DEFAULT_IOU)) {
-                let v = out.entry((name.clone(), *has_depth)).or_default();
+            for (d, o) in mine.iter().zip(match_frame(&fe, DEFAULT_IOU)) {
+                let v = out.entry((name.clone(), d.has_depth)).or_default();
+                let x = match input {
+                    CalibrationInput::Score => d.det.score,
+                    CalibrationInput::Appearance => d.appearance,
+                };
                 match o {
-                    Outcome::TruePositive => v.push((d.score, true)),
-                    Outcome::FalsePositive => v.push((d.score, false)),
+                    Outcome::TruePositive => v.push((x, true)),
+                    Outcome::FalsePositive => v.push((x, false)),
                     Outcome::Ignored => {}
                 }
             }
@@ -429,8 +462,12 @@ fn calibration_samples(run: &Run, exclude: Option<usize>) -> BTreeMap<CalKey, Ve
 /// Per-model score calibrations fitted on the frames outside fold `exclude` (all frames with
 /// `None`), separately for windows with and without depth, each pulled toward the fit pooled
 /// over all models of its kind; models whose fit fails get the pooled one.
-fn fit_calibrations(run: &Run, exclude: Option<usize>) -> BTreeMap<CalKey, ScoreCalibration> {
-    let samples = calibration_samples(run, exclude);
+fn fit_calibrations(
+    run: &Run,
+    exclude: Option<usize>,
+    input: CalibrationInput,
+) -> BTreeMap<CalKey, ScoreCalibration> {
+    let samples = calibration_samples(run, exclude, input);
     let mut out = BTreeMap::new();
     for kind in [true, false] {
         let pooled: Vec<(f32, bool)> = samples
@@ -443,7 +480,7 @@ fn fit_calibrations(run: &Run, exclude: Option<usize>) -> BTreeMap<CalKey, Score
         };
         for ((m, k), v) in samples.iter().filter(|((_, k), _)| *k == kind) {
             let c = calibration::fit(v, Some((CALIBRATION_SHRINK, pooled))).unwrap_or(pooled);
-            out.insert((m.clone(), *k), c);
+            out.insert((m.clone(), *k), c.with_input(input));
         }
     }
     out
@@ -485,20 +522,20 @@ fn finish(
     run.frames
         .iter()
         .map(|f| {
-            let mut names: Vec<&String> = f.dets.iter().map(|(m, _, _)| m).collect();
+            let mut names: Vec<&String> = f.dets.iter().map(|d| &d.model).collect();
             names.sort();
             names.dedup();
             let items: Vec<(usize, DetBox)> = f
                 .dets
                 .iter()
-                .map(|(m, d, has_depth)| {
-                    let mi = names.binary_search(&m).unwrap_or(0);
-                    let mut d = d.clone();
+                .map(|md| {
+                    let mi = names.binary_search(&&md.model).unwrap_or(0);
+                    let mut d = md.det.clone();
                     if let Some(c) = cals
                         .get(f.fold)
-                        .and_then(|c| calibration_for(c, m, *has_depth))
+                        .and_then(|c| calibration_for(c, &md.model, md.has_depth))
                     {
-                        d.score = c.apply(d.score);
+                        d.score = c.calibrate(d.score, md.appearance, md.prior);
                     }
                     (mi, d)
                 })
@@ -783,6 +820,9 @@ fn train_shapes(
             *extra = Some(extra_shape_samples(dir, a.shape_train_extra_max, &p)?);
         }
         samples.extend(extra.iter().flatten().cloned());
+        if a.shape_priors_from_extra {
+            p.given_size_priors = category_size_priors(extra.as_deref().unwrap_or_default());
+        }
     }
     let (models, rep) = train_shape(&samples, &p).map_err(|e| format!("training shapes: {e}"))?;
     eprintln!(
@@ -1507,24 +1547,24 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                     dets: out
                         .detections
                         .iter()
-                        .map(|d| {
-                            (
-                                d.model.clone(),
-                                DetBox {
-                                    class: d.class.clone(),
-                                    bbox: match back {
-                                        Some((sx, sy)) => BBox::new(
-                                            d.bbox.x0 * sx,
-                                            d.bbox.y0 * sy,
-                                            d.bbox.x1 * sx,
-                                            d.bbox.y1 * sy,
-                                        ),
-                                        None => d.bbox,
-                                    },
-                                    score: d.score,
+                        .map(|d| ModelDet {
+                            model: d.model.clone(),
+                            det: DetBox {
+                                class: d.class.clone(),
+                                bbox: match back {
+                                    Some((sx, sy)) => BBox::new(
+                                        d.bbox.x0 * sx,
+                                        d.bbox.y0 * sy,
+                                        d.bbox.x1 * sx,
+                                        d.bbox.y1 * sy,
+                                    ),
+                                    None => d.bbox,
                                 },
-                                d.depth_m.is_some(),
-                            )
+                                score: d.score,
+                            },
+                            has_depth: d.depth_m.is_some(),
+                            appearance: d.appearance,
+                            prior: d.prior,
                         })
                         .collect(),
                 });
@@ -1547,6 +1587,7 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
         // As the server would answer: the files' calibrations, the default fusion.
         Post::AsIs(Fusion::default())
     };
+    let input = calibration_input(&a);
     let mut reliability_doc = Vec::new();
     let mut depth_run: Option<&Run> = None;
     let mut no_depth_reliability = Vec::new();
@@ -1554,7 +1595,7 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
     let mut det_docs = Vec::new();
     for run in &runs {
         let cross_fitted: Vec<BTreeMap<CalKey, ScoreCalibration>> = (0..nfolds)
-            .map(|f| fit_calibrations(run, Some(f)))
+            .map(|f| fit_calibrations(run, Some(f), input))
             .collect();
         let frames = finish(run, primary, 0.5, &cross_fitted);
         let rep = evaluate(&frames, a.iou, &modelled).map_err(|e| e.to_string())?;
@@ -1562,6 +1603,8 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
         ms.sort_by(f64::total_cmp);
         let med = ms.get(ms.len() / 2).copied().unwrap_or(0.0);
         print_table(&rep, &run.label, med, run.frames.len());
+        let conf = confusion(&frames, a.iou);
+        print_confusion(&conf, &run.label);
         if a.unknown_objects {
             print_unknown(&run.unknown, a.iou);
         }
@@ -1574,6 +1617,10 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
             ));
         }
         let mut doc = report_json(&rep, &a, run, med);
+        doc["confusion"] = json!(conf
+            .iter()
+            .map(|((t, ans), n)| json!({"truth": t, "answer": ans, "count": n}))
+            .collect::<Vec<_>>());
         if nfolds > 0 {
             let per = per_split(run, &frames, &split_names, a.iou, &modelled)?;
             print_splits(&per, &run.label, a.group_by.is_some());
@@ -1688,6 +1735,37 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
     Ok(())
 }
 
+/// The class confusion at the ground truth ([`confusion`]), one line per true class: what
+/// the best-scored detection on its boxes said, most often first.
+fn print_confusion(conf: &BTreeMap<(String, Option<String>), usize>, label: &str) {
+    println!("\nconfusion ({label}): the best-scored class at each box (IoU ≥ the threshold)");
+    let mut truths: Vec<&String> = conf.keys().map(|(t, _)| t).collect();
+    truths.dedup();
+    for t in truths {
+        let mut row: Vec<(&Option<String>, usize)> = conf
+            .iter()
+            .filter(|((c, _), _)| c == t)
+            .map(|((_, a), &n)| (a, n))
+            .collect();
+        row.sort_by(|x, y| y.1.cmp(&x.1));
+        let n: usize = row.iter().map(|r| r.1).sum();
+        let cells: Vec<String> = row
+            .iter()
+            .map(|(a, k)| format!("{} {k}", a.as_deref().unwrap_or("nothing")))
+            .collect();
+        println!("  {t:<10} {n:>4} boxes: {}", cells.join(", "));
+    }
+}
+
+/// What the calibrations of this run read (`--calibrate-before-prior`).
+fn calibration_input(a: &EvalArgs) -> CalibrationInput {
+    if a.calibrate_before_prior {
+        CalibrationInput::Appearance
+    } else {
+        CalibrationInput::Score
+    }
+}
+
 /// Write the calibrations fitted on every fold: `models` from the prior run's windows with
 /// depth, `models_no_depth` from the depthless run's windows (with `--depthless`), and that
 /// run's cross-fitted reliability.
@@ -1704,8 +1782,9 @@ fn write_calibrations(
             "--fit-score-calibration needs --folds or --group-by and a run with all priors".into(),
         );
     };
+    let input = calibration_input(a);
     let of_kind = |run: &Run, kind: bool| -> serde_json::Map<String, serde_json::Value> {
-        let cals = fit_calibrations(run, None);
+        let cals = fit_calibrations(run, None, input);
         let mut names: Vec<&String> = cals.keys().map(|(m, _)| m).collect();
         names.dedup();
         names

@@ -682,7 +682,10 @@ fn candidates(
         let floor = search_floor(&m.class, &fused, params.min_score);
         let cal = Calibrations::of(m);
         let model_params = SearchParams {
-            min_score: cal.raw_threshold(floor),
+            min_score: cal.raw_threshold(
+                floor,
+                !params.use_prior || params.prior_form == PriorForm::PeakNormalized,
+            ),
             regions: search.regions.clone(),
             scene: search.regions.as_ref().and(search.geometry.clone()),
             size_prior: params.size_priors.get(&m.class).copied(),
@@ -754,13 +757,21 @@ impl Calibrations {
         }
     }
 
-    /// The raw threshold that the maps send to `floor` (the lower of the two maps', windows
-    /// with and without depth), so that pruning at it stays exact; `floor` uncalibrated.
-    fn raw_threshold(self, floor: f32) -> f32 {
+    /// The raw threshold below which neither map reaches `floor` (the lower of the two
+    /// maps', windows with and without depth: [`ScoreCalibration::raw_bound`]), so that
+    /// pruning at it loses nothing; `floor` uncalibrated. A map of the appearance bounds the
+    /// raw score only when every prior is at most 1 (`priors_bounded`: the paper's density
+    /// form of the scale prior is not), else nothing is pruned before it.
+    fn raw_threshold(self, floor: f32, priors_bounded: bool) -> f32 {
         if self.with_depth.is_none() && self.no_depth.is_none() {
             return floor;
         }
-        let t = |c: Option<ScoreCalibration>| c.map_or(floor, |c| c.raw_threshold(floor));
+        let t = |c: Option<ScoreCalibration>| {
+            c.map_or(floor, |c| match c.input {
+                calibration::CalibrationInput::Appearance if !priors_bounded => 0.0,
+                _ => c.raw_bound(floor),
+            })
+        };
         t(self.map(true)).min(t(self.map(false)))
     }
 }
@@ -798,7 +809,7 @@ fn calibrate_stage(cands: Vec<Candidate>, cal: Calibrations, floor: f32) -> Vec<
         .into_iter()
         .filter_map(|mut c| {
             if let Some(map) = cal.map(c.depth_m.is_some()) {
-                c.score = map.apply(c.score);
+                c.score = map.calibrate(c.score, c.appearance, c.prior);
             }
             (c.score >= floor).then_some(c)
         })
@@ -1301,26 +1312,34 @@ mod tests {
 
     #[test]
     fn calibrations_pick_the_window_s_map_and_prune_exactly() {
-        let depth = ScoreCalibration { a: -1.0, b: 2.0 };
-        let no_depth = ScoreCalibration { a: -2.0, b: 1.0 };
+        let depth = ScoreCalibration::new(-1.0, 2.0).unwrap();
+        let no_depth = ScoreCalibration::new(-2.0, 1.0).unwrap();
         let none = Calibrations {
             with_depth: None,
             no_depth: None,
         };
-        assert_eq!(none.raw_threshold(0.3), 0.3);
+        assert_eq!(none.raw_threshold(0.3, true), 0.3);
         assert_eq!(none.map(true), None);
         let one = Calibrations {
             with_depth: Some(depth),
             no_depth: None,
         };
         assert_eq!((one.map(true), one.map(false)), (Some(depth), Some(depth)));
-        assert_eq!(one.raw_threshold(0.3), depth.raw_threshold(0.3));
+        assert_eq!(one.raw_threshold(0.3, true), depth.raw_threshold(0.3));
+        // A map of the appearance: the looser bound, or none under unbounded priors.
+        let app = Calibrations {
+            with_depth: Some(depth.with_input(calibration::CalibrationInput::Appearance)),
+            no_depth: None,
+        };
+        assert_eq!(app.raw_threshold(0.3, true), depth.raw_threshold(0.3) * 0.3);
+        assert_eq!(app.raw_threshold(0.3, false), 0.0);
+        assert_eq!(one.raw_threshold(0.3, false), depth.raw_threshold(0.3));
         let both = Calibrations {
             with_depth: Some(depth),
             no_depth: Some(no_depth),
         };
         assert_eq!(both.map(false), Some(no_depth));
-        let t = both.raw_threshold(0.3);
+        let t = both.raw_threshold(0.3, true);
         assert_eq!(t, depth.raw_threshold(0.3).min(no_depth.raw_threshold(0.3)));
         // Every window at the threshold reaches the floor under one of the maps.
         assert!(depth.apply(t).max(no_depth.apply(t)) >= 0.3 - 1e-5);

@@ -321,10 +321,62 @@ pub fn unknown_report(frames: &[FrameEval], iou: f32, unknown_class: &str) -> Un
     r
 }
 
+/// The class confusion at the ground truth: for each non-suspect ground-truth box, the class
+/// of the highest-scored detection overlapping it by IoU ≥ `iou` whatever its class, or
+/// `None` when none does. Counts keyed by (true class, answered class). Shows what the
+/// detector calls a mug when it does not call it a mug (issue 27: mugs and bowls answered as
+/// `pot` or `tin`), which a per-class AP hides.
+pub fn confusion(frames: &[FrameEval], iou: f32) -> BTreeMap<(String, Option<String>), usize> {
+    let mut out = BTreeMap::new();
+    for f in frames {
+        for g in f.gt.iter().filter(|g| !g.suspect) {
+            let best = f.dets.iter().filter(|d| d.bbox.iou(&g.bbox) >= iou).fold(
+                None::<&DetBox>,
+                |b, d| match b {
+                    Some(b) if b.score >= d.score => Some(b),
+                    _ => Some(d),
+                },
+            );
+            *out.entry((g.class.clone(), best.map(|d| d.class.clone())))
+                .or_default() += 1;
+        }
+    }
+    out
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    #[test]
+    fn confusion_takes_the_best_scored_overlapping_class() {
+        let frames = vec![FrameEval {
+            gt: vec![
+                gt("mug", [0.0, 0.0, 10.0, 10.0], false),
+                gt("bowl", [20.0, 0.0, 30.0, 10.0], false),
+                gt("mug", [40.0, 0.0, 50.0, 10.0], false),
+                gt("mug", [60.0, 0.0, 70.0, 10.0], true),
+            ],
+            dets: vec![
+                det("mug", [0.0, 0.0, 10.0, 10.0], 0.3),
+                det("pot", [0.0, 0.0, 10.0, 11.0], 0.6),
+                det("bowl", [20.0, 0.0, 30.0, 10.0], 0.9),
+                det("tin", [20.0, 0.0, 30.0, 10.0], 0.9),
+                // Overlaps the third mug by IoU 0.25 only.
+                det("mug", [45.0, 0.0, 55.0, 10.0], 0.99),
+                det("mug", [60.0, 0.0, 70.0, 10.0], 0.99),
+            ],
+        }];
+        let c = confusion(&frames, 0.5);
+        let key = |t: &str, a: Option<&str>| (t.to_string(), a.map(String::from));
+        assert_eq!(c[&key("mug", Some("pot"))], 1);
+        // Ties keep the first detection.
+        assert_eq!(c[&key("bowl", Some("bowl"))], 1);
+        assert_eq!(c[&key("mug", None)], 1);
+        // The suspect box is not counted.
+        assert_eq!(c.values().sum::<usize>(), 3);
+    }
 
     fn gt(class: &str, b: [f32; 4], suspect: bool) -> GtBox {
         GtBox {

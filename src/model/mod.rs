@@ -218,19 +218,28 @@ pub(crate) fn parse_score_calibration(
         return Ok(None);
     };
     let num = |k: &str| c.get(k).and_then(|x| x.as_f64()).map(|x| x as f32);
+    let input = match c.get("input").filter(|x| !x.is_null()) {
+        None => calibration::CalibrationInput::Score,
+        Some(x) => x
+            .as_str()
+            .and_then(calibration::CalibrationInput::parse)
+            .ok_or_else(|| ModelError::Invalid {
+                file: file.to_string(),
+                field: format!("{field}.input"),
+                message: format!("must be \"score\" or \"appearance\" (got {x})"),
+            })?,
+    };
     match (num("a"), num("b")) {
-        (Some(a), Some(b)) => {
-            ScoreCalibration::new(a, b)
-                .map(Some)
-                .ok_or_else(|| ModelError::Invalid {
-                    file: file.to_string(),
-                    field: field.into(),
-                    message: format!(
-                        "a must be finite and b finite and at least {} (got a {a}, b {b})",
-                        calibration::MIN_SLOPE
-                    ),
-                })
-        }
+        (Some(a), Some(b)) => ScoreCalibration::new(a, b)
+            .map(|c| Some(c.with_input(input)))
+            .ok_or_else(|| ModelError::Invalid {
+                file: file.to_string(),
+                field: field.into(),
+                message: format!(
+                    "a must be finite and b finite and at least {} (got a {a}, b {b})",
+                    calibration::MIN_SLOPE
+                ),
+            }),
         _ => Err(ModelError::Invalid {
             file: file.to_string(),
             field: field.into(),
@@ -239,9 +248,13 @@ pub(crate) fn parse_score_calibration(
     }
 }
 
-/// The `score_calibration` field of a model file.
+/// The `score_calibration` field of a model file (`input` only when it is not the raw
+/// score, so that files of raw-score maps stay as they were).
 pub fn score_calibration_json(c: &ScoreCalibration) -> serde_json::Value {
-    serde_json::json!({ "a": c.a, "b": c.b })
+    match c.input {
+        calibration::CalibrationInput::Score => serde_json::json!({ "a": c.a, "b": c.b }),
+        i => serde_json::json!({ "a": c.a, "b": c.b, "input": i.name() }),
+    }
 }
 
 /// Whether a path looks like a model file.
@@ -398,16 +411,32 @@ mod tests {
         assert_eq!(plain.score_calibration, None);
         let ok = parse_model(
             "f.chamfer.json",
-            &with_calibration(score_calibration_json(&ScoreCalibration {
-                a: -0.5,
-                b: 1.5,
-            })),
+            &with_calibration(score_calibration_json(
+                &ScoreCalibration::new(-0.5, 1.5).unwrap(),
+            )),
         )
         .unwrap();
-        assert_eq!(
-            ok.score_calibration,
-            Some(ScoreCalibration { a: -0.5, b: 1.5 })
-        );
+        assert_eq!(ok.score_calibration, ScoreCalibration::new(-0.5, 1.5));
+        // A map of the appearance round-trips; a file without `input` maps the raw score.
+        let before = ScoreCalibration::new(-0.5, 1.5)
+            .unwrap()
+            .with_input(calibration::CalibrationInput::Appearance);
+        let back = parse_model(
+            "f.chamfer.json",
+            &with_calibration(score_calibration_json(&before)),
+        )
+        .unwrap();
+        assert_eq!(back.score_calibration, Some(before));
+        match parse_model(
+            "f.chamfer.json",
+            &with_calibration(serde_json::json!({"a": 0.0, "b": 1.0, "input": "raw"})),
+        ) {
+            Err(ModelError::Invalid { field, message, .. }) => {
+                assert_eq!(field, "score_calibration.input");
+                assert!(message.contains("appearance"), "{message}");
+            }
+            other => panic!("{other:?}"),
+        }
         for bad in [
             serde_json::json!({"a": 0.0, "b": 0.0}),
             serde_json::json!({"a": 0.0}),

@@ -123,6 +123,12 @@ pub struct ShapeTrainParams {
     /// The fraction of the training examples (every class pooled) the stage's threshold
     /// keeps.
     pub stage_keep: f32,
+    /// Size priors given per class, used in place of the one fitted on the class's examples
+    /// ([`size_prior`]): the priors fitted on the procedural segments alone
+    /// ([`category_size_priors`]), which span each category's range rather than the
+    /// training instances (issue 27, item 3). A class absent from it (a taught class, which
+    /// has no procedural model) gets the prior of its own examples. Empty by default.
+    pub given_size_priors: BTreeMap<String, Gaussian>,
 }
 
 impl Default for ShapeTrainParams {
@@ -148,6 +154,7 @@ impl Default for ShapeTrainParams {
             box_aspect: false,
             stage_rounds: 0,
             stage_keep: 0.99,
+            given_size_priors: BTreeMap::new(),
         }
     }
 }
@@ -450,10 +457,9 @@ pub fn train_shape(
             ShapeModel {
                 class: class.clone(),
                 stumps: views[ci].clone(),
-                size: Some(size_prior(
-                    pos.iter().map(|x| x[LARGEST]),
-                    p.category_spread,
-                )),
+                size: Some(p.given_size_priors.get(class).copied().unwrap_or_else(|| {
+                    size_prior(pos.iter().map(|x| x[LARGEST]), p.category_spread)
+                })),
                 sized: p.sized,
                 size_floor: p.prior_floor,
                 stage: stage.clone(),
@@ -537,6 +543,22 @@ pub fn split_limit(samples: &[ShapeSample], p: &ShapeTrainParams) -> f32 {
             g.mu + 3.0 * g.sigma
         })
         .fold(0.0f32, f32::max)
+}
+
+/// The size prior of every class among `samples` from its examples' largest dimension, not
+/// widened ([`size_prior`] with a category spread of 0): for procedural segments, whose sizes
+/// are drawn from each category's range, the spread is the category's own.
+pub fn category_size_priors(samples: &[ShapeSample]) -> BTreeMap<String, Gaussian> {
+    let mut by_class: BTreeMap<String, Vec<f32>> = BTreeMap::new();
+    for s in samples {
+        if let Some(c) = &s.class {
+            by_class.entry(c.clone()).or_default().push(s.x[LARGEST]);
+        }
+    }
+    by_class
+        .into_iter()
+        .map(|(c, v)| (c, size_prior(v.into_iter(), 0.0)))
+        .collect()
 }
 
 /// A Gaussian on sizes `v`: their mean, and their spread widened in quadrature by
@@ -784,5 +806,56 @@ mod tests {
         let g = size_prior([0.08f32, 0.12].into_iter(), 0.0);
         assert!((g.sigma - 0.02).abs() < 1e-6);
         assert_eq!(size_prior([0.01f32].into_iter(), 0.3).sigma, MIN_SIGMA_M);
+    }
+
+    /// A class whose prior is given gets it; a class without one (a taught class: no
+    /// procedural model) gets the prior of its own examples, widened as usual.
+    #[test]
+    fn given_priors_replace_the_instances_and_the_rest_keep_theirs() {
+        let sample = |class: Option<&str>, largest: f32, v: f32| {
+            let mut x = [0.0f32; N_SHAPE];
+            x[LARGEST] = largest;
+            x[6] = v;
+            ShapeSample {
+                x,
+                class: class.map(String::from),
+            }
+        };
+        // The procedural mugs span 8–12 cm; the real one is 14 cm.
+        let procedural: Vec<ShapeSample> = [0.08f32, 0.10, 0.12]
+            .iter()
+            .map(|&l| sample(Some("mug"), l, 1.0))
+            .collect();
+        let cat = category_size_priors(&procedural);
+        assert_eq!(cat.len(), 1);
+        let g = cat["mug"];
+        assert!((g.mu - 0.10).abs() < 1e-6, "{g:?}");
+        // Not widened: the population σ of 8, 10 and 12 cm.
+        assert!((g.sigma - (0.0008f32 / 3.0).sqrt()).abs() < 1e-5, "{g:?}");
+        let mut samples = vec![
+            sample(Some("mug"), 0.14, 1.0),
+            sample(Some("cap"), 0.05, 2.0),
+        ];
+        samples.extend((0..6).map(|i| sample(None, 0.1, -1.0 - i as f32)));
+        let p = ShapeTrainParams {
+            given_size_priors: cat.clone(),
+            ..ShapeTrainParams::default()
+        };
+        let (models, _) = train_shape(&samples, &p).unwrap();
+        let of = |c: &str| models.iter().find(|m| m.class == c).unwrap().size.unwrap();
+        assert_eq!(of("mug"), g);
+        assert_eq!(
+            of("cap"),
+            size_prior([0.05f32].into_iter(), p.category_spread)
+        );
+        // Without given priors, the mug's prior is its one instance's.
+        let (plain, _) = train_shape(&samples, &ShapeTrainParams::default()).unwrap();
+        let mug = plain
+            .iter()
+            .find(|m| m.class == "mug")
+            .unwrap()
+            .size
+            .unwrap();
+        assert!((mug.mu - 0.14).abs() < 1e-6);
     }
 }

@@ -402,12 +402,11 @@ pub(crate) fn check_golden(name: &str, got: &serde_json::Value) {
     );
 }
 
-/// A calibrated model reports `cal(raw)` for exactly the windows whose raw score reaches the
-/// raw threshold of `min_score`, in the same order, with the same boxes.
-#[test]
-fn score_calibration_maps_scores_and_keeps_pruning_exact() {
-    use depthprior::detect::calibration::ScoreCalibration;
-    let cal = ScoreCalibration { a: -0.7, b: 1.8 };
+/// The fixture registry with every model calibrated by `cal`, the first test frame, and a
+/// window search down to 0.3.
+fn calibrated_setup(
+    cal: depthprior::detect::calibration::ScoreCalibration,
+) -> (Registry, Frame, DetectParams) {
     let mut reg = registry().clone();
     for m in &mut reg.models {
         m.score_calibration = Some(cal);
@@ -418,6 +417,16 @@ fn score_calibration_maps_scores_and_keeps_pruning_exact() {
         max_detections: 1000,
         ..windows()
     };
+    (reg, frame, p)
+}
+
+/// A calibrated model reports `cal(raw)` for exactly the windows whose raw score reaches the
+/// raw threshold of `min_score`, in the same order, with the same boxes.
+#[test]
+fn score_calibration_maps_scores_and_keeps_pruning_exact() {
+    use depthprior::detect::calibration::ScoreCalibration;
+    let cal = ScoreCalibration::new(-0.7, 1.8).unwrap();
+    let (reg, frame, p) = calibrated_setup(cal);
     let raw = detect(
         registry(),
         &[],
@@ -459,6 +468,31 @@ fn score_calibration_maps_scores_and_keeps_pruning_exact() {
         .detections
         .iter()
         .any(|d| (cal.apply(d.score) - d.score).abs() > 0.01));
+}
+
+/// A map of the appearance (`input: appearance`, issue 27 item 5) scores every detection
+/// `cal(appearance) × prior`, down to `min_score`, not `cal(appearance × prior)`.
+#[test]
+fn a_calibration_of_the_appearance_applies_the_prior_after_it() {
+    use depthprior::detect::calibration::{CalibrationInput, ScoreCalibration};
+    let cal = ScoreCalibration::new(-0.7, 1.8)
+        .unwrap()
+        .with_input(CalibrationInput::Appearance);
+    let (reg, frame, p) = calibrated_setup(cal);
+    let got = detect(&reg, &[], &frame, &p).expect("calibrated");
+    assert!(
+        !got.detections.is_empty(),
+        "the scene has objects above 0.3"
+    );
+    for d in &got.detections {
+        let want = cal.apply(d.appearance) * d.prior;
+        assert!((d.score - want).abs() < 1e-5, "{d:?}: want {want}");
+        assert!(d.score >= 0.3, "{d:?}");
+    }
+    // Some prior is not 1, so the order of map and prior matters here.
+    assert!(got.detections.iter().any(|d| {
+        (cal.apply(d.appearance) * d.prior - cal.apply(d.appearance * d.prior)).abs() > 0.01
+    }));
 }
 
 /// A cancelled call does no search: it stops at its first check with `Cancelled` (the server
@@ -615,7 +649,7 @@ fn keyed(out: &DetectOutput) -> Vec<(String, String, [i64; 4], f32)> {
 #[test]
 fn fused_scores_do_not_depend_on_min_score() {
     use depthprior::detect::calibration::ScoreCalibration;
-    let reg = with_twins(|t| t.score_calibration = Some(ScoreCalibration { a: -3.0, b: 1.0 }));
+    let reg = with_twins(|t| t.score_calibration = ScoreCalibration::new(-3.0, 1.0));
     let frame = frame_of(&test_frames()[0], &test_cfg());
     let at = |min_score: f32, fusion| {
         let p = DetectParams {
