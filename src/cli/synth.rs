@@ -6,19 +6,56 @@ use std::path::{Path, PathBuf};
 
 use clap::Args;
 use depthprior::dataset::{Category, DatasetWriter, NewAnnotation, NewFrame};
-use depthprior::synth::tabletop::{self, Layout, Solid, Support, TabletopConfig};
+use depthprior::synth::tabletop::{self, Features, Layout, Sensor, Solid, Support, TabletopConfig};
 use depthprior::synth::{self, SynthConfig, SynthFrame};
 use serde_json::{json, Value};
 
+/// The item of `all` whose `name` is `s`, else an error listing the names (`what`: the kind).
+fn by_name<T: Copy>(
+    all: &[T],
+    name: fn(T) -> &'static str,
+    s: &str,
+    what: &str,
+) -> Result<T, String> {
+    all.iter().copied().find(|l| name(*l) == s).ok_or_else(|| {
+        let names: Vec<&str> = all.iter().map(|l| name(*l)).collect();
+        format!("{s}: not a {what} ({})", names.join(", "))
+    })
+}
+
 /// A table-top layout by its name ([`Layout::name`]).
 fn parse_layout(s: &str) -> Result<Layout, String> {
-    Layout::ALL
-        .into_iter()
-        .find(|l| l.name() == s)
-        .ok_or_else(|| {
-            let names: Vec<&str> = Layout::ALL.iter().map(|l| l.name()).collect();
-            format!("{s}: not a layout ({})", names.join(", "))
-        })
+    by_name(&Layout::ALL, Layout::name, s, "layout")
+}
+
+/// A sensor model by its name ([`Sensor::name`]).
+fn parse_sensor(s: &str) -> Result<Sensor, String> {
+    by_name(&Sensor::ALL, Sensor::name, s, "sensor model")
+}
+
+/// The dense layout's category features: `none`, `all`, a comma list of
+/// [`Features::NAMES`], or `all,-NAME,...` (every feature but those).
+fn parse_features(s: &str) -> Result<Features, String> {
+    let mut f = Features::default();
+    for (k, item) in s.split(',').map(str::trim).enumerate() {
+        match item {
+            "none" if k == 0 => {}
+            "all" if k == 0 => f = Features::ALL,
+            _ => {
+                let (name, on) = match item.strip_prefix('-') {
+                    Some(n) => (n, false),
+                    None => (item, true),
+                };
+                *f.flag(name).ok_or_else(|| {
+                    format!(
+                        "--solids: {item}: not a feature (none, all, or {})",
+                        Features::NAMES.join(", ")
+                    )
+                })? = on;
+            }
+        }
+    }
+    Ok(f)
 }
 
 /// `MIN,MAX` of a positive range.
@@ -76,6 +113,17 @@ pub struct SynthArgs {
     /// 30,60; 20,80 for dense).
     #[arg(long, value_parser = parse_range)]
     pub pitch_range: Option<(f32, f32)>,
+    /// With --tabletop: the depth sensor model: `basic` (σ ∝ z² noise and a few small holes,
+    /// the frames until session 18), `kinect` (σ ∝ z², disparity quantisation), `stereo`
+    /// (holes on textureless surfaces, flying pixels at depth edges), `tof` (σ ∝ z,
+    /// multipath bias near concave corners) or `mixed` (one of the three per frame).
+    #[arg(long, value_parser = parse_sensor, default_value = "basic")]
+    pub sensor: Sensor,
+    /// With --tabletop dense: the category solids and poses beyond session 15's: `none`,
+    /// `all`, a comma list of `handles`, `feet`, `lids`, `upside-down`, `products`, `lying`,
+    /// or `all,-NAME` to leave some out.
+    #[arg(long, value_parser = parse_features, default_value = "none")]
+    pub solids: Features,
 }
 
 /// Run the subcommand.
@@ -110,8 +158,12 @@ pub fn run(a: SynthArgs) -> Result<(), String> {
             fx_range: a.fx_range,
             distance_range: a.distance_range,
             pitch_range: a.pitch_range,
+            features: a.solids,
+            sensor: a.sensor,
             ..Default::default()
         };
+        cfg.validate()
+            .map_err(|e| format!("--{}", e.to_string().replace('_', "-")))?;
         write_tabletop_dataset(&a.out, &cfg, a.frames)
     } else {
         let cfg = SynthConfig {
@@ -256,6 +308,11 @@ fn solid_kind(s: &Solid) -> &'static str {
                 (tabletop::Shape::Cylinder { .. }, true) => "cylinder",
                 (tabletop::Shape::Cuboid { .. }, false) => "tilted cuboid",
                 (tabletop::Shape::Cylinder { .. }, false) => "tilted cylinder",
+                (tabletop::Shape::Assembly { .. }, true) => "assembly",
+                (tabletop::Shape::Assembly { .. }, false) if axes[2][2] < -1.0 + 1e-6 => {
+                    "upside-down assembly"
+                }
+                (tabletop::Shape::Assembly { .. }, false) => "tilted assembly",
             }
         }
     }
@@ -276,10 +333,22 @@ pub fn write_tabletop_dataset(
         "fx_range": cfg.fx_range,
         "distance_range": cfg.distance_range,
         "pitch_range": cfg.pitch_range,
-        "depth_noise": format!("sigma = {} * z^2 m, a few small holes, sparse dropouts", tabletop::TABLETOP_DEPTH_NOISE_K),
+        "depth_noise": if cfg.sensor == Sensor::Basic {
+            format!("sigma = {} * z^2 m, a few small holes, sparse dropouts", tabletop::TABLETOP_DEPTH_NOISE_K)
+        } else {
+            format!("sensor model {} (src/synth/tabletop/sensor.rs)", cfg.sensor.name())
+        },
         "mask": "uint8 instance map: 0 background, k >= 2 object with mask_value k",
         "ground_truth": "per annotation: centroid_m (camera frame), top_height_m (above the table), extent_m, support (null: the table, else the mask_value of the object below), solid; per image: table plane, relations (mask values a, b and kind)",
     });
+    let mut info = info;
+    // Named only when not the default, so that default datasets stay byte-identical.
+    if cfg.features != Features::default() {
+        info["solids"] = json!(cfg.features.names());
+    }
+    if cfg.sensor != Sensor::Basic {
+        info["sensor"] = json!(cfg.sensor.name());
+    }
     let mut w = create_writer(out, info, cfg.seed, frames)?;
     let mut boxes = 0;
     for i in 0..frames {

@@ -24,8 +24,10 @@
 use image::{GrayImage, RgbImage};
 
 pub mod dense;
+pub mod sensor;
 
-pub use dense::Shape;
+pub use dense::{Disc, Features, Part, Shape};
+pub use sensor::Sensor;
 
 use super::{frame_seed, Rng, SynthClass};
 use crate::geometry::{BBox, Camera, Plane};
@@ -112,6 +114,115 @@ pub struct TabletopConfig {
     /// Camera pitch below the horizontal, degrees. `None`: 30–60°, 20–80° for
     /// [`Layout::Dense`].
     pub pitch_range: Option<(f32, f32)>,
+    /// The category solids and poses [`Layout::Dense`] draws beyond session 15's (handles,
+    /// feet, lids, upside down, product boxes, lying); the other layouts ignore it. Default:
+    /// none, the frames of session 15.
+    pub features: Features,
+    /// The depth sensor model applied when [`TabletopConfig::noise`] is on. Default:
+    /// [`Sensor::Basic`], the frames until session 18.
+    pub sensor: Sensor,
+}
+
+/// A [`TabletopConfig`] that cannot be rendered, naming the field.
+#[derive(Clone, Debug, PartialEq)]
+pub enum ConfigError {
+    /// A range whose minimum is above its maximum.
+    Inverted {
+        /// The field.
+        field: &'static str,
+        /// The range given.
+        range: (f32, f32),
+    },
+    /// A range with no value the field allows (not finite, or wholly outside its bounds).
+    Empty {
+        /// The field.
+        field: &'static str,
+        /// The range given.
+        range: (f32, f32),
+        /// The values the field allows, exclusive.
+        bounds: (f32, f32),
+    },
+    /// A range that reaches outside the values the field allows.
+    OutOfBounds {
+        /// The field.
+        field: &'static str,
+        /// The range given.
+        range: (f32, f32),
+        /// The values the field allows, exclusive.
+        bounds: (f32, f32),
+    },
+    /// A value out of its bounds (image size, rate).
+    Value {
+        /// The field.
+        field: &'static str,
+        /// What it must be.
+        need: &'static str,
+    },
+}
+
+impl std::fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ConfigError::Inverted { field, range } => write!(
+                f,
+                "{field}: inverted range {},{} (the minimum is above the maximum)",
+                range.0, range.1
+            ),
+            ConfigError::Empty {
+                field,
+                range,
+                bounds,
+            } => write!(
+                f,
+                "{field}: empty range {},{} (no value within {}..{})",
+                range.0, range.1, bounds.0, bounds.1
+            ),
+            ConfigError::OutOfBounds {
+                field,
+                range,
+                bounds,
+            } => write!(
+                f,
+                "{field}: range {},{} reaches outside {}..{}",
+                range.0, range.1, bounds.0, bounds.1
+            ),
+            ConfigError::Value { field, need } => write!(f, "{field}: must be {need}"),
+        }
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+/// Check a range `(min, max)` of `field` against its open bounds.
+fn check_range(
+    field: &'static str,
+    range: Option<(f32, f32)>,
+    bounds: (f32, f32),
+) -> Result<(), ConfigError> {
+    let Some((lo, hi)) = range else {
+        return Ok(());
+    };
+    if !(lo.is_finite() && hi.is_finite()) || hi <= bounds.0 || lo >= bounds.1 {
+        return Err(ConfigError::Empty {
+            field,
+            range: (lo, hi),
+            bounds,
+        });
+    }
+    if lo > hi {
+        return Err(ConfigError::Inverted {
+            field,
+            range: (lo, hi),
+        });
+    }
+    if lo <= bounds.0 || hi >= bounds.1 {
+        return Err(ConfigError::OutOfBounds {
+            field,
+            range: (lo, hi),
+            bounds,
+        });
+    }
+    Ok(())
 }
 
 impl Default for TabletopConfig {
@@ -126,11 +237,40 @@ impl Default for TabletopConfig {
             fx_range: None,
             distance_range: None,
             pitch_range: None,
+            features: Features::default(),
+            sensor: Sensor::Basic,
         }
     }
 }
 
 impl TabletopConfig {
+    /// Check that every field can be rendered: images at least 64 × 64, `side_floor_rate`
+    /// in [0, 1], and the camera ranges neither inverted nor empty nor out of bounds (focal
+    /// length 1–100000 px, distance 0.05–100 m, pitch 0–90°, exclusive).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if self.width < 64 {
+            return Err(ConfigError::Value {
+                field: "width",
+                need: "at least 64 pixels",
+            });
+        }
+        if self.height < 64 {
+            return Err(ConfigError::Value {
+                field: "height",
+                need: "at least 64 pixels",
+            });
+        }
+        if !(0.0..=1.0).contains(&self.side_floor_rate) {
+            return Err(ConfigError::Value {
+                field: "side_floor_rate",
+                need: "in [0, 1]",
+            });
+        }
+        check_range("fx_range", self.fx_range, (1.0, 1e5))?;
+        check_range("distance_range", self.distance_range, (0.05, 100.0))?;
+        check_range("pitch_range", self.pitch_range, (0.0, 90.0))
+    }
+
     /// The intrinsics: 525 px focal length and centred principal point at 640×480, scaled.
     pub fn camera(&self) -> Camera {
         self.camera_with_focal(525.0)
@@ -1025,7 +1165,15 @@ pub fn generate_tabletop(cfg: &TabletopConfig, index: usize) -> TabletopFrame {
     // contact shows as touching masks
     let min_area = (80 * w * h / (640 * 480)).max(12);
     let (entries, relations, hits) = if let Some(p) = patch {
-        dense::populate(&mut rng, &mut scene, &cam, (w, h), p, min_area)
+        dense::populate(
+            &mut rng,
+            &mut scene,
+            &cam,
+            (w, h),
+            p,
+            min_area,
+            cfg.features,
+        )
     } else {
         let kinds = group_kinds(&mut rng, cfg.layout, index);
         let mut placed: Option<(Vec<Entry>, Vec<Relation>, Vec<Hit>)> = None;
@@ -1139,8 +1287,22 @@ pub fn generate_tabletop(cfg: &TabletopConfig, index: usize) -> TabletopFrame {
         l.map(|c| c / n)
     };
     let mut noise_rng = Rng::new(seed ^ 0x0123_4567_89AB_CDEF);
+    // The sensor model, drawn (for `Mixed`) and applied with its own generator, so that the
+    // geometry and the basic model's draws stay as they were.
+    let mut sensor_rng = Rng::new(seed ^ 0x5E45_02D1_F7A3_0B19);
+    let sensor = cfg.noise.then(|| cfg.sensor.for_frame(&mut sensor_rng));
+    let basic = sensor == Some(Sensor::Basic);
     let mut rgb = RgbImage::new(cfg.width, cfg.height);
     let mut depth = vec![0.0f32; w * h];
+    // The noise-free grey levels stereo matches on.
+    let mut clean_gray = vec![
+        0.0f32;
+        if sensor == Some(Sensor::Stereo) {
+            w * h
+        } else {
+            0
+        }
+    ];
     for (i, px) in rgb.pixels_mut().enumerate() {
         let hit = &hits[i];
         let shade = 0.35 + 0.65 * dot(hit.normal, light).max(0.0);
@@ -1149,20 +1311,32 @@ pub fn generate_tabletop(cfg: &TabletopConfig, index: usize) -> TabletopFrame {
         } else {
             0.0
         };
-        let c = look
-            .albedo(hit)
-            .map(|k| (k * shade + g).round().clamp(0.0, 255.0) as u8);
+        let albedo = look.albedo(hit);
+        let c = albedo.map(|k| (k * shade + g).round().clamp(0.0, 255.0) as u8);
         *px = image::Rgb(c);
+        if let Some(v) = clean_gray.get_mut(i) {
+            let c = albedo.map(|k| (k * shade).round().clamp(0.0, 255.0));
+            *v = 0.299 * c[0] + 0.587 * c[1] + 0.114 * c[2];
+        }
         if hit.surface != Surface::Nothing {
             let z = hit.t;
-            depth[i] = if cfg.noise {
+            depth[i] = if basic {
                 z + TABLETOP_DEPTH_NOISE_K * z * z * noise_rng.gauss()
             } else {
                 z
             };
         }
     }
-    if cfg.noise {
+    match sensor {
+        Some(Sensor::Kinect) => sensor::kinect(&mut depth, &mut sensor_rng),
+        Some(Sensor::Stereo) => sensor::stereo(&mut depth, &clean_gray, w, h, &mut sensor_rng),
+        Some(Sensor::Tof) => {
+            let corner = corner_distance(&scene, &entries, &hits, &cam, w);
+            sensor::tof(&mut depth, &corner, &mut sensor_rng);
+        }
+        _ => {}
+    }
+    if matches!(sensor, Some(Sensor::Basic | Sensor::Kinect)) {
         for _ in 0..noise_rng.int(2, 5) {
             let (cx, cy) = (
                 noise_rng.range(0.0, w as f32),
@@ -1242,6 +1416,44 @@ pub fn generate_tabletop(cfg: &TabletopConfig, index: usize) -> TabletopFrame {
         objects,
         relations,
     }
+}
+
+/// Per pixel, the distance of its surface point from the nearest concave corner, metres
+/// (infinite where none is near): on the table, the distance to the nearest object standing
+/// on it; on an object, the height above what it stands on (its lowest point's level).
+fn corner_distance(
+    scene: &Scene,
+    entries: &[Entry],
+    hits: &[Hit],
+    cam: &Camera,
+    w: usize,
+) -> Vec<f32> {
+    let coords = &scene.coords;
+    let on_table: Vec<&Solid> = entries
+        .iter()
+        .filter(|e| e.2 == Support::Table)
+        .map(|e| &e.1)
+        .collect();
+    hits.iter()
+        .enumerate()
+        .map(|(i, hit)| {
+            let z = hit.t;
+            let (x, y) = ((i % w) as f32, (i / w) as f32);
+            let p = coords.to_table([(x - cam.cx) / cam.fx * z, (y - cam.cy) / cam.fy * z, z]);
+            match hit.surface {
+                Surface::Object => (p[2] - entries[hit.obj].1.base()).max(0.0),
+                Surface::Table => on_table
+                    .iter()
+                    .filter(|s| {
+                        let c = s.center();
+                        (p[0] - c[0]).hypot(p[1] - c[1]) - s.footprint_radius() < 0.1
+                    })
+                    .map(|s| s.signed_distance(p).max(0.0))
+                    .fold(f32::INFINITY, f32::min),
+                _ => f32::INFINITY,
+            }
+        })
+        .collect()
 }
 
 fn instance_value(h: &Hit) -> u8 {

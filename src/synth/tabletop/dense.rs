@@ -78,6 +78,136 @@ pub enum Shape {
         /// Wall and bottom thickness.
         wall: f32,
     },
+    /// A round body with convex parts attached (a mug's handle, a bowl's foot, a tin's lid,
+    /// a pot's handles): the union of the body, `outer` minus `cavity` (open through the
+    /// top), and every part. Built by [`Shape::assembly`], which centres it along local z.
+    Assembly {
+        /// The body's convex outside.
+        outer: Disc,
+        /// The convex cavity taken out of the body (a cup's, a bowl's), if open.
+        cavity: Option<Disc>,
+        /// The parts, each a convex piece outside the cavity.
+        parts: [Option<Part>; 3],
+    },
+}
+
+/// A solid frustum of the local z axis, in metres: radius `r0` at `z0`, `r1` at `z1`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Disc {
+    /// Bottom height.
+    pub z0: f32,
+    /// Top height (above `z0`).
+    pub z1: f32,
+    /// Radius at `z0`.
+    pub r0: f32,
+    /// Radius at `z1`.
+    pub r1: f32,
+}
+
+/// A convex part of a [`Shape::Assembly`], in the shape's frame, metres.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Part {
+    /// A box along the local axes.
+    Block {
+        /// Its centre.
+        center: [f32; 3],
+        /// Half sides along local x, y, z.
+        half: [f32; 3],
+    },
+    /// A frustum of the local z axis (a foot, a lid).
+    Disc(Disc),
+}
+
+impl Disc {
+    fn frustum(&self) -> Frustum {
+        Frustum {
+            z0: self.z0 as f64,
+            z1: self.z1 as f64,
+            r0: self.r0 as f64,
+            r1: self.r1 as f64,
+        }
+    }
+
+    fn shifted(self, dz: f32) -> Disc {
+        Disc {
+            z0: self.z0 + dz,
+            z1: self.z1 + dz,
+            ..self
+        }
+    }
+
+    /// Half sides of its bounding box about the local origin.
+    fn half(&self) -> [f32; 3] {
+        let r = self.r0.max(self.r1);
+        [r, r, self.z0.abs().max(self.z1.abs())]
+    }
+}
+
+impl Part {
+    fn shifted(self, dz: f32) -> Part {
+        match self {
+            Part::Block { center, half } => Part::Block {
+                center: [center[0], center[1], center[2] + dz],
+                half,
+            },
+            Part::Disc(d) => Part::Disc(d.shifted(dz)),
+        }
+    }
+
+    /// Lowest and highest local z.
+    fn z_range(&self) -> (f32, f32) {
+        match *self {
+            Part::Block { center, half } => (center[2] - half[2], center[2] + half[2]),
+            Part::Disc(d) => (d.z0, d.z1),
+        }
+    }
+
+    /// Half sides of its bounding box about the local origin.
+    fn half(&self) -> [f32; 3] {
+        match *self {
+            Part::Block { center, half } => [0, 1, 2].map(|k| center[k].abs() + half[k]),
+            Part::Disc(d) => d.half(),
+        }
+    }
+
+    fn signed_distance(&self, p: [f64; 3]) -> f64 {
+        match *self {
+            Part::Block { center, half } => {
+                let l = [0, 1, 2].map(|k| (p[k] - center[k] as f64) as f32);
+                super::box_sdf(l, half) as f64
+            }
+            Part::Disc(d) => d.frustum().signed_distance(p),
+        }
+    }
+
+    /// Entry of the local ray `o + t·d` into the part (`t > 0`).
+    fn entry(&self, o: [f32; 3], d: [f32; 3]) -> Option<(f32, [f32; 3], [f32; 2])> {
+        match *self {
+            Part::Block { center, half } => {
+                let lo = [0, 1, 2].map(|k| o[k] - center[k]);
+                super::box_entry(lo, d, half.map(|h| 2.0 * h))
+            }
+            Part::Disc(disc) => {
+                let f = disc.frustum();
+                let (o64, d64) = (o.map(|v| v as f64), d.map(|v| v as f64));
+                let s = f.span(o64, d64)?;
+                (s.t0 > 1e-6).then(|| round_hit(o64, d64, s.t0, s.n0, f.z0))
+            }
+        }
+    }
+}
+
+/// The hit at `t` of a round piece whose bottom is at `z0`: parameter, normal, surface
+/// coordinates (the cap's `(x, y)`, else arc length and height).
+fn round_hit(o: [f64; 3], d: [f64; 3], t: f64, n: [f64; 3], z0: f64) -> (f32, [f32; 3], [f32; 2]) {
+    let p = [0, 1, 2].map(|j| o[j] + t * d[j]);
+    let uv = if n[2].abs() > 0.99 {
+        [p[0], p[1]]
+    } else {
+        let rho = (p[0] * p[0] + p[1] * p[1]).sqrt();
+        [rho * p[1].atan2(p[0]), p[2] - z0]
+    };
+    (t as f32, n.map(|c| c as f32), uv.map(|c| c as f32))
 }
 
 /// A solid frustum of the local z axis: radius `r0` at `z0`, `r1` at `z1`, linear between.
@@ -225,6 +355,65 @@ impl Shape {
                 let r = bottom.max(top);
                 [r, r, 0.5 * height]
             }
+            Shape::Assembly { outer, parts, .. } => {
+                parts.iter().flatten().fold(outer.half(), |h, p| {
+                    let q = p.half();
+                    [0, 1, 2].map(|k| h[k].max(q[k]))
+                })
+            }
+        }
+    }
+
+    /// A round body (`Cylinder`, `Cup` or `Bowl`, standing on `z = 0` and `parts` placed
+    /// in that frame) with its parts, centred along local z so that its bounding box is
+    /// symmetric there; `None` for a cuboid.
+    pub fn assembly(body: Shape, base_parts: &[Part]) -> Option<Shape> {
+        let (a, b) = body.pieces()?;
+        let h = body.half()[2];
+        let disc = |f: Frustum| Disc {
+            z0: f.z0 as f32 + h,
+            z1: f.z1 as f32 + h,
+            r0: f.r0 as f32,
+            r1: f.r1 as f32,
+        };
+        let (outer, cavity) = (disc(a), b.map(disc));
+        let (lo, hi) = base_parts
+            .iter()
+            .map(Part::z_range)
+            .fold((outer.z0, outer.z1), |(l, u), (a, b)| (l.min(a), u.max(b)));
+        let dz = -0.5 * (lo + hi);
+        let mut parts = [None; 3];
+        for (slot, p) in parts.iter_mut().zip(base_parts) {
+            *slot = Some(p.shifted(dz));
+        }
+        Some(Shape::Assembly {
+            outer: outer.shifted(dz),
+            cavity: cavity.map(|c| c.shifted(dz)),
+            parts,
+        })
+    }
+
+    /// Its parts (an assembly's).
+    fn parts(&self) -> &[Option<Part>] {
+        match self {
+            Shape::Assembly { parts, .. } => parts,
+            _ => &[],
+        }
+    }
+
+    /// Whether an object may lean on it standing upright: its side is straight up to its
+    /// top edge, the widest part (a cylinder, a cup, a lidded tin; not a bowl or a handle).
+    fn leanable(&self) -> bool {
+        match self {
+            Shape::Cylinder { .. } | Shape::Cup { .. } => true,
+            Shape::Assembly { outer, parts, .. } => {
+                outer.r0 == outer.r1
+                    && parts
+                        .iter()
+                        .flatten()
+                        .all(|p| matches!(p, Part::Disc(d) if d.z0 > 0.0 && d.r0 >= outer.r0))
+            }
+            _ => false,
         }
     }
 
@@ -278,6 +467,9 @@ impl Shape {
                     )),
                 ))
             }
+            Shape::Assembly { outer, cavity, .. } => {
+                Some((outer.frustum(), cavity.map(|c| c.frustum())))
+            }
         }
     }
 
@@ -292,6 +484,12 @@ impl Shape {
             Some(b) => sa.max(-b.signed_distance(p)),
             None => sa,
         };
+        // A union: the nearest of the pieces (exact outside, a bound inside).
+        let s = self
+            .parts()
+            .iter()
+            .flatten()
+            .fold(s, |s, part| s.min(part.signed_distance(p)));
         s as f32
     }
 
@@ -305,27 +503,26 @@ impl Shape {
             return super::box_entry(o, d, size);
         };
         let (o64, d64) = (o.map(|v| v as f64), d.map(|v| v as f64));
-        let sa = a.span(o64, d64)?;
-        let (t, n) = match b.and_then(|b| b.span(o64, d64)) {
-            Some(sb) if sa.t0 >= sb.t0 && sa.t0 < sb.t1 => {
-                if sb.t1 >= sa.t1 {
-                    return None;
+        let body = a.span(o64, d64).and_then(|sa| {
+            let (t, n) = match b.and_then(|b| b.span(o64, d64)) {
+                Some(sb) if sa.t0 >= sb.t0 && sa.t0 < sb.t1 => {
+                    if sb.t1 >= sa.t1 {
+                        return None;
+                    }
+                    (sb.t1, sb.n1.map(|c| -c))
                 }
-                (sb.t1, sb.n1.map(|c| -c))
-            }
-            _ => (sa.t0, sa.n0),
-        };
-        if t <= 1e-6 {
-            return None;
-        }
-        let p = [0, 1, 2].map(|j| o64[j] + t * d64[j]);
-        let uv = if n[2].abs() > 0.99 {
-            [p[0], p[1]]
-        } else {
-            let rho = (p[0] * p[0] + p[1] * p[1]).sqrt();
-            [rho * p[1].atan2(p[0]), p[2] - a.z0]
-        };
-        Some((t as f32, n.map(|c| c as f32), uv.map(|c| c as f32)))
+                _ => (sa.t0, sa.n0),
+            };
+            (t > 1e-6).then(|| round_hit(o64, d64, t, n, a.z0))
+        });
+        // A union of the body and the parts: the nearest entry among them (each part is
+        // outside the cavity).
+        self.parts()
+            .iter()
+            .flatten()
+            .filter_map(|part| part.entry(o, d))
+            .chain(body)
+            .min_by(|x, y| x.0.total_cmp(&y.0))
     }
 }
 
@@ -578,9 +775,157 @@ impl Patch {
     }
 }
 
+/// The category solids and poses a dense frame may draw beyond session 15's (see the module
+/// docs for their ranges). All off: the frames session 15 drew, draw for draw.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Default)]
+pub struct Features {
+    /// A mug's C-shaped handle; a pot's two side handles or one long handle.
+    pub handles: bool,
+    /// A bowl's foot ring.
+    pub feet: bool,
+    /// A tin's lid, a little wider than the tin.
+    pub lids: bool,
+    /// Bowls and mugs turned upside down.
+    pub upside_down: bool,
+    /// Boxes in product proportions (packet, carton, flat box, small box), standing or lying.
+    pub products: bool,
+    /// Cans and mugs lying on their side.
+    pub lying: bool,
+}
+
+impl Features {
+    /// Every feature.
+    pub const ALL: Features = Features {
+        handles: true,
+        feet: true,
+        lids: true,
+        upside_down: true,
+        products: true,
+        lying: true,
+    };
+
+    /// The names on the command line, in order.
+    pub const NAMES: [&'static str; 6] = [
+        "handles",
+        "feet",
+        "lids",
+        "upside-down",
+        "products",
+        "lying",
+    ];
+
+    /// The feature of that name, as a mutable flag.
+    pub fn flag(&mut self, name: &str) -> Option<&mut bool> {
+        Some(match name {
+            "handles" => &mut self.handles,
+            "feet" => &mut self.feet,
+            "lids" => &mut self.lids,
+            "upside-down" => &mut self.upside_down,
+            "products" => &mut self.products,
+            "lying" => &mut self.lying,
+            _ => return None,
+        })
+    }
+
+    /// The names of the features on, comma-separated (`none` if none).
+    pub fn names(&self) -> String {
+        let mut f = *self;
+        let on: Vec<&str> = Features::NAMES
+            .into_iter()
+            .filter(|n| *f.flag(n).expect("a feature name"))
+            .collect();
+        if on.is_empty() {
+            "none".into()
+        } else {
+            on.join(",")
+        }
+    }
+}
+
+/// Local axes of a solid lying on its side: the axis horizontal along `yaw`, local x
+/// horizontal, local y up.
+fn lying_axes(yaw: f32) -> [[f32; 3]; 3] {
+    let (s, c) = yaw.sin_cos();
+    [[-s, c, 0.0], [0.0, 0.0, 1.0], [c, s, 0.0]]
+}
+
+/// Local axes of a solid turned upside down and by `yaw` about the vertical.
+fn upside_down_axes(yaw: f32) -> [[f32; 3]; 3] {
+    let (s, c) = yaw.sin_cos();
+    [[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]]
+}
+
+/// A mug's C-shaped handle on local +x of a body of outer radius `r`, `wall` thick and
+/// `h` tall standing on `z = 0`: two arms from inside the wall (outside the cavity) and an
+/// outer bar, each a box.
+fn mug_handle(rng: &mut Rng, r: f32, wall: f32, h: f32) -> [Part; 3] {
+    let reach = rng.range(0.02, 0.035);
+    let thick = rng.range(0.007, 0.012);
+    let width = 0.5 * rng.range(0.008, 0.016);
+    let (z_top, z_bot) = (h - rng.range(0.01, 0.02), rng.range(0.015, 0.025));
+    let x0 = r - 0.5 * wall;
+    let arm = |z: f32| Part::Block {
+        center: [0.5 * (x0 + r + reach), 0.0, z],
+        half: [0.5 * (r + reach - x0), width, 0.5 * thick],
+    };
+    let bar = Part::Block {
+        center: [r + reach - 0.5 * thick, 0.0, 0.5 * (z_top + z_bot)],
+        half: [0.5 * thick, width, 0.5 * (z_top - z_bot + thick)],
+    };
+    [arm(z_top - 0.5 * thick), arm(z_bot + 0.5 * thick), bar]
+}
+
+/// A pot's handles on a body of outer radius `r`, `h` tall: two side lugs, or one long
+/// handle along local +x, each a box at the rim from just inside the wall.
+fn pot_handles(rng: &mut Rng, r: f32, wall: f32, h: f32) -> Vec<Part> {
+    let thick = rng.range(0.008, 0.015);
+    let z = h - rng.range(0.01, 0.03);
+    let x0 = r - 0.5 * wall;
+    let block = |sign: f32, reach: f32, width: f32| Part::Block {
+        center: [sign * 0.5 * (x0 + r + reach), 0.0, z],
+        half: [0.5 * (r + reach - x0), 0.5 * width, 0.5 * thick],
+    };
+    if rng.chance(0.6) {
+        let (reach, width) = (rng.range(0.02, 0.04), rng.range(0.04, 0.08));
+        vec![block(1.0, reach, width), block(-1.0, reach, width)]
+    } else {
+        vec![block(1.0, rng.range(0.12, 0.20), rng.range(0.02, 0.03))]
+    }
+}
+
+/// A box in product proportions, `[x, y, z]` sides standing on its base: a packet (cereal,
+/// crackers), a carton (juice, tea), a flat box (shoes, a board game) or a small box.
+fn product_box(rng: &mut Rng) -> [f32; 3] {
+    match rng.int(0, 3) {
+        0 => {
+            let w = rng.range(0.14, 0.28);
+            [
+                w,
+                rng.range(0.04, 0.08),
+                (w * rng.range(1.1, 1.5)).min(0.33),
+            ]
+        }
+        1 => {
+            let b = rng.range(0.06, 0.10);
+            [b, b * rng.range(1.0, 1.3), b * rng.range(1.6, 2.6)]
+        }
+        2 => [
+            rng.range(0.15, 0.33),
+            rng.range(0.10, 0.22),
+            rng.range(0.04, 0.12),
+        ],
+        _ => {
+            let a = rng.range(0.06, 0.14);
+            [a, a * rng.range(0.7, 1.0), a * rng.range(0.7, 1.5)]
+        }
+    }
+}
+
 /// A shipped class's solid, drawn from the class's real size ranges, standing at the table
-/// origin (`upright`: a tube stands rather than lies).
-fn draw_solid(rng: &mut Rng, class: SynthClass, upright: bool) -> Solid {
+/// origin (`upright`: standing the right way up on its base, as a solid others stand
+/// against must; a tube stands rather than lies). `f`: the features beyond session 15's,
+/// each drawing only when on.
+fn draw_solid(rng: &mut Rng, class: SynthClass, upright: bool, f: &Features) -> Solid {
     let yaw = rng.range(0.0, std::f32::consts::PI);
     let posed = |shape: Shape, axes: [[f32; 3]; 3], h: f32| Solid::Posed {
         shape,
@@ -593,8 +938,39 @@ fn draw_solid(rng: &mut Rng, class: SynthClass, upright: bool) -> Solid {
         height: h,
         base: 0.0,
     };
+    // A posed shape the right way up, upside down or lying on its side.
+    let pose = |rng: &mut Rng, shape: Shape, down: bool, lie: bool| {
+        let half = shape.half();
+        if !upright && down && rng.chance(0.3) {
+            posed(shape, upside_down_axes(yaw), half[2])
+        } else if !upright && lie && rng.chance(0.2) {
+            posed(shape, lying_axes(yaw), half[1])
+        } else {
+            posed(shape, upright_axes(yaw), half[2])
+        }
+    };
     match class {
         SynthClass::Box => {
+            if f.products {
+                let p = product_box(rng);
+                let mut s = p;
+                s.sort_by(f32::total_cmp);
+                // On its base, lying on its largest face, or on its side.
+                let u = rng.unit();
+                let size = if upright || u < 0.5 {
+                    p
+                } else if u < 0.85 {
+                    [s[2], s[1], s[0]]
+                } else {
+                    [s[2], s[0], s[1]]
+                };
+                return Solid::Cuboid {
+                    center: [0.0, 0.0],
+                    yaw,
+                    size,
+                    base: 0.0,
+                };
+            }
             let mut s = [0; 3].map(|_| rng.range(0.04, 0.30));
             s.sort_by(f32::total_cmp);
             // Standing on its smallest face, or lying on its largest.
@@ -610,8 +986,38 @@ fn draw_solid(rng: &mut Rng, class: SynthClass, upright: bool) -> Solid {
                 base: 0.0,
             }
         }
-        SynthClass::Can => cylinder(0.5 * rng.range(0.055, 0.10), rng.range(0.09, 0.17)),
-        SynthClass::Tin => cylinder(0.5 * rng.range(0.08, 0.20), rng.range(0.03, 0.10)),
+        SynthClass::Can => {
+            let (r, h) = (0.5 * rng.range(0.055, 0.10), rng.range(0.09, 0.17));
+            if f.lying && !upright && rng.chance(0.25) {
+                let shape = Shape::Cylinder {
+                    radius: r,
+                    height: h,
+                };
+                return posed(shape, lying_axes(yaw), r);
+            }
+            cylinder(r, h)
+        }
+        SynthClass::Tin => {
+            let (r, h) = (0.5 * rng.range(0.08, 0.20), rng.range(0.03, 0.10));
+            if !f.lids {
+                return cylinder(r, h);
+            }
+            // The lid: 1–3 mm wider, 6–15 mm tall (at most a third of the tin).
+            let lid = rng.range(0.006, 0.015).min(h / 3.0);
+            let lip = rng.range(0.001, 0.003);
+            let body = Shape::Cylinder {
+                radius: r,
+                height: h - lid + 0.001,
+            };
+            let lid = Part::Disc(Disc {
+                z0: h - lid,
+                z1: h,
+                r0: r + lip,
+                r1: r + lip,
+            });
+            let shape = Shape::assembly(body, &[lid]).expect("a round body");
+            posed(shape, upright_axes(yaw), shape.half()[2])
+        }
         SynthClass::Tube => {
             let (r, l) = (0.5 * rng.range(0.025, 0.05), rng.range(0.15, 0.25));
             if upright || rng.chance(0.4) {
@@ -631,7 +1037,8 @@ fn draw_solid(rng: &mut Rng, class: SynthClass, upright: bool) -> Solid {
             }
         }
         SynthClass::Mug | SynthClass::Pot => {
-            let (d, h, wall) = if class == SynthClass::Mug {
+            let mug = class == SynthClass::Mug;
+            let (d, h, wall) = if mug {
                 (rng.range(0.07, 0.10), rng.range(0.08, 0.12), 0.004)
             } else {
                 (rng.range(0.14, 0.30), rng.range(0.10, 0.20), 0.003)
@@ -641,18 +1048,57 @@ fn draw_solid(rng: &mut Rng, class: SynthClass, upright: bool) -> Solid {
                 height: h,
                 wall,
             };
-            posed(shape, upright_axes(0.0), 0.5 * h)
+            let parts = match (f.handles, mug) {
+                (false, _) => Vec::new(),
+                (true, true) => mug_handle(rng, 0.5 * d, wall, h).to_vec(),
+                (true, false) => pot_handles(rng, 0.5 * d, wall, h),
+            };
+            let shape = if parts.is_empty() {
+                shape
+            } else {
+                Shape::assembly(shape, &parts).expect("a round body")
+            };
+            if parts.is_empty() && !(mug && (f.upside_down || f.lying)) {
+                return posed(shape, upright_axes(0.0), 0.5 * h);
+            }
+            if !mug {
+                return posed(shape, upright_axes(yaw), 0.5 * h);
+            }
+            pose(rng, shape, f.upside_down, f.lying)
         }
         SynthClass::Bowl => {
             let d = rng.range(0.11, 0.25);
             let h = d * rng.range(0.3, 0.6);
+            let bottom = 0.5 * d * rng.range(0.5, 0.7);
             let shape = Shape::Bowl {
-                bottom: 0.5 * d * rng.range(0.5, 0.7),
+                bottom,
                 top: 0.5 * d,
                 height: h,
                 wall: 0.004,
             };
-            posed(shape, upright_axes(0.0), 0.5 * h)
+            if !(f.feet || f.upside_down) {
+                return posed(shape, upright_axes(0.0), 0.5 * h);
+            }
+            let shape = if f.feet {
+                // The foot ring: 5–12 mm tall, 70–95 % of the bottom's radius, under it.
+                let (foot_h, rf) = (rng.range(0.005, 0.012), bottom * rng.range(0.7, 0.95));
+                let body = Shape::Bowl {
+                    bottom,
+                    top: 0.5 * d,
+                    height: h - foot_h,
+                    wall: 0.004,
+                };
+                let foot = Part::Disc(Disc {
+                    z0: -foot_h,
+                    z1: 0.001,
+                    r0: rf,
+                    r1: rf,
+                });
+                Shape::assembly(body, &[foot]).expect("a round body")
+            } else {
+                shape
+            };
+            pose(rng, shape, f.upside_down, false)
         }
     }
 }
@@ -683,6 +1129,7 @@ struct Placer<'a> {
     w: f32,
     h: f32,
     patch: Patch,
+    features: Features,
     entries: Vec<Entry>,
     relations: Vec<Relation>,
 }
@@ -729,7 +1176,7 @@ impl Placer<'_> {
     /// Anywhere on the patch.
     fn free(&self, rng: &mut Rng) -> Candidate {
         let class = Self::random_class(rng, &SynthClass::SHIPPED);
-        let s = draw_solid(rng, class, false);
+        let s = draw_solid(rng, class, false, &self.features);
         let r = self.patch.radius * rng.unit().sqrt();
         let (sn, cs) = rng.range(0.0, std::f32::consts::TAU).sin_cos();
         let c = self.patch.center;
@@ -748,7 +1195,7 @@ impl Placer<'_> {
         let x = self.pick(rng, |_| true)?;
         let (x_class, xs, _) = self.entries[x];
         let class = Self::random_class(rng, &SynthClass::SHIPPED);
-        let n = draw_solid(rng, class, true);
+        let n = draw_solid(rng, class, true, &self.features);
         let phi = rng.range(0.0, std::f32::consts::TAU);
         let dir = [phi.cos(), phi.sin()];
         let (nf, xf) = (foot(&n)?, foot(&xs)?);
@@ -825,7 +1272,7 @@ impl Placer<'_> {
             SynthClass::Tube,
         ];
         let class = Self::random_class(rng, &small);
-        let n = draw_solid(rng, class, false);
+        let n = draw_solid(rng, class, false, &self.features);
         let n = with_yaw(n, yaw + rng.range(-0.4, 0.4));
         let f = rect_frame([yaw.cos(), yaw.sin()]);
         let (u, v) = (
@@ -852,7 +1299,7 @@ impl Placer<'_> {
     /// Tilted 10–30° against an object standing on the table (a box, a cylinder or a cup).
     fn lean(&self, rng: &mut Rng) -> Option<Candidate> {
         let s = self.pick(rng, |s| match s {
-            Solid::Posed { shape, .. } => !matches!(shape, Shape::Bowl { .. }),
+            Solid::Posed { shape, .. } => shape.leanable(),
             _ => true,
         })?;
         let ss = self.entries[s].1;
@@ -1033,6 +1480,7 @@ pub(super) fn populate(
     (w, h): (usize, usize),
     patch: Patch,
     min_area: usize,
+    features: Features,
 ) -> Placed {
     let mut best: Option<Placed> = None;
     for _attempt in 0..6 {
@@ -1043,6 +1491,7 @@ pub(super) fn populate(
             w: w as f32,
             h: h as f32,
             patch,
+            features,
             entries: Vec::new(),
             relations: Vec::new(),
         };
