@@ -1734,11 +1734,254 @@ mod tests {
         }
     }
 
-    /// Dense frames of a few seeds (small images: the ray casting is the test's cost).
+    /// Dense frames of a few seeds (small images: the ray casting is the test's cost), then
+    /// the same seeds with every category feature on.
     fn dense_frames() -> Vec<TabletopFrame> {
-        (0..3)
+        let mut frames: Vec<TabletopFrame> = (0..3)
             .flat_map(|seed| (0..2).map(move |i| generate_tabletop(&dense(seed), i)))
-            .collect()
+            .collect();
+        frames.extend((0..3).flat_map(|seed| {
+            let cfg = TabletopConfig {
+                features: Features::ALL,
+                ..dense(seed)
+            };
+            (0..2).map(move |i| generate_tabletop(&cfg, i))
+        }));
+        frames
+    }
+
+    #[test]
+    fn dense_features_draw_assemblies_upside_down_and_lying_solids() {
+        let frames = dense_frames();
+        let (old, new) = frames.split_at(6);
+        let count = |fs: &[TabletopFrame], pick: &dyn Fn(&Solid) -> bool| {
+            fs.iter()
+                .flat_map(|f| &f.objects)
+                .filter(|o| pick(&o.solid))
+                .count()
+        };
+        let assembly = |s: &Solid| {
+            matches!(
+                s,
+                Solid::Posed {
+                    shape: Shape::Assembly { .. },
+                    ..
+                }
+            )
+        };
+        let down = |s: &Solid| matches!(s, Solid::Posed { axes, .. } if axes[2][2] < -0.99);
+        assert_eq!(count(old, &assembly), 0);
+        assert_eq!(count(old, &down), 0);
+        assert!(count(new, &assembly) > 10, "assemblies");
+        assert!(count(new, &down) > 0, "upside down");
+        // The features change the frames of the same seed.
+        assert_ne!(old[0].mask, new[0].mask);
+    }
+
+    /// A dense 320×240 frame with sensor model `sensor`, and the same frame without noise.
+    fn sensed(sensor: Sensor, seed: u64, index: usize) -> (TabletopFrame, TabletopFrame) {
+        let cfg = TabletopConfig {
+            noise: true,
+            sensor,
+            features: Features::ALL,
+            ..dense(seed)
+        };
+        let clean = TabletopConfig {
+            noise: false,
+            ..cfg.clone()
+        };
+        (
+            generate_tabletop(&cfg, index),
+            generate_tabletop(&clean, index),
+        )
+    }
+
+    #[test]
+    fn sensor_models_are_deterministic_and_keep_the_geometry() {
+        for sensor in Sensor::ALL {
+            let (a, c) = sensed(sensor, 4, 0);
+            let (b, _) = sensed(sensor, 4, 0);
+            assert_eq!(a, b, "{sensor:?} not deterministic");
+            assert_eq!(a.mask, c.mask);
+            assert_eq!(a.objects, c.objects);
+            assert_ne!(a.depth.data, c.depth.data, "{sensor:?} adds no noise");
+        }
+        // Each model changes the depth differently.
+        let d: Vec<Vec<f32>> = [Sensor::Basic, Sensor::Kinect, Sensor::Stereo, Sensor::Tof]
+            .into_iter()
+            .map(|s| sensed(s, 4, 0).0.depth.data)
+            .collect();
+        for i in 0..4 {
+            for j in 0..i {
+                assert_ne!(d[i], d[j]);
+            }
+        }
+    }
+
+    #[test]
+    fn kinect_depth_lies_on_the_disparity_grid_with_z_squared_noise() {
+        let (f, c) = sensed(Sensor::Kinect, 5, 1);
+        let (mut n, mut holes, mut sq) = (0usize, 0usize, 0.0f64);
+        for (z, zc) in f.depth.data.iter().zip(&c.depth.data) {
+            if *z == 0.0 {
+                holes += (*zc > 0.0) as usize;
+                continue;
+            }
+            assert!(sensor::on_kinect_grid(*z, 0.01), "{z} off the grid");
+            // Within noise and half a disparity step of the exact depth.
+            let step = zc * zc / (sensor::KINECT_SUBPIXEL * 580.0 * 0.075);
+            let s = TABLETOP_DEPTH_NOISE_K * zc * zc;
+            assert!((z - zc).abs() < 6.0 * s + step, "{z} vs {zc}");
+            sq += (((z - zc) / zc / zc) as f64).powi(2);
+            n += 1;
+        }
+        assert!(holes > 0 && holes * 50 < n);
+        // The grid is not trivially satisfied: exact depths mostly lie off it.
+        let off = c
+            .depth
+            .data
+            .iter()
+            .filter(|z| **z > 0.0 && !sensor::on_kinect_grid(**z, 0.01));
+        assert!(off.count() * 2 > n);
+        // Error per z²: the noise's 0.0015 and the quantisation's uniform step / √12.
+        let rms = (sq / n as f64).sqrt();
+        let expect = (0.0015f64.powi(2) + (1.0 / (8.0 * 43.5) as f64).powi(2) / 12.0).sqrt();
+        assert!(
+            (rms / expect - 1.0).abs() < 0.15,
+            "rms {rms} expected {expect}"
+        );
+    }
+
+    #[test]
+    fn stereo_holes_only_on_low_texture_and_flying_pixels_only_at_depth_edges() {
+        let (mut holes, mut flying, mut kept) = (0, 0, 0);
+        for (seed, index) in [(6, 0), (7, 1)] {
+            let (f, c) = sensed(Sensor::Stereo, seed, index);
+            let (w, h) = (f.depth.width, f.depth.height);
+            let exact = &c.depth.data;
+            for (i, z) in f.depth.data.iter().enumerate() {
+                let zc = exact[i];
+                if zc == 0.0 {
+                    continue;
+                }
+                let tex = sensor::texture(&c.gray.data, w, h, i);
+                if *z == 0.0 {
+                    assert!(tex < sensor::STEREO_TEXTURE_MIN, "a hole at texture {tex}");
+                    holes += 1;
+                    continue;
+                }
+                assert!(tex >= sensor::STEREO_TEXTURE_MIN);
+                kept += 1;
+                if (z - zc).abs() > 6.0 * sensor::STEREO_NOISE_K * zc * zc + 1e-3 {
+                    assert!(
+                        sensor::depth_edge(exact, w, h, i).is_some(),
+                        "{z} vs {zc} away from an edge"
+                    );
+                    flying += 1;
+                }
+            }
+        }
+        assert!(holes > 100 && kept > holes, "holes {holes}, kept {kept}");
+        assert!(flying > 20, "flying {flying}");
+    }
+
+    #[test]
+    fn tof_reads_long_near_concave_corners_only() {
+        let (mut near, mut far) = ((0.0f64, 0usize), (0.0f64, 0usize));
+        for (seed, index) in [(8, 0), (9, 1)] {
+            let (f, c) = sensed(Sensor::Tof, seed, index);
+            let on_table: Vec<&Solid> = f
+                .objects
+                .iter()
+                .filter(|o| o.support == Support::Table)
+                .map(|o| &o.solid)
+                .collect();
+            for (i, s) in c.surface.iter().enumerate() {
+                if *s != Surface::Table || f.depth.data[i] == 0.0 {
+                    continue;
+                }
+                let q = f.coords.to_table(point(&c, i));
+                let d = on_table
+                    .iter()
+                    .map(|o| o.signed_distance(q).max(0.0))
+                    .fold(f32::INFINITY, f32::min);
+                let e = (f.depth.data[i] - c.depth.data[i]) as f64;
+                if d < 0.005 {
+                    near = (near.0 + e, near.1 + 1);
+                } else if d > 0.2 {
+                    far = (far.0 + e, far.1 + 1);
+                }
+            }
+        }
+        let (near_mean, far_mean) = (near.0 / near.1 as f64, far.0 / far.1 as f64);
+        assert!(near.1 > 50 && far.1 > 1000, "{near:?} {far:?}");
+        assert!(near_mean > 0.010, "near a corner: {near_mean}");
+        assert!(far_mean.abs() < 3e-4, "away from corners: {far_mean}");
+    }
+
+    #[test]
+    fn validate_names_the_field_of_an_empty_or_inverted_range() {
+        let ok = TabletopConfig::default();
+        assert_eq!(ok.validate(), Ok(()));
+        let inverted = TabletopConfig {
+            fx_range: Some((1050.0, 260.0)),
+            ..ok.clone()
+        };
+        let e = inverted.validate().unwrap_err();
+        assert!(
+            matches!(
+                e,
+                ConfigError::Inverted {
+                    field: "fx_range",
+                    ..
+                }
+            ),
+            "{e:?}"
+        );
+        assert!(e.to_string().starts_with("fx_range: inverted"), "{e}");
+        let empty = TabletopConfig {
+            pitch_range: Some((95.0, 120.0)),
+            ..ok.clone()
+        };
+        let e = empty.validate().unwrap_err();
+        assert!(
+            matches!(
+                e,
+                ConfigError::Empty {
+                    field: "pitch_range",
+                    ..
+                }
+            ),
+            "{e:?}"
+        );
+        assert!(e.to_string().contains("pitch_range: empty"), "{e}");
+        let nan = TabletopConfig {
+            distance_range: Some((f32::NAN, 1.0)),
+            ..ok.clone()
+        };
+        assert!(matches!(
+            nan.validate(),
+            Err(ConfigError::Empty {
+                field: "distance_range",
+                ..
+            })
+        ));
+        let reaching = TabletopConfig {
+            distance_range: Some((0.0, 1.0)),
+            ..ok.clone()
+        };
+        assert!(matches!(
+            reaching.validate(),
+            Err(ConfigError::OutOfBounds {
+                field: "distance_range",
+                ..
+            })
+        ));
+        let small = TabletopConfig { width: 10, ..ok };
+        assert!(matches!(
+            small.validate(),
+            Err(ConfigError::Value { field: "width", .. })
+        ));
     }
 
     #[test]

@@ -4,10 +4,48 @@
 //!
 //! # Ray intersection
 //! Every shape is a convex solid `A`, or a convex solid minus a convex cavity `A − B` (`B`
-//! open through `A`'s top). The convex pieces are boxes and frusta of the local z axis (a
-//! cylinder is a frustum with equal radii); a ray meets each in one interval, found in closed
-//! form (slabs; the quadratic of the cone), so the entry into `A − B` is exact: `A`'s entry if
-//! it is not inside `B`, else `B`'s exit if that comes before `A`'s exit.
+//! open through `A`'s top), or ([`Shape::Assembly`]) the union of such a body with up to three
+//! convex parts outside the cavity. The convex pieces are boxes and frusta of the local z axis
+//! (a cylinder is a frustum with equal radii); a ray meets each in one interval, found in
+//! closed form (slabs; the quadratic of the cone), so the entry into `A − B` is exact: `A`'s
+//! entry if it is not inside `B`, else `B`'s exit if that comes before `A`'s exit; the entry
+//! into a union is the nearest entry among its members. The signed distance of a union is the
+//! least of its members' (exact outside, a bound inside), that of `A − B` is `max(d_A, −d_B)`,
+//! a lower bound on the distance from outside: the placement tests and the tests' sphere
+//! tracing rely on it never overstating the distance.
+//!
+//! # Category ranges
+//! Sizes in metres. The ranges are our choice, read off the sizes of common products as sold
+//! (tableware, food packaging) to span a category, not its mosd-learn instances; none is
+//! taken from a cited source. Session 15's (used with every feature off):
+//! - mug: 7–10 cm across, 8–12 cm tall, 4 mm wall (issue 27's range; a coffee mug);
+//! - bowl: 11–25 cm across, height/diameter 0.3–0.6, bottom 50–70 % of the rim's width,
+//!   4 mm wall (issue 27; a cereal bowl to a serving bowl);
+//! - can: 5.5–10 cm × 9–17 cm (issue 27; a slim drinks can to a food can);
+//! - tin: 8–20 cm across, 3–10 cm tall (wide and low: a tin of sweets or polish);
+//! - pot: 14–30 cm across, 10–20 cm tall, 3 mm wall (issue 27; a saucepan to a stock pot);
+//! - tube: 2.5–5 cm across, 15–25 cm long (a tube of crisps, a poster tube);
+//! - box: three sides in 4–30 cm, standing on its smallest face or lying on its largest.
+//!
+//! The features of [`Features`], each drawn only when on:
+//! - `handles`: a mug's C-shaped handle (two arms and an outer bar, 7–12 mm thick, 8–16 mm
+//!   wide, reaching 2–3.5 cm out from the wall, from 1–2 cm below the rim to 1.5–2.5 cm above
+//!   the bottom: a finger loop); a pot's two side lugs (60 %: 2–4 cm out, 4–8 cm wide) or one
+//!   long handle (12–20 cm out, 2–3 cm wide: a saucepan's), 8–15 mm thick, 1–3 cm below the
+//!   rim;
+//! - `feet`: a bowl's foot ring, 5–12 mm tall, 70–95 % of the bottom's radius (the footring
+//!   of ceramic bowls);
+//! - `lids`: a tin's lid 1–3 mm wider than the tin and 6–15 mm tall (at most a third of the
+//!   tin: a push-on lid);
+//! - `upside-down`: 30 % of the bowls and mugs not placed against another object are turned
+//!   upside down (as they stand on a drying rack or a shelf);
+//! - `products`: boxes in one of four product proportions: a packet (14–28 cm wide, 4–8 cm
+//!   deep, 1.1–1.5 times as tall, at most 33 cm: cereal, crackers), a carton (a 6–10 cm base,
+//!   1.6–2.6 times as tall: juice, tea), a flat box (15–33 × 10–22 × 4–12 cm: shoes, a board
+//!   game) or a small box (6–14 cm, sides within 0.7–1.5 of each other); standing on its base
+//!   (50 %), lying on its largest face (35 %) or on its side (15 %);
+//! - `lying`: 25 % of the free cans and 20 % of the free mugs that are not upside down lie on
+//!   their side (a mug's handle then points sideways, so it rests on its body).
 //!
 //! # Placement
 //! A frame draws 10–25 objects ([`MIN_OBJECTS`], [`MAX_OBJECTS`]) on a round table patch
@@ -1514,4 +1552,155 @@ pub(super) fn populate(
     let best = best.expect("at least one attempt");
     scene.solids = best.0.iter().map(|e| e.1).collect();
     best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proptest::prelude::*;
+
+    /// The local shape of a posed solid drawn with every feature on.
+    fn drawn_shape(seed: u64, class: SynthClass) -> Option<Shape> {
+        let mut rng = Rng::new(seed);
+        match draw_solid(&mut rng, class, false, &Features::ALL) {
+            Solid::Posed { shape, .. } => Some(shape),
+            _ => None,
+        }
+    }
+
+    /// The slow oracle: sphere tracing along the ray with the signed distance, a lower bound
+    /// on the distance to the material from outside (so it never steps over a surface).
+    /// Returns the first `t` where the distance falls below 1e-6 and the least distance
+    /// seen on the way.
+    fn march(s: &Shape, o: [f32; 3], d: [f32; 3], t_max: f32) -> (Option<f32>, f32) {
+        let len = dot(d, d).sqrt();
+        let (mut t, mut least) = (0.0f32, f32::INFINITY);
+        for _ in 0..200_000 {
+            let p = [0, 1, 2].map(|k| o[k] + t * d[k]);
+            let sd = s.signed_distance(p);
+            least = least.min(sd);
+            if sd < 1e-6 {
+                return (Some(t), least);
+            }
+            t += sd.max(2e-6) / len;
+            if t > t_max {
+                break;
+            }
+        }
+        (None, least)
+    }
+
+    const CLASSES: [SynthClass; 4] = [
+        SynthClass::Mug,
+        SynthClass::Pot,
+        SynthClass::Bowl,
+        SynthClass::Tin,
+    ];
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(400))]
+
+        /// The exact entry of an assembly (handle, foot, lid, pot handles) is the oracle's
+        /// first contact, and both agree on hit or miss unless the ray grazes the surface.
+        #[test]
+        fn assembly_entry_matches_sphere_tracing(
+            seed in 0u64..2000,
+            class in 0usize..4,
+            from in prop::array::uniform3(-1.0f32..1.0),
+            to in prop::array::uniform3(-1.0f32..1.0),
+        ) {
+            let Some(shape) = drawn_shape(seed, CLASSES[class]) else {
+                return Ok(());
+            };
+            let half = shape.half();
+            let r = dot(half, half).sqrt();
+            // From outside the bounding sphere, towards a point of the bounding box.
+            let l = dot(from, from).sqrt().max(1e-3);
+            let o = from.map(|c| c / l * 3.0 * r);
+            let target = [0, 1, 2].map(|k| to[k] * half[k]);
+            let d = [0, 1, 2].map(|k| target[k] - o[k]);
+            let exact = shape.intersect(o, d).map(|h| h.0);
+            let (oracle, _) = march(&shape, o, d, 2.0);
+            let scale = dot(d, d).sqrt();
+            let at = |t: f32| [0, 1, 2].map(|k| o[k] + t * d[k]);
+            // Whether the ray goes into the material within 1 mm after `t` (else it grazes).
+            let enters = |t: f32| {
+                (1..=50).any(|k| shape.signed_distance(at(t + k as f32 * 2e-5 / scale)) < -1e-6)
+            };
+            match (exact, oracle) {
+                (Some(t), Some(tm)) => {
+                    let p = at(t);
+                    prop_assert!(shape.signed_distance(p).abs() < 2e-5, "off the surface {p:?}");
+                    prop_assert!(
+                        ((t - tm) * scale).abs() < 1e-4 || (t > tm && !enters(tm)),
+                        "exact {t} oracle {tm}"
+                    );
+                }
+                (None, None) => {}
+                // Only a grazing ray may disagree.
+                (None, Some(tm)) => prop_assert!(!enters(tm), "missed an entry at {tm}"),
+                (Some(t), None) => prop_assert!(!enters(t), "an entry at {t} the oracle missed"),
+            }
+        }
+    }
+
+    #[test]
+    fn assemblies_are_centred_and_their_parts_stay_out_of_the_cavity() {
+        let mut seen = [0usize; 4];
+        for seed in 0..300 {
+            for (k, class) in CLASSES.into_iter().enumerate() {
+                let Some(Shape::Assembly {
+                    outer,
+                    cavity,
+                    parts,
+                }) = drawn_shape(seed, class)
+                else {
+                    continue;
+                };
+                seen[k] += 1;
+                let (lo, hi) = parts
+                    .iter()
+                    .flatten()
+                    .map(Part::z_range)
+                    .fold((outer.z0, outer.z1), |(l, u), (a, b)| (l.min(a), u.max(b)));
+                assert!((lo + hi).abs() < 1e-6, "{class:?} not centred: {lo} {hi}");
+                if let Some(c) = cavity {
+                    let cav = c.frustum();
+                    for part in parts.iter().flatten() {
+                        // No corner of a part's bounding box is inside the cavity.
+                        let Part::Block { center, half } = *part else {
+                            continue;
+                        };
+                        for corner in 0..8 {
+                            let p = [0, 1, 2].map(|j| {
+                                let s = if corner >> j & 1 == 1 { 1.0 } else { -1.0 };
+                                (center[j] + s * half[j]) as f64
+                            });
+                            assert!(cav.signed_distance(p) > 0.0, "{class:?} part in the cavity");
+                        }
+                    }
+                }
+            }
+        }
+        // Mugs and pots get handles, bowls feet and tins lids.
+        assert!(seen.iter().all(|n| *n > 50), "{seen:?}");
+    }
+
+    #[test]
+    fn without_features_solids_are_drawn_as_in_session_15() {
+        // The legacy shapes: no assembly, no upside down, no lying can.
+        for seed in 0..200 {
+            for class in SynthClass::SHIPPED {
+                let mut rng = Rng::new(seed);
+                let s = draw_solid(&mut rng, class, false, &Features::default());
+                if let Solid::Posed { shape, axes, .. } = s {
+                    assert!(!matches!(shape, Shape::Assembly { .. }));
+                    assert!(axes[2][2] > -0.5, "upside down");
+                    if class == SynthClass::Can {
+                        panic!("a lying can");
+                    }
+                }
+            }
+        }
+    }
 }
