@@ -1557,6 +1557,7 @@ pub(super) fn populate(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::synth::Rng;
     use proptest::prelude::*;
 
     /// The local shape of a posed solid drawn with every feature on.
