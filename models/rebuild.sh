@@ -16,6 +16,10 @@
 # The shape family also learns from procedural table tops (issue 27): 40 dense frames that
 # `synth --tabletop dense` renders deterministically (seed 0) from the category ranges of
 # src/synth/tabletop/dense.rs, of which 1000 samples join the real ones in steps 2 and 3.
+# Since session 18 with the category solids (handles, feet, lids, product boxes, lying cans
+# and mugs; not upside down, which measured worse leaving a subset out) and one of the
+# Kinect-, stereo- and time-of-flight-like sensor models per frame (docs/accuracy.md,
+# session 18). The grouping's frames (seed 1) are rendered as before.
 # Before them, the scene stage's learned grouping of patches (issue 26) is fitted on 40 more
 # dense frames (seed 1, so not the frames the dense proposal figures are measured on) and
 # the real frames' masks -> models/grouping.json; steps 2 and 3 segment with it.
@@ -29,7 +33,7 @@ cargo build --release --quiet
 BIN=${CARGO_TARGET_DIR:-target}/release/depthprior
 PROC=${CARGO_TARGET_DIR:-target}/procedural-dense40
 rm -rf "$PROC"
-"$BIN" synth --tabletop dense --count 40 --seed 0 --out "$PROC"
+"$BIN" synth --tabletop dense --count 40 --seed 0 --solids all,-upside-down --sensor mixed --out "$PROC"
 GROUP_DATA=${CARGO_TARGET_DIR:-target}/procedural-dense40-seed1
 rm -rf "$GROUP_DATA"
 "$BIN" synth --tabletop dense --count 40 --seed 1 --out "$GROUP_DATA"
