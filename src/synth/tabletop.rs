@@ -1845,7 +1845,7 @@ mod tests {
         assert!(off.count() * 2 > n);
         // Error per z²: the noise's 0.0015 and the quantisation's uniform step / √12.
         let rms = (sq / n as f64).sqrt();
-        let expect = (0.0015f64.powi(2) + (1.0 / (8.0 * 43.5) as f64).powi(2) / 12.0).sqrt();
+        let expect = (0.0015f64.powi(2) + (1.0 / (8.0 * 43.5f64)).powi(2) / 12.0).sqrt();
         assert!(
             (rms / expect - 1.0).abs() < 0.15,
             "rms {rms} expected {expect}"
