@@ -18,8 +18,10 @@
 //!   radius 0.045–0.06 m, height 0.06–0.15 m). Every pixel's ray is intersected with every
 //!   solid and plane; the nearest hit wins, so masks are exact and occlusion is physical.
 //! - Depth: the ray's z plus Gaussian noise σ = [`TABLETOP_DEPTH_NOISE_K`] · z² m, a few small
-//!   elliptical holes and sparse dropouts (missing = 0). Colour: albedo with procedural texture
-//!   times Lambertian shading, plus a little pixel noise.
+//!   elliptical holes and sparse dropouts (missing = 0), the default [`Sensor::Basic`]; or a
+//!   Kinect-, stereo- or time-of-flight-like model ([`TabletopConfig::sensor`], the [`sensor`]
+//!   module). Colour: albedo with procedural texture times Lambertian shading, plus a little
+//!   pixel noise.
 
 use image::{GrayImage, RgbImage};
 
