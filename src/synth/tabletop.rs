@@ -18,14 +18,18 @@
 //!   radius 0.045–0.06 m, height 0.06–0.15 m). Every pixel's ray is intersected with every
 //!   solid and plane; the nearest hit wins, so masks are exact and occlusion is physical.
 //! - Depth: the ray's z plus Gaussian noise σ = [`TABLETOP_DEPTH_NOISE_K`] · z² m, a few small
-//!   elliptical holes and sparse dropouts (missing = 0). Colour: albedo with procedural texture
-//!   times Lambertian shading, plus a little pixel noise.
+//!   elliptical holes and sparse dropouts (missing = 0), the default [`Sensor::Basic`]; or a
+//!   Kinect-, stereo- or time-of-flight-like model ([`TabletopConfig::sensor`], the [`sensor`]
+//!   module). Colour: albedo with procedural texture times Lambertian shading, plus a little
+//!   pixel noise.
 
 use image::{GrayImage, RgbImage};
 
 pub mod dense;
+pub mod sensor;
 
-pub use dense::Shape;
+pub use dense::{Disc, Features, Part, Shape};
+pub use sensor::Sensor;
 
 use super::{frame_seed, Rng, SynthClass};
 use crate::geometry::{BBox, Camera, Plane};
@@ -112,6 +116,115 @@ pub struct TabletopConfig {
     /// Camera pitch below the horizontal, degrees. `None`: 30–60°, 20–80° for
     /// [`Layout::Dense`].
     pub pitch_range: Option<(f32, f32)>,
+    /// The category solids and poses [`Layout::Dense`] draws beyond session 15's (handles,
+    /// feet, lids, upside down, product boxes, lying); the other layouts ignore it. Default:
+    /// none, the frames of session 15.
+    pub features: Features,
+    /// The depth sensor model applied when [`TabletopConfig::noise`] is on. Default:
+    /// [`Sensor::Basic`], the frames until session 18.
+    pub sensor: Sensor,
+}
+
+/// A [`TabletopConfig`] that cannot be rendered, naming the field.
+#[derive(Clone, Debug, PartialEq)]
+pub enum ConfigError {
+    /// A range whose minimum is above its maximum.
+    Inverted {
+        /// The field.
+        field: &'static str,
+        /// The range given.
+        range: (f32, f32),
+    },
+    /// A range with no value the field allows (not finite, or wholly outside its bounds).
+    Empty {
+        /// The field.
+        field: &'static str,
+        /// The range given.
+        range: (f32, f32),
+        /// The values the field allows, exclusive.
+        bounds: (f32, f32),
+    },
+    /// A range that reaches outside the values the field allows.
+    OutOfBounds {
+        /// The field.
+        field: &'static str,
+        /// The range given.
+        range: (f32, f32),
+        /// The values the field allows, exclusive.
+        bounds: (f32, f32),
+    },
+    /// A value out of its bounds (image size, rate).
+    Value {
+        /// The field.
+        field: &'static str,
+        /// What it must be.
+        need: &'static str,
+    },
+}
+
+impl std::fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ConfigError::Inverted { field, range } => write!(
+                f,
+                "{field}: inverted range {},{} (the minimum is above the maximum)",
+                range.0, range.1
+            ),
+            ConfigError::Empty {
+                field,
+                range,
+                bounds,
+            } => write!(
+                f,
+                "{field}: empty range {},{} (no value within {}..{})",
+                range.0, range.1, bounds.0, bounds.1
+            ),
+            ConfigError::OutOfBounds {
+                field,
+                range,
+                bounds,
+            } => write!(
+                f,
+                "{field}: range {},{} reaches outside {}..{}",
+                range.0, range.1, bounds.0, bounds.1
+            ),
+            ConfigError::Value { field, need } => write!(f, "{field}: must be {need}"),
+        }
+    }
+}
+
+impl std::error::Error for ConfigError {}
+
+/// Check a range `(min, max)` of `field` against its open bounds.
+fn check_range(
+    field: &'static str,
+    range: Option<(f32, f32)>,
+    bounds: (f32, f32),
+) -> Result<(), ConfigError> {
+    let Some((lo, hi)) = range else {
+        return Ok(());
+    };
+    if !(lo.is_finite() && hi.is_finite()) || hi <= bounds.0 || lo >= bounds.1 {
+        return Err(ConfigError::Empty {
+            field,
+            range: (lo, hi),
+            bounds,
+        });
+    }
+    if lo > hi {
+        return Err(ConfigError::Inverted {
+            field,
+            range: (lo, hi),
+        });
+    }
+    if lo <= bounds.0 || hi >= bounds.1 {
+        return Err(ConfigError::OutOfBounds {
+            field,
+            range: (lo, hi),
+            bounds,
+        });
+    }
+    Ok(())
 }
 
 impl Default for TabletopConfig {
@@ -126,11 +239,40 @@ impl Default for TabletopConfig {
             fx_range: None,
             distance_range: None,
             pitch_range: None,
+            features: Features::default(),
+            sensor: Sensor::Basic,
         }
     }
 }
 
 impl TabletopConfig {
+    /// Check that every field can be rendered: images at least 64 × 64, `side_floor_rate`
+    /// in [0, 1], and the camera ranges neither inverted nor empty nor out of bounds (focal
+    /// length 1–100000 px, distance 0.05–100 m, pitch 0–90°, exclusive).
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        if self.width < 64 {
+            return Err(ConfigError::Value {
+                field: "width",
+                need: "at least 64 pixels",
+            });
+        }
+        if self.height < 64 {
+            return Err(ConfigError::Value {
+                field: "height",
+                need: "at least 64 pixels",
+            });
+        }
+        if !(0.0..=1.0).contains(&self.side_floor_rate) {
+            return Err(ConfigError::Value {
+                field: "side_floor_rate",
+                need: "in [0, 1]",
+            });
+        }
+        check_range("fx_range", self.fx_range, (1.0, 1e5))?;
+        check_range("distance_range", self.distance_range, (0.05, 100.0))?;
+        check_range("pitch_range", self.pitch_range, (0.0, 90.0))
+    }
+
     /// The intrinsics: 525 px focal length and centred principal point at 640×480, scaled.
     pub fn camera(&self) -> Camera {
         self.camera_with_focal(525.0)
@@ -1025,7 +1167,15 @@ pub fn generate_tabletop(cfg: &TabletopConfig, index: usize) -> TabletopFrame {
     // contact shows as touching masks
     let min_area = (80 * w * h / (640 * 480)).max(12);
     let (entries, relations, hits) = if let Some(p) = patch {
-        dense::populate(&mut rng, &mut scene, &cam, (w, h), p, min_area)
+        dense::populate(
+            &mut rng,
+            &mut scene,
+            &cam,
+            (w, h),
+            p,
+            min_area,
+            cfg.features,
+        )
     } else {
         let kinds = group_kinds(&mut rng, cfg.layout, index);
         let mut placed: Option<(Vec<Entry>, Vec<Relation>, Vec<Hit>)> = None;
@@ -1139,8 +1289,22 @@ pub fn generate_tabletop(cfg: &TabletopConfig, index: usize) -> TabletopFrame {
         l.map(|c| c / n)
     };
     let mut noise_rng = Rng::new(seed ^ 0x0123_4567_89AB_CDEF);
+    // The sensor model, drawn (for `Mixed`) and applied with its own generator, so that the
+    // geometry and the basic model's draws stay as they were.
+    let mut sensor_rng = Rng::new(seed ^ 0x5E45_02D1_F7A3_0B19);
+    let sensor = cfg.noise.then(|| cfg.sensor.for_frame(&mut sensor_rng));
+    let basic = sensor == Some(Sensor::Basic);
     let mut rgb = RgbImage::new(cfg.width, cfg.height);
     let mut depth = vec![0.0f32; w * h];
+    // The noise-free grey levels stereo matches on.
+    let mut clean_gray = vec![
+        0.0f32;
+        if sensor == Some(Sensor::Stereo) {
+            w * h
+        } else {
+            0
+        }
+    ];
     for (i, px) in rgb.pixels_mut().enumerate() {
         let hit = &hits[i];
         let shade = 0.35 + 0.65 * dot(hit.normal, light).max(0.0);
@@ -1149,20 +1313,32 @@ pub fn generate_tabletop(cfg: &TabletopConfig, index: usize) -> TabletopFrame {
         } else {
             0.0
         };
-        let c = look
-            .albedo(hit)
-            .map(|k| (k * shade + g).round().clamp(0.0, 255.0) as u8);
+        let albedo = look.albedo(hit);
+        let c = albedo.map(|k| (k * shade + g).round().clamp(0.0, 255.0) as u8);
         *px = image::Rgb(c);
+        if let Some(v) = clean_gray.get_mut(i) {
+            let c = albedo.map(|k| (k * shade).round().clamp(0.0, 255.0));
+            *v = 0.299 * c[0] + 0.587 * c[1] + 0.114 * c[2];
+        }
         if hit.surface != Surface::Nothing {
             let z = hit.t;
-            depth[i] = if cfg.noise {
+            depth[i] = if basic {
                 z + TABLETOP_DEPTH_NOISE_K * z * z * noise_rng.gauss()
             } else {
                 z
             };
         }
     }
-    if cfg.noise {
+    match sensor {
+        Some(Sensor::Kinect) => sensor::kinect(&mut depth, &mut sensor_rng),
+        Some(Sensor::Stereo) => sensor::stereo(&mut depth, &clean_gray, w, h, &mut sensor_rng),
+        Some(Sensor::Tof) => {
+            let corner = corner_distance(&scene, &entries, &hits, &cam, w);
+            sensor::tof(&mut depth, &corner, &mut sensor_rng);
+        }
+        _ => {}
+    }
+    if matches!(sensor, Some(Sensor::Basic | Sensor::Kinect)) {
         for _ in 0..noise_rng.int(2, 5) {
             let (cx, cy) = (
                 noise_rng.range(0.0, w as f32),
@@ -1242,6 +1418,44 @@ pub fn generate_tabletop(cfg: &TabletopConfig, index: usize) -> TabletopFrame {
         objects,
         relations,
     }
+}
+
+/// Per pixel, the distance of its surface point from the nearest concave corner, metres
+/// (infinite where none is near): on the table, the distance to the nearest object standing
+/// on it; on an object, the height above what it stands on (its lowest point's level).
+fn corner_distance(
+    scene: &Scene,
+    entries: &[Entry],
+    hits: &[Hit],
+    cam: &Camera,
+    w: usize,
+) -> Vec<f32> {
+    let coords = &scene.coords;
+    let on_table: Vec<&Solid> = entries
+        .iter()
+        .filter(|e| e.2 == Support::Table)
+        .map(|e| &e.1)
+        .collect();
+    hits.iter()
+        .enumerate()
+        .map(|(i, hit)| {
+            let z = hit.t;
+            let (x, y) = ((i % w) as f32, (i / w) as f32);
+            let p = coords.to_table([(x - cam.cx) / cam.fx * z, (y - cam.cy) / cam.fy * z, z]);
+            match hit.surface {
+                Surface::Object => (p[2] - entries[hit.obj].1.base()).max(0.0),
+                Surface::Table => on_table
+                    .iter()
+                    .filter(|s| {
+                        let c = s.center();
+                        (p[0] - c[0]).hypot(p[1] - c[1]) - s.footprint_radius() < 0.1
+                    })
+                    .map(|s| s.signed_distance(p).max(0.0))
+                    .fold(f32::INFINITY, f32::min),
+                _ => f32::INFINITY,
+            }
+        })
+        .collect()
 }
 
 fn instance_value(h: &Hit) -> u8 {
@@ -1522,11 +1736,254 @@ mod tests {
         }
     }
 
-    /// Dense frames of a few seeds (small images: the ray casting is the test's cost).
+    /// Dense frames of a few seeds (small images: the ray casting is the test's cost), then
+    /// the same seeds with every category feature on.
     fn dense_frames() -> Vec<TabletopFrame> {
-        (0..3)
+        let mut frames: Vec<TabletopFrame> = (0..3)
             .flat_map(|seed| (0..2).map(move |i| generate_tabletop(&dense(seed), i)))
-            .collect()
+            .collect();
+        frames.extend((0..3).flat_map(|seed| {
+            let cfg = TabletopConfig {
+                features: Features::ALL,
+                ..dense(seed)
+            };
+            (0..2).map(move |i| generate_tabletop(&cfg, i))
+        }));
+        frames
+    }
+
+    #[test]
+    fn dense_features_draw_assemblies_upside_down_and_lying_solids() {
+        let frames = dense_frames();
+        let (old, new) = frames.split_at(6);
+        let count = |fs: &[TabletopFrame], pick: &dyn Fn(&Solid) -> bool| {
+            fs.iter()
+                .flat_map(|f| &f.objects)
+                .filter(|o| pick(&o.solid))
+                .count()
+        };
+        let assembly = |s: &Solid| {
+            matches!(
+                s,
+                Solid::Posed {
+                    shape: Shape::Assembly { .. },
+                    ..
+                }
+            )
+        };
+        let down = |s: &Solid| matches!(s, Solid::Posed { axes, .. } if axes[2][2] < -0.99);
+        assert_eq!(count(old, &assembly), 0);
+        assert_eq!(count(old, &down), 0);
+        assert!(count(new, &assembly) > 10, "assemblies");
+        assert!(count(new, &down) > 0, "upside down");
+        // The features change the frames of the same seed.
+        assert_ne!(old[0].mask, new[0].mask);
+    }
+
+    /// A dense 320×240 frame with sensor model `sensor`, and the same frame without noise.
+    fn sensed(sensor: Sensor, seed: u64, index: usize) -> (TabletopFrame, TabletopFrame) {
+        let cfg = TabletopConfig {
+            noise: true,
+            sensor,
+            features: Features::ALL,
+            ..dense(seed)
+        };
+        let clean = TabletopConfig {
+            noise: false,
+            ..cfg.clone()
+        };
+        (
+            generate_tabletop(&cfg, index),
+            generate_tabletop(&clean, index),
+        )
+    }
+
+    #[test]
+    fn sensor_models_are_deterministic_and_keep_the_geometry() {
+        for sensor in Sensor::ALL {
+            let (a, c) = sensed(sensor, 4, 0);
+            let (b, _) = sensed(sensor, 4, 0);
+            assert_eq!(a, b, "{sensor:?} not deterministic");
+            assert_eq!(a.mask, c.mask);
+            assert_eq!(a.objects, c.objects);
+            assert_ne!(a.depth.data, c.depth.data, "{sensor:?} adds no noise");
+        }
+        // Each model changes the depth differently.
+        let d: Vec<Vec<f32>> = [Sensor::Basic, Sensor::Kinect, Sensor::Stereo, Sensor::Tof]
+            .into_iter()
+            .map(|s| sensed(s, 4, 0).0.depth.data)
+            .collect();
+        for i in 0..4 {
+            for j in 0..i {
+                assert_ne!(d[i], d[j]);
+            }
+        }
+    }
+
+    #[test]
+    fn kinect_depth_lies_on_the_disparity_grid_with_z_squared_noise() {
+        let (f, c) = sensed(Sensor::Kinect, 5, 1);
+        let (mut n, mut holes, mut sq) = (0usize, 0usize, 0.0f64);
+        for (z, zc) in f.depth.data.iter().zip(&c.depth.data) {
+            if *z == 0.0 {
+                holes += (*zc > 0.0) as usize;
+                continue;
+            }
+            assert!(sensor::on_kinect_grid(*z, 0.01), "{z} off the grid");
+            // Within noise and half a disparity step of the exact depth.
+            let step = zc * zc / (sensor::KINECT_SUBPIXEL * 580.0 * 0.075);
+            let s = TABLETOP_DEPTH_NOISE_K * zc * zc;
+            assert!((z - zc).abs() < 6.0 * s + step, "{z} vs {zc}");
+            sq += (((z - zc) / zc / zc) as f64).powi(2);
+            n += 1;
+        }
+        assert!(holes > 0 && holes * 50 < n);
+        // The grid is not trivially satisfied: exact depths mostly lie off it.
+        let off = c
+            .depth
+            .data
+            .iter()
+            .filter(|z| **z > 0.0 && !sensor::on_kinect_grid(**z, 0.01));
+        assert!(off.count() * 2 > n);
+        // Error per z²: the noise's 0.0015 and the quantisation's uniform step / √12.
+        let rms = (sq / n as f64).sqrt();
+        let expect = (0.0015f64.powi(2) + (1.0 / (8.0 * 43.5f64)).powi(2) / 12.0).sqrt();
+        assert!(
+            (rms / expect - 1.0).abs() < 0.15,
+            "rms {rms} expected {expect}"
+        );
+    }
+
+    #[test]
+    fn stereo_holes_only_on_low_texture_and_flying_pixels_only_at_depth_edges() {
+        let (mut holes, mut flying, mut kept) = (0, 0, 0);
+        for (seed, index) in [(6, 0), (7, 1)] {
+            let (f, c) = sensed(Sensor::Stereo, seed, index);
+            let (w, h) = (f.depth.width, f.depth.height);
+            let exact = &c.depth.data;
+            for (i, z) in f.depth.data.iter().enumerate() {
+                let zc = exact[i];
+                if zc == 0.0 {
+                    continue;
+                }
+                let tex = sensor::texture(&c.gray.data, w, h, i);
+                if *z == 0.0 {
+                    assert!(tex < sensor::STEREO_TEXTURE_MIN, "a hole at texture {tex}");
+                    holes += 1;
+                    continue;
+                }
+                assert!(tex >= sensor::STEREO_TEXTURE_MIN);
+                kept += 1;
+                if (z - zc).abs() > 6.0 * sensor::STEREO_NOISE_K * zc * zc + 1e-3 {
+                    assert!(
+                        sensor::depth_edge(exact, w, h, i).is_some(),
+                        "{z} vs {zc} away from an edge"
+                    );
+                    flying += 1;
+                }
+            }
+        }
+        assert!(holes > 100 && kept > holes, "holes {holes}, kept {kept}");
+        assert!(flying > 20, "flying {flying}");
+    }
+
+    #[test]
+    fn tof_reads_long_near_concave_corners_only() {
+        let (mut near, mut far) = ((0.0f64, 0usize), (0.0f64, 0usize));
+        for (seed, index) in [(8, 0), (9, 1)] {
+            let (f, c) = sensed(Sensor::Tof, seed, index);
+            let on_table: Vec<&Solid> = f
+                .objects
+                .iter()
+                .filter(|o| o.support == Support::Table)
+                .map(|o| &o.solid)
+                .collect();
+            for (i, s) in c.surface.iter().enumerate() {
+                if *s != Surface::Table || f.depth.data[i] == 0.0 {
+                    continue;
+                }
+                let q = f.coords.to_table(point(&c, i));
+                let d = on_table
+                    .iter()
+                    .map(|o| o.signed_distance(q).max(0.0))
+                    .fold(f32::INFINITY, f32::min);
+                let e = (f.depth.data[i] - c.depth.data[i]) as f64;
+                if d < 0.005 {
+                    near = (near.0 + e, near.1 + 1);
+                } else if d > 0.2 {
+                    far = (far.0 + e, far.1 + 1);
+                }
+            }
+        }
+        let (near_mean, far_mean) = (near.0 / near.1 as f64, far.0 / far.1 as f64);
+        assert!(near.1 > 50 && far.1 > 1000, "{near:?} {far:?}");
+        assert!(near_mean > 0.010, "near a corner: {near_mean}");
+        assert!(far_mean.abs() < 3e-4, "away from corners: {far_mean}");
+    }
+
+    #[test]
+    fn validate_names_the_field_of_an_empty_or_inverted_range() {
+        let ok = TabletopConfig::default();
+        assert_eq!(ok.validate(), Ok(()));
+        let inverted = TabletopConfig {
+            fx_range: Some((1050.0, 260.0)),
+            ..ok.clone()
+        };
+        let e = inverted.validate().unwrap_err();
+        assert!(
+            matches!(
+                e,
+                ConfigError::Inverted {
+                    field: "fx_range",
+                    ..
+                }
+            ),
+            "{e:?}"
+        );
+        assert!(e.to_string().starts_with("fx_range: inverted"), "{e}");
+        let empty = TabletopConfig {
+            pitch_range: Some((95.0, 120.0)),
+            ..ok.clone()
+        };
+        let e = empty.validate().unwrap_err();
+        assert!(
+            matches!(
+                e,
+                ConfigError::Empty {
+                    field: "pitch_range",
+                    ..
+                }
+            ),
+            "{e:?}"
+        );
+        assert!(e.to_string().contains("pitch_range: empty"), "{e}");
+        let nan = TabletopConfig {
+            distance_range: Some((f32::NAN, 1.0)),
+            ..ok.clone()
+        };
+        assert!(matches!(
+            nan.validate(),
+            Err(ConfigError::Empty {
+                field: "distance_range",
+                ..
+            })
+        ));
+        let reaching = TabletopConfig {
+            distance_range: Some((0.0, 1.0)),
+            ..ok.clone()
+        };
+        assert!(matches!(
+            reaching.validate(),
+            Err(ConfigError::OutOfBounds {
+                field: "distance_range",
+                ..
+            })
+        ));
+        let small = TabletopConfig { width: 10, ..ok };
+        assert!(matches!(
+            small.validate(),
+            Err(ConfigError::Value { field: "width", .. })
+        ));
     }
 
     #[test]

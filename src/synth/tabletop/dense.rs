@@ -4,10 +4,48 @@
 //!
 //! # Ray intersection
 //! Every shape is a convex solid `A`, or a convex solid minus a convex cavity `A − B` (`B`
-//! open through `A`'s top). The convex pieces are boxes and frusta of the local z axis (a
-//! cylinder is a frustum with equal radii); a ray meets each in one interval, found in closed
-//! form (slabs; the quadratic of the cone), so the entry into `A − B` is exact: `A`'s entry if
-//! it is not inside `B`, else `B`'s exit if that comes before `A`'s exit.
+//! open through `A`'s top), or ([`Shape::Assembly`]) the union of such a body with up to three
+//! convex parts outside the cavity. The convex pieces are boxes and frusta of the local z axis
+//! (a cylinder is a frustum with equal radii); a ray meets each in one interval, found in
+//! closed form (slabs; the quadratic of the cone), so the entry into `A − B` is exact: `A`'s
+//! entry if it is not inside `B`, else `B`'s exit if that comes before `A`'s exit; the entry
+//! into a union is the nearest entry among its members. The signed distance of a union is the
+//! least of its members' (exact outside, a bound inside), that of `A − B` is `max(d_A, −d_B)`,
+//! a lower bound on the distance from outside: the placement tests and the tests' sphere
+//! tracing rely on it never overstating the distance.
+//!
+//! # Category ranges
+//! Sizes in metres. The ranges are our choice, read off the sizes of common products as sold
+//! (tableware, food packaging) to span a category, not its mosd-learn instances; none is
+//! taken from a cited source. Session 15's (used with every feature off):
+//! - mug: 7–10 cm across, 8–12 cm tall, 4 mm wall (issue 27's range; a coffee mug);
+//! - bowl: 11–25 cm across, height/diameter 0.3–0.6, bottom 50–70 % of the rim's width,
+//!   4 mm wall (issue 27; a cereal bowl to a serving bowl);
+//! - can: 5.5–10 cm × 9–17 cm (issue 27; a slim drinks can to a food can);
+//! - tin: 8–20 cm across, 3–10 cm tall (wide and low: a tin of sweets or polish);
+//! - pot: 14–30 cm across, 10–20 cm tall, 3 mm wall (issue 27; a saucepan to a stock pot);
+//! - tube: 2.5–5 cm across, 15–25 cm long (a tube of crisps, a poster tube);
+//! - box: three sides in 4–30 cm, standing on its smallest face or lying on its largest.
+//!
+//! The features of [`Features`], each drawn only when on:
+//! - `handles`: a mug's C-shaped handle (two arms and an outer bar, 7–12 mm thick, 8–16 mm
+//!   wide, reaching 2–3.5 cm out from the wall, from 1–2 cm below the rim to 1.5–2.5 cm above
+//!   the bottom: a finger loop); a pot's two side lugs (60 %: 2–4 cm out, 4–8 cm wide) or one
+//!   long handle (12–20 cm out, 2–3 cm wide: a saucepan's), 8–15 mm thick, 1–3 cm below the
+//!   rim;
+//! - `feet`: a bowl's foot ring, 5–12 mm tall, 70–95 % of the bottom's radius (the footring
+//!   of ceramic bowls);
+//! - `lids`: a tin's lid 1–3 mm wider than the tin and 6–15 mm tall (at most a third of the
+//!   tin: a push-on lid);
+//! - `upside-down`: 30 % of the bowls and mugs not placed against another object are turned
+//!   upside down (as they stand on a drying rack or a shelf);
+//! - `products`: boxes in one of four product proportions: a packet (14–28 cm wide, 4–8 cm
+//!   deep, 1.1–1.5 times as tall, at most 33 cm: cereal, crackers), a carton (a 6–10 cm base,
+//!   1.6–2.6 times as tall: juice, tea), a flat box (15–33 × 10–22 × 4–12 cm: shoes, a board
+//!   game) or a small box (6–14 cm, sides within 0.7–1.5 of each other); standing on its base
+//!   (50 %), lying on its largest face (35 %) or on its side (15 %);
+//! - `lying`: 25 % of the free cans and 20 % of the free mugs that are not upside down lie on
+//!   their side (a mug's handle then points sideways, so it rests on its body).
 //!
 //! # Placement
 //! A frame draws 10–25 objects ([`MIN_OBJECTS`], [`MAX_OBJECTS`]) on a round table patch
@@ -78,6 +116,136 @@ pub enum Shape {
         /// Wall and bottom thickness.
         wall: f32,
     },
+    /// A round body with convex parts attached (a mug's handle, a bowl's foot, a tin's lid,
+    /// a pot's handles): the union of the body, `outer` minus `cavity` (open through the
+    /// top), and every part. Built by [`Shape::assembly`], which centres it along local z.
+    Assembly {
+        /// The body's convex outside.
+        outer: Disc,
+        /// The convex cavity taken out of the body (a cup's, a bowl's), if open.
+        cavity: Option<Disc>,
+        /// The parts, each a convex piece outside the cavity.
+        parts: [Option<Part>; 3],
+    },
+}
+
+/// A solid frustum of the local z axis, in metres: radius `r0` at `z0`, `r1` at `z1`.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Disc {
+    /// Bottom height.
+    pub z0: f32,
+    /// Top height (above `z0`).
+    pub z1: f32,
+    /// Radius at `z0`.
+    pub r0: f32,
+    /// Radius at `z1`.
+    pub r1: f32,
+}
+
+/// A convex part of a [`Shape::Assembly`], in the shape's frame, metres.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Part {
+    /// A box along the local axes.
+    Block {
+        /// Its centre.
+        center: [f32; 3],
+        /// Half sides along local x, y, z.
+        half: [f32; 3],
+    },
+    /// A frustum of the local z axis (a foot, a lid).
+    Disc(Disc),
+}
+
+impl Disc {
+    fn frustum(&self) -> Frustum {
+        Frustum {
+            z0: self.z0 as f64,
+            z1: self.z1 as f64,
+            r0: self.r0 as f64,
+            r1: self.r1 as f64,
+        }
+    }
+
+    fn shifted(self, dz: f32) -> Disc {
+        Disc {
+            z0: self.z0 + dz,
+            z1: self.z1 + dz,
+            ..self
+        }
+    }
+
+    /// Half sides of its bounding box about the local origin.
+    fn half(&self) -> [f32; 3] {
+        let r = self.r0.max(self.r1);
+        [r, r, self.z0.abs().max(self.z1.abs())]
+    }
+}
+
+impl Part {
+    fn shifted(self, dz: f32) -> Part {
+        match self {
+            Part::Block { center, half } => Part::Block {
+                center: [center[0], center[1], center[2] + dz],
+                half,
+            },
+            Part::Disc(d) => Part::Disc(d.shifted(dz)),
+        }
+    }
+
+    /// Lowest and highest local z.
+    fn z_range(&self) -> (f32, f32) {
+        match *self {
+            Part::Block { center, half } => (center[2] - half[2], center[2] + half[2]),
+            Part::Disc(d) => (d.z0, d.z1),
+        }
+    }
+
+    /// Half sides of its bounding box about the local origin.
+    fn half(&self) -> [f32; 3] {
+        match *self {
+            Part::Block { center, half } => [0, 1, 2].map(|k| center[k].abs() + half[k]),
+            Part::Disc(d) => d.half(),
+        }
+    }
+
+    fn signed_distance(&self, p: [f64; 3]) -> f64 {
+        match *self {
+            Part::Block { center, half } => {
+                let l = [0, 1, 2].map(|k| (p[k] - center[k] as f64) as f32);
+                super::box_sdf(l, half) as f64
+            }
+            Part::Disc(d) => d.frustum().signed_distance(p),
+        }
+    }
+
+    /// Entry of the local ray `o + t·d` into the part (`t > 0`).
+    fn entry(&self, o: [f32; 3], d: [f32; 3]) -> Option<(f32, [f32; 3], [f32; 2])> {
+        match *self {
+            Part::Block { center, half } => {
+                let lo = [0, 1, 2].map(|k| o[k] - center[k]);
+                super::box_entry(lo, d, half.map(|h| 2.0 * h))
+            }
+            Part::Disc(disc) => {
+                let f = disc.frustum();
+                let (o64, d64) = (o.map(|v| v as f64), d.map(|v| v as f64));
+                let s = f.span(o64, d64)?;
+                (s.t0 > 1e-6).then(|| round_hit(o64, d64, s.t0, s.n0, f.z0))
+            }
+        }
+    }
+}
+
+/// The hit at `t` of a round piece whose bottom is at `z0`: parameter, normal, surface
+/// coordinates (the cap's `(x, y)`, else arc length and height).
+fn round_hit(o: [f64; 3], d: [f64; 3], t: f64, n: [f64; 3], z0: f64) -> (f32, [f32; 3], [f32; 2]) {
+    let p = [0, 1, 2].map(|j| o[j] + t * d[j]);
+    let uv = if n[2].abs() > 0.99 {
+        [p[0], p[1]]
+    } else {
+        let rho = (p[0] * p[0] + p[1] * p[1]).sqrt();
+        [rho * p[1].atan2(p[0]), p[2] - z0]
+    };
+    (t as f32, n.map(|c| c as f32), uv.map(|c| c as f32))
 }
 
 /// A solid frustum of the local z axis: radius `r0` at `z0`, `r1` at `z1`, linear between.
@@ -225,6 +393,65 @@ impl Shape {
                 let r = bottom.max(top);
                 [r, r, 0.5 * height]
             }
+            Shape::Assembly { outer, parts, .. } => {
+                parts.iter().flatten().fold(outer.half(), |h, p| {
+                    let q = p.half();
+                    [0, 1, 2].map(|k| h[k].max(q[k]))
+                })
+            }
+        }
+    }
+
+    /// A round body (`Cylinder`, `Cup` or `Bowl`, standing on `z = 0` and `parts` placed
+    /// in that frame) with its parts, centred along local z so that its bounding box is
+    /// symmetric there; `None` for a cuboid.
+    pub fn assembly(body: Shape, base_parts: &[Part]) -> Option<Shape> {
+        let (a, b) = body.pieces()?;
+        let h = body.half()[2];
+        let disc = |f: Frustum| Disc {
+            z0: f.z0 as f32 + h,
+            z1: f.z1 as f32 + h,
+            r0: f.r0 as f32,
+            r1: f.r1 as f32,
+        };
+        let (outer, cavity) = (disc(a), b.map(disc));
+        let (lo, hi) = base_parts
+            .iter()
+            .map(Part::z_range)
+            .fold((outer.z0, outer.z1), |(l, u), (a, b)| (l.min(a), u.max(b)));
+        let dz = -0.5 * (lo + hi);
+        let mut parts = [None; 3];
+        for (slot, p) in parts.iter_mut().zip(base_parts) {
+            *slot = Some(p.shifted(dz));
+        }
+        Some(Shape::Assembly {
+            outer: outer.shifted(dz),
+            cavity: cavity.map(|c| c.shifted(dz)),
+            parts,
+        })
+    }
+
+    /// Its parts (an assembly's).
+    fn parts(&self) -> &[Option<Part>] {
+        match self {
+            Shape::Assembly { parts, .. } => parts,
+            _ => &[],
+        }
+    }
+
+    /// Whether an object may lean on it standing upright: its side is straight up to its
+    /// top edge, the widest part (a cylinder, a cup, a lidded tin; not a bowl or a handle).
+    fn leanable(&self) -> bool {
+        match self {
+            Shape::Cylinder { .. } | Shape::Cup { .. } => true,
+            Shape::Assembly { outer, parts, .. } => {
+                outer.r0 == outer.r1
+                    && parts
+                        .iter()
+                        .flatten()
+                        .all(|p| matches!(p, Part::Disc(d) if d.z0 > 0.0 && d.r0 >= outer.r0))
+            }
+            _ => false,
         }
     }
 
@@ -278,6 +505,9 @@ impl Shape {
                     )),
                 ))
             }
+            Shape::Assembly { outer, cavity, .. } => {
+                Some((outer.frustum(), cavity.map(|c| c.frustum())))
+            }
         }
     }
 
@@ -292,6 +522,12 @@ impl Shape {
             Some(b) => sa.max(-b.signed_distance(p)),
             None => sa,
         };
+        // A union: the nearest of the pieces (exact outside, a bound inside).
+        let s = self
+            .parts()
+            .iter()
+            .flatten()
+            .fold(s, |s, part| s.min(part.signed_distance(p)));
         s as f32
     }
 
@@ -305,27 +541,26 @@ impl Shape {
             return super::box_entry(o, d, size);
         };
         let (o64, d64) = (o.map(|v| v as f64), d.map(|v| v as f64));
-        let sa = a.span(o64, d64)?;
-        let (t, n) = match b.and_then(|b| b.span(o64, d64)) {
-            Some(sb) if sa.t0 >= sb.t0 && sa.t0 < sb.t1 => {
-                if sb.t1 >= sa.t1 {
-                    return None;
+        let body = a.span(o64, d64).and_then(|sa| {
+            let (t, n) = match b.and_then(|b| b.span(o64, d64)) {
+                Some(sb) if sa.t0 >= sb.t0 && sa.t0 < sb.t1 => {
+                    if sb.t1 >= sa.t1 {
+                        return None;
+                    }
+                    (sb.t1, sb.n1.map(|c| -c))
                 }
-                (sb.t1, sb.n1.map(|c| -c))
-            }
-            _ => (sa.t0, sa.n0),
-        };
-        if t <= 1e-6 {
-            return None;
-        }
-        let p = [0, 1, 2].map(|j| o64[j] + t * d64[j]);
-        let uv = if n[2].abs() > 0.99 {
-            [p[0], p[1]]
-        } else {
-            let rho = (p[0] * p[0] + p[1] * p[1]).sqrt();
-            [rho * p[1].atan2(p[0]), p[2] - a.z0]
-        };
-        Some((t as f32, n.map(|c| c as f32), uv.map(|c| c as f32)))
+                _ => (sa.t0, sa.n0),
+            };
+            (t > 1e-6).then(|| round_hit(o64, d64, t, n, a.z0))
+        });
+        // A union of the body and the parts: the nearest entry among them (each part is
+        // outside the cavity).
+        self.parts()
+            .iter()
+            .flatten()
+            .filter_map(|part| part.entry(o, d))
+            .chain(body)
+            .min_by(|x, y| x.0.total_cmp(&y.0))
     }
 }
 
@@ -578,9 +813,157 @@ impl Patch {
     }
 }
 
+/// The category solids and poses a dense frame may draw beyond session 15's (see the module
+/// docs for their ranges). All off: the frames session 15 drew, draw for draw.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Default)]
+pub struct Features {
+    /// A mug's C-shaped handle; a pot's two side handles or one long handle.
+    pub handles: bool,
+    /// A bowl's foot ring.
+    pub feet: bool,
+    /// A tin's lid, a little wider than the tin.
+    pub lids: bool,
+    /// Bowls and mugs turned upside down.
+    pub upside_down: bool,
+    /// Boxes in product proportions (packet, carton, flat box, small box), standing or lying.
+    pub products: bool,
+    /// Cans and mugs lying on their side.
+    pub lying: bool,
+}
+
+impl Features {
+    /// Every feature.
+    pub const ALL: Features = Features {
+        handles: true,
+        feet: true,
+        lids: true,
+        upside_down: true,
+        products: true,
+        lying: true,
+    };
+
+    /// The names on the command line, in order.
+    pub const NAMES: [&'static str; 6] = [
+        "handles",
+        "feet",
+        "lids",
+        "upside-down",
+        "products",
+        "lying",
+    ];
+
+    /// The feature of that name, as a mutable flag.
+    pub fn flag(&mut self, name: &str) -> Option<&mut bool> {
+        Some(match name {
+            "handles" => &mut self.handles,
+            "feet" => &mut self.feet,
+            "lids" => &mut self.lids,
+            "upside-down" => &mut self.upside_down,
+            "products" => &mut self.products,
+            "lying" => &mut self.lying,
+            _ => return None,
+        })
+    }
+
+    /// The names of the features on, comma-separated (`none` if none).
+    pub fn names(&self) -> String {
+        let mut f = *self;
+        let on: Vec<&str> = Features::NAMES
+            .into_iter()
+            .filter(|n| *f.flag(n).expect("a feature name"))
+            .collect();
+        if on.is_empty() {
+            "none".into()
+        } else {
+            on.join(",")
+        }
+    }
+}
+
+/// Local axes of a solid lying on its side: the axis horizontal along `yaw`, local x
+/// horizontal, local y up.
+fn lying_axes(yaw: f32) -> [[f32; 3]; 3] {
+    let (s, c) = yaw.sin_cos();
+    [[-s, c, 0.0], [0.0, 0.0, 1.0], [c, s, 0.0]]
+}
+
+/// Local axes of a solid turned upside down and by `yaw` about the vertical.
+fn upside_down_axes(yaw: f32) -> [[f32; 3]; 3] {
+    let (s, c) = yaw.sin_cos();
+    [[c, s, 0.0], [s, -c, 0.0], [0.0, 0.0, -1.0]]
+}
+
+/// A mug's C-shaped handle on local +x of a body of outer radius `r`, `wall` thick and
+/// `h` tall standing on `z = 0`: two arms from inside the wall (outside the cavity) and an
+/// outer bar, each a box.
+fn mug_handle(rng: &mut Rng, r: f32, wall: f32, h: f32) -> [Part; 3] {
+    let reach = rng.range(0.02, 0.035);
+    let thick = rng.range(0.007, 0.012);
+    let width = 0.5 * rng.range(0.008, 0.016);
+    let (z_top, z_bot) = (h - rng.range(0.01, 0.02), rng.range(0.015, 0.025));
+    let x0 = r - 0.5 * wall;
+    let arm = |z: f32| Part::Block {
+        center: [0.5 * (x0 + r + reach), 0.0, z],
+        half: [0.5 * (r + reach - x0), width, 0.5 * thick],
+    };
+    let bar = Part::Block {
+        center: [r + reach - 0.5 * thick, 0.0, 0.5 * (z_top + z_bot)],
+        half: [0.5 * thick, width, 0.5 * (z_top - z_bot + thick)],
+    };
+    [arm(z_top - 0.5 * thick), arm(z_bot + 0.5 * thick), bar]
+}
+
+/// A pot's handles on a body of outer radius `r`, `h` tall: two side lugs, or one long
+/// handle along local +x, each a box at the rim from just inside the wall.
+fn pot_handles(rng: &mut Rng, r: f32, wall: f32, h: f32) -> Vec<Part> {
+    let thick = rng.range(0.008, 0.015);
+    let z = h - rng.range(0.01, 0.03);
+    let x0 = r - 0.5 * wall;
+    let block = |sign: f32, reach: f32, width: f32| Part::Block {
+        center: [sign * 0.5 * (x0 + r + reach), 0.0, z],
+        half: [0.5 * (r + reach - x0), 0.5 * width, 0.5 * thick],
+    };
+    if rng.chance(0.6) {
+        let (reach, width) = (rng.range(0.02, 0.04), rng.range(0.04, 0.08));
+        vec![block(1.0, reach, width), block(-1.0, reach, width)]
+    } else {
+        vec![block(1.0, rng.range(0.12, 0.20), rng.range(0.02, 0.03))]
+    }
+}
+
+/// A box in product proportions, `[x, y, z]` sides standing on its base: a packet (cereal,
+/// crackers), a carton (juice, tea), a flat box (shoes, a board game) or a small box.
+fn product_box(rng: &mut Rng) -> [f32; 3] {
+    match rng.int(0, 3) {
+        0 => {
+            let w = rng.range(0.14, 0.28);
+            [
+                w,
+                rng.range(0.04, 0.08),
+                (w * rng.range(1.1, 1.5)).min(0.33),
+            ]
+        }
+        1 => {
+            let b = rng.range(0.06, 0.10);
+            [b, b * rng.range(1.0, 1.3), b * rng.range(1.6, 2.6)]
+        }
+        2 => [
+            rng.range(0.15, 0.33),
+            rng.range(0.10, 0.22),
+            rng.range(0.04, 0.12),
+        ],
+        _ => {
+            let a = rng.range(0.06, 0.14);
+            [a, a * rng.range(0.7, 1.0), a * rng.range(0.7, 1.5)]
+        }
+    }
+}
+
 /// A shipped class's solid, drawn from the class's real size ranges, standing at the table
-/// origin (`upright`: a tube stands rather than lies).
-fn draw_solid(rng: &mut Rng, class: SynthClass, upright: bool) -> Solid {
+/// origin (`upright`: standing the right way up on its base, as a solid others stand
+/// against must; a tube stands rather than lies). `f`: the features beyond session 15's,
+/// each drawing only when on.
+fn draw_solid(rng: &mut Rng, class: SynthClass, upright: bool, f: &Features) -> Solid {
     let yaw = rng.range(0.0, std::f32::consts::PI);
     let posed = |shape: Shape, axes: [[f32; 3]; 3], h: f32| Solid::Posed {
         shape,
@@ -593,8 +976,39 @@ fn draw_solid(rng: &mut Rng, class: SynthClass, upright: bool) -> Solid {
         height: h,
         base: 0.0,
     };
+    // A posed shape the right way up, upside down or lying on its side.
+    let pose = |rng: &mut Rng, shape: Shape, down: bool, lie: bool| {
+        let half = shape.half();
+        if !upright && down && rng.chance(0.3) {
+            posed(shape, upside_down_axes(yaw), half[2])
+        } else if !upright && lie && rng.chance(0.2) {
+            posed(shape, lying_axes(yaw), half[1])
+        } else {
+            posed(shape, upright_axes(yaw), half[2])
+        }
+    };
     match class {
         SynthClass::Box => {
+            if f.products {
+                let p = product_box(rng);
+                let mut s = p;
+                s.sort_by(f32::total_cmp);
+                // On its base, lying on its largest face, or on its side.
+                let u = rng.unit();
+                let size = if upright || u < 0.5 {
+                    p
+                } else if u < 0.85 {
+                    [s[2], s[1], s[0]]
+                } else {
+                    [s[2], s[0], s[1]]
+                };
+                return Solid::Cuboid {
+                    center: [0.0, 0.0],
+                    yaw,
+                    size,
+                    base: 0.0,
+                };
+            }
             let mut s = [0; 3].map(|_| rng.range(0.04, 0.30));
             s.sort_by(f32::total_cmp);
             // Standing on its smallest face, or lying on its largest.
@@ -610,8 +1024,38 @@ fn draw_solid(rng: &mut Rng, class: SynthClass, upright: bool) -> Solid {
                 base: 0.0,
             }
         }
-        SynthClass::Can => cylinder(0.5 * rng.range(0.055, 0.10), rng.range(0.09, 0.17)),
-        SynthClass::Tin => cylinder(0.5 * rng.range(0.08, 0.20), rng.range(0.03, 0.10)),
+        SynthClass::Can => {
+            let (r, h) = (0.5 * rng.range(0.055, 0.10), rng.range(0.09, 0.17));
+            if f.lying && !upright && rng.chance(0.25) {
+                let shape = Shape::Cylinder {
+                    radius: r,
+                    height: h,
+                };
+                return posed(shape, lying_axes(yaw), r);
+            }
+            cylinder(r, h)
+        }
+        SynthClass::Tin => {
+            let (r, h) = (0.5 * rng.range(0.08, 0.20), rng.range(0.03, 0.10));
+            if !f.lids {
+                return cylinder(r, h);
+            }
+            // The lid: 1–3 mm wider, 6–15 mm tall (at most a third of the tin).
+            let lid = rng.range(0.006, 0.015).min(h / 3.0);
+            let lip = rng.range(0.001, 0.003);
+            let body = Shape::Cylinder {
+                radius: r,
+                height: h - lid + 0.001,
+            };
+            let lid = Part::Disc(Disc {
+                z0: h - lid,
+                z1: h,
+                r0: r + lip,
+                r1: r + lip,
+            });
+            let shape = Shape::assembly(body, &[lid]).expect("a round body");
+            posed(shape, upright_axes(yaw), shape.half()[2])
+        }
         SynthClass::Tube => {
             let (r, l) = (0.5 * rng.range(0.025, 0.05), rng.range(0.15, 0.25));
             if upright || rng.chance(0.4) {
@@ -631,7 +1075,8 @@ fn draw_solid(rng: &mut Rng, class: SynthClass, upright: bool) -> Solid {
             }
         }
         SynthClass::Mug | SynthClass::Pot => {
-            let (d, h, wall) = if class == SynthClass::Mug {
+            let mug = class == SynthClass::Mug;
+            let (d, h, wall) = if mug {
                 (rng.range(0.07, 0.10), rng.range(0.08, 0.12), 0.004)
             } else {
                 (rng.range(0.14, 0.30), rng.range(0.10, 0.20), 0.003)
@@ -641,18 +1086,57 @@ fn draw_solid(rng: &mut Rng, class: SynthClass, upright: bool) -> Solid {
                 height: h,
                 wall,
             };
-            posed(shape, upright_axes(0.0), 0.5 * h)
+            let parts = match (f.handles, mug) {
+                (false, _) => Vec::new(),
+                (true, true) => mug_handle(rng, 0.5 * d, wall, h).to_vec(),
+                (true, false) => pot_handles(rng, 0.5 * d, wall, h),
+            };
+            let shape = if parts.is_empty() {
+                shape
+            } else {
+                Shape::assembly(shape, &parts).expect("a round body")
+            };
+            if parts.is_empty() && !(mug && (f.upside_down || f.lying)) {
+                return posed(shape, upright_axes(0.0), 0.5 * h);
+            }
+            if !mug {
+                return posed(shape, upright_axes(yaw), 0.5 * h);
+            }
+            pose(rng, shape, f.upside_down, f.lying)
         }
         SynthClass::Bowl => {
             let d = rng.range(0.11, 0.25);
             let h = d * rng.range(0.3, 0.6);
+            let bottom = 0.5 * d * rng.range(0.5, 0.7);
             let shape = Shape::Bowl {
-                bottom: 0.5 * d * rng.range(0.5, 0.7),
+                bottom,
                 top: 0.5 * d,
                 height: h,
                 wall: 0.004,
             };
-            posed(shape, upright_axes(0.0), 0.5 * h)
+            if !(f.feet || f.upside_down) {
+                return posed(shape, upright_axes(0.0), 0.5 * h);
+            }
+            let shape = if f.feet {
+                // The foot ring: 5–12 mm tall, 70–95 % of the bottom's radius, under it.
+                let (foot_h, rf) = (rng.range(0.005, 0.012), bottom * rng.range(0.7, 0.95));
+                let body = Shape::Bowl {
+                    bottom,
+                    top: 0.5 * d,
+                    height: h - foot_h,
+                    wall: 0.004,
+                };
+                let foot = Part::Disc(Disc {
+                    z0: -foot_h,
+                    z1: 0.001,
+                    r0: rf,
+                    r1: rf,
+                });
+                Shape::assembly(body, &[foot]).expect("a round body")
+            } else {
+                shape
+            };
+            pose(rng, shape, f.upside_down, false)
         }
     }
 }
@@ -683,6 +1167,7 @@ struct Placer<'a> {
     w: f32,
     h: f32,
     patch: Patch,
+    features: Features,
     entries: Vec<Entry>,
     relations: Vec<Relation>,
 }
@@ -729,7 +1214,7 @@ impl Placer<'_> {
     /// Anywhere on the patch.
     fn free(&self, rng: &mut Rng) -> Candidate {
         let class = Self::random_class(rng, &SynthClass::SHIPPED);
-        let s = draw_solid(rng, class, false);
+        let s = draw_solid(rng, class, false, &self.features);
         let r = self.patch.radius * rng.unit().sqrt();
         let (sn, cs) = rng.range(0.0, std::f32::consts::TAU).sin_cos();
         let c = self.patch.center;
@@ -748,7 +1233,7 @@ impl Placer<'_> {
         let x = self.pick(rng, |_| true)?;
         let (x_class, xs, _) = self.entries[x];
         let class = Self::random_class(rng, &SynthClass::SHIPPED);
-        let n = draw_solid(rng, class, true);
+        let n = draw_solid(rng, class, true, &self.features);
         let phi = rng.range(0.0, std::f32::consts::TAU);
         let dir = [phi.cos(), phi.sin()];
         let (nf, xf) = (foot(&n)?, foot(&xs)?);
@@ -825,7 +1310,7 @@ impl Placer<'_> {
             SynthClass::Tube,
         ];
         let class = Self::random_class(rng, &small);
-        let n = draw_solid(rng, class, false);
+        let n = draw_solid(rng, class, false, &self.features);
         let n = with_yaw(n, yaw + rng.range(-0.4, 0.4));
         let f = rect_frame([yaw.cos(), yaw.sin()]);
         let (u, v) = (
@@ -852,7 +1337,7 @@ impl Placer<'_> {
     /// Tilted 10–30° against an object standing on the table (a box, a cylinder or a cup).
     fn lean(&self, rng: &mut Rng) -> Option<Candidate> {
         let s = self.pick(rng, |s| match s {
-            Solid::Posed { shape, .. } => !matches!(shape, Shape::Bowl { .. }),
+            Solid::Posed { shape, .. } => shape.leanable(),
             _ => true,
         })?;
         let ss = self.entries[s].1;
@@ -1033,6 +1518,7 @@ pub(super) fn populate(
     (w, h): (usize, usize),
     patch: Patch,
     min_area: usize,
+    features: Features,
 ) -> Placed {
     let mut best: Option<Placed> = None;
     for _attempt in 0..6 {
@@ -1043,6 +1529,7 @@ pub(super) fn populate(
             w: w as f32,
             h: h as f32,
             patch,
+            features,
             entries: Vec::new(),
             relations: Vec::new(),
         };
@@ -1065,4 +1552,156 @@ pub(super) fn populate(
     let best = best.expect("at least one attempt");
     scene.solids = best.0.iter().map(|e| e.1).collect();
     best
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synth::Rng;
+    use proptest::prelude::*;
+
+    /// The local shape of a posed solid drawn with every feature on.
+    fn drawn_shape(seed: u64, class: SynthClass) -> Option<Shape> {
+        let mut rng = Rng::new(seed);
+        match draw_solid(&mut rng, class, false, &Features::ALL) {
+            Solid::Posed { shape, .. } => Some(shape),
+            _ => None,
+        }
+    }
+
+    /// The slow oracle: sphere tracing along the ray with the signed distance, a lower bound
+    /// on the distance to the material from outside (so it never steps over a surface).
+    /// Returns the first `t` where the distance falls below 1e-6 and the least distance
+    /// seen on the way.
+    fn march(s: &Shape, o: [f32; 3], d: [f32; 3], t_max: f32) -> (Option<f32>, f32) {
+        let len = dot(d, d).sqrt();
+        let (mut t, mut least) = (0.0f32, f32::INFINITY);
+        for _ in 0..200_000 {
+            let p = [0, 1, 2].map(|k| o[k] + t * d[k]);
+            let sd = s.signed_distance(p);
+            least = least.min(sd);
+            if sd < 1e-6 {
+                return (Some(t), least);
+            }
+            t += sd.max(2e-6) / len;
+            if t > t_max {
+                break;
+            }
+        }
+        (None, least)
+    }
+
+    const CLASSES: [SynthClass; 4] = [
+        SynthClass::Mug,
+        SynthClass::Pot,
+        SynthClass::Bowl,
+        SynthClass::Tin,
+    ];
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(400))]
+
+        /// The exact entry of an assembly (handle, foot, lid, pot handles) is the oracle's
+        /// first contact, and both agree on hit or miss unless the ray grazes the surface.
+        #[test]
+        fn assembly_entry_matches_sphere_tracing(
+            seed in 0u64..2000,
+            class in 0usize..4,
+            from in prop::array::uniform3(-1.0f32..1.0),
+            to in prop::array::uniform3(-1.0f32..1.0),
+        ) {
+            let Some(shape) = drawn_shape(seed, CLASSES[class]) else {
+                return Ok(());
+            };
+            let half = shape.half();
+            let r = dot(half, half).sqrt();
+            // From outside the bounding sphere, towards a point of the bounding box.
+            let l = dot(from, from).sqrt().max(1e-3);
+            let o = from.map(|c| c / l * 3.0 * r);
+            let target = [0, 1, 2].map(|k| to[k] * half[k]);
+            let d = [0, 1, 2].map(|k| target[k] - o[k]);
+            let exact = shape.intersect(o, d).map(|h| h.0);
+            let (oracle, _) = march(&shape, o, d, 2.0);
+            let scale = dot(d, d).sqrt();
+            let at = |t: f32| [0, 1, 2].map(|k| o[k] + t * d[k]);
+            // Whether the ray goes into the material within 1 mm after `t` (else it grazes).
+            let enters = |t: f32| {
+                (1..=50).any(|k| shape.signed_distance(at(t + k as f32 * 2e-5 / scale)) < -1e-6)
+            };
+            match (exact, oracle) {
+                (Some(t), Some(tm)) => {
+                    let p = at(t);
+                    prop_assert!(shape.signed_distance(p).abs() < 2e-5, "off the surface {p:?}");
+                    prop_assert!(
+                        ((t - tm) * scale).abs() < 1e-4 || (t > tm && !enters(tm)),
+                        "exact {t} oracle {tm}"
+                    );
+                }
+                (None, None) => {}
+                // Only a grazing ray may disagree.
+                (None, Some(tm)) => prop_assert!(!enters(tm), "missed an entry at {tm}"),
+                (Some(t), None) => prop_assert!(!enters(t), "an entry at {t} the oracle missed"),
+            }
+        }
+    }
+
+    #[test]
+    fn assemblies_are_centred_and_their_parts_stay_out_of_the_cavity() {
+        let mut seen = [0usize; 4];
+        for seed in 0..300 {
+            for (k, class) in CLASSES.into_iter().enumerate() {
+                let Some(Shape::Assembly {
+                    outer,
+                    cavity,
+                    parts,
+                }) = drawn_shape(seed, class)
+                else {
+                    continue;
+                };
+                seen[k] += 1;
+                let (lo, hi) = parts
+                    .iter()
+                    .flatten()
+                    .map(Part::z_range)
+                    .fold((outer.z0, outer.z1), |(l, u), (a, b)| (l.min(a), u.max(b)));
+                assert!((lo + hi).abs() < 1e-6, "{class:?} not centred: {lo} {hi}");
+                if let Some(c) = cavity {
+                    let cav = c.frustum();
+                    for part in parts.iter().flatten() {
+                        // No corner of a part's bounding box is inside the cavity.
+                        let Part::Block { center, half } = *part else {
+                            continue;
+                        };
+                        for corner in 0..8 {
+                            let p = [0, 1, 2].map(|j| {
+                                let s = if corner >> j & 1 == 1 { 1.0 } else { -1.0 };
+                                (center[j] + s * half[j]) as f64
+                            });
+                            assert!(cav.signed_distance(p) > 0.0, "{class:?} part in the cavity");
+                        }
+                    }
+                }
+            }
+        }
+        // Mugs and pots get handles, bowls feet and tins lids.
+        assert!(seen.iter().all(|n| *n > 50), "{seen:?}");
+    }
+
+    #[test]
+    fn without_features_solids_are_drawn_as_in_session_15() {
+        // The legacy shapes: no assembly, no upside down, no lying can.
+        for seed in 0..200 {
+            for class in SynthClass::SHIPPED {
+                let mut rng = Rng::new(seed);
+                let s = draw_solid(&mut rng, class, false, &Features::default());
+                if let Solid::Posed { shape, axes, .. } = s {
+                    assert!(!matches!(shape, Shape::Assembly { .. }));
+                    assert!(axes[2][2] > -0.5, "upside down");
+                    if class == SynthClass::Can {
+                        panic!("a lying can");
+                    }
+                }
+            }
+        }
+    }
 }
