@@ -77,6 +77,15 @@ pub struct DetectArgs {
     /// that no loaded model detects, other than `object`, is refused.
     #[arg(long, value_delimiter = ',')]
     pub classes: Vec<String>,
+    /// Run only the models of these families (comma-separated: image, shape, chamfer,
+    /// boost; `image` is the onnx image models). A name that is not one of those, or a
+    /// family no loaded model is of, is refused.
+    #[arg(long, value_delimiter = ',')]
+    pub families: Vec<String>,
+    /// In a region search, keep an image model's box that no object segment backs (scored
+    /// by the image alone), rather than dropping it.
+    #[arg(long)]
+    pub keep_untied: bool,
     /// Also write the image with the object segments tinted and the boxes, labels and scores
     /// drawn on it.
     #[arg(long)]
@@ -162,6 +171,8 @@ impl DetectArgs {
             size_priors: self.size_prior.iter().cloned().collect(),
             unknown_objects: !self.no_unknown_objects,
             classes: (!self.classes.is_empty()).then(|| self.classes.clone()),
+            families: (!self.families.is_empty()).then(|| self.families.clone()),
+            require_segment: !self.keep_untied,
             ..DetectParams::default()
         }
     }
@@ -180,6 +191,8 @@ pub fn run(a: DetectArgs) -> Result<(), String> {
     }
     depthprior::detect::unknown::check_classes(&registry, &a.classes)
         .map_err(|e| format!("--classes: {e}"))?;
+    depthprior::detect::check_families(&registry, &a.families)
+        .map_err(|e| format!("--families: {e}"))?;
     let t0 = Instant::now();
     let loaded = load_frame(
         &a.image,

@@ -19,8 +19,11 @@ use depthprior::eval::{
     evaluate, expected_calibration_error, match_frame, reliability, DetBox, EvalReport, FrameEval,
     GtBox, Outcome, DEFAULT_IOU,
 };
+use depthprior::model::fusion::{FusionShape, LearnedFusion, SegmentEvidence, TERMS};
 use depthprior::model::score_calibration_json;
 use depthprior::model::{LoadedModel, ModelBody, Registry};
+
+use super::fusion_eval::{self, DetInfo};
 use depthprior::prior::PriorForm;
 use depthprior::scene::grouping::GroupingModel;
 use serde_json::json;
@@ -270,6 +273,19 @@ pub struct EvalArgs {
     /// (prior on) and write them here, for `build-models --score-calibration`.
     #[arg(long)]
     pub fit_score_calibration: Option<PathBuf>,
+    /// With --folds or --group-by and --image-models: fit the learned fusion of the image
+    /// models with the shape family on every fold's cross-validated detections and write it
+    /// here (`fusion.json`, put beside the models to serve it). The AP table's learned-fusion
+    /// rows are fitted per fold on the other folds only, whether or not this is given.
+    #[arg(long)]
+    pub fit_fusion: Option<PathBuf>,
+    /// The learned fusion's L2 penalty on its weights.
+    #[arg(long, default_value_t = 1.0)]
+    pub fusion_l2: f64,
+    /// The learned fusion written by --fit-fusion: `shared` (one weight vector, a bias per
+    /// class) or `per-class`.
+    #[arg(long, default_value = "shared", value_parser = parse_fusion_shape)]
+    pub fusion_shape: FusionShape,
     /// With --folds or --group-by: draw the reliability diagram (x: mean score of a bin, y: observed
     /// precision) of raw and cross-fitted calibrated scores to this PNG.
     #[arg(long)]
@@ -331,6 +347,11 @@ pub struct EvalArgs {
 }
 
 /// `--search` values.
+/// A `--fusion-shape` value.
+fn parse_fusion_shape(s: &str) -> Result<FusionShape, String> {
+    FusionShape::parse(s).ok_or_else(|| format!("{s:?} is not one of shared, per-class"))
+}
+
 pub fn parse_search(s: &str) -> Result<SearchMode, String> {
     SearchMode::parse(s)
         .ok_or_else(|| format!("--search must be auto, regions or windows (got {s:?})"))
@@ -372,6 +393,10 @@ struct TaggedFrame {
     id: u64,
     gt: Vec<GtBox>,
     dets: Vec<(String, DetBox, bool)>,
+    /// Per detection of `dets`: its segment and family, for the learned fusion.
+    info: Vec<DetInfo>,
+    /// The shape family's evidence at each segment (with image and shape models selected).
+    evidence: Option<SegmentEvidence>,
 }
 
 /// A score calibration's key: the model's name, and whether it is for windows with depth.
@@ -485,24 +510,7 @@ fn finish(
     run.frames
         .iter()
         .map(|f| {
-            let mut names: Vec<&String> = f.dets.iter().map(|(m, _, _)| m).collect();
-            names.sort();
-            names.dedup();
-            let items: Vec<(usize, DetBox)> = f
-                .dets
-                .iter()
-                .map(|(m, d, has_depth)| {
-                    let mi = names.binary_search(&m).unwrap_or(0);
-                    let mut d = d.clone();
-                    if let Some(c) = cals
-                        .get(f.fold)
-                        .and_then(|c| calibration_for(c, m, *has_depth))
-                    {
-                        d.score = c.apply(d.score);
-                    }
-                    (mi, d)
-                })
-                .collect();
+            let items = calibrated_items(f, cals.get(f.fold));
             let dets = combine(
                 items,
                 |(mi, d)| (*mi, d.class.clone(), d.bbox, d.score),
@@ -520,6 +528,124 @@ fn finish(
             }
         })
         .collect()
+}
+
+/// A frame's detections as (model index among the frame's model names, box), each score
+/// mapped by the calibration of `cals` for its model and kind, if any.
+fn calibrated_items(
+    f: &TaggedFrame,
+    cals: Option<&BTreeMap<CalKey, ScoreCalibration>>,
+) -> Vec<(usize, DetBox)> {
+    let mut names: Vec<&String> = f.dets.iter().map(|(m, _, _)| m).collect();
+    names.sort();
+    names.dedup();
+    f.dets
+        .iter()
+        .map(|(m, d, has_depth)| {
+            let mi = names.binary_search(&m).unwrap_or(0);
+            let mut d = d.clone();
+            if let Some(c) = cals.and_then(|c| calibration_for(c, m, *has_depth)) {
+                d.score = c.apply(d.score);
+            }
+            (mi, d)
+        })
+        .collect()
+}
+
+/// Every frame split for the learned fusion of `classes`, scores cross-fitted
+/// (`cross_fitted[f]` for fold `f`; all folds' with `cals_all`).
+fn fusion_splits(
+    run: &Run,
+    cals: &[BTreeMap<CalKey, ScoreCalibration>],
+    classes: &[String],
+) -> Vec<fusion_eval::Split> {
+    run.frames
+        .iter()
+        .map(|f| {
+            fusion_eval::split(
+                calibrated_items(f, cals.get(f.fold)),
+                &f.info,
+                f.evidence.as_ref(),
+                classes,
+            )
+        })
+        .collect()
+}
+
+/// The final detections of every frame with the learned fusion of `classes`: for each fold,
+/// fitted on the frames of the other folds (never the test fold), applied to its own; the
+/// rest calibrated and fused by noisy-or as the default. Also the fits, per fold.
+fn finish_learned(
+    run: &Run,
+    cross_fitted: &[BTreeMap<CalKey, ScoreCalibration>],
+    classes: &[String],
+    shape: FusionShape,
+    l2: f64,
+    nfolds: usize,
+) -> Result<(Vec<FrameEval>, Vec<LearnedFusion>), String> {
+    let splits = fusion_splits(run, cross_fitted, classes);
+    let mut fits = Vec::new();
+    for fold in 0..nfolds {
+        let train: Vec<(&fusion_eval::Split, &[GtBox])> = run
+            .frames
+            .iter()
+            .zip(&splits)
+            .filter(|(f, _)| f.fold != fold)
+            .map(|(f, s)| (s, &f.gt[..]))
+            .collect();
+        fits.push(fusion_eval::fit_on(
+            &train,
+            classes,
+            shape,
+            l2,
+            DEFAULT_IOU,
+        )?);
+    }
+    let frames = run
+        .frames
+        .iter()
+        .zip(splits)
+        .map(|(f, s)| {
+            let fit = &fits[f.fold];
+            let mut items = s.rest;
+            for (mut d, terms) in s.groups {
+                d.score = fit.score(&d.class, &terms).unwrap_or(d.score);
+                items.push((usize::MAX, d));
+            }
+            let dets = combine(
+                items,
+                |(mi, d)| (*mi, d.class.clone(), d.bbox, d.score),
+                |(_, d), s| d.score = s,
+                Fusion::NoisyOr,
+                0.5,
+                usize::MAX,
+            )
+            .into_iter()
+            .map(|(_, d)| d)
+            .collect();
+            FrameEval {
+                gt: f.gt.clone(),
+                dets,
+            }
+        })
+        .collect();
+    Ok((frames, fits))
+}
+
+/// A fit's weights as JSON, by class and term.
+fn fusion_weights_json(f: &LearnedFusion) -> serde_json::Value {
+    json!(f
+        .classes
+        .iter()
+        .map(|(c, w)| {
+            let mut m = serde_json::Map::new();
+            m.insert("bias".into(), json!(w.bias));
+            for (t, x) in TERMS.iter().zip(w.weights) {
+                m.insert(t.to_string(), json!(x));
+            }
+            (c.clone(), serde_json::Value::Object(m))
+        })
+        .collect::<serde_json::Map<_, _>>())
 }
 
 /// The configurations a run of `eval` measures on the same models.
@@ -1222,9 +1348,15 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
             100.0 * (valid - kept) as f64 / valid.max(1) as f64
         );
     }
+    if a.fit_fusion.is_some()
+        && (a.image_models.is_empty() || a.folds.is_none() && a.group_by.is_none())
+    {
+        return Err("--fit-fusion needs --image-models and --folds or --group-by".into());
+    }
     let mut runs = runs_of(&a);
     let with_boost = a.boost || a.boost_only || a.ablate_priors;
     let mut modelled: Vec<String> = Vec::new();
+    let mut fusion_classes: Vec<String> = Vec::new();
     let cv = cv_splits(&ds, &a)?;
     if let Some(p) = &a.splits_out {
         let Some(cv) = &cv else {
@@ -1340,6 +1472,20 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
         for m in &reg.models {
             if !modelled.contains(&m.class) {
                 modelled.push(m.class.clone());
+            }
+        }
+        // The classes the learned fusion can score: an image model's with a shape model.
+        for m in &reg.models {
+            let has = |f: fn(&dyn depthprior::window::Scorer) -> bool| {
+                reg.models
+                    .iter()
+                    .any(|n| n.class == m.class && f(n.body.scorer()))
+            };
+            if has(|s| s.sees_image())
+                && has(|s| s.scores_segments())
+                && !fusion_classes.contains(&m.class)
+            {
+                fusion_classes.push(m.class.clone());
             }
         }
         for run in runs.iter_mut() {
@@ -1500,10 +1646,24 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                         dets: out.detections.iter().map(DetBox::from).collect(),
                     });
                 }
+                let info = out
+                    .detections
+                    .iter()
+                    .map(|d| {
+                        let s = reg.get(&d.model).map(|m| m.body.scorer());
+                        DetInfo {
+                            segment: d.segment,
+                            image: s.is_some_and(|s| s.sees_image()),
+                            shape: s.is_some_and(|s| s.scores_segments()),
+                        }
+                    })
+                    .collect();
                 run.frames.push(TaggedFrame {
                     fold,
                     id: tf.id,
                     gt: gt_of(&ds, tf.id),
+                    info,
+                    evidence: out.evidence.take(),
                     dets: out
                         .detections
                         .iter()
@@ -1643,6 +1803,69 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                     "classes": r.evaluated.iter().map(|c| (c.clone(), json!(r.classes[c].ap))).collect::<serde_json::Map<_, _>>(),
                     "reliability": bins.iter().map(|b| json!({"lo": b.lo, "hi": b.hi, "mean_score": b.mean_score, "precision": b.precision, "count": b.count})).collect::<Vec<_>>(),
                 }));
+            }
+            if !fusion_classes.is_empty() {
+                fusion_classes.sort();
+                for shape in [FusionShape::Shared, FusionShape::PerClass] {
+                    let (frames, fits) = finish_learned(
+                        run,
+                        &cross_fitted,
+                        &fusion_classes,
+                        shape,
+                        a.fusion_l2,
+                        nfolds,
+                    )?;
+                    let r = evaluate(&frames, a.iou, &modelled).map_err(|e| e.to_string())?;
+                    let per: Vec<String> = r
+                        .evaluated
+                        .iter()
+                        .map(|c| format!("{c} {:.3}", r.classes[c].ap))
+                        .collect();
+                    let name = format!(
+                        "calibrated, learned fusion ({}, l2 {})",
+                        shape.name(),
+                        a.fusion_l2
+                    );
+                    println!("  {name:<32} mAP {:.3}  ({})", r.mean_ap, per.join(", "));
+                    for (k, f) in fits.iter().enumerate() {
+                        println!("    fold {} weights: {}", k + 1, fusion_weights_json(f));
+                    }
+                    fusion_doc.push(json!({
+                        "variant": name, "mean_ap": r.mean_ap,
+                        "classes": r.evaluated.iter().map(|c| (c.clone(), json!(r.classes[c].ap))).collect::<serde_json::Map<_, _>>(),
+                        "fold_weights": fits.iter().map(fusion_weights_json).collect::<Vec<_>>(),
+                    }));
+                }
+                if let Some(p) = &a.fit_fusion {
+                    let all = fit_calibrations(run, None);
+                    let cals = vec![all; nfolds.max(1)];
+                    let splits = fusion_splits(run, &cals, &fusion_classes);
+                    let train: Vec<(&fusion_eval::Split, &[GtBox])> = splits
+                        .iter()
+                        .zip(&run.frames)
+                        .map(|(s, f)| (s, &f.gt[..]))
+                        .collect();
+                    let fit = fusion_eval::fit_on(
+                        &train,
+                        &fusion_classes,
+                        a.fusion_shape,
+                        a.fusion_l2,
+                        DEFAULT_IOU,
+                    )?;
+                    println!("  fitted on every fold: {}", fusion_weights_json(&fit));
+                    let doc = depthprior::model::fusion_file::fusion_json(
+                        &fit,
+                        json!({
+                            "dataset": a.dataset.display().to_string(),
+                            "folds": nfolds,
+                            "image_models": a.image_models.iter().map(|p| p.display().to_string()).collect::<Vec<_>>(),
+                            "what": "fitted on the cross-validated detections of every fold (image scores cross-fitted calibrated)",
+                        }),
+                    );
+                    std::fs::write(p, serde_json::to_string_pretty(&doc).expect("json"))
+                        .map_err(|e| format!("{}: {e}", p.display()))?;
+                    eprintln!("fusion → {}", p.display());
+                }
             }
             doc["scores_and_fusion"] = json!(fusion_doc);
             reliability_doc.push(run.label.clone());

@@ -6,6 +6,7 @@ mod calibrate;
 mod common;
 mod detect;
 mod eval;
+mod fusion_eval;
 mod grouping;
 mod onnx_model;
 #[cfg(feature = "ros2")]

@@ -9,6 +9,7 @@
 //! are re-exported here for the doors (`cli`, `server`) and the tests.
 
 pub mod fusion;
+pub mod learned;
 pub mod track;
 pub mod unknown;
 
@@ -29,11 +30,13 @@ use crate::window::Regions;
 pub use crate::model::calibration;
 pub use crate::window::{features, nms};
 
+pub use crate::model::fusion::SegmentEvidence;
 pub use crate::window::{
     Cancel, Candidate, DetectError, FrameFeatures, Scorer, SearchParams, SearchStats,
 };
 pub use calibration::ScoreCalibration;
 pub use fusion::Fusion;
+pub use learned::FusionTrace;
 
 /// Every model searches down to this calibrated score at least, whatever `min_score` is, and
 /// `min_score` then filters: so a higher `min_score` only removes detections, never moves or
@@ -109,6 +112,45 @@ pub struct DetectParams {
     /// still runs, and a segment claimed by a class left out is not answered as `object`. A
     /// name no model detects simply matches nothing here (the doors refuse it).
     pub classes: Option<Vec<String>>,
+    /// Run only the models of these families ([`FAMILIES`]: `image` for the `onnx` image
+    /// models, `shape`, `chamfer`, `boost`); `None` runs every selected model. The doors
+    /// check the names ([`check_families`]).
+    pub families: Option<Vec<String>>,
+}
+
+/// The family names a request may list in `families`, in order.
+pub const FAMILIES: [&str; 4] = ["image", "shape", "chamfer", "boost"];
+
+/// A model's family name: its kind, with `onnx` called `image`.
+pub fn family_of(m: &crate::model::LoadedModel) -> &'static str {
+    match m.body.kind() {
+        "onnx" => "image",
+        k => k,
+    }
+}
+
+/// `Ok` when every name of `families` is one of [`FAMILIES`] and some loaded model is of that
+/// family; else a message naming the first that is not (the doors put their field's name
+/// before it).
+pub fn check_families(registry: &Registry, families: &[String]) -> Result<(), String> {
+    for f in families {
+        if !FAMILIES.contains(&f.as_str()) {
+            return Err(format!(
+                "unknown family {f:?} (families: {})",
+                FAMILIES.join(", ")
+            ));
+        }
+        if !registry.models.iter().any(|m| family_of(m) == f) {
+            let mut loaded: Vec<&str> = registry.models.iter().map(family_of).collect();
+            loaded.sort_unstable();
+            loaded.dedup();
+            return Err(format!(
+                "no loaded model is of family {f:?} (loaded: {})",
+                loaded.join(", ")
+            ));
+        }
+    }
+    Ok(())
 }
 
 /// Which models score the segments of a region search.
@@ -250,6 +292,7 @@ impl Default for DetectParams {
             depth_gaps: GapFill::DEFAULT,
             unknown_objects: true,
             classes: None,
+            families: None,
         }
     }
 }
@@ -314,6 +357,9 @@ pub struct Detection {
     /// a segment, or when the fit failed (fewer than [`crate::scene::box3d::MIN_POINTS`]
     /// points with depth, or no footprint).
     pub box3d: Option<Box3d>,
+    /// The terms and weights of its score when the learned fusion made it ([`learned`]);
+    /// `None` otherwise.
+    pub fusion: Option<FusionTrace>,
 }
 
 /// Wall-clock time per stage, milliseconds.
@@ -356,6 +402,10 @@ pub struct DetectOutput {
     /// The support planes and object segments, when the scene was analysed (every mode but
     /// `windows`).
     pub scene: Option<Arc<SceneGeometry>>,
+    /// The shape family's evidence at each segment, when a region search ran with both an
+    /// image model and a segment-scoring model selected (what the learned fusion reads:
+    /// `eval` fits it on these).
+    pub evidence: Option<SegmentEvidence>,
 }
 
 /// Below this fraction of valid depth pixels a frame's depth is reported as unusable.
@@ -457,7 +507,10 @@ pub fn detect(
         floor_plane: params.floor_plane.map(Plane::facing_camera),
         ..params.clone()
     };
-    let selected = resolve_models(registry, models)?;
+    let mut selected = resolve_models(registry, models)?;
+    if let Some(f) = &params.families {
+        selected.retain(|&i| f.iter().any(|f| f == family_of(&registry.models[i])));
+    }
     check_deadline(params, start)?;
     let t0 = Instant::now();
     let feats = FrameFeatures::new(frame);
@@ -492,7 +545,33 @@ pub fn detect(
     let (per_model, stats) = candidates(registry, &selected, &feats, &search, params, start)?;
     let search_ms = ms_since(t1);
     let t2 = Instant::now();
-    let fused = fuse_stage(registry, nms_stage(per_model, params.nms_iou), params);
+    let evidence = match search.geometry.as_deref() {
+        Some(g)
+            if search.mode == SearchMode::Regions
+                && learned::has_image_and_shape(registry, &selected) =>
+        {
+            Some(learned::segment_evidence(
+                registry,
+                &selected,
+                &feats,
+                g,
+                &params.size_priors,
+            ))
+        }
+        _ => None,
+    };
+    let learned_classes = match (&evidence, params.fusion) {
+        (Some(_), Fusion::NoisyOr) => learned::learned_classes(registry, &selected),
+        _ => Vec::new(),
+    };
+    let traced = learned::apply(
+        registry,
+        nms_stage(per_model, params.nms_iou),
+        &learned_classes,
+        search.segments(),
+        evidence.as_ref().unwrap_or(&SegmentEvidence::default()),
+    );
+    let fused = fuse_stage(registry, traced, params);
     let kept = filter_stage(fused, params.min_score, usize::MAX);
     let mut answers = named(registry, kept);
     if params.unknown_objects {
@@ -518,6 +597,7 @@ pub fn detect(
         warnings: search.warnings,
         search: search.mode,
         scene: search.geometry,
+        evidence,
     })
 }
 
@@ -839,16 +919,20 @@ fn nms_stage(per_model: Vec<ModelCandidates>, iou: f32) -> Vec<ModelCandidate> {
 }
 
 /// The models of a class combined by `params.fusion` (see [`fusion`]), uncapped, score
-/// descending.
+/// descending. The learned fusion's detections ([`learned::apply`], with a trace) count as
+/// one model's: they are never combined with each other, only with the class's other models.
 fn fuse_stage(
     registry: &Registry,
-    per_model: Vec<ModelCandidate>,
+    per_model: Vec<learned::Traced>,
     params: &DetectParams,
-) -> Vec<ModelCandidate> {
+) -> Vec<learned::Traced> {
     fusion::combine(
         per_model,
-        |(i, c)| (*i, registry.models[*i].class.as_str(), c.bbox, c.score),
-        |(_, c), s| c.score = s,
+        |(i, c, t)| {
+            let m = if t.is_some() { usize::MAX } else { *i };
+            (m, registry.models[*i].class.as_str(), c.bbox, c.score)
+        },
+        |(_, c, _), s| c.score = s,
         params.fusion,
         params.nms_iou,
         usize::MAX,
@@ -857,11 +941,11 @@ fn fuse_stage(
 
 /// The answer's detections: those reaching `min_score`, at most `max_detections`, in order.
 fn filter_stage(
-    mut kept: Vec<ModelCandidate>,
+    mut kept: Vec<learned::Traced>,
     min_score: f32,
     max_detections: usize,
-) -> Vec<ModelCandidate> {
-    kept.retain(|(_, c)| c.score >= min_score);
+) -> Vec<learned::Traced> {
+    kept.retain(|(_, c, _)| c.score >= min_score);
     kept.truncate(max_detections);
     kept
 }
@@ -887,6 +971,7 @@ fn facts_stage(
                  class,
                  model,
                  cand: c,
+                 fusion,
              }| {
                 let seg = best_segment(segments, &c.bbox);
                 let position_m = seg.map(|s| s.centroid_m).or_else(|| {
@@ -915,6 +1000,7 @@ fn facts_stage(
                     height_above_support_m: seg.map(|s| s.height_above_support_m),
                     extent_m: seg.map(|s| s.extent_m),
                     box3d,
+                    fusion,
                 }
             },
         )
@@ -927,17 +1013,19 @@ struct Answer {
     class: String,
     model: String,
     cand: Candidate,
+    fusion: Option<FusionTrace>,
 }
 
 /// The candidates with their models' class and name.
-fn named(registry: &Registry, kept: Vec<ModelCandidate>) -> Vec<Answer> {
+fn named(registry: &Registry, kept: Vec<learned::Traced>) -> Vec<Answer> {
     kept.into_iter()
-        .map(|(i, cand)| {
+        .map(|(i, cand, fusion)| {
             let m = &registry.models[i];
             Answer {
                 class: m.class.clone(),
                 model: m.name.clone(),
                 cand,
+                fusion,
             }
         })
         .collect()
@@ -976,6 +1064,7 @@ fn with_unknown_objects(
         class: unknown::UNKNOWN_CLASS.to_string(),
         model: unknown::OBJECTNESS_MODEL.to_string(),
         cand,
+        fusion: None,
     }));
     answers.sort_by(|a, b| b.cand.score.total_cmp(&a.cand.score));
     answers
@@ -995,7 +1084,7 @@ fn classes_stage(
 }
 
 /// The segment whose box overlaps `b` most, if by at least [`SNAP_IOU`] (ties: the first).
-fn best_segment<'s>(segments: &'s [Segment], b: &BBox) -> Option<&'s Segment> {
+pub(crate) fn best_segment<'s>(segments: &'s [Segment], b: &BBox) -> Option<&'s Segment> {
     let mut best: Option<(&Segment, f32)> = None;
     for s in segments {
         let iou = s.bbox.iou(b);
@@ -1401,13 +1490,13 @@ mod tests {
         let b = BBox::new(0.0, 0.0, 10.0, 10.0);
         let items = || {
             vec![
-                (0, cand(b, 0.5, None)),
-                (1, cand(b, 0.5, None)),
-                (2, cand(b, 0.5, None)),
+                (0, cand(b, 0.5, None), None),
+                (1, cand(b, 0.5, None), None),
+                (2, cand(b, 0.5, None), None),
             ]
         };
         let noisy_or = fuse_stage(&reg, items(), &DetectParams::default());
-        let got: Vec<(usize, f32)> = noisy_or.iter().map(|(i, c)| (*i, c.score)).collect();
+        let got: Vec<(usize, f32)> = noisy_or.iter().map(|(i, c, _)| (*i, c.score)).collect();
         assert_eq!(got, vec![(0, 0.75), (2, 0.5)]);
         let separate = DetectParams {
             fusion: Fusion::Separate,
@@ -1419,11 +1508,12 @@ mod tests {
     #[test]
     fn filter_stage_applies_min_score_then_the_cap() {
         let b = BBox::new(0.0, 0.0, 10.0, 10.0);
-        let kept: Vec<ModelCandidate> = [0.9, 0.8, 0.2, 0.7]
+        let kept: Vec<learned::Traced> = [0.9, 0.8, 0.2, 0.7]
             .iter()
-            .map(|&s| (0, cand(b, s, None)))
+            .map(|&s| (0, cand(b, s, None), None))
             .collect();
-        let scores = |v: Vec<ModelCandidate>| v.iter().map(|(_, c)| c.score).collect::<Vec<_>>();
+        let scores =
+            |v: Vec<learned::Traced>| v.iter().map(|(_, c, _)| c.score).collect::<Vec<_>>();
         assert_eq!(
             scores(filter_stage(kept.clone(), 0.5, 10)),
             vec![0.9, 0.8, 0.7]
@@ -1472,7 +1562,7 @@ mod tests {
         let off = cand(BBox::new(40.0, 20.0, 50.0, 30.0), 0.8, Some(2.0));
         let blind = cand(BBox::new(40.0, 20.0, 50.0, 30.0), 0.7, None);
         let d = facts_stage(
-            named(&reg, vec![(0, on), (0, off), (0, blind)]),
+            named(&reg, vec![(0, on, None), (0, off, None), (0, blind, None)]),
             Some(&geometry),
             &frame,
         );
@@ -1494,7 +1584,7 @@ mod tests {
         // No depth under the segment: no box, and no panic.
         let blank = Frame::new(Gray::filled(64, 48, 90.0), None, cam).unwrap();
         let on = cand(segs[0].bbox, 0.9, Some(2.0));
-        let d = facts_stage(named(&reg, vec![(0, on)]), Some(&geometry), &blank);
+        let d = facts_stage(named(&reg, vec![(0, on, None)]), Some(&geometry), &blank);
         assert_eq!((d[0].segment, d[0].box3d), (Some(0), None));
     }
 
@@ -1697,6 +1787,7 @@ mod tests {
                 class: c.to_string(),
                 model: "m".into(),
                 cand: cand(b, 0.5, None),
+                fusion: None,
             })
             .collect();
         let classes = |v: &[Answer]| v.iter().map(|a| a.class.clone()).collect::<Vec<_>>();

@@ -184,6 +184,7 @@ mod tests {
             height_above_support_m: None,
             extent_m: None,
             box3d: None,
+            fusion: None,
         }
     }
 

@@ -14,6 +14,8 @@
 pub mod boost_file;
 pub mod calibration;
 pub mod chamfer_file;
+pub mod fusion;
+pub mod fusion_file;
 pub mod grouping_file;
 pub mod onnx_file;
 pub mod shape_file;
@@ -154,6 +156,10 @@ pub struct Registry {
     /// The learned grouping of the scene stage (`grouping.json` in a model directory), if
     /// one was loaded: the detector passes it to the segmentation.
     pub grouping: Option<crate::scene::grouping::GroupingModel>,
+    /// The learned fusion of an image model with the shape family (`fusion.json` in a model
+    /// directory, [`fusion`]), if one was loaded: the detector's default fusion then scores
+    /// the classes it covers by it when an image model of the class is selected.
+    pub fusion: Option<fusion::LearnedFusion>,
 }
 
 /// Hex SHA-256 of `bytes`.
@@ -274,6 +280,7 @@ impl Registry {
             models,
             loaded_at_unix_ms,
             grouping: None,
+            fusion: None,
         })
     }
 
@@ -283,11 +290,16 @@ impl Registry {
     pub fn load_paths(paths: &[PathBuf]) -> Result<Registry, ModelError> {
         let mut files = Vec::new();
         let mut grouping = None;
+        let mut fused = None;
         for p in paths {
             if p.is_dir() {
                 let g = p.join(grouping_file::GROUPING_FILE);
                 if g.is_file() {
                     grouping = Some(load_grouping(&g)?);
+                }
+                let f = p.join(fusion_file::FUSION_FILE);
+                if f.is_file() {
+                    fused = Some(load_fusion(&f)?);
                 }
                 let rd = std::fs::read_dir(p).map_err(|e| ModelError::Io {
                     file: p.display().to_string(),
@@ -314,6 +326,7 @@ impl Registry {
         }
         let mut r = Registry::from_models(models)?;
         r.grouping = grouping;
+        r.fusion = fused;
         Ok(r)
     }
 
@@ -333,6 +346,13 @@ pub fn load_grouping(path: &Path) -> Result<crate::scene::grouping::GroupingMode
     let file = path.display().to_string();
     let bytes = read_bounded(path)?;
     grouping_file::parse_grouping(&file, &bytes)
+}
+
+/// Read and parse a `fusion.json`, refusing files over [`MAX_MODEL_BYTES`].
+pub fn load_fusion(path: &Path) -> Result<fusion::LearnedFusion, ModelError> {
+    let file = path.display().to_string();
+    let bytes = read_bounded(path)?;
+    fusion_file::parse_fusion(&file, &bytes)
 }
 
 /// Read and parse one model file, refusing files over [`MAX_MODEL_BYTES`].

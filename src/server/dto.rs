@@ -201,6 +201,21 @@ pub struct ParamsDto {
     /// `invalid_parameter`. Every model still runs: a segment claimed by a class left out is
     /// not answered as `object`. As a form field: a comma-separated list.
     pub classes: Option<Vec<String>>,
+    /// Run only the models of these families: `image` (the `onnx` image models), `shape`,
+    /// `chamfer`, `boost`; absent or empty = every family. A name that is not one of those,
+    /// or a family no loaded model is of, is `invalid_parameter` naming `families`. As a
+    /// form field: a comma-separated list.
+    #[schema(example = json!(["image", "shape"]))]
+    pub families: Option<Vec<String>>,
+    /// In a region search, answer only detections tied to an object segment (box IoU ≥
+    /// 0.5): `false` keeps an image model's box that no segment backs, scored by the image
+    /// alone (and by the learned fusion's image-only terms), with its window's depth.
+    #[schema(default = default_require_segment)]
+    pub require_segment: Option<bool>,
+}
+
+fn default_require_segment() -> bool {
+    true
 }
 
 /// One class's size prior in a request: mean and sd, or a range, in metres (0 < v ≤ 10).
@@ -377,6 +392,42 @@ pub struct DetectionDto {
     /// asked for `masks` and the detection has a segment.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub mask: Option<RleDto>,
+    /// How the learned fusion of an image model with the shape family made its score
+    /// (`score = σ(bias + Σ weights[t] · terms[t])`): present only on such detections.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub fusion: Option<FusionDto>,
+}
+
+/// The terms and weights of a learned-fusion score, by term name (`image_logit`,
+/// `image_present`, `shape_logit`, `competitor_logit`, `size_log_prior`, `segment_present`).
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct FusionDto {
+    /// The terms' values at this detection.
+    #[schema(example = json!({"image_logit": 2.1, "image_present": 1.0, "shape_logit": 0.4, "competitor_logit": -1.3, "size_log_prior": -0.2, "segment_present": 1.0}))]
+    pub terms: std::collections::BTreeMap<String, f32>,
+    /// The class's fitted weight of each term.
+    pub weights: std::collections::BTreeMap<String, f32>,
+    /// The class's fitted bias.
+    pub bias: f32,
+}
+
+impl FusionDto {
+    /// The trace's terms and weights by name.
+    pub fn of(t: &crate::detect::FusionTrace) -> FusionDto {
+        use crate::model::fusion::TERMS;
+        let named = |v: &[f32]| {
+            TERMS
+                .iter()
+                .map(|n| n.to_string())
+                .zip(v.iter().copied())
+                .collect()
+        };
+        FusionDto {
+            terms: named(&t.terms),
+            weights: named(&t.weights.weights),
+            bias: t.weights.bias,
+        }
+    }
 }
 
 impl From<&Detection> for DetectionDto {
@@ -398,6 +449,7 @@ impl From<&Detection> for DetectionDto {
             box3d: d.box3d.as_ref().and_then(Box3dDto::of),
             segment: d.segment,
             mask: None,
+            fusion: d.fusion.as_ref().map(FusionDto::of),
         }
     }
 }

@@ -113,7 +113,13 @@ const NUMBER_KEYS: &[&str] = &[
     "camera_pitch_deg",
 ];
 const INT_KEYS: &[&str] = &["max_detections", "timeout_ms"];
-const BOOL_KEYS: &[&str] = &["use_prior", "masks", "snap", "unknown_objects"];
+const BOOL_KEYS: &[&str] = &[
+    "use_prior",
+    "masks",
+    "snap",
+    "unknown_objects",
+    "require_segment",
+];
 const SEARCH_VALUES: &str = "auto, regions, windows";
 const REGION_MODELS_VALUES: &str = "segment-first, all";
 
@@ -170,7 +176,7 @@ fn form_value(key: &str, text: &str) -> Result<Option<serde_json::Value>, ApiErr
                 format!("must be a JSON object by class, e.g. {{\"mug\": {{\"mean_m\": 0.1, \"sd_m\": 0.02}}}} ({e})"),
             )
         }),
-        "models" | "classes" => Ok(Some(Value::Array(
+        "models" | "classes" | "families" => Ok(Some(Value::Array(
             t.split(',')
                 .map(str::trim)
                 .filter(|s| !s.is_empty())
@@ -249,7 +255,13 @@ pub async fn parse_multipart(
             || BOOL_KEYS.contains(&name.as_str())
             || matches!(
                 name.as_str(),
-                "models" | "classes" | "floor_plane" | "search" | "region_models" | "size_prior"
+                "models"
+                    | "classes"
+                    | "families"
+                    | "floor_plane"
+                    | "search"
+                    | "region_models"
+                    | "size_prior"
             )
             || (kind == RouteKind::DeepStack
                 && matches!(name.as_str(), "min_confidence" | "api_key"));
@@ -643,6 +655,14 @@ impl Resolved {
                 Some(c.clone())
             }
         };
+        let families = match &p.families {
+            None => None,
+            Some(f) if f.is_empty() => None,
+            Some(f) => {
+                crate::detect::check_families(registry, f).map_err(|e| bad_param("families", e))?;
+                Some(f.clone())
+            }
+        };
         let mut models = Vec::new();
         if let Some(names) = &p.models {
             if !(names.is_empty() || (names.len() == 1 && names[0] == "all")) {
@@ -677,6 +697,8 @@ impl Resolved {
                 size_priors,
                 unknown_objects: p.unknown_objects.unwrap_or(defaults.unknown_objects),
                 classes,
+                families,
+                require_segment: p.require_segment.unwrap_or(defaults.require_segment),
                 ..defaults
             },
             models,

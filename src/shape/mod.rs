@@ -170,6 +170,22 @@ impl Scorer for ShapeModel {
         true
     }
 
+    /// The prior ([`ShapeModel::prior`]) of each segment's descriptor.
+    fn segment_priors(
+        &self,
+        feats: &FrameFeatures,
+        scene: &crate::scene::SceneGeometry,
+        size_prior: Option<crate::prior::SizePrior>,
+    ) -> Option<Vec<Option<f32>>> {
+        let descriptors = feats.shape_descriptors(scene);
+        Some(
+            descriptors
+                .iter()
+                .map(|d| d.as_ref().map(|x| self.prior(x, size_prior)))
+                .collect(),
+        )
+    }
+
     /// `σ(2 H_c(x))` of each segment's descriptor, the size prior left out (an object of no
     /// shipped class has no size of ours); 0 where the shared first stage rejects it.
     fn segment_probabilities(

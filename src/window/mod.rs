@@ -520,6 +520,19 @@ pub trait Scorer: Sync {
         None
     }
 
+    /// For a model that scores segments: its size prior at each of `scene`'s segments, in
+    /// `[0, 1]` (`size_prior`, the caller's, replacing the model's own), `None` for a segment
+    /// it cannot describe; the learned fusion of an image model with the shape family reads
+    /// it (`model::fusion`). Default: `None`.
+    fn segment_priors(
+        &self,
+        _feats: &FrameFeatures,
+        _scene: &crate::scene::SceneGeometry,
+        _size_prior: Option<crate::prior::SizePrior>,
+    ) -> Option<Vec<Option<f32>>> {
+        None
+    }
+
     /// Whether the model is an image detector that sees the whole image whatever the search
     /// mode (the `onnx` family): the segment-first rule keeps it beside a class's segment
     /// models, and the facade ties its boxes to segments afterwards. Default: no.

@@ -311,6 +311,7 @@ fn detections_at_45_degrees() -> (TabletopFrame, Vec<depthprior::detect::Detecti
             height_above_support_m: Some(o.top_height_m),
             extent_m: Some(o.extent_m),
             box3d: Some(b),
+            fusion: None,
         });
     }
     assert!(!dets.is_empty(), "no lone object in {}", f.name);

@@ -428,3 +428,67 @@ async fn the_server_answers_a_one_pixel_image_with_invalid_image() {
     );
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// Issue 29 item 5: `families` per request. `image` runs the image model alone (every
+/// answer is the tiny detector's, even with the shipped classical models loaded beside it),
+/// `shape,chamfer,boost` runs none of it, and an unknown family is a 400 naming `families`
+/// and the allowed values.
+#[tokio::test]
+async fn families_per_request_pick_the_image_model_or_the_classical_ones() {
+    use crate::server::{call, mp_request, multipart, test_config};
+    let dir = temp_dir("families");
+    let f = write_tiny_model(&dir, &[("bright", "mug")]);
+    let reg = Registry::load_paths(&[f, root().join("models")]).unwrap();
+    assert!(reg.models.iter().any(|m| m.body.kind() != "onnx"));
+    let s = depthprior::server::StateBuilder::new(test_config())
+        .registry(reg)
+        .build()
+        .unwrap();
+    let img = frame(64, 64, [16, 16, 32, 32], [255, 255, 255]);
+    let mut png = Vec::new();
+    img.color
+        .as_ref()
+        .unwrap()
+        .write_to(
+            &mut std::io::Cursor::new(&mut png),
+            image::ImageFormat::Png,
+        )
+        .unwrap();
+    let ask = |families: &'static str| {
+        let png = png.clone();
+        let s = &s;
+        async move {
+            let body = multipart(&[
+                ("image", Some("a.png"), &png),
+                ("families", None, families.as_bytes()),
+            ]);
+            let r = call(s, mp_request("/v1/detect", body)).await;
+            let text = String::from_utf8_lossy(&r.body).to_string();
+            (r.status, text)
+        }
+    };
+    let (status, text) = ask("image").await;
+    assert_eq!(status, axum::http::StatusCode::OK, "{text}");
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let dets = v["detections"].as_array().unwrap();
+    assert!(!dets.is_empty(), "{text}");
+    assert!(dets.iter().all(|d| d["model"] == "tiny-mug"), "{text}");
+    let (status, text) = ask("shape,chamfer,boost").await;
+    assert_eq!(status, axum::http::StatusCode::OK, "{text}");
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    assert!(
+        v["detections"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .all(|d| d["model"] != "tiny-mug"),
+        "{text}"
+    );
+    let (status, text) = ask("image,lidar").await;
+    assert_eq!(status, axum::http::StatusCode::BAD_REQUEST, "{text}");
+    assert!(
+        text.contains("families") && text.contains("lidar") && text.contains("image, shape, chamfer, boost"),
+        "{text}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -116,6 +116,7 @@ pub(crate) fn empty_output() -> DetectOutput {
         warnings: Vec::new(),
         search: SearchMode::Windows,
         scene: None,
+        evidence: None,
     }
 }
 
@@ -139,6 +140,7 @@ pub(crate) fn fixed_detector() -> DetectFn {
             height_above_support_m: None,
             extent_m: None,
             box3d: None,
+            fusion: None,
         };
         Ok(DetectOutput {
             detections: vec![mk(0.3, 1.0), mk(0.9, 5.0), mk(0.6, 9.0)],
@@ -544,6 +546,7 @@ pub(crate) fn recording_detector(calls: Arc<std::sync::Mutex<Vec<Call>>>) -> Det
                 height_above_support_m: None,
                 extent_m: None,
                 box3d: None,
+                fusion: None,
             })
             .collect();
         Ok(DetectOutput {
@@ -2103,6 +2106,7 @@ fn real_detector_plus_segments() -> DetectFn {
                 height_above_support_m: Some(s.height_above_support_m),
                 extent_m: Some(s.extent_m),
                 box3d,
+                fusion: None,
             });
         }
         Ok(out)
