@@ -165,3 +165,152 @@ pub fn apply(
     }
     out
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::BBox;
+    use crate::model::fusion::{FusionShape, LearnedFusion};
+    use crate::model::{LoadedModel, ModelBody};
+    use crate::onnx::{decode::Layout, tiny, NetSettings, Network, OnnxModel};
+    use crate::shape::{joint::ClassStumps, ShapeModel};
+    use std::sync::Arc;
+
+    fn loaded(name: &str, class: &str, body: ModelBody) -> LoadedModel {
+        LoadedModel {
+            name: name.into(),
+            class: class.into(),
+            version: "1".into(),
+            sha256: String::new(),
+            source: "test".into(),
+            size_prior: None,
+            score_calibration: None,
+            score_calibration_no_depth: None,
+            body,
+        }
+    }
+
+    fn shape(class: &str) -> ModelBody {
+        ModelBody::Shape(ShapeModel {
+            class: class.into(),
+            stumps: ClassStumps {
+                bias: 0.0,
+                stumps: Vec::new(),
+            },
+            size: None,
+            sized: false,
+            size_floor: 0.0,
+            stage: None,
+        })
+    }
+
+    fn cand(b: BBox, score: f32) -> Candidate {
+        Candidate {
+            template: "t".into(),
+            bbox: b,
+            score,
+            appearance: score,
+            distance: 0.0,
+            prior: 1.0,
+            depth_m: None,
+            size_m: None,
+            depth_valid_fraction: 0.0,
+        }
+    }
+
+    /// An image model and a shape model of `mug`, a shape model of `can`; a fusion of `mug`.
+    fn registry() -> Registry {
+        let net = Network::from_bytes(
+            &tiny::model_bytes(),
+            Layout::Yolov8,
+            tiny::INPUT,
+            NetSettings {
+                min_score: 0.05,
+                nms_iou: 0.65,
+                wanted: vec![0],
+            },
+        )
+        .unwrap();
+        let img = ModelBody::Onnx(OnnxModel {
+            net: Arc::new(net),
+            image_class: 0,
+            image_class_name: "bright".into(),
+        });
+        let mut reg = Registry::from_models(vec![
+            loaded("a-img", "mug", img),
+            loaded("b-mug", "mug", shape("mug")),
+            loaded("c-can", "can", shape("can")),
+        ])
+        .unwrap();
+        let mut classes = BTreeMap::new();
+        classes.insert(
+            "mug".to_string(),
+            ClassFusion {
+                bias: -1.0,
+                weights: [1.0, 0.5, 0.5, -1.0, 0.0, 0.25],
+            },
+        );
+        reg.fusion = Some(LearnedFusion {
+            classes,
+            shape: FusionShape::Shared,
+            l2: 1.0,
+        });
+        reg
+    }
+
+    #[test]
+    fn a_class_s_image_and_shape_candidates_become_one_scored_detection_per_segment() {
+        let reg = registry();
+        let all = [0, 1, 2];
+        assert!(has_image_and_shape(&reg, &all));
+        assert_eq!(learned_classes(&reg, &all), vec!["mug".to_string()]);
+        // Without the image model (families=shape, say) the fusion does not apply.
+        assert!(learned_classes(&reg, &[1, 2]).is_empty());
+        let b0 = BBox::new(0.0, 0.0, 10.0, 10.0);
+        let b1 = BBox::new(40.0, 0.0, 50.0, 10.0);
+        let segs = [
+            crate::detect::tests::segment(0, b0),
+            crate::detect::tests::segment(1, b1),
+        ];
+        let ev = SegmentEvidence {
+            classes: vec!["can".into(), "mug".into()],
+            per_segment: vec![
+                vec![Some((0.9, 1.0)), Some((0.3, 0.5))],
+                vec![Some((0.1, 1.0)), Some((0.6, 1.0))],
+            ],
+        };
+        let per_model = vec![
+            (0, cand(b0, 0.8)), // image mug at segment 0
+            (1, cand(b0, 0.3)), // shape mug at segment 0
+            (1, cand(b1, 0.6)), // shape mug at segment 1
+            (2, cand(b0, 0.9)), // shape can at segment 0: not fused
+        ];
+        let out = apply(&reg, per_model.clone(), &["mug".into()], &segs, &ev);
+        assert_eq!(out.len(), 3, "{out:?}");
+        let w = reg.fusion.as_ref().unwrap().classes["mug"];
+        let (i, c, t) = &out[0];
+        let t = t.unwrap();
+        assert_eq!(*i, 0, "the image box stands for its group");
+        let want = terms(Some(0.8), Some(&ev.per_segment[0]), &ev.classes, "mug");
+        assert_eq!(t.terms, want);
+        assert!((c.score - w.score(&want)).abs() < 1e-6);
+        // The slow oracle: the logistic written out.
+        let z = -1.0 + want[0] + 0.5 * want[1] + 0.5 * want[2] - want[3] + 0.25 * want[5];
+        assert!((c.score - 1.0 / (1.0 + (-z).exp())).abs() < 1e-5);
+        let (i, c, t) = &out[1];
+        assert_eq!(*i, 1);
+        assert_eq!(t.unwrap().terms[1], 0.0, "no image box at segment 1");
+        let want = terms(None, Some(&ev.per_segment[1]), &ev.classes, "mug");
+        assert!((c.score - w.score(&want)).abs() < 1e-6);
+        assert_eq!(out[2], (2, cand(b0, 0.9), None));
+        // No class to fuse: every candidate as it was.
+        let same = apply(&reg, per_model.clone(), &[], &segs, &ev);
+        assert_eq!(
+            same,
+            per_model
+                .into_iter()
+                .map(|(i, c)| (i, c, None))
+                .collect::<Vec<_>>()
+        );
+    }
+}
