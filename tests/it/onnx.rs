@@ -431,7 +431,7 @@ async fn the_server_answers_a_one_pixel_image_with_invalid_image() {
 
 /// Issue 29 item 5: `families` per request. `image` runs the image model alone (every
 /// answer is the tiny detector's, even with the shipped classical models loaded beside it),
-/// `shape,chamfer,boost` runs none of it, and an unknown family is a 400 naming `families`
+/// `shape,chamfer` runs none of it, and an unknown family is a 400 naming `families`
 /// and the allowed values.
 #[tokio::test]
 async fn families_per_request_pick_the_image_model_or_the_classical_ones() {
@@ -473,7 +473,7 @@ async fn families_per_request_pick_the_image_model_or_the_classical_ones() {
     let dets = v["detections"].as_array().unwrap();
     assert!(!dets.is_empty(), "{text}");
     assert!(dets.iter().all(|d| d["model"] == "tiny-mug"), "{text}");
-    let (status, text) = ask("shape,chamfer,boost").await;
+    let (status, text) = ask("shape,chamfer").await;
     assert_eq!(status, axum::http::StatusCode::OK, "{text}");
     let v: serde_json::Value = serde_json::from_str(&text).unwrap();
     assert!(
@@ -484,6 +484,10 @@ async fn families_per_request_pick_the_image_model_or_the_classical_ones() {
             .all(|d| d["model"] != "tiny-mug"),
         "{text}"
     );
+    // A family no loaded model is of (no boosted model ships) is refused too.
+    let (status, text) = ask("boost").await;
+    assert_eq!(status, axum::http::StatusCode::BAD_REQUEST, "{text}");
+    assert!(text.contains("families") && text.contains("boost"), "{text}");
     let (status, text) = ask("image,lidar").await;
     assert_eq!(status, axum::http::StatusCode::BAD_REQUEST, "{text}");
     assert!(
