@@ -282,9 +282,10 @@ pub struct EvalArgs {
     /// The learned fusion's L2 penalty on its weights.
     #[arg(long, default_value_t = 1.0)]
     pub fusion_l2: f64,
-    /// The learned fusion written by --fit-fusion: `shared` (one weight vector, a bias per
-    /// class) or `per-class`.
-    #[arg(long, default_value = "shared", value_parser = parse_fusion_shape)]
+    /// The learned fusion written by --fit-fusion: `per-class` (a weight vector and a bias
+    /// per class; measured better on mosd-learn, `docs/accuracy.md`) or `shared` (one weight
+    /// vector, a bias per class).
+    #[arg(long, default_value = "per-class", value_parser = parse_fusion_shape)]
     pub fusion_shape: FusionShape,
     /// With --folds or --group-by: draw the reliability diagram (x: mean score of a bin, y: observed
     /// precision) of raw and cross-fitted calibrated scores to this PNG.

@@ -449,10 +449,7 @@ async fn families_per_request_pick_the_image_model_or_the_classical_ones() {
     img.color
         .as_ref()
         .unwrap()
-        .write_to(
-            &mut std::io::Cursor::new(&mut png),
-            image::ImageFormat::Png,
-        )
+        .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
         .unwrap();
     let ask = |families: &'static str| {
         let png = png.clone();
@@ -487,11 +484,16 @@ async fn families_per_request_pick_the_image_model_or_the_classical_ones() {
     // A family no loaded model is of (no boosted model ships) is refused too.
     let (status, text) = ask("boost").await;
     assert_eq!(status, axum::http::StatusCode::BAD_REQUEST, "{text}");
-    assert!(text.contains("families") && text.contains("boost"), "{text}");
+    assert!(
+        text.contains("families") && text.contains("boost"),
+        "{text}"
+    );
     let (status, text) = ask("image,lidar").await;
     assert_eq!(status, axum::http::StatusCode::BAD_REQUEST, "{text}");
     assert!(
-        text.contains("families") && text.contains("lidar") && text.contains("image, shape, chamfer, boost"),
+        text.contains("families")
+            && text.contains("lidar")
+            && text.contains("image, shape, chamfer, boost"),
         "{text}"
     );
     std::fs::remove_dir_all(&dir).unwrap();
