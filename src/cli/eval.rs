@@ -279,8 +279,9 @@ pub struct EvalArgs {
     /// rows are fitted per fold on the other folds only, whether or not this is given.
     #[arg(long)]
     pub fit_fusion: Option<PathBuf>,
-    /// The learned fusion's L2 penalty on its weights.
-    #[arg(long, default_value_t = 1.0)]
+    /// The learned fusion's L2 penalty on its weights (0.1 measured better than 1 on
+    /// mosd-learn, `docs/accuracy.md`).
+    #[arg(long, default_value_t = 0.1)]
     pub fusion_l2: f64,
     /// The learned fusion written by --fit-fusion: `per-class` (a weight vector and a bias
     /// per class; measured better on mosd-learn, `docs/accuracy.md`) or `shared` (one weight
