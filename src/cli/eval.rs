@@ -511,25 +511,26 @@ fn finish(
     };
     run.frames
         .iter()
-        .map(|f| {
-            let items = calibrated_items(f, cals.get(f.fold));
-            let dets = combine(
-                items,
-                |(mi, d)| (*mi, d.class.clone(), d.bbox, d.score),
-                |(_, d), s| d.score = s,
-                fusion,
-                nms_iou,
-                usize::MAX,
-            )
-            .into_iter()
-            .map(|(_, d)| d)
-            .collect();
-            FrameEval {
-                gt: f.gt.clone(),
-                dets,
-            }
+        .map(|f| FrameEval {
+            gt: f.gt.clone(),
+            dets: fuse_items(calibrated_items(f, cals.get(f.fold)), fusion, nms_iou),
         })
         .collect()
+}
+
+/// Items (model index, box) combined by `fusion`, uncapped.
+fn fuse_items(items: Vec<(usize, DetBox)>, fusion: Fusion, nms_iou: f32) -> Vec<DetBox> {
+    combine(
+        items,
+        |(mi, d)| (*mi, d.class.clone(), d.bbox, d.score),
+        |(_, d), s| d.score = s,
+        fusion,
+        nms_iou,
+        usize::MAX,
+    )
+    .into_iter()
+    .map(|(_, d)| d)
+    .collect()
 }
 
 /// A frame's detections as (model index among the frame's model names, box), each score
@@ -614,20 +615,9 @@ fn finish_learned(
                 d.score = fit.score(&d.class, &terms).unwrap_or(d.score);
                 items.push((usize::MAX, d));
             }
-            let dets = combine(
-                items,
-                |(mi, d)| (*mi, d.class.clone(), d.bbox, d.score),
-                |(_, d), s| d.score = s,
-                Fusion::NoisyOr,
-                0.5,
-                usize::MAX,
-            )
-            .into_iter()
-            .map(|(_, d)| d)
-            .collect();
             FrameEval {
                 gt: f.gt.clone(),
-                dets,
+                dets: fuse_items(items, Fusion::NoisyOr, 0.5),
             }
         })
         .collect();
