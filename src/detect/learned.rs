@@ -170,7 +170,7 @@ pub fn apply(
 mod tests {
     use super::*;
     use crate::geometry::BBox;
-    use crate::model::fusion::{FusionShape, LearnedFusion};
+    use crate::model::fusion::{terms, FusionShape, LearnedFusion};
     use crate::model::{LoadedModel, ModelBody};
     use crate::onnx::{decode::Layout, tiny, NetSettings, Network, OnnxModel};
     use crate::shape::{joint::ClassStumps, ShapeModel};
@@ -295,7 +295,7 @@ mod tests {
         assert_eq!(t.terms, want);
         assert!((c.score - w.score(&want)).abs() < 1e-6);
         // The slow oracle: the logistic written out.
-        let z = -1.0 + want[0] + 0.5 * want[1] + 0.5 * want[2] - want[3] + 0.25 * want[5];
+        let z: f32 = -1.0 + want[0] + 0.5 * want[1] + 0.5 * want[2] - want[3] + 0.25 * want[5];
         assert!((c.score - 1.0 / (1.0 + (-z).exp())).abs() < 1e-5);
         let (i, c, t) = &out[1];
         assert_eq!(*i, 1);
