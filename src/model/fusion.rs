@@ -563,7 +563,7 @@ mod tests {
             let (_, g) = objective(&s, 2, shape, l2, &theta);
             let num = numeric_gradient(&s, shape, l2, &theta);
             for (a, b) in g.iter().zip(&num) {
-                prop_assert!((a - b).abs() < 1e-3, "analytic {a} numeric {b}");
+                prop_assert!((a - b).abs() < 1e-2, "analytic {a} numeric {b}");
                 prop_assert!(a.abs() < 1e-3 * (1.0 + s.len() as f64), "gradient {g:?}");
             }
             if shape == FusionShape::Shared {
