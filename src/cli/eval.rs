@@ -1962,7 +1962,7 @@ fn print_confusion(conf: &BTreeMap<(String, Option<String>), usize>, label: &str
             .filter(|((c, _), _)| c == t)
             .map(|((_, a), &n)| (a, n))
             .collect();
-        row.sort_by(|x, y| y.1.cmp(&x.1));
+        row.sort_by_key(|r| std::cmp::Reverse(r.1));
         let n: usize = row.iter().map(|r| r.1).sum();
         let cells: Vec<String> = row
             .iter()

@@ -600,6 +600,21 @@ fn shipped_models_load_with_their_score_calibrations() {
             "{}",
             m.name
         );
+        // The shape family's maps read the classifier's probability, the size prior after
+        // them (issue 27, item 5); the window families' read the raw score.
+        use depthprior::detect::calibration::CalibrationInput;
+        let want = if matches!(m.body, ModelBody::Shape(_)) {
+            CalibrationInput::Appearance
+        } else {
+            CalibrationInput::Score
+        };
+        assert_eq!(c.input, want, "{}", m.name);
+        assert_eq!(
+            rec["input"].as_str().unwrap_or("score"),
+            want.name(),
+            "{}",
+            m.name
+        );
     }
     chamfer.sort();
     shapes.sort();
