@@ -478,7 +478,21 @@ fn a_calibration_of_the_appearance_applies_the_prior_after_it() {
     let cal = ScoreCalibration::new(-0.7, 1.8)
         .unwrap()
         .with_input(CalibrationInput::Appearance);
-    let (reg, frame, p) = calibrated_setup(cal);
+    let (reg, frame, mut p) = calibrated_setup(cal);
+    // The synthetic objects are their models' size: a caller's prior 15 % off and twice as
+    // narrow makes the priors differ from 1, so that the order of map and prior matters.
+    for m in &reg.models {
+        if let Some(sp) = m.size_prior {
+            p.size_priors.insert(
+                m.class.clone(),
+                depthprior::prior::SizePrior {
+                    mu_m: sp.mu_m * 1.15,
+                    sigma_m: sp.sigma_m * 0.5,
+                    ..sp
+                },
+            );
+        }
+    }
     let got = detect(&reg, &[], &frame, &p).expect("calibrated");
     assert!(
         !got.detections.is_empty(),
