@@ -328,7 +328,9 @@ pub struct Detection {
     /// Box in pixels, xyxy.
     pub bbox: BBox,
     /// Final score in `[0, 1]`: appearance × prior, mapped by the model's score calibration
-    /// when it has one (then: the precision observed at this score in cross-validation).
+    /// when it has one (then: the precision observed at this score in cross-validation); a
+    /// calibration of the appearance (`input: appearance`, the shipped shape models) maps the
+    /// appearance and multiplies the prior after it.
     pub score: f32,
     /// The classifier's probability p(o | I).
     pub appearance: f32,

@@ -136,7 +136,8 @@ pub struct LoadedModel {
     pub source: String,
     /// The size prior, if the model has one.
     pub size_prior: Option<SizePrior>,
-    /// Map from raw to calibrated scores (file field `score_calibration: {a, b}`), if any.
+    /// Map from raw to calibrated scores (file field `score_calibration: {a, b[, input]}`), if
+    /// any.
     pub score_calibration: Option<ScoreCalibration>,
     /// The map for windows without usable depth, whose depth priors are neutral (file field
     /// `score_calibration_no_depth: {a, b}`), fitted on the same cross-validation with the
