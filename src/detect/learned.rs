@@ -171,24 +171,12 @@ mod tests {
     use super::*;
     use crate::geometry::BBox;
     use crate::model::fusion::{terms, FusionShape, LearnedFusion};
-    use crate::model::{LoadedModel, ModelBody};
+    use crate::model::ModelBody;
     use crate::onnx::{decode::Layout, tiny, NetSettings, Network, OnnxModel};
     use crate::shape::{joint::ClassStumps, ShapeModel};
     use std::sync::Arc;
 
-    fn loaded(name: &str, class: &str, body: ModelBody) -> LoadedModel {
-        LoadedModel {
-            name: name.into(),
-            class: class.into(),
-            version: "1".into(),
-            sha256: String::new(),
-            source: "test".into(),
-            size_prior: None,
-            score_calibration: None,
-            score_calibration_no_depth: None,
-            body,
-        }
-    }
+    use crate::detect::tests::loaded;
 
     fn shape(class: &str) -> ModelBody {
         ModelBody::Shape(ShapeModel {

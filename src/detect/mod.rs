@@ -1183,8 +1183,9 @@ mod tests {
         m
     }
 
-    /// A loaded model named `name` of `class` around `body`, without calibration.
-    fn loaded(name: &str, class: &str, body: ModelBody) -> LoadedModel {
+    /// A loaded model named `name` of `class` around `body`, without calibration (also for
+    /// the tests of [`super::learned`]).
+    pub(super) fn loaded(name: &str, class: &str, body: ModelBody) -> LoadedModel {
         LoadedModel {
             name: name.into(),
             class: class.into(),
