@@ -738,7 +738,10 @@ mod tests {
             prop_assert!(angle_between(z, axes[2]) < 0.1);
             let major = add(scale(axes[0], yaw.cos() as f32), scale(axes[1], yaw.sin() as f32));
             let yaw_err = angle_between(x, major).min(angle_between(x, scale(major, -1.0)));
-            prop_assert!(yaw_err < 2.0, "yaw off by {yaw_err}°: {got:?}");
+            // Issue 28's contract: yaw within 5° (mod 180°). 2° flaked on a small box
+            // (8.4 × 3.7 cm) seen at 20° pitch: 2.15° (the case is kept in
+            // proptest-regressions).
+            prop_assert!(yaw_err < 5.0, "yaw off by {yaw_err}°: {got:?}");
             for (g, t) in got.size_m.iter().zip([l, w, h]) {
                 prop_assert!((*g as f64 - t).abs() < 0.05 * t + 0.003, "{got:?} vs {l} {w} {h}");
             }
