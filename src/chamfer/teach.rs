@@ -10,7 +10,7 @@
 use super::build::{build_models, BuildOptions, BuildOutput, TrainFrame, TrainObject, TrainingSet};
 use crate::geometry::BBox;
 use crate::raster::Frame;
-use crate::scene::{SceneGeometry, SceneParams, Segment};
+use crate::scene::{SceneGeometry, SceneParams, Segment, SegmentKind};
 
 /// One frame to teach from.
 #[derive(Clone, Debug)]
@@ -137,16 +137,24 @@ fn object_segments<'s>(
                 })
         }
         None => {
-            // Not the object: a sheet (a wall's or the table edge's strip: much wider than
-            // it is deep, under `min_depth_m` deep), or a segment cut by the image border
-            // (the object to teach is in full view).
+            // Whole objects only: the connected components, cut at depth jumps alone. The
+            // pieces of one object (a box's faces, the parts between creases, their merges,
+            // halves and groups) are that object, never other objects beside it; until
+            // session 19 they were counted as such, and a lone box was "ambiguous" in 8 of
+            // 12 synthetic frames, or taught as one face. Not the object: a sheet (a wall's
+            // or the table edge's strip: much wider than it is deep, under `min_depth_m`
+            // deep), or a component cut by the image border (the object to teach is in full
+            // view), which takes its pieces with it.
+            // Within two analysis blocks of the border is cut: the outermost rows and columns
+            // have no normals, so a mask stops short of the border by a block or so.
             let (w, h) = (image_size.0 as f32, image_size.1 as f32);
+            let m = 2.0 * crate::scene::grid_step(&tf.frame.camera) as f32 + 0.5;
             let object_like = |s: &&Segment| {
                 let [width, length, _] = s.extent_m;
                 let sheet = length < o.min_depth_m && width > 10.0 * length;
                 let b = s.bbox;
-                let cut = b.x0 <= 0.5 || b.y0 <= 0.5 || b.x1 >= w - 0.5 || b.y1 >= h - 0.5;
-                !sheet && !cut
+                let cut = b.x0 <= m || b.y0 <= m || b.x1 >= w - m || b.y1 >= h - m;
+                s.kind == SegmentKind::Component && !sheet && !cut
             };
             let mut by_size: Vec<&Segment> = segments.iter().filter(object_like).collect();
             by_size.sort_by_key(|s| std::cmp::Reverse(s.pixels));

@@ -3,7 +3,7 @@
 //! object is detected in a frame it was not taught on.
 
 use axum::http::StatusCode;
-use depthprior::chamfer::teach::{find_object, TeachFrame, TeachOptions};
+use depthprior::chamfer::teach::{find_object, TeachError, TeachFrame, TeachOptions};
 use depthprior::geometry::BBox;
 use depthprior::server::{ServerConfig, StateBuilder};
 use depthprior::synth::tabletop::{generate_tabletop, Layout, TabletopConfig, TabletopFrame};
@@ -263,6 +263,63 @@ fn without_a_box_the_lone_object_on_the_table_is_found() {
         );
         assert!((view.height_above_support_m - f.objects[0].top_height_m).abs() < 0.02);
     }
+}
+
+/// A lone box on the table, without a rough box: its faces and crease parts are pieces of
+/// it, not other objects (issue 28, item 3: until session 19, 8 of 12 such frames were
+/// "ambiguous" and 2 gave one face).
+#[test]
+fn without_a_box_a_lone_box_is_taught_whole_not_as_its_faces() {
+    // The box in full view: one cut by the image border is refused, by design.
+    let in_view = |f: &TabletopFrame| {
+        let b = f.objects[0].bbox;
+        let (w, h) = (f.depth.width as f32, f.depth.height as f32);
+        b.x0 > 0.5 && b.y0 > 0.5 && b.x1 < w - 0.5 && b.y1 < h - 0.5
+    };
+    let lone = frames_with(SynthClass::Box, true, 0, 40);
+    // A box cut by the border takes its faces with it: no face is taught in its place.
+    for f in lone.iter().filter(|f| !in_view(f)) {
+        let tf = TeachFrame {
+            name: f.name.clone(),
+            frame: f.to_frame(),
+            rough_box: None,
+        };
+        let got = find_object(&tf, &TeachOptions::default());
+        assert!(
+            matches!(got, Err(TeachError::NoSegment { .. })),
+            "{}: a box cut by the border gave {:?}",
+            f.name,
+            got.map(|(_, v)| v.bbox)
+        );
+    }
+    let frames: Vec<TabletopFrame> = lone.into_iter().filter(in_view).take(12).collect();
+    assert_eq!(
+        frames.len(),
+        12,
+        "the generator makes frames with a box alone in view"
+    );
+    let mut whole = 0;
+    let mut report = Vec::new();
+    for f in &frames {
+        let gt = f.objects[0].bbox;
+        let tf = TeachFrame {
+            name: f.name.clone(),
+            frame: f.to_frame(),
+            rough_box: None,
+        };
+        match find_object(&tf, &TeachOptions::default()) {
+            Ok((_, view)) => {
+                let iou = view.bbox.iou(&gt);
+                if iou >= 0.7 {
+                    whole += 1;
+                }
+                report.push(format!("{}: IoU {iou:.2}", f.name));
+            }
+            Err(e) => report.push(format!("{}: {e}", f.name)),
+        }
+    }
+    eprintln!("{}", report.join("\n"));
+    assert!(whole >= 11, "{whole} of 12 whole:\n{}", report.join("\n"));
 }
 
 #[test]
