@@ -248,6 +248,45 @@ pub fn find_object(tf: &TeachFrame, o: &TeachOptions) -> Result<(Vec<u8>, TeachV
     Ok((mask, view))
 }
 
+/// Views whose largest dimensions differ by more than this factor are probably not of one
+/// object ([`view_warnings`]).
+pub const SIZE_WARNING_RATIO: f32 = 1.8;
+
+/// Warnings about the views found: a single one (the models know one side of the object),
+/// or views whose largest dimensions differ by more than [`SIZE_WARNING_RATIO`] (frames of
+/// two objects, or another object taken in some frame). `enough` is the number of views that
+/// the caller recommends.
+pub fn view_warnings(views: &[TeachView], enough: usize) -> Vec<String> {
+    let mut out = Vec::new();
+    if views.len() == 1 {
+        out.push(format!(
+            "1 view: the models know one side of the object only; teach from {enough} or \
+             more frames"
+        ));
+    }
+    let largest = |v: &TeachView| v.extent_m.iter().copied().fold(0.0f32, f32::max);
+    let lo = views
+        .iter()
+        .min_by(|a, b| largest(a).total_cmp(&largest(b)));
+    let hi = views
+        .iter()
+        .max_by(|a, b| largest(a).total_cmp(&largest(b)));
+    if let (Some(lo), Some(hi)) = (lo, hi) {
+        if largest(lo) > 0.0 && largest(hi) > SIZE_WARNING_RATIO * largest(lo) {
+            out.push(format!(
+                "the views differ in size: {} is {:.3} m across at its largest, {} {:.3} m \
+                 (more than {SIZE_WARNING_RATIO}×); are the frames of one object? Give a box \
+                 (--boxes) for each frame where another object was taken",
+                lo.name,
+                largest(lo),
+                hi.name,
+                largest(hi)
+            ));
+        }
+    }
+    out
+}
+
 /// What [`teach`] made.
 #[derive(Clone, Debug)]
 pub struct Taught {
@@ -313,4 +352,41 @@ pub fn teach(frames: &[TeachFrame], class: &str, o: &TeachOptions) -> Result<Tau
         skipped,
         training,
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn view(name: &str, extent_m: [f32; 3]) -> TeachView {
+        TeachView {
+            name: name.into(),
+            bbox: BBox::new(0.0, 0.0, 10.0, 10.0),
+            pixels: 100,
+            rough_iou: None,
+            height_above_support_m: extent_m[2],
+            extent_m,
+        }
+    }
+
+    #[test]
+    fn one_view_and_views_of_two_sizes_are_warned_of() {
+        let mug = view("a", [0.08, 0.05, 0.10]);
+        assert!(view_warnings(&[mug.clone(), mug.clone()], 4).is_empty());
+        let one = view_warnings(std::slice::from_ref(&mug), 4);
+        assert_eq!(one.len(), 1);
+        assert!(
+            one[0].contains("1 view") && one[0].contains("4 or more"),
+            "{one:?}"
+        );
+        // A box 0.25 m long among mugs of 0.10: 2.5× apart.
+        let w = view_warnings(&[mug.clone(), view("b", [0.25, 0.10, 0.12])], 4);
+        assert_eq!(w.len(), 1);
+        assert!(
+            w[0].contains("a is 0.100") && w[0].contains("b 0.250"),
+            "{w:?}"
+        );
+        // Standing and lying (height and footprint swap): one object, no warning.
+        assert!(view_warnings(&[mug, view("c", [0.10, 0.08, 0.05])], 4).is_empty());
+    }
 }

@@ -36,7 +36,7 @@ use depthprior::chamfer::build::{build_models, BuildOptions, TrainingSet};
 use depthprior::geometry::{BBox, Plane};
 use depthprior::prior::geometric::PriorSwitches;
 use depthprior::shape::train::{
-    category_size_priors, frame_samples, split_limit, train_shape, ShapeSample, ShapeTrainFrame,
+    category_size_priors, samples_per_frame, train_shape, ShapeSample, ShapeTrainFrame,
     ShapeTrainParams,
 };
 use depthprior::shape::ShapeModel;
@@ -982,55 +982,48 @@ pub fn extra_shape_samples(
 }
 
 /// Every training frame's segments, labelled by the frame's non-suspect boxes (segments on
-/// suspect boxes are left out), segmented as serving segments them: with the split limit
-/// that the models trained on them will give the scene stage ([`split_limit`], a second
-/// pass when the first finds examples; `p`'s own limit when it is finite).
+/// suspect boxes are left out), segmented as serving segments them
+/// ([`samples_per_frame`]).
 pub fn shape_samples(
     data: &TrainingSet,
     planes: &HashMap<u64, Plane>,
     train_ids: &[u64],
     p: &ShapeTrainParams,
 ) -> Vec<ShapeSample> {
-    let pass = |p: &ShapeTrainParams| -> Vec<ShapeSample> {
-        data.frames
-            .iter()
-            .filter(|f| train_ids.contains(&f.id))
-            .flat_map(|f| {
-                let objects: Vec<(String, BBox)> = f
-                    .objects
-                    .iter()
-                    .filter(|o| !o.suspect)
-                    .map(|o| (o.class.clone(), o.bbox))
-                    .collect();
-                let ignore: Vec<BBox> = f
-                    .objects
-                    .iter()
-                    .filter(|o| o.suspect)
-                    .map(|o| o.bbox)
-                    .collect();
-                frame_samples(
-                    &ShapeTrainFrame {
-                        frame: &f.frame,
-                        floor: planes.get(&f.id).copied(),
-                        objects: &objects,
-                        ignore: &ignore,
-                    },
-                    p,
-                )
-            })
-            .collect()
-    };
-    let first = pass(p);
-    if p.scene.segments.split_above_m.is_finite() {
-        return first;
-    }
-    let limit = split_limit(&first, p);
-    if !limit.is_finite() {
-        return first;
-    }
-    let mut q = p.clone();
-    q.scene.segments.split_above_m = limit;
-    pass(&q)
+    let chosen: Vec<_> = data
+        .frames
+        .iter()
+        .filter(|f| train_ids.contains(&f.id))
+        .collect();
+    let boxes: Vec<(Vec<(String, BBox)>, Vec<BBox>)> = chosen
+        .iter()
+        .map(|f| {
+            let objects = f
+                .objects
+                .iter()
+                .filter(|o| !o.suspect)
+                .map(|o| (o.class.clone(), o.bbox))
+                .collect();
+            let ignore = f
+                .objects
+                .iter()
+                .filter(|o| o.suspect)
+                .map(|o| o.bbox)
+                .collect();
+            (objects, ignore)
+        })
+        .collect();
+    let frames: Vec<ShapeTrainFrame> = chosen
+        .iter()
+        .zip(&boxes)
+        .map(|(f, (objects, ignore))| ShapeTrainFrame {
+            frame: &f.frame,
+            floor: planes.get(&f.id).copied(),
+            objects,
+            ignore,
+        })
+        .collect();
+    samples_per_frame(&frames, p).concat()
 }
 
 /// Boosted cascades, default training settings, for every class with at least `min_boxes`

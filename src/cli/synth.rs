@@ -35,7 +35,7 @@ fn parse_sensor(s: &str) -> Result<Sensor, String> {
 
 /// The dense layout's category features: `none`, `all`, a comma list of
 /// [`Features::NAMES`], or `all,-NAME,...` (every feature but those).
-fn parse_features(s: &str) -> Result<Features, String> {
+pub fn parse_features(s: &str) -> Result<Features, String> {
     let mut f = Features::default();
     for (k, item) in s.split(',').map(str::trim).enumerate() {
         match item {

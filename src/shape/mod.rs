@@ -34,6 +34,7 @@
 //! Like every family it imports only the layers below it and implements [`Scorer`].
 
 pub mod joint;
+pub mod teach;
 pub mod train;
 
 use crate::prior::geometric::Gaussian;

@@ -210,6 +210,30 @@ pub fn frame_samples(f: &ShapeTrainFrame, p: &ShapeTrainParams) -> Vec<ShapeSamp
     out
 }
 
+/// The samples of each frame ([`frame_samples`]), segmented as serving segments them: with
+/// the split limit that the models trained on them will give the scene stage
+/// ([`split_limit`], a second pass when the first finds examples; `p`'s own limit when it is
+/// finite). One list per frame, in order.
+pub fn samples_per_frame(
+    frames: &[ShapeTrainFrame],
+    p: &ShapeTrainParams,
+) -> Vec<Vec<ShapeSample>> {
+    let pass = |p: &ShapeTrainParams| -> Vec<Vec<ShapeSample>> {
+        frames.iter().map(|f| frame_samples(f, p)).collect()
+    };
+    let first = pass(p);
+    if p.scene.segments.split_above_m.is_finite() {
+        return first;
+    }
+    let limit = split_limit(&first.concat(), p);
+    if !limit.is_finite() {
+        return first;
+    }
+    let mut q = p.clone();
+    q.scene.segments.split_above_m = limit;
+    pass(&q)
+}
+
 /// A standard normal draw (Box–Muller).
 fn gaussian(rng: &mut SplitMix) -> f32 {
     let (u1, u2) = (rng.unit().max(1e-12), rng.unit());

@@ -165,6 +165,9 @@ async fn a_taught_object_is_detected_after_a_reload() {
         models_dir.display().to_string(),
         "--save-dataset".into(),
         tmp.path().join("saved").display().to_string(),
+        // A small procedural rest keeps the test quick; the default is 12 frames.
+        "--rest-frames".into(),
+        "3".into(),
     ];
     args.extend(intrinsics(&taught[0]));
     let argv: Vec<&str> = args.iter().map(String::as_str).collect();
@@ -179,7 +182,15 @@ async fn a_taught_object_is_detected_after_a_reload() {
     let views = 6;
     assert!(stdout.contains("6 views of \"widget\""), "{stdout}{stderr}");
     assert!(stdout.contains("leave-one-out AP"), "{stdout}");
+    assert!(stdout.contains("leave-one-out AP, shape"), "{stdout}");
     assert!(models_dir.join("widget.chamfer.json").exists());
+    // The shape model is written when it scored at least as well leaving one frame out.
+    let shape_written = models_dir.join("widget.shape.json").exists();
+    assert_eq!(
+        shape_written,
+        !stdout.contains("no shape model written"),
+        "{stdout}"
+    );
     // The saved dataset loads, with one box per view.
     let saved = depthprior::dataset::Dataset::load(tmp.path().join("saved")).unwrap();
     assert_eq!(saved.images.len(), views);
@@ -202,32 +213,132 @@ async fn a_taught_object_is_detected_after_a_reload() {
         "{}",
         String::from_utf8_lossy(&r.body)
     );
-    assert_eq!(r.json()["models"].as_array().unwrap().len(), 2);
+    assert_eq!(
+        r.json()["models"].as_array().unwrap().len(),
+        2 + usize::from(shape_written)
+    );
 
-    // The held-out frame: its mug is found as a widget.
+    // The held-out frame: its mug is found as a widget, by the chamfer model alone and by
+    // every taught model.
     let f = &held_out[0];
     let gt = f.objects[0].bbox;
     let up = upload_of(f);
-    let r = call(&state, up.request("/v1/detect", &[("models", "widget")])).await;
-    assert_eq!(
-        r.status,
-        StatusCode::OK,
-        "{}",
-        String::from_utf8_lossy(&r.body)
-    );
-    let v = r.json();
-    let dets = v["detections"].as_array().unwrap();
-    let hit = dets.iter().any(|d| {
-        let b = &d["bbox"];
-        let bb = BBox::new(
-            b["x0"].as_f64().unwrap() as f32,
-            b["y0"].as_f64().unwrap() as f32,
-            b["x1"].as_f64().unwrap() as f32,
-            b["y1"].as_f64().unwrap() as f32,
+    let all = if shape_written {
+        "widget,widget-shape"
+    } else {
+        "widget"
+    };
+    for models in ["widget", all] {
+        let r = call(&state, up.request("/v1/detect", &[("models", models)])).await;
+        assert_eq!(
+            r.status,
+            StatusCode::OK,
+            "{}",
+            String::from_utf8_lossy(&r.body)
         );
-        d["class"] == "widget" && bb.iou(&gt) >= 0.5
-    });
-    assert!(hit, "no widget at {gt:?} in {v}");
+        let v = r.json();
+        let dets = v["detections"].as_array().unwrap();
+        let hit = dets.iter().any(|d| {
+            let b = &d["bbox"];
+            let bb = BBox::new(
+                b["x0"].as_f64().unwrap() as f32,
+                b["y0"].as_f64().unwrap() as f32,
+                b["x1"].as_f64().unwrap() as f32,
+                b["y1"].as_f64().unwrap() as f32,
+            );
+            d["class"] == "widget" && bb.iou(&gt) >= 0.5
+        });
+        assert!(hit, "models {models}: no widget at {gt:?} in {v}");
+    }
+}
+
+/// `--shape always` writes a shape model that the registry loads, with its provenance, and
+/// that alone finds the object in a frame it was not taught on; `--shape never` writes none
+/// and removes nothing.
+#[test]
+fn teach_writes_a_shape_model_that_finds_the_object_on_its_own() {
+    use depthprior::detect::{detect, DetectParams};
+    use depthprior::model::Registry;
+    let all = frames_with(SynthClass::Mug, true, 0, 6);
+    let (taught, held_out) = all.split_at(5);
+    let tmp = tempfile::tempdir().unwrap();
+    let frames_dir = tmp.path().join("frames");
+    let models_dir = tmp.path().join("models");
+    write_frames(&frames_dir, taught);
+    let mut args: Vec<String> = [
+        "--class",
+        "gadget",
+        "--frames",
+        &frames_dir.display().to_string(),
+        "--out",
+        &models_dir.display().to_string(),
+        "--shape",
+        "always",
+        "--rest-frames",
+        "3",
+    ]
+    .iter()
+    .map(|s| s.to_string())
+    .collect();
+    args.extend(intrinsics(&taught[0]));
+    let argv: Vec<&str> = args.iter().map(String::as_str).collect();
+    let out = teach_cmd(&argv);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "teach failed: {}\n{stdout}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let shape_file = models_dir.join("gadget.shape.json");
+    assert!(shape_file.exists(), "{stdout}");
+    let doc: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&shape_file).unwrap()).unwrap();
+    assert_eq!(doc["class"], "gadget");
+    assert_eq!(doc["name"], "gadget-shape");
+    let loo = &doc["training"]["leave_one_frame_out_ap"];
+    assert!(
+        loo["shape"].is_number() && loo["chamfer"].is_number(),
+        "{doc}"
+    );
+    assert!(
+        doc["training"]["one_against_the_rest"]["rest_samples"]
+            .as_u64()
+            .unwrap()
+            > 0
+    );
+    // The shape model alone, as the server loads it, finds the held-out mug.
+    std::fs::remove_file(models_dir.join("gadget.chamfer.json")).unwrap();
+    let reg = Registry::load_paths(&[models_dir.clone()]).unwrap();
+    assert_eq!(reg.models.len(), 1);
+    let f = &held_out[0];
+    let params = DetectParams {
+        unknown_objects: false,
+        ..DetectParams::default()
+    };
+    let dets = detect(&reg, &[], &f.to_frame(), &params)
+        .unwrap()
+        .detections;
+    let gt = f.objects[0].bbox;
+    assert!(
+        dets.iter()
+            .any(|d| d.class == "gadget" && d.bbox.iou(&gt) >= 0.5),
+        "no gadget at {gt:?}: {dets:?}"
+    );
+    // `--shape never` with --force: the chamfer model alone; the shape file stays as it was.
+    let mut never = args.clone();
+    let k = never.iter().position(|s| s == "always").unwrap();
+    never[k] = "never".into();
+    never.push("--force".into());
+    let argv: Vec<&str> = never.iter().map(String::as_str).collect();
+    let out = teach_cmd(&argv);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(models_dir.join("gadget.chamfer.json").exists());
+    assert!(shape_file.exists());
+    assert!(!String::from_utf8_lossy(&out.stdout).contains("shape model:"));
 }
 
 #[test]
