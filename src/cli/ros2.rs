@@ -91,10 +91,15 @@ pub struct Ros2Args {
     /// not an id that stays with the object.
     #[arg(long, env = "DEPTHPRIOR_NO_TRACKING")]
     pub no_tracking: bool,
-    /// Tracking gate: the farthest, metres, an object's 3D centre may move between frames
-    /// and keep its id.
+    /// Tracking gate's floor: the farthest, metres, an object's 3D centre may move between
+    /// frames and keep its id, whatever its size (a larger object may move
+    /// `--track-gate-size-fraction` of its size; a track unseen for k frames, k + 1 gates).
     #[arg(long, env = "DEPTHPRIOR_TRACK_GATE_M", default_value_t = TrackParams::default().gate_m)]
     pub track_gate_m: f32,
+    /// Tracking gate per frame as a fraction of the object's largest dimension (its 3D box's
+    /// largest side), when that is more than `--track-gate-m`; 0 keeps the fixed gate.
+    #[arg(long, env = "DEPTHPRIOR_TRACK_GATE_SIZE_FRACTION", default_value_t = TrackParams::default().gate_size_fraction)]
+    pub track_gate_size_fraction: f32,
     /// Frames an object may go unseen and still keep its id when it comes back.
     #[arg(long, env = "DEPTHPRIOR_TRACK_MAX_MISSED", default_value_t = TrackParams::default().max_missed)]
     pub track_max_missed: u32,
@@ -200,6 +205,14 @@ impl Ros2Args {
                 self.track_gate_m
             ));
         }
+        if !(self.track_gate_size_fraction.is_finite()
+            && (0.0..=10.0).contains(&self.track_gate_size_fraction))
+        {
+            return Err(format!(
+                "--track-gate-size-fraction must be a number in [0, 10] (got {})",
+                self.track_gate_size_fraction
+            ));
+        }
         if self.input_depth == 0 || self.output_depth == 0 {
             return Err("--input-depth and --output-depth must be at least 1".into());
         }
@@ -231,6 +244,7 @@ impl Ros2Args {
             markers: self.markers,
             track: (!self.no_tracking).then_some(TrackParams {
                 gate_m: self.track_gate_m,
+                gate_size_fraction: self.track_gate_size_fraction,
                 max_missed: self.track_max_missed,
                 ..TrackParams::default()
             }),

@@ -3,11 +3,19 @@
 //!
 //! A [`Tracker`] holds the objects of the last few frames. Each new frame's detections are
 //! matched to them greedily, nearest first: a detection and a track match when they have the
-//! same class and their 3D centres (the `box3d` centre, else `position_m`) lie within
-//! [`TrackParams::gate_m`]; when either has no 3D centre, when their boxes overlap by at
-//! least [`TrackParams::gate_iou`]. A matched detection takes the track's id, an unmatched one
+//! same class and their 3D centres (the `box3d` centre, else `position_m`) lie within the
+//! gate; when either has no 3D centre, when their boxes overlap by at least
+//! [`TrackParams::gate_iou`]. A matched detection takes the track's id, an unmatched one
 //! starts a new track, and a track unmatched for more than [`TrackParams::max_missed`]
-//! frames is forgotten. That is all the motion model there is: a robot's table-top objects
+//! frames is forgotten.
+//!
+//! The gate follows the object's size and the frames it was not seen in ([`TrackParams::gate`]):
+//! per frame it is the larger of [`TrackParams::gate_m`] and
+//! [`TrackParams::gate_size_fraction`] of the object's largest dimension (its `box3d`'s
+//! largest side, else its `extent_m`'s, else its implied size `size_m`; the larger of the
+//! track's and the detection's), since a large object moves its centre further for the same
+//! look; and a track unseen for `k` frames allows `k + 1` times that (the object kept moving
+//! while it was hidden). That is all the motion model there is: a robot's table-top objects
 //! stand still or move a little between frames, and nearest-centre association with a class
 //! gate is what keeps their ids, at no measurable cost (a few dozen detections per frame).
 //!
@@ -19,8 +27,12 @@ use crate::geometry::BBox;
 /// When a detection continues a track.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct TrackParams {
-    /// Largest distance, metres, between a detection's 3D centre and its track's last one.
+    /// Least per-frame gate, metres: the largest distance between a detection's 3D centre
+    /// and its track's last one, for an object of unknown or small size.
     pub gate_m: f32,
+    /// The per-frame gate is at least this fraction of the object's largest dimension
+    /// (unitless; 0 leaves the gate at `gate_m`).
+    pub gate_size_fraction: f32,
     /// Least box IoU for a detection or track without a 3D centre.
     pub gate_iou: f32,
     /// A track not seen for more than this many frames is forgotten (its id is never reused).
@@ -30,13 +42,28 @@ pub struct TrackParams {
 impl Default for TrackParams {
     /// 10 cm (objects on a table move less than that between frames at 5 Hz or more, and two
     /// objects of one class stand at least that far apart centre to centre unless they
-    /// touch), IoU 0.3, and 5 missed frames (a hand passing in front of an object).
+    /// touch), half the object's size (two objects of one size stand at least a size apart
+    /// centre to centre, so half of it still tells them apart), IoU 0.3, and 5 missed frames
+    /// (a hand passing in front of an object).
     fn default() -> Self {
         TrackParams {
             gate_m: 0.10,
+            gate_size_fraction: 0.5,
             gate_iou: 0.3,
             max_missed: 5,
         }
+    }
+}
+
+impl TrackParams {
+    /// The gate, metres, of a track unseen for `missed` frames, for an object whose largest
+    /// dimension is `size_m` (`None`: unknown): `(missed + 1) · max(gate_m,
+    /// gate_size_fraction · size_m)`.
+    pub fn gate(&self, size_m: Option<f32>, missed: u32) -> f32 {
+        let per_frame = self
+            .gate_m
+            .max(self.gate_size_fraction * size_m.unwrap_or(0.0));
+        per_frame * (missed as f32 + 1.0)
     }
 }
 
@@ -45,6 +72,7 @@ struct Track {
     id: u64,
     class: String,
     center: Option<[f32; 3]>,
+    size: Option<f32>,
     bbox: BBox,
     missed: u32,
 }
@@ -64,6 +92,26 @@ fn center(d: &Detection) -> Option<[f32; 3]> {
         .map(|b| b.center_m)
         .or(d.position_m)
         .filter(|c| c.iter().all(|v| v.is_finite()))
+}
+
+/// The largest dimension of a detection's object, metres: its `box3d`'s largest side, else
+/// its `extent_m`'s, else its implied size `size_m`.
+fn size(d: &Detection) -> Option<f32> {
+    let largest = |s: [f32; 3]| s.into_iter().fold(f32::NAN, f32::max);
+    d.box3d
+        .as_ref()
+        .map(|b| largest(b.size_m))
+        .or(d.extent_m.map(largest))
+        .or(d.size_m)
+        .filter(|s| s.is_finite() && *s > 0.0)
+}
+
+/// The larger of two optional sizes.
+fn larger(a: Option<f32>, b: Option<f32>) -> Option<f32> {
+    match (a, b) {
+        (Some(x), Some(y)) => Some(x.max(y)),
+        (x, y) => x.or(y),
+    }
 }
 
 fn distance(a: &[f32; 3], b: &[f32; 3]) -> f32 {
@@ -90,15 +138,16 @@ impl Tracker {
         self.tracks.is_empty()
     }
 
-    /// The cost of continuing track `t` with detection `d`, or `None` outside the gates:
-    /// metres, or (for a pair without 3D centres) `gate_m · (1 − IoU)`, so that the two kinds
-    /// compare on one scale.
-    fn cost(&self, t: &Track, d: &Detection, c: Option<[f32; 3]>) -> Option<f32> {
+    /// The cost of continuing track `t` with detection `d` (3D centre `c`, size `s`), or
+    /// `None` outside the gates: metres, or (for a pair without 3D centres) `gate_m · (1 −
+    /// IoU)`, so that the two kinds compare on one scale.
+    fn cost(&self, t: &Track, d: &Detection, c: Option<[f32; 3]>, s: Option<f32>) -> Option<f32> {
         if t.class != d.class {
             return None;
         }
         match (t.center, c) {
-            (Some(a), Some(b)) => Some(distance(&a, &b)).filter(|&x| x <= self.params.gate_m),
+            (Some(a), Some(b)) => Some(distance(&a, &b))
+                .filter(|&x| x <= self.params.gate(larger(t.size, s), t.missed)),
             _ => {
                 let iou = t.bbox.iou(&d.bbox);
                 (iou >= self.params.gate_iou).then_some(self.params.gate_m * (1.0 - iou))
@@ -110,10 +159,11 @@ impl Tracker {
     /// frame. Ids within a frame are distinct.
     pub fn update(&mut self, detections: &[Detection]) -> Vec<u64> {
         let centers: Vec<Option<[f32; 3]>> = detections.iter().map(center).collect();
+        let sizes: Vec<Option<f32>> = detections.iter().map(size).collect();
         let mut pairs: Vec<(f32, usize, usize)> = Vec::new();
         for (ti, t) in self.tracks.iter().enumerate() {
             for (di, d) in detections.iter().enumerate() {
-                if let Some(c) = self.cost(t, d, centers[di]) {
+                if let Some(c) = self.cost(t, d, centers[di], sizes[di]) {
                     pairs.push((c, ti, di));
                 }
             }
@@ -144,6 +194,7 @@ impl Tracker {
                 id,
                 class: d.class.clone(),
                 center: centers[di],
+                size: sizes[di],
                 bbox: d.bbox,
                 missed: 0,
             });
@@ -162,11 +213,13 @@ impl Tracker {
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use proptest::prelude::*;
 
-    fn det(class: &str, x: f32, z: f32) -> Detection {
+    /// A detection of `class` at `[x, 0, z]` metres, its 40 × 60 px box where a 500 px focal
+    /// length puts it; no size.
+    pub(crate) fn det(class: &str, x: f32, z: f32) -> Detection {
         let u = 320.0 + 500.0 * x / z;
         Detection {
             class: class.into(),
@@ -268,6 +321,198 @@ mod tests {
         let mut far = a.clone();
         far.bbox = BBox::new(500.0, 10.0, 540.0, 70.0);
         assert_ne!(t.update(&[far]), vec![id]);
+    }
+
+    fn sized(class: &str, x: f32, z: f32, size_m: f32) -> Detection {
+        Detection {
+            size_m: Some(size_m),
+            ..det(class, x, z)
+        }
+    }
+
+    #[test]
+    fn the_gate_is_a_fraction_of_the_size_and_grows_with_the_missed_frames() {
+        let p = TrackParams::default();
+        assert_eq!(p.gate(None, 0), p.gate_m);
+        assert_eq!(
+            p.gate(Some(0.05), 0),
+            p.gate_m,
+            "the fixed gate is the floor"
+        );
+        assert!((p.gate(Some(0.6), 0) - 0.3).abs() < 1e-6);
+        assert!((p.gate(Some(0.6), 2) - 0.9).abs() < 1e-6);
+        assert!((p.gate(None, 4) - 5.0 * p.gate_m).abs() < 1e-6);
+    }
+
+    #[test]
+    fn a_large_object_may_move_further_than_a_small_one() {
+        // 20 cm in one frame: beyond the 10 cm floor, within half of a 60 cm object.
+        let mut t = Tracker::new(TrackParams::default());
+        let big = t.update(&[sized("pot", 0.0, 1.5, 0.6)])[0];
+        assert_eq!(t.update(&[sized("pot", 0.2, 1.5, 0.6)]), vec![big]);
+        let mut t = Tracker::new(TrackParams::default());
+        let small = t.update(&[sized("can", 0.0, 1.5, 0.1)])[0];
+        assert_ne!(t.update(&[sized("can", 0.2, 1.5, 0.1)]), vec![small]);
+        // The size comes from the box3d first: its largest side.
+        let mut t = Tracker::new(TrackParams::default());
+        let boxed = |x: f32| Detection {
+            box3d: Some(crate::scene::box3d::Box3d {
+                center_m: [x, 0.0, 1.5],
+                size_m: [0.1, 0.5, 0.2],
+                orientation_xyzw: [0.0, 0.0, 0.0, 1.0],
+                footprint: crate::scene::box3d::Footprint::Rectangle,
+                caveat: None,
+            }),
+            ..sized("box", x, 1.5, 0.05)
+        };
+        let id = t.update(&[boxed(0.0)])[0];
+        assert_eq!(t.update(&[boxed(0.2)]), vec![id]);
+        // A fraction of 0 is the fixed gate alone.
+        let mut t = Tracker::new(TrackParams {
+            gate_size_fraction: 0.0,
+            ..TrackParams::default()
+        });
+        let id = t.update(&[sized("pot", 0.0, 1.5, 0.6)])[0];
+        assert_ne!(t.update(&[sized("pot", 0.2, 1.5, 0.6)]), vec![id]);
+    }
+
+    #[test]
+    fn an_object_moving_while_hidden_keeps_its_id_within_k_plus_one_gates() {
+        // 8 cm a frame, hidden for 3 frames: 32 cm on, within 4 × 10 cm.
+        let mut t = Tracker::new(TrackParams::default());
+        let id = t.update(&[det("mug", 0.0, 1.0)])[0];
+        for _ in 0..3 {
+            t.update(&[]);
+        }
+        assert_eq!(t.update(&[det("mug", 0.32, 1.0)]), vec![id]);
+        // 45 cm after 3 hidden frames is beyond 4 gates.
+        let mut t = Tracker::new(TrackParams::default());
+        let id = t.update(&[det("mug", 0.0, 1.0)])[0];
+        for _ in 0..3 {
+            t.update(&[]);
+        }
+        assert_ne!(t.update(&[det("mug", 0.45, 1.0)]), vec![id]);
+    }
+
+    /// A slow, obvious reference of [`Tracker::update`]: repeatedly take the cheapest pair
+    /// left within its gate (ties: track, then detection, index), the gate written out.
+    #[derive(Clone, Debug)]
+    struct SlowTrack {
+        id: u64,
+        det: Detection,
+        missed: u32,
+    }
+
+    fn slow_update(
+        p: &TrackParams,
+        tracks: &mut Vec<SlowTrack>,
+        next_id: &mut u64,
+        dets: &[Detection],
+    ) -> Vec<u64> {
+        let mut used_t = vec![false; tracks.len()];
+        let mut of_det: Vec<Option<usize>> = vec![None; dets.len()];
+        loop {
+            let mut best: Option<(f32, usize, usize)> = None;
+            for (ti, t) in tracks.iter().enumerate() {
+                for (di, d) in dets.iter().enumerate() {
+                    if used_t[ti] || of_det[di].is_some() || t.det.class != d.class {
+                        continue;
+                    }
+                    let c = match (center(&t.det), center(d)) {
+                        (Some(a), Some(b)) => {
+                            let dist = ((a[0] - b[0]).powi(2)
+                                + (a[1] - b[1]).powi(2)
+                                + (a[2] - b[2]).powi(2))
+                            .sqrt();
+                            let s = [size(&t.det), size(d)]
+                                .into_iter()
+                                .flatten()
+                                .fold(0.0f32, f32::max);
+                            let gate =
+                                (t.missed + 1) as f32 * p.gate_m.max(p.gate_size_fraction * s);
+                            (dist <= gate).then_some(dist)
+                        }
+                        _ => {
+                            let iou = t.det.bbox.iou(&d.bbox);
+                            (iou >= p.gate_iou).then_some(p.gate_m * (1.0 - iou))
+                        }
+                    };
+                    if let Some(c) = c {
+                        if best.is_none_or(|(bc, _, _)| c < bc) {
+                            best = Some((c, ti, di));
+                        }
+                    }
+                }
+            }
+            match best {
+                Some((_, ti, di)) => {
+                    used_t[ti] = true;
+                    of_det[di] = Some(ti);
+                }
+                None => break,
+            }
+        }
+        let mut next = Vec::new();
+        let mut ids = Vec::new();
+        for (di, d) in dets.iter().enumerate() {
+            let id = match of_det[di] {
+                Some(ti) => tracks[ti].id,
+                None => {
+                    *next_id += 1;
+                    *next_id - 1
+                }
+            };
+            ids.push(id);
+            next.push(SlowTrack {
+                id,
+                det: d.clone(),
+                missed: 0,
+            });
+        }
+        for (ti, t) in tracks.iter().enumerate() {
+            if !used_t[ti] && t.missed < p.max_missed {
+                next.push(SlowTrack {
+                    missed: t.missed + 1,
+                    ..t.clone()
+                });
+            }
+        }
+        *tracks = next;
+        ids
+    }
+
+    proptest! {
+        /// The tracker gives the ids of the slow reference, frame after frame, with sizes,
+        /// missed frames and detections without depth.
+        #[test]
+        fn update_matches_the_slow_reference(
+            frames in proptest::collection::vec(
+                proptest::collection::vec(
+                    (0usize..2, -0.5f32..0.5, 0.5f32..2.0, proptest::option::of(0.02f32..0.8), any::<bool>()),
+                    0..8,
+                ),
+                1..16,
+            )
+        ) {
+            let classes = ["mug", "pot"];
+            let p = TrackParams::default();
+            let mut t = Tracker::new(p);
+            let (mut slow, mut next_id) = (Vec::new(), 1u64);
+            for f in &frames {
+                let dets: Vec<Detection> = f
+                    .iter()
+                    .map(|&(c, x, z, s, flat)| {
+                        let mut d = det(classes[c], x, z);
+                        d.size_m = s;
+                        if flat {
+                            d.position_m = None;
+                        }
+                        d
+                    })
+                    .collect();
+                prop_assert_eq!(t.update(&dets), slow_update(&p, &mut slow, &mut next_id, &dets));
+            }
+        }
     }
 
     proptest! {
