@@ -380,24 +380,23 @@ where
     let d3_p: Publisher<Detection3DArray> = node
         .create_publisher(&d3_t, Some(oq.clone()))
         .map_err(|e| format!("cannot publish {}: {e:?}", t.detections_3d))?;
-    let overlay_p: Option<Publisher<Image>> = if cfg.overlay {
-        let ov_t = topic!(&t.overlay, Image, oq);
-        Some(
-            node.create_publisher(&ov_t, Some(oq.clone()))
-                .map_err(|e| format!("cannot publish {}: {e:?}", t.overlay))?,
-        )
-    } else {
-        None
-    };
-    let markers_p: Option<Publisher<MarkerArray>> = if cfg.markers {
-        let mk_t = topic!(&t.markers, MarkerArray, oq);
-        Some(
-            node.create_publisher(&mk_t, Some(oq.clone()))
-                .map_err(|e| format!("cannot publish {}: {e:?}", t.markers))?,
-        )
-    } else {
-        None
-    };
+    // A publisher of the optional outputs, created only when asked for.
+    macro_rules! optional_publisher {
+        ($on:expr, $name:expr, $ty:ty) => {
+            if $on {
+                let topic = topic!($name, $ty, oq);
+                Some(
+                    node.create_publisher::<$ty>(&topic, Some(oq.clone()))
+                        .map_err(|e| format!("cannot publish {}: {e:?}", $name))?,
+                )
+            } else {
+                None
+            }
+        };
+    }
+    let overlay_p: Option<Publisher<Image>> = optional_publisher!(cfg.overlay, &t.overlay, Image);
+    let markers_p: Option<Publisher<MarkerArray>> =
+        optional_publisher!(cfg.markers, &t.markers, MarkerArray);
     // The tracker moves on frame by frame; one detection runs at a time, so the lock is
     // never contended (it is a Mutex only to cross into the pool's closure).
     let tracker = cfg.track.map(|p| Arc::new(Mutex::new(Tracker::new(p))));
