@@ -28,12 +28,54 @@ fn invalid(file: &str, field: &str, message: impl Into<String>) -> ModelError {
     }
 }
 
+/// What a loaded `grouping.json` is, for listings (`GET /v1/models`): the file, its digest
+/// and the provenance it holds.
+#[derive(Clone, Debug, PartialEq)]
+pub struct GroupingInfo {
+    /// The file's name, without its directory (the server does not show its paths).
+    pub file: String,
+    /// SHA-256 of the file's bytes, hex.
+    pub sha256: String,
+    /// The file's `format_version`.
+    pub format_version: u64,
+    /// The probability at or above which two patches are one object.
+    pub threshold: f32,
+    /// The file's `training` object as written (its provenance: the command, the data sets,
+    /// the fit); `null` when the file has none.
+    pub training: Value,
+}
+
 /// Parse a grouping file's bytes; `file` names it in errors.
 pub fn parse_grouping(file: &str, bytes: &[u8]) -> Result<GroupingModel, ModelError> {
+    parse_grouping_with_info(file, bytes).map(|(m, _)| m)
+}
+
+/// Parse a grouping file's bytes, and describe it ([`GroupingInfo`]; its `file` is the last
+/// component of `file`).
+pub fn parse_grouping_with_info(
+    file: &str,
+    bytes: &[u8],
+) -> Result<(GroupingModel, GroupingInfo), ModelError> {
     let v: Value = serde_json::from_slice(bytes).map_err(|e| ModelError::Parse {
         file: file.to_string(),
         message: e.to_string(),
     })?;
+    let m = grouping_of(file, &v)?;
+    let info = GroupingInfo {
+        file: std::path::Path::new(file)
+            .file_name()
+            .map_or_else(|| file.to_string(), |n| n.to_string_lossy().into_owned()),
+        sha256: super::sha256_hex(bytes),
+        // Checked to be 1 above; read, so a later version's listing says its own.
+        format_version: v.get("format_version").and_then(Value::as_u64).unwrap_or(0),
+        threshold: m.threshold,
+        training: v.get("training").cloned().unwrap_or(Value::Null),
+    };
+    Ok((m, info))
+}
+
+/// The model of a parsed grouping file.
+fn grouping_of(file: &str, v: &Value) -> Result<GroupingModel, ModelError> {
     if v.get("format").and_then(Value::as_str) != Some(GROUPING_FORMAT) {
         return Err(invalid(
             file,
@@ -120,6 +162,13 @@ mod tests {
         let v = grouping_json(&m, json!({"frames": 3}));
         let back = parse_grouping("g.json", v.to_string().as_bytes()).unwrap();
         assert_eq!(back, m);
+        let bytes = v.to_string();
+        let (again, info) = parse_grouping_with_info("dir/g.json", bytes.as_bytes()).unwrap();
+        assert_eq!(again, m);
+        assert_eq!(info.file, "g.json", "the directory is not shown");
+        assert_eq!(info.sha256, crate::model::sha256_hex(bytes.as_bytes()));
+        assert_eq!(info.training, json!({"frames": 3}));
+        assert_eq!((info.format_version, info.threshold), (1, 0.5));
         let field = |v: Value| match parse_grouping("g.json", v.to_string().as_bytes()) {
             Err(ModelError::Invalid { field, .. }) => field,
             other => panic!("{other:?}"),

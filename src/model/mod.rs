@@ -157,6 +157,9 @@ pub struct Registry {
     /// The learned grouping of the scene stage (`grouping.json` in a model directory), if
     /// one was loaded: the detector passes it to the segmentation.
     pub grouping: Option<crate::scene::grouping::GroupingModel>,
+    /// What `grouping` was loaded from (its file, digest and provenance), when a model
+    /// directory's `grouping.json` was loaded.
+    pub grouping_info: Option<grouping_file::GroupingInfo>,
     /// The learned fusion of an image model with the shape family (`fusion.json` in a model
     /// directory, [`fusion`]), if one was loaded: the detector's default fusion then scores
     /// the classes it covers by it when an image model of the class is selected.
@@ -294,6 +297,7 @@ impl Registry {
             models,
             loaded_at_unix_ms,
             grouping: None,
+            grouping_info: None,
             fusion: None,
         })
     }
@@ -304,12 +308,15 @@ impl Registry {
     pub fn load_paths(paths: &[PathBuf]) -> Result<Registry, ModelError> {
         let mut files = Vec::new();
         let mut grouping = None;
+        let mut grouping_info = None;
         let mut fused = None;
         for p in paths {
             if p.is_dir() {
                 let g = p.join(grouping_file::GROUPING_FILE);
                 if g.is_file() {
-                    grouping = Some(load_grouping(&g)?);
+                    let (m, info) = load_grouping_with_info(&g)?;
+                    grouping = Some(m);
+                    grouping_info = Some(info);
                 }
                 let f = p.join(fusion_file::FUSION_FILE);
                 if f.is_file() {
@@ -340,6 +347,7 @@ impl Registry {
         }
         let mut r = Registry::from_models(models)?;
         r.grouping = grouping;
+        r.grouping_info = grouping_info;
         r.fusion = fused;
         Ok(r)
     }
@@ -357,9 +365,22 @@ impl Registry {
 
 /// Read and parse a `grouping.json`, refusing files over [`MAX_MODEL_BYTES`].
 pub fn load_grouping(path: &Path) -> Result<crate::scene::grouping::GroupingModel, ModelError> {
+    load_grouping_with_info(path).map(|(m, _)| m)
+}
+
+/// [`load_grouping`], and what the file is ([`grouping_file::GroupingInfo`]).
+pub fn load_grouping_with_info(
+    path: &Path,
+) -> Result<
+    (
+        crate::scene::grouping::GroupingModel,
+        grouping_file::GroupingInfo,
+    ),
+    ModelError,
+> {
     let file = path.display().to_string();
     let bytes = read_bounded(path)?;
-    grouping_file::parse_grouping(&file, &bytes)
+    grouping_file::parse_grouping_with_info(&file, &bytes)
 }
 
 /// Read and parse a `fusion.json`, refusing files over [`MAX_MODEL_BYTES`].
@@ -557,6 +578,9 @@ mod tests {
         std::fs::write(dir.join("grouping.json"), doc.to_string()).unwrap();
         let reg = Registry::load_paths(std::slice::from_ref(&dir)).unwrap();
         assert_eq!(reg.grouping, Some(m));
+        let info = reg.grouping_info.as_ref().expect("its file is described");
+        assert_eq!(info.file, "grouping.json");
+        assert_eq!(info.sha256, sha256_hex(doc.to_string().as_bytes()));
         let mut bad = doc.clone();
         bad["threshold"] = serde_json::json!(-1);
         std::fs::write(dir.join("grouping.json"), bad.to_string()).unwrap();
