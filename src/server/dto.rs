@@ -212,6 +212,15 @@ pub struct ParamsDto {
     /// alone (and by the learned fusion's image-only terms), with its window's depth.
     #[schema(default = default_require_segment)]
     pub require_segment: Option<bool>,
+    /// A name for the client's stream of frames, e.g. its camera's: 1 to 64 ASCII letters,
+    /// digits, `-`, `_` or `.` (anything else is `invalid_parameter` naming `stream`). With it,
+    /// `/v1/detect` tracks the stream's objects across its requests, in the order the
+    /// requests start detection, and each detection carries a `track_id`. The server
+    /// remembers at most 256 streams (a new one beyond them forgets the least recently used)
+    /// and forgets a stream no request has named for 10 minutes; a forgotten stream starts
+    /// again at id 1. No effect on the DeepStack routes.
+    #[schema(pattern = "^[A-Za-z0-9._-]{1,64}$", example = "kitchen-cam")]
+    pub stream: Option<String>,
 }
 
 fn default_require_segment() -> bool {
@@ -396,6 +405,12 @@ pub struct DetectionDto {
     /// (`score = σ(bias + Σ weights[t] · terms[t])`): present only on such detections.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub fusion: Option<FusionDto>,
+    /// The object's id across the frames of the request's `stream` (the same object keeps
+    /// it; a new one, or one unseen for too long, gets a new id): present only when the
+    /// request named a `stream`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[schema(minimum = 1)]
+    pub track_id: Option<u64>,
 }
 
 /// The terms and weights of a learned-fusion score, by term name (`image_logit`,
@@ -450,6 +465,7 @@ impl From<&Detection> for DetectionDto {
             segment: d.segment,
             mask: None,
             fusion: d.fusion.as_ref().map(FusionDto::of),
+            track_id: None,
         }
     }
 }
@@ -787,6 +803,39 @@ pub struct ModelList {
     pub success: bool,
     /// Models, by name.
     pub models: Vec<ModelInfo>,
+    /// The scene stage's learned grouping (a model directory's `grouping.json`), which the
+    /// segmentation uses to join the patches of one object; `null` when none is loaded.
+    pub grouping: Option<GroupingInfoDto>,
+}
+
+/// The loaded `grouping.json`: which file, and where it came from.
+#[derive(Clone, Debug, Serialize, Deserialize, ToSchema, PartialEq)]
+pub struct GroupingInfoDto {
+    /// The file's name (without its directory).
+    #[schema(example = "grouping.json")]
+    pub file: String,
+    /// SHA-256 of the file, hex.
+    pub sha256: String,
+    /// The file's `format_version`.
+    pub format_version: u64,
+    /// The probability at or above which two patches are taken for one object.
+    pub threshold: f32,
+    /// The file's `training` object as written: its provenance (the command that made it, the
+    /// data sets and their pair counts, the fit's settings and accuracy); `null` when absent.
+    #[schema(value_type = Object)]
+    pub training: serde_json::Value,
+}
+
+impl From<&crate::model::grouping_file::GroupingInfo> for GroupingInfoDto {
+    fn from(g: &crate::model::grouping_file::GroupingInfo) -> Self {
+        GroupingInfoDto {
+            file: g.file.clone(),
+            sha256: g.sha256.clone(),
+            format_version: g.format_version,
+            threshold: g.threshold,
+            training: g.training.clone(),
+        }
+    }
 }
 
 /// `POST /v1/models/reload` on success.

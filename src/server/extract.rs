@@ -169,7 +169,7 @@ fn form_value(key: &str, text: &str) -> Result<Option<serde_json::Value>, ApiErr
         };
     }
     match key {
-        "search" | "region_models" => Ok(Some(Value::String(t.to_string()))),
+        "search" | "region_models" | "stream" => Ok(Some(Value::String(t.to_string()))),
         "size_prior" => serde_json::from_str::<Value>(t).map(Some).map_err(|e| {
             bad_param(
                 key,
@@ -262,6 +262,7 @@ pub async fn parse_multipart(
                     | "search"
                     | "region_models"
                     | "size_prior"
+                    | "stream"
             )
             || (kind == RouteKind::DeepStack
                 && matches!(name.as_str(), "min_confidence" | "api_key"));
@@ -416,6 +417,8 @@ pub struct Resolved {
     pub timeout: Option<Duration>,
     /// Attach each detection's segment mask to the answer.
     pub masks: bool,
+    /// The client's stream, checked by [`super::streams::check_stream_name`].
+    pub stream: Option<String>,
 }
 
 /// Largest size a request's size prior may give, metres.
@@ -663,6 +666,9 @@ impl Resolved {
                 Some(f.clone())
             }
         };
+        if let Some(s) = &p.stream {
+            super::streams::check_stream_name(s).map_err(|e| bad_param("stream", e))?;
+        }
         let mut models = Vec::new();
         if let Some(names) = &p.models {
             if !(names.is_empty() || (names.len() == 1 && names[0] == "all")) {
@@ -710,6 +716,7 @@ impl Resolved {
             baseline_m,
             timeout,
             masks: p.masks.unwrap_or(false),
+            stream: p.stream.clone(),
         })
     }
 

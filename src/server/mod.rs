@@ -32,6 +32,7 @@ pub mod extract;
 pub mod metrics;
 pub mod routes;
 pub mod state;
+pub mod streams;
 pub mod worker;
 
 use std::future::Future;

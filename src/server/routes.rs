@@ -15,6 +15,7 @@ use super::extract::{
     decode_frame, parse_json_body, parse_multipart, read_body, RawBody, Resolved, RouteKind, Upload,
 };
 use super::state::AppState;
+use super::streams::{StreamTicket, Streams};
 use super::worker::JobError;
 use crate::detect::{Cancel, DetectError, Detection};
 use crate::model::Registry;
@@ -55,6 +56,8 @@ struct JobOutput {
     camera: CameraDto,
     warnings: Vec<WarningDto>,
     png: Option<Vec<u8>>,
+    /// The request's place in its `stream` (`/v1/detect` with a stream only).
+    ticket: Option<StreamTicket>,
 }
 
 fn ms(d: Duration) -> f64 {
@@ -91,6 +94,7 @@ struct JobInput {
     default_timeout: Duration,
     max_timeout: Duration,
     cancel: Cancel,
+    streams: Arc<Streams>,
 }
 
 /// Cancels its flag when dropped: held by the handler, so a client that goes away (hyper
@@ -123,6 +127,11 @@ fn run_job(input: JobInput) -> Result<JobOutput, ApiError> {
             &input.registry,
             input.max_timeout,
         )?,
+    };
+    // The stream's turn is taken as the job starts; given up (dropped) on any error below.
+    let ticket = match (&r.stream, input.kind) {
+        (Some(name), RouteKind::Detect) => Some(input.streams.ticket(name)),
+        _ => None,
     };
     let deadline = r.deadline(input.received, input.default_timeout);
     r.detect.deadline = Some(deadline);
@@ -213,6 +222,7 @@ fn run_job(input: JobInput) -> Result<JobOutput, ApiError> {
         camera: CameraDto::new(&dec.frame.camera, &dec.defaulted),
         warnings: out.warnings.iter().map(WarningDto::from).collect(),
         png,
+        ticket,
     })
 }
 
@@ -376,6 +386,7 @@ async fn detect_common(
         default_timeout: cfg.request_timeout,
         max_timeout: cfg.max_request_timeout,
         cancel: cancel.clone(),
+        streams: state.streams().clone(),
     };
     let st = state.clone();
     let result = state
@@ -459,7 +470,14 @@ async fn detect_common(
 )]
 pub async fn detect(State(state): State<AppState>, req: Request) -> Response {
     match detect_common(state.clone(), req, RouteKind::Detect, None).await {
-        Ok((out, mut timing, received)) => {
+        Ok((mut out, mut timing, received)) => {
+            if let Some(ticket) = out.ticket.take() {
+                // The answer's order is the wire's: `wire` was made from `detections`.
+                let ids = ticket.apply(&out.detections).await;
+                for (w, id) in out.wire.iter_mut().zip(ids) {
+                    w.track_id = Some(id);
+                }
+            }
             if let Some(png) = out.png {
                 state
                     .metrics()
@@ -596,7 +614,7 @@ fn model_infos(reg: &Registry) -> Vec<ModelInfo> {
 /// List the loaded models.
 #[utoipa::path(get, path = "/v1/models", tag = "models",
     responses(
-        (status = 200, description = "Loaded models", body = ModelList),
+        (status = 200, description = "Loaded models, and the learned grouping (`null` when none)", body = ModelList),
         (status = 401, description = "API key missing or wrong", body = ErrorBody),
     ))]
 pub async fn list_models(State(state): State<AppState>) -> Response {
@@ -606,6 +624,7 @@ pub async fn list_models(State(state): State<AppState>) -> Response {
         &ModelList {
             success: true,
             models: model_infos(&reg),
+            grouping: reg.grouping_info.as_ref().map(GroupingInfoDto::from),
         },
     )
 }

@@ -117,6 +117,7 @@ pub(crate) struct Inner {
     pub warmed: AtomicBool,
     pub shutting_down: AtomicBool,
     pub api_keys: RwLock<ApiKeys>,
+    pub streams: Arc<super::streams::Streams>,
 }
 
 /// Builds an [`AppState`].
@@ -194,6 +195,7 @@ impl StateBuilder {
                 warmed: AtomicBool::new(false),
                 shutting_down: AtomicBool::new(false),
                 api_keys: RwLock::new(api_keys),
+                streams: Arc::default(),
             }),
         })
     }
@@ -213,6 +215,11 @@ impl AppState {
     /// The engine: registry, detection function and pool (shared machinery of the doors).
     pub fn engine(&self) -> &Engine {
         &self.inner.engine
+    }
+
+    /// The named streams of `/v1/detect` and their trackers.
+    pub fn streams(&self) -> &Arc<super::streams::Streams> {
+        &self.inner.streams
     }
 
     /// The metrics.

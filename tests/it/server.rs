@@ -120,28 +120,34 @@ pub(crate) fn empty_output() -> DetectOutput {
     }
 }
 
+/// A detection of the registry's first model at box `x .. x + 10` (clipped to the width
+/// `w`), rows 2 .. 12, scoring `s`, without depth.
+pub(crate) fn box_at(m: &LoadedModel, s: f32, x: f32, w: f32) -> Detection {
+    Detection {
+        class: m.class.clone(),
+        model: m.name.clone(),
+        template: "view0".into(),
+        bbox: BBox::new(x, 2.0, (x + 10.0).min(w), 12.0),
+        score: s,
+        appearance: s,
+        prior: 1.0,
+        depth_m: None,
+        size_m: None,
+        depth_valid_fraction: 0.0,
+        segment: None,
+        position_m: None,
+        height_above_support_m: None,
+        extent_m: None,
+        box3d: None,
+        fusion: None,
+    }
+}
+
 /// A detector returning fixed boxes in *ascending* score order (the server must sort them).
 pub(crate) fn fixed_detector() -> DetectFn {
     Arc::new(|reg: &Registry, _: &[usize], frame, _| {
         let w = frame.gray.width as f32;
-        let mk = |s: f32, x: f32| Detection {
-            class: reg.models[0].class.clone(),
-            model: reg.models[0].name.clone(),
-            template: "view0".into(),
-            bbox: BBox::new(x, 2.0, (x + 10.0).min(w), 12.0),
-            score: s,
-            appearance: s,
-            prior: 1.0,
-            depth_m: None,
-            size_m: None,
-            depth_valid_fraction: 0.0,
-            segment: None,
-            position_m: None,
-            height_above_support_m: None,
-            extent_m: None,
-            box3d: None,
-            fusion: None,
-        };
+        let mk = |s: f32, x: f32| box_at(&reg.models[0], s, x, w);
         Ok(DetectOutput {
             detections: vec![mk(0.3, 1.0), mk(0.9, 5.0), mk(0.6, 9.0)],
             ..empty_output()
@@ -304,6 +310,11 @@ pub(crate) async fn call(state: &AppState, req: Request<Body>) -> Resp {
 
 pub(crate) fn get(path: &str) -> Request<Body> {
     Request::get(path).body(Body::empty()).unwrap()
+}
+
+/// A `POST` with an empty body.
+pub(crate) fn post_empty(path: &str) -> Request<Body> {
+    Request::post(path).body(Body::empty()).unwrap()
 }
 
 /// Check an error answer's shape and return its code.
@@ -530,24 +541,7 @@ pub(crate) fn recording_detector(calls: Arc<std::sync::Mutex<Vec<Call>>>) -> Det
         };
         let detections = ran
             .iter()
-            .map(|&i| Detection {
-                class: reg.models[i].class.clone(),
-                model: reg.models[i].name.clone(),
-                template: "view0".into(),
-                bbox: BBox::new(1.0, 2.0, 11.0, 12.0),
-                score: 0.9,
-                appearance: 0.9,
-                prior: 1.0,
-                depth_m: None,
-                size_m: None,
-                depth_valid_fraction: 0.0,
-                segment: None,
-                position_m: None,
-                height_above_support_m: None,
-                extent_m: None,
-                box3d: None,
-                fusion: None,
-            })
+            .map(|&i| box_at(&reg.models[i], 0.9, 1.0, f32::INFINITY))
             .collect();
         Ok(DetectOutput {
             detections,
@@ -2465,4 +2459,211 @@ async fn a_real_frame_answers_in_3d_and_its_overlay_draws_the_segments() {
         "{changed} of {} mask pixels tinted",
         inside.len()
     );
+}
+
+// ---------------------------------------------------------------- streams (issue 28)
+
+fn track_ids(v: &Value) -> Vec<Option<u64>> {
+    v["detections"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|d| {
+            d.get("track_id")
+                .map(|t| t.as_u64().expect("track_id is a number"))
+        })
+        .collect()
+}
+
+fn json_detect(params: Value) -> Request<Body> {
+    use base64::Engine;
+    let b64 = base64::engine::general_purpose::STANDARD.encode(gray_png(40, 30));
+    Request::post("/v1/detect")
+        .header(header::CONTENT_TYPE, "application/json")
+        .body(Body::from(
+            serde_json::json!({"image": b64, "params": params}).to_string(),
+        ))
+        .unwrap()
+}
+
+/// The same frame sent twice on one stream keeps its `track_id`s, whether the stream comes as
+/// a form field, in the `params` part or in a JSON body; without a stream there is no
+/// `track_id` at all.
+#[tokio::test]
+async fn a_stream_keeps_its_track_ids_and_no_stream_has_none() {
+    let s = state_with(test_config(), Some(fixed_detector())).await;
+    let img = gray_png(40, 30);
+    let r = call(
+        &s,
+        image_request("/v1/detect", &img, &[("stream", None, b"cam-1")]),
+    )
+    .await;
+    let first = track_ids(&ok_json(&r, "first frame of cam-1"));
+    assert_eq!(first.len(), 3);
+    let mut ids: Vec<u64> = first
+        .iter()
+        .map(|t| t.expect("every detection has one"))
+        .collect();
+    ids.sort_unstable();
+    ids.dedup();
+    assert_eq!(ids.len(), 3, "distinct within a frame: {first:?}");
+    let r = call(
+        &s,
+        image_request(
+            "/v1/detect",
+            &img,
+            &[("params", None, br#"{"stream": "cam-1"}"#)],
+        ),
+    )
+    .await;
+    assert_eq!(track_ids(&ok_json(&r, "second frame of cam-1")), first);
+    let r = call(&s, json_detect(serde_json::json!({"stream": "cam-1"}))).await;
+    assert_eq!(track_ids(&ok_json(&r, "third frame, a JSON body")), first);
+    assert!(s.streams().contains("cam-1"));
+
+    for r in [
+        call(&s, image_request("/v1/detect", &img, &[])).await,
+        call(&s, json_detect(serde_json::json!({}))).await,
+    ] {
+        let ids = track_ids(&ok_json(&r, "no stream"));
+        assert_eq!(ids, vec![None; 3], "no stream, no track_id");
+    }
+    assert_eq!(s.streams().len(), 1);
+}
+
+/// One detection whose box sits 20 px from the image's right edge: frames of other widths put
+/// the object elsewhere.
+fn edge_detector() -> DetectFn {
+    Arc::new(|reg: &Registry, _: &[usize], frame, _| {
+        let w = frame.gray.width as f32;
+        Ok(DetectOutput {
+            detections: vec![box_at(&reg.models[0], 0.9, w - 20.0, w)],
+            ..empty_output()
+        })
+    })
+}
+
+/// Each stream has its own tracker: an object that moved gets a new id on its stream, while
+/// another stream seeing that frame starts its own ids; the first stream still knows its old
+/// object.
+#[tokio::test]
+async fn streams_keep_their_own_ids() {
+    let s = state_with(test_config(), Some(edge_detector())).await;
+    let on = |stream: &'static str, w: u32| {
+        let img = gray_png(w, 30);
+        let s = s.clone();
+        async move {
+            let r = call(
+                &s,
+                image_request("/v1/detect", &img, &[("stream", None, stream.as_bytes())]),
+            )
+            .await;
+            track_ids(&ok_json(&r, stream))
+        }
+    };
+    assert_eq!(on("left", 40).await, vec![Some(1)]);
+    // 160 px further right: no overlap, so a new object for `left`.
+    assert_eq!(on("left", 200).await, vec![Some(2)]);
+    // `right` never saw object 1 or 2: its own ids start at 1.
+    assert_eq!(on("right", 200).await, vec![Some(1)]);
+    assert_eq!(on("right", 200).await, vec![Some(1)]);
+    // `left`'s first object was unseen for one frame only: it keeps its id.
+    assert_eq!(on("left", 40).await, vec![Some(1)]);
+    assert_eq!(s.streams().len(), 2);
+}
+
+/// A bad stream name is 400 `invalid_parameter`, naming `stream` and the limit, in every form.
+#[tokio::test]
+async fn a_bad_stream_name_is_refused_by_name() {
+    let s = state_with(test_config(), Some(fixed_detector())).await;
+    let img = gray_png(40, 30);
+    let long = "x".repeat(65);
+    let requests = vec![
+        image_request("/v1/detect", &img, &[("stream", None, b"front door")]),
+        image_request("/v1/detect", &img, &[("stream", None, long.as_bytes())]),
+        image_request(
+            "/v1/detect",
+            &img,
+            &[("params", None, br#"{"stream": ""}"#)],
+        ),
+        image_request("/v1/detect", &img, &[("stream", None, "caméra".as_bytes())]),
+        json_detect(serde_json::json!({"stream": "a/b"})),
+    ];
+    for req in requests {
+        let r = call(&s, req).await;
+        assert_eq!(error_code(&r, StatusCode::BAD_REQUEST), "invalid_parameter");
+        let msg = r.json()["error"].as_str().unwrap().to_string();
+        assert!(msg.starts_with("stream:") && msg.contains("64"), "{msg}");
+    }
+    assert!(
+        s.streams().is_empty(),
+        "a refused request leaves no stream behind"
+    );
+}
+
+/// The OpenAPI document states the limits the server keeps to.
+#[test]
+fn the_stream_limits_are_documented() {
+    use depthprior::server::streams::{MAX_STREAMS, MAX_STREAM_NAME, STREAM_IDLE};
+    let doc = server::openapi_string();
+    let v: Value = serde_json::from_str(&doc).unwrap();
+    let p = &v["components"]["schemas"]["ParamsDto"]["properties"]["stream"];
+    let text = p["description"].as_str().unwrap();
+    for needle in [
+        format!("at most {MAX_STREAMS} streams"),
+        format!("{} minutes", STREAM_IDLE.as_secs() / 60),
+        format!("1 to {MAX_STREAM_NAME}"),
+    ] {
+        assert!(text.contains(&needle), "{needle:?} not in {text:?}");
+    }
+    let d = &v["components"]["schemas"]["DetectionDto"]["properties"]["track_id"];
+    assert!(d.is_object(), "track_id is in the schema");
+}
+
+// ---------------------------------------------------------------- the grouping in the listing
+
+/// `GET /v1/models` lists the loaded `grouping.json` (file, digest, threshold, provenance),
+/// and `null` before a model directory holds one.
+#[tokio::test]
+async fn models_list_shows_the_grouping_file() {
+    use depthprior::model::grouping_file::grouping_json;
+    use depthprior::scene::grouping::{GroupingModel, N_REL};
+    let dir = tempfile::tempdir().unwrap();
+    std::fs::write(
+        dir.path().join("cube.chamfer.json"),
+        model_file_bytes("cube", "1"),
+    )
+    .unwrap();
+    let cfg = ServerConfig {
+        models: vec![dir.path().to_path_buf()],
+        ..test_config()
+    };
+    let s = StateBuilder::new(cfg).build().unwrap();
+    s.warm_up().await.unwrap();
+    let v = ok_json(&call(&s, get("/v1/models")).await, "no grouping");
+    assert!(v.as_object().unwrap().contains_key("grouping"));
+    assert_eq!(v["grouping"], Value::Null);
+
+    let mut weights = [0.25f32; N_REL + 1];
+    weights[N_REL] = -1.0;
+    let model = GroupingModel {
+        weights,
+        threshold: 0.75,
+    };
+    let training =
+        serde_json::json!({"command": "depthprior train-grouping --dataset d", "pairs": 12});
+    let bytes = grouping_json(&model, training.clone()).to_string();
+    std::fs::write(dir.path().join("grouping.json"), &bytes).unwrap();
+    ok_json(&call(&s, post_empty("/v1/models/reload")).await, "reload");
+    let v = ok_json(&call(&s, get("/v1/models")).await, "with grouping");
+    let g = &v["grouping"];
+    assert_eq!(g["file"], "grouping.json");
+    assert_eq!(
+        g["sha256"],
+        depthprior::model::sha256_hex(bytes.as_bytes()).as_str()
+    );
+    assert_eq!(g["format_version"], 1);
+    assert_eq!(g["threshold"], 0.75);
+    assert_eq!(g["training"], training);
+    assert_eq!(v["models"].as_array().unwrap().len(), 1);
 }
