@@ -363,8 +363,6 @@ where
     let color_t = topic!(&t.color, Image, iq);
     let depth_t = topic!(&t.depth, Image, iq);
     let info_t = topic!(&t.camera_info, CameraInfo, iq);
-    let d2_t = topic!(&t.detections_2d, Detection2DArray, oq);
-    let d3_t = topic!(&t.detections_3d, Detection3DArray, oq);
     let color_s: Subscription<Image> = node
         .create_subscription(&color_t, Some(iq.clone()))
         .map_err(|e| format!("cannot subscribe to {}: {e:?}", t.color))?;
@@ -374,29 +372,26 @@ where
     let info_s: Subscription<CameraInfo> = node
         .create_subscription(&info_t, Some(iq.clone()))
         .map_err(|e| format!("cannot subscribe to {}: {e:?}", t.camera_info))?;
-    let d2_p: Publisher<Detection2DArray> = node
-        .create_publisher(&d2_t, Some(oq.clone()))
-        .map_err(|e| format!("cannot publish {}: {e:?}", t.detections_2d))?;
-    let d3_p: Publisher<Detection3DArray> = node
-        .create_publisher(&d3_t, Some(oq.clone()))
-        .map_err(|e| format!("cannot publish {}: {e:?}", t.detections_3d))?;
-    // A publisher of the optional outputs, created only when asked for.
-    macro_rules! optional_publisher {
-        ($on:expr, $name:expr, $ty:ty) => {
-            if $on {
-                let topic = topic!($name, $ty, oq);
-                Some(
-                    node.create_publisher::<$ty>(&topic, Some(oq.clone()))
-                        .map_err(|e| format!("cannot publish {}: {e:?}", $name))?,
-                )
-            } else {
-                None
-            }
-        };
+    // A publisher on an output topic; the optional outputs get one only when asked for.
+    macro_rules! publisher {
+        ($name:expr, $ty:ty) => {{
+            let topic = topic!($name, $ty, oq);
+            node.create_publisher::<$ty>(&topic, Some(oq.clone()))
+                .map_err(|e| format!("cannot publish {}: {e:?}", $name))?
+        }};
     }
-    let overlay_p: Option<Publisher<Image>> = optional_publisher!(cfg.overlay, &t.overlay, Image);
-    let markers_p: Option<Publisher<MarkerArray>> =
-        optional_publisher!(cfg.markers, &t.markers, MarkerArray);
+    let d2_p: Publisher<Detection2DArray> = publisher!(&t.detections_2d, Detection2DArray);
+    let d3_p: Publisher<Detection3DArray> = publisher!(&t.detections_3d, Detection3DArray);
+    let overlay_p: Option<Publisher<Image>> = if cfg.overlay {
+        Some(publisher!(&t.overlay, Image))
+    } else {
+        None
+    };
+    let markers_p: Option<Publisher<MarkerArray>> = if cfg.markers {
+        Some(publisher!(&t.markers, MarkerArray))
+    } else {
+        None
+    };
     // The tracker moves on frame by frame; one detection runs at a time, so the lock is
     // never contended (it is a Mutex only to cross into the pool's closure).
     let tracker = cfg.track.map(|p| Arc::new(Mutex::new(Tracker::new(p))));
@@ -522,21 +517,21 @@ where
             .and_then(|d| d.results.first())
             .map(|h| format!("{} {:.3}", h.hypothesis.class_id, h.hypothesis.score))
             .unwrap_or_default();
-        if let Err(e) = d2_p.async_publish(out.detections_2d).await {
-            tracing::warn!(error = ?e, topic = %t.detections_2d, "publish failed");
+        // A failed publication is logged, and the other topics still get theirs.
+        macro_rules! publish {
+            ($p:expr, $msg:expr, $topic:expr) => {
+                if let Err(e) = $p.async_publish($msg).await {
+                    tracing::warn!(error = ?e, topic = %$topic, "publish failed");
+                }
+            };
         }
-        if let Err(e) = d3_p.async_publish(out.detections_3d).await {
-            tracing::warn!(error = ?e, topic = %t.detections_3d, "publish failed");
-        }
+        publish!(d2_p, out.detections_2d, t.detections_2d);
+        publish!(d3_p, out.detections_3d, t.detections_3d);
         if let (Some(p), Some(img)) = (&overlay_p, out.overlay) {
-            if let Err(e) = p.async_publish(img).await {
-                tracing::warn!(error = ?e, topic = %t.overlay, "publish failed");
-            }
+            publish!(p, img, t.overlay);
         }
         if let (Some(p), Some(m)) = (&markers_p, out.markers) {
-            if let Err(e) = p.async_publish(m).await {
-                tracing::warn!(error = ?e, topic = %t.markers, "publish failed");
-            }
+            publish!(p, m, t.markers);
         }
         let published = stats.published.fetch_add(1, Ordering::Relaxed) + 1;
         let tm = out.timing;
