@@ -822,7 +822,7 @@ pub struct GroupingInfoDto {
     pub threshold: f32,
     /// The file's `training` object as written: its provenance (the command that made it, the
     /// data sets and their pair counts, the fit's settings and accuracy); `null` when absent.
-    #[schema(value_type = Object)]
+    #[schema(value_type = Option<Object>)]
     pub training: serde_json::Value,
 }
 
