@@ -970,3 +970,29 @@ fn the_node_is_quiet_by_default_and_stops_cleanly() {
     // models loaded, (ROS_DISTRO warning), node up, SIGTERM received, node stopped.
     assert!(lines.len() <= 6, "{} lines: {lines:#?}", lines.len());
 }
+
+/// The tracking flags are checked at start-up, before any model or DDS work: each bad value
+/// is refused with its flag and range named.
+#[test]
+fn bad_tracking_flags_are_refused_by_name() {
+    use std::process::Command;
+    for (arg, needle) in [
+        ("--track-gate-size-fraction=-0.5", "[0, 10]"),
+        ("--track-gate-size-fraction=11", "[0, 10]"),
+        ("--track-gate-size-fraction=NaN", "[0, 10]"),
+        ("--track-gate-m=0", "positive"),
+    ] {
+        let out = Command::new(env!("CARGO_BIN_EXE_depthprior"))
+            .args(["ros2", arg])
+            .output()
+            .expect("run depthprior ros2");
+        let text = String::from_utf8_lossy(&out.stderr).to_string()
+            + &String::from_utf8_lossy(&out.stdout);
+        assert!(!out.status.success(), "{arg}: {text}");
+        let flag = arg.split('=').next().unwrap();
+        assert!(
+            text.contains(flag) && text.contains(needle),
+            "{arg}: {text}"
+        );
+    }
+}
