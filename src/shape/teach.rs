@@ -113,13 +113,13 @@ mod tests {
     #[test]
     fn a_taught_class_is_told_from_the_other_objects_not_only_from_the_table() {
         // The views: the object (value 0.8) and the table's clutter (0.0). The rest: other
-        // objects (0.4), which the views never show.
+        // objects (0.6–0.68), which the views never show.
         let mut views: Vec<ShapeSample> = (0..12)
             .map(|i| sample(0.8 + 0.01 * i as f32, Some("widget")))
             .collect();
         views.extend((0..12).map(|i| sample(0.01 * i as f32, None)));
         let others: Vec<ShapeSample> = (0..40)
-            .map(|i| sample(0.4 + 0.002 * i as f32, Some("box")))
+            .map(|i| sample(0.6 + 0.002 * i as f32, Some("box")))
             .collect();
         let p = ShapeTrainParams {
             depth_noise_copies: 0,
@@ -131,11 +131,11 @@ mod tests {
         assert_eq!(rep.examples.get("widget"), Some(&12));
         let prob = |v: f32| m.stumps.probability(&sample(v, None).x);
         assert!(prob(0.85) > 0.8, "the object: {}", prob(0.85));
-        assert!(prob(0.45) < 0.2, "another object: {}", prob(0.45));
+        assert!(prob(0.65) < 0.2, "another object: {}", prob(0.65));
         assert!(prob(0.05) < 0.2, "the table: {}", prob(0.05));
         // Without the rest, the other objects are not told apart.
         let (alone, _) = teach_shape(&views, &[], "widget", &p).unwrap();
-        assert!(alone.stumps.probability(&sample(0.45, None).x) > 0.5);
+        assert!(alone.stumps.probability(&sample(0.65, None).x) > 0.5);
         // Views without an example of the class fail by name.
         let none: Vec<ShapeSample> = views
             .iter()
