@@ -995,7 +995,9 @@ pub fn shape_samples(
         .iter()
         .filter(|f| train_ids.contains(&f.id))
         .collect();
-    let boxes: Vec<(Vec<(String, BBox)>, Vec<BBox>)> = chosen
+    // Each frame's (objects, ignored boxes).
+    type Boxes = (Vec<(String, BBox)>, Vec<BBox>);
+    let boxes: Vec<Boxes> = chosen
         .iter()
         .map(|f| {
             let objects = f

@@ -291,6 +291,9 @@ fn detect_class(
         .collect())
 }
 
+/// The models built from the views of the given ids (see [`leave_one_out_ap`]).
+type BuildFn<'a> = dyn Fn(&[u64]) -> Result<Vec<LoadedModel>, String> + 'a;
+
 /// Leave-one-frame-out AP of the class over the taught frames: each frame is detected by the
 /// models `build` makes from the views of the other frames (given their ids; a frame with two
 /// views of the object is held out whole, with both as its ground truth), with the
@@ -299,7 +302,7 @@ pub fn leave_one_out_ap(
     data: &TrainingSet,
     class: &str,
     grouping: Option<GroupingModel>,
-    build: &dyn Fn(&[u64]) -> Result<Vec<LoadedModel>, String>,
+    build: &BuildFn,
 ) -> Result<f32, String> {
     let mut frames = Vec::new();
     let mut names: Vec<&str> = data.frames.iter().map(|f| f.name.as_str()).collect();

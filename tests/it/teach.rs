@@ -308,7 +308,7 @@ fn teach_writes_a_shape_model_that_finds_the_object_on_its_own() {
     );
     // The shape model alone, as the server loads it, finds the held-out mug.
     std::fs::remove_file(models_dir.join("gadget.chamfer.json")).unwrap();
-    let reg = Registry::load_paths(&[models_dir.clone()]).unwrap();
+    let reg = Registry::load_paths(std::slice::from_ref(&models_dir)).unwrap();
     assert_eq!(reg.models.len(), 1);
     let f = &held_out[0];
     let params = DetectParams {
