@@ -72,9 +72,8 @@ pub struct TeachArgs {
     /// its chamfer model in a window search.
     #[arg(long, value_enum, default_value = "auto")]
     pub shape: ShapeChoice,
-    /// Procedural table tops of every shipped class (`synth --tabletop dense`, seed
-    /// [`REST_SEED`]) whose segments are the shape model's "rest": the other objects it must
-    /// not claim.
+    /// Procedural table tops of every shipped class (`synth --tabletop dense --seed 28`)
+    /// whose segments are the shape model's "rest": the other objects it must not claim.
     #[arg(long, default_value_t = 12)]
     pub rest_frames: usize,
     /// The learned grouping of the scene stage, as the server will use it: by default
@@ -82,9 +81,9 @@ pub struct TeachArgs {
     #[arg(long)]
     pub grouping: Option<PathBuf>,
     /// With --dataset: teach from every other frame that shows the class (in file-name order,
-    /// the first, third, ...), and report the AP of the models on the others, against the
-    /// dataset's own boxes (frames showing the class only; other objects' detections are false
-    /// positives).
+    /// the first, third, ...), and report the AP of the models against the dataset's own
+    /// boxes on the other frames that show it, and on every other frame of the dataset
+    /// (where a detection on another object is a false positive).
     #[arg(long, requires = "dataset")]
     pub test_half: bool,
 }
