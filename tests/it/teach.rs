@@ -55,6 +55,18 @@ fn teach_cmd(args: &[&str]) -> std::process::Output {
         .expect("run depthprior teach")
 }
 
+/// Run `teach`, which must succeed; its output and stdout.
+fn teach_ok(args: &[&str]) -> (std::process::Output, String) {
+    let out = teach_cmd(args);
+    let stdout = String::from_utf8_lossy(&out.stdout).into_owned();
+    assert!(
+        out.status.success(),
+        "teach failed: {}\n{stdout}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    (out, stdout)
+}
+
 fn intrinsics(f: &TabletopFrame) -> Vec<String> {
     let c = f.camera;
     vec![
@@ -171,13 +183,7 @@ async fn a_taught_object_is_detected_after_a_reload() {
     ];
     args.extend(intrinsics(&taught[0]));
     let argv: Vec<&str> = args.iter().map(String::as_str).collect();
-    let out = teach_cmd(&argv);
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "teach failed: {}\n{stdout}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let (out, stdout) = teach_ok(&argv);
     let stderr = String::from_utf8_lossy(&out.stderr);
     let views = 6;
     assert!(stdout.contains("6 views of \"widget\""), "{stdout}{stderr}");
@@ -282,13 +288,7 @@ fn teach_writes_a_shape_model_that_finds_the_object_on_its_own() {
     .collect();
     args.extend(intrinsics(&taught[0]));
     let argv: Vec<&str> = args.iter().map(String::as_str).collect();
-    let out = teach_cmd(&argv);
-    let stdout = String::from_utf8_lossy(&out.stdout);
-    assert!(
-        out.status.success(),
-        "teach failed: {}\n{stdout}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let (_, stdout) = teach_ok(&argv);
     let shape_file = models_dir.join("gadget.shape.json");
     assert!(shape_file.exists(), "{stdout}");
     let doc: serde_json::Value =
