@@ -321,6 +321,7 @@ fn write_shapes(
                 "source": d.display().to_string(),
                 "segments": procedural,
                 "max": a.shape_train_extra_max,
+                "rendered_by": procedural_provenance(d),
             })),
             "examples": rep.examples,
             "shared_stumps": rep.stumps,
@@ -373,4 +374,37 @@ fn write_shapes(
         }
     }
     Ok(())
+}
+
+/// How a procedural training folder was rendered, from its `annotations.json`'s `info`
+/// (what `synth` writes: generator, layout, seed, frames, solids, sensor and the camera
+/// ranges), so that a model file says which category solids and sensor models it learnt
+/// from; `null` when the folder has no such record (a dataset not written by `synth`).
+fn procedural_provenance(dir: &std::path::Path) -> serde_json::Value {
+    const KEYS: [&str; 10] = [
+        "generator",
+        "generator_version",
+        "layout",
+        "seed",
+        "frames",
+        "solids",
+        "sensor",
+        "fx_range",
+        "distance_range",
+        "pitch_range",
+    ];
+    let Ok(text) = std::fs::read_to_string(dir.join("annotations.json")) else {
+        return serde_json::Value::Null;
+    };
+    let Ok(doc) = serde_json::from_str::<serde_json::Value>(&text) else {
+        return serde_json::Value::Null;
+    };
+    let Some(info) = doc.get("info").and_then(|i| i.as_object()) else {
+        return serde_json::Value::Null;
+    };
+    let picked: serde_json::Map<String, serde_json::Value> = KEYS
+        .iter()
+        .filter_map(|&k| info.get(k).map(|v| (k.to_string(), v.clone())))
+        .collect();
+    serde_json::Value::Object(picked)
 }

@@ -5,7 +5,7 @@
 //! ```json
 //! {
 //!   "format_version": 1, "kind": "shape", "name": "mug-shape", "class": "mug", "version": "…",
-//!   "layout": "shape-v2", "features": ["extent_major_m", …],
+//!   "layout": "shape-v3", "features": ["extent_major_m", …],
 //!   "sized": false,
 //!   "bias": -0.8,
 //!   "stumps": [{"feature": 9, "threshold": 0.6, "above": -0.3, "below": 0.2}],
@@ -14,9 +14,9 @@
 //!   "training": {…free-form provenance…}
 //! }
 //! ```
-//! `layout` and `features` name the descriptor the model was trained on: `shape-v2` (30
-//! values) or the earlier `shape-v1` (its first 22, which still loads: its stumps may read
-//! only those). A file of any other layout, or whose names differ, is refused naming both, so
+//! `layout` and `features` name the descriptor the model was trained on: `shape-v3` (38
+//! values) or an earlier layout, `shape-v2` (its first 30) or `shape-v1` (its first 22),
+//! which still load: their stumps may read only those. A file of any other layout, or whose names differ, is refused naming both, so
 //! a model never reads values in the wrong order.
 //! `priors.size` is the Gaussian on the segment's largest dimension in metres, or `null` (no
 //! size prior); `priors.size_floor` the least that prior can be, in [0, 1) (absent: 0, as in
@@ -188,7 +188,7 @@ pub fn to_json(model: &ShapeModel, name: &str, version: &str, training: Value) -
     m.insert("class".into(), json!(model.class));
     m.insert("version".into(), json!(version));
     m.insert("layout".into(), json!(SHAPE_LAYOUT));
-    m.insert("features".into(), json!(SHAPE_FEATURES));
+    m.insert("features".into(), json!(SHAPE_FEATURES[..]));
     m.insert("sized".into(), json!(model.sized));
     m.insert("bias".into(), json!(model.stumps.bias));
     m.insert("stumps".into(), stumps_json(&model.stumps));

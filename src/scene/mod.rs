@@ -12,6 +12,7 @@
 //! tests compare the inner half of a small sphere only.
 
 pub mod box3d;
+pub mod footprint;
 pub mod gaps;
 pub mod grouping;
 pub mod plane;

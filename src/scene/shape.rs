@@ -41,6 +41,15 @@
 //!   centre over the box's width, and its taper (the mean width of its top quarter of rows
 //!   over that of its bottom quarter).
 //!
+//! Layout `shape-v3` appends eight more (issue 27, item 4), read off the points seen from
+//! above on the support plane ([`super::footprint`]): how well a circle fits the walls'
+//! footprint, the height over that circle's diameter, what sticks out of it (a handle, a
+//! lug: the share of wall points beyond 1.25 r and how far the farthest reach), the wall's
+//! profile (its radius by thirds of the height: a bowl's flare and bend), the share of wall
+//! normals that face the axis (the far inside wall of an open object) and the cavity's depth
+//! over the height. Each is a ratio of lengths measured in metres on the support plane, so it
+//! does not change with the object's size, its distance or the lens.
+//!
 //! The proportions, normals, curvature, openness and spread do not change when an object is
 //! scaled: they describe the kind of object rather than one instance. The sizes are what a
 //! size prior measures. The points are taken every [`super::grid_step`]-th pixel inside the
@@ -53,16 +62,23 @@
 //! descriptors. The mask's fill and silhouette are taken on its outline with its holes
 //! closed, so missing depth inside an object does not change its shape.
 
+use super::footprint;
 use super::{normals, NormalParams, PointCloud, Segment};
 use crate::geometry::{Camera, Plane};
 use crate::raster::{Depth, Gray};
 
 /// Layout version of the descriptor; model files name it, and a model built on a layout
 /// this build does not know is refused at load.
-pub const SHAPE_LAYOUT: &str = "shape-v2";
+pub const SHAPE_LAYOUT: &str = "shape-v3";
 
 /// Number of descriptor values.
-pub const N_SHAPE: usize = 30;
+pub const N_SHAPE: usize = 38;
+
+/// The layout before `shape-v3`, the first [`N_SHAPE_V2`] values of this one.
+pub const SHAPE_LAYOUT_V2: &str = "shape-v2";
+
+/// Number of values of layout `shape-v2`.
+pub const N_SHAPE_V2: usize = 30;
 
 /// The earlier layout, the first [`N_SHAPE_V1`] values of this one; its model files still
 /// load, and their stumps read only those values.
@@ -103,11 +119,22 @@ pub const SHAPE_FEATURES: [&str; N_SHAPE] = [
     "mask_solidity",
     "mask_asymmetry",
     "mask_taper",
+    "footprint_round_residual",
+    "height_over_diameter",
+    "protrusion_fraction",
+    "protrusion_extent",
+    "profile_flare",
+    "profile_bulge",
+    "inward_fraction",
+    "cavity_depth",
 ];
 
 /// The layouts this build reads: name and number of values (each a prefix of the current).
-pub const SHAPE_LAYOUTS: [(&str, usize); 2] =
-    [(SHAPE_LAYOUT_V1, N_SHAPE_V1), (SHAPE_LAYOUT, N_SHAPE)];
+pub const SHAPE_LAYOUTS: [(&str, usize); 3] = [
+    (SHAPE_LAYOUT_V1, N_SHAPE_V1),
+    (SHAPE_LAYOUT_V2, N_SHAPE_V2),
+    (SHAPE_LAYOUT, N_SHAPE),
+];
 
 /// Indices of the values measured in metres (what scaling an object changes).
 pub const SIZE_FEATURES: [usize; 5] = [0, 1, 2, 3, 4];
@@ -203,6 +230,7 @@ pub fn describe(
     let mut not_up: Vec<[f32; 3]> = Vec::new();
     let (mut c4, mut s4) = (0f64, 0f64);
     let mut up_heights: Vec<f32> = Vec::new();
+    let mut plane_pts: Vec<footprint::PlanePoint> = Vec::new();
     for idx in 0..gw * gh {
         if !inside[idx] {
             continue;
@@ -212,6 +240,14 @@ pub fn describe(
         };
         pts.push(p);
         heights.push(support.height(p));
+        plane_pts.push(footprint::plane_point(
+            p,
+            support.height(p),
+            ns[idx],
+            e1,
+            e2,
+            up,
+        ));
         if let Some(n) = ns[idx] {
             n_normals += 1;
             let c = dot(n, up);
@@ -323,6 +359,7 @@ pub fn describe(
     };
     let (grad, contrast) = grey_texture(gray, seg, step);
     let bw = seg.bbox.width().max(1.0);
+    let fp = footprint::footprint(&plane_pts, top_h, major).values();
     let v = [
         major,
         minor,
@@ -354,6 +391,14 @@ pub fn describe(
         sil.solidity,
         sil.asymmetry,
         sil.taper,
+        fp[0],
+        fp[1],
+        fp[2],
+        fp[3],
+        fp[4],
+        fp[5],
+        fp[6],
+        fp[7],
     ];
     Some(v.map(|x| if x.is_finite() { x } else { 0.0 }))
 }

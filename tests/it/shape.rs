@@ -429,3 +429,99 @@ fn textureless_copies_add_the_segments_of_the_holed_depth() {
     assert_eq!(&doubled[plain.len()..], &plain[..]);
     assert_eq!(copies(vec![1e9]), plain);
 }
+
+/// Issue 27 item 4: layout `shape-v3`'s footprint values, on the category solids of dense
+/// table tops (handles, feet, lids; nothing upside down or lying, which would turn an open
+/// object's inside away from the camera). Open round objects (mugs, bowls, pots) show the far
+/// inside wall, whose normals face the axis, and a cavity; closed ones (cans, tins) neither.
+/// Mugs and pots carry handles that stick out of the footprint; cans none. Means over the
+/// objects whose segment matches them at IoU ≥ 0.7 on 10 frames at 640×480, with the default
+/// sensor noise.
+#[test]
+fn footprint_values_tell_open_round_objects_from_closed_ones() {
+    use depthprior::synth::tabletop::{Features, Layout};
+    use depthprior::synth::SynthClass;
+    let cfg = TabletopConfig {
+        layout: Layout::Dense,
+        noise: true,
+        features: Features {
+            upside_down: false,
+            lying: false,
+            ..Features::ALL
+        },
+        seed: 11,
+        ..Default::default()
+    };
+    let at = |name: &str| SHAPE_FEATURES.iter().position(|&n| n == name).unwrap();
+    let (inward, cavity, protrusion) = (
+        at("inward_fraction"),
+        at("cavity_depth"),
+        at("protrusion_fraction"),
+    );
+    let mut by_class: std::collections::BTreeMap<&str, Vec<[f32; N_SHAPE]>> = Default::default();
+    for index in 0..10 {
+        let tf = generate_tabletop(&cfg, index);
+        let frame = tf.to_frame();
+        let depth = frame.depth.as_ref().unwrap();
+        let g = SceneGeometry::analyse(Some(depth), &frame.camera, None, &SceneParams::default());
+        for o in &tf.objects {
+            let upright = match o.solid {
+                Solid::Posed { axes, .. } => axes[2][2] > 0.99,
+                _ => true,
+            };
+            if !upright || o.area < 400 {
+                continue;
+            }
+            let Some(s) = g
+                .segments
+                .iter()
+                .filter(|s| s.bbox.iou(&o.bbox) >= 0.7)
+                .max_by(|a, b| a.bbox.iou(&o.bbox).total_cmp(&b.bbox.iou(&o.bbox)))
+            else {
+                continue;
+            };
+            let plane = g.planes[s.support].plane;
+            if let Some(d) = describe(depth, &frame.gray, &frame.camera, &plane, s, &g.gaps) {
+                assert!(d.iter().all(|v| v.is_finite()));
+                by_class.entry(o.class.name()).or_default().push(d);
+            }
+        }
+    }
+    let mean = |classes: &[SynthClass], k: usize| {
+        let v: Vec<f32> = classes
+            .iter()
+            .flat_map(|c| by_class.get(c.name()).into_iter().flatten())
+            .map(|d| d[k])
+            .collect();
+        (v.iter().sum::<f32>() / v.len().max(1) as f32, v.len())
+    };
+    let open = [SynthClass::Mug, SynthClass::Bowl, SynthClass::Pot];
+    let closed = [SynthClass::Can, SynthClass::Tin];
+    let handled = [SynthClass::Mug, SynthClass::Pot];
+    for (name, k) in [
+        ("inward", inward),
+        ("cavity", cavity),
+        ("protrusion", protrusion),
+    ] {
+        eprintln!(
+            "{name}: open {:?}, closed {:?}, with handles {:?}, cans {:?}",
+            mean(&open, k),
+            mean(&closed, k),
+            mean(&handled, k),
+            mean(&[SynthClass::Can], k)
+        );
+    }
+    let ((oi, n_open), (ci, n_closed)) = (mean(&open, inward), mean(&closed, inward));
+    assert!(
+        n_open >= 10 && n_closed >= 10,
+        "{n_open} open, {n_closed} closed"
+    );
+    assert!(oi > ci + 0.1, "inward: open {oi}, closed {ci}");
+    let (oc, cc) = (mean(&open, cavity).0, mean(&closed, cavity).0);
+    assert!(oc > cc + 0.15, "cavity: open {oc}, closed {cc}");
+    let (hp, cp) = (
+        mean(&handled, protrusion).0,
+        mean(&[SynthClass::Can], protrusion).0,
+    );
+    assert!(hp > cp, "protrusion: with handles {hp}, cans {cp}");
+}

@@ -168,6 +168,42 @@ fn shape_training_takes_a_procedural_dataset() {
     assert!(err.contains("--shape-train-extra"), "{err}");
     // `--shape-train-extra-only` alone is refused by the argument parser.
     assert!(!eval(&["--shape-train-extra-only"]).status.success());
+    // `build-models` records how the procedural folder was rendered (its `synth` info) in
+    // every shape model it writes.
+    let built = run(&[
+        "build-models",
+        "--dataset",
+        "ds",
+        "--out",
+        "m",
+        "--families",
+        "shape",
+        "--shape-rounds",
+        "5",
+        "--shape-train-extra",
+        "ds",
+    ]);
+    assert!(
+        built.status.success(),
+        "{}",
+        String::from_utf8_lossy(&built.stderr)
+    );
+    let files: Vec<_> = std::fs::read_dir(tmp.path().join("m"))
+        .unwrap()
+        .map(|e| e.unwrap().path())
+        .filter(|p| p.to_string_lossy().ends_with(".shape.json"))
+        .collect();
+    assert!(!files.is_empty());
+    for f in files {
+        let doc: serde_json::Value =
+            serde_json::from_str(&std::fs::read_to_string(&f).unwrap()).unwrap();
+        let r = &doc["training"]["procedural"]["rendered_by"];
+        assert_eq!(r["seed"], 5, "{}: {r}", f.display());
+        assert_eq!(r["layout"], "dense", "{}: {r}", f.display());
+        assert_eq!(r["solids"], "none", "{}: {r}", f.display());
+        assert_eq!(r["sensor"], "basic", "{}: {r}", f.display());
+        assert_eq!(doc["layout"], "shape-v3");
+    }
 }
 
 /// Issue 27's bad input: an inverted, zero or non-numeric synthetic range is refused before
