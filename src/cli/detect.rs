@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::time::Instant;
 
-use depthprior::detect::{detect, DetectParams, RegionModels, SearchMode};
+use depthprior::detect::{detect, DetectParams, Fusion, RegionModels, SearchMode, FUSION_VALUES};
 use depthprior::model::Registry;
 use depthprior::prior::{PriorForm, SizeDimension, SizePrior};
 
@@ -58,6 +58,12 @@ pub struct DetectArgs {
     /// fallback) or all (every model; a class's detections are fused).
     #[arg(long, default_value = DetectParams::default().region_models.name(), value_parser = crate::cli::eval::parse_region_models)]
     pub region_models: RegionModels,
+    /// How a class's models are combined: auto (the learned fusion of a loaded fusion.json
+    /// for the classes it covers, noisy-or for the others), noisy-or (even where a
+    /// fusion.json covers the class), learned (as auto, refused without a loaded
+    /// fusion.json) or none (one NMS across the class's models).
+    #[arg(long, default_value = DetectParams::default().fusion.name(), value_parser = parse_fusion)]
+    pub fusion: Fusion,
     /// Keep each detection's own window box instead of snapping it to its segment's box.
     #[arg(long)]
     pub no_snap: bool,
@@ -90,6 +96,11 @@ pub struct DetectArgs {
     /// drawn on it.
     #[arg(long)]
     pub annotate: Option<PathBuf>,
+}
+
+/// A `--fusion` value.
+pub fn parse_fusion(s: &str) -> Result<Fusion, String> {
+    Fusion::parse(s).ok_or_else(|| format!("--fusion must be one of {FUSION_VALUES} (got {s:?})"))
 }
 
 /// A `--size-prior` value: `CLASS=MEAN,SD` or `CLASS=MIN..MAX`, metres in (0, 10].
@@ -167,6 +178,7 @@ impl DetectArgs {
             },
             search: self.search,
             region_models: self.region_models,
+            fusion: self.fusion,
             snap_to_segment: !self.no_snap,
             size_priors: self.size_prior.iter().cloned().collect(),
             unknown_objects: !self.no_unknown_objects,
@@ -193,6 +205,7 @@ pub fn run(a: DetectArgs) -> Result<(), String> {
         .map_err(|e| format!("--classes: {e}"))?;
     depthprior::detect::check_families(&registry, &a.families)
         .map_err(|e| format!("--families: {e}"))?;
+    depthprior::detect::check_fusion(&registry, a.fusion).map_err(|e| format!("--fusion: {e}"))?;
     let t0 = Instant::now();
     let loaded = load_frame(
         &a.image,
@@ -278,6 +291,16 @@ mod tests {
         assert_eq!(a.params().region_models, RegionModels::All);
         let e = parse(&["--image", "f.png", "--region-models", "bogus"]).unwrap_err();
         assert!(e.to_string().contains("segment-first or all"), "{e}");
+        assert_eq!(a.params().fusion, Fusion::Auto);
+        let a = parse(&["--image", "f.png", "--fusion", "noisy-or"]).unwrap();
+        assert_eq!(a.params().fusion, Fusion::NoisyOr);
+        let a = parse(&["--image", "f.png", "--fusion", "none"]).unwrap();
+        assert_eq!(a.params().fusion, Fusion::Nms);
+        let e = parse(&["--image", "f.png", "--fusion", "bogus"]).unwrap_err();
+        assert!(
+            e.to_string().contains("auto, noisy-or, learned, none"),
+            "{e}"
+        );
         assert!(a.params().unknown_objects && a.params().classes.is_none());
         let a = parse(&[
             "--image",

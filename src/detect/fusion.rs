@@ -6,7 +6,8 @@
 //!
 //! - [`Fusion::Nms`]: one NMS over all models of a class; the most confident model's box wins
 //!   and the others' overlapping boxes are dropped.
-//! - [`Fusion::NoisyOr`]: before that NMS, each detection's score becomes
+//! - [`Fusion::NoisyOr`] (and [`Fusion::Auto`], [`Fusion::Learned`] for the classes the
+//!   learned fusion does not score): before that NMS, each detection's score becomes
 //!   `1 − (1 − s) · Π_m (1 − s_m)`, where `s_m` is the best score of another model `m` of the
 //!   same class among its boxes overlapping this one by IoU ≥ [`AGREE_IOU`]: independent
 //!   pieces of evidence for the same object. A box that only one model sees keeps its score.
@@ -25,13 +26,70 @@ pub const AGREE_IOU: f32 = 0.5;
 /// How detections of several models of one class are combined.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub enum Fusion {
-    /// One NMS over all models of the class.
-    Nms,
-    /// Noisy-or of agreeing models' scores, then NMS.
+    /// The learned fusion ([`super::learned`]) for each class the registry's `fusion.json`
+    /// covers (in a region search, with an image model and a segment-scoring model of the
+    /// class selected); noisy-or for every other class.
     #[default]
+    Auto,
+    /// Noisy-or of agreeing models' scores, then NMS, even for the classes a loaded
+    /// `fusion.json` covers.
     NoisyOr,
-    /// Keep every model's detections (per-model NMS only).
+    /// As [`Fusion::Auto`], but the doors refuse it when no `fusion.json` is loaded
+    /// ([`check_fusion`]).
+    Learned,
+    /// No fusion: one NMS over all models of the class (request name `none`).
+    Nms,
+    /// Keep every model's detections (per-model NMS only; `eval`'s own, no request name).
     Separate,
+}
+
+/// The values a request may give for its fusion, as the doors list them.
+pub const FUSION_VALUES: &str = "auto, noisy-or, learned, none";
+
+impl Fusion {
+    /// Stable name: `auto`, `noisy-or`, `learned`, `none` ([`Fusion::Nms`]), `separate`.
+    pub fn name(self) -> &'static str {
+        match self {
+            Fusion::Auto => "auto",
+            Fusion::NoisyOr => "noisy-or",
+            Fusion::Learned => "learned",
+            Fusion::Nms => "none",
+            Fusion::Separate => "separate",
+        }
+    }
+
+    /// Parse a request's name (one of [`FUSION_VALUES`]; `separate` is not one).
+    pub fn parse(s: &str) -> Option<Fusion> {
+        match s {
+            "auto" => Some(Fusion::Auto),
+            "noisy-or" => Some(Fusion::NoisyOr),
+            "learned" => Some(Fusion::Learned),
+            "none" => Some(Fusion::Nms),
+            _ => None,
+        }
+    }
+
+    /// Whether agreeing models' scores are combined by noisy-or (every class under
+    /// `noisy-or`; the classes the learned fusion leaves under `auto` and `learned`).
+    pub fn noisy_or(self) -> bool {
+        matches!(self, Fusion::Auto | Fusion::NoisyOr | Fusion::Learned)
+    }
+
+    /// Whether the learned fusion scores the classes it covers.
+    pub fn learned(self) -> bool {
+        matches!(self, Fusion::Auto | Fusion::Learned)
+    }
+}
+
+/// `Ok` unless `fusion` is [`Fusion::Learned`] and `registry` holds no learned fusion
+/// (`fusion.json`); the message then says so (the doors put their field's name before it).
+pub fn check_fusion(registry: &crate::model::Registry, fusion: Fusion) -> Result<(), String> {
+    if fusion == Fusion::Learned && registry.fusion.is_none() {
+        return Err(
+            "`learned` needs the learned fusion, and no fusion model is loaded (no fusion.json in the model directories); use auto, noisy-or or none".into(),
+        );
+    }
+    Ok(())
 }
 
 /// Noisy-or scores of `items` (model, class, box, score), in input order.
@@ -76,8 +134,8 @@ pub fn combine<T, K: PartialEq>(
             items.truncate(max);
             items
         }
-        Fusion::Nms | Fusion::NoisyOr => {
-            if fusion == Fusion::NoisyOr {
+        Fusion::Nms | Fusion::Auto | Fusion::NoisyOr | Fusion::Learned => {
+            if fusion.noisy_or() {
                 let keys: Vec<_> = items.iter().map(&key).collect();
                 for (t, s) in items.iter_mut().zip(noisy_or_scores(&keys)) {
                     set_score(t, s);
@@ -120,6 +178,19 @@ mod tests {
         assert!((s[2] - (1.0 - 0.8 * 0.5)).abs() < 1e-6);
         assert_eq!(s[3], 0.7);
         assert_eq!(s[4], 0.9);
+    }
+
+    #[test]
+    fn request_names_round_trip_and_separate_has_none() {
+        for f in [Fusion::Auto, Fusion::NoisyOr, Fusion::Learned, Fusion::Nms] {
+            assert_eq!(Fusion::parse(f.name()), Some(f));
+            assert!(FUSION_VALUES.split(", ").any(|v| v == f.name()));
+        }
+        assert_eq!(Fusion::parse("separate"), None);
+        assert_eq!(Fusion::parse("noisy_or"), None);
+        assert_eq!(Fusion::default(), Fusion::Auto);
+        assert!(Fusion::Auto.learned() && Fusion::Auto.noisy_or());
+        assert!(!Fusion::NoisyOr.learned() && !Fusion::Nms.noisy_or());
     }
 
     #[test]

@@ -2,7 +2,8 @@
 //! scores in a frame, the shape family's evidence at each segment, and the grouping of a
 //! class's image boxes and shape detections into one scored detection per segment.
 //!
-//! It applies, under the default fusion ([`super::Fusion::NoisyOr`]), in a region search,
+//! It applies, under the default fusion ([`super::Fusion::Auto`]) and under
+//! [`super::Fusion::Learned`], in a region search,
 //! to each class that the registry's fitted fusion (`fusion.json`) covers and for which both
 //! an image model (`Scorer::sees_image`) and a segment-scoring model are selected. Every
 //! other class, and every other model of such a class, is fused as before.
@@ -300,5 +301,53 @@ mod tests {
                 .map(|(i, c)| (i, c, None))
                 .collect::<Vec<_>>()
         );
+    }
+
+    /// Issue 29's per-request fusion: with a fusion model loaded, `noisy-or` gives a class's
+    /// image and shape detections at one segment the noisy-or of their scores, untraced;
+    /// `auto` and `learned` give the learned score, traced; `none` keeps the best one.
+    #[test]
+    fn a_forced_noisy_or_ignores_a_loaded_fusion_model() {
+        use crate::detect::{fuse_stage, learned_stage, DetectParams, Fusion};
+        let reg = registry();
+        assert!(reg.fusion.is_some());
+        let all = [0, 1, 2];
+        let b0 = BBox::new(0.0, 0.0, 10.0, 10.0);
+        let segs = [crate::detect::tests::segment(0, b0)];
+        let ev = SegmentEvidence {
+            classes: vec!["can".into(), "mug".into()],
+            per_segment: vec![vec![Some((0.1, 1.0)), Some((0.3, 0.5))]],
+        };
+        let per_model = vec![(0, cand(b0, 0.8)), (1, cand(b0, 0.3))];
+        let run = |fusion: Fusion| {
+            let traced = learned_stage(&reg, &all, per_model.clone(), &segs, Some(&ev), fusion);
+            let params = DetectParams {
+                fusion,
+                ..DetectParams::default()
+            };
+            fuse_stage(&reg, traced, &params)
+        };
+        let or = run(Fusion::NoisyOr);
+        assert_eq!(or.len(), 1, "{or:?}");
+        assert!((or[0].1.score - (1.0 - 0.2 * 0.7)).abs() < 1e-6, "{or:?}");
+        assert_eq!(or[0].2, None, "no learned trace under noisy-or");
+        let want = terms(Some(0.8), Some(&ev.per_segment[0]), &ev.classes, "mug");
+        let learned = reg.fusion.as_ref().unwrap().classes["mug"].score(&want);
+        assert!(
+            (learned - 0.86).abs() > 0.01,
+            "the two scores must differ: {learned}"
+        );
+        for f in [Fusion::Auto, Fusion::Learned] {
+            let out = run(f);
+            assert_eq!(out.len(), 1, "{f:?}: {out:?}");
+            assert!((out[0].1.score - learned).abs() < 1e-6, "{f:?}: {out:?}");
+            assert_eq!(out[0].2.map(|t| t.terms), Some(want), "{f:?}");
+        }
+        let none = run(Fusion::Nms);
+        assert_eq!(none.len(), 1, "{none:?}");
+        assert_eq!((none[0].0, none[0].1.score, none[0].2), (0, 0.8, None));
+        // Without the shape family's evidence (no region search) nothing is learned.
+        let traced = learned_stage(&reg, &all, per_model.clone(), &segs, None, Fusion::Auto);
+        assert!(traced.iter().all(|t| t.2.is_none()));
     }
 }

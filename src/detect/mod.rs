@@ -35,7 +35,7 @@ pub use crate::window::{
     Cancel, Candidate, DetectError, FrameFeatures, Scorer, SearchParams, SearchStats,
 };
 pub use calibration::ScoreCalibration;
-pub use fusion::Fusion;
+pub use fusion::{check_fusion, Fusion, FUSION_VALUES};
 pub use learned::FusionTrace;
 
 /// Every model searches down to this calibrated score at least, whatever `min_score` is, and
@@ -74,7 +74,10 @@ pub struct DetectParams {
     pub floor_plane: Option<Plane>,
     /// Give up (with [`DetectError::DeadlineExceeded`]) once this instant has passed.
     pub deadline: Option<Instant>,
-    /// How the detections of several models of one class are combined.
+    /// How the detections of several models of one class are combined: by default
+    /// ([`Fusion::Auto`]) the learned fusion for the classes a loaded `fusion.json` covers,
+    /// noisy-or for the others. The doors refuse [`Fusion::Learned`] without a loaded
+    /// `fusion.json` ([`check_fusion`]).
     pub fusion: Fusion,
     /// Give up (with [`DetectError::Cancelled`]) once this is cancelled (the server's client
     /// has gone). Checked where the deadline is: between (template, scale) jobs and rows.
@@ -491,7 +494,8 @@ fn ms_since(t: Instant) -> f64 {
 /// 4. `support_plane_stage`: the support plane, once per frame, for the models that need it;
 /// 5. `candidates`: per model, its floor (`search_floor`, `Calibrations::raw_threshold`),
 ///    its scorer (`score_stage`), `calibrate_stage` and `snap_stage`;
-/// 6. `nms_stage` (per model) and `fuse_stage` (the models of a class, [`fusion`]);
+/// 6. `nms_stage` (per model), `learned_stage` (the learned fusion's classes, [`learned`])
+///    and `fuse_stage` (the models of a class, [`fusion`]);
 /// 7. `filter_stage` (`min_score`), `with_unknown_objects` (the segments no classed
 ///    detection claims, as `object`: [`unknown`]), `classes_stage` (the `classes` kept, and
 ///    the cap), then `facts_stage` (the 3D facts).
@@ -562,16 +566,13 @@ pub fn detect(
         }
         _ => None,
     };
-    let learned_classes = match (&evidence, params.fusion) {
-        (Some(_), Fusion::NoisyOr) => learned::learned_classes(registry, &selected),
-        _ => Vec::new(),
-    };
-    let traced = learned::apply(
+    let traced = learned_stage(
         registry,
+        &selected,
         nms_stage(per_model, params.nms_iou),
-        &learned_classes,
         search.segments(),
-        evidence.as_ref().unwrap_or(&SegmentEvidence::default()),
+        evidence.as_ref(),
+        params.fusion,
     );
     let fused = fuse_stage(registry, traced, params);
     let kept = filter_stage(fused, params.min_score, usize::MAX);
@@ -789,7 +790,7 @@ fn candidates(
 /// The classes of which several selected models are fused by noisy-or (none under another
 /// fusion): each of their models contributes down to [`FUSION_FLOOR`].
 fn fused_classes<'r>(registry: &'r Registry, selected: &[usize], fusion: Fusion) -> Vec<&'r str> {
-    if fusion != Fusion::NoisyOr {
+    if !fusion.noisy_or() {
         return Vec::new();
     }
     let mut classes: Vec<&str> = selected
@@ -929,6 +930,31 @@ fn nms_stage(per_model: Vec<ModelCandidates>, iou: f32) -> Vec<ModelCandidate> {
                 .map(move |c| (i, c))
         })
         .collect()
+}
+
+/// The candidates with the learned fusion applied ([`learned::apply`]) to the classes it
+/// scores ([`learned::learned_classes`]) when `fusion` lets it ([`Fusion::learned`]: `auto`,
+/// `learned`) and the frame has the shape family's `evidence` (a region search with an image
+/// model and a segment-scoring model); else every candidate as it is, untraced.
+fn learned_stage(
+    registry: &Registry,
+    selected: &[usize],
+    per_model: Vec<ModelCandidate>,
+    segments: &[Segment],
+    evidence: Option<&SegmentEvidence>,
+    fusion: Fusion,
+) -> Vec<learned::Traced> {
+    let classes = match evidence {
+        Some(_) if fusion.learned() => learned::learned_classes(registry, selected),
+        _ => Vec::new(),
+    };
+    learned::apply(
+        registry,
+        per_model,
+        &classes,
+        segments,
+        evidence.unwrap_or(&SegmentEvidence::default()),
+    )
 }
 
 /// The models of a class combined by `params.fusion` (see [`fusion`]), uncapped, score
@@ -1396,6 +1422,9 @@ mod tests {
         assert_eq!(fused_classes(&reg, &[0, 1, 2], Fusion::NoisyOr), vec!["a"]);
         assert!(fused_classes(&reg, &[0, 1], Fusion::NoisyOr).is_empty());
         assert!(fused_classes(&reg, &[0, 1, 2], Fusion::Nms).is_empty());
+        // The learned fusion's choices fuse the classes it leaves by noisy-or too.
+        assert_eq!(fused_classes(&reg, &[0, 1, 2], Fusion::Auto), vec!["a"]);
+        assert_eq!(fused_classes(&reg, &[0, 1, 2], Fusion::Learned), vec!["a"]);
         let fused = ["a"];
         assert_eq!(search_floor("a", &fused, 0.5), FUSION_FLOOR);
         assert_eq!(search_floor("b", &fused, 0.5), SEARCH_FLOOR);

@@ -5,7 +5,7 @@ use serde::{Deserialize, Serialize};
 use utoipa::ToSchema;
 
 use crate::detect::{
-    DetectOutput, DetectParams, DetectWarning, Detection, RegionModels, SearchMode,
+    DetectOutput, DetectParams, DetectWarning, Detection, Fusion, RegionModels, SearchMode,
 };
 use crate::geometry::BBox;
 use crate::model::LoadedModel;
@@ -55,6 +55,10 @@ fn default_search() -> SearchDto {
 
 fn default_region_models() -> RegionModelsDto {
     DetectParams::default().region_models.into()
+}
+
+fn default_fusion() -> FusionChoiceDto {
+    DetectParams::default().fusion.into()
 }
 
 fn default_snap() -> bool {
@@ -111,6 +115,34 @@ impl From<RegionModels> for RegionModelsDto {
         match m {
             RegionModels::SegmentFirst => RegionModelsDto::SegmentFirst,
             RegionModels::All => RegionModelsDto::All,
+        }
+    }
+}
+
+/// How a class's models are combined: `auto` (the learned fusion of a loaded `fusion.json`
+/// for the classes it covers, noisy-or for the others), `noisy-or` (noisy-or even where a
+/// `fusion.json` covers the class), `learned` (as `auto`, refused when no `fusion.json` is
+/// loaded) or `none` (no fusion: one NMS across the class's models).
+#[derive(Clone, Copy, Debug, Serialize, Deserialize, ToSchema, PartialEq, Eq)]
+#[serde(rename_all = "kebab-case")]
+pub enum FusionChoiceDto {
+    /// The learned fusion where a loaded `fusion.json` covers the class, else noisy-or.
+    Auto,
+    /// Noisy-or of agreeing models' scores, then NMS.
+    NoisyOr,
+    /// The learned fusion; `invalid_parameter` when no `fusion.json` is loaded.
+    Learned,
+    /// No fusion: one NMS across the class's models.
+    None,
+}
+
+impl From<Fusion> for FusionChoiceDto {
+    fn from(f: Fusion) -> Self {
+        match f {
+            Fusion::Auto => FusionChoiceDto::Auto,
+            Fusion::NoisyOr => FusionChoiceDto::NoisyOr,
+            Fusion::Learned => FusionChoiceDto::Learned,
+            Fusion::Nms | Fusion::Separate => FusionChoiceDto::None,
         }
     }
 }
@@ -173,6 +205,11 @@ pub struct ParamsDto {
     /// [`RegionModelsDto`]); any other value is `invalid_parameter`.
     #[schema(value_type = Option<RegionModelsDto>, default = default_region_models)]
     pub region_models: Option<String>,
+    /// How a class's models are combined: `auto`, `noisy-or`, `learned` or `none` (see
+    /// [`FusionChoiceDto`]); any other value, or `learned` with no `fusion.json` loaded, is
+    /// `invalid_parameter` naming `fusion`. No effect on a class with one model.
+    #[schema(value_type = Option<FusionChoiceDto>, default = default_fusion)]
+    pub fusion: Option<String>,
     /// Attach each detection's segment mask (COCO RLE) to `/v1/detect` answers. No effect on
     /// the DeepStack routes.
     #[schema(default = default_masks)]

@@ -169,7 +169,9 @@ fn form_value(key: &str, text: &str) -> Result<Option<serde_json::Value>, ApiErr
         };
     }
     match key {
-        "search" | "region_models" | "stream" => Ok(Some(Value::String(t.to_string()))),
+        "search" | "region_models" | "fusion" | "stream" => {
+            Ok(Some(Value::String(t.to_string())))
+        }
         "size_prior" => serde_json::from_str::<Value>(t).map(Some).map_err(|e| {
             bad_param(
                 key,
@@ -261,6 +263,7 @@ pub async fn parse_multipart(
                     | "floor_plane"
                     | "search"
                     | "region_models"
+                    | "fusion"
                     | "size_prior"
                     | "stream"
             )
@@ -645,6 +648,14 @@ impl Resolved {
             RegionModels::parse,
         )?
         .unwrap_or(defaults.region_models);
+        let fusion = named_choice(
+            "fusion",
+            p.fusion.as_deref(),
+            crate::detect::FUSION_VALUES,
+            crate::detect::Fusion::parse,
+        )?
+        .unwrap_or(defaults.fusion);
+        crate::detect::check_fusion(registry, fusion).map_err(|e| bad_param("fusion", e))?;
         let size_priors = match &p.size_prior {
             None => std::collections::BTreeMap::new(),
             Some(m) => size_priors(m, registry)?,
@@ -699,6 +710,7 @@ impl Resolved {
                 floor_plane,
                 search,
                 region_models,
+                fusion,
                 snap_to_segment: p.snap.unwrap_or(defaults.snap_to_segment),
                 size_priors,
                 unknown_objects: p.unknown_objects.unwrap_or(defaults.unknown_objects),

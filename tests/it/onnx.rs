@@ -73,6 +73,18 @@ fn write_tiny_model(dir: &Path, class_map: &[(&str, &str)]) -> PathBuf {
     f
 }
 
+/// A 64 × 64 PNG with a white square at (16, 16)–(32, 32), which the tiny detector finds.
+fn white_square_png() -> Vec<u8> {
+    let img = frame(64, 64, [16, 16, 32, 32], [255, 255, 255]);
+    let mut png = Vec::new();
+    img.color
+        .as_ref()
+        .unwrap()
+        .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+        .unwrap();
+    png
+}
+
 fn invalid_field(e: ModelError) -> (String, String, String) {
     match e {
         ModelError::Invalid {
@@ -444,13 +456,7 @@ async fn families_per_request_pick_the_image_model_or_the_classical_ones() {
         .registry(reg)
         .build()
         .unwrap();
-    let img = frame(64, 64, [16, 16, 32, 32], [255, 255, 255]);
-    let mut png = Vec::new();
-    img.color
-        .as_ref()
-        .unwrap()
-        .write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
-        .unwrap();
+    let png = white_square_png();
     let ask = |families: &'static str| {
         let png = png.clone();
         let s = &s;
@@ -496,5 +502,86 @@ async fn families_per_request_pick_the_image_model_or_the_classical_ones() {
             && text.contains("image, shape, chamfer, boost"),
         "{text}"
     );
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// Issue 29: `fusion` per request. Without a `fusion.json`, `learned` is a 400 naming
+/// `fusion` and saying no fusion model is loaded, as a form field and in the `params` JSON
+/// part; an unknown value is a 400 naming `fusion` and the allowed values; `noisy-or` and
+/// `none` are answered. With a learned fusion loaded, `learned` is answered.
+#[tokio::test]
+async fn fusion_per_request_is_checked_against_the_loaded_fusion() {
+    use crate::server::{call, mp_request, multipart, test_config};
+    use depthprior::model::fusion::{ClassFusion, FusionShape, LearnedFusion};
+    let dir = temp_dir("fusion");
+    let f = write_tiny_model(&dir, &[("bright", "mug")]);
+    let png = white_square_png();
+    let server = |fused: bool| {
+        let mut reg = Registry::load_paths(std::slice::from_ref(&f)).unwrap();
+        if fused {
+            let mut classes = std::collections::BTreeMap::new();
+            classes.insert(
+                "mug".to_string(),
+                ClassFusion {
+                    bias: -1.0,
+                    weights: [1.0; 6],
+                },
+            );
+            reg.fusion = Some(LearnedFusion {
+                classes,
+                shape: FusionShape::Shared,
+                l2: 1.0,
+            });
+        }
+        depthprior::server::StateBuilder::new(test_config())
+            .registry(reg)
+            .build()
+            .unwrap()
+    };
+    async fn ask(
+        s: &depthprior::server::AppState,
+        png: &[u8],
+        name: &str,
+        value: &str,
+    ) -> (axum::http::StatusCode, String) {
+        let body = multipart(&[
+            ("image", Some("a.png"), png),
+            (name, None, value.as_bytes()),
+        ]);
+        let r = call(s, mp_request("/v1/detect", body)).await;
+        (r.status, String::from_utf8_lossy(&r.body).to_string())
+    }
+    let plain = server(false);
+    for (name, value) in [
+        ("fusion", "learned"),
+        ("params", r#"{"fusion": "learned"}"#),
+    ] {
+        let (status, text) = ask(&plain, &png, name, value).await;
+        assert_eq!(status, axum::http::StatusCode::BAD_REQUEST, "{text}");
+        assert!(
+            text.contains("invalid_parameter")
+                && text.contains("fusion:")
+                && text.contains("no fusion model is loaded"),
+            "{text}"
+        );
+    }
+    let (status, text) = ask(&plain, &png, "fusion", "noisy_or").await;
+    assert_eq!(status, axum::http::StatusCode::BAD_REQUEST, "{text}");
+    assert!(
+        text.contains("fusion:")
+            && text.contains("noisy_or")
+            && text.contains("auto, noisy-or, learned, none"),
+        "{text}"
+    );
+    let (status, text) = ask(&plain, &png, "params", r#"{"fusion": 3}"#).await;
+    assert_eq!(status, axum::http::StatusCode::BAD_REQUEST, "{text}");
+    assert!(text.contains("fusion"), "{text}");
+    for v in ["auto", "noisy-or", "none"] {
+        let (status, text) = ask(&plain, &png, "fusion", v).await;
+        assert_eq!(status, axum::http::StatusCode::OK, "{v}: {text}");
+    }
+    let fused = server(true);
+    let (status, text) = ask(&fused, &png, "fusion", "learned").await;
+    assert_eq!(status, axum::http::StatusCode::OK, "{text}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
