@@ -188,8 +188,9 @@ impl Frame {
 
     /// The frame centred in a canvas `factor` times as wide and as high, the focal length
     /// unchanged: what a wider lens with the same pixels per object sees, every object at the
-    /// same pixels relative to the principal point. The canvas outside the frame has no depth
-    /// and the frame's mean grey level. Also returns the offset `(dx, dy)` of the frame in the
+    /// same pixels relative to the principal point. The canvas outside the frame has no depth,
+    /// the frame's mean grey level and its mean colour (each channel's mean, when the frame
+    /// has a colour image; the colour image is kept, shifted like the grey). Also returns the offset `(dx, dy)` of the frame in the
     /// canvas, pixels, to map boxes back. A stand-in for another lens in evaluation (issue 26);
     /// `None` when `factor` is not finite or below 1, or the canvas would exceed 2¹⁴ pixels a
     /// side.
@@ -223,6 +224,19 @@ impl Frame {
                 data,
             }
         });
+        let color = self.own_color().map(|rgb| {
+            let mut sum = [0u64; 3];
+            for p in rgb.pixels() {
+                for (s, v) in sum.iter_mut().zip(p.0) {
+                    *s += u64::from(v);
+                }
+            }
+            let n = (w * h) as u64;
+            let mean = sum.map(|s| ((s + n / 2) / n) as u8);
+            let mut canvas = image::RgbImage::from_pixel(nw as u32, nh as u32, image::Rgb(mean));
+            image::imageops::replace(&mut canvas, rgb, dx as i64, dy as i64);
+            std::sync::Arc::new(canvas)
+        });
         let c = self.camera;
         let camera = Camera {
             cx: c.cx + dx as f32,
@@ -238,14 +252,15 @@ impl Frame {
                 },
                 depth,
                 camera,
-                color: None,
+                color,
             },
             (dx, dy),
         ))
     }
 
     /// The frame as a camera of `factor` times its resolution would see it: the image
-    /// resampled with a triangle (area-like when shrinking) filter, the depth by nearest
+    /// resampled with a triangle (area-like when shrinking) filter (the grey image, and the
+    /// colour image when the frame has one), the depth by nearest
     /// neighbour (so that no depth is invented across a jump or a hole's edge, and missing
     /// stays missing), the intrinsics scaled about pixel centres. A stand-in for another
     /// sensor's resolution in evaluation; `None` when `factor` is not finite and positive or
@@ -313,11 +328,21 @@ impl Frame {
             cx: (c.cx + 0.5) * sx - 0.5,
             cy: (c.cy + 0.5) * sy - 0.5,
         };
+        let color = self
+            .own_color()
+            .map(|rgb| std::sync::Arc::new(resize(rgb, nw, nh, FilterType::Triangle)));
         Some(Frame {
             gray,
             depth,
             camera,
-            color: None,
+            color,
+        })
+    }
+
+    /// The colour image when its size is the grey image's (as [`Frame::with_color`] keeps it).
+    fn own_color(&self) -> Option<&image::RgbImage> {
+        self.color.as_deref().filter(|c| {
+            c.width() as usize == self.gray.width && c.height() as usize == self.gray.height
         })
     }
 }
@@ -432,5 +457,63 @@ mod tests {
         let d = r.depth.unwrap();
         assert_eq!((d.width, d.height, d.data.len()), (32, 24, 32 * 24));
         assert!(d.data.iter().all(|&z| z == 0.0 || z == 1.5));
+    }
+
+    /// A 4 × 2 colour frame: red on the left half, blue on the right.
+    fn colour_frame() -> Frame {
+        let rgb = image::RgbImage::from_fn(4, 2, |x, _| {
+            if x < 2 {
+                image::Rgb([200, 0, 0])
+            } else {
+                image::Rgb([0, 0, 100])
+            }
+        });
+        Frame::new(Gray::from_rgb(&rgb), None, Camera::kinect_default(4, 2))
+            .unwrap()
+            .with_color(rgb)
+    }
+
+    #[test]
+    fn padded_keeps_the_colour_at_the_shifted_pixels_and_the_mean_colour_elsewhere() {
+        let f = colour_frame();
+        let (p, (dx, dy)) = f.padded(2.0).unwrap();
+        assert_eq!((dx, dy), (2, 1));
+        let (c, pc) = (f.color.as_ref().unwrap(), p.color.as_ref().unwrap());
+        assert_eq!((pc.width(), pc.height()), (8, 4));
+        for y in 0..4u32 {
+            for x in 0..8u32 {
+                let inside = (2..6).contains(&x) && (1..3).contains(&y);
+                let want = if inside {
+                    *c.get_pixel(x - 2, y - 1)
+                } else {
+                    image::Rgb([100, 0, 50])
+                };
+                assert_eq!(*pc.get_pixel(x, y), want, "({x}, {y})");
+            }
+        }
+        // Without colour, none is made up.
+        let grey = Frame::new(f.gray.clone(), None, f.camera).unwrap();
+        assert!(grey.padded(2.0).unwrap().0.color.is_none());
+    }
+
+    #[test]
+    fn resampled_keeps_the_colour_at_the_new_size() {
+        let f = colour_frame();
+        let r = f.resampled(2.0).unwrap();
+        let rc = r.color.as_ref().unwrap();
+        assert_eq!((rc.width(), rc.height()), (8, 4));
+        // Away from the red-blue border the colours are the frame's own.
+        assert_eq!(*rc.get_pixel(0, 0), image::Rgb([200, 0, 0]));
+        assert_eq!(*rc.get_pixel(7, 3), image::Rgb([0, 0, 100]));
+        let s = f.resampled(0.5).unwrap();
+        let sc = s.color.as_ref().unwrap();
+        assert_eq!((sc.width(), sc.height()), (2, 1));
+        let (left, right) = (sc.get_pixel(0, 0).0, sc.get_pixel(1, 0).0);
+        assert!(
+            left[0] > right[0] && right[2] > left[2],
+            "{left:?} {right:?}"
+        );
+        let grey = Frame::new(f.gray.clone(), None, f.camera).unwrap();
+        assert!(grey.resampled(2.0).unwrap().color.is_none());
     }
 }
