@@ -402,9 +402,18 @@ fn procedural_provenance(dir: &std::path::Path) -> serde_json::Value {
     let Some(info) = doc.get("info").and_then(|i| i.as_object()) else {
         return serde_json::Value::Null;
     };
-    let picked: serde_json::Map<String, serde_json::Value> = KEYS
+    let mut picked: serde_json::Map<String, serde_json::Value> = KEYS
         .iter()
         .filter_map(|&k| info.get(k).map(|v| (k.to_string(), v.clone())))
         .collect();
+    // `synth` names the solids and the sensor only when they are not the defaults (so that
+    // a default dataset stays byte-identical to the ones written before they existed).
+    if info.get("generator").and_then(|g| g.as_str()) == Some("depthprior synth --tabletop") {
+        for (k, default) in [("solids", "none"), ("sensor", "basic")] {
+            picked
+                .entry(k)
+                .or_insert_with(|| serde_json::json!(default));
+        }
+    }
     serde_json::Value::Object(picked)
 }

@@ -263,7 +263,7 @@ mod tests {
         let m = from_json("f", v1.clone(), String::new()).unwrap();
         assert_eq!(m.body, ModelBody::Shape(model()));
         let mut w = v1.clone();
-        w["features"] = json!(SHAPE_FEATURES);
+        w["features"] = json!(SHAPE_FEATURES[..]);
         assert!(from_json("f", w, String::new()).is_err());
         let mut w = v1;
         w["stumps"][0]["feature"] = json!(N_SHAPE_V1);
