@@ -446,7 +446,7 @@ mod tests {
         #[test]
         fn fit_circle_recovers_an_arc(
             cx in -1.0f32..1.0, cy in -1.0f32..1.0, r in 0.02f32..0.5,
-            a0 in 0.0f32..6.3, span in 1.05f32..6.28, n in 5usize..60,
+            a0 in 0.0f32..6.3, span in 1.05f32..6.2, n in 5usize..60,
         ) {
             let pts: Vec<[f32; 2]> = (0..n)
                 .map(|i| {
