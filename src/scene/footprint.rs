@@ -6,9 +6,9 @@
 //! item 4). No I/O.
 //!
 //! Every value is a ratio of lengths measured in metres on the support plane, or a fraction
-//! of points, so it describes the kind of object whatever its size, its distance and the
-//! lens: the footprint's radius `r` is fitted in metres and the other lengths are taken over
-//! it. A wall's thickness at the rim (3–6 mm on a mug) is not among them: at 1 m a Kinect
+//! of points, so it describes the kind of object rather than its size, its distance or the
+//! lens (only how densely the descriptor's grid samples the object changes with those): the
+//! footprint's radius `r` is fitted in metres and the other lengths are taken over it. A wall's thickness at the rim (3–6 mm on a mug) is not among them: at 1 m a Kinect
 //! pixel spans about 2 mm and the descriptor's grid every second pixel, so a wall is one
 //! grid cell wide, below what the normals resolve.
 

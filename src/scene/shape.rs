@@ -48,7 +48,8 @@
 //! profile (its radius by thirds of the height: a bowl's flare and bend), the share of wall
 //! normals that face the axis (the far inside wall of an open object) and the cavity's depth
 //! over the height. Each is a ratio of lengths measured in metres on the support plane, so it
-//! does not change with the object's size, its distance or the lens.
+//! does not scale with the object's size, its distance or the lens (only the grid's sampling
+//! of the object does).
 //!
 //! The proportions, normals, curvature, openness and spread do not change when an object is
 //! scaled: they describe the kind of object rather than one instance. The sizes are what a
