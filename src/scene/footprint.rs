@@ -12,7 +12,7 @@
 //! pixel spans about 2 mm and the descriptor's grid every second pixel, so a wall is one
 //! grid cell wide, below what the normals resolve.
 
-use super::shape::dot;
+use super::shape::{dot, percentile};
 
 /// One point of a segment on the descriptor's grid: its in-plane coordinates (metres, on two
 /// axes of the support plane), its height above the support (metres) and its unit normal when
@@ -253,16 +253,6 @@ pub fn footprint(points: &[PlanePoint], top: f32, max_radius: f32) -> Footprint 
         inward_fraction,
         cavity_depth,
     }
-}
-
-/// The `q`-quantile of `v` (nearest rank); `None` when empty.
-fn percentile(v: &mut [f32], q: f32) -> Option<f32> {
-    if v.is_empty() {
-        return None;
-    }
-    let k = ((v.len() - 1) as f32 * q).round() as usize;
-    let (_, x, _) = v.select_nth_unstable_by(k, f32::total_cmp);
-    Some(*x)
 }
 
 /// A point on the plane and its height: the in-plane part of `p` on axes `e1`, `e2` and its

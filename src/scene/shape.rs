@@ -520,7 +520,8 @@ fn median(v: &mut [f32]) -> Option<f32> {
     percentile(v, 0.5)
 }
 
-fn percentile(v: &mut [f32], q: f32) -> Option<f32> {
+/// The `q`-quantile of `v` (nearest rank); `None` when empty.
+pub(super) fn percentile(v: &mut [f32], q: f32) -> Option<f32> {
     if v.is_empty() {
         return None;
     }
