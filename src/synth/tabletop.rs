@@ -1363,36 +1363,7 @@ pub fn generate_tabletop(cfg: &TabletopConfig, index: usize) -> TabletopFrame {
 
     // ---- annotations
     let mask: Vec<u8> = hits.iter().map(instance_value).collect();
-    let objects = entries
-        .iter()
-        .enumerate()
-        .map(|(k, (class, solid, support))| {
-            let v = (k + 2) as u8;
-            let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
-            let mut area = 0u32;
-            for (i, m) in mask.iter().enumerate() {
-                if *m == v {
-                    let (x, y) = (i % w, i / w);
-                    x0 = x0.min(x);
-                    y0 = y0.min(y);
-                    x1 = x1.max(x + 1);
-                    y1 = y1.max(y + 1);
-                    area += 1;
-                }
-            }
-            TabletopObject {
-                class: *class,
-                mask_value: v,
-                bbox: BBox::new(x0 as f32, y0 as f32, x1 as f32, y1 as f32),
-                area,
-                centroid_m: coords.to_camera(solid.centroid()),
-                top_height_m: solid.top(),
-                extent_m: solid.extent(),
-                support: *support,
-                solid: *solid,
-            }
-        })
-        .collect();
+    let objects = annotations(&mask, w, &coords, &entries);
     let f = coords.forward;
     let up = coords.up;
     TabletopFrame {
@@ -1418,6 +1389,114 @@ pub fn generate_tabletop(cfg: &TabletopConfig, index: usize) -> TabletopFrame {
         objects,
         relations,
     }
+}
+
+/// One noise-free frame of the given solids on a table (extending 3 m to either side and 5 m
+/// ahead, no floor or wall in view), seen by `camera` from `camera_height` metres above the
+/// table at `pitch_deg` below the horizontal: the same object at any distance and with any
+/// lens, for the tests that check what the scene stage measures does not depend on them
+/// (issue 26, item 4). Every solid stands on the table; the grey image is Lambertian
+/// shading of one albedo (no texture), and the objects come in the order given.
+pub fn stage(
+    solids: &[(SynthClass, Solid)],
+    camera: &Camera,
+    width: usize,
+    height: usize,
+    camera_height: f32,
+    pitch_deg: f32,
+) -> TabletopFrame {
+    let coords = TableCoords::new(camera_height, pitch_deg);
+    let scene = Scene {
+        coords,
+        table: [-3.0, 3.0, -2.0, 5.0],
+        floor_h: -100.0,
+        wall_b: 1000.0,
+        solids: solids.iter().map(|e| e.1).collect(),
+    };
+    let hits = scene.render(camera, width, height);
+    let light = {
+        let l = [0.3f32, -0.5, 1.0];
+        let n = dot(l, l).sqrt();
+        l.map(|c| c / n)
+    };
+    let mut rgb = RgbImage::new(width as u32, height as u32);
+    let mut depth = vec![0.0f32; width * height];
+    for (i, px) in rgb.pixels_mut().enumerate() {
+        let hit = &hits[i];
+        let v = (160.0 * (0.35 + 0.65 * dot(hit.normal, light).max(0.0))).round() as u8;
+        *px = image::Rgb([v, v, v]);
+        if hit.surface != Surface::Nothing {
+            depth[i] = hit.t;
+        }
+    }
+    let mask: Vec<u8> = hits.iter().map(instance_value).collect();
+    let entries: Vec<Entry> = solids
+        .iter()
+        .map(|&(class, solid)| (class, solid, Support::Table))
+        .collect();
+    let objects = annotations(&mask, width, &coords, &entries);
+    let up = coords.up;
+    TabletopFrame {
+        index: 0,
+        name: "stage".into(),
+        gray: Gray::from_rgb(&rgb),
+        rgb,
+        depth: Depth::from_metres(width, height, depth),
+        mask: GrayImage::from_raw(width as u32, height as u32, mask).expect("mask size"),
+        surface: hits.iter().map(|h| h.surface).collect(),
+        camera: *camera,
+        coords,
+        table: Plane::new([up[0], up[1], up[2], camera_height]).expect("unit normal"),
+        table_extent: scene.table,
+        other_planes: Vec::new(),
+        objects,
+        relations: Vec::new(),
+    }
+}
+
+/// Each entry's annotation: the tight box and area of its pixels in `mask` (value index + 2,
+/// `width` columns) and its solid's measures in the camera frame.
+fn annotations(
+    mask: &[u8],
+    width: usize,
+    coords: &TableCoords,
+    entries: &[Entry],
+) -> Vec<TabletopObject> {
+    entries
+        .iter()
+        .enumerate()
+        .map(|(k, (class, solid, support))| {
+            let v = (k + 2) as u8;
+            let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
+            let mut area = 0u32;
+            for (i, _) in mask.iter().enumerate().filter(|(_, m)| **m == v) {
+                let (x, y) = (i % width, i / width);
+                (x0, y0) = (x0.min(x), y0.min(y));
+                (x1, y1) = (x1.max(x + 1), y1.max(y + 1));
+                area += 1;
+            }
+            TabletopObject {
+                class: *class,
+                mask_value: v,
+                bbox: BBox::new(x0 as f32, y0 as f32, x1 as f32, y1 as f32),
+                area,
+                centroid_m: coords.to_camera(solid.centroid()),
+                top_height_m: solid.top(),
+                extent_m: solid.extent(),
+                support: *support,
+                solid: *solid,
+            }
+        })
+        .collect()
+}
+
+/// The table coordinates `[a, b]` where the optical axis of a camera `camera_height` metres
+/// above the table, `pitch_deg` below the horizontal, meets it (for [`stage`]).
+pub fn optical_axis_on_table(camera_height: f32, pitch_deg: f32) -> [f32; 2] {
+    let coords = TableCoords::new(camera_height, pitch_deg);
+    let d = coords.dir([0.0, 0.0, 1.0]);
+    let t = -camera_height / d[2];
+    [t * d[0], t * d[1]]
 }
 
 /// Per pixel, the distance of its surface point from the nearest concave corner, metres

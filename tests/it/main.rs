@@ -9,6 +9,7 @@ mod eval_cli;
 mod fuzz;
 mod given_plane;
 mod layering;
+mod lens;
 mod onnx;
 mod readme;
 mod regions;
