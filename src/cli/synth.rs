@@ -313,6 +313,7 @@ fn solid_kind(s: &Solid) -> &'static str {
                     "upside-down assembly"
                 }
                 (tabletop::Shape::Assembly { .. }, false) => "tilted assembly",
+                (tabletop::Shape::RoundedBox { .. }, _) => "rounded box",
             }
         }
     }

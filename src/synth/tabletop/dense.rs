@@ -1,18 +1,26 @@
 //! The dense clutter layout ([`super::Layout::Dense`]) and the solids it needs beyond the
-//! upright cuboids and cylinders: open-top cylinders (mug, pot), open truncated cones (bowl)
-//! and tilted or lying solids, each a [`Shape`] posed by a rotation ([`super::Solid::Posed`]).
+//! upright cuboids and cylinders: open-top cylinders (mug, pot), open truncated cones (bowl),
+//! boxes with rounded vertical edges (a rectangular tin) and tilted or lying solids, each a
+//! [`Shape`] posed by a rotation ([`super::Solid::Posed`]).
 //!
 //! # Ray intersection
 //! Every shape is a convex solid `A`, or a convex solid minus a convex cavity `A − B` (`B`
-//! open through `A`'s top), or ([`Shape::Assembly`]) the union of such a body with up to three
-//! convex parts outside the cavity. The convex pieces are boxes and frusta of the local z axis
-//! (a cylinder is a frustum with equal radii); a ray meets each in one interval, found in
-//! closed form (slabs; the quadratic of the cone), so the entry into `A − B` is exact: `A`'s
-//! entry if it is not inside `B`, else `B`'s exit if that comes before `A`'s exit; the entry
-//! into a union is the nearest entry among its members. The signed distance of a union is the
-//! least of its members' (exact outside, a bound inside), that of `A − B` is `max(d_A, −d_B)`,
-//! a lower bound on the distance from outside: the placement tests and the tests' sphere
-//! tracing rely on it never overstating the distance.
+//! open through `A`'s top), or ([`Shape::Assembly`]) the union of such a body with up to four
+//! convex parts outside the cavity (a pot's lid on the rim is outside the cavity proper; it
+//! overlaps only the cavity's continuation above the rim, which opens it through the top, and
+//! as the parts join the body after the cavity is taken out, the lid closes the pot), or
+//! ([`Shape::RoundedBox`]) the union of two convex boxes with rounded vertical edges (body
+//! and lid). The convex pieces are boxes and frusta of the local z axis (a cylinder is a
+//! frustum with equal radii); a ray meets each in one interval, found in closed form (slabs;
+//! the quadratic of the cone), so the entry into `A − B` is exact: `A`'s entry if it is not
+//! inside `B`, else `B`'s exit if that comes before `A`'s exit; the entry into a union is the
+//! nearest entry among its members (a rounded box is the union of two crossed boxes and four
+//! corner cylinders). The signed distance of a union is the least of its members' (exact
+//! outside, a bound inside), that of `A − B` is `max(d_A, −d_B)`, a lower bound on the
+//! distance from outside, that of a rounded box exact (the rounded rectangle's, extruded):
+//! the placement tests and the tests' sphere tracing rely on it never overstating the
+//! distance. An upright rounded box's footprint is its bounding rectangle (conservative at
+//! the corners).
 //!
 //! # Category ranges
 //! Sizes in metres. The ranges are our choice, read off the sizes of common products as sold
@@ -36,7 +44,22 @@
 //! - `feet`: a bowl's foot ring, 5–12 mm tall, 70–95 % of the bottom's radius (the footring
 //!   of ceramic bowls);
 //! - `lids`: a tin's lid 1–3 mm wider than the tin and 6–15 mm tall (at most a third of the
-//!   tin: a push-on lid);
+//!   tin: a push-on lid). Since session 21 also 35 % of the tins drawn as a rectangular tin
+//!   (issue 27: "a wide, low, lidded cylinder or rounded box"): a box with rounded vertical
+//!   edges 9–22 cm long, 55–90 % as wide, 2.5–9 cm tall (at most 80 % of its width), the edges
+//!   rounded to 10–30 % of its width (at least 5 mm), a lid 0.5–2 mm wider on every side and
+//!   5–15 mm tall (at most a third of the tin), standing on its base (a mint tin of about
+//!   9.5 × 6 × 2 cm, a sardine tin, a biscuit or tea tin up to about 22 × 15 × 9 cm); and 40 %
+//!   of the pots with their lid on (a pot stored or on the hob with its lid, a lidded storage
+//!   pot with a flange): a disc reaching 2–8 mm beyond the rim (a lid's steel band, a
+//!   container's flange), flat (45 %, 8–20 mm tall: a steel or plastic lid) or a low dome (a
+//!   frustum 15–40 mm tall, at most a fifth of the pot's width, its top 50–80 % of its base's
+//!   radius: a glass lid's dome), resting on the rim, and on 70 % of the lids a knob 2.5–5 cm
+//!   across and 1.5–3 cm tall; the pot keeps its handles. Whether a pot has a lid or a tin is
+//!   rectangular, and their sizes, are drawn from a generator seeded by the solid's own drawn
+//!   sizes, so the frame's own draws stay those of session 18 until a placement test decides
+//!   otherwise for the changed solid (measured: reshuffling the draws alone moved
+//!   leave-a-subset-out mAP by 0.03, docs/accuracy.md, session 21);
 //! - `upside-down`: 30 % of the bowls and mugs not placed against another object are turned
 //!   upside down (as they stand on a drying rack or a shelf);
 //! - `products`: boxes in one of four product proportions: a packet (14–28 cm wide, 4–8 cm
@@ -117,16 +140,78 @@ pub enum Shape {
         wall: f32,
     },
     /// A round body with convex parts attached (a mug's handle, a bowl's foot, a tin's lid,
-    /// a pot's handles): the union of the body, `outer` minus `cavity` (open through the
-    /// top), and every part. Built by [`Shape::assembly`], which centres it along local z.
+    /// a pot's handles and lid): the union of the body, `outer` minus `cavity` (open through
+    /// the top), and every part. Built by [`Shape::assembly`], which centres it along local z.
     Assembly {
         /// The body's convex outside.
         outer: Disc,
         /// The convex cavity taken out of the body (a cup's, a bowl's), if open.
         cavity: Option<Disc>,
-        /// The parts, each a convex piece outside the cavity.
-        parts: [Option<Part>; 3],
+        /// The parts, each a convex piece outside the cavity below the rim (a lid on the rim
+        /// covers the cavity's opening).
+        parts: [Option<Part>; 4],
     },
+    /// A low box with rounded vertical edges and a lid on top (a rectangular tin): the union
+    /// of the body and the lid, each a convex rounded box.
+    RoundedBox {
+        /// `[x, y, z]` sides of the whole (the lid's, which reaches `lip` beyond the body).
+        size: [f32; 3],
+        /// Radius of the body's rounded vertical edges (the lid's is `corner + lip`).
+        corner: f32,
+        /// The lid's height (0: no lid).
+        lid: f32,
+        /// How far the lid reaches beyond the body on every side.
+        lip: f32,
+    },
+}
+
+/// A convex box with rounded vertical edges, centred on `(0, 0, cz)` of its shape's frame.
+#[derive(Clone, Copy, Debug)]
+struct RoundPrism {
+    cz: f32,
+    /// Half sides along local x, y, z.
+    half: [f32; 3],
+    /// Radius of the vertical edges (below both horizontal half sides).
+    corner: f32,
+}
+
+impl RoundPrism {
+    /// Exact signed distance: the rounded rectangle's in the horizontal, extruded along z.
+    fn signed_distance(&self, p: [f32; 3]) -> f32 {
+        let [hx, hy, hz] = self.half;
+        let c = self.corner;
+        let q = [p[0].abs() - (hx - c), p[1].abs() - (hy - c)];
+        let flat = q[0].max(0.0).hypot(q[1].max(0.0)) + q[0].max(q[1]).min(0.0) - c;
+        let w = [flat, (p[2] - self.cz).abs() - hz];
+        w[0].max(0.0).hypot(w[1].max(0.0)) + w[0].max(w[1]).min(0.0)
+    }
+
+    /// Entry of the ray `o + t·d` (`t > 0`): it is the union of two crossed boxes and the
+    /// four corner cylinders, so its entry is the nearest of theirs.
+    fn entry(&self, o: [f32; 3], d: [f32; 3]) -> Option<(f32, [f32; 3], [f32; 2])> {
+        let [hx, hy, hz] = self.half;
+        let c = self.corner;
+        let lo = [o[0], o[1], o[2] - self.cz];
+        let boxes = [[hx, hy - c, hz], [hx - c, hy, hz]]
+            .map(|h| super::box_entry(lo, d, h.map(|v| 2.0 * v)));
+        let post = Frustum {
+            z0: -hz as f64,
+            z1: hz as f64,
+            r0: c as f64,
+            r1: c as f64,
+        };
+        let d64 = d.map(|v| v as f64);
+        let posts = [(1.0, 1.0), (1.0, -1.0), (-1.0, 1.0), (-1.0, -1.0)].map(|(sx, sy)| {
+            let oc = [lo[0] - sx * (hx - c), lo[1] - sy * (hy - c), lo[2]].map(|v| v as f64);
+            let s = post.span(oc, d64)?;
+            (s.t0 > 1e-6).then(|| round_hit(oc, d64, s.t0, s.n0, post.z0))
+        });
+        boxes
+            .into_iter()
+            .chain(posts)
+            .flatten()
+            .min_by(|x, y| x.0.total_cmp(&y.0))
+    }
 }
 
 /// A solid frustum of the local z axis, in metres: radius `r0` at `z0`, `r1` at `z1`.
@@ -380,7 +465,7 @@ impl Shape {
     /// Half sizes of its bounding box along local x, y, z.
     pub fn half(&self) -> [f32; 3] {
         match *self {
-            Shape::Cuboid { size } => size.map(|s| 0.5 * s),
+            Shape::Cuboid { size } | Shape::RoundedBox { size, .. } => size.map(|s| 0.5 * s),
             Shape::Cylinder { radius, height } | Shape::Cup { radius, height, .. } => {
                 [radius, radius, 0.5 * height]
             }
@@ -420,7 +505,8 @@ impl Shape {
             .map(Part::z_range)
             .fold((outer.z0, outer.z1), |(l, u), (a, b)| (l.min(a), u.max(b)));
         let dz = -0.5 * (lo + hi);
-        let mut parts = [None; 3];
+        assert!(base_parts.len() <= 4, "an assembly has at most four parts");
+        let mut parts = [None; 4];
         for (slot, p) in parts.iter_mut().zip(base_parts) {
             *slot = Some(p.shifted(dz));
         }
@@ -457,7 +543,34 @@ impl Shape {
 
     /// Whether its footprint, standing upright, is a disc.
     fn round(&self) -> bool {
-        !matches!(self, Shape::Cuboid { .. })
+        !matches!(self, Shape::Cuboid { .. } | Shape::RoundedBox { .. })
+    }
+
+    /// A rounded box's body and lid (if any).
+    fn prisms(&self) -> Option<[Option<RoundPrism>; 2]> {
+        let Shape::RoundedBox {
+            size,
+            corner,
+            lid,
+            lip,
+        } = *self
+        else {
+            return None;
+        };
+        let [hx, hy, hz] = size.map(|s| 0.5 * s);
+        // The body overlaps the lid by 1 mm (as a lidded round tin's does), so no gap shows.
+        let top = if lid > 0.0 { hz - lid + 0.001 } else { hz };
+        let body = RoundPrism {
+            cz: 0.5 * (top - hz),
+            half: [hx - lip, hy - lip, 0.5 * (top + hz)],
+            corner,
+        };
+        let lid = (lid > 0.0).then_some(RoundPrism {
+            cz: hz - 0.5 * lid,
+            half: [hx, hy, 0.5 * lid],
+            corner: corner + lip,
+        });
+        Some([Some(body), lid])
     }
 
     /// The convex solid and the convex cavity taken out of it (round shapes only).
@@ -469,7 +582,7 @@ impl Shape {
             r1: r1 as f64,
         };
         match *self {
-            Shape::Cuboid { .. } => None,
+            Shape::Cuboid { .. } | Shape::RoundedBox { .. } => None,
             Shape::Cylinder { radius, height } => {
                 let h = 0.5 * height;
                 Some((frustum(-h, h, radius, radius), None))
@@ -513,6 +626,13 @@ impl Shape {
 
     /// Signed distance of local point `l` from the surface (negative inside the material).
     pub fn signed_distance(&self, l: [f32; 3]) -> f32 {
+        if let Some(prisms) = self.prisms() {
+            // A union: the nearer of body and lid.
+            return prisms
+                .iter()
+                .flatten()
+                .fold(f32::INFINITY, |s, p| s.min(p.signed_distance(l)));
+        }
         let Some((a, b)) = self.pieces() else {
             return super::box_sdf(l, self.half());
         };
@@ -534,6 +654,13 @@ impl Shape {
     /// Nearest entry of the local ray `o + t·d` into the material: parameter, outward local
     /// normal and surface coordinates for texturing.
     pub(super) fn intersect(&self, o: [f32; 3], d: [f32; 3]) -> Option<(f32, [f32; 3], [f32; 2])> {
+        if let Some(prisms) = self.prisms() {
+            return prisms
+                .iter()
+                .flatten()
+                .filter_map(|p| p.entry(o, d))
+                .min_by(|x, y| x.0.total_cmp(&y.0));
+        }
         let Some((a, b)) = self.pieces() else {
             let Shape::Cuboid { size } = *self else {
                 unreachable!("only a cuboid has no frustum")
@@ -634,10 +761,21 @@ fn foot(s: &Solid) -> Option<Foot> {
             shape,
             center,
             axes,
-        } => (axes[2][2] > 1.0 - 1e-6 && shape.round()).then(|| Foot::Circle {
-            c: [center[0], center[1]],
-            r: shape.half()[0],
-        }),
+        } => {
+            if axes[2][2] <= 1.0 - 1e-6 {
+                return None;
+            }
+            let (c, half) = ([center[0], center[1]], shape.half());
+            Some(match shape {
+                Shape::RoundedBox { .. } => Foot::Rect {
+                    c,
+                    ex: heading(&axes),
+                    half: [half[0], half[1]],
+                },
+                _ if shape.round() => Foot::Circle { c, r: half[0] },
+                _ => return None,
+            })
+        }
     }
 }
 
@@ -821,7 +959,8 @@ pub struct Features {
     pub handles: bool,
     /// A bowl's foot ring.
     pub feet: bool,
-    /// A tin's lid, a little wider than the tin.
+    /// A tin's lid, a little wider than the tin; rectangular tins (rounded boxes, lidded);
+    /// pots with their lid on.
     pub lids: bool,
     /// Bowls and mugs turned upside down.
     pub upside_down: bool,
@@ -928,6 +1067,72 @@ fn pot_handles(rng: &mut Rng, r: f32, wall: f32, h: f32) -> Vec<Part> {
         vec![block(1.0, reach, width), block(-1.0, reach, width)]
     } else {
         vec![block(1.0, rng.range(0.12, 0.20), rng.range(0.02, 0.03))]
+    }
+}
+
+/// Fraction of the pots drawn with a lid on (with `lids`).
+const LIDDED_POTS: f32 = 0.4;
+/// Fraction of the tins drawn as a rounded box (with `lids`).
+const ROUNDED_TINS: f32 = 0.35;
+
+/// The generator of a solid's optional form (a pot's lid, a rectangular tin), seeded by its
+/// two drawn sizes `a`, `b` and `salt`: deterministic by the frame's seed, and the frame's own
+/// draws stay those without the form, so that turning it on changes the frames no more than
+/// the solids themselves do.
+fn own_rng(salt: u64, a: f32, b: f32) -> Rng {
+    Rng::new(salt ^ (u64::from(a.to_bits()) << 32 | u64::from(b.to_bits())))
+}
+
+/// A pot's lid on the rim of a body of outer radius `r` whose rim is at `h` (standing on
+/// `z = 0`): a disc reaching 2–8 mm beyond the rim, flat (45 %, 8–20 mm tall) or a low dome
+/// (a frustum 15–40 mm tall, at most a fifth of the pot's width, its top 50–80 % of its
+/// base's radius), from 1 mm below the rim so it covers the cavity; on 70 % a knob 2.5–5 cm
+/// across and 1.5–3 cm tall on top.
+fn pot_lid(rng: &mut Rng, r: f32, h: f32) -> Vec<Part> {
+    let r0 = r + rng.range(0.002, 0.008);
+    let (tall, r1) = if rng.chance(0.45) {
+        (rng.range(0.008, 0.020), r0)
+    } else {
+        (
+            rng.range(0.015, 0.040).min(0.4 * r),
+            r0 * rng.range(0.5, 0.8),
+        )
+    };
+    let top = h + tall;
+    let mut parts = vec![Part::Disc(Disc {
+        z0: h - 0.001,
+        z1: top,
+        r0,
+        r1,
+    })];
+    if rng.chance(0.7) {
+        let (rk, hk) = (0.5 * rng.range(0.025, 0.05), rng.range(0.015, 0.03));
+        parts.push(Part::Disc(Disc {
+            z0: top - 0.001,
+            z1: top + hk,
+            r0: rk,
+            r1: rk,
+        }));
+    }
+    parts
+}
+
+/// A rectangular tin: a low box with rounded vertical edges, 9–22 cm long, 55–90 % as wide,
+/// 2.5–9 cm tall (at most 80 % of its width), edges rounded to 10–30 % of its width (at
+/// least 5 mm), with a lid 0.5–2 mm wider on every side and 5–15 mm tall (at most a third of
+/// the tin).
+fn rounded_tin(rng: &mut Rng) -> Shape {
+    let x = rng.range(0.09, 0.22);
+    let y = x * rng.range(0.55, 0.9);
+    let z = rng.range(0.025, 0.09).min(0.8 * y);
+    let corner = (y * rng.range(0.1, 0.3)).max(0.005);
+    let lip = rng.range(0.0005, 0.002);
+    let lid = rng.range(0.005, 0.015).min(z / 3.0);
+    Shape::RoundedBox {
+        size: [x + 2.0 * lip, y + 2.0 * lip, z],
+        corner,
+        lid,
+        lip,
     }
 }
 
@@ -1040,6 +1245,11 @@ fn draw_solid(rng: &mut Rng, class: SynthClass, upright: bool, f: &Features) -> 
             if !f.lids {
                 return cylinder(r, h);
             }
+            let mut own = own_rng(0x7469_6e73, r, h);
+            if own.chance(ROUNDED_TINS) {
+                let shape = rounded_tin(&mut own);
+                return posed(shape, upright_axes(yaw), shape.half()[2]);
+            }
             // The lid: 1–3 mm wider, 6–15 mm tall (at most a third of the tin).
             let lid = rng.range(0.006, 0.015).min(h / 3.0);
             let lip = rng.range(0.001, 0.003);
@@ -1086,11 +1296,16 @@ fn draw_solid(rng: &mut Rng, class: SynthClass, upright: bool, f: &Features) -> 
                 height: h,
                 wall,
             };
-            let parts = match (f.handles, mug) {
+            let mut parts = match (f.handles, mug) {
                 (false, _) => Vec::new(),
                 (true, true) => mug_handle(rng, 0.5 * d, wall, h).to_vec(),
                 (true, false) => pot_handles(rng, 0.5 * d, wall, h),
             };
+            let mut own = own_rng(0x706f_7473, d, h);
+            let lidded = !mug && f.lids && own.chance(LIDDED_POTS);
+            if lidded {
+                parts.extend(pot_lid(&mut own, 0.5 * d, h));
+            }
             let shape = if parts.is_empty() {
                 shape
             } else {
@@ -1100,7 +1315,8 @@ fn draw_solid(rng: &mut Rng, class: SynthClass, upright: bool, f: &Features) -> 
                 return posed(shape, upright_axes(0.0), 0.5 * h);
             }
             if !mug {
-                return posed(shape, upright_axes(yaw), 0.5 * h);
+                let half = if lidded { shape.half()[2] } else { 0.5 * h };
+                return posed(shape, upright_axes(yaw), half);
             }
             pose(rng, shape, f.upside_down, f.lying)
         }
@@ -1141,7 +1357,8 @@ fn draw_solid(rng: &mut Rng, class: SynthClass, upright: bool, f: &Features) -> 
     }
 }
 
-/// The same solid turned to `yaw` about its own vertical axis (a cuboid's yaw is set).
+/// The same solid turned to `yaw` about its own vertical axis (a cuboid's yaw is set, an
+/// upright rounded box's axes).
 fn with_yaw(s: Solid, yaw: f32) -> Solid {
     match s {
         Solid::Cuboid {
@@ -1151,6 +1368,15 @@ fn with_yaw(s: Solid, yaw: f32) -> Solid {
             yaw,
             size,
             base,
+        },
+        Solid::Posed {
+            shape: shape @ Shape::RoundedBox { .. },
+            center,
+            axes,
+        } if axes[2][2] > 1.0 - 1e-6 => Solid::Posed {
+            shape,
+            center,
+            axes: upright_axes(yaw),
         },
         other => other,
     }
@@ -1598,11 +1824,75 @@ mod tests {
         SynthClass::Tin,
     ];
 
+    /// The exact entry of `shape` along the ray from `from` (scaled outside its bounding
+    /// sphere) towards the point `to` of its bounding box (scaled to it) is the oracle's
+    /// first contact, and both agree on hit or miss unless the ray grazes the surface.
+    fn entry_matches_sphere_tracing(
+        shape: &Shape,
+        from: [f32; 3],
+        to: [f32; 3],
+    ) -> Result<(), TestCaseError> {
+        let half = shape.half();
+        let r = dot(half, half).sqrt();
+        // From outside the bounding sphere, towards a point of the bounding box.
+        let l = dot(from, from).sqrt().max(1e-3);
+        let o = from.map(|c| c / l * 3.0 * r);
+        let target = [0, 1, 2].map(|k| to[k] * half[k]);
+        let d = [0, 1, 2].map(|k| target[k] - o[k]);
+        let exact = shape.intersect(o, d).map(|h| h.0);
+        let (oracle, _) = march(shape, o, d, 2.0);
+        let scale = dot(d, d).sqrt();
+        let at = |t: f32| [0, 1, 2].map(|k| o[k] + t * d[k]);
+        // Whether the ray goes into the material within 1 mm after `t` (else it grazes).
+        let enters = |t: f32| {
+            (1..=50).any(|k| shape.signed_distance(at(t + k as f32 * 2e-5 / scale)) < -1e-6)
+        };
+        match (exact, oracle) {
+            (Some(t), Some(tm)) => {
+                let p = at(t);
+                prop_assert!(shape.signed_distance(p).abs() < 2e-5, "off the surface {p:?}");
+                prop_assert!(
+                    ((t - tm) * scale).abs() < 1e-4 || (t > tm && !enters(tm)),
+                    "exact {t} oracle {tm}"
+                );
+            }
+            (None, None) => {}
+            // Only a grazing ray may disagree.
+            (None, Some(tm)) => prop_assert!(!enters(tm), "missed an entry at {tm}"),
+            (Some(t), None) => prop_assert!(!enters(t), "an entry at {t} the oracle missed"),
+        }
+        Ok(())
+    }
+
+    /// The lid of a lidded pot (the part on the rim covering the cavity), if it has one.
+    fn pot_lid_of(shape: &Shape) -> Option<Disc> {
+        let Shape::Assembly {
+            outer,
+            cavity: Some(_),
+            parts,
+        } = *shape
+        else {
+            return None;
+        };
+        parts.iter().flatten().find_map(|p| match *p {
+            Part::Disc(d) if d.z0 < outer.z1 && d.z1 > outer.z1 && d.r0 >= outer.r1 => Some(d),
+            _ => None,
+        })
+    }
+
+    /// The first lidded pot drawn from seed `seed` on.
+    fn lidded_pot(seed: u64) -> Shape {
+        (seed..)
+            .filter_map(|s| drawn_shape(s, SynthClass::Pot))
+            .find(|s| pot_lid_of(s).is_some())
+            .expect("a lidded pot")
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(400))]
 
-        /// The exact entry of an assembly (handle, foot, lid, pot handles) is the oracle's
-        /// first contact, and both agree on hit or miss unless the ray grazes the surface.
+        /// The exact entry of an assembly (handle, foot, lid, pot handles and lid) or a
+        /// rounded tin agrees with sphere tracing.
         #[test]
         fn assembly_entry_matches_sphere_tracing(
             seed in 0u64..2000,
@@ -1613,35 +1903,19 @@ mod tests {
             let Some(shape) = drawn_shape(seed, CLASSES[class]) else {
                 return Ok(());
             };
-            let half = shape.half();
-            let r = dot(half, half).sqrt();
-            // From outside the bounding sphere, towards a point of the bounding box.
-            let l = dot(from, from).sqrt().max(1e-3);
-            let o = from.map(|c| c / l * 3.0 * r);
-            let target = [0, 1, 2].map(|k| to[k] * half[k]);
-            let d = [0, 1, 2].map(|k| target[k] - o[k]);
-            let exact = shape.intersect(o, d).map(|h| h.0);
-            let (oracle, _) = march(&shape, o, d, 2.0);
-            let scale = dot(d, d).sqrt();
-            let at = |t: f32| [0, 1, 2].map(|k| o[k] + t * d[k]);
-            // Whether the ray goes into the material within 1 mm after `t` (else it grazes).
-            let enters = |t: f32| {
-                (1..=50).any(|k| shape.signed_distance(at(t + k as f32 * 2e-5 / scale)) < -1e-6)
-            };
-            match (exact, oracle) {
-                (Some(t), Some(tm)) => {
-                    let p = at(t);
-                    prop_assert!(shape.signed_distance(p).abs() < 2e-5, "off the surface {p:?}");
-                    prop_assert!(
-                        ((t - tm) * scale).abs() < 1e-4 || (t > tm && !enters(tm)),
-                        "exact {t} oracle {tm}"
-                    );
-                }
-                (None, None) => {}
-                // Only a grazing ray may disagree.
-                (None, Some(tm)) => prop_assert!(!enters(tm), "missed an entry at {tm}"),
-                (Some(t), None) => prop_assert!(!enters(t), "an entry at {t} the oracle missed"),
-            }
+            entry_matches_sphere_tracing(&shape, from, to)?;
+        }
+
+        /// The same for lidded pots and rounded tins only (the lid's dome and knob, the
+        /// rounded edges and the lid's lip).
+        #[test]
+        fn lidded_pot_and_rounded_tin_entries_match_sphere_tracing(
+            seed in 0u64..2000,
+            from in prop::array::uniform3(-1.0f32..1.0),
+            to in prop::array::uniform3(-1.0f32..1.0),
+        ) {
+            entry_matches_sphere_tracing(&lidded_pot(seed), from, to)?;
+            entry_matches_sphere_tracing(&rounded_tin(&mut Rng::new(seed)), from, to)?;
         }
     }
 
@@ -1700,6 +1974,125 @@ mod tests {
                     if class == SynthClass::Can {
                         panic!("a lying can");
                     }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn lidded_pots_are_closed_at_the_top() {
+        let (mut pots, mut lidded) = (0, 0);
+        for seed in 0..300 {
+            let Some(shape) = drawn_shape(seed, SynthClass::Pot) else {
+                continue;
+            };
+            pots += 1;
+            let Some(lid) = pot_lid_of(&shape) else {
+                continue;
+            };
+            lidded += 1;
+            let Shape::Assembly {
+                outer,
+                cavity: Some(cav),
+                ..
+            } = shape
+            else {
+                unreachable!("a lidded pot is an open body with parts")
+            };
+            // The lid covers the cavity's opening and its handles are kept.
+            assert!(lid.r0 >= cav.r1 && lid.z0 <= outer.z1, "{seed}: the lid leaves a gap");
+            assert!(shape.parts().iter().flatten().any(|p| matches!(p, Part::Block { .. })));
+            let top = shape.half()[2];
+            assert!(top >= lid.z1 - 1e-6);
+            // Straight down on the axis: the top (the lid's, or its knob's), not the bottom.
+            let (t, n, _) = shape.intersect([0.0, 0.0, 1.0], [0.0, 0.0, -1.0]).expect("a hit");
+            assert!((1.0 - t - top).abs() < 1e-5, "{seed}: hit at {} not {top}", 1.0 - t);
+            assert!(n[2] > 0.99);
+            // Straight down anywhere over the opening (off the knob): the lid, above the rim.
+            for rho in [0.3, 0.6, 0.95].map(|k| k * cav.r1) {
+                let (t, _, _) = shape
+                    .intersect([rho, 0.0, 1.0], [0.0, 0.0, -1.0])
+                    .expect("a hit");
+                let z = 1.0 - t;
+                assert!(z > outer.z1 - 1e-5, "{seed}: into the pot at {rho}: {z}");
+                assert!(z <= top + 1e-5);
+            }
+        }
+        // About 40 % of the pots have a lid.
+        let share = lidded as f32 / pots as f32;
+        assert!((0.3..0.5).contains(&share), "{lidded} of {pots} lidded");
+    }
+
+    #[test]
+    fn rounded_tins_are_low_rounded_boxes_with_a_lid() {
+        let mut rounded = 0;
+        for seed in 0..300 {
+            let mut rng = Rng::new(seed);
+            let solid = draw_solid(&mut rng, SynthClass::Tin, false, &Features::ALL);
+            let Solid::Posed {
+                shape:
+                    shape @ Shape::RoundedBox {
+                        size,
+                        corner,
+                        lid,
+                        lip,
+                    },
+                axes,
+                ..
+            } = solid
+            else {
+                continue;
+            };
+            rounded += 1;
+            // Upright, standing on the table, a rectangle footprint of its sides.
+            assert!(axes[2][2] > 1.0 - 1e-6 && solid.base().abs() < 1e-6);
+            let Some(Foot::Rect { half, .. }) = foot(&solid) else {
+                panic!("{seed}: not a rectangle footprint");
+            };
+            assert_eq!(half, [0.5 * size[0], 0.5 * size[1]]);
+            assert!(size[2] < size[1] && size[1] <= size[0]);
+            assert!(corner >= 0.005 && corner < 0.5 * size[1] - lip);
+            assert!(lid > 0.0 && lid <= size[2] / 3.0 + 1e-6 && lip > 0.0);
+            // A corner is rounded: the bounding box's corner is (√2 − 1)·corner out from the
+            // body (and more), the middle of the lid's face on the surface.
+            let h = shape.half();
+            let out = (std::f32::consts::SQRT_2 - 1.0) * corner;
+            assert!(shape.signed_distance([h[0], h[1], 0.0]) > out - 1e-6);
+            assert!(shape.signed_distance([h[0], 0.0, h[2] - 0.5 * lid]).abs() < 1e-6);
+            // The lid reaches beyond the body: straight down just inside the lid's edge hits
+            // the lid's top, and a ray along x at the body's height meets the body `lip` in.
+            let (t, _, _) = shape
+                .intersect([h[0] - 1e-4, 0.0, 1.0], [0.0, 0.0, -1.0])
+                .expect("a hit");
+            assert!((1.0 - t - h[2]).abs() < 1e-5);
+            let (t, n, _) = shape
+                .intersect([1.0, 0.0, 0.0], [-1.0, 0.0, 0.0])
+                .expect("a hit");
+            assert!((1.0 - t - (h[0] - lip)).abs() < 1e-5 && n[0] > 0.99);
+        }
+        let share = rounded as f32 / 300.0;
+        assert!((0.25..0.45).contains(&share), "{rounded} of 300 rounded");
+    }
+
+    #[test]
+    fn lidded_pots_and_rounded_tins_are_drawn_by_seed() {
+        for seed in 0..100 {
+            for class in [SynthClass::Pot, SynthClass::Tin] {
+                let draw = || draw_solid(&mut Rng::new(seed), class, false, &Features::ALL);
+                assert_eq!(draw(), draw());
+            }
+        }
+        // Without `lids`: no pot lid, no rounded tin.
+        let no_lids = Features {
+            lids: false,
+            ..Features::ALL
+        };
+        for seed in 0..200 {
+            for class in [SynthClass::Pot, SynthClass::Tin] {
+                let s = draw_solid(&mut Rng::new(seed), class, false, &no_lids);
+                if let Solid::Posed { shape, .. } = s {
+                    assert!(pot_lid_of(&shape).is_none());
+                    assert!(!matches!(shape, Shape::RoundedBox { .. }));
                 }
             }
         }
