@@ -26,6 +26,10 @@
 # The shape family's calibrations read the classifier's probability and the size prior
 # multiplies after them (`--calibrate-before-prior`, issue 27 item 5: session 18 measured
 # leave-a-subset-out 0.536 -> 0.549 and 5-fold 0.710 -> 0.733, docs/accuracy.md).
+# Since session 21 the shared classifier is the mean of 5 bagged classifiers (`--shape-bags 5`,
+# each on all samples but a different fifth): leaving a subset out moved 0.543-0.710 with the
+# number of procedural samples (990-1010) for one classifier, and bagging narrowed that and
+# raised the transfer protocols (docs/accuracy.md, session 21).
 # Usage: models/rebuild.sh [DATASET]. 9 to 12 min on 2 cores until session 14; since
 # session 15 steps 2 and 3, with the procedural rendering, take about 3 min where they took
 # 1.5 (models/README.md; the whole script not re-timed).
@@ -41,7 +45,7 @@ GROUP_DATA=${CARGO_TARGET_DIR:-target}/procedural-dense40-seed1
 rm -rf "$GROUP_DATA"
 "$BIN" synth --tabletop dense --count 40 --seed 1 --out "$GROUP_DATA"
 "$BIN" train-grouping --dataset "$GROUP_DATA" "$DATA" --out models/grouping.json
-EXTRA=(--shape-train-extra "$PROC" --shape-train-extra-max 1000 --grouping models/grouping.json)
+EXTRA=(--shape-train-extra "$PROC" --shape-train-extra-max 1000 --shape-bags 5 --grouping models/grouping.json)
 "$BIN" eval --dataset "$DATA" --folds 5 --boost --boost-layout pool-v2 --search windows --depthless \
     --fit-score-calibration models/score_calibration.json \
     --out "${CARGO_TARGET_DIR:-target}/cv_report.json"

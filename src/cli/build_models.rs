@@ -56,6 +56,10 @@ pub struct BuildModelsArgs {
     /// Boosting rounds of the shape classifier.
     #[arg(long, default_value_t = depthprior::shape::joint::JointParams::default().rounds)]
     pub shape_rounds: usize,
+    /// Bags of the shape classifier (subagging: the mean of K classifiers, each trained on
+    /// all samples but a different K-th; 1 = one classifier).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..=32))]
+    pub shape_bags: u16,
     /// Also train the shape classifier on every frame of this dataset: the procedural
     /// table tops that `models/rebuild.sh` renders with `synth --tabletop dense`, so that
     /// a class is learned from its category's range of sizes and proportions, not only from
@@ -155,7 +159,7 @@ pub fn run(a: BuildModelsArgs) -> Result<(), String> {
         cals_nd.extend(read_calibrations(p, "models_no_depth")?);
     }
     let command = format!(
-        "depthprior build-models --dataset {} --out {} --families {} --views {} --sigma-floor {} --boost-min-boxes {}{} --shape-rounds {}{}{}{}{}",
+        "depthprior build-models --dataset {} --out {} --families {} --views {} --sigma-floor {} --boost-min-boxes {}{} --shape-rounds {}{}{}{}{}{}",
         a.dataset.display(),
         a.out.display(),
         a.families.join(","),
@@ -169,6 +173,11 @@ pub fn run(a: BuildModelsArgs) -> Result<(), String> {
             format!(" --boost-layout {}", a.boost_layout.name())
         },
         a.shape_rounds,
+        if a.shape_bags > 1 {
+            format!(" --shape-bags {}", a.shape_bags)
+        } else {
+            String::new()
+        },
         if a.shape_sized { " --shape-sized" } else { "" },
         match (&a.shape_train_extra, a.shape_train_extra_max) {
             (None, _) => String::new(),
@@ -286,6 +295,7 @@ fn write_shapes(
         a.shape_rounds,
         depthprior::shape::train::ShapeTrainParams::default().depth_noise_copies,
     );
+    p.bags = a.shape_bags as usize;
     if let Some(g) = &a.grouping {
         p.scene.segments.grouping =
             Some(depthprior::model::load_grouping(g).map_err(|e| format!("--grouping: {e}"))?);

@@ -132,6 +132,10 @@ pub struct EvalArgs {
     /// Boosting rounds of the shape classifier.
     #[arg(long, default_value_t = depthprior::shape::joint::JointParams::default().rounds)]
     pub shape_rounds: usize,
+    /// Bags of the shape classifier (subagging: the mean of K classifiers, each trained on
+    /// all samples but a different K-th; 1 = one classifier).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u16).range(1..=32))]
+    pub shape_bags: u16,
     /// Noisy copies of each training frame's depth for the shape family (augmentation).
     #[arg(long, default_value_t = ShapeTrainParams::default().depth_noise_copies)]
     pub shape_noise_copies: usize,
@@ -889,6 +893,7 @@ fn train_shapes(
     p.scene.segments.grouping = grouping;
     p.depth_noise_k = a.shape_noise_k;
     p.per_class = a.shape_per_class;
+    p.bags = a.shape_bags as usize;
     if let Some(g) = &a.shape_textureless_copies {
         if let Some(bad) = g.iter().find(|g| !(g.is_finite() && **g > 0.0)) {
             return Err(format!(

@@ -6,7 +6,7 @@
 
 use std::collections::BTreeMap;
 
-use super::joint::{train_joint, JointError, JointParams};
+use super::joint::{train_joint, ClassStumps, JointError, JointParams, RegressionStump};
 use super::{ObjectStage, ShapeModel};
 use crate::geometry::{BBox, Plane};
 use crate::prior::geometric::Gaussian;
@@ -88,6 +88,14 @@ pub struct ShapeTrainParams {
     /// same rounds each) instead of one shared by all classes: the comparison issue 12 asks
     /// for. Off by default: see `docs/accuracy.md` for the measurement.
     pub per_class: bool,
+    /// Bags of the shared classifier: with `K > 1`, `K` classifiers are trained, bag `b` on
+    /// every sample but the `1/K` whose index hashes to `b`, and the model is their mean
+    /// score `H_c = (1/K) Σ_b H_c^b` (their stumps together, each value over `K`: the same
+    /// model file). Subagging, to make the classifier less sensitive to which samples it is
+    /// given (session 21 measured leaving a subset out at 0.543, 0.710 and 0.583 for 990,
+    /// 1000 and 1010 procedural samples). 1 (default): one classifier on all samples.
+    /// Ignored with `per_class`.
+    pub bags: usize,
     /// Photometric jitter of the noise ladder: copy `i` (from 1) of `depth_noise_copies` also
     /// gets Gaussian noise of σ = `i · image_noise` grey levels on its image
     /// ([`noisy_gray`]), so that the texture values are learnt as a noisier camera gives
@@ -149,6 +157,7 @@ impl Default for ShapeTrainParams {
             textureless_copies: Vec::new(),
             features: N_SHAPE,
             per_class: false,
+            bags: 1,
             image_noise: 0.0,
             texture: false,
             valid_fraction: false,
@@ -374,6 +383,13 @@ pub struct ShapeReport {
     pub stage_lost: usize,
 }
 
+/// The bag sample `i` is left out of, of `bags` ([`ShapeTrainParams::bags`]): a fixed hash
+/// of the index, so the bags are the same on every run.
+fn bag_of(i: usize, bags: usize) -> usize {
+    let h = (i as u64 ^ 0x5DEE_CE66_D1CE_4E5B).wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    ((h >> 32) % bags as u64) as usize
+}
+
 /// Train one model per class that has at least one example among `samples`, sorted by
 /// class. Fails only when no class has an example or no sample is background.
 pub fn train_shape(
@@ -461,12 +477,45 @@ pub fn train_shape(
         }
         (views, stumps, features)
     } else {
-        let joint = train_joint(&xs, &labels, &weights, classes.len(), &allowed, &p.joint)?;
-        let views = (0..classes.len())
-            .map(|ci| joint.class_stumps(ci))
-            .collect();
-        let features = joint.stumps.iter().map(|s| s.feature).collect();
-        (views, joint.stumps.len(), features)
+        let bags = p.bags.max(1);
+        let mut views = vec![
+            ClassStumps {
+                bias: 0.0,
+                stumps: Vec::new()
+            };
+            classes.len()
+        ];
+        let (mut stumps, mut features) = (0, Vec::new());
+        let k = 1.0 / bags as f32;
+        for b in 0..bags {
+            let joint = if bags == 1 {
+                train_joint(&xs, &labels, &weights, classes.len(), &allowed, &p.joint)?
+            } else {
+                let idx: Vec<usize> = (0..xs.len()).filter(|&i| bag_of(i, bags) != b).collect();
+                let bx: Vec<Vec<f32>> = idx.iter().map(|&i| xs[i].clone()).collect();
+                let bl: Vec<Option<usize>> = idx.iter().map(|&i| labels[i]).collect();
+                let bw: Vec<f32> = idx.iter().map(|&i| weights[i]).collect();
+                match train_joint(&bx, &bl, &bw, classes.len(), &allowed, &p.joint) {
+                    // A bag that lost every example of a class learns from all samples.
+                    Err(JointError::NoPositive(_)) => {
+                        train_joint(&xs, &labels, &weights, classes.len(), &allowed, &p.joint)?
+                    }
+                    r => r?,
+                }
+            };
+            for (ci, view) in views.iter_mut().enumerate() {
+                let v = joint.class_stumps(ci);
+                view.bias += k * v.bias;
+                view.stumps.extend(v.stumps.iter().map(|s| RegressionStump {
+                    above: k * s.above,
+                    below: k * s.below,
+                    ..*s
+                }));
+            }
+            stumps += joint.stumps.len();
+            features.extend(joint.stumps.iter().map(|s| s.feature));
+        }
+        (views, stumps, features)
     };
     features.sort_unstable();
     features.dedup();
@@ -711,6 +760,72 @@ mod tests {
                 prop_assert!(kept(s) < need - 1e-9, "{} would keep enough too", s);
             }
         }
+    }
+
+    /// With `bags = 3` each class's score is the mean of three classifiers, each trained by
+    /// [`train_joint`] on the samples whose index a plain modulo-free oracle assigns to the
+    /// other bags; `bags = 1` is the single classifier on everything.
+    #[test]
+    fn bagged_scores_are_the_mean_of_the_bags_classifiers() {
+        let mut rng = SplitMix(11);
+        let mut samples = Vec::new();
+        for i in 0..150 {
+            let mut x = [0f32; N_SHAPE];
+            for v in x.iter_mut() {
+                *v = rng.unit() as f32;
+            }
+            let class = match i % 3 {
+                0 => Some("mug"),
+                1 => Some("box"),
+                _ => None,
+            };
+            x[6] += if class.is_some() { 0.6 } else { 0.0 };
+            x[7] += if class == Some("mug") { 0.6 } else { 0.0 };
+            samples.push(ShapeSample {
+                x,
+                class: class.map(String::from),
+            });
+        }
+        let base = ShapeTrainParams {
+            joint: JointParams {
+                rounds: 12,
+                ..JointParams::default()
+            },
+            ..ShapeTrainParams::default()
+        };
+        let (single, _) = train_shape(&samples, &base).unwrap();
+        let (bagged, rep) = train_shape(&samples, &ShapeTrainParams { bags: 3, ..base.clone() }).unwrap();
+        assert_eq!(rep.stumps, 36);
+        // The oracle: classes sorted (box, mug); labels and weights as train_shape makes them.
+        let classes = ["box", "mug"];
+        let label = |s: &ShapeSample| s.class.as_deref().and_then(|c| classes.iter().position(|k| *k == c));
+        let allowed: Vec<bool> = (0..N_SHAPE).map(|f| !SIZE_FEATURES.contains(&f) && !TEXTURE_FEATURES.contains(&f) && f != VALID_FRACTION && f != BOX_ASPECT).collect();
+        let mut bag_models = Vec::new();
+        for b in 0..3 {
+            let mut xs = Vec::new();
+            let mut ls = Vec::new();
+            for (i, s) in samples.iter().enumerate() {
+                let h = (i as u64 ^ 0x5DEE_CE66_D1CE_4E5B).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 32;
+                if h - (h / 3) * 3 != b {
+                    xs.push(s.x.to_vec());
+                    ls.push(label(s));
+                }
+            }
+            let w = vec![1.0; xs.len()];
+            bag_models.push(train_joint(&xs, &ls, &w, 2, &allowed, &base.joint).unwrap());
+        }
+        for s in &samples {
+            for (ci, class) in classes.iter().enumerate() {
+                let m = bagged.iter().find(|m| m.class == *class).unwrap();
+                let mean = bag_models.iter().map(|j| j.class_stumps(ci).score(&s.x)).sum::<f32>() / 3.0;
+                let got = m.stumps.score(&s.x);
+                assert!((got - mean).abs() < 1e-4, "{class}: {got} against {mean}");
+                let one = single.iter().find(|m| m.class == *class).unwrap();
+                assert_eq!(one.stumps.stumps.len(), 12);
+            }
+        }
+        // The bags differ: the bagged model is not the single one scaled.
+        assert_ne!(bagged[0].stumps, single[0].stumps);
     }
 
     /// Samples where one value separates objects of two classes from the background: the
