@@ -793,19 +793,39 @@ mod tests {
             },
             ..ShapeTrainParams::default()
         };
-        let (single, _) = train_shape(&samples, &base).unwrap();
-        let (bagged, rep) = train_shape(&samples, &ShapeTrainParams { bags: 3, ..base.clone() }).unwrap();
+        let (single, rep1) = train_shape(&samples, &base).unwrap();
+        assert_eq!(rep1.stumps, 12);
+        let (bagged, rep) = train_shape(
+            &samples,
+            &ShapeTrainParams {
+                bags: 3,
+                ..base.clone()
+            },
+        )
+        .unwrap();
         assert_eq!(rep.stumps, 36);
         // The oracle: classes sorted (box, mug); labels and weights as train_shape makes them.
         let classes = ["box", "mug"];
-        let label = |s: &ShapeSample| s.class.as_deref().and_then(|c| classes.iter().position(|k| *k == c));
-        let allowed: Vec<bool> = (0..N_SHAPE).map(|f| !SIZE_FEATURES.contains(&f) && !TEXTURE_FEATURES.contains(&f) && f != VALID_FRACTION && f != BOX_ASPECT).collect();
+        let label = |s: &ShapeSample| {
+            s.class
+                .as_deref()
+                .and_then(|c| classes.iter().position(|k| *k == c))
+        };
+        let allowed: Vec<bool> = (0..N_SHAPE)
+            .map(|f| {
+                !SIZE_FEATURES.contains(&f)
+                    && !TEXTURE_FEATURES.contains(&f)
+                    && f != VALID_FRACTION
+                    && f != BOX_ASPECT
+            })
+            .collect();
         let mut bag_models = Vec::new();
         for b in 0..3 {
             let mut xs = Vec::new();
             let mut ls = Vec::new();
             for (i, s) in samples.iter().enumerate() {
-                let h = (i as u64 ^ 0x5DEE_CE66_D1CE_4E5B).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 32;
+                let h =
+                    (i as u64 ^ 0x5DEE_CE66_D1CE_4E5B).wrapping_mul(0x9E37_79B9_7F4A_7C15) >> 32;
                 if h - (h / 3) * 3 != b {
                     xs.push(s.x.to_vec());
                     ls.push(label(s));
@@ -817,11 +837,13 @@ mod tests {
         for s in &samples {
             for (ci, class) in classes.iter().enumerate() {
                 let m = bagged.iter().find(|m| m.class == *class).unwrap();
-                let mean = bag_models.iter().map(|j| j.class_stumps(ci).score(&s.x)).sum::<f32>() / 3.0;
+                let mean = bag_models
+                    .iter()
+                    .map(|j| j.class_stumps(ci).score(&s.x))
+                    .sum::<f32>()
+                    / 3.0;
                 let got = m.stumps.score(&s.x);
                 assert!((got - mean).abs() < 1e-4, "{class}: {got} against {mean}");
-                let one = single.iter().find(|m| m.class == *class).unwrap();
-                assert_eq!(one.stumps.stumps.len(), 12);
             }
         }
         // The bags differ: the bagged model is not the single one scaled.

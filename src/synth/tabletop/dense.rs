@@ -1850,7 +1850,10 @@ mod tests {
         match (exact, oracle) {
             (Some(t), Some(tm)) => {
                 let p = at(t);
-                prop_assert!(shape.signed_distance(p).abs() < 2e-5, "off the surface {p:?}");
+                prop_assert!(
+                    shape.signed_distance(p).abs() < 2e-5,
+                    "off the surface {p:?}"
+                );
                 prop_assert!(
                     ((t - tm) * scale).abs() < 1e-4 || (t > tm && !enters(tm)),
                     "exact {t} oracle {tm}"
@@ -2000,13 +2003,26 @@ mod tests {
                 unreachable!("a lidded pot is an open body with parts")
             };
             // The lid covers the cavity's opening and its handles are kept.
-            assert!(lid.r0 >= cav.r1 && lid.z0 <= outer.z1, "{seed}: the lid leaves a gap");
-            assert!(shape.parts().iter().flatten().any(|p| matches!(p, Part::Block { .. })));
+            assert!(
+                lid.r0 >= cav.r1 && lid.z0 <= outer.z1,
+                "{seed}: the lid leaves a gap"
+            );
+            assert!(shape
+                .parts()
+                .iter()
+                .flatten()
+                .any(|p| matches!(p, Part::Block { .. })));
             let top = shape.half()[2];
             assert!(top >= lid.z1 - 1e-6);
             // Straight down on the axis: the top (the lid's, or its knob's), not the bottom.
-            let (t, n, _) = shape.intersect([0.0, 0.0, 1.0], [0.0, 0.0, -1.0]).expect("a hit");
-            assert!((1.0 - t - top).abs() < 1e-5, "{seed}: hit at {} not {top}", 1.0 - t);
+            let (t, n, _) = shape
+                .intersect([0.0, 0.0, 1.0], [0.0, 0.0, -1.0])
+                .expect("a hit");
+            assert!(
+                (1.0 - t - top).abs() < 1e-5,
+                "{seed}: hit at {} not {top}",
+                1.0 - t
+            );
             assert!(n[2] > 0.99);
             // Straight down anywhere over the opening (off the knob): the lid, above the rim.
             for rho in [0.3, 0.6, 0.95].map(|k| k * cav.r1) {
