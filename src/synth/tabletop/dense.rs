@@ -1847,6 +1847,12 @@ mod tests {
         let enters = |t: f32| {
             (1..=50).any(|k| shape.signed_distance(at(t + k as f32 * 2e-5 / scale)) < -1e-6)
         };
+        // Whether no point of the ray strictly between `a` and `b` lies in the material (a
+        // negative signed distance): then an exact entry at `b` is the first, and an oracle
+        // stop at `a` came early, where the distance bound of `A − B` or of a union is loose.
+        let clear = |a: f32, b: f32| {
+            (1..50).all(|k| shape.signed_distance(at(a + (b - a) * k as f32 / 50.0)) >= -1e-6)
+        };
         match (exact, oracle) {
             (Some(t), Some(tm)) => {
                 let p = at(t);
@@ -1855,7 +1861,7 @@ mod tests {
                     "off the surface {p:?}"
                 );
                 prop_assert!(
-                    ((t - tm) * scale).abs() < 1e-4 || (t > tm && !enters(tm)),
+                    ((t - tm) * scale).abs() < 1e-4 || (t > tm && (!enters(tm) || clear(tm, t))),
                     "exact {t} oracle {tm}"
                 );
             }
