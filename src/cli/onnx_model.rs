@@ -5,7 +5,7 @@ use std::path::PathBuf;
 
 use depthprior::model::onnx_file::{self, OnnxFileSpec};
 use depthprior::model::sha256_hex;
-use depthprior::onnx::decode::Layout;
+use depthprior::onnx::decode::{InputSize, Layout};
 
 use super::common::read;
 
@@ -21,9 +21,12 @@ pub struct OnnxModelArgs {
     /// (1×(4+C)×A, RGB/255, centred letterbox; also YOLO11).
     #[arg(long, value_parser = ["yolox", "yolov8", "yolo11"])]
     pub layout: String,
-    /// Square input side, pixels (the export's).
-    #[arg(long, default_value_t = 416)]
-    pub input: usize,
+    /// Input size, pixels: the export's square side (`416`), or `WxH` where the export
+    /// accepts other shapes (YOLOX and Ultralytics exports with dynamic axes, or a graph
+    /// whose reshapes follow the input): `416x320` holds a 4:3 frame at the scale of the
+    /// 416 square with 77 % of its pixels. Each side a multiple of 32.
+    #[arg(long, default_value = "416", value_parser = InputSize::parse)]
+    pub input: InputSize,
     /// Image classes to depthprior classes, `IMAGE=CLASS,...`: an image class is a name
     /// the model embeds, a COCO-80 name for an 80-class model without names, or a 0-based
     /// index. Unmapped image classes are ignored.

@@ -212,7 +212,7 @@ mod tests {
         let net = Network::from_bytes(
             &tiny::model_bytes(),
             Layout::Yolov8,
-            tiny::INPUT,
+            crate::onnx::decode::InputSize::square(tiny::INPUT),
             NetSettings {
                 min_score: 0.05,
                 nms_iou: 0.65,

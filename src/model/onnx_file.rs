@@ -11,8 +11,11 @@
 //!
 //! - `onnx`: the ONNX file, relative to the model file's directory (or absolute); read once
 //!   at load and checked against `sha256` (hex), so a swapped or truncated file is refused.
-//! - `layout`: `yolox` or `yolov8` (`yolo11` is the same output); `input`: the square input
-//!   side, pixels. The network's output shape must be the layout's at that input.
+//! - `layout`: `yolox` or `yolov8` (`yolo11` is the same output); `input`: the input width,
+//!   pixels, and `input_height` (optional, the width when absent): the network runs on a
+//!   `1 × 3 × input_height × input` tensor. An export's square side, or a rectangle that
+//!   fits the camera's aspect with less padding (`416` × `320` for a 4:3 camera where the
+//!   export is 416 square). The network's output shape must be the layout's at that input.
 //! - `class_map`: image class → depthprior class. An image class is a name the model
 //!   embeds (Ultralytics' `names` metadata), a COCO-80 name when an 80-class model embeds
 //!   none, or a 0-based index; unmapped image classes are ignored. Each depthprior class
@@ -24,7 +27,7 @@ use std::path::{Path, PathBuf};
 use std::sync::Arc;
 
 use super::{parse_score_calibration, sha256_hex, LoadedModel, ModelBody, ModelError};
-use crate::onnx::decode::Layout;
+use crate::onnx::decode::{InputSize, Layout};
 use crate::onnx::{NetSettings, Network, OnnxModel};
 
 /// Largest ONNX file accepted, bytes.
@@ -54,8 +57,8 @@ pub struct OnnxFileSpec {
     pub sha256: String,
     /// Output layout.
     pub layout: Layout,
-    /// Input side, pixels.
-    pub input: usize,
+    /// Input size, pixels.
+    pub input: InputSize,
     /// Image class → depthprior class, in file order.
     pub class_map: Vec<(String, String)>,
     /// Decode score floor.
@@ -72,7 +75,7 @@ impl OnnxFileSpec {
             .iter()
             .map(|(k, v)| (k.clone(), serde_json::Value::String(v.clone())))
             .collect();
-        serde_json::json!({
+        let mut v = serde_json::json!({
             "format_version": super::FORMAT_VERSION,
             "kind": "onnx",
             "name": self.name,
@@ -80,11 +83,15 @@ impl OnnxFileSpec {
             "onnx": self.onnx,
             "sha256": self.sha256,
             "layout": self.layout.name(),
-            "input": self.input,
+            "input": self.input.width,
             "class_map": map,
             "min_score": round6(self.min_score),
             "nms_iou": round6(self.nms_iou),
-        })
+        });
+        if !self.input.is_square() {
+            v["input_height"] = self.input.height.into();
+        }
+        v
     }
 }
 
@@ -133,11 +140,22 @@ fn spec_of(file: &str, v: &serde_json::Value) -> Result<OnnxFileSpec, ModelError
             format!("must be \"yolox\" or \"yolov8\" (got {layout_s:?})"),
         )
     })?;
-    let input = v
+    let width = v
         .get("input")
         .and_then(|x| x.as_u64())
         .ok_or_else(|| invalid(file, "input", "must be a positive integer (pixels)"))?
         as usize;
+    let height = match v.get("input_height") {
+        None => width,
+        Some(x) => x.as_u64().ok_or_else(|| {
+            invalid(
+                file,
+                "input_height",
+                "must be a positive integer (pixels), or absent for a square input",
+            )
+        })? as usize,
+    };
+    let input = InputSize { width, height };
     let sha256 = s("sha256")?.to_ascii_lowercase();
     if sha256.len() != 64 || !sha256.bytes().all(|b| b.is_ascii_hexdigit()) {
         return Err(invalid(file, "sha256", "must be 64 hex digits"));

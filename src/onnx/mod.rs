@@ -29,14 +29,14 @@ use crate::window::features::{ImageBox, ImageBoxes};
 use crate::window::{
     check_deadline, Candidate, DetectError, FrameFeatures, Scorer, SearchParams, SearchStats,
 };
-use decode::{Layout, RawBox};
+use decode::{InputSize, Layout, RawBox};
 
 /// The smallest frame side an image model accepts, pixels: below it a letterbox has nothing
 /// to show the network (a 1×1 image is refused with [`DetectError::ImageTooSmall`]).
 pub const MIN_IMAGE_SIDE: usize = 8;
 
 /// Largest accepted network input side, pixels.
-pub const MAX_INPUT: usize = 2048;
+pub const MAX_INPUT: usize = decode::MAX_INPUT_SIDE;
 
 /// At most this many boxes per image class survive the network's own NMS.
 pub const MAX_BOXES_PER_CLASS: usize = 100;
@@ -142,8 +142,8 @@ pub struct Network {
     plan: Arc<TypedRunnableModel>,
     /// Output layout.
     pub layout: Layout,
-    /// Input side, pixels (square input).
-    pub input: usize,
+    /// Input size, pixels (the export's square, or a rectangle for a camera's aspect).
+    pub input: InputSize,
     /// Number of image classes (from the output shape).
     pub classes: usize,
     /// Class names: the file's own (`names` metadata, as Ultralytics writes it), else COCO-80
@@ -207,20 +207,22 @@ pub fn parse_names(s: &str) -> Option<Vec<String>> {
 }
 
 impl Network {
-    /// Parse and optimise an ONNX detector of `layout` with an `input`-pixel square input.
+    /// Parse and optimise an ONNX detector of `layout` with an `input`-pixel input.
     /// Errors are one sentence for people (the model layer adds the file and field): not
     /// ONNX or truncated, not runnable by tract, or an output whose shape is not `layout`'s.
     /// Never panics: a panic inside tract on a malformed graph becomes an error too.
     pub fn from_bytes(
         bytes: &[u8],
         layout: Layout,
-        input: usize,
+        input: InputSize,
         settings: NetSettings,
     ) -> Result<Network, String> {
-        if !(32..=MAX_INPUT).contains(&input) || !input.is_multiple_of(32) {
-            return Err(format!(
-                "input must be a multiple of 32 in 32..={MAX_INPUT} (got {input})"
-            ));
+        for side in [input.width, input.height] {
+            if !(32..=MAX_INPUT).contains(&side) || !side.is_multiple_of(32) {
+                return Err(format!(
+                    "input must be a multiple of 32 in 32..={MAX_INPUT} on each side (got {input})"
+                ));
+            }
         }
         let sha256 = sha256_hex(bytes);
         let built = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
@@ -248,7 +250,7 @@ impl Network {
     fn build(
         bytes: &[u8],
         layout: Layout,
-        input: usize,
+        input: InputSize,
     ) -> Result<(Arc<TypedRunnableModel>, usize, Vec<String>), String> {
         let onnx = tract_onnx::onnx();
         let proto = onnx
@@ -259,20 +261,39 @@ impl Network {
             .iter()
             .find(|p| p.key == "names")
             .and_then(|p| parse_names(&p.value));
-        let model = onnx
-            .model_for_proto_model(&proto)
-            .map_err(|e| format!("not a network tract can read: {e:#}"))?;
-        if model.inputs.len() != 1 || model.outputs.is_empty() {
-            return Err(format!(
-                "a detector has one input and an output (got {} inputs, {} outputs)",
-                model.inputs.len(),
-                model.outputs.len()
-            ));
-        }
-        let model = model
-            .with_input_fact(0, f32::fact([1, 3, input, input]).into())
-            .and_then(|m| m.into_optimized())
-            .map_err(|e| format!("not an image network with a 1x3x{input}x{input} input: {e:#}"))?;
+        let typed = |onnx: &tract_onnx::Onnx| -> Result<TypedModel, String> {
+            let model = onnx
+                .model_for_proto_model(&proto)
+                .map_err(|e| format!("not a network tract can read: {e:#}"))?;
+            if model.inputs.len() != 1 || model.outputs.is_empty() {
+                return Err(format!(
+                    "a detector has one input and an output (got {} inputs, {} outputs)",
+                    model.inputs.len(),
+                    model.outputs.len()
+                ));
+            }
+            model
+                .with_input_fact(0, f32::fact([1, 3, input.height, input.width]).into())
+                .and_then(|m| m.into_optimized())
+                .map_err(|e| {
+                    format!(
+                        "not an image network with a 1x3x{}x{} input: {e:#}",
+                        input.height, input.width
+                    )
+                })
+        };
+        // An export records the shapes of its intermediate tensors (`value_info`) at the
+        // size it was exported at; at another input size (a rectangle for the camera's
+        // aspect) those records contradict the input. The second try re-derives every shape
+        // from the input and the operators alone, which works wherever the graph's reshapes
+        // follow the input (YOLOX's and Ultralytics' exports do).
+        let model = match typed(&onnx) {
+            Ok(m) => m,
+            Err(first) if first.starts_with("not an image network") => {
+                typed(&tract_onnx::onnx().with_ignore_value_info(true)).map_err(|_| first)?
+            }
+            Err(e) => return Err(e),
+        };
         let fact = model
             .output_fact(0)
             .map_err(|e| format!("no output: {e}"))?;
@@ -326,19 +347,29 @@ impl Network {
     pub fn detect_rgb(&self, rgb: &[u8], w: usize, h: usize) -> Result<Vec<ImageBox>, String> {
         let (data, lb) = decode::letterbox(self.layout, rgb, w, h, self.input);
         let s = self.input;
-        let tensor = Tensor::from_shape(&[1, 3, s, s], &data).map_err(|e| e.to_string())?;
+        let tensor =
+            Tensor::from_shape(&[1, 3, s.height, s.width], &data).map_err(|e| e.to_string())?;
         let out = self
             .plan
             .run(tvec!(tensor.into()))
             .map_err(|e| format!("inference failed: {e:#}"))?;
+        // The output is read in place when tract hands it over contiguous (it does for both
+        // layouts' exports), else copied once.
         let view = out[0]
             .to_plain_array_view::<f32>()
             .map_err(|e| e.to_string())?;
-        let flat: Vec<f32> = view.iter().copied().collect();
+        let copied: Vec<f32>;
+        let flat: &[f32] = match view.as_slice() {
+            Some(s) => s,
+            None => {
+                copied = view.iter().copied().collect();
+                &copied
+            }
+        };
         let st = &self.settings;
         let raw = match self.layout {
-            Layout::Yolox => decode::decode_yolox(&flat, s, self.classes, &st.wanted, st.min_score),
-            Layout::Yolov8 => decode::decode_yolov8(&flat, self.classes, &st.wanted, st.min_score),
+            Layout::Yolox => decode::decode_yolox(flat, s, self.classes, &st.wanted, st.min_score),
+            Layout::Yolov8 => decode::decode_yolov8(flat, self.classes, &st.wanted, st.min_score),
         };
         let (fw, fh) = (w as f32, h as f32);
         let boxes: Vec<ImageBox> = raw
@@ -521,9 +552,12 @@ mod tests {
             b"not onnx at all",
             &[0x08, 0x07, 0x12, 0xff, 0xff],
         ] {
-            assert!(Network::from_bytes(bytes, Layout::Yolox, 416, s.clone()).is_err());
+            assert!(
+                Network::from_bytes(bytes, Layout::Yolox, InputSize::square(416), s.clone())
+                    .is_err()
+            );
         }
-        let e = Network::from_bytes(b"", Layout::Yolox, 100, s).unwrap_err();
+        let e = Network::from_bytes(b"", Layout::Yolox, InputSize::square(100), s).unwrap_err();
         assert!(e.contains("multiple of 32"), "{e}");
     }
 }

@@ -10,7 +10,7 @@ use depthprior::detect::{detect, DetectError, DetectParams};
 use depthprior::geometry::Camera;
 use depthprior::model::onnx_file::{self, OnnxFileSpec};
 use depthprior::model::{sha256_hex, ModelError, Registry};
-use depthprior::onnx::decode::Layout;
+use depthprior::onnx::decode::{InputSize, Layout};
 use depthprior::onnx::{tiny, NetSettings, Network};
 use depthprior::raster::{Frame, Gray};
 
@@ -46,7 +46,13 @@ fn tiny_net(wanted: Vec<usize>) -> Network {
         nms_iou: 0.65,
         wanted,
     };
-    Network::from_bytes(&tiny::model_bytes(), Layout::Yolov8, tiny::INPUT, s).expect("tiny loads")
+    Network::from_bytes(
+        &tiny::model_bytes(),
+        Layout::Yolov8,
+        InputSize::square(tiny::INPUT),
+        s,
+    )
+    .expect("tiny loads")
 }
 
 /// Write the tiny detector and its model file (`class_map`) into `dir`.
@@ -60,7 +66,7 @@ fn write_tiny_model(dir: &Path, class_map: &[(&str, &str)]) -> PathBuf {
         onnx: "tiny.onnx".into(),
         sha256: sha256_hex(&bytes),
         layout: Layout::Yolov8,
-        input: tiny::INPUT,
+        input: InputSize::square(tiny::INPUT),
         class_map: class_map
             .iter()
             .map(|(a, b)| (a.to_string(), b.to_string()))
@@ -271,8 +277,26 @@ fn bad_onnx_inputs_are_refused_with_the_file_and_field() {
     assert_eq!(field, "class_map.7");
     assert!(msg.contains("2 classes"), "{msg}");
 
-    // A missing ONNX file.
+    // An input height that is not a number of pixels, or not a multiple of 32.
     with("class_map", serde_json::json!({"bright": "mug"}));
+    with("input_height", "tall".into());
+    let (_, field, msg) = invalid_field(load().unwrap_err());
+    assert_eq!(field, "input_height");
+    assert!(msg.contains("positive integer"), "{msg}");
+    with("input_height", 40.into());
+    let (_, field, msg) = invalid_field(load().unwrap_err());
+    assert_eq!(field, "onnx");
+    assert!(
+        msg.contains("multiple of 32") && msg.contains("64x40"),
+        "{msg}"
+    );
+    with("input_height", 64.into());
+    assert!(
+        load().is_ok(),
+        "an input_height equal to input is the square"
+    );
+
+    // A missing ONNX file.
     std::fs::remove_file(dir.join("tiny.onnx")).unwrap();
     let (_, field, msg) = invalid_field(load().unwrap_err());
     assert_eq!(field, "onnx");
@@ -357,7 +381,9 @@ fn the_onnx_model_command_writes_a_file_that_loads() {
 }
 
 /// YOLOX-Nano from `../shared/models-extern` (measuring only; skipped when absent): it loads
-/// with the COCO names, and finds a cup or bowl on a mosd-learn frame of the cylindric subset.
+/// with the COCO names, and finds a cup or bowl on a mosd-learn frame of the cylindric subset,
+/// both at its export's 416 square and at the 416 × 320 rectangle of a 4:3 frame (whose
+/// shapes tract re-derives from the input), and the two find the same objects.
 #[test]
 fn yolox_nano_loads_and_sees_a_table_top_when_present() {
     let onnx = root().join("../shared/models-extern/yolox_nano.onnx");
@@ -367,22 +393,26 @@ fn yolox_nano_loads_and_sees_a_table_top_when_present() {
     }
     let dir = temp_dir("yolox");
     let bytes = std::fs::read(&onnx).unwrap();
-    let spec = OnnxFileSpec {
-        name: "yolox".into(),
-        version: String::new(),
-        onnx: onnx.display().to_string(),
-        sha256: sha256_hex(&bytes),
-        layout: Layout::Yolox,
-        input: 416,
-        class_map: vec![("cup".into(), "mug".into()), ("bowl".into(), "bowl".into())],
-        min_score: 0.05,
-        nms_iou: 0.65,
+    let registry = |input: InputSize| {
+        let spec = OnnxFileSpec {
+            name: "yolox".into(),
+            version: String::new(),
+            onnx: onnx.display().to_string(),
+            sha256: sha256_hex(&bytes),
+            layout: Layout::Yolox,
+            input,
+            class_map: vec![("cup".into(), "mug".into()), ("bowl".into(), "bowl".into())],
+            min_score: 0.05,
+            nms_iou: 0.65,
+        };
+        let f = dir.join("yolox.onnx.json");
+        std::fs::write(&f, spec.to_json().to_string()).unwrap();
+        let models = onnx_file::load(&f, &std::fs::read(&f).unwrap()).expect("yolox loads");
+        assert_eq!(models.len(), 2);
+        Registry::from_models(models).unwrap()
     };
-    let f = dir.join("yolox.onnx.json");
-    std::fs::write(&f, spec.to_json().to_string()).unwrap();
-    let models = onnx_file::load(&f, &std::fs::read(&f).unwrap()).expect("yolox loads");
-    assert_eq!(models.len(), 2);
-    let reg = Registry::from_models(models).unwrap();
+    let square = registry(InputSize::square(416));
+    let rect = registry(InputSize::parse("416x320").unwrap());
     let data = root().join("../shared/data/mosd-learn");
     if !data.is_dir() {
         eprintln!("skipped the frame: {} is absent", data.display());
@@ -400,13 +430,51 @@ fn yolox_nano_loads_and_sees_a_table_top_when_present() {
         search: depthprior::detect::SearchMode::Windows,
         ..DetectParams::default()
     };
-    let out = detect(&reg, &[], &fr, &params).unwrap();
-    let classes: Vec<&str> = out.detections.iter().map(|d| d.class.as_str()).collect();
+    let sure = |reg: &Registry| {
+        let out = detect(reg, &[], &fr, &params).unwrap();
+        out.detections
+            .into_iter()
+            .filter(|d| d.score >= 0.3)
+            .collect::<Vec<_>>()
+    };
+    let (a, b) = (sure(&square), sure(&rect));
+    let classes: Vec<&str> = a.iter().map(|d| d.class.as_str()).collect();
     assert!(
         classes.contains(&"bowl") && classes.contains(&"mug"),
         "YOLOX-Nano on learn33: {classes:?}"
     );
+    // Each confident box of the square input has a box of its class at the rectangle.
+    for d in &a {
+        let best = b
+            .iter()
+            .filter(|e| e.class == d.class)
+            .map(|e| e.bbox.iou(&d.bbox))
+            .fold(0.0f32, f32::max);
+        assert!(
+            best >= 0.7,
+            "{} at {:?}: best IoU {best} at 416x320",
+            d.class,
+            d.bbox
+        );
+    }
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+/// A network whose shapes are fixed (the tiny detector's box constants are for 64 × 64) is
+/// refused at another input size with the size it was asked for, not run wrongly.
+#[test]
+fn a_fixed_shape_network_is_refused_at_another_input_size() {
+    let s = NetSettings {
+        min_score: 0.05,
+        nms_iou: 0.65,
+        wanted: vec![0],
+    };
+    let rect = InputSize {
+        width: 64,
+        height: 32,
+    };
+    let e = Network::from_bytes(&tiny::model_bytes(), Layout::Yolov8, rect, s).unwrap_err();
+    assert!(e.contains("1x3x32x64"), "{e}");
 }
 
 /// Per request: a 1×1 upload to a server with an image model is a 400 `invalid_image`
