@@ -300,10 +300,12 @@ pub struct EvalArgs {
     /// mosd-learn, `docs/accuracy.md`).
     #[arg(long, default_value_t = 0.1)]
     pub fusion_l2: f64,
-    /// The learned fusion written by --fit-fusion: `per-class` (a weight vector and a bias
-    /// per class; measured better on mosd-learn, `docs/accuracy.md`) or `shared` (one weight
-    /// vector, a bias per class).
-    #[arg(long, default_value = "per-class", value_parser = parse_fusion_shape)]
+    /// The learned fusion written by --fit-fusion: `bayes` (the logits and the log size
+    /// prior added with weight 1; a bias and the image's presence fitted per class: the one
+    /// form that held up leaving a subset out, `docs/accuracy.md`, session 22), `per-class`
+    /// (a weight vector and a bias per class) or `shared` (one weight vector, a bias per
+    /// class).
+    #[arg(long, default_value = "bayes", value_parser = parse_fusion_shape)]
     pub fusion_shape: FusionShape,
     /// With --folds or --group-by: draw the reliability diagram (x: mean score of a bin, y: observed
     /// precision) of raw and cross-fitted calibrated scores to this PNG.
@@ -368,7 +370,7 @@ pub struct EvalArgs {
 /// `--search` values.
 /// A `--fusion-shape` value.
 fn parse_fusion_shape(s: &str) -> Result<FusionShape, String> {
-    FusionShape::parse(s).ok_or_else(|| format!("{s:?} is not one of shared, per-class"))
+    FusionShape::parse(s).ok_or_else(|| format!("{s:?} is not one of shared, per-class, bayes"))
 }
 
 pub fn parse_search(s: &str) -> Result<SearchMode, String> {
@@ -1846,7 +1848,11 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
             }
             if !fusion_classes.is_empty() {
                 fusion_classes.sort();
-                for shape in [FusionShape::Shared, FusionShape::PerClass] {
+                for shape in [
+                    FusionShape::Shared,
+                    FusionShape::PerClass,
+                    FusionShape::Bayes,
+                ] {
                     let (frames, fits) = finish_learned(
                         run,
                         &cross_fitted,

@@ -6,7 +6,7 @@ use std::time::Duration;
 
 use clap::{Args, ValueEnum};
 use depthprior::detect::track::TrackParams;
-use depthprior::detect::{DetectParams, RegionModels, SearchMode};
+use depthprior::detect::{DetectParams, Fusion, RegionModels, SearchMode};
 use depthprior::engine::Engine;
 use depthprior::ros2::{self, NodeConfig, Qos, Reliability, Topics};
 
@@ -166,6 +166,18 @@ pub struct Ros2Args {
     /// `detect --region-models`).
     #[arg(long, env = "DEPTHPRIOR_REGION_MODELS", default_value = DetectParams::default().region_models.name(), value_parser = crate::cli::eval::parse_region_models)]
     pub region_models: RegionModels,
+    /// How a class's models are combined: auto, noisy-or, learned or none (as `detect
+    /// --fusion`; `learned` is refused at start-up without a fusion.json among the models).
+    #[arg(long, env = "DEPTHPRIOR_FUSION", default_value = DetectParams::default().fusion.name(), value_parser = super::detect::parse_fusion)]
+    pub fusion: Fusion,
+    /// Run only the models of these families (comma-separated: image, shape, chamfer,
+    /// boost; as `detect --families`). A family no loaded model is of is refused at start-up.
+    #[arg(long, env = "DEPTHPRIOR_FAMILIES", value_delimiter = ',')]
+    pub families: Vec<String>,
+    /// In a region search, keep an image model's box that no object segment backs (scored
+    /// by the image alone), rather than dropping it (as `detect --keep-untied`).
+    #[arg(long, env = "DEPTHPRIOR_KEEP_UNTIED")]
+    pub keep_untied: bool,
 }
 
 fn parse_search(s: &str) -> Result<SearchMode, String> {
@@ -257,6 +269,9 @@ impl Ros2Args {
                 region_models: self.region_models,
                 unknown_objects: !self.no_unknown_objects,
                 classes: (!self.classes.is_empty()).then(|| self.classes.clone()),
+                fusion: self.fusion,
+                families: (!self.families.is_empty()).then(|| self.families.clone()),
+                require_segment: !self.keep_untied,
                 ..DetectParams::default()
             },
         })
@@ -287,6 +302,10 @@ pub fn run(args: Ros2Args) -> Result<(), String> {
         let reg = engine.registry();
         depthprior::detect::unknown::check_classes(&reg, &args.classes)
             .map_err(|e| format!("--classes: {e}"))?;
+        depthprior::detect::check_families(&reg, &args.families)
+            .map_err(|e| format!("--families: {e}"))?;
+        depthprior::detect::check_fusion(&reg, args.fusion)
+            .map_err(|e| format!("--fusion: {e}"))?;
         tracing::info!(
             models = reg.models.len(),
             names = ?reg.models.iter().map(|m| m.name.as_str()).collect::<Vec<_>>(),
@@ -313,4 +332,48 @@ pub fn run(args: Ros2Args) -> Result<(), String> {
         }
         ros2::run(engine, cfg, super::serve::shutdown_signal(), |_| {}).await
     })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use clap::Parser;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        args: Ros2Args,
+    }
+
+    fn config(args: &[&str]) -> Result<NodeConfig, String> {
+        let cli = Cli::try_parse_from(std::iter::once("ros2").chain(args.iter().copied()))
+            .map_err(|e| e.to_string())?;
+        cli.args.config()
+    }
+
+    #[test]
+    fn the_nodes_fusion_and_families_reach_its_detect_params() {
+        let c = config(&["--models", "models"]).unwrap();
+        assert_eq!(c.params.fusion, Fusion::Auto);
+        assert_eq!(c.params.families, None);
+        assert!(c.params.require_segment);
+        let c = config(&[
+            "--models",
+            "models",
+            "--fusion",
+            "noisy-or",
+            "--families",
+            "image,shape",
+            "--keep-untied",
+        ])
+        .unwrap();
+        assert_eq!(c.params.fusion, Fusion::NoisyOr);
+        assert_eq!(
+            c.params.families,
+            Some(vec!["image".to_string(), "shape".to_string()])
+        );
+        assert!(!c.params.require_segment);
+        let e = config(&["--models", "models", "--fusion", "bogus"]).unwrap_err();
+        assert!(e.contains("noisy-or"), "{e}");
+    }
 }

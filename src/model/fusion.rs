@@ -18,8 +18,12 @@
 //!
 //! `score = σ(bias_c + Σ_k w_{c,k} · term_k)`. The weights are fitted by [`fit`]: penalised
 //! (L2) logistic regression by Newton's method, either one weight vector shared by every class
-//! with a bias per class ([`FusionShape::Shared`]) or a weight vector per class
-//! ([`FusionShape::PerClass`]).
+//! with a bias per class ([`FusionShape::Shared`]), a weight vector per class
+//! ([`FusionShape::PerClass`]), or the naive-Bayes form ([`FusionShape::Bayes`]): the two
+//! families' logits and the log size prior added with weight 1, as the papers multiply an
+//! appearance probability by a prior (two independent pieces of evidence add in log-odds),
+//! with only a bias and the image's presence fitted per class, 2 numbers where the other
+//! forms fit 7 from the handful of objects a class has.
 
 use std::collections::BTreeMap;
 
@@ -193,7 +197,17 @@ pub enum FusionShape {
     Shared,
     /// A weight vector and a bias per class.
     PerClass,
+    /// Per class, the weights of [`BAYES_WEIGHTS`] held fixed and only the bias and the
+    /// weight of `image_present` fitted.
+    Bayes,
 }
+
+/// The weights [`FusionShape::Bayes`] holds (`None`: fitted): the image's logit, the shape
+/// classifier's logit for the class and the log size prior with weight 1 (independent
+/// evidence multiplies), the competitor and `segment_present` (constant under
+/// `require_segment`) with 0.
+pub const BAYES_WEIGHTS: [Option<f32>; N_TERMS] =
+    [Some(1.0), None, Some(1.0), Some(0.0), Some(1.0), Some(0.0)];
 
 impl FusionShape {
     /// Stable name: `shared`, `per-class`.
@@ -201,6 +215,7 @@ impl FusionShape {
         match self {
             FusionShape::Shared => "shared",
             FusionShape::PerClass => "per-class",
+            FusionShape::Bayes => "bayes",
         }
     }
 
@@ -209,6 +224,7 @@ impl FusionShape {
         match s {
             "shared" => Some(FusionShape::Shared),
             "per-class" => Some(FusionShape::PerClass),
+            "bayes" => Some(FusionShape::Bayes),
             _ => None,
         }
     }
@@ -248,7 +264,19 @@ pub struct FusionSample {
 fn n_params(shape: FusionShape, k: usize) -> usize {
     match shape {
         FusionShape::Shared => k + N_TERMS,
-        FusionShape::PerClass => k * (N_TERMS + 1),
+        FusionShape::PerClass | FusionShape::Bayes => k * (N_TERMS + 1),
+    }
+}
+
+/// The value parameter `j` of a fit of `k` classes is held at, if it is held
+/// ([`FusionShape::Bayes`]'s fixed weights).
+fn held(shape: FusionShape, k: usize, j: usize) -> Option<f64> {
+    if shape != FusionShape::Bayes || j >= n_params(shape, k) {
+        return None;
+    }
+    match j % (N_TERMS + 1) {
+        0 => None,
+        t => BAYES_WEIGHTS[t - 1].map(f64::from),
     }
 }
 
@@ -256,7 +284,7 @@ fn n_params(shape: FusionShape, k: usize) -> usize {
 fn at(shape: FusionShape, k: usize, c: usize) -> (usize, usize) {
     match shape {
         FusionShape::Shared => (c, k),
-        FusionShape::PerClass => (c * (N_TERMS + 1), c * (N_TERMS + 1) + 1),
+        FusionShape::PerClass | FusionShape::Bayes => (c * (N_TERMS + 1), c * (N_TERMS + 1) + 1),
     }
 }
 
@@ -296,10 +324,15 @@ pub fn objective(
     }
     let wis: Vec<usize> = match shape {
         FusionShape::Shared => vec![n_classes],
-        FusionShape::PerClass => (0..n_classes).map(|c| at(c).1).collect(),
+        FusionShape::PerClass | FusionShape::Bayes => (0..n_classes).map(|c| at(c).1).collect(),
     };
     for wi in wis {
         for k in 0..N_TERMS {
+            if held(shape, n_classes, wi + k).is_some() {
+                // A held weight is no parameter: no penalty, no gradient.
+                g[wi + k] = 0.0;
+                continue;
+            }
             f += 0.5 * l2 * theta[wi + k] * theta[wi + k];
             g[wi + k] += l2 * theta[wi + k];
         }
@@ -364,7 +397,7 @@ pub fn fit(
     }
     let p = n_params(shape, k);
     let at = |c| at(shape, k, c);
-    let mut theta = vec![0.0; p];
+    let mut theta: Vec<f64> = (0..p).map(|j| held(shape, k, j).unwrap_or(0.0)).collect();
     let bias_l2 = l2 * 1e-3;
     for _ in 0..100 {
         let (f, g) = objective(samples, k, shape, l2, &theta);
@@ -392,11 +425,20 @@ pub fn fit(
         for c in 0..k {
             let (bi, wi) = at(c);
             h[bi][bi] += bias_l2;
-            if shape == FusionShape::PerClass || c == 0 {
+            if shape != FusionShape::Shared || c == 0 {
                 for j in 0..N_TERMS {
                     h[wi + j][wi + j] += l2;
                 }
             }
+        }
+        // Held parameters: a unit row and column, so that their step is 0.
+        for j in (0..p).filter(|&j| held(shape, k, j).is_some()) {
+            for (r, row) in h.iter_mut().enumerate() {
+                row[j] = if r == j { 1.0 } else { 0.0 };
+            }
+            h[j].iter_mut()
+                .enumerate()
+                .for_each(|(c, x)| *x = if c == j { 1.0 } else { 0.0 });
         }
         let Some(step) = solve(h, g.clone()) else {
             return Err("singular Hessian".into());
@@ -536,7 +578,7 @@ mod tests {
                 }
                 t.extend(f.classes[&classes[0]].weights.iter().map(|&w| f64::from(w)));
             }
-            FusionShape::PerClass => {
+            FusionShape::PerClass | FusionShape::Bayes => {
                 for c in classes {
                     t.push(f64::from(f.classes[c].bias));
                     t.extend(f.classes[c].weights.iter().map(|&w| f64::from(w)));
@@ -553,20 +595,35 @@ mod tests {
         #[test]
         fn the_fit_is_a_stationary_point(
             seed in proptest::collection::vec((0u8..2, proptest::array::uniform6(-60i8..60), any::<bool>()), 1..40),
-            per_class in any::<bool>(),
+            which in 0u8..3,
             l2 in 0.05f64..5.0,
         ) {
             let s = samples_of(&seed);
             let classes = vec!["bowl".to_string(), "mug".to_string()];
-            let shape = if per_class { FusionShape::PerClass } else { FusionShape::Shared };
+            let shape = [FusionShape::Shared, FusionShape::PerClass, FusionShape::Bayes][which as usize];
             let f = fit(&s, &classes, shape, l2).unwrap();
             let theta = theta_of(&f, &classes);
             // f32 storage rounds the parameters: allow for that.
             let (_, g) = objective(&s, 2, shape, l2, &theta);
             let num = numeric_gradient(&s, shape, l2, &theta);
-            for (a, b) in g.iter().zip(&num) {
+            for (j, (a, b)) in g.iter().zip(&num).enumerate() {
+                if let Some(v) = held(shape, 2, j) {
+                    // A held weight stays where it was put and is no parameter.
+                    prop_assert_eq!(theta[j], v);
+                    prop_assert_eq!(*a, 0.0);
+                    continue;
+                }
                 prop_assert!((a - b).abs() < 1e-2, "analytic {a} numeric {b}");
                 prop_assert!(a.abs() < 1e-3 * (1.0 + s.len() as f64), "gradient {g:?}");
+            }
+            if shape == FusionShape::Bayes {
+                for c in ["bowl", "mug"] {
+                    for (w, h) in f.classes[c].weights.iter().zip(BAYES_WEIGHTS) {
+                        if let Some(h) = h {
+                            prop_assert_eq!(*w, h);
+                        }
+                    }
+                }
             }
             if shape == FusionShape::Shared {
                 prop_assert_eq!(f.classes["bowl"].weights, f.classes["mug"].weights);

@@ -72,7 +72,13 @@ pub fn parse_fusion(file: &str, bytes: &[u8]) -> Result<LearnedFusion, ModelErro
         .get("shape")
         .and_then(Value::as_str)
         .and_then(FusionShape::parse)
-        .ok_or_else(|| invalid(file, "shape", "must be \"shared\" or \"per-class\""))?;
+        .ok_or_else(|| {
+            invalid(
+                file,
+                "shape",
+                "must be \"shared\", \"per-class\" or \"bayes\"",
+            )
+        })?;
     let l2 = v
         .get("l2")
         .and_then(Value::as_f64)
