@@ -56,7 +56,7 @@ impl InputSize {
                 .trim()
                 .parse()
                 .map_err(|_| format!("{v:?} is not a whole number of pixels"))?;
-            if n == 0 || n % 32 != 0 || n > MAX_INPUT_SIDE {
+            if n == 0 || !n.is_multiple_of(32) || n > MAX_INPUT_SIDE {
                 return Err(format!(
                     "{n}: an input side must be a positive multiple of 32 up to {MAX_INPUT_SIDE}"
                 ));
