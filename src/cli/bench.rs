@@ -159,6 +159,7 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
         let mut scene_ms = Vec::new();
         let mut facts_ms = Vec::new();
         let mut image_ms = Vec::new();
+        let mut scorers_ms = Vec::new();
         let mut ran_regions = 0usize;
         for f in &frames {
             let t = Instant::now();
@@ -176,6 +177,7 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
             if out.timing.image_ms > 0.0 {
                 image_ms.push(out.timing.image_ms);
             }
+            scorers_ms.push((out.timing.search_ms - out.timing.image_ms).max(0.0));
         }
         ms.sort_by(f64::total_cmp);
         let med = ms[ms.len() / 2];
@@ -186,6 +188,8 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
         let facts_max = facts_ms.last().copied();
         image_ms.sort_by(f64::total_cmp);
         let image_med = image_ms.get(image_ms.len() / 2).copied();
+        scorers_ms.sort_by(f64::total_cmp);
+        let scorers_med = scorers_ms[scorers_ms.len() / 2];
         let naive = *naive_ms.get_or_insert(med);
         let n = frames.len() as f64;
         println!(
@@ -207,6 +211,18 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
                 ran_regions,
                 frames.len(),
                 100.0 * stats.outside_regions as f64 / stats.windows.max(1) as f64
+            );
+        }
+        if scene_med.is_some() {
+            // The search stage without the image models: the classical families' own
+            // scoring. Under `segment-first` with the shipped models (every class has a shape
+            // model), that is the shape family: each segment's descriptor and the shared
+            // classifier (issue 27's share of a frame).
+            println!(
+                "{:<46}   scorers (search stage without image models) median {:>6.1} ms per frame ({:.1}% of the frame's median)",
+                "",
+                scorers_med,
+                100.0 * scorers_med / med
             );
         }
         if let (Some(fm), Some(fx)) = (facts_med, facts_max) {
@@ -231,7 +247,7 @@ pub fn run(a: BenchArgs) -> Result<(), String> {
             "windows_per_frame": stats.windows as f64 / n, "evaluated_per_frame": stats.evaluated as f64 / n,
             "pruned_by_prior": stats.pruned_by_prior, "early_exits": stats.early_exits, "detections": dets,
             "scene_median_ms": scene_med, "facts_median_ms": facts_med, "facts_max_ms": facts_max, "frames_searched_by_regions": ran_regions, "outside_regions": stats.outside_regions,
-            "image_model_median_ms": image_med,
+            "image_model_median_ms": image_med, "scorers_median_ms": scorers_med,
         }));
     }
     let boost_rows = bench_boosted(&reg, &frames, &base)?;
