@@ -210,7 +210,7 @@ pub const BAYES_WEIGHTS: [Option<f32>; N_TERMS] =
     [Some(1.0), None, Some(1.0), Some(0.0), Some(1.0), Some(0.0)];
 
 impl FusionShape {
-    /// Stable name: `shared`, `per-class`.
+    /// Stable name: `shared`, `per-class`, `bayes`.
     pub fn name(self) -> &'static str {
         match self {
             FusionShape::Shared => "shared",
