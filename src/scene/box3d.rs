@@ -782,7 +782,14 @@ mod tests {
                 })
                 .fold(f64::MAX, f64::min);
             prop_assert!(r.area() <= brute + 1e-6, "{} > {brute}", r.area());
-            prop_assert!(r.area() >= brute * (1.0 - 1e-3) - 1e-9, "{} < {brute}", r.area());
+            // The search's resolution: a rectangle turned by δ = 0.01° from the best grows
+            // by at most about diam² · δ, which for a sliver exceeds any relative bound.
+            let diam2 = pts
+                .iter()
+                .flat_map(|p| pts.iter().map(move |q| (p[0] - q[0]).powi(2) + (p[1] - q[1]).powi(2)))
+                .fold(0.0f64, f64::max);
+            let slack = diam2 * 0.01f64.to_radians();
+            prop_assert!(r.area() >= brute - slack - 1e-9, "{} < {brute} - {slack}", r.area());
             for p in &pts {
                 let d = [p[0] - r.centre[0], p[1] - r.centre[1]];
                 let along = (d[0] * r.axis[0] + d[1] * r.axis[1]).abs();
