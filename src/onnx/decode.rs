@@ -242,9 +242,10 @@ pub fn letterbox(
     };
     let xs = taps(lb.width, w);
     let ys = taps(lb.height, h);
-    // On the path of every frame of an image model: rows as slices and one output row per
-    // channel, so that the inner loop indexes short slices (about 4× faster than indexing
-    // the whole image per tap, measured by `bench`'s image model time).
+    // On the path of every frame of an image model, so written by hand: rows as slices and
+    // one output row per channel, so that the inner loop indexes short slices. Not timed on
+    // its own; in a perf profile of `bench` it is 2.6 % of the samples (3.1 % before, at
+    // the larger square input).
     let stride = 3 * w;
     let mut top = vec![0.0f32; 3 * lb.width];
     for (oy, &(y0, y1, fy)) in ys.iter().enumerate() {
