@@ -38,24 +38,31 @@ cd "$(dirname "$0")/.."
 DATA=${1:-../shared/data/mosd-learn}
 cargo build --release --quiet
 BIN=${CARGO_TARGET_DIR:-target}/release/depthprior
+# Each step prints its wall time to stderr, so that a slow rebuild says where the time went.
+step() {
+    local name=$1 t0=$SECONDS
+    shift
+    "$@"
+    echo "rebuild: $name took $((SECONDS - t0)) s (total $SECONDS s)" >&2
+}
 PROC=${CARGO_TARGET_DIR:-target}/procedural-dense40
 rm -rf "$PROC"
-"$BIN" synth --tabletop dense --count 40 --seed 0 --solids all,-upside-down --sensor mixed --out "$PROC"
+step "render procedural" "$BIN" synth --tabletop dense --count 40 --seed 0 --solids all,-upside-down --sensor mixed --out "$PROC"
 GROUP_DATA=${CARGO_TARGET_DIR:-target}/procedural-dense40-seed1
 rm -rf "$GROUP_DATA"
-"$BIN" synth --tabletop dense --count 40 --seed 1 --out "$GROUP_DATA"
-"$BIN" train-grouping --dataset "$GROUP_DATA" "$DATA" --out models/grouping.json
+step "render grouping frames" "$BIN" synth --tabletop dense --count 40 --seed 1 --out "$GROUP_DATA"
+step "train grouping" "$BIN" train-grouping --dataset "$GROUP_DATA" "$DATA" --out models/grouping.json
 EXTRA=(--shape-train-extra "$PROC" --shape-train-extra-max 1000 --shape-bags 5 --grouping models/grouping.json)
-"$BIN" eval --dataset "$DATA" --folds 5 --boost --boost-layout pool-v2 --search windows --depthless \
+step "1: window models 5-fold" "$BIN" eval --dataset "$DATA" --folds 5 --boost --boost-layout pool-v2 --search windows --depthless \
     --fit-score-calibration models/score_calibration.json \
     --out "${CARGO_TARGET_DIR:-target}/cv_report.json"
-"$BIN" eval --dataset "$DATA" --folds 5 --shape-only --ransac-plane --compare "${EXTRA[@]}" \
+step "2: shape family 5-fold" "$BIN" eval --dataset "$DATA" --folds 5 --shape-only --ransac-plane --compare "${EXTRA[@]}" \
     --calibrate-before-prior --fit-score-calibration models/shape_calibration.json \
     --out "${CARGO_TARGET_DIR:-target}/cv_shape_report.json" \
     --plot docs/pr_cv5.png --reliability-plot docs/reliability_cv5.png
-"$BIN" build-models --dataset "$DATA" --out models --families chamfer,shape "${EXTRA[@]}" \
+step "3: build chamfer, shape" "$BIN" build-models --dataset "$DATA" --out models --families chamfer,shape "${EXTRA[@]}" \
     --score-calibration models/score_calibration.json models/shape_calibration.json
 # The boosted cascade is not loaded by default (docs/speed.md: it was 156 of the 192 ms per
 # frame for 0.002 mAP); it ships beside the others for `--models models models/optional`.
-"$BIN" build-models --dataset "$DATA" --out models/optional --families boost --boost-layout pool-v2 \
+step "3: build boost" "$BIN" build-models --dataset "$DATA" --out models/optional --families boost --boost-layout pool-v2 \
     --score-calibration models/score_calibration.json
