@@ -30,9 +30,11 @@
 # each on all samples but a different fifth): leaving a subset out moved 0.543-0.710 with the
 # number of procedural samples (990-1010) for one classifier, and bagging narrowed that and
 # raised the transfer protocols (docs/accuracy.md, session 21).
-# Usage: models/rebuild.sh [DATASET]. 9 to 12 min on 2 cores until session 14; since
-# session 15 steps 2 and 3, with the procedural rendering, take about 3 min where they took
-# 1.5 (models/README.md; the whole script not re-timed).
+# Usage: models/rebuild.sh [DATASET]. Session 23, on 2 cores with nothing else running: 15 min
+# 52 s, of which 2 min compiling the release binary; step 1 (the window models' 5-fold) alone
+# 10 min 6 s, of which half is the chamfer search (its calibration windows on every training
+# frame, then the test frames) and 4 min the boosted cascade's training; step 2 68 s, step 3
+# 2 min 24 s. Every step prints its time.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${1:-../shared/data/mosd-learn}
@@ -53,6 +55,8 @@ rm -rf "$GROUP_DATA"
 step "render grouping frames" "$BIN" synth --tabletop dense --count 40 --seed 1 --out "$GROUP_DATA"
 step "train grouping" "$BIN" train-grouping --dataset "$GROUP_DATA" "$DATA" --out models/grouping.json
 EXTRA=(--shape-train-extra "$PROC" --shape-train-extra-max 1000 --shape-bags 5 --grouping models/grouping.json)
+# Step 1 keeps both cores busy on its own: run beside the shape family's steps, the script took
+# 14 min 35 s, against 13 min 52 s one after the other (session 23, binary built).
 step "1: window models 5-fold" "$BIN" eval --dataset "$DATA" --folds 5 --boost --boost-layout pool-v2 --search windows --depthless \
     --fit-score-calibration models/score_calibration.json \
     --out "${CARGO_TARGET_DIR:-target}/cv_report.json"
@@ -66,3 +70,4 @@ step "3: build chamfer, shape" "$BIN" build-models --dataset "$DATA" --out model
 # frame for 0.002 mAP); it ships beside the others for `--models models models/optional`.
 step "3: build boost" "$BIN" build-models --dataset "$DATA" --out models/optional --families boost --boost-layout pool-v2 \
     --score-calibration models/score_calibration.json
+echo "rebuild: done in $SECONDS s" >&2
