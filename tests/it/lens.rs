@@ -133,9 +133,10 @@ const MIN_WIDTH: f32 = 12.0;
 /// little at a given distance; the distance changes more, because the scene stage's grid
 /// follows the focal length only, so a far object has fewer cells (at 2 m the normals' 3 × 3
 /// boxes span a mug's half) and a near one, seen from above at a grazing angle, shows a
-/// thinner top. What the 2 m views get wrong, besides: a bowl through 260 and 1050 px has its
-/// near wall and its far inside wall as two hypotheses and none for the whole (IoU 0.62 and
-/// 0.66, minor extent 9–10 cm for 15).
+/// thinner top. What the 2 m views get wrong, besides (session 23): a bowl through 1050 px is
+/// its near wall and its far inside wall, and their occlusion merge (7 cm apart in depth)
+/// misses the rim's analysis row on the depth jump between them (mask IoU 0.72); through
+/// 260 px its near wall is 5 rows, under the size floor, and the far wall alone gives 0.66.
 #[test]
 fn one_object_is_described_alike_at_any_distance_and_lens() {
     let values: Vec<usize> = (0..N_SHAPE)
