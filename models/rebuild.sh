@@ -32,7 +32,7 @@
 # raised the transfer protocols (docs/accuracy.md, session 21).
 # Usage: models/rebuild.sh [DATASET]. Session 23, on 2 cores with nothing else running: 15 min
 # 52 s, of which 2 min compiling the release binary; step 1 (the window models' 5-fold) alone
-# 10 min 6 s, of which half is the chamfer search (its calibration windows on every training
+# 10 min 6 s, half of whose CPU time is the chamfer search (its calibration windows on every training
 # frame, then the test frames) and 4 min the boosted cascade's training; step 2 68 s, step 3
 # 2 min 24 s. Every step prints its time.
 set -euo pipefail
