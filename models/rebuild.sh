@@ -32,9 +32,9 @@
 # raised the transfer protocols (docs/accuracy.md, session 21).
 # Usage: models/rebuild.sh [DATASET]. Session 23, on 2 cores with nothing else running: 15 min
 # 52 s, of which 2 min compiling the release binary; step 1 (the window models' 5-fold) alone
-# 10 min 6 s, half of whose CPU time is the chamfer search (its calibration windows on every training
-# frame, then the test frames) and 4 min the boosted cascade's training; step 2 68 s, step 3
-# 2 min 24 s. Every step prints its time.
+# 10 min 6 s, half of whose CPU time is the chamfer search (its calibration windows on every
+# training frame, then the test frames), and the boosted cascade's training about 4 min;
+# step 2 68 s, step 3 2 min 24 s. Every step prints its time.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 DATA=${1:-../shared/data/mosd-learn}
@@ -56,7 +56,8 @@ step "render grouping frames" "$BIN" synth --tabletop dense --count 40 --seed 1 
 step "train grouping" "$BIN" train-grouping --dataset "$GROUP_DATA" "$DATA" --out models/grouping.json
 EXTRA=(--shape-train-extra "$PROC" --shape-train-extra-max 1000 --shape-bags 5 --grouping models/grouping.json)
 # Step 1 keeps both cores busy on its own: run beside the shape family's steps, the script took
-# 14 min 35 s, against 13 min 52 s one after the other (session 23, binary built).
+# 14 min 35 s with the binary built, against 13 min 52 s one after the other (session 23,
+# models/README.md).
 step "1: window models 5-fold" "$BIN" eval --dataset "$DATA" --folds 5 --boost --boost-layout pool-v2 --search windows --depthless \
     --fit-score-calibration models/score_calibration.json \
     --out "${CARGO_TARGET_DIR:-target}/cv_report.json"
