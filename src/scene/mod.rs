@@ -475,9 +475,19 @@ pub fn normals(c: &PointCloud, p: &NormalParams) -> Vec<Option<[f32; 3]>> {
 pub fn normals_where(c: &PointCloud, p: &NormalParams, want: &[bool]) -> Vec<Option<[f32; 3]>> {
     let ii = PointIntegrals::new(c);
     let mut out = vec![None; c.width * c.height];
-    for (i, (o, &w)) in out.iter_mut().zip(want).enumerate() {
-        if w {
-            *o = ii.normal_at(c, p, i % c.width, i / c.width);
+    if c.width == 0 {
+        return out;
+    }
+    // Row by row, so that no pixel needs a division to find its coordinates.
+    for (y, (row, want)) in out
+        .chunks_exact_mut(c.width)
+        .zip(want.chunks(c.width))
+        .enumerate()
+    {
+        for (x, (o, &w)) in row.iter_mut().zip(want).enumerate() {
+            if w {
+                *o = ii.normal_at(c, p, x, y);
+            }
         }
     }
     out
@@ -507,6 +517,31 @@ mod tests {
                     let mean = px.iter().sum::<f32>() / px.len() as f32;
                     prop_assert!((m[by * bw + bx] - mean).abs() < 1e-3);
                 }
+            }
+        }
+    }
+
+    proptest! {
+        /// `normals_where` gives exactly `normals`' value at every wanted pixel and `None`
+        /// elsewhere (the shape descriptor relies on it for the same values at lower cost).
+        #[test]
+        fn normals_where_is_normals_at_the_wanted_pixels(
+            w in 1usize..24, h in 1usize..20, seed in 0u32..1000, keep in 0u32..4,
+        ) {
+            let hash = |i: usize| (i as u32).wrapping_mul(2654435761u32) ^ seed.wrapping_mul(40503);
+            let data: Vec<f32> = (0..w * h)
+                .map(|i| if hash(i) % 7 == 0 { 0.0 } else { 0.8 + (hash(i) % 97) as f32 * 1e-3 })
+                .collect();
+            let cloud = PointCloud::new(&Depth { width: w, height: h, data }, &Camera {
+                fx: 50.0, fy: 50.0, cx: w as f32 / 2.0, cy: h as f32 / 2.0,
+            });
+            let want: Vec<bool> = (0..w * h).map(|i| (hash(i) >> 8) % 4 >= keep).collect();
+            let p = NormalParams { radius_px: 1, min_valid: 3, ..NormalParams::default() };
+            let all = normals(&cloud, &p);
+            let some = normals_where(&cloud, &p, &want);
+            prop_assert_eq!(some.len(), all.len());
+            for i in 0..w * h {
+                prop_assert_eq!(some[i], if want[i] { all[i] } else { None }, "pixel {}", i);
             }
         }
     }

@@ -318,7 +318,19 @@ fn components(
 /// Grow the labels of `label` (`w × h`, [`NONE`] = unlabelled) into the unlabelled pixels
 /// `j` next to a labelled `i` where `may(i, j)`, breadth first.
 fn grow(label: &mut [u32], w: usize, h: usize, may: impl Fn(usize, usize) -> bool) {
-    let mut frontier: Vec<usize> = (0..w * h).filter(|&i| label[i] != NONE).collect();
+    // The first frontier: the labelled pixels with an unlabelled neighbour, in raster order.
+    // The others could never label a pixel, so leaving them out changes nothing (the order
+    // of those kept, which decides a contested pixel, is the same).
+    let open = |i: usize| {
+        let (x, y) = (i % w, i / w);
+        (x > 0 && label[i - 1] == NONE)
+            || (x + 1 < w && label[i + 1] == NONE)
+            || (y > 0 && label[i - w] == NONE)
+            || (y + 1 < h && label[i + w] == NONE)
+    };
+    let mut frontier: Vec<usize> = (0..w * h)
+        .filter(|&i| label[i] != NONE && open(i))
+        .collect();
     while !frontier.is_empty() {
         let mut next = Vec::new();
         for &i in &frontier {

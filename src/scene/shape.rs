@@ -64,7 +64,7 @@
 //! closed, so missing depth inside an object does not change its shape.
 
 use super::footprint;
-use super::{normals, NormalParams, PointCloud, Segment};
+use super::{normals_where, NormalParams, PointCloud, Segment};
 use crate::geometry::{Camera, Plane};
 use crate::raster::{Depth, Gray};
 
@@ -214,13 +214,16 @@ pub fn describe(
     // The segment was found on depth with its short gaps filled; its points are taken so too.
     let grid = super::gaps::fill_gaps(&grid, gaps);
     let cloud = PointCloud::new(&grid, &cam);
-    let ns = normals(
+    // Normals only where the mask is: nothing below reads one outside it (the same values
+    // there, at a third to a half of the cost on a segment's box).
+    let ns = normals_where(
         &cloud,
         &NormalParams {
             radius_px: 1,
             min_valid: 3,
             ..NormalParams::default()
         },
+        &inside,
     );
     let up = [support.coeffs[0], support.coeffs[1], support.coeffs[2]];
     let (e1, e2) = plane_axes(up);
@@ -412,30 +415,46 @@ fn close_holes(mask: &[bool], w: usize) -> Vec<bool> {
         return mask.to_vec();
     }
     let h = mask.len() / w;
-    // Outside pixels reached from the border, by a stack-based flood fill.
+    // Outside pixels reached from the border, by a stack-based flood fill. Coordinates ride
+    // on the stack, so no pixel needs a division to find its row (this runs on every
+    // hypothesis's full-resolution mask).
     let mut reached = vec![false; mask.len()];
-    let mut stack: Vec<usize> = (0..mask.len())
-        .filter(|&i| {
-            let (x, y) = (i % w, i / w);
-            !mask[i] && (x == 0 || y == 0 || x + 1 == w || y + 1 == h)
-        })
-        .collect();
-    for &i in &stack {
-        reached[i] = true;
+    let mut stack: Vec<(u32, u32)> = Vec::new();
+    let seed = |x: usize, y: usize, reached: &mut [bool], stack: &mut Vec<(u32, u32)>| {
+        let i = y * w + x;
+        if !mask[i] && !reached[i] {
+            reached[i] = true;
+            stack.push((x as u32, y as u32));
+        }
+    };
+    for x in 0..w {
+        seed(x, 0, &mut reached, &mut stack);
+        seed(x, h - 1, &mut reached, &mut stack);
     }
-    while let Some(i) = stack.pop() {
-        let (x, y) = (i % w, i / w);
-        let nb = [
-            (x > 0).then(|| i - 1),
-            (x + 1 < w).then(|| i + 1),
-            (y > 0).then(|| i - w),
-            (y + 1 < h).then(|| i + w),
-        ];
-        for j in nb.into_iter().flatten() {
+    for y in 0..h {
+        seed(0, y, &mut reached, &mut stack);
+        seed(w - 1, y, &mut reached, &mut stack);
+    }
+    while let Some((x, y)) = stack.pop() {
+        let (x, y) = (x as usize, y as usize);
+        let i = y * w + x;
+        let mut visit = |j: usize, xj: usize, yj: usize| {
             if !mask[j] && !reached[j] {
                 reached[j] = true;
-                stack.push(j);
+                stack.push((xj as u32, yj as u32));
             }
+        };
+        if x > 0 {
+            visit(i - 1, x - 1, y);
+        }
+        if x + 1 < w {
+            visit(i + 1, x + 1, y);
+        }
+        if y > 0 {
+            visit(i - w, x, y - 1);
+        }
+        if y + 1 < h {
+            visit(i + w, x, y + 1);
         }
     }
     reached.iter().map(|&r| !r).collect()
@@ -600,13 +619,16 @@ fn silhouette(mask: &[bool], w: usize) -> Silhouette {
             Some((first, last))
         })
         .collect();
-    let (mut n, mut sx) = (0usize, 0f64);
+    // The count and the sum of the pixels' centres, in integers: Σ (x + 0.5) = Σ x + n / 2,
+    // exact in f64 for any mask this size (the same value as summing each centre in turn).
+    let (mut n, mut sum_x) = (0usize, 0u64);
     for r in mask.chunks(w.max(1)) {
-        for (x, _) in r.iter().enumerate().filter(|(_, &b)| b) {
-            n += 1;
-            sx += x as f64 + 0.5;
+        for (x, &b) in r.iter().enumerate() {
+            n += b as usize;
+            sum_x += if b { x as u64 } else { 0 };
         }
     }
+    let sx = sum_x as f64 + 0.5 * n as f64;
     let filled: Vec<(usize, (usize, usize))> = rows
         .iter()
         .enumerate()
