@@ -411,7 +411,9 @@ pub fn describe(
 /// outside pixels (4-connected) links to the mask's border is set. What is left out is the
 /// background around the outline, and the concavities open to it.
 fn close_holes(mask: &[bool], w: usize) -> Vec<bool> {
-    if w == 0 || mask.is_empty() {
+    // A mask is `w` columns times whole rows; anything else (never made here) is returned
+    // as it is rather than read out of bounds.
+    if w == 0 || mask.is_empty() || mask.len() % w != 0 {
         return mask.to_vec();
     }
     let h = mask.len() / w;
@@ -784,6 +786,13 @@ mod tests {
                 return bg.iter().map(|&b| !b).collect();
             }
         }
+    }
+
+    #[test]
+    fn a_mask_of_partial_rows_is_returned_as_it_is() {
+        let m = vec![true, false, true];
+        assert_eq!(close_holes(&m, 5), m);
+        assert_eq!(close_holes(&m, 2), m);
     }
 
     #[test]
