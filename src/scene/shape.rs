@@ -413,7 +413,7 @@ pub fn describe(
 fn close_holes(mask: &[bool], w: usize) -> Vec<bool> {
     // A mask is `w` columns times whole rows; anything else (never made here) is returned
     // as it is rather than read out of bounds.
-    if w == 0 || mask.is_empty() || mask.len() % w != 0 {
+    if w == 0 || mask.is_empty() || !mask.len().is_multiple_of(w) {
         return mask.to_vec();
     }
     let h = mask.len() / w;
