@@ -888,7 +888,11 @@ async fn client_gone_mid_detection_stops_the_work() {
     sock.write_all(head(body.len()).as_bytes()).unwrap();
     sock.write_all(&body).unwrap();
     wait_busy(&s).await;
-    assert_eq!(started.load(Ordering::SeqCst), 1);
+    // The compute gauge rises just before the worker calls the detector: wait for the call.
+    until("the detection did not start", || {
+        started.load(Ordering::SeqCst) == 1
+    })
+    .await;
     drop(sock);
     until("the detection was not cancelled", || {
         cancelled.load(Ordering::SeqCst)
