@@ -1145,8 +1145,14 @@ fn proposal_report(
     let mut planes = 0usize;
     for tf in &data.frames {
         let f = &tf.frame;
-        let g =
-            SceneGeometry::analyse_rgbd(f.depth.as_ref(), Some(&f.gray), &f.camera, None, &params);
+        let g = SceneGeometry::analyse_rgbd(
+            f.depth.as_ref(),
+            Some(&f.gray),
+            f.color.as_deref(),
+            &f.camera,
+            None,
+            &params,
+        );
         ms.push(g.ms);
         splits += g
             .segments

@@ -66,8 +66,14 @@ pub fn instance_map(tf: &TrainFrame) -> Option<Vec<u32>> {
 /// The scene stage's patches of a training frame, with its grey image.
 pub fn frame_patches(tf: &TrainFrame, p: &SceneParams) -> Option<PatchGraph> {
     let depth = tf.frame.depth.as_ref()?;
-    let g =
-        SceneGeometry::analyse_rgbd(Some(depth), Some(&tf.frame.gray), &tf.frame.camera, None, p);
+    let g = SceneGeometry::analyse_rgbd(
+        Some(depth),
+        Some(&tf.frame.gray),
+        tf.frame.color.as_deref(),
+        &tf.frame.camera,
+        None,
+        p,
+    );
     Some(g.patches)
 }
 

@@ -659,6 +659,7 @@ fn scene_stage(
         Arc::new(SceneGeometry::analyse_rgbd(
             frame.depth.as_ref(),
             Some(&frame.gray),
+            frame.color.as_deref(),
             &frame.camera,
             params.floor_plane,
             &scene_params(registry, selected, params),

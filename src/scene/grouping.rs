@@ -10,7 +10,7 @@
 //! module holds the relation vector, the model, its fit and the partition.
 
 /// Number of relation values of a pair of adjacent patches.
-pub const N_REL: usize = 11;
+pub const N_REL: usize = 13;
 
 /// Names of the relation values, in order (the model file lists them, and a file naming
 /// others is refused).
@@ -38,6 +38,11 @@ pub const RELATIONS: [&str; N_REL] = [
     "size_ratio",
     // Difference of the patches' grey spread (texture), / 32 (0 without an image).
     "texture_difference",
+    // Difference of the patches' mean chroma (`scene::chromaticity`), / 0.1 (0 without a
+    // colour image).
+    "chroma_difference",
+    // Mean chroma step across the shared boundary, / 0.1 (0 without a colour image).
+    "boundary_chroma_step",
 ];
 
 /// A pair of adjacent patches of one component and their relations.

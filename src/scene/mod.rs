@@ -197,15 +197,17 @@ impl SceneGeometry {
         given: Option<Plane>,
         p: &SceneParams,
     ) -> SceneGeometry {
-        Self::analyse_rgbd(depth, None, camera, given, p)
+        Self::analyse_rgbd(depth, None, None, camera, given, p)
     }
 
-    /// [`SceneGeometry::analyse`] with the frame's grey image too, which the learned
-    /// grouping's grey relations read (without it they are 0). `gray` must be the depth's
-    /// size; one of another size is ignored.
+    /// [`SceneGeometry::analyse`] with the frame's grey image too, which the patches' grey
+    /// cut and the learned grouping's grey relations read (without it they are 0), and its
+    /// colour image if it has one, for the chroma cut and relations (without it they are 0).
+    /// `gray` and `color` must be the depth's size; one of another size is ignored.
     pub fn analyse_rgbd(
         depth: Option<&Depth>,
         gray: Option<&Gray>,
+        color: Option<&image::RgbImage>,
         camera: &Camera,
         given: Option<Plane>,
         p: &SceneParams,
@@ -240,8 +242,18 @@ impl SceneGeometry {
         let grey = gray
             .filter(|g| g.width == depth.width && g.height == depth.height)
             .map(|g| block_means(g, k));
-        let (mut segments, small_labels, mut patches) =
-            segments::segment(&cloud, grey.as_deref(), &planes, &p.segments);
+        let chroma = color
+            .filter(|c| c.width() as usize == depth.width && c.height() as usize == depth.height)
+            .map(|c| block_chroma(c, k));
+        let (mut segments, small_labels, mut patches) = segments::segment(
+            &cloud,
+            segments::Appearance {
+                grey: grey.as_deref(),
+                chroma: chroma.as_deref(),
+            },
+            &planes,
+            &p.segments,
+        );
         patches.step = k;
         let labels = if k > 1 {
             for s in &mut segments {
@@ -291,6 +303,46 @@ fn block_means(g: &Gray, k: usize) -> Vec<f32> {
                 }
             }
             out.push(s / c.max(1) as f32);
+        }
+    }
+    out
+}
+
+/// Added to `R + G + B` before dividing by it in [`chromaticity`]: a pixel darker than about
+/// 10 grey levels per channel has its chroma pulled toward 0, where its hue is mostly noise.
+const CHROMA_DARK: f32 = 30.0;
+
+/// The chroma of a colour `(R, G, B)` (0–255): the opponent differences `R − G` and
+/// `(R + G)/2 − B` over the brightness `R + G + B` (plus [`CHROMA_DARK`]), each in −1…1. A
+/// surface lit more or less (a box's faces) keeps its chroma; two objects of one grey but
+/// different hues differ in it.
+pub fn chromaticity(c: [f32; 3]) -> [f32; 2] {
+    let s = c[0] + c[1] + c[2] + CHROMA_DARK;
+    [(c[0] - c[1]) / s, ((c[0] + c[1]) * 0.5 - c[2]) / s]
+}
+
+/// The chroma ([`chromaticity`]) of each `k × k` block's mean colour (clipped at the border),
+/// row-major at `1/k` resolution, as [`block_means`] for the grey.
+fn block_chroma(rgb: &image::RgbImage, k: usize) -> Vec<[f32; 2]> {
+    let k = k.max(1);
+    let (iw, ih) = (rgb.width() as usize, rgb.height() as usize);
+    let (w, h) = (iw.div_ceil(k), ih.div_ceil(k));
+    let raw = rgb.as_raw();
+    let mut out = Vec::with_capacity(w * h);
+    for y in 0..h {
+        for x in 0..w {
+            let (mut s, mut c) = ([0u32; 3], 0u32);
+            for yy in y * k..((y + 1) * k).min(ih) {
+                for xx in x * k..((x + 1) * k).min(iw) {
+                    let o = 3 * (yy * iw + xx);
+                    for (d, v) in s.iter_mut().zip(&raw[o..o + 3]) {
+                        *d += u32::from(*v);
+                    }
+                    c += 1;
+                }
+            }
+            let c = c.max(1) as f32;
+            out.push(chromaticity(s.map(|v| v as f32 / c)));
         }
     }
     out
@@ -516,6 +568,54 @@ mod tests {
                         .collect();
                     let mean = px.iter().sum::<f32>() / px.len() as f32;
                     prop_assert!((m[by * bw + bx] - mean).abs() < 1e-3);
+                }
+            }
+        }
+    }
+
+    proptest! {
+        /// Each block's chroma is the chroma of the mean colour of the pixels `x / k = bx`,
+        /// `y / k = by`, summed directly, with the border blocks clipped.
+        #[test]
+        fn block_chroma_is_the_chroma_of_each_clipped_blocks_mean(w in 1usize..13, h in 1usize..11, k in 1usize..5, seed in 0u32..1000) {
+            let v = |i: usize, c: u32| (((i as u32).wrapping_mul(2654435761u32) ^ seed).rotate_left(c * 8) % 256) as u8;
+            let rgb = image::RgbImage::from_fn(w as u32, h as u32, |x, y| {
+                let i = y as usize * w + x as usize;
+                image::Rgb([v(i, 0), v(i, 1), v(i, 2)])
+            });
+            let m = block_chroma(&rgb, k);
+            let (bw, bh) = (w.div_ceil(k), h.div_ceil(k));
+            prop_assert_eq!(m.len(), bw * bh);
+            for by in 0..bh {
+                for bx in 0..bw {
+                    let px: Vec<[f32; 3]> = rgb
+                        .enumerate_pixels()
+                        .filter(|(x, y, _)| *x as usize / k == bx && *y as usize / k == by)
+                        .map(|(_, _, p)| p.0.map(f32::from))
+                        .collect();
+                    let n = px.len() as f32;
+                    let mean = [0, 1, 2].map(|c| px.iter().map(|p| p[c]).sum::<f32>() / n);
+                    let want = chromaticity(mean);
+                    let got = m[by * bw + bx];
+                    prop_assert!((got[0] - want[0]).abs() < 1e-5 && (got[1] - want[1]).abs() < 1e-5);
+                }
+            }
+        }
+
+        /// Chroma is 0 on grey, within −1…1, and keeps its direction and at least 90 % of its
+        /// size when a colour of brightness `R + G + B ≥ 300` is lit half as much (a box's
+        /// face in shadow).
+        #[test]
+        fn chroma_ignores_grey_and_most_of_the_lighting(r in 0.0f32..255.0, g in 0.0f32..255.0, b in 0.0f32..255.0) {
+            prop_assert_eq!(chromaticity([g, g, g]), [0.0, 0.0]);
+            let c = chromaticity([r, g, b]);
+            prop_assert!(c.iter().all(|v| v.abs() <= 1.0));
+            if r + g + b >= 300.0 {
+                let d = chromaticity([r / 2.0, g / 2.0, b / 2.0]);
+                for k in 0..2 {
+                    prop_assert!(d[k] * c[k] >= 0.0);
+                    prop_assert!(d[k].abs() >= 0.9 * c[k].abs() - 1e-6);
+                    prop_assert!(d[k].abs() <= c[k].abs() + 1e-6);
                 }
             }
         }

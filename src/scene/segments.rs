@@ -74,6 +74,14 @@ pub struct SegmentParams {
     /// synthetic frames, at 20 0.921, without this cut 0.852 (`eval --proposals
     /// --grouping-oracle`).
     pub patch_grey_step: f32,
+    /// Neighbouring pixels whose chroma ([`super::chromaticity`], the analysis block's mean
+    /// colour) differs by more than this are in different patches; without a colour image
+    /// only the geometry and the grey cut. With the chroma relations and a grouping trained
+    /// with them, recall@0.5 on the 40 dense synthetic frames was 0.913 at 0.04, 0.910 at
+    /// 0.06 and 0.1, and 0.904 without the cut (0.887 with neither); the masks' own grouping
+    /// of the patches 0.935, 0.936, 0.935 and 0.932 (`eval --proposals [--grouping-oracle]`,
+    /// session 25).
+    pub patch_chroma_step: f32,
     /// Neighbouring pixels whose depths differ by more than this fraction of the nearer are
     /// in different patches (half the segmentation's jump: 0.941 against 0.938 at 3 %).
     pub patch_depth_jump: f32,
@@ -120,6 +128,7 @@ impl Default for SegmentParams {
             normals: NormalParams::default(),
             grouping: None,
             patch_grey_step: 10.0,
+            patch_chroma_step: 0.04,
             patch_depth_jump: 0.015,
         }
     }
@@ -505,7 +514,7 @@ fn measure(
 /// label (`None` outside every component), for drawing.
 pub fn segment(
     cloud: &PointCloud,
-    gray: Option<&[f32]>,
+    look: Appearance<'_>,
     planes: &[SupportPlane],
     p: &SegmentParams,
 ) -> (Vec<Segment>, Vec<Option<u32>>, PatchGraph) {
@@ -514,7 +523,8 @@ pub fn segment(
     if planes.is_empty() || n == 0 {
         return (Vec::new(), vec![None; n], PatchGraph::default());
     }
-    let gray = gray.filter(|g| g.len() == n);
+    let gray = look.grey.filter(|g| g.len() == n);
+    let chroma = look.chroma.filter(|c| c.len() == n);
     let scale = (n as f32 / (640.0 * 480.0)).min(1.0);
     let min_px = p.min_component_pixels(n);
     let min_part = ((p.min_part_pixels as f32 * scale).round() as usize).max(4);
@@ -639,6 +649,7 @@ pub fn segment(
                 && part[a] == part[b]
                 && convex[a] == convex[b]
                 && gray.is_none_or(|g| (g[a] - g[b]).abs() <= p.patch_grey_step)
+                && chroma.is_none_or(|c| chroma_step(c[a], c[b]) <= p.patch_chroma_step)
                 && {
                     let (za, zb) = (z(a), z(b));
                     (za - zb).abs() <= p.patch_depth_jump * za.min(zb)
@@ -669,6 +680,7 @@ pub fn segment(
         cloud,
         height: &height_of,
         gray,
+        chroma,
         depth_jump: p.depth_jump,
     });
     // Members of components and parts; adjacency of parts.
@@ -888,8 +900,28 @@ struct PatchInputs<'a> {
     /// A pixel's height above its support, metres.
     height: &'a dyn Fn(usize) -> f32,
     gray: Option<&'a [f32]>,
+    chroma: Option<&'a [[f32; 2]]>,
     depth_jump: f32,
 }
+
+/// What the image says at each analysis pixel, beside the depth: its grey (0–255) and its
+/// chroma ([`super::chromaticity`]), each row-major at the analysis resolution. A slice of
+/// another length is ignored.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct Appearance<'a> {
+    /// Grey, 0–255.
+    pub grey: Option<&'a [f32]>,
+    /// Chroma, each component in −1…1.
+    pub chroma: Option<&'a [[f32; 2]]>,
+}
+
+/// The distance between two chroma values (Euclidean).
+fn chroma_step(a: [f32; 2], b: [f32; 2]) -> f32 {
+    ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2)).sqrt()
+}
+
+/// The unit of the chroma relations: a step of 0.1 in [`super::chromaticity`] is 1.
+const CHROMA_UNIT: f64 = 0.1;
 
 /// The patches' adjacency and the relations of each adjacent pair ([`super::grouping`]).
 fn patch_graph(q: PatchInputs<'_>) -> PatchGraph {
@@ -903,8 +935,10 @@ fn patch_graph(q: PatchInputs<'_>) -> PatchGraph {
     let mut top = vec![f32::NEG_INFINITY; np];
     let mut g1 = vec![0.0f64; np];
     let mut g2 = vec![0.0f64; np];
-    // Per pair: boundary pairs, concave, crease, depth-step sum, grey-step sum.
-    let mut acc: std::collections::HashMap<(u32, u32), [f64; 5]> = Default::default();
+    let mut c1 = vec![[0.0f64; 2]; np];
+    // Per pair: boundary pairs, concave, crease, depth-step sum, grey-step sum, chroma-step
+    // sum.
+    let mut acc: std::collections::HashMap<(u32, u32), [f64; 6]> = Default::default();
     for i in 0..n {
         let l = q.patch[i];
         if l == NONE {
@@ -929,6 +963,10 @@ fn patch_graph(q: PatchInputs<'_>) -> PatchGraph {
             g1[k] += g[i] as f64;
             g2[k] += (g[i] as f64).powi(2);
         }
+        if let Some(c) = q.chroma {
+            c1[k][0] += c[i][0] as f64;
+            c1[k][1] += c[i][1] as f64;
+        }
         let x = i % w;
         for j in [i + 1, i + w] {
             if j >= n || (j == i + 1 && x + 1 == w) {
@@ -947,6 +985,9 @@ fn patch_graph(q: PatchInputs<'_>) -> PatchGraph {
             }
             if let Some(g) = q.gray {
                 e[4] += (g[i] - g[j]).abs() as f64;
+            }
+            if let Some(c) = q.chroma {
+                e[5] += chroma_step(c[i], c[j]) as f64;
             }
         }
     }
@@ -983,6 +1024,12 @@ fn patch_graph(q: PatchInputs<'_>) -> PatchGraph {
             };
             let ((ga, sa), (gb, sb)) = (grey(ka), grey(kb));
             let has_grey = q.gray.is_some() as u8 as f64;
+            let chroma_diff = if q.chroma.is_some() {
+                let m = |k: usize| c1[k].map(|v| (v / pixels[k].len().max(1) as f64) as f32);
+                chroma_step(m(ka), m(kb)) as f64 / CHROMA_UNIT
+            } else {
+                0.0
+            };
             let tops = if top[ka].is_finite() && top[kb].is_finite() {
                 (top[ka] - top[kb]).abs() / 0.1
             } else {
@@ -1000,6 +1047,8 @@ fn patch_graph(q: PatchInputs<'_>) -> PatchGraph {
                 tops,
                 (na.max(nb) / na.min(nb).max(1.0)).ln() as f32,
                 (has_grey * (sa - sb).abs() / 32.0) as f32,
+                chroma_diff as f32,
+                (e[5] / c / CHROMA_UNIT) as f32,
             ];
             PatchPair {
                 a,

@@ -344,8 +344,14 @@ fn depth_samples(
     gray: &Gray,
     p: &ShapeTrainParams,
 ) -> Vec<ShapeSample> {
-    let scene =
-        SceneGeometry::analyse_rgbd(Some(depth), Some(gray), &f.frame.camera, f.floor, &p.scene);
+    let scene = SceneGeometry::analyse_rgbd(
+        Some(depth),
+        Some(gray),
+        f.frame.color.as_deref(),
+        &f.frame.camera,
+        f.floor,
+        &p.scene,
+    );
     scene
         .segments
         .iter()

@@ -86,6 +86,7 @@ fn measured(f: &TabletopFrame) -> Option<(f32, [f32; N_SHAPE])> {
     let g = SceneGeometry::analyse_rgbd(
         Some(&f.depth),
         Some(&f.gray),
+        None,
         &f.camera,
         None,
         &SceneParams::default(),

@@ -1083,6 +1083,17 @@ fn another_resolution_gives_the_same_segments_and_shapes() {
 /// camera by the block's height, 4 cm (a fronto-parallel stand-in for a block's top and
 /// front, enough for the scene stage to see an object).
 fn table_with_blocks(n: usize, side: f32, pitch: f32) -> (Depth, Camera) {
+    let (d, c, _) = table_with_labelled_blocks(n, side, pitch);
+    (d, c)
+}
+
+/// [`table_with_blocks`], with each pixel's block (`column + n · row` of the grid, `None` on
+/// the table or off it).
+fn table_with_labelled_blocks(
+    n: usize,
+    side: f32,
+    pitch: f32,
+) -> (Depth, Camera, Vec<Option<usize>>) {
     let (w, h) = (640, 480);
     let (depth, cam, plane) = table_only(w, h, 0.6, 45.0);
     let up = [plane.coeffs[0], plane.coeffs[1], plane.coeffs[2]];
@@ -1096,6 +1107,7 @@ fn table_with_blocks(n: usize, side: f32, pitch: f32) -> (Depth, Camera) {
     let fwd = if fwd[2] < 0.0 { fwd.map(|v| -v) } else { fwd };
     let (u0, v0) = (w / 2, h * 11 / 20);
     let c = cam.backproject(u0 as f32, v0 as f32, depth.data[v0 * w + u0]);
+    let mut block = vec![None; w * h];
     let data: Vec<f32> = (0..w * h)
         .map(|i| {
             let z = depth.data[i];
@@ -1115,6 +1127,7 @@ fn table_with_blocks(n: usize, side: f32, pitch: f32) -> (Depth, Camera) {
                 && ga.fract() * pitch < side
                 && gb.fract() * pitch < side;
             if inside {
+                block[i] = Some(ga as usize + n * gb as usize);
                 // 4 cm nearer along the ray: points 1.2–50 cm above the table.
                 z * (1.0 - 0.04 / z.max(0.1)).max(0.5)
             } else {
@@ -1122,7 +1135,7 @@ fn table_with_blocks(n: usize, side: f32, pitch: f32) -> (Depth, Camera) {
             }
         })
         .collect();
-    (Depth::from_metres(w, h, data), cam)
+    (Depth::from_metres(w, h, data), cam, block)
 }
 
 /// Issue 26, bad input: 200 objects in a frame. No fixed cap hides them any more (15 until
@@ -1246,7 +1259,14 @@ fn learned_grouping_separates_objects_that_touch() {
     let (mut x, mut y) = (Vec::new(), Vec::new());
     for i in 0..12 {
         let f = generate_tabletop(&train_cfg, i);
-        let g = SceneGeometry::analyse_rgbd(Some(&f.depth), Some(&f.gray), &f.camera, None, &p);
+        let g = SceneGeometry::analyse_rgbd(
+            Some(&f.depth),
+            Some(&f.gray),
+            Some(&f.rgb),
+            &f.camera,
+            None,
+            &p,
+        );
         let truth = patch_truth(&g.patches, &instances(&f), f.depth.width);
         for (q, t) in g
             .patches
@@ -1274,8 +1294,9 @@ fn learned_grouping_separates_objects_that_touch() {
     let (mut with, mut without, mut n, mut hyps) = (0, 0, 0, 0);
     for i in 0..16 {
         let f = generate_tabletop(&cfg, i);
-        let a = SceneGeometry::analyse_rgbd(Some(&f.depth), Some(&f.gray), &f.camera, None, &on);
-        let b = SceneGeometry::analyse_rgbd(Some(&f.depth), Some(&f.gray), &f.camera, None, &p);
+        let look = (Some(&f.gray), Some(&f.rgb));
+        let a = SceneGeometry::analyse_rgbd(Some(&f.depth), look.0, look.1, &f.camera, None, &on);
+        let b = SceneGeometry::analyse_rgbd(Some(&f.depth), look.0, look.1, &f.camera, None, &p);
         assert_invariants(&a, f.depth.width, f.depth.height, &on);
         hyps += a.segments.len();
         for o in f.objects.iter().filter(|o| o.area >= MIN_AREA) {
@@ -1298,7 +1319,7 @@ fn learned_grouping_separates_objects_that_touch() {
 #[test]
 fn grouping_without_or_with_a_mismatched_image_is_safe() {
     use depthprior::raster::Gray;
-    use depthprior::scene::grouping::{GroupingModel, N_REL};
+    use depthprior::scene::grouping::{GroupingModel, N_REL, RELATIONS};
     let f = generate_tabletop(&config(Layout::Dense, 7), 0);
     let mut p = SceneParams::default();
     // Joined unless the boundary is concave.
@@ -1309,15 +1330,26 @@ fn grouping_without_or_with_a_mismatched_image_is_safe() {
         weights,
         threshold: 0.5,
     });
-    let none = SceneGeometry::analyse_rgbd(Some(&f.depth), None, &f.camera, None, &p);
+    let none = SceneGeometry::analyse_rgbd(Some(&f.depth), None, None, &f.camera, None, &p);
     let small = Gray::filled(10, 10, 0.0);
-    let odd = SceneGeometry::analyse_rgbd(Some(&f.depth), Some(&small), &f.camera, None, &p);
+    let small_rgb = image::RgbImage::new(10, 10);
+    let odd = SceneGeometry::analyse_rgbd(
+        Some(&f.depth),
+        Some(&small),
+        Some(&small_rgb),
+        &f.camera,
+        None,
+        &p,
+    );
     assert_eq!(none.segments, odd.segments);
+    // The grey relations (4, 5, 10) and the chroma ones (11, 12) are 0 without an image.
     assert!(none
         .patches
         .pairs
         .iter()
-        .all(|q| q.rel[4] == 0.0 && q.rel[5] == 0.0));
+        .all(|q| [4, 5, 10, 11, 12].iter().all(|&k| q.rel[k] == 0.0)));
+    assert_eq!(RELATIONS[11], "chroma_difference");
+    assert_eq!(RELATIONS[12], "boundary_chroma_step");
     assert_invariants(&none, f.depth.width, f.depth.height, &p);
 }
 
@@ -1358,7 +1390,7 @@ fn a_noise_image_over_dense_objects_is_bounded() {
         weights,
         threshold: 0.9,
     });
-    let g = SceneGeometry::analyse_rgbd(Some(&f.depth), Some(&gray), &f.camera, None, &p);
+    let g = SceneGeometry::analyse_rgbd(Some(&f.depth), Some(&gray), None, &f.camera, None, &p);
     println!(
         "{} patches, {} pairs",
         g.patches.pixels.len(),
@@ -1371,4 +1403,93 @@ fn a_noise_image_over_dense_objects_is_bounded() {
     );
     assert_invariants(&g, w, h, &p);
     assert!(g.segments.len() <= segments::MAX_SEGMENTS);
+}
+
+/// Four blocks side by side with no gap, of one height and one grey but two hues: the
+/// depth, the normals and the grey see one surface, the colour four. With the colour image
+/// no patch spans both blocks, and the pairs between them have a large chroma difference;
+/// without it one patch does span both (so the test would see a colour cut that did
+/// nothing). A grouping that separates patches of different chroma then offers each block.
+#[test]
+fn colour_cuts_patches_that_depth_and_grey_cannot() {
+    use depthprior::raster::Gray;
+    use depthprior::scene::grouping::{GroupingModel, N_REL};
+    // 8 cm blocks on an 8 cm pitch: flush.
+    let (depth, cam, block) = table_with_labelled_blocks(2, 0.08, 0.08);
+    let (w, h) = (depth.width, depth.height);
+    // A 2 × 2 grid in two hues, as a checkerboard: blocks that share a side differ.
+    let hue = |b: usize| (b % 2) ^ (b / 2);
+    // Luma 115.9 and 117.2: within the grey step; chroma 0.59 apart.
+    let rgb = image::RgbImage::from_fn(w as u32, h as u32, |x, y| {
+        image::Rgb(match block[y as usize * w + x as usize].map(hue) {
+            Some(0) => [200, 80, 80],
+            Some(_) => [60, 140, 150],
+            None => [100, 100, 100],
+        })
+    });
+    let gray = Gray::from_rgb(&rgb);
+    let side = |i: usize| block[i].map(hue);
+    let spanning = |g: &SceneGeometry| {
+        let s = g.patches.step.max(1);
+        g.patches
+            .pixels
+            .iter()
+            .filter(|px| {
+                let mut seen = [0usize; 2];
+                for &i in px.iter() {
+                    let (x, y) = (i as usize % g.patches.width, i as usize / g.patches.width);
+                    // The analysis block's centre pixel.
+                    let c = (y * s + s / 2).min(h - 1) * w + (x * s + s / 2).min(w - 1);
+                    if let Some(k) = side(c) {
+                        seen[k] += 1;
+                    }
+                }
+                // Both sides, each by more than the blocks straddling the boundary.
+                seen.iter().all(|&c| c > 30)
+            })
+            .count()
+    };
+    let mut p = SceneParams::default();
+    let grey_only = SceneGeometry::analyse_rgbd(Some(&depth), Some(&gray), None, &cam, None, &p);
+    let coloured =
+        SceneGeometry::analyse_rgbd(Some(&depth), Some(&gray), Some(&rgb), &cam, None, &p);
+    assert!(
+        spanning(&grey_only) >= 1,
+        "without colour a patch spans both hues"
+    );
+    assert_eq!(
+        spanning(&coloured),
+        0,
+        "with colour no patch spans both hues"
+    );
+    let max_chroma = coloured
+        .patches
+        .pairs
+        .iter()
+        .map(|q| q.rel[11])
+        .fold(0.0f32, f32::max);
+    assert!(
+        max_chroma > 2.0,
+        "chroma difference {max_chroma} (units of 0.1)"
+    );
+    // Joined unless the chroma differs.
+    let mut weights = [0.0; N_REL + 1];
+    weights[11] = -10.0;
+    weights[N_REL] = 5.0;
+    p.segments.grouping = Some(GroupingModel {
+        weights,
+        threshold: 0.5,
+    });
+    let g = SceneGeometry::analyse_rgbd(Some(&depth), Some(&gray), Some(&rgb), &cam, None, &p);
+    assert_invariants(&g, w, h, &p);
+    for b in 0..4 {
+        let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0, 0);
+        for (i, _) in block.iter().enumerate().filter(|(_, k)| **k == Some(b)) {
+            let (x, y) = (i % w, i / w);
+            (x0, y0, x1, y1) = (x0.min(x), y0.min(y), x1.max(x + 1), y1.max(y + 1));
+        }
+        let bbox = depthprior::geometry::BBox::new(x0 as f32, y0 as f32, x1 as f32, y1 as f32);
+        let (iou, _) = best_iou(&g, &bbox);
+        assert!(iou >= 0.7, "block {b}: best IoU {iou}");
+    }
 }
