@@ -293,16 +293,26 @@ fn block_means(g: &Gray, k: usize) -> Vec<f32> {
     let k = k.max(1);
     let (w, h) = (g.width.div_ceil(k), g.height.div_ceil(k));
     let mut out = Vec::with_capacity(w * h);
-    for y in 0..h {
-        for x in 0..w {
-            let (mut s, mut c) = (0.0f32, 0u32);
-            for yy in y * k..((y + 1) * k).min(g.height) {
-                for xx in x * k..((x + 1) * k).min(g.width) {
-                    s += g.data[yy * g.width + xx];
-                    c += 1;
+    if g.width == 0 {
+        return out;
+    }
+    // Band by band of `k` rows, each row added into its blocks' sums: the same additions in
+    // the same order as block by block, without an index computation per pixel (which was
+    // a tenth of the scene stage on mosd-learn with the colour's twin below).
+    let mut acc = vec![0.0f32; w];
+    for band in g.data.chunks(k * g.width) {
+        acc.fill(0.0);
+        for row in band.chunks_exact(g.width) {
+            for (a, px) in acc.iter_mut().zip(row.chunks(k)) {
+                for &v in px {
+                    *a += v;
                 }
             }
-            out.push(s / c.max(1) as f32);
+        }
+        let rows = band.len() / g.width;
+        for (x, a) in acc.iter().enumerate() {
+            let c = rows * (g.width - x * k).min(k);
+            out.push(a / c.max(1) as f32);
         }
     }
     out
@@ -327,22 +337,27 @@ fn block_chroma(rgb: &image::RgbImage, k: usize) -> Vec<[f32; 2]> {
     let k = k.max(1);
     let (iw, ih) = (rgb.width() as usize, rgb.height() as usize);
     let (w, h) = (iw.div_ceil(k), ih.div_ceil(k));
-    let raw = rgb.as_raw();
     let mut out = Vec::with_capacity(w * h);
-    for y in 0..h {
-        for x in 0..w {
-            let (mut s, mut c) = ([0u32; 3], 0u32);
-            for yy in y * k..((y + 1) * k).min(ih) {
-                for xx in x * k..((x + 1) * k).min(iw) {
-                    let o = 3 * (yy * iw + xx);
-                    for (d, v) in s.iter_mut().zip(&raw[o..o + 3]) {
-                        *d += u32::from(*v);
-                    }
-                    c += 1;
+    if iw == 0 {
+        return out;
+    }
+    // Band by band, as `block_means`; integer sums, so exact in any order.
+    let mut acc = vec![[0u32; 3]; w];
+    for band in rgb.as_raw().chunks(3 * k * iw) {
+        acc.fill([0; 3]);
+        for row in band.chunks_exact(3 * iw) {
+            for (a, px) in acc.iter_mut().zip(row.chunks(3 * k)) {
+                for p in px.chunks_exact(3) {
+                    a[0] += u32::from(p[0]);
+                    a[1] += u32::from(p[1]);
+                    a[2] += u32::from(p[2]);
                 }
             }
-            let c = c.max(1) as f32;
-            out.push(chromaticity(s.map(|v| v as f32 / c)));
+        }
+        let rows = band.len() / (3 * iw);
+        for (x, a) in acc.iter().enumerate() {
+            let c = (rows * (iw - x * k).min(k)).max(1) as f32;
+            out.push(chromaticity(a.map(|v| v as f32 / c)));
         }
     }
     out
