@@ -297,8 +297,8 @@ fn block_means(g: &Gray, k: usize) -> Vec<f32> {
         return out;
     }
     // Band by band of `k` rows, each row added into its blocks' sums: the same additions in
-    // the same order as block by block, without an index computation per pixel (which was
-    // a tenth of the scene stage on mosd-learn with the colour's twin below).
+    // the same order as block by block, without an index computation per pixel (the
+    // colour's twin below took a fifth of the scene stage on mosd-learn that way).
     let mut acc = vec![0.0f32; w];
     for band in g.data.chunks(k * g.width) {
         acc.fill(0.0);
