@@ -257,9 +257,9 @@ pub struct EvalArgs {
     /// The fraction of the training examples the shared stage's threshold keeps, in (0, 1].
     #[arg(long, default_value_t = ShapeTrainParams::default().stage_keep)]
     pub shape_stage_keep: f32,
-    /// Descriptor layout the shape classifier may read: `shape-v3` (all 38 values),
-    /// `shape-v2` (its first 30) or `shape-v1` (its first 22), to compare them on the same
-    /// segments.
+    /// Descriptor layout the shape classifier may read: `shape-v4` (all 39 values),
+    /// `shape-v3` (its first 38), `shape-v2` (its first 30) or `shape-v1` (its first 22), to
+    /// compare them on the same segments.
     #[arg(long, default_value = depthprior::scene::shape::SHAPE_LAYOUT)]
     pub shape_layout: String,
     /// Fewest training boxes of a class for it to get a boosted cascade.

@@ -5,7 +5,7 @@
 //! ```json
 //! {
 //!   "format_version": 1, "kind": "shape", "name": "mug-shape", "class": "mug", "version": "…",
-//!   "layout": "shape-v3", "features": ["extent_major_m", …],
+//!   "layout": "shape-v4", "features": ["extent_major_m", …],
 //!   "sized": false,
 //!   "bias": -0.8,
 //!   "stumps": [{"feature": 9, "threshold": 0.6, "above": -0.3, "below": 0.2}],
@@ -14,8 +14,9 @@
 //!   "training": {…free-form provenance…}
 //! }
 //! ```
-//! `layout` and `features` name the descriptor the model was trained on: `shape-v3` (38
-//! values) or an earlier layout, `shape-v2` (its first 30) or `shape-v1` (its first 22),
+//! `layout` and `features` name the descriptor the model was trained on: `shape-v4` (39
+//! values) or an earlier layout, `shape-v3` (its first 38), `shape-v2` (its first 30) or
+//! `shape-v1` (its first 22),
 //! which still load: their stumps may read only those. A file of any other layout, or whose names differ, is refused naming both, so
 //! a model never reads values in the wrong order.
 //! `priors.size` is the Gaussian on the segment's largest dimension in metres, or `null` (no

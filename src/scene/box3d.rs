@@ -136,6 +136,7 @@ pub fn fit(points: &[[f32; 3]], plane: &Plane) -> Result<Box3d, Box3dError> {
     let stride = total.div_ceil(MAX_FIT_POINTS);
     // (u, v, h): on the plane, and the height above it, in f64.
     let pts: Vec<[f64; 3]> = finite
+        .clone()
         .step_by(stride)
         .map(|&p| [dot(e1, p) as f64, dot(e2, p) as f64, plane.height(p) as f64])
         .collect();
@@ -143,7 +144,16 @@ pub fn fit(points: &[[f32; 3]], plane: &Plane) -> Result<Box3d, Box3dError> {
     let height = quantile(&mut hs, 0.98).max(0.0);
     let flat = height < FLAT_M as f64;
     let uv: Vec<[f64; 2]> = pts.iter().map(|q| [q[0], q[1]]).collect();
-    let rect = min_area_rect(&uv).ok_or(Box3dError::NoFootprint(uv.len()))?;
+    // The footprint's rectangle bounds every point, not only the strided ones: a fixed
+    // stride through a mask's rows keeps the same columns in every row when the row length
+    // is a multiple of it, and so drops up to `stride − 1` grid columns at one edge (a CI
+    // run: a box's far edge 1 cm short, its centre 6 mm off). The points inside the octagon
+    // of the extremes cannot be on the hull and are skipped in O(n).
+    let all_uv: Vec<[f64; 2]> = finite
+        .clone()
+        .map(|&p| [dot(e1, p) as f64, dot(e2, p) as f64])
+        .collect();
+    let rect = min_area_rect(&outer_points(&all_uv)).ok_or(Box3dError::NoFootprint(uv.len()))?;
     // Side-wall points: below the rim, above the table cut.
     let side: Vec<[f64; 2]> = pts
         .iter()
@@ -352,6 +362,70 @@ impl Rect {
             a.max(0.0).hypot(b.max(0.0))
         }
     }
+}
+
+/// The points of `pts` that are not strictly inside the octagon of its extremes along x, y,
+/// x + y and x − y (Akl and Toussaint, 1978): a superset of its convex hull's vertices, so
+/// the hull of the result is the hull of `pts`. For a filled footprint it keeps a thin band
+/// along the outline, which the hull's sort then takes cheaply.
+pub(super) fn outer_points(pts: &[[f64; 2]]) -> Vec<[f64; 2]> {
+    let dirs: [[f64; 2]; 8] = [
+        [1.0, 0.0],
+        [1.0, 1.0],
+        [0.0, 1.0],
+        [-1.0, 1.0],
+        [-1.0, 0.0],
+        [-1.0, -1.0],
+        [0.0, -1.0],
+        [1.0, -1.0],
+    ];
+    let Some(&first) = pts.first() else {
+        return Vec::new();
+    };
+    // The extreme point in each direction, in counter-clockwise order of the directions:
+    // the vertices of a convex polygon inside the hull.
+    let mut poly = [first; 8];
+    let mut best = dirs.map(|d| first[0] * d[0] + first[1] * d[1]);
+    for p in pts {
+        for (k, d) in dirs.iter().enumerate() {
+            let v = p[0] * d[0] + p[1] * d[1];
+            if v > best[k] {
+                (best[k], poly[k]) = (v, *p);
+            }
+        }
+    }
+    let mut ring: Vec<[f64; 2]> = Vec::with_capacity(8);
+    for q in poly {
+        if ring.last() != Some(&q) && ring.first() != Some(&q) {
+            ring.push(q);
+        }
+    }
+    if ring.len() < 3 {
+        return pts.to_vec();
+    }
+    let cross = |o: [f64; 2], a: [f64; 2], b: [f64; 2]| {
+        (a[0] - o[0]) * (b[1] - o[1]) - (a[1] - o[1]) * (b[0] - o[0])
+    };
+    let inside = |p: &[f64; 2]| {
+        (0..ring.len()).all(|k| cross(ring[k], ring[(k + 1) % ring.len()], *p) > 0.0)
+    };
+    pts.iter().filter(|p| !inside(p)).copied().collect()
+}
+
+/// The area of the convex hull of `pts` over that of the smallest rectangle holding them:
+/// 1 for a filled rectangle, π/4 for a disc (or a half disc, or a ring), 0.5 for a
+/// triangle; `None` when they span no area. Scale-free, and the same at any yaw.
+pub(super) fn hull_over_rect(pts: &[[f64; 2]]) -> Option<f64> {
+    let outer = outer_points(pts);
+    let rect = min_area_rect(&outer)?;
+    let h = hull(&outer);
+    let twice: f64 = (0..h.len())
+        .map(|k| {
+            let (a, b) = (h[k], h[(k + 1) % h.len()]);
+            a[0] * b[1] - a[1] * b[0]
+        })
+        .sum();
+    Some((0.5 * twice.abs() / rect.area()).clamp(0.0, 1.0))
 }
 
 /// The minimum-area rectangle holding `pts`: the best of the rectangles with a side along an
@@ -715,6 +789,112 @@ mod tests {
         dot(d, d).sqrt()
     }
 
+    /// [`a_box_is_completed_from_its_visible_faces`]'s check for one box of `size`.
+    #[allow(clippy::too_many_arguments)]
+    fn check_box(
+        pitch: f32,
+        cam_h: f32,
+        yaw: f64,
+        size: [f64; 3],
+        a: f64,
+        db: f64,
+        seed: u64,
+    ) -> Result<(), TestCaseError> {
+        let [l, w, h] = size;
+        let b = cam_h as f64 / (pitch as f64).to_radians().tan() + db - 0.3;
+        let (pts, plane, axes) = visible(cam_h, pitch, [a, b], yaw, size, None, 0.0007, seed);
+        let got = fit(&pts, &plane).unwrap();
+        prop_assert_eq!(got.footprint, Footprint::Rectangle);
+        let truth = at(&axes, cam_h, [a, b, 0.5 * h]);
+        prop_assert!(dist(got.center_m, truth) < 0.006, "{got:?} vs {truth:?}");
+        let [x, _, z] = got.axes();
+        prop_assert!(angle_between(z, axes[2]) < 0.1);
+        let major = add(
+            scale(axes[0], yaw.cos() as f32),
+            scale(axes[1], yaw.sin() as f32),
+        );
+        let yaw_err = angle_between(x, major).min(angle_between(x, scale(major, -1.0)));
+        // Issue 28's contract: yaw within 5° (mod 180°). 2° flaked on a small box
+        // (8.4 × 3.7 cm) seen at 20° pitch: 2.15° (the case is kept in
+        // proptest-regressions).
+        prop_assert!(yaw_err < 5.0, "yaw off by {yaw_err}°: {got:?}");
+        for (g, t) in got.size_m.iter().zip([l, w, h]) {
+            prop_assert!(
+                (*g as f64 - t).abs() < 0.05 * t + 0.003,
+                "{got:?} vs {l} {w} {h}"
+            );
+        }
+        Ok(())
+    }
+
+    /// A CI run's case (2026-12-25): the box faces the camera square, so its top's grid rows
+    /// were as long as a multiple of the fit's stride, and the stride dropped the far edge's
+    /// points in every row: the box came out 1 cm short and its centre 6.03 mm off.
+    #[test]
+    fn a_box_on_a_grid_aliasing_with_the_stride_keeps_its_far_edge() {
+        let (l, ratio, h) = (0.1925210019454308, 0.7630597321765756, 0.23659355092663562);
+        check_box(
+            54.470158,
+            0.4,
+            0.0,
+            [l, l * ratio, h],
+            0.0,
+            0.264540596497696,
+            9,
+        )
+        .unwrap();
+    }
+
+    /// The hull's share of the smallest rectangle: the oracle is each shape's area over its
+    /// bounding rectangle's, by hand.
+    #[test]
+    fn hull_over_rect_of_a_rectangle_a_disc_and_a_triangle() {
+        let (c, s) = (0.4f64.cos(), 0.4f64.sin());
+        let rect: Vec<[f64; 2]> = (0..=30)
+            .flat_map(|i| (0..=10).map(move |j| (i as f64 * 0.01, j as f64 * 0.01)))
+            .map(|(x, y)| [c * x - s * y + 1.0, s * x + c * y - 2.0])
+            .collect();
+        assert!((hull_over_rect(&rect).unwrap() - 1.0).abs() < 1e-6);
+        let disc: Vec<[f64; 2]> = (0..720)
+            .map(|k| (k as f64).to_radians() * 0.5)
+            .map(|t| [0.1 * t.cos(), 0.1 * t.sin()])
+            .collect();
+        let v = hull_over_rect(&disc).unwrap();
+        assert!((v - std::f64::consts::FRAC_PI_4).abs() < 1e-3, "{v}");
+        // Half a disc: its hull is half the disc, its rectangle half the square.
+        let half: Vec<[f64; 2]> = disc.iter().copied().filter(|p| p[1] >= 0.0).collect();
+        let v = hull_over_rect(&half).unwrap();
+        assert!((v - std::f64::consts::FRAC_PI_4).abs() < 1e-3, "{v}");
+        let tri = [[0.0, 0.0], [0.3, 0.0], [0.0, 0.1], [0.05, 0.02]];
+        assert!((hull_over_rect(&tri).unwrap() - 0.5).abs() < 1e-6);
+        assert_eq!(hull_over_rect(&[[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]), None);
+    }
+
+    /// Akl–Toussaint's filter keeps every vertex of the hull: the hull of what it keeps is
+    /// the hull of all the points (the oracle: the hull of all of them).
+    #[test]
+    fn outer_points_keep_the_hull() {
+        let mut rng = Lcg(7);
+        for n in [1usize, 2, 3, 5, 20, 200, 2000] {
+            for _ in 0..20 {
+                let mut pts: Vec<[f64; 2]> = (0..n)
+                    .map(|_| [rng.unit() * 0.3 - 0.1, (rng.unit() * 4.0).round() * 0.05])
+                    .collect();
+                pts.extend((0..n).map(|_| [rng.gauss() * 0.05, rng.gauss() * 0.02]));
+                let kept = outer_points(&pts);
+                assert!(kept.len() <= pts.len());
+                assert_eq!(hull(&kept), hull(&pts), "{n} points");
+            }
+        }
+        // A filled square keeps only a band along its outline.
+        let grid: Vec<[f64; 2]> = (0..100)
+            .flat_map(|i| (0..100).map(move |j| [i as f64 * 0.003, j as f64 * 0.003]))
+            .collect();
+        let kept = outer_points(&grid);
+        assert!(kept.len() < 500, "{} of 10000 kept", kept.len());
+        assert_eq!(hull(&kept), hull(&grid));
+    }
+
     proptest! {
         #![proptest_config(ProptestConfig::with_cases(48))]
 
@@ -726,25 +906,7 @@ mod tests {
             l in 0.08f64..0.25, ratio in 0.3f64..0.8, h in 0.05f64..0.25,
             a in -0.1f64..0.1, db in 0.2f64..0.5, seed in 0u64..1000,
         ) {
-            let w = l * ratio;
-            let b = cam_h as f64 / (pitch as f64).to_radians().tan() + db - 0.3;
-            let (pts, plane, axes) =
-                visible(cam_h, pitch, [a, b], yaw, [l, w, h], None, 0.0007, seed);
-            let got = fit(&pts, &plane).unwrap();
-            prop_assert_eq!(got.footprint, Footprint::Rectangle);
-            let truth = at(&axes, cam_h, [a, b, 0.5 * h]);
-            prop_assert!(dist(got.center_m, truth) < 0.006, "{got:?} vs {truth:?}");
-            let [x, _, z] = got.axes();
-            prop_assert!(angle_between(z, axes[2]) < 0.1);
-            let major = add(scale(axes[0], yaw.cos() as f32), scale(axes[1], yaw.sin() as f32));
-            let yaw_err = angle_between(x, major).min(angle_between(x, scale(major, -1.0)));
-            // Issue 28's contract: yaw within 5° (mod 180°). 2° flaked on a small box
-            // (8.4 × 3.7 cm) seen at 20° pitch: 2.15° (the case is kept in
-            // proptest-regressions).
-            prop_assert!(yaw_err < 5.0, "yaw off by {yaw_err}°: {got:?}");
-            for (g, t) in got.size_m.iter().zip([l, w, h]) {
-                prop_assert!((*g as f64 - t).abs() < 0.05 * t + 0.003, "{got:?} vs {l} {w} {h}");
-            }
+            check_box(pitch, cam_h, yaw, [l, l * ratio, h], a, db, seed)?;
         }
 
         /// A cylinder: a circle, centred on its axis, its diameter, from the visible arc.

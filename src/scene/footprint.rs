@@ -3,7 +3,8 @@
 //! height (a bowl's flaring wall against a can's straight one), whether the walls the camera
 //! sees face the object's axis (the inside of an open mug, bowl or pot) and how deep the
 //! inside goes. The values of layout `shape-v3` that tell the round classes apart (issue 27,
-//! item 4). No I/O.
+//! item 4), and (layout `shape-v4`) how much of the smallest rectangle round the footprint
+//! its convex hull fills. No I/O.
 //!
 //! Every value is a ratio of lengths measured in metres on the support plane, or a fraction
 //! of points, so it describes the kind of object rather than its size, its distance or the
@@ -28,7 +29,8 @@ pub struct PlanePoint {
     pub normal: Option<([f32; 2], f32)>,
 }
 
-/// The values of [`footprint`], in the order of the descriptor's layout `shape-v3`.
+/// The values of [`footprint`], in the order of the descriptor's layouts `shape-v3` and
+/// `shape-v4`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Footprint {
     /// RMS distance of the wall points from the fitted circle, over its radius, in [0, 1]
@@ -53,10 +55,16 @@ pub struct Footprint {
     /// How far below the top the points inside 0.6 r lie (their 10th percentile), over the
     /// top's height: the cavity of an open object, 0 for a closed top.
     pub cavity_depth: f32,
+    /// The convex hull of every point's footprint (walls and top) over the smallest
+    /// rectangle holding it (layout `shape-v4`): about 1 for a cuboid whose top is seen,
+    /// π/4 for a round object (a disc, or the half disc of a wall seen from the side), 0
+    /// when the points span no area. Unlike the circle's residual it reads the top, so a
+    /// low round tin seen from above, with little wall, still tells from a box.
+    pub hull_over_rect: f32,
 }
 
 /// Number of values of a [`Footprint`].
-pub const N_FOOTPRINT: usize = 8;
+pub const N_FOOTPRINT: usize = 9;
 
 impl Footprint {
     /// The values in layout order.
@@ -70,6 +78,7 @@ impl Footprint {
             self.profile_bulge,
             self.inward_fraction,
             self.cavity_depth,
+            self.hull_over_rect,
         ]
     }
 }
@@ -167,6 +176,11 @@ pub fn footprint(points: &[PlanePoint], top: f32, max_radius: f32) -> Footprint 
         fit_circle(&near)
     });
     let circle = circle.filter(|c| c.radius <= max_radius.max(1e-3) as f64 && c.radius > 1e-3);
+    let all_uv: Vec<[f64; 2]> = points
+        .iter()
+        .map(|p| [p.uv[0] as f64, p.uv[1] as f64])
+        .collect();
+    let hull_over_rect = super::box3d::hull_over_rect(&all_uv).unwrap_or(0.0) as f32;
     let n = points.len().max(1) as f32;
     let (centre, r) = match circle {
         Some(c) => ([c.centre[0] as f32, c.centre[1] as f32], c.radius as f32),
@@ -209,6 +223,7 @@ pub fn footprint(points: &[PlanePoint], top: f32, max_radius: f32) -> Footprint 
             profile_bulge: 0.0,
             inward_fraction,
             cavity_depth,
+            hull_over_rect,
         };
     };
     let r64 = c.radius;
@@ -252,6 +267,7 @@ pub fn footprint(points: &[PlanePoint], top: f32, max_radius: f32) -> Footprint 
         profile_bulge,
         inward_fraction,
         cavity_depth,
+        hull_over_rect,
     }
 }
 
@@ -343,6 +359,9 @@ mod tests {
         );
         assert_eq!(f.inward_fraction, 0.0, "{f:?}");
         assert!(f.cavity_depth < 0.01, "{f:?}");
+        // π/4 = 0.785 for a circle; the lid's 12-gon and the wall's 24 azimuths make it a
+        // polygon, whose share of its smallest rectangle is 0.75–0.83 by how it turns.
+        assert!((0.72..0.84).contains(&f.hull_over_rect), "{f:?}");
     }
 
     #[test]
@@ -415,6 +434,54 @@ mod tests {
         assert!(f.profile_bulge > 0.1, "{f:?}");
     }
 
+    /// A cuboid seen from above a corner (its top and two sides) fills the rectangle round
+    /// its footprint, at any yaw; a low round tin seen from above (its lid and a thin band
+    /// of wall) fills π/4 of it.
+    #[test]
+    fn the_footprints_hull_tells_a_box_from_a_low_round_tin() {
+        for yaw in [0.0f32, 0.3, 0.7, 1.2] {
+            let (c, s) = (yaw.cos(), yaw.sin());
+            let turn = |x: f32, y: f32| [c * x - s * y, s * x + c * y];
+            let (l, w, h) = (0.2f32, 0.12f32, 0.1f32);
+            let mut pts = Vec::new();
+            for i in 0..=20 {
+                for j in 0..=12 {
+                    let (x, y) = (l * (i as f32 / 20.0 - 0.5), w * (j as f32 / 12.0 - 0.5));
+                    pts.push(PlanePoint {
+                        uv: turn(x, y),
+                        h,
+                        normal: Some(([0.0, 0.0], 1.0)),
+                    });
+                }
+                for k in 0..10 {
+                    let x = l * (i as f32 / 20.0 - 0.5);
+                    let n = turn(0.0, -1.0);
+                    pts.push(PlanePoint {
+                        uv: turn(x, -0.5 * w),
+                        h: h * k as f32 / 10.0,
+                        normal: Some((n, 0.0)),
+                    });
+                }
+            }
+            let f = footprint(&pts, h, l);
+            assert!(f.hull_over_rect > 0.99, "yaw {yaw}: {f:?}");
+        }
+        let mut tin = revolution(|_| 0.08, 0.05, PI, 2.0 * PI, true, false, 48, 3);
+        for k in 1..=12 {
+            let rr = 0.08 * k as f32 / 12.0;
+            for i in 0..96 {
+                let a = 2.0 * PI * i as f32 / 96.0;
+                tin.push(PlanePoint {
+                    uv: [rr * a.cos(), rr * a.sin()],
+                    h: 0.05,
+                    normal: Some(([0.0, 0.0], 1.0)),
+                });
+            }
+        }
+        let f = footprint(&tin, 0.05, 0.16);
+        assert!((f.hull_over_rect - PI / 4.0).abs() < 0.01, "{f:?}");
+    }
+
     #[test]
     fn a_flat_face_fits_no_circle_and_gives_bounded_values() {
         let pts: Vec<PlanePoint> = (0..40)
@@ -429,6 +496,8 @@ mod tests {
         assert_eq!(f.height_over_diameter, 0.0);
         assert!(f.values().iter().all(|v| v.is_finite()));
         assert_eq!(footprint(&[], 0.1, 0.2).round_residual, 1.0);
+        // Points on a line span no area.
+        assert_eq!(f.hull_over_rect, 0.0);
     }
 
     proptest! {

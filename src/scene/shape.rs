@@ -51,6 +51,13 @@
 //! does not scale with the object's size, its distance or the lens (only the grid's sampling
 //! of the object does).
 //!
+//! Layout `shape-v4` appends one more, read off all of the segment's points on the support
+//! plane, its top's as well as its walls': the area of their convex hull over that of the
+//! smallest rectangle holding them (about 1 for a cuboid whose top is seen, π/4 for a round
+//! object, also when only its near half is seen). The circle's residual reads only the walls,
+//! and a low, lidded round tin seen from above has little wall (session 26: leaving one
+//! subset out, 6 of 12 tins came out `box`).
+//!
 //! The proportions, normals, curvature, openness and spread do not change when an object is
 //! scaled: they describe the kind of object rather than one instance. The sizes are what a
 //! size prior measures. The points are taken every [`super::grid_step`]-th pixel inside the
@@ -70,10 +77,16 @@ use crate::raster::{Depth, Gray};
 
 /// Layout version of the descriptor; model files name it, and a model built on a layout
 /// this build does not know is refused at load.
-pub const SHAPE_LAYOUT: &str = "shape-v3";
+pub const SHAPE_LAYOUT: &str = "shape-v4";
 
 /// Number of descriptor values.
-pub const N_SHAPE: usize = 38;
+pub const N_SHAPE: usize = 39;
+
+/// The layout before `shape-v4`, the first [`N_SHAPE_V3`] values of this one.
+pub const SHAPE_LAYOUT_V3: &str = "shape-v3";
+
+/// Number of values of layout `shape-v3`.
+pub const N_SHAPE_V3: usize = 38;
 
 /// The layout before `shape-v3`, the first [`N_SHAPE_V2`] values of this one.
 pub const SHAPE_LAYOUT_V2: &str = "shape-v2";
@@ -128,12 +141,14 @@ pub const SHAPE_FEATURES: [&str; N_SHAPE] = [
     "profile_bulge",
     "inward_fraction",
     "cavity_depth",
+    "footprint_hull_over_rect",
 ];
 
 /// The layouts this build reads: name and number of values (each a prefix of the current).
-pub const SHAPE_LAYOUTS: [(&str, usize); 3] = [
+pub const SHAPE_LAYOUTS: [(&str, usize); 4] = [
     (SHAPE_LAYOUT_V1, N_SHAPE_V1),
     (SHAPE_LAYOUT_V2, N_SHAPE_V2),
+    (SHAPE_LAYOUT_V3, N_SHAPE_V3),
     (SHAPE_LAYOUT, N_SHAPE),
 ];
 
@@ -403,6 +418,7 @@ pub fn describe(
         fp[5],
         fp[6],
         fp[7],
+        fp[8],
     ];
     Some(v.map(|x| if x.is_finite() { x } else { 0.0 }))
 }

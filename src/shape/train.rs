@@ -81,7 +81,8 @@ pub struct ShapeTrainParams {
     /// classifier also learns the shapes a stereo sensor's depth gives.
     pub textureless_copies: Vec<f32>,
     /// The classifier reads only the first this many descriptor values: [`N_SHAPE`] (layout
-    /// `shape-v3`, the default), [`crate::scene::shape::N_SHAPE_V2`] (`shape-v2`) or
+    /// `shape-v4`, the default), [`crate::scene::shape::N_SHAPE_V3`] (`shape-v3`),
+    /// [`crate::scene::shape::N_SHAPE_V2`] (`shape-v2`) or
     /// [`crate::scene::shape::N_SHAPE_V1`] (`shape-v1`), to compare them.
     pub features: usize,
     /// Train one classifier per class (GentleBoost, that class against everything else, the

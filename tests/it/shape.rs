@@ -430,11 +430,11 @@ fn textureless_copies_add_the_segments_of_the_holed_depth() {
     assert_eq!(copies(vec![1e9]), plain);
 }
 
-/// Issue 27 item 4: layout `shape-v3`'s footprint values, on the category solids of dense
-/// table tops (handles, feet, lids; nothing upside down or lying, which would turn an open
-/// object's inside away from the camera). Open round objects (mugs, bowls, pots) show the far
-/// inside wall, whose normals face the axis, and a deeper cavity; closed ones (cans, tins)
-/// neither.
+/// Issue 27 item 4: layout `shape-v3`'s footprint values (and `shape-v4`'s hull), on the
+/// category solids of dense table tops (handles, feet, lids; nothing upside down or lying,
+/// which would turn an open object's inside away from the camera). Open round objects
+/// (mugs, bowls, pots) show the far inside wall, whose normals face the axis, and a deeper
+/// cavity; closed ones (cans, tins) neither.
 /// Mugs and pots carry handles that stick out of the footprint; cans none. Means over the
 /// objects whose segment matches them at IoU ≥ 0.7 on 10 frames at 640×480, with the default
 /// sensor noise.
@@ -527,4 +527,24 @@ fn footprint_values_tell_open_round_objects_from_closed_ones() {
         mean(&[SynthClass::Can], protrusion).0,
     );
     assert!(hp > cp, "protrusion: with handles {hp}, cans {cp}");
+    // Layout `shape-v4`: the footprint's hull fills its smallest rectangle on a box (about
+    // 1) and about π/4 of it on a round object, lid and wall alike.
+    let fill = at("footprint_hull_over_rect");
+    let round = [
+        SynthClass::Can,
+        SynthClass::Tin,
+        SynthClass::Mug,
+        SynthClass::Bowl,
+        SynthClass::Pot,
+    ];
+    let ((bf, n_box), (rf, n_round)) = (mean(&[SynthClass::Box], fill), mean(&round, fill));
+    eprintln!("hull over rectangle: boxes {bf} ({n_box}), round {rf} ({n_round})");
+    assert!(
+        n_box >= 5 && n_round >= 10,
+        "{n_box} boxes, {n_round} round"
+    );
+    assert!(
+        bf > rf + 0.08,
+        "hull over rectangle: boxes {bf}, round {rf}"
+    );
 }

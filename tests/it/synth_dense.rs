@@ -202,7 +202,7 @@ fn shape_training_takes_a_procedural_dataset() {
         assert_eq!(r["layout"], "dense", "{}: {r}", f.display());
         assert_eq!(r["solids"], "none", "{}: {r}", f.display());
         assert_eq!(r["sensor"], "basic", "{}: {r}", f.display());
-        assert_eq!(doc["layout"], "shape-v3");
+        assert_eq!(doc["layout"], depthprior::scene::shape::SHAPE_LAYOUT);
     }
 }
 
