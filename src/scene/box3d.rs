@@ -153,7 +153,8 @@ pub fn fit(points: &[[f32; 3]], plane: &Plane) -> Result<Box3d, Box3dError> {
         .clone()
         .map(|&p| [dot(e1, p) as f64, dot(e2, p) as f64])
         .collect();
-    let rect = min_area_rect(&outer_points(&all_uv)).ok_or(Box3dError::NoFootprint(uv.len()))?;
+    let outer = outer_points(&all_uv);
+    let rect = min_area_rect(&outer).ok_or(Box3dError::NoFootprint(uv.len()))?;
     // Side-wall points: below the rim, above the table cut.
     let side: Vec<[f64; 2]> = pts
         .iter()
@@ -173,13 +174,15 @@ pub fn fit(points: &[[f32; 3]], plane: &Plane) -> Result<Box3d, Box3dError> {
                 .count();
             2.0 * c.1 <= 1.25 * span + 0.005 && far * 10 <= uv.len()
         });
-    let round = circle.filter(|c| {
-        let rms_c = rms(side
-            .iter()
-            .map(|p| (p[0] - c.0[0]).hypot(p[1] - c.0[1]) - c.1));
-        let rms_r = rms(side.iter().map(|p| rect.boundary_distance(*p)));
-        rms_c < rms_r
-    });
+    let round = circle
+        .filter(|c| {
+            let rms_c = rms(side
+                .iter()
+                .map(|p| (p[0] - c.0[0]).hypot(p[1] - c.0[1]) - c.1));
+            let rms_r = rms(side.iter().map(|p| rect.boundary_distance(*p)));
+            rms_c < rms_r
+        })
+        .or_else(|| round_from_above(&outer));
     let (centre, axis, length, width, footprint) = match round {
         Some((c, r)) => (c, [1.0, 0.0], 2.0 * r, 2.0 * r, Footprint::Circle),
         None => (
@@ -364,6 +367,35 @@ impl Rect {
     }
 }
 
+/// The circle of a round object seen from (almost) above, from the outline of all its
+/// points on the plane when its walls show too little to fit one: the circle fitted to the
+/// vertices of their convex hull, when the hull fills at least 0.8 of that circle and its
+/// vertices lie within 5 % of the radius of it. A cuboid's hull fills at most 2/π = 0.64 of
+/// the circle through its corners (a triangle 0.41), a disc all of it (CI, 2026-12-25: a
+/// can 11.8 cm wide and 6 cm high, seen at 73.8° pitch, whose wall fitted no circle, came
+/// out a rectangle).
+fn round_from_above(outer: &[[f64; 2]]) -> Option<([f64; 2], f64)> {
+    let h = hull(outer);
+    if h.len() < 8 {
+        return None;
+    }
+    let (c, r) = fit_circle(&h)?;
+    let area = polygon_area(&h);
+    let off = rms(h.iter().map(|p| (p[0] - c[0]).hypot(p[1] - c[1]) - r));
+    (area >= 0.8 * std::f64::consts::PI * r * r && off <= 0.05 * r).then_some((c, r))
+}
+
+/// The area of the polygon `p` (shoelace).
+fn polygon_area(p: &[[f64; 2]]) -> f64 {
+    let twice: f64 = (0..p.len())
+        .map(|k| {
+            let (a, b) = (p[k], p[(k + 1) % p.len()]);
+            a[0] * b[1] - a[1] * b[0]
+        })
+        .sum();
+    0.5 * twice.abs()
+}
+
 /// The points of `pts` that are not strictly inside the octagon of its extremes along x, y,
 /// x + y and x − y (Akl and Toussaint, 1978): a superset of its convex hull's vertices, so
 /// the hull of the result is the hull of `pts`. For a filled footprint it keeps a thin band
@@ -418,14 +450,7 @@ pub(super) fn outer_points(pts: &[[f64; 2]]) -> Vec<[f64; 2]> {
 pub(super) fn hull_over_rect(pts: &[[f64; 2]]) -> Option<f64> {
     let outer = outer_points(pts);
     let rect = min_area_rect(&outer)?;
-    let h = hull(&outer);
-    let twice: f64 = (0..h.len())
-        .map(|k| {
-            let (a, b) = (h[k], h[(k + 1) % h.len()]);
-            a[0] * b[1] - a[1] * b[0]
-        })
-        .sum();
-    Some((0.5 * twice.abs() / rect.area()).clamp(0.0, 1.0))
+    Some((polygon_area(&hull(&outer)) / rect.area()).clamp(0.0, 1.0))
 }
 
 /// The minimum-area rectangle holding `pts`: the best of the rectangles with a side along an
@@ -870,6 +895,55 @@ mod tests {
         assert_eq!(hull_over_rect(&[[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]), None);
     }
 
+    /// The CI run's cylinder (2026-12-25): 11.8 cm wide, 6 cm high, the camera 0.4 m up at
+    /// 73.8° pitch, so its wall shows a thin band; round from its top's outline, at several
+    /// distances and noise draws. A flat square box seen from the same place stays a
+    /// rectangle (its hull fills 2/π of the circle through its corners).
+    #[test]
+    fn a_short_wide_cylinder_seen_almost_from_above_is_round() {
+        let (pitch, cam_h, r, h) = (73.8f32, 0.4f32, 0.059, 0.06);
+        for db in [0.2, 0.3, 0.4, 0.5] {
+            for seed in 0..8 {
+                let b = cam_h as f64 / (pitch as f64).to_radians().tan() + db - 0.3;
+                let (pts, plane, axes) = visible(
+                    cam_h,
+                    pitch,
+                    [0.0, b],
+                    0.0,
+                    [0.0, 0.0, h],
+                    Some(r),
+                    0.0007,
+                    seed,
+                );
+                let got = fit(&pts, &plane).unwrap();
+                assert_eq!(
+                    got.footprint,
+                    Footprint::Circle,
+                    "db {db} seed {seed}: {got:?}"
+                );
+                let truth = at(&axes, cam_h, [0.0, b, 0.5 * h]);
+                assert!(dist(got.center_m, truth) < 0.004, "{got:?} vs {truth:?}");
+                assert!((got.size_m[0] as f64 - 2.0 * r).abs() < 0.1 * r, "{got:?}");
+                let (pts, plane, _) = visible(
+                    cam_h,
+                    pitch,
+                    [0.0, b],
+                    0.4,
+                    [0.12, 0.12, h],
+                    None,
+                    0.0007,
+                    seed,
+                );
+                let got = fit(&pts, &plane).unwrap();
+                assert_eq!(
+                    got.footprint,
+                    Footprint::Rectangle,
+                    "db {db} seed {seed}: {got:?}"
+                );
+            }
+        }
+    }
+
     /// Akl–Toussaint's filter keeps every vertex of the hull: the hull of what it keeps is
     /// the hull of all the points (the oracle: the hull of all of them).
     #[test]
@@ -909,13 +983,13 @@ mod tests {
             check_box(pitch, cam_h, yaw, [l, l * ratio, h], a, db, seed)?;
         }
 
-        /// A cylinder: a circle, centred on its axis, its diameter, from the visible arc.
-        /// Pitches up to 70°: above that a short, wide cylinder seen almost from above can
-        /// come out a rectangle (CI, 2026-12-25: pitch 73.8°, camera 0.4 m high, r 5.9 cm,
-        /// h 6 cm, `Footprint::Rectangle`), a known limit of the footprint choice, open.
+        /// A cylinder: a circle, centred on its axis, its diameter, from the visible arc, or
+        /// seen almost from above, from its top's outline (CI, 2026-12-25: pitch 73.8°,
+        /// camera 0.4 m high, r 5.9 cm, h 6 cm had come out a rectangle; the case is kept
+        /// below).
         #[test]
         fn a_cylinder_is_completed_from_its_visible_arc(
-            pitch in 20.0f32..70.0, cam_h in 0.4f32..0.9, r in 0.03f64..0.08,
+            pitch in 20.0f32..80.0, cam_h in 0.4f32..0.9, r in 0.03f64..0.08,
             h in 0.06f64..0.2, a in -0.1f64..0.1, db in 0.2f64..0.5, seed in 0u64..1000,
         ) {
             let b = cam_h as f64 / (pitch as f64).to_radians().tan() + db - 0.3;
