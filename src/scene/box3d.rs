@@ -36,9 +36,11 @@ pub const MIN_POINTS: usize = 8;
 /// A top below this height above the plane, metres, is flat ([`Caveat::Flat`]).
 pub const FLAT_M: f32 = 0.003;
 
-/// At most this many points enter the footprint fits (a fixed stride through the rest):
-/// bounds the time a large segment takes (6000 took 0.97 ms per mosd-learn frame, `depthprior
-/// bench`; 2000 keeps the synthetic errors of `tests/it/box3d.rs` within their targets).
+/// At most this many points enter the height and the side wall's circle (a fixed stride
+/// through the rest): bounds the time a large segment takes (6000 took 0.97 ms per
+/// mosd-learn frame, `depthprior bench`; 2000 keeps the synthetic errors of
+/// `tests/it/box3d.rs` within their targets). The footprint's rectangle and outline take
+/// every point (since session 26: a stride can drop one edge's points in every row).
 pub const MAX_FIT_POINTS: usize = 2000;
 
 /// An oriented box in the camera frame (x right, y down, z forward), metres.
@@ -154,7 +156,7 @@ pub fn fit(points: &[[f32; 3]], plane: &Plane) -> Result<Box3d, Box3dError> {
         .map(|&p| [dot(e1, p) as f64, dot(e2, p) as f64])
         .collect();
     let outer = outer_points(&all_uv);
-    let rect = min_area_rect(&outer).ok_or(Box3dError::NoFootprint(uv.len()))?;
+    let rect = min_area_rect(&outer).ok_or(Box3dError::NoFootprint(all_uv.len()))?;
     // Side-wall points: below the rim, above the table cut.
     let side: Vec<[f64; 2]> = pts
         .iter()
