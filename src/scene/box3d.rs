@@ -167,14 +167,16 @@ pub fn fit(points: &[[f32; 3]], plane: &Plane) -> Result<Box3d, Box3dError> {
         .then(|| fit_circle(&side))
         .flatten()
         .filter(|c| {
-            // No larger than the footprint can hold (a line's circle is huge), and holding
-            // every point but the stray ones.
+            // No larger than the footprint can hold (a line's circle is huge; 1.25 times
+            // its longer side until session 26 let a small carton's two faces fit a circle
+            // 10.5 cm across on a footprint 8.3 cm long, mosd-learn's learn13; 1.15 changed
+            // no other object of mosd-learn), and holding every point but the stray ones.
             let span = rect.size[0].max(rect.size[1]);
             let far = uv
                 .iter()
                 .filter(|p| ((p[0] - c.0[0]).hypot(p[1] - c.0[1])) > 1.15 * c.1 + 0.003)
                 .count();
-            2.0 * c.1 <= 1.25 * span + 0.005 && far * 10 <= uv.len()
+            2.0 * c.1 <= 1.15 * span + 0.005 && far * 10 <= uv.len()
         });
     let round = circle
         .filter(|c| {

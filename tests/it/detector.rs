@@ -970,3 +970,29 @@ fn a_pool_v2_cascade_runs_on_any_depth() {
         }
     }
 }
+
+/// learn13's three cartons (mosd-learn, real Kinect depth, the shipped models as `depthprior
+/// detect` loads them) each get a `box` whose 3D box has a rectangular footprint. The small
+/// one came out a circle 10.5 cm across, its footprint's rectangle 8.3 × 6.9 cm (its two
+/// visible faces fitted a circle better than the rectangle's outline), until session 26
+/// bounded a side wall's circle to 1.15 times the footprint's longer side.
+#[test]
+fn learn13s_cartons_get_rectangular_3d_boxes() {
+    use depthprior::scene::box3d::Footprint;
+    let Some(ds) = mosd_learn() else { return };
+    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models");
+    let reg = Registry::load_paths(&[dir]).expect("shipped models load");
+    let rec = ds
+        .images
+        .iter()
+        .find(|r| r.file_name.ends_with("learn13.png"))
+        .expect("learn13 in mosd-learn");
+    let frame = ds.load_frame(rec).expect("frame");
+    let out = detect(&reg, &[], &frame, &DetectParams::default()).expect("detect");
+    let boxes: Vec<_> = out.detections.iter().filter(|d| d.class == "box").collect();
+    assert_eq!(boxes.len(), 3, "{:?}", out.detections);
+    for d in boxes {
+        let b = d.box3d.expect("a box on a segment has a 3D box");
+        assert_eq!(b.footprint, Footprint::Rectangle, "{b:?}");
+    }
+}
