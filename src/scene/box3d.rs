@@ -155,8 +155,8 @@ pub fn fit(points: &[[f32; 3]], plane: &Plane) -> Result<Box3d, Box3dError> {
         .clone()
         .map(|&p| [dot(e1, p) as f64, dot(e2, p) as f64])
         .collect();
-    let outer = outer_points(&all_uv);
-    let rect = min_area_rect(&outer).ok_or(Box3dError::NoFootprint(all_uv.len()))?;
+    let outline = hull(&outer_points(&all_uv));
+    let rect = rect_of_hull(&outline).ok_or(Box3dError::NoFootprint(all_uv.len()))?;
     // Side-wall points: below the rim, above the table cut.
     let side: Vec<[f64; 2]> = pts
         .iter()
@@ -186,7 +186,7 @@ pub fn fit(points: &[[f32; 3]], plane: &Plane) -> Result<Box3d, Box3dError> {
             let rms_r = rms(side.iter().map(|p| rect.boundary_distance(*p)));
             rms_c < rms_r
         })
-        .or_else(|| round_from_above(&outer));
+        .or_else(|| round_from_above(&outline));
     let (centre, axis, length, width, footprint) = match round {
         Some((c, r)) => (c, [1.0, 0.0], 2.0 * r, 2.0 * r, Footprint::Circle),
         None => (
@@ -378,13 +378,12 @@ impl Rect {
 /// the circle through its corners (a triangle 0.41), a disc all of it (CI, 2026-12-25: a
 /// can 11.8 cm wide and 6 cm high, seen at 73.8° pitch, whose wall fitted no circle, came
 /// out a rectangle).
-fn round_from_above(outer: &[[f64; 2]]) -> Option<([f64; 2], f64)> {
-    let h = hull(outer);
+fn round_from_above(h: &[[f64; 2]]) -> Option<([f64; 2], f64)> {
     if h.len() < 8 {
         return None;
     }
-    let (c, r) = fit_circle(&h)?;
-    let area = polygon_area(&h);
+    let (c, r) = fit_circle(h)?;
+    let area = polygon_area(h);
     let off = rms(h.iter().map(|p| (p[0] - c[0]).hypot(p[1] - c[1]) - r));
     (area >= 0.8 * std::f64::consts::PI * r * r && off <= 0.05 * r).then_some((c, r))
 }
@@ -452,16 +451,16 @@ pub(super) fn outer_points(pts: &[[f64; 2]]) -> Vec<[f64; 2]> {
 /// 1 for a filled rectangle, π/4 for a disc (or a half disc, or a ring), 0.5 for a
 /// triangle; `None` when they span no area. Scale-free, and the same at any yaw.
 pub(super) fn hull_over_rect(pts: &[[f64; 2]]) -> Option<f64> {
-    let outer = outer_points(pts);
-    let rect = min_area_rect(&outer)?;
-    Some((polygon_area(&hull(&outer)) / rect.area()).clamp(0.0, 1.0))
+    let h = hull(&outer_points(pts));
+    let rect = rect_of_hull(&h)?;
+    Some((polygon_area(&h) / rect.area()).clamp(0.0, 1.0))
 }
 
-/// The minimum-area rectangle holding `pts`: the best of the rectangles with a side along an
-/// edge of their convex hull (Freeman and Shapira, 1975: the minimum one has one). `None` when
-/// the points span no area.
-fn min_area_rect(pts: &[[f64; 2]]) -> Option<Rect> {
-    let hull = hull(pts);
+/// The minimum-area rectangle holding the points whose convex hull is `hull`: the best of
+/// the rectangles with a side along an edge of the hull (Freeman and Shapira, 1975: the
+/// minimum one has one). `None` when the points span no area. It takes the hull, not the
+/// points, so that a caller that needs the hull too sorts the points once.
+fn rect_of_hull(hull: &[[f64; 2]]) -> Option<Rect> {
     if hull.len() < 3 {
         return None;
     }
@@ -473,7 +472,7 @@ fn min_area_rect(pts: &[[f64; 2]]) -> Option<Rect> {
         if l <= 1e-12 {
             continue;
         }
-        let r = Rect::bounding(&hull, [dx / l, dy / l]);
+        let r = Rect::bounding(hull, [dx / l, dy / l]);
         if best.is_none_or(|b| r.area() < b.area()) {
             best = Some(r);
         }
@@ -1015,7 +1014,7 @@ mod tests {
             pts in proptest::collection::vec((-1.0f64..1.0, -1.0f64..1.0), 3..40),
         ) {
             let pts: Vec<[f64; 2]> = pts.into_iter().map(|(x, y)| [x, y]).collect();
-            let Some(r) = min_area_rect(&pts) else {
+            let Some(r) = rect_of_hull(&hull(&pts)) else {
                 return Ok(());
             };
             let brute = (0..9000)
