@@ -20,8 +20,7 @@ pub struct SegmentParams {
     pub min_height_m: f32,
     /// Points higher than this above every support are not objects on it, metres.
     pub max_height_m: f32,
-    /// A component whose top comes within this of `max_height_m` is dropped, metres, all but
-    /// the learned grouping's groups of it whose own tops stay below that.
+    /// A component whose top comes within this of `max_height_m` is dropped, metres.
     pub ceiling_margin_m: f32,
     /// Neighbouring pixels whose depths differ by more than this fraction of the nearer one
     /// are not connected (a depth jump).
@@ -729,22 +728,15 @@ pub fn segment(
     let comps: Vec<usize> = (0..n_coarse).collect();
     let focal = 0.5 * (cloud.camera.fx + cloud.camera.fy);
     // A component whose top reaches the band's ceiling continues above it: a wall, a chair
-    // back, a person; not an object standing on the surface. It is dropped with its parts;
-    // the learned grouping's groups of such a component that stay below the ceiling are still
-    // offered (the objects on a table pushed against a wall, a stack whose top box rises above
-    // the band), as are those of the components below it.
+    // back, a person; not an object standing on the surface. It is dropped with its parts.
     let mut dropped = vec![false; n_coarse];
-    let mut dropped_depth = vec![0.0f32; n_coarse];
     let mut kept = Vec::with_capacity(comps.len());
-    let below_ceiling =
-        |seg: &Segment| seg.height_above_support_m < p.max_height_m - p.ceiling_margin_m;
     for &c in &comps {
         let m = &comp_members[c];
         let sup = support[m[0] as usize] as usize;
         let seg = measure(m, bounds(m, w), SegmentKind::Component, sup, cloud, planes);
-        if !below_ceiling(&seg) {
+        if seg.height_above_support_m >= p.max_height_m - p.ceiling_margin_m {
             dropped[c] = true;
-            dropped_depth[c] = seg.mean_depth_m;
             continue;
         }
         out.push(seg);
@@ -776,21 +768,10 @@ pub fn segment(
         let group = partition(n_patch, &graph.pairs, &probs, &weights, model.threshold);
         for (c, m) in divided_groups(&graph, &group, min_px) {
             let c = c as usize;
-            if dropped[c] {
-                let sup = support[m[0] as usize] as usize;
-                if !below_ceiling(&measure(
-                    &m,
-                    bounds(&m, w),
-                    SegmentKind::Group,
-                    sup,
-                    cloud,
-                    planes,
-                )) {
-                    continue;
-                }
+            if !dropped[c] {
+                grouped[c] = true;
+                extra.push((c, m, SegmentKind::Group));
             }
-            grouped[c] = true;
-            extra.push((c, m, SegmentKind::Group));
         }
     }
     for c in (0..n_coarse).filter(|&c| !dropped[c]) {
@@ -860,7 +841,7 @@ pub fn segment(
     // The larger in square metres first: pixels times the square of their component's depth
     // (a hypothesis is measured only once it is kept).
     let comp_depth: Vec<f32> = {
-        let mut d = dropped_depth;
+        let mut d = vec![0.0f32; n_coarse];
         for (k, &c) in comps.iter().enumerate() {
             d[c] = out[k].mean_depth_m;
         }
