@@ -15,7 +15,10 @@
 #      boosted cascade into models/optional/, which the server loads only when asked).
 # The shape family also learns from procedural table tops (issue 27): 40 dense frames that
 # `synth --tabletop dense` renders deterministically (seed 0) from the category ranges of
-# src/synth/tabletop/dense.rs, of which 1000 samples join the real ones in steps 2 and 3.
+# src/synth/tabletop/dense.rs, whose samples join the real ones in steps 2 and 3, all of
+# them, weighted to count as 2000 real samples together (`--shape-train-extra-weigh-as`,
+# since session 28: before, 1000 of them were drawn at an even stride, and any change that
+# moved a few samples drew another subset; docs/accuracy.md, session 28).
 # Since session 18 with the category solids (handles, feet, lids, product boxes, lying cans
 # and mugs; not upside down, which measured worse leaving a subset out) and one of the
 # Kinect-, stereo- and time-of-flight-like sensor models per frame (docs/accuracy.md,
@@ -54,7 +57,7 @@ GROUP_DATA=${CARGO_TARGET_DIR:-target}/procedural-dense40-seed1
 rm -rf "$GROUP_DATA"
 step "render grouping frames" "$BIN" synth --tabletop dense --count 40 --seed 1 --out "$GROUP_DATA"
 step "train grouping" "$BIN" train-grouping --dataset "$GROUP_DATA" "$DATA" --out models/grouping.json
-EXTRA=(--shape-train-extra "$PROC" --shape-train-extra-max 1000 --shape-bags 5 --grouping models/grouping.json)
+EXTRA=(--shape-train-extra "$PROC" --shape-train-extra-weigh-as 2000 --shape-bags 5 --grouping models/grouping.json)
 # Step 1 keeps both cores busy on its own: run beside the shape family's steps, the script took
 # 14 min 35 s with the binary built, against 13 min 52 s one after the other (session 23,
 # models/README.md).

@@ -69,6 +69,14 @@ pub struct BuildModelsArgs {
     /// With --shape-train-extra: at most this many of its samples, drawn evenly over them.
     #[arg(long, requires = "shape_train_extra")]
     pub shape_train_extra_max: Option<usize>,
+    /// With --shape-train-extra: every one of its samples, each weighted N / (their number)
+    /// when there are more than N, so that together they count as N real samples.
+    #[arg(
+        long,
+        requires = "shape_train_extra",
+        conflicts_with = "shape_train_extra_max"
+    )]
+    pub shape_train_extra_weigh_as: Option<usize>,
     /// With --shape-train-extra: fit each class's size prior on that dataset's segments
     /// alone (the procedural table tops: the category's range of sizes), not on the real
     /// instances; a class it has no example of keeps the prior of its own examples
@@ -179,11 +187,19 @@ pub fn run(a: BuildModelsArgs) -> Result<(), String> {
             String::new()
         },
         if a.shape_sized { " --shape-sized" } else { "" },
-        match (&a.shape_train_extra, a.shape_train_extra_max) {
-            (None, _) => String::new(),
-            (Some(d), None) => format!(" --shape-train-extra {}", d.display()),
-            (Some(d), Some(m)) => format!(
+        match (
+            &a.shape_train_extra,
+            a.shape_train_extra_max,
+            a.shape_train_extra_weigh_as
+        ) {
+            (None, _, _) => String::new(),
+            (Some(d), None, None) => format!(" --shape-train-extra {}", d.display()),
+            (Some(d), Some(m), _) => format!(
                 " --shape-train-extra {} --shape-train-extra-max {m}",
+                d.display()
+            ),
+            (Some(d), None, Some(n)) => format!(
+                " --shape-train-extra {} --shape-train-extra-weigh-as {n}",
                 d.display()
             ),
         },
@@ -303,7 +319,12 @@ fn write_shapes(
     let mut samples = super::eval::shape_samples(data, &std::collections::HashMap::new(), ids, &p);
     let real = samples.len();
     if let Some(dir) = &a.shape_train_extra {
-        let extra = super::eval::extra_shape_samples(dir, a.shape_train_extra_max, &p)?;
+        let extra = super::eval::extra_shape_samples(
+            dir,
+            a.shape_train_extra_max,
+            a.shape_train_extra_weigh_as,
+            &p,
+        )?;
         if a.shape_priors_from_extra {
             p.given_size_priors = depthprior::shape::train::category_size_priors(&extra);
             for c in classes
@@ -331,6 +352,7 @@ fn write_shapes(
                 "source": d.display().to_string(),
                 "segments": procedural,
                 "max": a.shape_train_extra_max,
+                "weigh_as": a.shape_train_extra_weigh_as,
                 "rendered_by": procedural_provenance(d),
             })),
             "examples": rep.examples,

@@ -168,6 +168,16 @@ pub struct EvalArgs {
     /// evenly over them (the real frames' samples all kept), so the real frames still count.
     #[arg(long, requires = "shape_train_extra")]
     pub shape_train_extra_max: Option<usize>,
+    /// With --shape-train-extra: keep every one of its samples, each weighted N / (their
+    /// number) when there are more than N, so that together they count as N real samples.
+    /// Unlike --shape-train-extra-max, no subset is drawn, so a change that moves a few
+    /// samples leaves the others as they were.
+    #[arg(
+        long,
+        requires = "shape_train_extra",
+        conflicts_with = "shape_train_extra_max"
+    )]
+    pub shape_train_extra_weigh_as: Option<usize>,
     /// With --shape-train-extra: fit each class's size prior on that dataset's segments
     /// alone (the procedural table tops: the category's range of sizes), not on the real
     /// instances; a class it has no example of keeps the prior of its own examples
@@ -943,7 +953,12 @@ fn train_shapes(
     };
     if let Some(dir) = &a.shape_train_extra {
         if extra.is_none() {
-            *extra = Some(extra_shape_samples(dir, a.shape_train_extra_max, &p)?);
+            *extra = Some(extra_shape_samples(
+                dir,
+                a.shape_train_extra_max,
+                a.shape_train_extra_weigh_as,
+                &p,
+            )?);
         }
         samples.extend(extra.iter().flatten().cloned());
         if a.shape_priors_from_extra {
@@ -965,14 +980,29 @@ fn train_shapes(
     Ok(models)
 }
 
+/// The weight of each of `count` samples that together count as `n` (1 when they are no
+/// more than `n`; `--shape-train-extra-weigh-as`).
+pub fn weigh_as_weight(n: usize, count: usize) -> f32 {
+    if count > n && count > 0 {
+        n as f32 / count as f32
+    } else {
+        1.0
+    }
+}
+
 /// The shape samples of every frame of the dataset in `dir` (`--shape-train-extra`: the
 /// procedural table tops of `synth --tabletop dense`), at most `max` of them drawn evenly
-/// over the list when given, so that the real frames' samples still count.
+/// over the list when given, or all of them weighing as `weigh_as` samples together
+/// ([`weigh_as_weight`]), so that the real frames' samples still count.
 pub fn extra_shape_samples(
     dir: &std::path::Path,
     max: Option<usize>,
+    weigh_as: Option<usize>,
     p: &ShapeTrainParams,
 ) -> Result<Vec<ShapeSample>, String> {
+    if weigh_as == Some(0) {
+        return Err("--shape-train-extra-weigh-as: at least 1 sample (got 0)".into());
+    }
     let ds = Dataset::load(dir).map_err(|e| format!("--shape-train-extra: {e}"))?;
     let extra = training_set(&ds).map_err(|e| format!("--shape-train-extra: {e}"))?;
     let ids: Vec<u64> = extra.frames.iter().map(|f| f.id).collect();
@@ -985,7 +1015,15 @@ pub fn extra_shape_samples(
                 .collect();
         }
     }
-    eprintln!("  shape: {} samples from {}", more.len(), dir.display());
+    let weight = weigh_as.map_or(1.0, |n| weigh_as_weight(n, more.len()));
+    for s in &mut more {
+        s.weight = weight;
+    }
+    eprintln!(
+        "  shape: {} samples from {}, each of weight {weight:.4}",
+        more.len(),
+        dir.display()
+    );
     Ok(more)
 }
 

@@ -3,9 +3,12 @@
 //! plane, so that "above this surface" can mean "inside its hull" (PCL's polygonal prism).
 //!
 //! Planes come from sequential RANSAC ([`crate::scene::plane::fit_ransac`] on the depth map,
-//! the previous planes' inliers removed). A plane the caller gives is a hint beside them
-//! ([`find_support_planes`]): oriented as they are, kept first when depth points lie on it,
-//! with the estimated planes parallel to it and above it (a table above a given floor).
+//! the previous planes' inliers removed). When the largest plane runs through the tops of
+//! the objects (a low camera over a crowded table sees more lids than table), the surface
+//! they stand on, found more than twice the inlier distance beneath it (nearer is the
+//! sensor's noise), is the support in its place. A plane the caller gives is a hint beside
+//! them ([`find_support_planes`]): oriented as they are, kept first when depth points lie on
+//! it, with the estimated planes parallel to it and above it (a table above a given floor).
 
 use super::plane::{fit_ransac, RansacParams};
 use crate::geometry::{BBox, Camera, Plane};
@@ -202,14 +205,14 @@ impl HullTest<'_> {
     }
 }
 
+/// A plane's sampled inliers, their image box and the count of sampled points of no height
+/// ([`sampled_inliers`]).
+type Sampled = (Vec<[f32; 3]>, BBox, usize);
+
 /// The pixels sampled for a plane's inliers (every `step`-th in x and y) within the inlier
 /// distance of `plane`: their points in raster order, the image box of those pixels (empty
 /// when there are none), and how many sampled points have no height (NaN: a non-finite point).
-fn sampled_inliers(
-    plane: &Plane,
-    cloud: &PointCloud,
-    p: &SupportParams,
-) -> (Vec<[f32; 3]>, BBox, usize) {
+fn sampled_inliers(plane: &Plane, cloud: &PointCloud, p: &SupportParams) -> Sampled {
     let step = p.step.max(1);
     let mut pts = Vec::new();
     let (mut x0, mut y0, mut x1, mut y1) = (usize::MAX, usize::MAX, 0usize, 0usize);
@@ -371,7 +374,9 @@ pub fn find_support_planes(
 }
 
 /// Up to `max_planes` RANSAC planes, largest first, each level with the first, none of them
-/// the tops of an earlier one's objects (see [`SupportParams`]).
+/// the tops of an earlier one's objects (see [`SupportParams`]). The first is replaced by
+/// the surface beneath it when it is itself the tops of that surface's objects
+/// ([`support_beneath`], at most [`MAX_TOPS_LEVELS`] times).
 pub fn estimate_support_planes(
     depth: &Depth,
     camera: &Camera,
@@ -381,41 +386,36 @@ pub fn estimate_support_planes(
     let valid = depth.data.iter().filter(|&&z| z > 0.0).count();
     let mut rest = depth.clone();
     let mut planes: Vec<SupportPlane> = Vec::new();
+    let step = p.step.max(1);
+    let needed = p.min_frame_fraction * valid as f32 / (step * step) as f32;
     for k in 0..p.max_planes {
-        let Ok(fit) = fit_ransac(&rest, camera, &p.ransac) else {
+        let Ok(mut fit) = fit_ransac(&rest, camera, &p.ransac) else {
             break;
         };
         // The sampled inliers once, for the size test, the test below and the hull.
-        let (inl, footprint, nan) = sampled_inliers(&fit.plane, cloud, p);
-        let step = p.step.max(1);
-        let needed = p.min_frame_fraction * valid as f32 / (step * step) as f32;
+        let (mut inl, mut footprint, mut nan) = sampled_inliers(&fit.plane, cloud, p);
         if k > 0 && (inl.len() as f32) < needed {
             break;
         }
-        // A later plane nearly parallel to an earlier one and at most `max_raise_m` above it
-        // is the earlier surface's objects' tops (a table's boxes), not a new support.
-        let raised = planes.iter().any(|q| {
-            let (a, b) = (q.plane.coeffs, fit.plane.coeffs);
-            let cos = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
-            let above = a[3] - b[3];
-            cos >= p.parallel_cos && above > 0.0 && above <= p.max_raise_m
-        });
+        if k == 0 {
+            // The largest plane may run through the tops of the objects (a low camera that
+            // sees the table as a strip between them, wide lids): then the surface they
+            // stand on lies beneath it, and it is the support.
+            let mut levels = 0;
+            while let Some(lower) =
+                support_beneath(&fit.plane, &inl, nan, &rest, camera, cloud, p, needed)
+            {
+                (fit, (inl, footprint, nan)) = lower;
+                levels += 1;
+                if levels == MAX_TOPS_LEVELS {
+                    break;
+                }
+            }
+        }
+        let raised = planes.iter().any(|q| raised_above(&q.plane, &fit.plane, p));
         // Nor is a plane most of whose inliers stand on an earlier surface (inside its hull,
         // at most `max_raise_m` above it): a tilted plane through box tops and the wall's foot.
-        let on_earlier = !planes.is_empty() && {
-            let tests: Vec<HullTest> = planes.iter().map(SupportPlane::hull_test).collect();
-            let standing = inl
-                .iter()
-                .filter(|&&pt| {
-                    tests.iter().any(|q| {
-                        let h = q.plane.plane.height(pt);
-                        h > p.inlier_dist_m && h <= p.max_raise_m && q.contains(pt)
-                    })
-                })
-                .count();
-            // A NaN height is not an inlier, yet counted here (it is not beyond the distance).
-            2 * standing > inl.len() + nan
-        };
+        let on_earlier = stands_on(&inl, nan, &planes, p);
         let tilted = planes.first().is_some_and(|q| {
             let (a, b) = (q.plane.coeffs, fit.plane.coeffs);
             a[0] * b[0] + a[1] * b[1] + a[2] * b[2] < p.level_cos
@@ -438,6 +438,104 @@ pub fn estimate_support_planes(
         ));
     }
     planes
+}
+
+/// Most times [`estimate_support_planes`] steps down from a plane through objects' tops to
+/// the surface beneath it (tops of objects on tops of objects: a bound, not a tuned figure).
+const MAX_TOPS_LEVELS: usize = 3;
+
+/// How many inlier distances beneath a plane a support beneath it must lie at least
+/// ([`support_beneath`]).
+const BENEATH_NOISE_FACTOR: f32 = 2.0;
+
+/// Whether `upper`, nearly parallel to `lower` and at most `max_raise_m` above it, is the
+/// tops of the objects standing on `lower` (a table's boxes), not a surface of its own.
+fn raised_above(lower: &Plane, upper: &Plane, p: &SupportParams) -> bool {
+    let (a, b) = (lower.coeffs, upper.coeffs);
+    let cos = a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    // Both normals up: the upper plane is nearer the camera (smaller d).
+    let above = a[3] - b[3];
+    cos >= p.parallel_cos && above > 0.0 && above <= p.max_raise_m
+}
+
+/// Whether most of a plane's sampled inliers `inl` (with `nan` sampled points of no height)
+/// stand on one of `planes`: inside its hull, more than the inlier distance and at most
+/// `max_raise_m` above it.
+fn stands_on(inl: &[[f32; 3]], nan: usize, planes: &[SupportPlane], p: &SupportParams) -> bool {
+    if planes.is_empty() {
+        return false;
+    }
+    let tests: Vec<HullTest> = planes.iter().map(SupportPlane::hull_test).collect();
+    let standing = inl
+        .iter()
+        .filter(|&&pt| {
+            tests.iter().any(|q| {
+                let h = q.plane.plane.height(pt);
+                h > p.inlier_dist_m && h <= p.max_raise_m && q.contains(pt)
+            })
+        })
+        .count();
+    // A NaN height is not an inlier, yet counted here (it is not beyond the distance).
+    2 * standing > inl.len() + nan
+}
+
+/// The fit and [`sampled_inliers`] of a support beneath `top` whose objects' tops `top`
+/// runs through, if there is one: a RANSAC plane on the points more than the inlier distance
+/// beneath `top`, with at least `needed` sampled inliers, nearly parallel to `top` and at
+/// most `max_raise_m` below it, on which most of `top`'s inliers `inl` stand
+/// ([`raised_above`], [`stands_on`]: the tests that reject such a plane found after the
+/// support, applied the other way round). `depth` is the map `top` was fitted on.
+#[allow(clippy::too_many_arguments)]
+fn support_beneath(
+    top: &Plane,
+    inl: &[[f32; 3]],
+    nan: usize,
+    depth: &Depth,
+    camera: &Camera,
+    cloud: &PointCloud,
+    p: &SupportParams,
+    needed: f32,
+) -> Option<(super::plane::PlaneFit, Sampled)> {
+    // Too few sampled points in the band beneath `top` for a support there: no search (most
+    // frames, whose largest plane is the support and has nothing but noise under it).
+    let step = p.step.max(1);
+    let beneath = |h: f32| h < -p.inlier_dist_m && h >= -p.max_raise_m;
+    let under = (0..cloud.height)
+        .step_by(step)
+        .flat_map(|y| {
+            cloud.points[y * cloud.width..][..cloud.width]
+                .iter()
+                .step_by(step)
+        })
+        .filter(|q| q.is_some_and(|q| beneath(top.height(q))))
+        .count();
+    if (under as f32) < needed {
+        return None;
+    }
+    let mut below = depth.clone();
+    for (z, pt) in below.data.iter_mut().zip(&cloud.points) {
+        if !pt.is_some_and(|q| beneath(top.height(q))) {
+            *z = 0.0;
+        }
+    }
+    let fit = fit_ransac(&below, camera, &p.ransac).ok()?;
+    // A surface at most twice the inlier distance beneath `top` is `top`'s own noise: a noisy
+    // table's points more than the inlier distance under it hold a plane of their own. On the
+    // procedural training frames and their noisy copies (sensor noise up to σ = 0.012·z²)
+    // such planes lay 1.0–2.5 cm beneath, while the tables under objects' tops lay 4.5–8.3 cm
+    // beneath them (session 28, docs/accuracy.md).
+    if fit.plane.coeffs[3] - top.coeffs[3] <= BENEATH_NOISE_FACTOR * p.inlier_dist_m
+        || !raised_above(&fit.plane, top, p)
+    {
+        return None;
+    }
+    let (lower_inl, footprint, lower_nan) = sampled_inliers(&fit.plane, cloud, p);
+    if (lower_inl.len() as f32) < needed {
+        return None;
+    }
+    let lower = SupportPlane::from_inliers(fit.plane, false, &lower_inl, footprint, p);
+    stands_on(inl, nan, std::slice::from_ref(&lower), p)
+        .then_some((fit, (lower_inl, footprint, lower_nan)))
 }
 
 #[cfg(test)]

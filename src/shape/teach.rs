@@ -92,6 +92,7 @@ mod tests {
         ShapeSample {
             x,
             class: class.map(str::to_string),
+            weight: 1.0,
         }
     }
 

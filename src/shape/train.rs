@@ -193,6 +193,10 @@ pub struct ShapeSample {
     pub x: [f32; N_SHAPE],
     /// Class name, `None` for background.
     pub class: Option<String>,
+    /// How much the sample counts in training, relative to a real frame's segment (1): the
+    /// boosting's initial weight and the size prior's. Procedural samples that stand in for
+    /// fewer real ones weigh less (`eval --shape-train-extra-weigh-as`).
+    pub weight: f32,
 }
 
 /// The samples of one frame: every segment with a descriptor, labelled; then those of its
@@ -368,7 +372,11 @@ fn depth_samples(
             if class.is_none() && f.ignore.iter().any(|b| b.iou(&s.bbox) >= p.pos_iou) {
                 return None;
             }
-            Some(ShapeSample { x, class })
+            Some(ShapeSample {
+                x,
+                class,
+                weight: 1.0,
+            })
         })
         .collect()
 }
@@ -423,7 +431,7 @@ pub fn train_shape(
     for s in samples {
         xs.push(s.x.to_vec());
         labels.push(index(&s.class));
-        weights.push(1.0);
+        weights.push(s.weight);
         if p.sized && s.class.is_some() {
             for &k in &p.scale_jitter {
                 let mut x = s.x;
@@ -432,7 +440,7 @@ pub fn train_shape(
                 }
                 xs.push(x.to_vec());
                 labels.push(index(&s.class));
-                weights.push(p.jitter_weight);
+                weights.push(p.jitter_weight * s.weight);
             }
         }
     }
@@ -530,17 +538,19 @@ pub fn train_shape(
         .iter()
         .enumerate()
         .map(|(ci, class)| {
-            let pos: Vec<&[f32; N_SHAPE]> = samples
+            let pos = samples
                 .iter()
                 .filter(|s| s.class.as_deref() == Some(class))
-                .map(|s| &s.x)
-                .collect();
+                .map(|s| (s.x[LARGEST], s.weight));
             ShapeModel {
                 class: class.clone(),
                 stumps: views[ci].clone(),
-                size: Some(p.given_size_priors.get(class).copied().unwrap_or_else(|| {
-                    size_prior(pos.iter().map(|x| x[LARGEST]), p.category_spread)
-                })),
+                size: Some(
+                    p.given_size_priors
+                        .get(class)
+                        .copied()
+                        .unwrap_or_else(|| weighted_size_prior(pos, p.category_spread)),
+                ),
                 sized: p.sized,
                 size_floor: p.prior_floor,
                 stage: stage.clone(),
@@ -645,10 +655,16 @@ pub fn category_size_priors(samples: &[ShapeSample]) -> BTreeMap<String, Gaussia
 /// A Gaussian on sizes `v`: their mean, and their spread widened in quadrature by
 /// `spread × mean`, at least [`MIN_SIGMA_M`].
 pub fn size_prior(v: impl Iterator<Item = f32>, spread: f32) -> Gaussian {
-    let v: Vec<f32> = v.collect();
-    let n = v.len().max(1) as f32;
-    let mu = v.iter().sum::<f32>() / n;
-    let var = v.iter().map(|x| (x - mu) * (x - mu)).sum::<f32>() / n;
+    weighted_size_prior(v.map(|x| (x, 1.0)), spread)
+}
+
+/// [`size_prior`] on sizes with weights `(size, weight)`: their weighted mean and spread.
+pub fn weighted_size_prior(v: impl Iterator<Item = (f32, f32)>, spread: f32) -> Gaussian {
+    let v: Vec<(f32, f32)> = v.filter(|&(_, w)| w > 0.0).collect();
+    let n = v.iter().map(|&(_, w)| w).sum::<f32>();
+    let n = if n > 0.0 { n } else { 1.0 };
+    let mu = v.iter().map(|&(x, w)| w * x).sum::<f32>() / n;
+    let var = v.iter().map(|&(x, w)| w * (x - mu) * (x - mu)).sum::<f32>() / n;
     Gaussian {
         mu,
         sigma: (var + (spread * mu).powi(2)).sqrt().max(MIN_SIGMA_M),
@@ -769,30 +785,38 @@ mod tests {
         }
     }
 
+    /// `n` samples of random values in [0, 1), every third a mug, a box or background, with
+    /// value 6 raised by `shift` for an object and value 7 for a mug.
+    fn mugs_and_boxes(seed: u64, n: usize, shift: f32) -> Vec<ShapeSample> {
+        let mut rng = SplitMix(seed);
+        (0..n)
+            .map(|i| {
+                let mut x = [0f32; N_SHAPE];
+                for v in x.iter_mut() {
+                    *v = rng.unit() as f32;
+                }
+                let class = match i % 3 {
+                    0 => Some("mug"),
+                    1 => Some("box"),
+                    _ => None,
+                };
+                x[6] += if class.is_some() { shift } else { 0.0 };
+                x[7] += if class == Some("mug") { shift } else { 0.0 };
+                ShapeSample {
+                    x,
+                    class: class.map(String::from),
+                    weight: 1.0,
+                }
+            })
+            .collect()
+    }
+
     /// With `bags = 3` each class's score is the mean of three classifiers, each trained by
     /// [`train_joint`] on the samples whose index a plain modulo-free oracle assigns to the
     /// other bags; `bags = 1` is the single classifier on everything.
     #[test]
     fn bagged_scores_are_the_mean_of_the_bags_classifiers() {
-        let mut rng = SplitMix(11);
-        let mut samples = Vec::new();
-        for i in 0..150 {
-            let mut x = [0f32; N_SHAPE];
-            for v in x.iter_mut() {
-                *v = rng.unit() as f32;
-            }
-            let class = match i % 3 {
-                0 => Some("mug"),
-                1 => Some("box"),
-                _ => None,
-            };
-            x[6] += if class.is_some() { 0.6 } else { 0.0 };
-            x[7] += if class == Some("mug") { 0.6 } else { 0.0 };
-            samples.push(ShapeSample {
-                x,
-                class: class.map(String::from),
-            });
-        }
+        let samples = mugs_and_boxes(11, 150, 0.6);
         let base = ShapeTrainParams {
             joint: JointParams {
                 rounds: 12,
@@ -880,6 +904,7 @@ mod tests {
             samples.push(ShapeSample {
                 x,
                 class: class.map(String::from),
+                weight: 1.0,
             });
         }
         let p = ShapeTrainParams {
@@ -920,7 +945,11 @@ mod tests {
                 x[TEXTURE_FEATURES[0]] = v;
                 x[VALID_FRACTION] = v;
                 x[BOX_ASPECT] = v;
-                ShapeSample { x, class }
+                ShapeSample {
+                    x,
+                    class,
+                    weight: 1.0,
+                }
             })
             .collect();
         let reads = |texture: bool, valid_fraction: bool, box_aspect: bool| {
@@ -967,6 +996,46 @@ mod tests {
         assert!(a.data[..100].iter().all(|&g| g >= 0.0) && a.data[..100].iter().any(|&g| g > 0.0));
     }
 
+    /// A sample of weight 2 trains the same classifier, and the same size prior, as the
+    /// sample twice (the oracle), and not the classifier of the samples unweighted.
+    #[test]
+    fn a_sample_of_weight_two_counts_as_two_samples() {
+        let mut samples = mugs_and_boxes(5, 90, 0.5);
+        let mut rng = SplitMix(6);
+        for s in &mut samples {
+            s.x[LARGEST] = 0.05 + 0.1 * rng.unit() as f32;
+        }
+        let p = ShapeTrainParams {
+            joint: JointParams {
+                rounds: 10,
+                ..JointParams::default()
+            },
+            ..ShapeTrainParams::default()
+        };
+        // Every fourth sample doubled, against weighted 2.
+        let mut doubled = samples.clone();
+        let mut weighted = samples.clone();
+        for i in (0..samples.len()).step_by(4) {
+            doubled.push(samples[i].clone());
+            weighted[i].weight = 2.0;
+        }
+        let (a, _) = train_shape(&doubled, &p).unwrap();
+        let (b, _) = train_shape(&weighted, &p).unwrap();
+        let (c, _) = train_shape(&samples, &p).unwrap();
+        for ((ma, mb), mc) in a.iter().zip(&b).zip(&c) {
+            assert_eq!(ma.class, mb.class);
+            let (ga, gb) = (ma.size.unwrap(), mb.size.unwrap());
+            assert!((ga.mu - gb.mu).abs() < 1e-6 && (ga.sigma - gb.sigma).abs() < 1e-6);
+            let mut differs = false;
+            for s in &samples {
+                let (sa, sb) = (ma.stumps.score(&s.x), mb.stumps.score(&s.x));
+                assert!((sa - sb).abs() < 1e-4, "{}: {sa} against {sb}", ma.class);
+                differs |= (sa - mc.stumps.score(&s.x)).abs() > 1e-4;
+            }
+            assert!(differs, "{}: the weights changed nothing", ma.class);
+        }
+    }
+
     #[test]
     fn one_instance_gets_the_category_spread() {
         let g = size_prior([0.10f32, 0.10, 0.10].into_iter(), 0.3);
@@ -975,6 +1044,15 @@ mod tests {
         let g = size_prior([0.08f32, 0.12].into_iter(), 0.0);
         assert!((g.sigma - 0.02).abs() < 1e-6);
         assert_eq!(size_prior([0.01f32].into_iter(), 0.3).sigma, MIN_SIGMA_M);
+    }
+
+    /// Weighted sizes against the same sizes repeated; weight 0 leaves a size out.
+    #[test]
+    fn weighted_size_prior_counts_weights_as_repeats() {
+        let g = weighted_size_prior([(0.08f32, 3.0), (0.12, 1.0), (0.5, 0.0)].into_iter(), 0.1);
+        let h = size_prior([0.08f32, 0.08, 0.08, 0.12].into_iter(), 0.1);
+        assert!((g.mu - h.mu).abs() < 1e-6 && (g.sigma - h.sigma).abs() < 1e-6);
+        assert!((g.mu - 0.09).abs() < 1e-6);
     }
 
     /// A class whose prior is given gets it; a class without one (a taught class: no
@@ -988,6 +1066,7 @@ mod tests {
             ShapeSample {
                 x,
                 class: class.map(String::from),
+                weight: 1.0,
             }
         };
         // The procedural mugs span 8–12 cm; the real one is 14 cm.

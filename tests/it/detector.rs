@@ -972,12 +972,16 @@ fn a_pool_v2_cascade_runs_on_any_depth() {
 }
 
 /// learn13's three cartons (mosd-learn, real Kinect depth, the shipped models as `depthprior
-/// detect` loads them) each get a `box` whose 3D box has a rectangular footprint. The small
-/// one came out a circle 10.5 cm across, its footprint's rectangle 8.3 × 6.9 cm (its two
-/// visible faces fitted a circle better than the rectangle's outline), until session 26
-/// bounded a side wall's circle to 1.15 times the footprint's longer side.
+/// detect` loads them) each get a `box` (IoU ≥ 0.5 with its annotated box) whose 3D box has a
+/// rectangular footprint. The small one came out a circle 10.5 cm across, its footprint's
+/// rectangle 8.3 × 6.9 cm (its two visible faces fitted a circle better than the rectangle's
+/// outline), until session 26 bounded a side wall's circle to 1.15 times the footprint's
+/// longer side. Every `box` detection lies on a carton: each is a carton's or lies inside one
+/// (since session 28 the small carton's top face, IoU 0.41 with it, is a fourth `box` at
+/// 0.54; session 26's models scored it 0.26, under the threshold: README, "learn13").
 #[test]
 fn learn13s_cartons_get_rectangular_3d_boxes() {
+    use depthprior::geometry::BBox;
     use depthprior::scene::box3d::Footprint;
     let Some(ds) = mosd_learn() else { return };
     let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("models");
@@ -990,9 +994,29 @@ fn learn13s_cartons_get_rectangular_3d_boxes() {
     let frame = ds.load_frame(rec).expect("frame");
     let out = detect(&reg, &[], &frame, &DetectParams::default()).expect("detect");
     let boxes: Vec<_> = out.detections.iter().filter(|d| d.class == "box").collect();
-    assert_eq!(boxes.len(), 3, "{:?}", out.detections);
-    for d in boxes {
+    // The annotated cartons (COCO x, y, w, h in annotations.json).
+    let cartons = [
+        [237.0, 191.0, 123.0, 174.0],
+        [179.0, 181.0, 75.0, 119.0],
+        [288.0, 118.0, 125.0, 175.0],
+    ]
+    .map(|[x, y, w, h]| BBox::new(x, y, x + w, y + h));
+    for c in &cartons {
+        let d = boxes
+            .iter()
+            .find(|d| d.bbox.iou(c) >= 0.5)
+            .unwrap_or_else(|| panic!("no box on the carton {c:?}: {:?}", out.detections));
         let b = d.box3d.expect("a box on a segment has a 3D box");
         assert_eq!(b.footprint, Footprint::Rectangle, "{b:?}");
     }
+    for d in &boxes {
+        let inside = |c: &BBox| {
+            let (x0, y0) = (d.bbox.x0.max(c.x0), d.bbox.y0.max(c.y0));
+            let (x1, y1) = (d.bbox.x1.min(c.x1), d.bbox.y1.min(c.y1));
+            let area = (d.bbox.x1 - d.bbox.x0) * (d.bbox.y1 - d.bbox.y0);
+            (x1 - x0).max(0.0) * (y1 - y0).max(0.0) >= 0.9 * area
+        };
+        assert!(cartons.iter().any(inside), "a box off the cartons: {d:?}");
+    }
+    assert!(boxes.len() <= 4, "{boxes:?}");
 }

@@ -1493,3 +1493,156 @@ fn colour_cuts_patches_that_depth_and_grey_cannot() {
         assert!(iou >= 0.7, "block {b}: best IoU {iou}");
     }
 }
+
+/// A table seen from `height` metres above it, pitched down `pitch_deg`, by a Kinect-like
+/// `w × h` camera, with axis-aligned boxes `[lo, hi]` in (right, forward, up) metres from the
+/// camera's foot on the table (a slab ray-caster), and depth noise σ = k·z² when `noise`
+/// = (seed, k) is given (a Kinect's k is about 0.0015). Returns the depth (0 beyond 4 m), the camera, the table and the box
+/// each pixel sees.
+fn box_world(
+    (w, h): (usize, usize),
+    height: f32,
+    pitch_deg: f32,
+    boxes: &[([f32; 3], [f32; 3])],
+    noise: Option<(u64, f32)>,
+) -> (Depth, Camera, Plane, Vec<Option<usize>>) {
+    let cam = Camera::kinect_default(w, h);
+    let th = pitch_deg.to_radians();
+    // World axes in the camera frame: right, horizontal forward, up.
+    let (r, f, up) = (
+        [1.0f32, 0.0, 0.0],
+        [0.0, -th.sin(), th.cos()],
+        [0.0, -th.cos(), -th.sin()],
+    );
+    let dot = |a: [f32; 3], b: [f32; 3]| a[0] * b[0] + a[1] * b[1] + a[2] * b[2];
+    let mut rng = noise.map(|(seed, k)| (Noise(seed), k));
+    let mut seen = vec![None; w * h];
+    let data = (0..w * h)
+        .map(|i| {
+            let ray = cam.backproject((i % w) as f32, (i / w) as f32, 1.0);
+            let d = [dot(ray, r), dot(ray, f), dot(ray, up)];
+            let o = [0.0, 0.0, height];
+            let mut best = if d[2] < 0.0 {
+                -height / d[2]
+            } else {
+                f32::INFINITY
+            };
+            for (k, (lo, hi)) in boxes.iter().enumerate() {
+                // The ray's interval inside each pair of slabs, intersected.
+                let (mut t0, mut t1) = (0.0f32, f32::INFINITY);
+                for a in 0..3 {
+                    if d[a].abs() < 1e-9 {
+                        if o[a] < lo[a] || o[a] > hi[a] {
+                            t1 = -1.0;
+                        }
+                        continue;
+                    }
+                    let (p, q) = ((lo[a] - o[a]) / d[a], (hi[a] - o[a]) / d[a]);
+                    t0 = t0.max(p.min(q));
+                    t1 = t1.min(p.max(q));
+                }
+                if t0 <= t1 && t0 < best {
+                    best = t0;
+                    seen[i] = Some(k);
+                }
+            }
+            if best >= 4.0 {
+                seen[i] = None;
+                return 0.0;
+            }
+            match &mut rng {
+                Some((n, k)) => best + *k * best * best * n.gauss(),
+                None => best,
+            }
+        })
+        .collect();
+    let table = Plane::new([up[0], up[1], up[2], height]).unwrap();
+    (Depth::from_metres(w, h, data), cam, table, seen)
+}
+
+/// A table crowded with boxes of one height, seen from low over it (0.3 m, pitched down 30°,
+/// 160 × 120, no noise): 9 rows of 16 boxes from 0.3 m ahead, 15 cm square and 6 cm high,
+/// 2 cm apart, so that the boxes' tops are the largest plane in view. The table they stand
+/// on, beneath it, is the support (before session 27 the tops were, and the boxes vanished
+/// into the "surface"). Boxes 10 cm apart seen from higher up: the table is the largest
+/// plane itself, and is found as before.
+#[test]
+fn the_table_under_a_crowd_of_boxes_is_the_support_not_their_tops() {
+    use depthprior::scene::plane::fit_ransac;
+    use depthprior::scene::support::find_support_planes;
+    let crowd = |rows: usize, gap: f32| -> Vec<([f32; 3], [f32; 3])> {
+        (0..rows)
+            .flat_map(|i| {
+                (-8..8).map(move |j| {
+                    let (x0, y0) = (j as f32 * (0.15 + gap), 0.3 + i as f32 * (0.15 + gap));
+                    ([x0, y0, 0.0], [x0 + 0.15, y0 + 0.15, 0.06])
+                })
+            })
+            .collect()
+    };
+    let angle = |a: &Plane, b: &Plane| angle_deg(a.coeffs, b.coeffs);
+    let params = SupportParams {
+        step: 2,
+        ..SupportParams::default()
+    };
+    let (depth, cam, table, _) = box_world((160, 120), 0.3, 30.0, &crowd(9, 0.02), None);
+    let [a, b, c, d] = table.coeffs;
+    let tops = Plane::new([a, b, c, d - 0.06]).unwrap();
+    let cloud = PointCloud::new(&depth, &cam);
+    // The premise: RANSAC alone finds the tops.
+    let first = fit_ransac(&depth, &cam, &params.ransac).unwrap().plane;
+    assert!(
+        angle(&first, &tops) < 1.0 && (first.coeffs[3] - tops.coeffs[3]).abs() < 0.005,
+        "RANSAC's largest plane is not the tops: {first:?}"
+    );
+    let planes = find_support_planes(&depth, &cam, &cloud, None, &params);
+    let p0 = &planes[0].plane;
+    assert!(
+        angle(p0, &table) < 2.0 && (p0.coeffs[3] - table.coeffs[3]).abs() < 0.01,
+        "support {p0:?}, table {table:?}"
+    );
+    // Nor is the tops plane a second support.
+    assert!(
+        planes[1..]
+            .iter()
+            .all(|q| (q.plane.coeffs[3] - tops.coeffs[3]).abs() > 0.03),
+        "{planes:?}"
+    );
+    let (depth, cam, table, _) = box_world((160, 120), 0.8, 55.0, &crowd(6, 0.1), None);
+    let cloud = PointCloud::new(&depth, &cam);
+    let p0 = find_support_planes(&depth, &cam, &cloud, None, &params)[0].plane;
+    assert!(
+        angle(&p0, &table) < 1.0 && (p0.coeffs[3] - table.coeffs[3]).abs() < 0.005,
+        "{p0:?}"
+    );
+}
+
+/// A noisy table (σ = 0.012·z², the noisiest of the shape family's training copies: 1.2 cm at
+/// 1 m) with a few boxes, seen from 0.8 m pitched down 50°: its points more than the inlier
+/// distance beneath it hold a plane of their own, 1–2.5 cm down, on which the table's points
+/// "stand". That plane is noise, not a surface beneath the table, and the table stays the
+/// support (with no floor on the step, session 27's `support_beneath` moved it down).
+#[test]
+fn a_noisy_table_is_not_the_tops_of_a_surface_beneath_it() {
+    use depthprior::scene::support::find_support_planes;
+    let boxes: Vec<([f32; 3], [f32; 3])> = (0..3)
+        .map(|j| {
+            let x0 = -0.3 + j as f32 * 0.25;
+            ([x0, 0.6, 0.0], [x0 + 0.1, 0.7, 0.12])
+        })
+        .collect();
+    let params = SupportParams {
+        step: 2,
+        ..SupportParams::default()
+    };
+    for seed in 1..4 {
+        let (depth, cam, table, _) = box_world((320, 240), 0.8, 50.0, &boxes, Some((seed, 0.012)));
+        let cloud = PointCloud::new(&depth, &cam);
+        let p0 = find_support_planes(&depth, &cam, &cloud, None, &params)[0].plane;
+        assert!(
+            angle_deg(p0.coeffs, table.coeffs) < 2.0
+                && (p0.coeffs[3] - table.coeffs[3]).abs() < 0.01,
+            "seed {seed}: support {p0:?}, table {table:?}"
+        );
+    }
+}

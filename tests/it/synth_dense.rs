@@ -123,7 +123,7 @@ fn dense_tabletop_dataset_round_trips_and_reports_clutter_levels() {
 
 /// Issue 27: `eval --shape-train-extra` trains the shape classifier on a procedural dataset
 /// too, and `--shape-train-extra-only` on it alone; `--shape-train-extra-max` caps its
-/// samples; a missing folder is an error that names the flag. Two small dense frames, the
+/// samples and `--shape-train-extra-weigh-as` weighs them all down; a missing folder is an error that names the flag. Two small dense frames, the
 /// same folder as the evaluated set, so this checks the plumbing, not accuracy.
 #[test]
 fn shape_training_takes_a_procedural_dataset() {
@@ -162,14 +162,52 @@ fn shape_training_takes_a_procedural_dataset() {
         "{err}"
     );
     assert!(String::from_utf8_lossy(&only.stdout).contains("mean"));
+    // `--shape-train-extra-weigh-as N` keeps every sample, each weighing N / their number.
+    let weighed = eval(&[
+        "--shape-train-extra",
+        "ds",
+        "--shape-train-extra-only",
+        "--shape-train-extra-weigh-as",
+        "3",
+    ]);
+    let err = String::from_utf8_lossy(&weighed.stderr);
+    assert!(weighed.status.success(), "{err}");
+    let line = err
+        .lines()
+        .find(|l| l.contains(" samples from ds, each of weight "))
+        .unwrap_or_else(|| panic!("{err}"));
+    let count: f32 = line.split_whitespace().nth(1).unwrap().parse().unwrap();
+    let weight: f32 = line.rsplit(' ').next().unwrap().parse().unwrap();
+    assert!(count > 7.0, "{line}");
+    assert!((weight - 3.0 / count).abs() < 1e-4, "{line}");
+    let zero = eval(&[
+        "--shape-train-extra",
+        "ds",
+        "--shape-train-extra-weigh-as",
+        "0",
+    ]);
+    let err = String::from_utf8_lossy(&zero.stderr);
+    assert!(!zero.status.success());
+    assert!(err.contains("--shape-train-extra-weigh-as"), "{err}");
+    // A subset and a weighting at once are refused by the argument parser.
+    assert!(!eval(&[
+        "--shape-train-extra",
+        "ds",
+        "--shape-train-extra-max",
+        "7",
+        "--shape-train-extra-weigh-as",
+        "3",
+    ])
+    .status
+    .success());
     let missing = eval(&["--shape-train-extra", "nowhere"]);
     let err = String::from_utf8_lossy(&missing.stderr);
     assert!(!missing.status.success());
     assert!(err.contains("--shape-train-extra"), "{err}");
     // `--shape-train-extra-only` alone is refused by the argument parser.
     assert!(!eval(&["--shape-train-extra-only"]).status.success());
-    // `build-models` records how the procedural folder was rendered (its `synth` info) in
-    // every shape model it writes.
+    // `build-models` records how the procedural folder was rendered (its `synth` info), and
+    // the weighting, in every shape model it writes.
     let built = run(&[
         "build-models",
         "--dataset",
@@ -182,6 +220,8 @@ fn shape_training_takes_a_procedural_dataset() {
         "5",
         "--shape-train-extra",
         "ds",
+        "--shape-train-extra-weigh-as",
+        "3",
     ]);
     assert!(
         built.status.success(),
@@ -197,6 +237,16 @@ fn shape_training_takes_a_procedural_dataset() {
     for f in files {
         let doc: serde_json::Value =
             serde_json::from_str(&std::fs::read_to_string(&f).unwrap()).unwrap();
+        assert_eq!(
+            doc["training"]["procedural"]["weigh_as"],
+            3,
+            "{}",
+            f.display()
+        );
+        assert!(doc["training"]["command"]
+            .as_str()
+            .unwrap()
+            .contains("--shape-train-extra-weigh-as 3"));
         let r = &doc["training"]["procedural"]["rendered_by"];
         assert_eq!(r["seed"], 5, "{}: {r}", f.display());
         assert_eq!(r["layout"], "dense", "{}: {r}", f.display());
