@@ -983,7 +983,7 @@ fn train_shapes(
 /// The weight of each of `count` samples that together count as `n` (1 when they are no
 /// more than `n`; `--shape-train-extra-weigh-as`).
 pub fn weigh_as_weight(n: usize, count: usize) -> f32 {
-    if count > n && count > 0 {
+    if count > n {
         n as f32 / count as f32
     } else {
         1.0
