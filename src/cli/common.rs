@@ -291,3 +291,62 @@ pub fn progress_bar(phase: &str, total: u64) -> indicatif::ProgressBar {
     b.set_prefix(phase.to_string());
     b
 }
+
+/// Which pieces `--pieces` lowers or drops (see [`depthprior::detect::PieceRule`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Pieces {
+    /// A piece of a better detection of any class, its score lowered (the default).
+    SoftAcross,
+    /// A piece of a better detection of its own class, its score lowered.
+    SoftSameClass,
+    /// A piece of a better detection of any class, dropped.
+    Across,
+    /// A piece of a better detection of its own class, dropped.
+    SameClass,
+    /// None: every piece is kept as scored.
+    Off,
+}
+
+impl Pieces {
+    /// The detector's rule, with the share `share`.
+    pub fn rule(self, share: f32) -> Option<depthprior::detect::PieceRule> {
+        let (across_classes, soft) = match self {
+            Pieces::SoftAcross => (true, true),
+            Pieces::SoftSameClass => (false, true),
+            Pieces::Across => (true, false),
+            Pieces::SameClass => (false, false),
+            Pieces::Off => return None,
+        };
+        Some(depthprior::detect::PieceRule {
+            share,
+            across_classes,
+            soft,
+        })
+    }
+}
+
+/// `--pieces`: `soft-across`, `soft-same-class`, `across`, `same-class` or `off`.
+pub fn parse_pieces(s: &str) -> Result<Pieces, String> {
+    match s {
+        "soft-across" => Ok(Pieces::SoftAcross),
+        "soft-same-class" => Ok(Pieces::SoftSameClass),
+        "across" => Ok(Pieces::Across),
+        "same-class" => Ok(Pieces::SameClass),
+        "off" => Ok(Pieces::Off),
+        _ => Err(format!(
+            "--pieces must be soft-across, soft-same-class, across, same-class or off (got {s:?})"
+        )),
+    }
+}
+
+/// `--piece-share`: a share in (0, 1].
+pub fn parse_piece_share(s: &str) -> Result<f32, String> {
+    let v: f32 = s
+        .parse()
+        .map_err(|_| format!("--piece-share must be a number in (0, 1] (got {s:?})"))?;
+    if v > 0.0 && v <= 1.0 {
+        Ok(v)
+    } else {
+        Err(format!("--piece-share must be in (0, 1] (got {s})"))
+    }
+}

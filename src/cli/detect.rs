@@ -92,6 +92,14 @@ pub struct DetectArgs {
     /// by the image alone), rather than dropping it.
     #[arg(long)]
     pub keep_untied: bool,
+    /// What becomes of a detection whose segment is a piece of a better one's:
+    /// `soft-across` (its score times 1 − the whole's; the default), `soft-same-class`,
+    /// `across` or `same-class` (dropped), or `off` (kept as scored).
+    #[arg(long, value_parser = super::common::parse_pieces, default_value = "soft-across")]
+    pub pieces: super::common::Pieces,
+    /// The share of a piece's pixels that must lie in the whole's segment, in (0, 1].
+    #[arg(long, default_value_t = 0.9, value_parser = super::common::parse_piece_share)]
+    pub piece_share: f32,
     /// Also write the image with the object segments tinted and the boxes, labels and scores
     /// drawn on it.
     #[arg(long)]
@@ -185,6 +193,7 @@ impl DetectArgs {
             classes: (!self.classes.is_empty()).then(|| self.classes.clone()),
             families: (!self.families.is_empty()).then(|| self.families.clone()),
             require_segment: !self.keep_untied,
+            pieces: self.pieces.rule(self.piece_share),
             ..DetectParams::default()
         }
     }

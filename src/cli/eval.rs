@@ -12,7 +12,7 @@ use depthprior::dataset::Dataset;
 use depthprior::detect::calibration::{self, CalibrationInput, ScoreCalibration};
 use depthprior::detect::fusion::combine;
 use depthprior::detect::Fusion;
-use depthprior::detect::{detect, DetectParams, RegionModels, SearchMode};
+use depthprior::detect::{detect, DetectParams, PieceRule, RegionModels, SearchMode};
 use depthprior::eval::plot::{plot_pr_panels, plot_reliability};
 use depthprior::eval::splits::{self, Split, SplitError};
 use depthprior::eval::{
@@ -359,6 +359,16 @@ pub struct EvalArgs {
     /// In a region search, also answer with windows not tied to a segment.
     #[arg(long)]
     pub keep_untied: bool,
+    /// What becomes of a detection whose segment is a piece of a better one's (the detector's
+    /// pieces stage, `depthprior::detect::pieces`), applied after the cross-fitted
+    /// calibration: `soft-across` (its score times 1 − the whole's, a whole of any class; as
+    /// served), `soft-same-class`, `across` or `same-class` (dropped), or `off`.
+    #[arg(long, value_parser = super::common::parse_pieces, default_value = "soft-across")]
+    pub pieces: super::common::Pieces,
+    /// The share of a piece's pixels that must lie in the whole's segment, in (0, 1] (as
+    /// served: 0.9).
+    #[arg(long, default_value_t = 0.9, value_parser = super::common::parse_piece_share)]
+    pub piece_share: f32,
     /// Also detect every test frame as `detect` and `/v1/detect` answer it (the default
     /// `min_score`, `max_detections` and NMS, unknown objects on) and report its unknown
     /// objects (class `object`): per frame, and how many lie on a ground-truth box (IoU ≥
@@ -428,6 +438,8 @@ struct TaggedFrame {
     info: Vec<DetInfo>,
     /// The shape family's evidence at each segment (with image and shape models selected).
     evidence: Option<SegmentEvidence>,
+    /// Which of the frame's segments are pieces of which (`--pieces`; empty when off).
+    nesting: depthprior::detect::pieces::Nesting,
 }
 
 /// One model's own detection in a test frame.
@@ -558,6 +570,7 @@ fn finish(
     post: Post,
     nms_iou: f32,
     cross_fitted: &[BTreeMap<CalKey, ScoreCalibration>],
+    pieces: Option<PieceRule>,
 ) -> Vec<FrameEval> {
     let (cals, fusion) = match post {
         Post::AsIs(f) => (&[][..], f),
@@ -565,9 +578,36 @@ fn finish(
     };
     run.frames
         .iter()
-        .map(|f| FrameEval {
-            gt: f.gt.clone(),
-            dets: fuse_items(calibrated_items(f, cals.get(f.fold)), fusion, nms_iou),
+        .map(|f| {
+            // Each item with its segment (the detector's `best_segment`), through the fusion.
+            let items: Vec<((usize, Option<usize>), DetBox)> =
+                calibrated_items(f, cals.get(f.fold))
+                    .into_iter()
+                    .zip(&f.info)
+                    .map(|((mi, d), info)| ((mi, info.segment), d))
+                    .collect();
+            let fused = combine(
+                items,
+                |((mi, _), d)| (*mi, d.class.clone(), d.bbox, d.score),
+                |(_, d), s| d.score = s,
+                fusion,
+                nms_iou,
+                usize::MAX,
+            );
+            let kept = match pieces {
+                Some(rule) => depthprior::detect::pieces::apply(
+                    fused,
+                    &f.nesting,
+                    rule,
+                    |((_, seg), d)| (d.class.clone(), *seg, d.score),
+                    |(_, d), s| d.score = s,
+                ),
+                None => fused,
+            };
+            FrameEval {
+                gt: f.gt.clone(),
+                dets: kept.into_iter().map(|(_, d)| d).collect(),
+            }
         })
         .collect()
 }
@@ -1594,6 +1634,9 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                 require_segment: !a.keep_untied,
                 region_models: a.region_models,
                 depth_gaps: gaps,
+                // Pieces are dropped in `finish`, after the cross-fitted calibration, as the
+                // detector drops them after its calibration.
+                pieces: None,
                 // Unknown objects are no class of the dataset's: they never enter the AP
                 // (`--unknown-objects` measures them apart).
                 unknown_objects: false,
@@ -1715,6 +1758,7 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                         min_score: DetectParams::default().min_score,
                         max_detections: DetectParams::default().max_detections,
                         fusion: DetectParams::default().fusion,
+                        pieces: DetectParams::default().pieces,
                         floor_plane: None,
                         ..params.clone()
                     };
@@ -1742,6 +1786,12 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                     id: tf.id,
                     gt: gt_of(&ds, tf.id),
                     info,
+                    nesting: match (a.pieces.rule(a.piece_share), out.scene.as_deref()) {
+                        (Some(rule), Some(scene)) => {
+                            depthprior::detect::pieces::Nesting::new(&scene.segments, rule.share)
+                        }
+                        _ => Default::default(),
+                    },
                     evidence: out.evidence.take(),
                     dets: out
                         .detections
@@ -1796,7 +1846,8 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
         let cross_fitted: Vec<BTreeMap<CalKey, ScoreCalibration>> = (0..nfolds)
             .map(|f| fit_calibrations(run, Some(f), input))
             .collect();
-        let frames = finish(run, primary, 0.5, &cross_fitted);
+        let pieces = a.pieces.rule(a.piece_share);
+        let frames = finish(run, primary, 0.5, &cross_fitted, pieces);
         let rep = evaluate(&frames, a.iou, &modelled).map_err(|e| e.to_string())?;
         let mut ms = run.ms.clone();
         ms.sort_by(f64::total_cmp);
@@ -1867,8 +1918,12 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
             println!("\nscores and fusion ({}):", run.label);
             let mut fusion_doc = Vec::new();
             for (name, post) in variants {
-                let r = evaluate(&finish(run, post, 0.5, &cross_fitted), a.iou, &modelled)
-                    .map_err(|e| e.to_string())?;
+                let r = evaluate(
+                    &finish(run, post, 0.5, &cross_fitted, pieces),
+                    a.iou,
+                    &modelled,
+                )
+                .map_err(|e| e.to_string())?;
                 let per: Vec<String> = r
                     .evaluated
                     .iter()

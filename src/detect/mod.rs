@@ -10,6 +10,7 @@
 
 pub mod fusion;
 pub mod learned;
+pub mod pieces;
 pub mod track;
 pub mod unknown;
 
@@ -119,7 +120,13 @@ pub struct DetectParams {
     /// models, `shape`, `chamfer`, `boost`); `None` runs every selected model. The doors
     /// check the names ([`check_families`]).
     pub families: Option<Vec<String>>,
+    /// In a region search, drop a detection whose segment is a piece of a better one's: at
+    /// least [`PieceRule::share`] of its pixels lie in the larger segment of a detection
+    /// scored higher ([`pieces_stage`]). `None` keeps every piece.
+    pub pieces: Option<PieceRule>,
 }
+
+pub use pieces::PieceRule;
 
 /// The family names a request may list in `families`, in order.
 pub const FAMILIES: [&str; 4] = ["image", "shape", "chamfer", "boost"];
@@ -296,6 +303,7 @@ impl Default for DetectParams {
             unknown_objects: true,
             classes: None,
             families: None,
+            pieces: Some(PieceRule::default()),
         }
     }
 }
@@ -575,6 +583,10 @@ pub fn detect(
         params.fusion,
     );
     let fused = fuse_stage(registry, traced, params);
+    let fused = match params.pieces {
+        Some(rule) => pieces_stage(registry, fused, search.segments(), rule),
+        None => fused,
+    };
     let kept = filter_stage(fused, params.min_score, usize::MAX);
     let mut answers = named(registry, kept);
     if params.unknown_objects {
@@ -976,6 +988,29 @@ fn fuse_stage(
         params.fusion,
         params.nms_iou,
         usize::MAX,
+    )
+}
+
+/// The detections `fused` (score descending) less the pieces of better ones
+/// ([`pieces::apply`]: each detection's segment is [`best_segment`]'s).
+fn pieces_stage(
+    registry: &Registry,
+    fused: Vec<learned::Traced>,
+    segments: &[Segment],
+    rule: PieceRule,
+) -> Vec<learned::Traced> {
+    if segments.is_empty() {
+        return fused;
+    }
+    let nesting = pieces::Nesting::new(segments, rule.share);
+    // Segment ids are their indices in the frame's list.
+    let seg = |c: &Candidate| best_segment(segments, &c.bbox).map(|s| s.id);
+    pieces::apply(
+        fused,
+        &nesting,
+        rule,
+        |(i, c, _)| (registry.models[*i].class.clone(), seg(c), c.score),
+        |(_, c, _), s| c.score = s,
     )
 }
 
@@ -1892,5 +1927,31 @@ mod tests {
             .all(|p| !p.given));
         let estimated = with(None);
         assert_eq!(nowhere.detections, estimated.detections);
+    }
+
+    #[test]
+    fn pieces_stage_lowers_a_face_scored_inside_its_box() {
+        let reg = toys(&["box", "tube"]);
+        let whole = segment(0, BBox::new(0.0, 0.0, 40.0, 20.0));
+        let face = segment(1, BBox::new(34.0, 0.0, 40.0, 20.0));
+        let apart = segment(2, BBox::new(60.0, 0.0, 70.0, 20.0));
+        let segments = vec![whole, face, apart];
+        let fused: Vec<learned::Traced> = vec![
+            (0, cand(segments[0].bbox, 0.8, None), None),
+            (1, cand(segments[1].bbox, 0.6, None), None),
+            (1, cand(segments[2].bbox, 0.3, None), None),
+            (1, cand(BBox::new(100.0, 0.0, 110.0, 9.0), 0.2, None), None), // no segment
+        ];
+        let out = pieces_stage(&reg, fused.clone(), &segments, PieceRule::default());
+        let scores: Vec<f32> = out.iter().map(|(_, c, _)| c.score).collect();
+        // The face: 0.6 × (1 − 0.8) = 0.12, now below the tube apart and the untied box.
+        assert_eq!(scores.len(), 4);
+        assert!((scores[3] - 0.12).abs() < 1e-6, "{scores:?}");
+        assert_eq!(&scores[..3], &[0.8, 0.3, 0.2]);
+        // Without segments (a window search) nothing changes.
+        assert_eq!(
+            pieces_stage(&reg, fused.clone(), &[], PieceRule::default()),
+            fused
+        );
     }
 }

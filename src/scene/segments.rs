@@ -218,13 +218,25 @@ impl Segment {
         let (x0, y0) = (ax.max(bx), ay.max(by));
         let x1 = (ax + self.mask_width).min(bx + other.mask_width);
         let y1 = (ay + rows(self)).min(by + rows(other));
-        let mut n = 0;
-        for y in y0..y1 {
-            for x in x0..x1 {
-                n += usize::from(self.contains_pixel(x, y) && other.contains_pixel(x, y));
-            }
+        if x0 >= x1 {
+            return 0;
         }
-        n
+        // Row slices of both masks over the boxes' intersection: this runs for every pair of
+        // nested segments in a frame (`detect::pieces`), so no per-pixel bounds arithmetic.
+        fn row(s: &Segment, y: usize, x0: usize, x1: usize) -> &[bool] {
+            let (ox, oy) = s.mask_origin;
+            let start = (y - oy) * s.mask_width + (x0 - ox);
+            &s.mask[start..start + (x1 - x0)]
+        }
+        (y0..y1)
+            .map(|y| {
+                row(self, y, x0, x1)
+                    .iter()
+                    .zip(row(other, y, x0, x1))
+                    .filter(|(a, b)| **a && **b)
+                    .count()
+            })
+            .sum()
     }
 
     /// Whether image pixel `(x, y)` belongs to the segment.

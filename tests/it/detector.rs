@@ -1018,5 +1018,7 @@ fn learn13s_cartons_get_rectangular_3d_boxes() {
         };
         assert!(cartons.iter().any(inside), "a box off the cartons: {d:?}");
     }
-    assert!(boxes.len() <= 4, "{boxes:?}");
+    // One box per carton: the small carton's top face (IoU 0.41 with it) was a fourth box
+    // until the pieces stage lowered it below the default threshold (session 29).
+    assert_eq!(boxes.len(), cartons.len(), "{boxes:?}");
 }
