@@ -1634,8 +1634,8 @@ pub fn run(a: EvalArgs) -> Result<(), String> {
                 require_segment: !a.keep_untied,
                 region_models: a.region_models,
                 depth_gaps: gaps,
-                // Pieces are dropped in `finish`, after the cross-fitted calibration, as the
-                // detector drops them after its calibration.
+                // Pieces are lowered (or dropped) in `finish`, after the cross-fitted
+                // calibration, as the detector does after its own calibration.
                 pieces: None,
                 // Unknown objects are no class of the dataset's: they never enter the AP
                 // (`--unknown-objects` measures them apart).

@@ -120,9 +120,10 @@ pub struct DetectParams {
     /// models, `shape`, `chamfer`, `boost`); `None` runs every selected model. The doors
     /// check the names ([`check_families`]).
     pub families: Option<Vec<String>>,
-    /// In a region search, drop a detection whose segment is a piece of a better one's: at
-    /// least [`PieceRule::share`] of its pixels lie in the larger segment of a detection
-    /// scored higher ([`pieces_stage`]). `None` keeps every piece.
+    /// In a region search, lower (by default; or drop) a detection whose segment is a piece
+    /// of a better one's: at least [`PieceRule::share`] of its pixels lie in the larger
+    /// segment of a detection scored higher ([`pieces_stage`], [`pieces::apply`]). `None`
+    /// keeps every piece as scored.
     pub pieces: Option<PieceRule>,
 }
 
