@@ -580,26 +580,18 @@ fn finish(
         .iter()
         .map(|f| {
             // Each item with its segment (the detector's `best_segment`), through the fusion.
-            let items: Vec<((usize, Option<usize>), DetBox)> =
-                calibrated_items(f, cals.get(f.fold))
-                    .into_iter()
-                    .zip(&f.info)
-                    .map(|((mi, d), info)| ((mi, info.segment), d))
-                    .collect();
-            let fused = combine(
-                items,
-                |((mi, _), d)| (*mi, d.class.clone(), d.bbox, d.score),
-                |(_, d), s| d.score = s,
-                fusion,
-                nms_iou,
-                usize::MAX,
-            );
+            let items = calibrated_items(f, cals.get(f.fold))
+                .into_iter()
+                .zip(&f.info)
+                .map(|((mi, d), info)| (mi, info.segment, d))
+                .collect();
+            let fused = fuse_items(items, fusion, nms_iou);
             let kept = match pieces {
                 Some(rule) => depthprior::detect::pieces::apply(
                     fused,
                     &f.nesting,
                     rule,
-                    |((_, seg), d)| (d.class.clone(), *seg, d.score),
+                    |(seg, d)| (d.class.clone(), *seg, d.score),
                     |(_, d), s| d.score = s,
                 ),
                 None => fused,
@@ -612,18 +604,18 @@ fn finish(
         .collect()
 }
 
-/// Items (model index, box) combined by `fusion`, uncapped.
-fn fuse_items(items: Vec<(usize, DetBox)>, fusion: Fusion, nms_iou: f32) -> Vec<DetBox> {
+/// Items (model index, a tag carried through, box) combined by `fusion`, uncapped.
+fn fuse_items<T>(items: Vec<(usize, T, DetBox)>, fusion: Fusion, nms_iou: f32) -> Vec<(T, DetBox)> {
     combine(
         items,
-        |(mi, d)| (*mi, d.class.clone(), d.bbox, d.score),
-        |(_, d), s| d.score = s,
+        |(mi, _, d)| (*mi, d.class.clone(), d.bbox, d.score),
+        |(_, _, d), s| d.score = s,
         fusion,
         nms_iou,
         usize::MAX,
     )
     .into_iter()
-    .map(|(_, d)| d)
+    .map(|(_, t, d)| (t, d))
     .collect()
 }
 
@@ -709,9 +701,13 @@ fn finish_learned(
                 d.score = fit.score(&d.class, &terms).unwrap_or(d.score);
                 items.push((usize::MAX, d));
             }
+            let items = items.into_iter().map(|(mi, d)| (mi, (), d)).collect();
             FrameEval {
                 gt: f.gt.clone(),
-                dets: fuse_items(items, Fusion::NoisyOr, 0.5),
+                dets: fuse_items(items, Fusion::NoisyOr, 0.5)
+                    .into_iter()
+                    .map(|(_, d)| d)
+                    .collect(),
             }
         })
         .collect();
