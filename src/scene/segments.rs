@@ -85,6 +85,12 @@ pub struct SegmentParams {
     /// Neighbouring pixels whose depths differ by more than this fraction of the nearer are
     /// in different patches (half the segmentation's jump: 0.941 against 0.938 at 3 %).
     pub patch_depth_jump: f32,
+    /// Also offer, as one [`SegmentKind::Merge`], two groups or components that look like
+    /// the visible sides of one object behind a nearer one (a tin behind a tube;
+    /// `occluded_pairs`). On by default: on the 40 dense synthetic frames recall@0.5 went
+    /// from 0.917 to 0.923 with it, on 40 others (seed 7) from 0.891 to 0.897, at 0.4–0.5
+    /// more hypotheses per frame (`docs/accuracy.md`, session 30).
+    pub join_occluded: bool,
 }
 
 /// The default [`SegmentParams::max_segments`]: 400 hypotheses. Until session 14 the cap was
@@ -130,6 +136,7 @@ impl Default for SegmentParams {
             patch_grey_step: 10.0,
             patch_chroma_step: 0.04,
             patch_depth_jump: 0.015,
+            join_occluded: true,
         }
     }
 }
@@ -841,6 +848,24 @@ pub fn segment(
             }
         }
     }
+    // The visible pieces of one object that a nearer one cuts in two (a tin behind a tube):
+    // the learned groups and the undivided components, joined in pairs when a nearer surface
+    // lies between them (`occluded_pairs`).
+    if p.join_occluded {
+        let mut pieces: Vec<(usize, &[u32])> = Vec::new();
+        for (c, m, kind) in &extra {
+            if *kind == SegmentKind::Group {
+                pieces.push((*c, m));
+            }
+        }
+        for &c in &comps {
+            if !grouped[c] {
+                pieces.push((c, &comp_members[c]));
+            }
+        }
+        let found = occluded_pairs(&pieces, cloud, &support, planes, (gray, chroma), p);
+        extra.extend(found.into_iter().map(|(c, m)| (c, m, SegmentKind::Merge)));
+    }
     // Components too large for any class: their two halves too.
     for (k, &c) in comps.iter().enumerate() {
         if out[k].extent_m[0] > p.split_above_m {
@@ -891,6 +916,148 @@ pub fn segment(
         .collect();
     (out, labels, graph)
 }
+
+/// Per piece of [`occluded_pairs`]: its box (analysis pixels, exclusive end), mean depth,
+/// top above its support, centroid pixel and mean grey and chroma.
+struct PieceStats {
+    bounds: [usize; 4],
+    depth: f32,
+    top: f32,
+    centre: [f32; 2],
+    grey: Option<f32>,
+    chroma: Option<[f32; 2]>,
+    support: u8,
+}
+
+/// Pairs of `pieces` (component, members) that look like the two visible sides of one object
+/// behind a nearer one: the same support, tops within [`SegmentParams::merge_height_m`],
+/// mean depths within [`SegmentParams::merge_depth_m`], boxes at most
+/// [`SegmentParams::merge_gap_m`] apart, similar grey and chroma where the image is known,
+/// and, on the line between their centroids, at least [`OCC_SHARE`] of the pixels of
+/// neither piece (and at least one: adjacent pieces are not joined here) nearer to the camera
+/// than both by [`OCC_NEARER_M`]. Returns the unions, each with the first piece's component.
+/// Every pair is compared, so the work grows with the square of the pieces; the cheap tests
+/// come first, and [`SegmentParams::max_segments`] still bounds what is kept.
+fn occluded_pairs(
+    pieces: &[(usize, &[u32])],
+    cloud: &PointCloud,
+    support: &[u8],
+    planes: &[SupportPlane],
+    (gray, chroma): (Option<&[f32]>, Option<&[[f32; 2]]>),
+    p: &SegmentParams,
+) -> Vec<(usize, Vec<u32>)> {
+    let w = cloud.width;
+    let n = w * cloud.height;
+    let mut owner = vec![u32::MAX; n];
+    let stats: Vec<PieceStats> = pieces
+        .iter()
+        .enumerate()
+        .map(|(k, &(_, m))| {
+            let sup = support[m[0] as usize];
+            let mut heights = Vec::with_capacity(m.len());
+            let (mut zs, mut nz) = (0.0f64, 0usize);
+            let (mut cx, mut cy) = (0.0f64, 0.0f64);
+            let (mut g, mut ch) = (0.0f64, [0.0f64; 2]);
+            for &i in m {
+                let i = i as usize;
+                owner[i] = k as u32;
+                cx += (i % w) as f64;
+                cy += (i / w) as f64;
+                if let Some(q) = cloud.points[i] {
+                    zs += q[2] as f64;
+                    nz += 1;
+                    if let Some(sp) = planes.get(sup as usize) {
+                        heights.push(sp.plane.height(q));
+                    }
+                }
+                if let Some(gr) = gray {
+                    g += gr[i] as f64;
+                }
+                if let Some(c) = chroma {
+                    ch[0] += c[i][0] as f64;
+                    ch[1] += c[i][1] as f64;
+                }
+            }
+            let len = m.len().max(1) as f64;
+            PieceStats {
+                bounds: bounds(m, w),
+                depth: (zs / nz.max(1) as f64) as f32,
+                top: if heights.is_empty() {
+                    0.0
+                } else {
+                    quantile(&mut heights, 0.98)
+                },
+                centre: [(cx / len) as f32, (cy / len) as f32],
+                grey: gray.map(|_| (g / len) as f32),
+                chroma: chroma.map(|_| [(ch[0] / len) as f32, (ch[1] / len) as f32]),
+                support: sup,
+            }
+        })
+        .collect();
+    let f = cloud.camera.fx.max(cloud.camera.fy).max(1e-6);
+    let mut out = Vec::new();
+    for a in 0..pieces.len() {
+        for b in a + 1..pieces.len() {
+            let (sa, sb) = (&stats[a], &stats[b]);
+            if sa.support != sb.support
+                || (sa.top - sb.top).abs() > p.merge_height_m
+                || (sa.depth - sb.depth).abs() > p.merge_depth_m
+            {
+                continue;
+            }
+            let gap_px = (sa.bounds[0].max(sb.bounds[0]) as f32
+                - sa.bounds[2].min(sb.bounds[2]) as f32)
+                .max(sa.bounds[1].max(sb.bounds[1]) as f32 - sa.bounds[3].min(sb.bounds[3]) as f32)
+                .max(0.0);
+            if gap_px * sa.depth.min(sb.depth) / f > p.merge_gap_m {
+                continue;
+            }
+            if let (Some(ga), Some(gb)) = (sa.grey, sb.grey) {
+                if (ga - gb).abs() > OCC_GREY {
+                    continue;
+                }
+            }
+            if let (Some(ca), Some(cb)) = (sa.chroma, sb.chroma) {
+                if chroma_step(ca, cb) > OCC_CHROMA {
+                    continue;
+                }
+            }
+            // Walk the line between the centroids.
+            let [ax, ay] = sa.centre;
+            let [bx, by] = sb.centre;
+            let steps = (bx - ax).abs().max((by - ay).abs()).ceil().max(1.0) as usize;
+            let near = sa.depth.min(sb.depth) - OCC_NEARER_M;
+            let (mut between, mut nearer) = (0usize, 0usize);
+            for t in 0..=steps {
+                let u = t as f32 / steps as f32;
+                let x = (ax + u * (bx - ax)).round() as usize;
+                let y = (ay + u * (by - ay)).round() as usize;
+                let i = y * w + x;
+                if i >= n || owner[i] == a as u32 || owner[i] == b as u32 {
+                    continue;
+                }
+                between += 1;
+                nearer += cloud.points[i].is_some_and(|q| q[2] < near) as usize;
+            }
+            if between == 0 || (nearer as f32) < OCC_SHARE * between as f32 {
+                continue;
+            }
+            let mut m = pieces[a].1.to_vec();
+            m.extend_from_slice(pieces[b].1);
+            out.push((pieces[a].0, m));
+        }
+    }
+    out
+}
+
+/// [`occluded_pairs`]: the two pieces' mean greys (0–255) differ by at most this,
+const OCC_GREY: f32 = 25.0;
+/// their mean chromas ([`chroma_step`]) by at most this,
+const OCC_CHROMA: f32 = 0.06;
+/// and a pixel between them is in front when it is this much nearer than both, metres,
+const OCC_NEARER_M: f32 = 0.01;
+/// as at least this share of the pixels between them must be.
+const OCC_SHARE: f32 = 0.8;
 
 /// What [`patch_graph`] reads, at the analysis resolution.
 struct PatchInputs<'a> {
@@ -1078,5 +1245,111 @@ fn patch_graph(q: PatchInputs<'_>) -> PatchGraph {
         component,
         pixels,
         pairs,
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::geometry::{Camera, Plane};
+
+    const W: usize = 40;
+    const H: usize = 20;
+
+    /// A 40×20 cloud at depth `z(x)` per column, with piece A on columns 5–14 and piece B on
+    /// `b_cols`, rows 5–14, and a plane whose height is `1 − z` (so equal depths are equal
+    /// tops).
+    fn scene(
+        z: impl Fn(usize) -> f32,
+        b_cols: std::ops::Range<usize>,
+    ) -> (PointCloud, Vec<u32>, Vec<u32>) {
+        let camera = Camera::new(100.0, 100.0, 20.0, 10.0).unwrap();
+        let points = (0..W * H)
+            .map(|i| Some([(i % W) as f32 * 0.01, (i / W) as f32 * 0.01, z(i % W)]))
+            .collect();
+        let cloud = PointCloud {
+            width: W,
+            height: H,
+            points,
+            camera,
+        };
+        let rect = |cols: std::ops::Range<usize>| -> Vec<u32> {
+            (5..15)
+                .flat_map(|y| cols.clone().map(move |x| (y * W + x) as u32))
+                .collect()
+        };
+        (cloud, rect(5..15), rect(b_cols))
+    }
+
+    fn plane() -> Vec<SupportPlane> {
+        vec![SupportPlane {
+            plane: Plane {
+                coeffs: [0.0, 0.0, -1.0, 1.0],
+            },
+            given: true,
+            inliers: 0,
+            footprint: BBox::new(0.0, 0.0, 0.0, 0.0),
+            hull: Vec::new(),
+            axes: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]],
+            margin_m: 0.0,
+        }]
+    }
+
+    fn joined(cloud: &PointCloud, a: &[u32], b: &[u32], grey: Option<&[f32]>) -> usize {
+        let support = vec![0u8; W * H];
+        let pieces = [(0usize, a), (1usize, b)];
+        occluded_pairs(
+            &pieces,
+            cloud,
+            &support,
+            &plane(),
+            (grey, None),
+            &SegmentParams::default(),
+        )
+        .len()
+    }
+
+    #[test]
+    fn two_sides_of_an_object_behind_a_nearer_one_are_joined() {
+        // Columns 15–24 are a post 20 cm nearer than the two pieces either side of it.
+        let (cloud, a, b) = scene(|x| if (15..25).contains(&x) { 0.7 } else { 0.9 }, 25..35);
+        assert_eq!(joined(&cloud, &a, &b, None), 1);
+        let found = occluded_pairs(
+            &[(0, &a), (1, &b)],
+            &cloud,
+            &[0u8; W * H],
+            &plane(),
+            (None, None),
+            &SegmentParams::default(),
+        );
+        assert_eq!(found[0].0, 0, "the union keeps the first piece's component");
+        assert_eq!(found[0].1.len(), a.len() + b.len());
+        // The same grey on both sides still joins them; a grey 60 levels apart does not.
+        let same = vec![100.0f32; W * H];
+        assert_eq!(joined(&cloud, &a, &b, Some(&same)), 1);
+        let apart: Vec<f32> = (0..W * H)
+            .map(|i| if i % W >= 25 { 160.0 } else { 100.0 })
+            .collect();
+        assert_eq!(joined(&cloud, &a, &b, Some(&apart)), 0);
+    }
+
+    #[test]
+    fn pieces_with_the_table_or_nothing_between_them_or_other_tops_stay_apart() {
+        // What lies between is farther (the table behind): two objects side by side.
+        let (cloud, a, b) = scene(|x| if (15..25).contains(&x) { 1.0 } else { 0.9 }, 25..35);
+        assert_eq!(joined(&cloud, &a, &b, None), 0);
+        // Adjacent pieces: nothing lies between them (the learned grouping decides those).
+        let (cloud, a, b) = scene(|_| 0.9, 15..25);
+        assert_eq!(joined(&cloud, &a, &b, None), 0);
+        // A nearer post between, but the right piece's top is 10 cm lower.
+        let (cloud, a, b) = scene(
+            |x| match x {
+                15..25 => 0.6,
+                25..35 => 0.8,
+                _ => 0.9,
+            },
+            25..35,
+        );
+        assert_eq!(joined(&cloud, &a, &b, None), 0);
     }
 }

@@ -35,6 +35,18 @@ fn analyse(f: &TabletopFrame) -> SceneGeometry {
     SceneGeometry::analyse(Some(&f.depth), &f.camera, None, &SceneParams::default())
 }
 
+/// The scene stage on a frame's depth, grey and colour image, with `p`.
+fn analyse_with_image(f: &TabletopFrame, p: &SceneParams) -> SceneGeometry {
+    SceneGeometry::analyse_rgbd(
+        Some(&f.depth),
+        Some(&f.gray),
+        Some(&f.rgb),
+        &f.camera,
+        None,
+        p,
+    )
+}
+
 /// Full-resolution mask of object `k`.
 fn object_mask(f: &TabletopFrame, k: usize) -> Vec<bool> {
     let v = f.objects[k].mask_value;
@@ -1259,14 +1271,7 @@ fn learned_grouping_separates_objects_that_touch() {
     let (mut x, mut y) = (Vec::new(), Vec::new());
     for i in 0..12 {
         let f = generate_tabletop(&train_cfg, i);
-        let g = SceneGeometry::analyse_rgbd(
-            Some(&f.depth),
-            Some(&f.gray),
-            Some(&f.rgb),
-            &f.camera,
-            None,
-            &p,
-        );
+        let g = analyse_with_image(&f, &p);
         let truth = patch_truth(&g.patches, &instances(&f), f.depth.width);
         for (q, t) in g
             .patches
@@ -1645,4 +1650,56 @@ fn a_noisy_table_is_not_the_tops_of_a_surface_beneath_it() {
             "seed {seed}: support {p0:?}, table {table:?}"
         );
     }
+}
+
+/// Issue 26, item 2: the visible sides of an object that a nearer one cuts in two (a tin
+/// behind a tube) are offered together (`SegmentParams::join_occluded`, with the shipped
+/// learned grouping and colour, as the detector runs). On 10 dense table tops the join finds
+/// objects that no other hypothesis does, loses none, and each of them through a `merge`.
+#[test]
+fn an_object_cut_in_two_by_a_nearer_one_is_offered_whole() {
+    let grouping = depthprior::model::load_grouping(std::path::Path::new(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/models/grouping.json"
+    )))
+    .expect("models/grouping.json");
+    let cfg = TabletopConfig {
+        width: 640,
+        height: 480,
+        seed: 7,
+        layout: Layout::Dense,
+        noise: true,
+        ..Default::default()
+    };
+    let (mut gained, mut lost) = (Vec::new(), Vec::new());
+    for i in 0..10 {
+        let f = generate_tabletop(&cfg, i);
+        let run = |join: bool| {
+            let mut p = SceneParams::default();
+            p.segments.grouping = Some(grouping);
+            p.segments.join_occluded = join;
+            let g = analyse_with_image(&f, &p);
+            assert_invariants(&g, f.depth.width, f.depth.height, &p);
+            g
+        };
+        let (off, on) = (run(false), run(true));
+        for (k, o) in f.objects.iter().enumerate().filter(|(_, o)| o.area >= 150) {
+            let (a, _) = best_iou(&off, &o.bbox);
+            let (b, s) = best_iou(&on, &o.bbox);
+            if a < 0.5 && b >= 0.5 {
+                let kind = on.segments[s.unwrap()].kind;
+                gained.push((i, k, a, b, kind));
+            }
+            if a >= 0.5 && b < 0.5 {
+                lost.push((i, k, a, b));
+            }
+        }
+    }
+    assert!(lost.is_empty(), "lost: {lost:?}");
+    assert!(!gained.is_empty(), "no object found only by the join");
+    assert!(
+        gained.iter().all(|g| g.4 == SegmentKind::Merge),
+        "gained: {gained:?}"
+    );
+    println!("gained: {gained:?}");
 }
