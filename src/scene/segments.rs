@@ -85,8 +85,8 @@ pub struct SegmentParams {
     /// Neighbouring pixels whose depths differ by more than this fraction of the nearer are
     /// in different patches (half the segmentation's jump: 0.941 against 0.938 at 3 %).
     pub patch_depth_jump: f32,
-    /// Also offer, as one [`SegmentKind::Merge`], two groups or components that look like
-    /// the visible sides of one object behind a nearer one (a tin behind a tube;
+    /// Also offer, as one [`SegmentKind::Merge`], a learned group and another group or a
+    /// whole component that look like the visible sides of one object behind a nearer one (a tin behind a tube;
     /// `occluded_pairs`). On by default: on the 40 dense synthetic frames recall@0.5 went
     /// from 0.917 to 0.923 with it, on 40 others (seed 7) from 0.891 to 0.897, at 0.4–0.5
     /// more hypotheses per frame (`docs/accuracy.md`, session 30).
@@ -849,8 +849,8 @@ pub fn segment(
         }
     }
     // The visible pieces of one object that a nearer one cuts in two (a tin behind a tube):
-    // the learned groups and the undivided components, joined in pairs when a nearer surface
-    // lies between them (`occluded_pairs`).
+    // the learned groups, then the undivided components, joined in pairs when a nearer
+    // surface lies between them (`occluded_pairs`).
     if p.join_occluded {
         let mut pieces: Vec<(usize, &[u32])> = Vec::new();
         for (c, m, kind) in &extra {
@@ -858,12 +858,13 @@ pub fn segment(
                 pieces.push((*c, m));
             }
         }
+        let groups = pieces.len();
         for &c in &comps {
             if !grouped[c] {
                 pieces.push((c, &comp_members[c]));
             }
         }
-        let found = occluded_pairs(&pieces, cloud, &support, planes, (gray, chroma), p);
+        let found = occluded_pairs(&pieces, groups, cloud, &support, planes, (gray, chroma), p);
         extra.extend(found.into_iter().map(|(c, m)| (c, m, SegmentKind::Merge)));
     }
     // Components too large for any class: their two halves too.
@@ -936,10 +937,14 @@ struct PieceStats {
 /// and, on the line between their centroids, at least [`OCC_SHARE`] of the pixels of
 /// neither piece (and at least one: adjacent pieces are not joined here) nearer to the camera
 /// than both by [`OCC_NEARER_M`]. Returns the unions, each with the first piece's component.
-/// Every pair is compared, so the work grows with the square of the pieces; the cheap tests
-/// come first, and [`SegmentParams::max_segments`] still bounds what is kept.
+/// `pieces[..groups]` are learned groups, the rest whole components. Two whole components
+/// are left to the component merge, which asks the same without an occluder and so already
+/// offers every union this would. The pairs with a group are all compared, so the work
+/// grows with the square of the pieces; the cheap tests come first, and
+/// [`SegmentParams::max_segments`] still bounds what is kept.
 fn occluded_pairs(
     pieces: &[(usize, &[u32])],
+    groups: usize,
     cloud: &PointCloud,
     support: &[u8],
     planes: &[SupportPlane],
@@ -996,7 +1001,7 @@ fn occluded_pairs(
         .collect();
     let f = cloud.camera.fx.max(cloud.camera.fy).max(1e-6);
     let mut out = Vec::new();
-    for a in 0..pieces.len() {
+    for a in 0..groups.min(pieces.len()) {
         for b in a + 1..pieces.len() {
             let (sa, sb) = (&stats[a], &stats[b]);
             if sa.support != sb.support
@@ -1295,11 +1300,20 @@ mod tests {
         }]
     }
 
-    fn joined(cloud: &PointCloud, a: &[u32], b: &[u32], grey: Option<&[f32]>) -> usize {
+    /// How many unions `occluded_pairs` offers for pieces `a` and `b`, the first `groups` of
+    /// them learned groups.
+    fn joined_as(
+        cloud: &PointCloud,
+        a: &[u32],
+        b: &[u32],
+        grey: Option<&[f32]>,
+        groups: usize,
+    ) -> usize {
         let support = vec![0u8; W * H];
         let pieces = [(0usize, a), (1usize, b)];
         occluded_pairs(
             &pieces,
+            groups,
             cloud,
             &support,
             &plane(),
@@ -1309,6 +1323,11 @@ mod tests {
         .len()
     }
 
+    /// [`joined_as`] with both pieces learned groups.
+    fn joined(cloud: &PointCloud, a: &[u32], b: &[u32], grey: Option<&[f32]>) -> usize {
+        joined_as(cloud, a, b, grey, 2)
+    }
+
     #[test]
     fn two_sides_of_an_object_behind_a_nearer_one_are_joined() {
         // Columns 15–24 are a post 20 cm nearer than the two pieces either side of it.
@@ -1316,6 +1335,7 @@ mod tests {
         assert_eq!(joined(&cloud, &a, &b, None), 1);
         let found = occluded_pairs(
             &[(0, &a), (1, &b)],
+            2,
             &cloud,
             &[0u8; W * H],
             &plane(),
@@ -1331,6 +1351,10 @@ mod tests {
             .map(|i| if i % W >= 25 { 160.0 } else { 100.0 })
             .collect();
         assert_eq!(joined(&cloud, &a, &b, Some(&apart)), 0);
+        // A group and a whole component are joined; two whole components are left to the
+        // component merge.
+        assert_eq!(joined_as(&cloud, &a, &b, None, 1), 1);
+        assert_eq!(joined_as(&cloud, &a, &b, None, 0), 0);
     }
 
     #[test]
